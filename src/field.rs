@@ -1,0 +1,288 @@
+//! The distilled field and its on-disk form: `field.safetensors` (tensors, loadable with
+//! `safetensors.numpy.load_file`) and `meta.json` (parameters, counts, timings, inputs).
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use safetensors::tensor::TensorView;
+use safetensors::{Dtype, SafeTensors};
+use serde::{Deserialize, Serialize};
+
+use crate::distill::DistillReport;
+
+/// Cluster id of a Gaussian that belongs to no cluster.
+pub const NO_CLUSTER: u16 = u16::MAX;
+/// Version of the on-disk layout; bumped on any incompatible change.
+pub const FORMAT_VERSION: u32 = 1;
+pub const FIELD_FILE: &str = "field.safetensors";
+pub const META_FILE: &str = "meta.json";
+/// Largest field file we agree to read into memory (a 100M-Gaussian field is ~200 MB).
+const MAX_FIELD_BYTES: u64 = 8 << 30;
+
+/// Which mask each provenance row is, and what became of it.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct MaskProvenance {
+    /// Index of the mask's view in `meta.scene.views`.
+    pub view: Vec<u32>,
+    /// Row of the mask in that view's `<name>_f.npy`.
+    pub row: Vec<u32>,
+    /// |G_k|: Gaussians it reached with w ≥ τ_contrib.
+    pub size: Vec<u32>,
+    /// Cluster of the mask, −1 when the 3D-aware filter dropped it.
+    pub cluster: Vec<i32>,
+}
+
+/// The result of distillation: what stays resident for queries.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Field {
+    /// Cluster per Gaussian, [`NO_CLUSTER`] for none.
+    pub cluster_ids: Vec<u16>,
+    /// C × dim, unit-norm rows.
+    pub cluster_features: Vec<f32>,
+    pub dim: usize,
+    /// Gaussians per cluster.
+    pub cluster_sizes: Vec<u32>,
+    pub masks: MaskProvenance,
+}
+
+impl Field {
+    pub fn n_clusters(&self) -> usize {
+        self.cluster_sizes.len()
+    }
+    pub fn n_gaussians(&self) -> usize {
+        self.cluster_ids.len()
+    }
+    pub fn cluster_feature(&self, c: usize) -> &[f32] {
+        &self.cluster_features[c * self.dim..(c + 1) * self.dim]
+    }
+    /// Bytes the field keeps in memory for queries (ids + cluster table).
+    pub fn resident_bytes(&self) -> usize {
+        self.cluster_ids.len() * 2 + self.cluster_features.len() * 4 + self.cluster_sizes.len() * 4
+    }
+}
+
+/// Identity of the scene a field was distilled from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SceneIdentity {
+    /// PLY path relative to the scene root.
+    pub ply: String,
+    pub ply_bytes: u64,
+    /// xxh3-64 of the PLY file, hex.
+    pub ply_xxh3: String,
+    pub gaussians: usize,
+    /// View names in processing order (the `view` index of the mask provenance).
+    pub views: Vec<String>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InputFile {
+    pub path: String,
+    pub bytes: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FieldMeta {
+    pub format_version: u32,
+    pub lightsplat_version: String,
+    pub created_unix: u64,
+    pub feature_dim: usize,
+    pub clusters: usize,
+    pub scene: SceneIdentity,
+    pub inputs: Vec<InputFile>,
+    pub distill: DistillReport,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum FieldError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: {message}")]
+    Malformed { path: PathBuf, message: String },
+    #[error("{path}: format version {found}, this build reads version {expected}")]
+    Version { path: PathBuf, found: u32, expected: u32 },
+    #[error("field was distilled from a different scene: {0}")]
+    SceneMismatch(String),
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> FieldError + '_ {
+    move |source| FieldError::Io { path: path.to_path_buf(), source }
+}
+
+fn malformed(path: &Path, message: impl Into<String>) -> FieldError {
+    FieldError::Malformed { path: path.to_path_buf(), message: message.into() }
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file in the same directory, then rename.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    use std::io::Write;
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("file");
+    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
+    {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+    }
+    std::fs::rename(&tmp, path)
+}
+
+/// xxh3-64 of a file, streamed.
+pub fn file_xxh3(path: &Path) -> std::io::Result<String> {
+    use std::io::Read;
+    let mut f = std::fs::File::open(path)?;
+    let mut hasher = xxhash_rust::xxh3::Xxh3::new();
+    let mut buf = vec![0u8; 1 << 20];
+    loop {
+        let n = f.read(&mut buf)?;
+        if n == 0 {
+            break;
+        }
+        hasher.update(&buf[..n]);
+    }
+    Ok(format!("{:016x}", hasher.digest()))
+}
+
+fn le_bytes<T: bytemuck::Pod>(v: &[T]) -> &[u8] {
+    // safetensors is little-endian; so is every target this crate builds for.
+    const _: () = assert!(cfg!(target_endian = "little"));
+    bytemuck::cast_slice(v)
+}
+
+impl Field {
+    /// Writes `field.safetensors` and `meta.json` into `dir` (created if needed).
+    pub fn save(&self, dir: &Path, meta: &FieldMeta) -> Result<(), FieldError> {
+        std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+        let path = dir.join(FIELD_FILE);
+        let c = self.n_clusters();
+        let m = self.masks.view.len();
+        let view = |dtype, shape: Vec<usize>, data| {
+            TensorView::new(dtype, shape, data).map_err(|e| malformed(&path, format!("building tensor: {e}")))
+        };
+        let tensors = vec![
+            ("cluster_ids", view(Dtype::U16, vec![self.n_gaussians()], le_bytes(&self.cluster_ids))?),
+            ("cluster_features", view(Dtype::F32, vec![c, self.dim], le_bytes(&self.cluster_features))?),
+            ("cluster_sizes", view(Dtype::U32, vec![c], le_bytes(&self.cluster_sizes))?),
+            ("mask_view", view(Dtype::U32, vec![m], le_bytes(&self.masks.view))?),
+            ("mask_row", view(Dtype::U32, vec![m], le_bytes(&self.masks.row))?),
+            ("mask_size", view(Dtype::U32, vec![m], le_bytes(&self.masks.size))?),
+            ("mask_cluster", view(Dtype::I32, vec![m], le_bytes(&self.masks.cluster))?),
+        ];
+        let info = HashMap::from([
+            ("format_version".to_string(), FORMAT_VERSION.to_string()),
+            ("producer".to_string(), format!("lightsplat {}", env!("CARGO_PKG_VERSION"))),
+        ]);
+        let bytes = safetensors::serialize(tensors, Some(info))
+            .map_err(|e| malformed(&path, format!("serializing: {e}")))?;
+        write_atomic(&path, &bytes).map_err(io_err(&path))?;
+        let meta_path = dir.join(META_FILE);
+        let json = serde_json::to_vec_pretty(meta).map_err(|e| malformed(&meta_path, e.to_string()))?;
+        write_atomic(&meta_path, &json).map_err(io_err(&meta_path))?;
+        Ok(())
+    }
+
+    /// Reads a field directory, checking version, dtypes, shapes and internal consistency.
+    pub fn load(dir: &Path) -> Result<(Field, FieldMeta), FieldError> {
+        let meta_path = dir.join(META_FILE);
+        let meta_bytes = std::fs::read(&meta_path).map_err(io_err(&meta_path))?;
+        let version: serde_json::Value =
+            serde_json::from_slice(&meta_bytes).map_err(|e| malformed(&meta_path, format!("not JSON: {e}")))?;
+        let found = version.get("format_version").and_then(|v| v.as_u64()).unwrap_or(0) as u32;
+        if found != FORMAT_VERSION {
+            return Err(FieldError::Version { path: meta_path, found, expected: FORMAT_VERSION });
+        }
+        let meta: FieldMeta =
+            serde_json::from_slice(&meta_bytes).map_err(|e| malformed(&meta_path, e.to_string()))?;
+
+        let path = dir.join(FIELD_FILE);
+        let len = std::fs::metadata(&path).map_err(io_err(&path))?.len();
+        if len > MAX_FIELD_BYTES {
+            return Err(malformed(&path, format!("{len} bytes is larger than any field this build accepts")));
+        }
+        let bytes = std::fs::read(&path).map_err(io_err(&path))?;
+        let st = SafeTensors::deserialize(&bytes).map_err(|e| malformed(&path, format!("not safetensors: {e}")))?;
+        let get = |name: &str, dtype: Dtype, ndim: usize| -> Result<(Vec<usize>, &[u8]), FieldError> {
+            let t = st.tensor(name).map_err(|_| malformed(&path, format!("tensor {name} missing")))?;
+            if t.dtype() != dtype || t.shape().len() != ndim {
+                return Err(malformed(
+                    &path,
+                    format!("tensor {name} is {:?} {:?}, expected {dtype:?} with {ndim} dims", t.dtype(), t.shape()),
+                ));
+            }
+            Ok((t.shape().to_vec(), t.data()))
+        };
+        let (ids_shape, ids) = get("cluster_ids", Dtype::U16, 1)?;
+        let (feat_shape, feats) = get("cluster_features", Dtype::F32, 2)?;
+        let (sizes_shape, sizes) = get("cluster_sizes", Dtype::U32, 1)?;
+        let cluster_ids: Vec<u16> = bytemuck::pod_collect_to_vec(ids);
+        let cluster_features: Vec<f32> = bytemuck::pod_collect_to_vec(feats);
+        let cluster_sizes: Vec<u32> = bytemuck::pod_collect_to_vec(sizes);
+        let (c, dim) = (feat_shape[0], feat_shape[1]);
+        if ids_shape[0] != meta.scene.gaussians {
+            return Err(malformed(
+                &path,
+                format!("cluster_ids has {} entries but meta.json says {} Gaussians", ids_shape[0], meta.scene.gaussians),
+            ));
+        }
+        if sizes_shape[0] != c || dim != meta.feature_dim {
+            return Err(malformed(
+                &path,
+                format!("cluster table {c}×{dim} disagrees with cluster_sizes [{}] or meta feature_dim {}", sizes_shape[0], meta.feature_dim),
+            ));
+        }
+        if let Some(bad) = cluster_ids.iter().find(|&&id| id != NO_CLUSTER && id as usize >= c) {
+            return Err(malformed(&path, format!("cluster id {bad} out of range for {c} clusters")));
+        }
+        if cluster_features.iter().any(|v| !v.is_finite()) {
+            return Err(malformed(&path, "cluster_features contains NaN or Inf"));
+        }
+        let mut masks = MaskProvenance::default();
+        let mut m_len = None;
+        for (name, dtype) in [("mask_view", Dtype::U32), ("mask_row", Dtype::U32), ("mask_size", Dtype::U32), ("mask_cluster", Dtype::I32)] {
+            let (shape, data) = get(name, dtype, 1)?;
+            if *m_len.get_or_insert(shape[0]) != shape[0] {
+                return Err(malformed(&path, format!("mask tensors disagree in length ({name})")));
+            }
+            match name {
+                "mask_view" => masks.view = bytemuck::pod_collect_to_vec(data),
+                "mask_row" => masks.row = bytemuck::pod_collect_to_vec(data),
+                "mask_size" => masks.size = bytemuck::pod_collect_to_vec(data),
+                _ => masks.cluster = bytemuck::pod_collect_to_vec(data),
+            }
+        }
+        Ok((Field { cluster_ids, cluster_features, dim, cluster_sizes, masks }, meta))
+    }
+}
+
+impl FieldMeta {
+    /// Refuses a scene whose PLY is not the one the field was distilled from.
+    pub fn check_scene(&self, ply_path: &Path, n_gaussians: usize) -> Result<(), FieldError> {
+        if n_gaussians != self.scene.gaussians {
+            return Err(FieldError::SceneMismatch(format!(
+                "{} has {n_gaussians} Gaussians, the field was made for {}",
+                ply_path.display(),
+                self.scene.gaussians
+            )));
+        }
+        let bytes = std::fs::metadata(ply_path).map_err(io_err(ply_path))?.len();
+        if bytes != self.scene.ply_bytes {
+            return Err(FieldError::SceneMismatch(format!(
+                "{} is {bytes} bytes, the field's PLY was {}",
+                ply_path.display(),
+                self.scene.ply_bytes
+            )));
+        }
+        let hash = file_xxh3(ply_path).map_err(io_err(ply_path))?;
+        if hash != self.scene.ply_xxh3 {
+            return Err(FieldError::SceneMismatch(format!(
+                "{} has xxh3 {hash}, the field's PLY had {}",
+                ply_path.display(),
+                self.scene.ply_xxh3
+            )));
+        }
+        Ok(())
+    }
+}

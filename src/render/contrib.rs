@@ -1,0 +1,107 @@
+//! Fused injection on the CPU: while blending, every (mask, Gaussian) pair whose weight
+//! `w = α·T` reaches the contribution threshold is accumulated per tile; tiles are then merged
+//! into one compact per-view result. Nothing per pixel outlives its tile.
+
+use rayon::prelude::*;
+
+use super::cpu::{rasterize, PreparedView, TileVisitor};
+use super::project::TILE;
+
+/// The Gaussians one mask of one view gathered: `G_k` and each member's influence `Σ w`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct MaskContributions {
+    /// Local mask index within the view.
+    pub mask: u32,
+    /// Sorted, unique Gaussian indices (the set G_k).
+    pub gaussians: Vec<u32>,
+    /// Influence of each Gaussian in `gaussians` on this mask: the sum of its w ≥ τ_contrib.
+    pub influence: Vec<f32>,
+}
+
+/// Everything injection needs from one view, sorted by mask; masks no Gaussian reached are absent.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ViewContributions {
+    pub masks: Vec<MaskContributions>,
+}
+
+impl ViewContributions {
+    /// Builds the per-mask sets from `(mask << 32 | gaussian, w)` pairs in any order.
+    pub fn from_pairs(mut pairs: Vec<(u64, f32)>) -> Self {
+        // Stable: equal keys keep tile order, so influence sums are deterministic.
+        pairs.par_sort_by_key(|p| p.0);
+        let mut masks: Vec<MaskContributions> = Vec::new();
+        let mut last_key = u64::MAX;
+        for (key, w) in pairs {
+            let mask = (key >> 32) as u32;
+            let gaussian = key as u32;
+            if key == last_key {
+                if let Some(m) = masks.last_mut() {
+                    if let Some(i) = m.influence.last_mut() {
+                        *i += w;
+                    }
+                }
+                continue;
+            }
+            last_key = key;
+            match masks.last_mut() {
+                Some(m) if m.mask == mask => {
+                    m.gaussians.push(gaussian);
+                    m.influence.push(w);
+                }
+                _ => masks.push(MaskContributions { mask, gaussians: vec![gaussian], influence: vec![w] }),
+            }
+        }
+        ViewContributions { masks }
+    }
+}
+
+/// Per-tile accumulator of the fused injection.
+struct InjectTile<'a> {
+    mask_ids: &'a [i32],
+    threshold: f32,
+    pairs: Vec<(u64, f32)>,
+}
+
+impl TileVisitor for InjectTile<'_> {
+    #[inline(always)]
+    fn wants_pixel(&self, pixel: usize) -> bool {
+        // Background pixels inject nothing, so they are not blended at all.
+        self.mask_ids.get(pixel).is_some_and(|&m| m >= 0)
+    }
+    #[inline(always)]
+    fn blend(&mut self, pixel: usize, gaussian: u32, _alpha: f32, weight: f32) {
+        if weight >= self.threshold {
+            if let Some(&m) = self.mask_ids.get(pixel) {
+                self.pairs.push(((m as u64) << 32 | gaussian as u64, weight));
+            }
+        }
+    }
+}
+
+impl InjectTile<'_> {
+    /// Sums duplicate pairs within the tile so the merge handles each (mask, Gaussian) once per tile.
+    fn compact(mut self) -> Vec<(u64, f32)> {
+        self.pairs.sort_unstable_by_key(|p| p.0);
+        let mut out: Vec<(u64, f32)> = Vec::with_capacity(self.pairs.len() / 4 + 1);
+        for (k, w) in self.pairs {
+            match out.last_mut() {
+                Some(last) if last.0 == k => last.1 += w,
+                _ => out.push((k, w)),
+            }
+        }
+        out
+    }
+}
+
+/// Rasterizes one view and returns its per-mask contributions. `mask_ids` is the view's mask map
+/// at the prepared resolution (local mask index, −1 background).
+pub fn contributions(prepared: &PreparedView, mask_ids: &[i32], threshold: f32) -> ViewContributions {
+    let tiles = rasterize(prepared, |_| InjectTile {
+        mask_ids,
+        threshold,
+        pairs: Vec::with_capacity((TILE * TILE * 8) as usize),
+    });
+    let per_tile: Vec<Vec<(u64, f32)>> = tiles.into_par_iter().map(InjectTile::compact).collect();
+    let pairs: Vec<(u64, f32)> = per_tile.concat();
+    ViewContributions::from_pairs(pairs)
+}

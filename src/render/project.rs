@@ -1,0 +1,239 @@
+//! Projection of 3D Gaussians into a view: the INRIA / gsplat forward conventions of FORMATS.md,
+//! shared by every backend (the GPU shaders mirror this file line by line).
+//!
+//! Computed in f64 so that the CPU path is a reference, then stored as f32 for the per-pixel loop.
+
+use crate::scene::{Camera, Gaussians};
+
+/// Side of a square tile in pixels.
+pub const TILE: u32 = 16;
+/// Gaussians with view-space depth at or below this are culled (INRIA's near plane).
+pub const NEAR_PLANE: f64 = 0.2;
+/// Low-pass dilation added to the 2D covariance diagonal (anti-aliasing, INRIA/gsplat).
+pub const DILATION: f64 = 0.3;
+/// Off-screen clamp of x/z and y/z, as a multiple of tan(fov/2).
+pub const FRUSTUM_CLAMP: f64 = 1.3;
+/// Maximum alpha of a single Gaussian.
+pub const ALPHA_MAX: f32 = 0.99;
+/// Contributions with alpha below this are skipped.
+pub const ALPHA_MIN: f32 = 1.0 / 255.0;
+/// Blending stops before transmittance would fall below this.
+pub const T_MIN: f32 = 1e-4;
+
+/// One Gaussian as seen by a view.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Splat {
+    /// Index of the Gaussian in the scene.
+    pub index: u32,
+    /// Pixel-index coordinates of the projected centre (pixel centres are integers).
+    pub mean: [f32; 2],
+    /// Inverse 2D covariance (a, b, c): power = -½(a·dx² + c·dy²) − b·dx·dy.
+    pub conic: [f32; 3],
+    pub opacity: f32,
+    /// View-space z (the sort key).
+    pub depth: f32,
+    /// 3σ radius in pixels, > 0.
+    pub radius: u32,
+    /// Tile rectangle, half-open: x in [min[0], max[0]), y in [min[1], max[1]).
+    pub tile_min: [u32; 2],
+    pub tile_max: [u32; 2],
+}
+
+impl Splat {
+    pub fn tile_count(&self) -> u32 {
+        (self.tile_max[0] - self.tile_min[0]) * (self.tile_max[1] - self.tile_min[1])
+    }
+
+    /// Alpha of this splat at a pixel centre, or `None` where it is skipped (power > 0 or
+    /// alpha < 1/255). The exact expression every backend uses.
+    #[inline(always)]
+    pub fn alpha_at(&self, px: f32, py: f32) -> Option<f32> {
+        let dx = self.mean[0] - px;
+        let dy = self.mean[1] - py;
+        let power =
+            -0.5 * (self.conic[0] * dx * dx + self.conic[2] * dy * dy) - self.conic[1] * dx * dy;
+        if power > 0.0 {
+            return None;
+        }
+        let alpha = (self.opacity * power.exp()).min(ALPHA_MAX);
+        if alpha < ALPHA_MIN {
+            None
+        } else {
+            Some(alpha)
+        }
+    }
+}
+
+/// Grid of tiles covering an image.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TileGrid {
+    pub width: u32,
+    pub height: u32,
+    pub tiles_x: u32,
+    pub tiles_y: u32,
+}
+
+impl TileGrid {
+    pub fn new(width: u32, height: u32) -> Self {
+        TileGrid { width, height, tiles_x: width.div_ceil(TILE), tiles_y: height.div_ceil(TILE) }
+    }
+    pub fn tile_count(&self) -> usize {
+        self.tiles_x as usize * self.tiles_y as usize
+    }
+}
+
+/// World-to-camera transform and intrinsics in the form the projection needs.
+#[derive(Debug, Clone, Copy)]
+pub struct ViewTransform {
+    pub rotation: [[f64; 3]; 3],
+    pub translation: [f64; 3],
+    pub fx: f64,
+    pub fy: f64,
+    /// Pixel-index principal point: cx − 0.5 (COLMAP convention → integer pixel centres).
+    pub px: f64,
+    pub py: f64,
+    pub lim_x: f64,
+    pub lim_y: f64,
+    pub grid: TileGrid,
+}
+
+impl ViewTransform {
+    pub fn new(camera: &Camera) -> Self {
+        let tan_fovx = camera.width as f64 / (2.0 * camera.fx);
+        let tan_fovy = camera.height as f64 / (2.0 * camera.fy);
+        ViewTransform {
+            rotation: camera.rotation,
+            translation: camera.translation,
+            fx: camera.fx,
+            fy: camera.fy,
+            px: camera.cx - 0.5,
+            py: camera.cy - 0.5,
+            lim_x: FRUSTUM_CLAMP * tan_fovx,
+            lim_y: FRUSTUM_CLAMP * tan_fovy,
+            grid: TileGrid::new(camera.width, camera.height),
+        }
+    }
+
+    #[inline]
+    fn to_camera(&self, p: [f64; 3]) -> [f64; 3] {
+        let r = &self.rotation;
+        let t = &self.translation;
+        [
+            r[0][0] * p[0] + r[0][1] * p[1] + r[0][2] * p[2] + t[0],
+            r[1][0] * p[0] + r[1][1] * p[1] + r[1][2] * p[2] + t[1],
+            r[2][0] * p[0] + r[2][1] * p[1] + r[2][2] * p[2] + t[2],
+        ]
+    }
+}
+
+/// 3D covariance Σ = R S Sᵀ Rᵀ from activated scale and a unit (w, x, y, z) quaternion, as the
+/// symmetric upper triangle (xx, xy, xz, yy, yz, zz).
+pub fn covariance_3d(scale: [f32; 3], rotation: [f32; 4]) -> [f64; 6] {
+    let [w, x, y, z] = rotation.map(f64::from);
+    let r = [
+        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
+        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
+        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
+    ];
+    let s = scale.map(f64::from);
+    // M = R S; Σ = M Mᵀ.
+    let m = [
+        [r[0][0] * s[0], r[0][1] * s[1], r[0][2] * s[2]],
+        [r[1][0] * s[0], r[1][1] * s[1], r[1][2] * s[2]],
+        [r[2][0] * s[0], r[2][1] * s[1], r[2][2] * s[2]],
+    ];
+    let dot = |a: &[f64; 3], b: &[f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    [
+        dot(&m[0], &m[0]),
+        dot(&m[0], &m[1]),
+        dot(&m[0], &m[2]),
+        dot(&m[1], &m[1]),
+        dot(&m[1], &m[2]),
+        dot(&m[2], &m[2]),
+    ]
+}
+
+/// Projects Gaussian `index` into the view; `None` when it is culled (behind the near plane,
+/// degenerate covariance, or touching no tile).
+pub fn project(g: &Gaussians, index: usize, view: &ViewTransform) -> Option<Splat> {
+    let p = g.positions[index].map(f64::from);
+    let t = view.to_camera(p);
+    let z = t[2];
+    // NaN-safe: a NaN depth is culled too.
+    if !(z > NEAR_PLANE) {
+        return None;
+    }
+    let mean_u = view.fx * t[0] / z + view.px;
+    let mean_v = view.fy * t[1] / z + view.py;
+
+    // EWA: the Jacobian is evaluated at a point clamped to 1.3× the frustum so that far
+    // off-screen Gaussians do not blow up.
+    let tx = (t[0] / z).clamp(-view.lim_x, view.lim_x) * z;
+    let ty = (t[1] / z).clamp(-view.lim_y, view.lim_y) * z;
+    let j = [
+        [view.fx / z, 0.0, -view.fx * tx / (z * z)],
+        [0.0, view.fy / z, -view.fy * ty / (z * z)],
+    ];
+    let w = &view.rotation;
+    // T = J W (2×3).
+    let mut jw = [[0.0f64; 3]; 2];
+    for (row, jrow) in jw.iter_mut().zip(j.iter()) {
+        for (c, out) in row.iter_mut().enumerate() {
+            *out = jrow[0] * w[0][c] + jrow[1] * w[1][c] + jrow[2] * w[2][c];
+        }
+    }
+    let s = covariance_3d(g.scales[index], g.rotations[index]);
+    let sigma = [[s[0], s[1], s[2]], [s[1], s[3], s[4]], [s[2], s[4], s[5]]];
+    // cov2d = T Σ Tᵀ.
+    let mut ts = [[0.0f64; 3]; 2];
+    for (row, trow) in ts.iter_mut().zip(jw.iter()) {
+        for (c, out) in row.iter_mut().enumerate() {
+            *out = trow[0] * sigma[0][c] + trow[1] * sigma[1][c] + trow[2] * sigma[2][c];
+        }
+    }
+    let dot = |a: &[f64; 3], b: &[f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let a = dot(&ts[0], &jw[0]) + DILATION;
+    let b = dot(&ts[0], &jw[1]);
+    let c = dot(&ts[1], &jw[1]) + DILATION;
+
+    let det = a * c - b * b;
+    if !(det > 0.0) {
+        return None;
+    }
+    let conic = [c / det, -b / det, a / det];
+    let mid = 0.5 * (a + c);
+    let lambda1 = mid + (mid * mid - det).max(0.1).sqrt();
+    let lambda2 = mid - (mid * mid - det).max(0.1).sqrt();
+    let radius = (3.0 * lambda1.max(lambda2).sqrt()).ceil();
+    if !radius.is_finite() || !mean_u.is_finite() || !mean_v.is_finite() {
+        return None;
+    }
+
+    let grid = view.grid;
+    let r = radius;
+    let tile = TILE as f64;
+    // Integer truncation (toward zero) then clamping, exactly as INRIA's getRect.
+    let clamp = |v: f64, hi: u32| -> u32 { (v as i64).clamp(0, hi as i64) as u32 };
+    let tile_min = [clamp((mean_u - r) / tile, grid.tiles_x), clamp((mean_v - r) / tile, grid.tiles_y)];
+    let tile_max = [
+        clamp((mean_u + r + tile - 1.0) / tile, grid.tiles_x),
+        clamp((mean_v + r + tile - 1.0) / tile, grid.tiles_y),
+    ];
+    if tile_max[0] <= tile_min[0] || tile_max[1] <= tile_min[1] {
+        return None;
+    }
+    let opacity = g.opacities[index];
+    if !(opacity > 0.0) {
+        return None;
+    }
+    Some(Splat {
+        index: index as u32,
+        mean: [mean_u as f32, mean_v as f32],
+        conic: conic.map(|x| x as f32),
+        opacity,
+        depth: z as f32,
+        radius: radius as u32,
+        tile_min,
+        tile_max,
+    })
+}

@@ -1,0 +1,60 @@
+//! Helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+
+use lightsplat::scene::{Camera, Gaussians};
+
+/// `../shared/testdata` beside the clone, or `None` (tests then skip with a message).
+pub fn shared_testdata() -> Option<PathBuf> {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/testdata");
+    if p.is_dir() {
+        Some(p)
+    } else {
+        eprintln!("SKIP: {} not found (tests that read shared test data are skipped)", p.display());
+        None
+    }
+}
+
+/// A camera from cameras.json-style camera-to-world rows and centre.
+pub fn camera_c2w(name: &str, w: u32, h: u32, fx: f64, fy: f64, rot_c2w: [[f64; 3]; 3], pos: [f64; 3]) -> Camera {
+    let mut r = [[0.0; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            r[i][j] = rot_c2w[j][i];
+        }
+    }
+    let t = [
+        -(r[0][0] * pos[0] + r[0][1] * pos[1] + r[0][2] * pos[2]),
+        -(r[1][0] * pos[0] + r[1][1] * pos[1] + r[1][2] * pos[2]),
+        -(r[2][0] * pos[0] + r[2][1] * pos[1] + r[2][2] * pos[2]),
+    ];
+    Camera {
+        name: name.into(),
+        width: w,
+        height: h,
+        fx,
+        fy,
+        cx: w as f64 / 2.0,
+        cy: h as f64 / 2.0,
+        rotation: r,
+        translation: t,
+    }
+}
+
+pub fn identity_camera(w: u32, h: u32, f: f64) -> Camera {
+    camera_c2w("view", w, h, f, f, [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], [0.0; 3])
+}
+
+/// Gaussians from PLY-style (pre-activation) values.
+pub fn gaussians_raw(items: &[([f32; 3], [f32; 3], [f32; 4], f32)]) -> Gaussians {
+    let mut g = Gaussians::default();
+    for &(p, log_s, q, logit) in items {
+        g.positions.push(p);
+        g.scales.push(log_s.map(f32::exp));
+        let n = (q.iter().map(|v| v * v).sum::<f32>()).sqrt();
+        g.rotations.push(q.map(|v| v / n));
+        g.opacities.push(1.0 / (1.0 + (-logit).exp()));
+    }
+    g
+}

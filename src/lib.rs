@@ -10,5 +10,5 @@ pub mod field;
 pub mod query;
 pub mod render;
 pub mod scene;
-pub mod util;
 pub mod toy;
+pub mod util;

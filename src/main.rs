@@ -17,7 +17,11 @@ use lightsplat::toy::{self, ToySpec};
 use lightsplat::util;
 
 #[derive(Parser)]
-#[command(name = "lightsplat", version, about = "Training-free open-vocabulary 3D Gaussian Splatting (LightSplat)")]
+#[command(
+    name = "lightsplat",
+    version,
+    about = "Training-free open-vocabulary 3D Gaussian Splatting (LightSplat)"
+)]
 struct Cli {
     /// Only errors on stderr (no progress, no summaries).
     #[arg(short, long, global = true)]
@@ -173,9 +177,15 @@ fn parse_preset(s: &str) -> Result<Preset, String> {
 
 fn main() {
     let cli = Cli::parse();
-    let filter = if cli.quiet { "error" } else { "warn,lightsplat=info" };
+    let filter = if cli.quiet {
+        "error"
+    } else {
+        "warn,lightsplat=info"
+    };
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| filter.into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| filter.into()),
+        )
         .with_writer(std::io::stderr)
         .without_time()
         .init();
@@ -204,9 +214,11 @@ impl BarProgress {
             bar.set_draw_target(ProgressDrawTarget::hidden());
         }
         bar.set_style(
-            ProgressStyle::with_template("{prefix:>8} [{bar:30}] {pos}/{len} views {msg} ({elapsed})")
-                .unwrap_or_else(|_| ProgressStyle::default_bar())
-                .progress_chars("=> "),
+            ProgressStyle::with_template(
+                "{prefix:>8} [{bar:30}] {pos}/{len} views {msg} ({elapsed})",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
         );
         BarProgress { bar }
     }
@@ -264,7 +276,10 @@ fn run_distill(a: DistillArgs, quiet: bool) -> Result<()> {
     let meta = FieldMeta {
         format_version: FORMAT_VERSION,
         lightsplat_version: env!("CARGO_PKG_VERSION").to_string(),
-        created_unix: SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0),
+        created_unix: SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0),
         feature_dim: field.dim,
         clusters: field.n_clusters(),
         scene: SceneIdentity {
@@ -274,7 +289,11 @@ fn run_distill(a: DistillArgs, quiet: bool) -> Result<()> {
             gaussians: gaussians.len(),
             views: source.views.iter().map(|v| v.name.clone()).collect(),
         },
-        inputs: source.input_files().into_iter().map(|(path, bytes)| InputFile { path, bytes }).collect(),
+        inputs: source
+            .input_files()
+            .into_iter()
+            .map(|(path, bytes)| InputFile { path, bytes })
+            .collect(),
         distill: report.clone(),
     };
     field.save(&a.out, &meta)?;
@@ -303,7 +322,10 @@ fn run_distill(a: DistillArgs, quiet: bool) -> Result<()> {
 }
 
 fn relative(root: &Path, path: &Path) -> String {
-    path.strip_prefix(root).unwrap_or(path).display().to_string()
+    path.strip_prefix(root)
+        .unwrap_or(path)
+        .display()
+        .to_string()
 }
 
 fn load_query(path: &Path) -> Result<Vec<f32>> {
@@ -347,7 +369,11 @@ fn run_segment(a: SegmentArgs, quiet: bool) -> Result<()> {
                 counts[l as usize] += 1;
             }
         }
-        eprintln!("labels for {} Gaussians written to {}; per class: {counts:?}", labels.len(), a.out.display());
+        eprintln!(
+            "labels for {} Gaussians written to {}; per class: {counts:?}",
+            labels.len(),
+            a.out.display()
+        );
     }
     Ok(())
 }
@@ -355,7 +381,11 @@ fn run_segment(a: SegmentArgs, quiet: bool) -> Result<()> {
 fn write_npy_i32(path: &Path, values: &[i32]) -> Result<()> {
     use npyz::WriterBuilder;
     let file = std::io::BufWriter::new(std::fs::File::create(path)?);
-    let mut w = npyz::WriteOptions::new().default_dtype().shape(&[values.len() as u64]).writer(file).begin_nd()?;
+    let mut w = npyz::WriteOptions::new()
+        .default_dtype()
+        .shape(&[values.len() as u64])
+        .writer(file)
+        .begin_nd()?;
     w.extend(values.iter().copied())?;
     w.finish()?;
     Ok(())
@@ -370,7 +400,11 @@ fn find_camera(a: &RenderArgs, source: &SceneSource) -> Result<Camera> {
         Some(c) => Ok(c.clone()),
         None => {
             let names: Vec<&str> = list.iter().map(|c| c.name.as_str()).take(10).collect();
-            bail!("no camera named {:?}; known cameras include: {}", a.camera, names.join(", "))
+            bail!(
+                "no camera named {:?}; known cameras include: {}",
+                a.camera,
+                names.join(", ")
+            )
         }
     }
 }
@@ -385,7 +419,10 @@ fn run_render(a: RenderArgs, quiet: bool) -> Result<()> {
     let selection = query::select(&field, &embedding, a.query.mode())?;
     let alpha = query::render_selection(&CpuBackend, &gaussians, &camera, &selection)?;
     let image: Vec<f32> = match a.threshold {
-        Some(t) => alpha.iter().map(|&v| if v > t { 1.0 } else { 0.0 }).collect(),
+        Some(t) => alpha
+            .iter()
+            .map(|&v| if v > t { 1.0 } else { 0.0 })
+            .collect(),
         None => alpha,
     };
     util::write_gray_png(&a.out, camera.width, camera.height, &image)?;
@@ -411,18 +448,35 @@ fn run_demo(a: DemoArgs) -> Result<()> {
     };
     let scene_dir = root.join("scene");
     let field_dir = root.join("field");
-    let spec = ToySpec { seed: a.seed, ..ToySpec::default() };
-    println!("1. writing a constructed scene ({} spheres on a floor, {} views at {}x{}) to {}", spec.objects, spec.views, spec.width, spec.height, scene_dir.display());
+    let spec = ToySpec {
+        seed: a.seed,
+        ..ToySpec::default()
+    };
+    println!(
+        "1. writing a constructed scene ({} spheres on a floor, {} views at {}x{}) to {}",
+        spec.objects,
+        spec.views,
+        spec.width,
+        spec.height,
+        scene_dir.display()
+    );
     let truth = toy::write_toy_scene(&scene_dir, &spec)?;
     println!("2. distilling it (preset lerf, noise lowered to 50 for this small scene)");
     let source = SceneSource::open(&scene_dir)?;
     let gaussians = source.load_gaussians(false)?;
-    let params = DistillParams { noise: 50, ..DistillParams::preset(Preset::Lerf) };
-    let (field, report) = distill::distill(&source, &gaussians, &CpuBackend, &params, &distill::Silent)?;
+    let params = DistillParams {
+        noise: 50,
+        ..DistillParams::preset(Preset::Lerf)
+    };
+    let (field, report) =
+        distill::distill(&source, &gaussians, &CpuBackend, &params, &distill::Silent)?;
     let meta = FieldMeta {
         format_version: FORMAT_VERSION,
         lightsplat_version: env!("CARGO_PKG_VERSION").to_string(),
-        created_unix: SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0),
+        created_unix: SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0),
         feature_dim: field.dim,
         clusters: field.n_clusters(),
         scene: SceneIdentity {
@@ -432,23 +486,44 @@ fn run_demo(a: DemoArgs) -> Result<()> {
             gaussians: gaussians.len(),
             views: source.views.iter().map(|v| v.name.clone()).collect(),
         },
-        inputs: source.input_files().into_iter().map(|(path, bytes)| InputFile { path, bytes }).collect(),
+        inputs: source
+            .input_files()
+            .into_iter()
+            .map(|(path, bytes)| InputFile { path, bytes })
+            .collect(),
         distill: report.clone(),
     };
     field.save(&field_dir, &meta)?;
     let c = &report.counts;
     println!(
         "   {} Gaussians, {} masks kept of {}, {} clusters, {} Gaussians assigned, {:.3}s",
-        c.gaussians, c.masks_kept, c.masks_with_gaussians, c.clusters, c.gaussians_assigned, report.timings.total
+        c.gaussians,
+        c.masks_kept,
+        c.masks_with_gaussians,
+        c.clusters,
+        c.gaussians_assigned,
+        report.timings.total
     );
     println!("3. querying each object by its feature prototype (top1):");
     let dim = truth.dim;
     for object in 0..=spec.objects {
         let q = &truth.prototypes[object * dim..(object + 1) * dim];
         let sel = query::select(&field, q, SelectMode::Top1)?;
-        let hits = sel.indices.iter().filter(|&&i| truth.object_of_gaussian[i as usize] == object as u32).count();
-        let total = truth.object_of_gaussian.iter().filter(|&&o| o == object as u32).count();
-        let name = if object == 0 { "floor".to_string() } else { format!("sphere {object}") };
+        let hits = sel
+            .indices
+            .iter()
+            .filter(|&&i| truth.object_of_gaussian[i as usize] == object as u32)
+            .count();
+        let total = truth
+            .object_of_gaussian
+            .iter()
+            .filter(|&&o| o == object as u32)
+            .count();
+        let name = if object == 0 {
+            "floor".to_string()
+        } else {
+            format!("sphere {object}")
+        };
         println!(
             "   {name:<9} -> cluster {:>3} (cos {:.3}): {} Gaussians selected, precision {:.3}, recall {:.3}",
             sel.clusters[0].id,
@@ -458,6 +533,9 @@ fn run_demo(a: DemoArgs) -> Result<()> {
             hits as f64 / total.max(1) as f64
         );
     }
-    println!("field written to {} (field.safetensors + meta.json)", field_dir.display());
+    println!(
+        "field written to {} (field.safetensors + meta.json)",
+        field_dir.display()
+    );
     Ok(())
 }

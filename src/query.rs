@@ -11,7 +11,7 @@ use crate::scene::{Camera, Gaussians};
 
 /// Default δ of the multi-instance mode: every cluster whose cosine is within δ of the best one
 /// is selected too. See README "Selection modes" for how it was measured.
-pub const DEFAULT_MULTI_DELTA: f32 = 0.05;
+pub const DEFAULT_MULTI_DELTA: f32 = 0.02;
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase", tag = "mode")]
@@ -52,7 +52,9 @@ impl Selection {
 
 #[derive(Debug, thiserror::Error)]
 pub enum QueryError {
-    #[error("query embedding has dimension {found}, the scene's features have dimension {expected}")]
+    #[error(
+        "query embedding has dimension {found}, the scene's features have dimension {expected}"
+    )]
     Dimension { expected: usize, found: usize },
     #[error("query embedding {0}")]
     BadEmbedding(String),
@@ -69,10 +71,15 @@ pub enum QueryError {
 /// Checks and L2-normalises a query embedding.
 pub fn normalize_query(embedding: &[f32], dim: usize) -> Result<Vec<f32>, QueryError> {
     if embedding.len() != dim {
-        return Err(QueryError::Dimension { expected: dim, found: embedding.len() });
+        return Err(QueryError::Dimension {
+            expected: dim,
+            found: embedding.len(),
+        });
     }
     if let Some(i) = embedding.iter().position(|v| !v.is_finite()) {
-        return Err(QueryError::BadEmbedding(format!("has a non-finite value at index {i}")));
+        return Err(QueryError::BadEmbedding(format!(
+            "has a non-finite value at index {i}"
+        )));
     }
     let norm = embedding.iter().map(|v| v * v).sum::<f32>().sqrt();
     if norm == 0.0 {
@@ -85,7 +92,14 @@ pub fn normalize_query(embedding: &[f32], dim: usize) -> Result<Vec<f32>, QueryE
 pub fn cluster_scores(field: &Field, query: &[f32]) -> Result<Vec<f32>, QueryError> {
     let q = normalize_query(query, field.dim)?;
     Ok((0..field.n_clusters())
-        .map(|c| field.cluster_feature(c).iter().zip(&q).map(|(a, b)| a * b).sum())
+        .map(|c| {
+            field
+                .cluster_feature(c)
+                .iter()
+                .zip(&q)
+                .map(|(a, b)| a * b)
+                .sum()
+        })
         .collect())
 }
 
@@ -98,8 +112,12 @@ pub fn select(field: &Field, query: &[f32], mode: SelectMode) -> Result<Selectio
     }
     let scores = cluster_scores(field, query)?;
     // Clusters that own no Gaussian cannot be selected: they would return nothing.
-    let mut ranked: Vec<(usize, f32)> =
-        scores.iter().copied().enumerate().filter(|&(c, _)| field.cluster_sizes[c] > 0).collect();
+    let mut ranked: Vec<(usize, f32)> = scores
+        .iter()
+        .copied()
+        .enumerate()
+        .filter(|&(c, _)| field.cluster_sizes[c] > 0)
+        .collect();
     if ranked.is_empty() {
         return Err(QueryError::EmptyField);
     }
@@ -107,7 +125,10 @@ pub fn select(field: &Field, query: &[f32], mode: SelectMode) -> Result<Selectio
     let best = ranked[0].1;
     let chosen: Vec<(usize, f32)> = match mode {
         SelectMode::Top1 => ranked[..1].to_vec(),
-        SelectMode::Multi { delta } => ranked.into_iter().take_while(|&(_, s)| s >= best - delta).collect(),
+        SelectMode::Multi { delta } => ranked
+            .into_iter()
+            .take_while(|&(_, s)| s >= best - delta)
+            .collect(),
     };
     let mut wanted = vec![false; field.n_clusters()];
     for &(c, _) in &chosen {
@@ -122,7 +143,11 @@ pub fn select(field: &Field, query: &[f32], mode: SelectMode) -> Result<Selectio
         .collect();
     let clusters = chosen
         .into_iter()
-        .map(|(c, score)| ScoredCluster { id: c as u16, score, gaussians: field.cluster_sizes[c] })
+        .map(|(c, score)| ScoredCluster {
+            id: c as u16,
+            score,
+            gaussians: field.cluster_sizes[c],
+        })
         .collect();
     Ok(Selection { clusters, indices })
 }
@@ -138,7 +163,10 @@ pub fn segment(field: &Field, classes: &[f32], k: usize) -> Result<Vec<i32>, Que
         return Err(QueryError::BadEmbedding("list is empty".into()));
     }
     if classes.len() != k * field.dim {
-        return Err(QueryError::Dimension { expected: field.dim, found: classes.len() / k });
+        return Err(QueryError::Dimension {
+            expected: field.dim,
+            found: classes.len() / k,
+        });
     }
     let mut normalized = Vec::with_capacity(classes.len());
     for row in classes.chunks(field.dim) {
@@ -160,7 +188,13 @@ pub fn segment(field: &Field, classes: &[f32], k: usize) -> Result<Vec<i32>, Que
     Ok(field
         .cluster_ids
         .iter()
-        .map(|&id| if id == NO_CLUSTER { NO_LABEL } else { cluster_label[id as usize] })
+        .map(|&id| {
+            if id == NO_CLUSTER {
+                NO_LABEL
+            } else {
+                cluster_label[id as usize]
+            }
+        })
         .collect())
 }
 
@@ -176,41 +210,70 @@ pub fn render_selection(
 }
 
 fn file_err(path: &Path, message: impl Into<String>) -> QueryError {
-    QueryError::File { path: path.display().to_string(), message: message.into() }
+    QueryError::File {
+        path: path.display().to_string(),
+        message: message.into(),
+    }
 }
 
 /// Reads query embeddings: `.npy` float32 of shape (D,) or (K, D), or `.json` (a list of numbers
 /// or a list of lists). Returns the flat rows and K.
 pub fn read_embeddings(path: &Path) -> Result<(Vec<f32>, usize), QueryError> {
     let bytes = std::fs::read(path).map_err(|e| file_err(path, e.to_string()))?;
-    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
     match ext.as_str() {
         "npy" => {
-            let npy = npyz::NpyFile::new(&bytes[..]).map_err(|e| file_err(path, format!("not an npy file: {e}")))?;
+            let npy = npyz::NpyFile::new(&bytes[..])
+                .map_err(|e| file_err(path, format!("not an npy file: {e}")))?;
             let shape = npy.shape().to_vec();
             let dtype = npy.dtype().descr();
             if !matches!(dtype.as_str(), "'<f4'" | "'=f4'" | "'|f4'") {
-                return Err(file_err(path, format!("dtype {dtype}, expected float32 ('<f4')")));
+                return Err(file_err(
+                    path,
+                    format!("dtype {dtype}, expected float32 ('<f4')"),
+                ));
             }
             let k = match shape.as_slice() {
                 [_] => 1,
                 [k, _] => *k as usize,
-                _ => return Err(file_err(path, format!("shape {shape:?}, expected (D,) or (K, D)"))),
+                _ => {
+                    return Err(file_err(
+                        path,
+                        format!("shape {shape:?}, expected (D,) or (K, D)"),
+                    ))
+                }
             };
-            let data: Vec<f32> = npy.into_vec().map_err(|e| file_err(path, format!("reading data: {e}")))?;
+            let data: Vec<f32> = npy
+                .into_vec()
+                .map_err(|e| file_err(path, format!("reading data: {e}")))?;
             Ok((data, k))
         }
         "json" => {
-            let v: serde_json::Value =
-                serde_json::from_slice(&bytes).map_err(|e| file_err(path, format!("not JSON: {e}")))?;
+            let v: serde_json::Value = serde_json::from_slice(&bytes)
+                .map_err(|e| file_err(path, format!("not JSON: {e}")))?;
             let as_row = |v: &serde_json::Value| -> Option<Vec<f32>> {
-                v.as_array()?.iter().map(|x| x.as_f64().map(|f| f as f32)).collect()
+                v.as_array()?
+                    .iter()
+                    .map(|x| x.as_f64().map(|f| f as f32))
+                    .collect()
             };
             if let Some(row) = as_row(&v) {
                 return Ok((row, 1));
             }
-            let rows: Option<Vec<Vec<f32>>> = v.as_array().map(|a| a.iter().map(as_row).collect()).flatten();
-            let rows = rows.ok_or_else(|| file_err(path, "expected a list of numbers or a list of lists of numbers"))?;
+            let rows: Option<Vec<Vec<f32>>> = v
+                .as_array()
+                .map(|a| a.iter().map(as_row).collect())
+                .flatten();
+            let rows = rows.ok_or_else(|| {
+                file_err(
+                    path,
+                    "expected a list of numbers or a list of lists of numbers",
+                )
+            })?;
             let d = rows.first().map(|r| r.len()).unwrap_or(0);
             if rows.iter().any(|r| r.len() != d) {
                 return Err(file_err(path, "rows have different lengths"));

@@ -37,7 +37,7 @@ impl Default for ToySpec {
             seed: 1,
             objects: 6,
             gaussians_per_object: 3000,
-            views: 12,
+            views: 32,
             width: 160,
             height: 120,
             dim: 64,
@@ -64,7 +64,15 @@ fn unit(rng: &mut ChaCha8Rng, dim: usize) -> Vec<f32> {
 }
 
 /// A camera on a circle of radius `r` at height `h`, looking at the origin; OpenCV axes.
-pub fn orbit_camera(name: &str, angle: f64, r: f64, h: f64, width: u32, height: u32, f: f64) -> Camera {
+pub fn orbit_camera(
+    name: &str,
+    angle: f64,
+    r: f64,
+    h: f64,
+    width: u32,
+    height: u32,
+    f: f64,
+) -> Camera {
     let eye = [r * angle.cos(), r * angle.sin(), h];
     let fwd = {
         let d = [-eye[0], -eye[1], -eye[2]];
@@ -73,7 +81,13 @@ pub fn orbit_camera(name: &str, angle: f64, r: f64, h: f64, width: u32, height: 
     };
     let up = [0.0, 0.0, 1.0];
     // right = fwd × up; down = fwd × right.
-    let cross = |a: [f64; 3], b: [f64; 3]| [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+    let cross = |a: [f64; 3], b: [f64; 3]| {
+        [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]
+    };
     let right = {
         let c = cross(fwd, up);
         let n = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
@@ -115,8 +129,18 @@ fn build_gaussians(spec: &ToySpec, rng: &mut ChaCha8Rng) -> (RawGaussians, Vec<u
         object.push(o);
     };
     for _ in 0..floor_n {
-        let p = [rng.random_range(-half..half), rng.random_range(-half..half), 0.0];
-        push(&mut raw, p, [floor_scale, floor_scale, floor_scale * 0.1], [1.0, 0.0, 0.0, 0.0], 0);
+        let p = [
+            rng.random_range(-half..half),
+            rng.random_range(-half..half),
+            0.0,
+        ];
+        push(
+            &mut raw,
+            p,
+            [floor_scale, floor_scale, floor_scale * 0.1],
+            [1.0, 0.0, 0.0, 0.0],
+            0,
+        );
     }
     // Spheres on a ring, radius varying, resting on the floor.
     for k in 0..spec.objects {
@@ -127,13 +151,21 @@ fn build_gaussians(spec: &ToySpec, rng: &mut ChaCha8Rng) -> (RawGaussians, Vec<u
         let s = (area / spec.gaussians_per_object as f32).sqrt() * 0.7;
         for _ in 0..spec.gaussians_per_object {
             let n = loop {
-                let v = [rng.random_range(-1.0f32..1.0), rng.random_range(-1.0f32..1.0), rng.random_range(-1.0f32..1.0)];
+                let v = [
+                    rng.random_range(-1.0f32..1.0),
+                    rng.random_range(-1.0f32..1.0),
+                    rng.random_range(-1.0f32..1.0),
+                ];
                 let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
                 if l > 0.1 && l <= 1.0 {
                     break v.map(|x| x / l);
                 }
             };
-            let p = [centre[0] + radius * n[0], centre[1] + radius * n[1], centre[2] + radius * n[2]];
+            let p = [
+                centre[0] + radius * n[0],
+                centre[1] + radius * n[1],
+                centre[2] + radius * n[2],
+            ];
             push(&mut raw, p, [s, s, s], [1.0, 0.0, 0.0, 0.0], k as u32 + 1);
         }
     }
@@ -161,13 +193,18 @@ fn object_map(g: &Gaussians, objects: &[u32], n_objects: usize, cam: &Camera) ->
                     best = (o as i32, w);
                 }
             }
-            self.out.push((pixel, if 1.0 - t >= 0.5 { best.0 } else { -1 }));
+            self.out
+                .push((pixel, if 1.0 - t >= 0.5 { best.0 } else { -1 }));
             self.acc.iter_mut().for_each(|v| *v = 0.0);
         }
     }
     let prepared = PreparedView::new(g, cam, None);
     let mut map = vec![-1i32; (cam.width * cam.height) as usize];
-    for tile in rasterize(&prepared, |_| Dominant { objects, acc: vec![0.0; n_objects], out: Vec::new() }) {
+    for tile in rasterize(&prepared, |_| Dominant {
+        objects,
+        acc: vec![0.0; n_objects],
+        out: Vec::new(),
+    }) {
         for (p, o) in tile.out {
             map[p] = o;
         }
@@ -180,7 +217,9 @@ pub fn write_toy_scene(dir: &Path, spec: &ToySpec) -> Result<ToyTruth, SceneErro
     let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
     let (raw, object_of_gaussian) = build_gaussians(spec, &mut rng);
     let n_objects = spec.objects + 1;
-    let prototypes: Vec<f32> = (0..n_objects).flat_map(|_| unit(&mut rng, spec.dim)).collect();
+    let prototypes: Vec<f32> = (0..n_objects)
+        .flat_map(|_| unit(&mut rng, spec.dim))
+        .collect();
     std::fs::create_dir_all(dir.join("language_features")).map_err(|e| SceneError::io(dir, e))?;
     ply::write_ply(&dir.join("point_cloud.ply"), &raw)?;
     let gaussians = ply::read_gaussians(&dir.join("point_cloud.ply"), false)?;
@@ -189,64 +228,79 @@ pub fn write_toy_scene(dir: &Path, spec: &ToySpec) -> Result<ToyTruth, SceneErro
     let cams: Vec<Camera> = (0..spec.views)
         .map(|i| {
             // A continuous arc, like a video walk: neighbouring views overlap strongly.
-            let angle = i as f64 / spec.views as f64 * std::f64::consts::TAU * 0.75;
-            orbit_camera(&format!("frame_{:05}", i + 1), angle, 3.6, 2.0, spec.width, spec.height, f)
+            let angle = i as f64 / spec.views as f64 * std::f64::consts::TAU * 0.5;
+            orbit_camera(
+                &format!("frame_{:05}", i + 1),
+                angle,
+                3.6,
+                2.0,
+                spec.width,
+                spec.height,
+                f,
+            )
         })
         .collect();
     cameras::write_cameras_json(&dir.join("cameras.json"), &cams)?;
 
     let seeds: Vec<u64> = (0..cams.len()).map(|_| rng.random()).collect();
-    cams.par_iter().zip(seeds).try_for_each(|(cam, seed)| -> Result<(), SceneError> {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let map = object_map(&gaussians, &object_of_gaussian, n_objects, cam);
-        // Local mask per visible object, in object order.
-        let mut local = vec![-1i32; n_objects];
-        let mut visible = Vec::new();
-        for &o in &map {
-            if o >= 0 && local[o as usize] < 0 {
-                local[o as usize] = 0;
-            }
-        }
-        for (o, l) in local.iter_mut().enumerate() {
-            if *l == 0 {
-                *l = visible.len() as i32;
-                visible.push(o);
-            }
-        }
-        let k = visible.len() as i32;
-        // Four levels with identical object maps; level j's ids follow all of level < j.
-        let pixels = map.len();
-        let mut seg = vec![-1i32; 4 * pixels];
-        for level in 0..4 {
-            for (p, &o) in map.iter().enumerate() {
-                if o >= 0 {
-                    seg[level * pixels + p] = level as i32 * k + local[o as usize];
+    cams.par_iter()
+        .zip(seeds)
+        .try_for_each(|(cam, seed)| -> Result<(), SceneError> {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let map = object_map(&gaussians, &object_of_gaussian, n_objects, cam);
+            // Local mask per visible object, in object order.
+            let mut local = vec![-1i32; n_objects];
+            let mut visible = Vec::new();
+            for &o in &map {
+                if o >= 0 && local[o as usize] < 0 {
+                    local[o as usize] = 0;
                 }
             }
-        }
-        let mut features = Vec::with_capacity(4 * visible.len() * spec.dim);
-        for _ in 0..4 {
-            for &o in &visible {
-                let proto = &prototypes[o * spec.dim..(o + 1) * spec.dim];
-                let noisy: Vec<f32> = proto
-                    .iter()
-                    .map(|v| v + spec.feature_noise * gaussian(&mut rng))
-                    .collect();
-                let n = noisy.iter().map(|x| x * x).sum::<f32>().sqrt();
-                features.extend(noisy.iter().map(|x| x / n));
+            for (o, l) in local.iter_mut().enumerate() {
+                if *l == 0 {
+                    *l = visible.len() as i32;
+                    visible.push(o);
+                }
             }
-        }
-        language::write_language_features(
-            &dir.join("language_features"),
-            &cam.name,
-            &seg,
-            cam.height as usize,
-            cam.width as usize,
-            &features,
-            spec.dim,
-        )
-    })?;
-    Ok(ToyTruth { object_of_gaussian, prototypes, dim: spec.dim, cameras: cams })
+            let k = visible.len() as i32;
+            // Four levels with identical object maps; level j's ids follow all of level < j.
+            let pixels = map.len();
+            let mut seg = vec![-1i32; 4 * pixels];
+            for level in 0..4 {
+                for (p, &o) in map.iter().enumerate() {
+                    if o >= 0 {
+                        seg[level * pixels + p] = level as i32 * k + local[o as usize];
+                    }
+                }
+            }
+            let mut features = Vec::with_capacity(4 * visible.len() * spec.dim);
+            for _ in 0..4 {
+                for &o in &visible {
+                    let proto = &prototypes[o * spec.dim..(o + 1) * spec.dim];
+                    let noisy: Vec<f32> = proto
+                        .iter()
+                        .map(|v| v + spec.feature_noise * gaussian(&mut rng))
+                        .collect();
+                    let n = noisy.iter().map(|x| x * x).sum::<f32>().sqrt();
+                    features.extend(noisy.iter().map(|x| x / n));
+                }
+            }
+            language::write_language_features(
+                &dir.join("language_features"),
+                &cam.name,
+                &seg,
+                cam.height as usize,
+                cam.width as usize,
+                &features,
+                spec.dim,
+            )
+        })?;
+    Ok(ToyTruth {
+        object_of_gaussian,
+        prototypes,
+        dim: spec.dim,
+        cameras: cams,
+    })
 }
 
 /// Standard normal sample (Box–Muller).

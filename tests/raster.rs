@@ -30,7 +30,10 @@ fn per_pixel(g: &Gaussians, cam: &Camera) -> (Vec<Vec<(u32, f32)>>, Vec<f32>) {
     let n = (cam.width * cam.height) as usize;
     let mut lists = vec![Vec::new(); n];
     let mut ts = vec![1.0; n];
-    for tile in rasterize(&prepared, |_| Collect { lists: vec![], current: vec![] }) {
+    for tile in rasterize(&prepared, |_| Collect {
+        lists: vec![],
+        current: vec![],
+    }) {
         for (p, l, t) in tile.lists {
             lists[p] = l;
             ts[p] = t;
@@ -42,14 +45,19 @@ fn per_pixel(g: &Gaussians, cam: &Camera) -> (Vec<Vec<(u32, f32)>>, Vec<f32>) {
 #[test]
 fn matches_independent_conformance_vectors() {
     let Some(dir) = shared_testdata() else { return };
-    let text = std::fs::read_to_string(dir.join("raster_conformance.json")).expect("read conformance");
+    let text =
+        std::fs::read_to_string(dir.join("raster_conformance.json")).expect("read conformance");
     let doc: serde_json::Value = serde_json::from_str(&text).expect("json");
     let f = |v: &serde_json::Value| v.as_f64().expect("number");
     let arr3 = |v: &serde_json::Value| -> [f64; 3] { [f(&v[0]), f(&v[1]), f(&v[2])] };
     for case in doc["cases"].as_array().expect("cases") {
         let name = case["name"].as_str().unwrap_or("?");
         let c = &case["camera"];
-        let rot = [arr3(&c["rotation"][0]), arr3(&c["rotation"][1]), arr3(&c["rotation"][2])];
+        let rot = [
+            arr3(&c["rotation"][0]),
+            arr3(&c["rotation"][1]),
+            arr3(&c["rotation"][2]),
+        ];
         let cam = camera_c2w(
             "view",
             c["width"].as_u64().unwrap() as u32,
@@ -67,7 +75,12 @@ fn matches_independent_conformance_vectors() {
                 let p = arr3(&g["position"]).map(|v| v as f32);
                 let s = arr3(&g["log_scale"]).map(|v| v as f32);
                 let q = &g["rotation_wxyz"];
-                let q = [f(&q[0]) as f32, f(&q[1]) as f32, f(&q[2]) as f32, f(&q[3]) as f32];
+                let q = [
+                    f(&q[0]) as f32,
+                    f(&q[1]) as f32,
+                    f(&q[2]) as f32,
+                    f(&q[3]) as f32,
+                ];
                 (p, s, q, f(&g["opacity_logit"]) as f32)
             })
             .collect();
@@ -77,14 +90,20 @@ fn matches_independent_conformance_vectors() {
         // Per-Gaussian projection: radius (0 = culled) and 2D mean.
         let view = ViewTransform::new(&cam);
         for i in 0..gs.len() {
-            let want_r = exp["radius"][i].as_u64().unwrap() as u32;
+            let want_r = f(&exp["radius"][i]) as u32;
             let got = project(&gs, i, &view);
             let got_r = got.map(|s| s.radius).unwrap_or(0);
             assert_eq!(got_r, want_r, "{name}: radius of Gaussian {i}");
             if let Some(s) = got {
                 let m = &exp["mean2d"][i];
-                assert!((s.mean[0] as f64 - f(&m[0])).abs() < 1e-4, "{name}: mean2d x of {i}");
-                assert!((s.mean[1] as f64 - f(&m[1])).abs() < 1e-4, "{name}: mean2d y of {i}");
+                assert!(
+                    (s.mean[0] as f64 - f(&m[0])).abs() < 1e-4,
+                    "{name}: mean2d x of {i}"
+                );
+                assert!(
+                    (s.mean[1] as f64 - f(&m[1])).abs() < 1e-4,
+                    "{name}: mean2d y of {i}"
+                );
             }
         }
 
@@ -97,7 +116,7 @@ fn matches_independent_conformance_vectors() {
                 .as_array()
                 .unwrap()
                 .iter()
-                .map(|e| (e[0].as_u64().unwrap() as u32, f(&e[1])))
+                .map(|e| (f(&e[0]) as u32, f(&e[1])))
                 .collect();
             let got = &lists[p];
             let ids_got: Vec<u32> = got.iter().map(|e| e.0).collect();
@@ -115,7 +134,10 @@ fn matches_independent_conformance_vectors() {
 /// Brute force: every pixel walks every Gaussian whose tile rect covers it, depth-sorted.
 fn brute_force(g: &Gaussians, cam: &Camera) -> (Vec<Vec<(u32, f32)>>, Vec<f32>) {
     let view = ViewTransform::new(cam);
-    let mut splats: Vec<_> = (0..g.len()).filter_map(|i| project(g, i, &view)).collect();
+    let mut splats: Vec<_> = (0..g.len())
+        .filter_map(|i| project(g, i, &view))
+        .filter(|s| s.tile_count() > 0)
+        .collect();
     splats.sort_by(|a, b| a.depth.total_cmp(&b.depth).then(a.index.cmp(&b.index)));
     let n = (cam.width * cam.height) as usize;
     let mut lists = vec![Vec::new(); n];
@@ -125,10 +147,16 @@ fn brute_force(g: &Gaussians, cam: &Camera) -> (Vec<Vec<(u32, f32)>>, Vec<f32>) 
             let (tx, ty) = (x / TILE, y / TILE);
             let mut t = 1.0f32;
             for s in &splats {
-                if !(tx >= s.tile_min[0] && tx < s.tile_max[0] && ty >= s.tile_min[1] && ty < s.tile_max[1]) {
+                if !(tx >= s.tile_min[0]
+                    && tx < s.tile_max[0]
+                    && ty >= s.tile_min[1]
+                    && ty < s.tile_max[1])
+                {
                     continue;
                 }
-                let Some(a) = s.alpha_at(x as f32, y as f32) else { continue };
+                let Some(a) = s.alpha_at(x as f32, y as f32) else {
+                    continue;
+                };
                 if t * (1.0 - a) < T_MIN {
                     break;
                 }
@@ -144,9 +172,22 @@ fn brute_force(g: &Gaussians, cam: &Camera) -> (Vec<Vec<(u32, f32)>>, Vec<f32>) 
 fn random_scene(rng: &mut ChaCha8Rng, n: usize) -> Gaussians {
     let items: Vec<_> = (0..n)
         .map(|_| {
-            let p = [rng.random_range(-2.0..2.0), rng.random_range(-1.5..1.5), rng.random_range(-1.0..6.0)];
-            let s = [rng.random_range(-4.0..-1.0), rng.random_range(-4.0..-1.0), rng.random_range(-4.0..-1.0)];
-            let q = [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0f32)];
+            let p = [
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-1.5..1.5),
+                rng.random_range(-1.0..6.0),
+            ];
+            let s = [
+                rng.random_range(-4.0..-1.0),
+                rng.random_range(-4.0..-1.0),
+                rng.random_range(-4.0..-1.0),
+            ];
+            let q = [
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0f32),
+            ];
             (p, s, q, rng.random_range(-3.0..5.0))
         })
         .collect();
@@ -155,8 +196,16 @@ fn random_scene(rng: &mut ChaCha8Rng, n: usize) -> Gaussians {
 
 fn random_camera(rng: &mut ChaCha8Rng) -> Camera {
     let a: f64 = rng.random_range(-0.3..0.3);
-    let rot = [[a.cos(), 0.0, a.sin()], [0.0, 1.0, 0.0], [-a.sin(), 0.0, a.cos()]];
-    let pos = [rng.random_range(-0.3..0.3), rng.random_range(-0.3..0.3), rng.random_range(-1.0..0.0)];
+    let rot = [
+        [a.cos(), 0.0, a.sin()],
+        [0.0, 1.0, 0.0],
+        [-a.sin(), 0.0, a.cos()],
+    ];
+    let pos = [
+        rng.random_range(-0.3..0.3),
+        rng.random_range(-0.3..0.3),
+        rng.random_range(-1.0..0.0),
+    ];
     camera_c2w("r", 77, 53, 60.0, 55.0, rot, pos)
 }
 
@@ -178,7 +227,10 @@ fn equals_brute_force_on_random_scenes() {
             assert!((got_t[p] - want_t[p]).abs() <= 1e-6);
             blended += got[p].len();
         }
-        assert!(blended > 1000, "the random scene should actually cover the image ({blended})");
+        assert!(
+            blended > 1000,
+            "the random scene should actually cover the image ({blended})"
+        );
     }
 }
 
@@ -197,7 +249,10 @@ fn one(p: [f32; 3], log_s: f32, logit: f32) -> ([f32; 3], [f32; 3], [f32; 4], f3
 #[test]
 fn culled_gaussians_change_nothing() {
     let cam = identity_camera(64, 48, 50.0);
-    let base = vec![one([0.0, 0.0, 3.0], -1.5, 2.0), one([0.3, 0.1, 4.0], -1.2, 1.0)];
+    let base = vec![
+        one([0.0, 0.0, 3.0], -1.5, 2.0),
+        one([0.3, 0.1, 4.0], -1.2, 1.0),
+    ];
     let reference = CpuBackend.alpha(&gaussians_raw(&base), &cam, None).unwrap();
     for extra in [
         one([0.0, 0.0, -2.0], -1.0, 5.0), // behind the camera
@@ -206,7 +261,9 @@ fn culled_gaussians_change_nothing() {
     ] {
         let mut items = base.clone();
         items.push(extra);
-        let got = CpuBackend.alpha(&gaussians_raw(&items), &cam, None).unwrap();
+        let got = CpuBackend
+            .alpha(&gaussians_raw(&items), &cam, None)
+            .unwrap();
         assert_eq!(got, reference, "adding {extra:?} changed the image");
     }
 }
@@ -216,7 +273,9 @@ fn huge_gaussian_covers_the_whole_image_and_stays_finite() {
     let cam = identity_camera(64, 48, 50.0);
     let g = gaussians_raw(&[one([0.0, 0.0, 2.0], 3.0, 3.0)]);
     let alpha = CpuBackend.alpha(&g, &cam, None).unwrap();
-    assert!(alpha.iter().all(|a| a.is_finite() && *a > 0.9 && *a <= 0.99 + 1e-6));
+    assert!(alpha
+        .iter()
+        .all(|a| a.is_finite() && *a > 0.9 && *a <= 0.99 + 1e-6));
 }
 
 #[test]
@@ -243,7 +302,10 @@ fn hidden_gaussians_do_not_change_visible_pixels() {
             checked += 1;
         }
     }
-    assert!(checked > 500, "the wall should saturate most pixels ({checked})");
+    assert!(
+        checked > 500,
+        "the wall should saturate most pixels ({checked})"
+    );
     let _ = tb;
 }
 

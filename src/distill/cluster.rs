@@ -39,7 +39,12 @@ pub fn cluster(kept: &[KeptMask], n_gaussians: usize, params: &DistillParams) ->
         }
         mask_cluster.push(label[root]);
     }
-    Clustering { mask_cluster, n_clusters: n_clusters as usize, n_edges: edges.len(), n_overlapping_pairs: overlapping }
+    Clustering {
+        mask_cluster,
+        n_clusters: n_clusters as usize,
+        n_edges: edges.len(),
+        n_overlapping_pairs: overlapping,
+    }
 }
 
 #[inline]
@@ -49,7 +54,11 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 
 /// Edges from sparse intersections: for each mask, count shared Gaussians with every later mask
 /// through a Gaussian → masks inverted index; only pairs that overlap are ever touched.
-fn geometric_edges(kept: &[KeptMask], n_gaussians: usize, params: &DistillParams) -> (Vec<(u32, u32)>, usize) {
+fn geometric_edges(
+    kept: &[KeptMask],
+    n_gaussians: usize,
+    params: &DistillParams,
+) -> (Vec<(u32, u32)>, usize) {
     // CSR inverted index: Gaussian -> kept masks containing it (ascending).
     let mut offsets = vec![0u32; n_gaussians + 1];
     for m in kept {
@@ -76,7 +85,10 @@ fn geometric_edges(kept: &[KeptMask], n_gaussians: usize, params: &DistillParams
             || (vec![0u32; kept.len()], Vec::<u32>::new()),
             |(counts, touched), k| {
                 for &g in &kept[k].gaussians {
-                    let (s, e) = (offsets[g as usize] as usize, offsets[g as usize + 1] as usize);
+                    let (s, e) = (
+                        offsets[g as usize] as usize,
+                        offsets[g as usize + 1] as usize,
+                    );
                     for &other in &members[s..e] {
                         if other as usize > k {
                             if counts[other as usize] == 0 {
@@ -108,7 +120,10 @@ fn geometric_edges(kept: &[KeptMask], n_gaussians: usize, params: &DistillParams
         )
         .collect();
     let overlapping = per_mask.iter().map(|p| p.1).sum();
-    (per_mask.into_iter().flat_map(|p| p.0).collect(), overlapping)
+    (
+        per_mask.into_iter().flat_map(|p| p.0).collect(),
+        overlapping,
+    )
 }
 
 /// Edges by cosine alone (the no-geometric ablation): every pair of kept masks is compared.
@@ -131,7 +146,10 @@ struct UnionFind {
 
 impl UnionFind {
     fn new(n: usize) -> Self {
-        UnionFind { parent: (0..n as u32).collect(), size: vec![1; n] }
+        UnionFind {
+            parent: (0..n as u32).collect(),
+            size: vec![1; n],
+        }
     }
     fn find(&mut self, mut x: usize) -> usize {
         while self.parent[x] as usize != x {
@@ -181,11 +199,20 @@ mod tests {
 
     fn mask(gaussians: std::ops::Range<u32>, feature: [f32; 2]) -> KeptMask {
         let n = (feature[0] * feature[0] + feature[1] * feature[1]).sqrt();
-        KeptMask { mask: 0, gaussians: gaussians.collect(), feature: vec![feature[0] / n, feature[1] / n] }
+        KeptMask {
+            mask: 0,
+            gaussians: gaussians.collect(),
+            feature: vec![feature[0] / n, feature[1] / n],
+        }
     }
 
     fn params(ablation: Ablation) -> DistillParams {
-        DistillParams { iou: 0.6, feat: 0.75, ablation, ..DistillParams::default() }
+        DistillParams {
+            iou: 0.6,
+            feat: 0.75,
+            ablation,
+            ..DistillParams::default()
+        }
     }
 
     /// Masks 0,1: same object (IoU 0.8, cos 1). Mask 2: overlaps 1 strongly but different
@@ -229,7 +256,10 @@ mod tests {
         let masks = vec![mask(0..80, [1.0, 0.0]), mask(20..100, [1.0, 0.0])];
         let c = cluster(&masks, 100, &params(Ablation::None));
         assert_eq!(c.n_clusters, 1);
-        let strict = DistillParams { iou: 0.61, ..params(Ablation::None) };
+        let strict = DistillParams {
+            iou: 0.61,
+            ..params(Ablation::None)
+        };
         assert_eq!(cluster(&masks, 100, &strict).n_clusters, 2);
     }
 

@@ -81,7 +81,9 @@ impl Injection {
             let mask_index = self.masks.len() as u32;
             let size = mc.gaussians.len() as u32;
             self.masks.view.push(view);
-            self.masks.row.push(rows.get(local).copied().unwrap_or(u32::MAX));
+            self.masks
+                .row
+                .push(rows.get(local).copied().unwrap_or(u32::MAX));
             self.masks.size.push(size);
             let feature = features.get(local * dim..(local + 1) * dim);
             let Some(feature) = feature.filter(|_| keep_mask(size, noise)) else {
@@ -98,7 +100,11 @@ impl Injection {
                     self.best_mask[g] = kept_index;
                 }
             }
-            self.kept.push(KeptMask { mask: mask_index, gaussians: mc.gaussians, feature: normalized(feature) });
+            self.kept.push(KeptMask {
+                mask: mask_index,
+                gaussians: mc.gaussians,
+                feature: normalized(feature),
+            });
         }
         self.filter_seconds += started.elapsed().as_secs_f64();
     }

@@ -34,7 +34,11 @@ pub enum DistillError {
     #[error("the scene has {0} Gaussians; cluster ids are indexed by u32 (at most 4294967295)")]
     TooManyGaussians(usize),
     #[error("view {view} has feature dimension {found}, the scene's is {expected}")]
-    FeatureDim { view: String, expected: usize, found: usize },
+    FeatureDim {
+        view: String,
+        expected: usize,
+        found: usize,
+    },
     #[error("canceled")]
     Canceled,
 }
@@ -118,7 +122,11 @@ pub fn distill(
     let started = Instant::now();
     let dim = source.feature_dim;
     let mut timings = Timings::default();
-    let mut counts = Counts { gaussians: gaussians.len(), views: source.views.len(), ..Default::default() };
+    let mut counts = Counts {
+        gaussians: gaussians.len(),
+        views: source.views.len(),
+        ..Default::default()
+    };
     let mut injection = Injection::new(gaussians.len());
     progress.stage(Stage::Inject);
 
@@ -146,16 +154,30 @@ pub fn distill(
             };
             timings.load_wait += wait.elapsed().as_secs_f64();
             if loaded.dim != dim {
-                return Err(DistillError::FeatureDim { view: loaded.name, expected: dim, found: loaded.dim });
+                return Err(DistillError::FeatureDim {
+                    view: loaded.name,
+                    expected: dim,
+                    found: loaded.dim,
+                });
             }
             counts.masks_in_tables += loaded.feature_rows.len();
             counts.masks_visible += loaded.masks_visible;
             let render_started = Instant::now();
             let contributions = backend
                 .contributions(gaussians, &loaded.camera, &loaded.mask_ids, params.contrib)
-                .map_err(|source| DistillError::Render { view: loaded.name.clone(), source })?;
+                .map_err(|source| DistillError::Render {
+                    view: loaded.name.clone(),
+                    source,
+                })?;
             timings.render_inject += render_started.elapsed().as_secs_f64();
-            injection.add_view(i as u32, contributions, &loaded.features, &loaded.feature_rows, dim, params);
+            injection.add_view(
+                i as u32,
+                contributions,
+                &loaded.features,
+                &loaded.feature_rows,
+                dim,
+                params,
+            );
             progress.view_done(i + 1, total_views, &loaded.name);
         }
         Ok(())
@@ -168,7 +190,9 @@ pub fn distill(
     let cluster_started = Instant::now();
     let clustering = cluster::cluster(&injection.kept, gaussians.len(), params);
     if clustering.n_clusters > (u16::MAX - 1) as usize {
-        return Err(DistillError::TooManyClusters { clusters: clustering.n_clusters });
+        return Err(DistillError::TooManyClusters {
+            clusters: clustering.n_clusters,
+        });
     }
     let features = cluster::cluster_features(&injection.kept, &clustering, dim);
     let mut cluster_sizes = vec![0u32; clustering.n_clusters];
@@ -198,7 +222,13 @@ pub fn distill(
     let mask_cluster = masks
         .kept
         .iter()
-        .map(|&k| if k == UNASSIGNED { -1 } else { clustering.mask_cluster[k as usize] as i32 })
+        .map(|&k| {
+            if k == UNASSIGNED {
+                -1
+            } else {
+                clustering.mask_cluster[k as usize] as i32
+            }
+        })
         .collect();
     let provenance = MaskProvenance {
         view: masks.view.clone(),
@@ -206,7 +236,18 @@ pub fn distill(
         size: masks.size.clone(),
         cluster: mask_cluster,
     };
-    let field = Field { cluster_ids, cluster_features: features, dim, cluster_sizes, masks: provenance };
-    let report = DistillReport { params: *params, backend: backend.name(), counts, timings };
+    let field = Field {
+        cluster_ids,
+        cluster_features: features,
+        dim,
+        cluster_sizes,
+        masks: provenance,
+    };
+    let report = DistillReport {
+        params: *params,
+        backend: backend.name(),
+        counts,
+        timings,
+    };
     Ok((field, report))
 }

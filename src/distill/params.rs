@@ -22,7 +22,9 @@ impl std::str::FromStr for Preset {
             "lerf" => Ok(Preset::Lerf),
             "scannet" => Ok(Preset::Scannet),
             "dl3dv" => Ok(Preset::Dl3dv),
-            other => Err(format!("unknown preset {other:?} (expected lerf, scannet or dl3dv)")),
+            other => Err(format!(
+                "unknown preset {other:?} (expected lerf, scannet or dl3dv)"
+            )),
         }
     }
 }
@@ -64,7 +66,14 @@ impl DistillParams {
             Preset::Scannet => (0.04, 500, 0.35, 0.8),
             Preset::Dl3dv => (0.09, 450, 0.5, 0.8),
         };
-        DistillParams { contrib, noise, iou, feat, level: 3, ablation: Ablation::None }
+        DistillParams {
+            contrib,
+            noise,
+            iou,
+            feat,
+            level: 3,
+            ablation: Ablation::None,
+        }
     }
 
     /// Rejects values that cannot mean anything (a clear error instead of an empty field).
@@ -80,7 +89,10 @@ impl DistillParams {
         unit("iou", self.iou, 0.0)?;
         unit("feat", self.feat, -1.0)?;
         if self.level > 3 {
-            return Err(format!("level must be 0..=3 (LangSplat has four), got {}", self.level));
+            return Err(format!(
+                "level must be 0..=3 (LangSplat has four), got {}",
+                self.level
+            ));
         }
         Ok(())
     }

@@ -48,7 +48,11 @@ impl ViewContributions {
                     m.gaussians.push(gaussian);
                     m.influence.push(w);
                 }
-                _ => masks.push(MaskContributions { mask, gaussians: vec![gaussian], influence: vec![w] }),
+                _ => masks.push(MaskContributions {
+                    mask,
+                    gaussians: vec![gaussian],
+                    influence: vec![w],
+                }),
             }
         }
         ViewContributions { masks }
@@ -72,7 +76,8 @@ impl TileVisitor for InjectTile<'_> {
     fn blend(&mut self, pixel: usize, gaussian: u32, _alpha: f32, weight: f32) {
         if weight >= self.threshold {
             if let Some(&m) = self.mask_ids.get(pixel) {
-                self.pairs.push(((m as u64) << 32 | gaussian as u64, weight));
+                self.pairs
+                    .push(((m as u64) << 32 | gaussian as u64, weight));
             }
         }
     }
@@ -95,7 +100,11 @@ impl InjectTile<'_> {
 
 /// Rasterizes one view and returns its per-mask contributions. `mask_ids` is the view's mask map
 /// at the prepared resolution (local mask index, −1 background).
-pub fn contributions(prepared: &PreparedView, mask_ids: &[i32], threshold: f32) -> ViewContributions {
+pub fn contributions(
+    prepared: &PreparedView,
+    mask_ids: &[i32],
+    threshold: f32,
+) -> ViewContributions {
     let tiles = rasterize(prepared, |_| InjectTile {
         mask_ids,
         threshold,

@@ -20,12 +20,16 @@ pub struct PreparedView {
 
 impl PreparedView {
     /// Projects every Gaussian (or those `keep` accepts) and bins them into tiles.
-    pub fn new(gaussians: &Gaussians, camera: &Camera, keep: Option<&(dyn Fn(usize) -> bool + Sync)>) -> Self {
+    pub fn new(
+        gaussians: &Gaussians,
+        camera: &Camera,
+        keep: Option<&(dyn Fn(usize) -> bool + Sync)>,
+    ) -> Self {
         let view = ViewTransform::new(camera);
         let mut splats: Vec<Splat> = (0..gaussians.len())
             .into_par_iter()
             .filter(|&i| keep.is_none_or(|k| k(i)))
-            .filter_map(|i| project(gaussians, i, &view))
+            .filter_map(|i| project(gaussians, i, &view).filter(|s| s.tile_count() > 0))
             .collect();
         // Ties in depth keep index order, as INRIA's stable radix sort does.
         splats.par_sort_unstable_by(|a, b| a.depth.total_cmp(&b.depth).then(a.index.cmp(&b.index)));
@@ -55,7 +59,12 @@ impl PreparedView {
                 }
             }
         }
-        PreparedView { grid, splats, tile_offsets, tile_entries }
+        PreparedView {
+            grid,
+            splats,
+            tile_offsets,
+            tile_entries,
+        }
     }
 
     /// Number of (tile, splat) pairs: the work the blending stage does at most.
@@ -98,7 +107,11 @@ where
     (0..grid.tile_count())
         .into_par_iter()
         .map(|t| {
-            let tile = TileId { x: t as u32 % grid.tiles_x, y: t as u32 / grid.tiles_x, index: t };
+            let tile = TileId {
+                x: t as u32 % grid.tiles_x,
+                y: t as u32 / grid.tiles_x,
+                index: t,
+            };
             let mut visitor = make(tile);
             blend_tile(prepared, tile, &mut visitor);
             visitor
@@ -128,7 +141,9 @@ fn blend_tile<V: TileVisitor>(prepared: &PreparedView, tile: TileId, visitor: &m
             let (fx, fy) = (px as f32, py as f32);
             let mut transmittance = 1.0f32;
             for s in &local {
-                let Some(alpha) = s.alpha_at(fx, fy) else { continue };
+                let Some(alpha) = s.alpha_at(fx, fy) else {
+                    continue;
+                };
                 let next = transmittance * (1.0 - alpha);
                 if next < T_MIN {
                     break;
@@ -154,7 +169,9 @@ pub fn alpha_image(prepared: &PreparedView) -> Vec<f32> {
     }
     let n = prepared.grid.width as usize * prepared.grid.height as usize;
     let mut out = vec![0.0f32; n];
-    for tile in rasterize(prepared, |_| Alpha { pixels: Vec::with_capacity((TILE * TILE) as usize) }) {
+    for tile in rasterize(prepared, |_| Alpha {
+        pixels: Vec::with_capacity((TILE * TILE) as usize),
+    }) {
         for (p, a) in tile.pixels {
             out[p] = a;
         }
@@ -163,7 +180,11 @@ pub fn alpha_image(prepared: &PreparedView) -> Vec<f32> {
 }
 
 /// RGB image from per-Gaussian colours (already evaluated for this view), over `background`.
-pub fn rgb_image(prepared: &PreparedView, colours: &[[f32; 3]], background: [f32; 3]) -> Vec<[f32; 3]> {
+pub fn rgb_image(
+    prepared: &PreparedView,
+    colours: &[[f32; 3]],
+    background: [f32; 3],
+) -> Vec<[f32; 3]> {
     struct Rgb<'a> {
         colours: &'a [[f32; 3]],
         current: [f32; 3],

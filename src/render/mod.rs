@@ -13,11 +13,20 @@ use crate::scene::{Camera, Gaussians};
 #[derive(Debug, thiserror::Error)]
 pub enum RenderError {
     #[error("mask map has {found} pixels but the camera {camera} is {width}x{height}")]
-    MaskSize { camera: String, width: u32, height: u32, found: usize },
+    MaskSize {
+        camera: String,
+        width: u32,
+        height: u32,
+        found: usize,
+    },
     #[error("subset has {found} entries but the scene has {expected} Gaussians")]
     SubsetSize { expected: usize, found: usize },
     #[error("image size {width}x{height} of camera {camera} is empty or too large")]
-    ImageSize { camera: String, width: u32, height: u32 },
+    ImageSize {
+        camera: String,
+        width: u32,
+        height: u32,
+    },
     #[error("GPU backend: {0}")]
     Device(String),
 }
@@ -39,18 +48,36 @@ pub trait Backend: Send + Sync {
 
     /// Accumulated alpha (1 − T) per pixel, row-major, rendering only the Gaussians where
     /// `subset[i]` is true (all of them when `None`).
-    fn alpha(&self, gaussians: &Gaussians, camera: &Camera, subset: Option<&[bool]>) -> Result<Vec<f32>, RenderError>;
+    fn alpha(
+        &self,
+        gaussians: &Gaussians,
+        camera: &Camera,
+        subset: Option<&[bool]>,
+    ) -> Result<Vec<f32>, RenderError>;
 
     /// Colour image (SH up to degree 3) over `background`, row-major.
-    fn rgb(&self, gaussians: &Gaussians, camera: &Camera, background: [f32; 3]) -> Result<Vec<[f32; 3]>, RenderError>;
+    fn rgb(
+        &self,
+        gaussians: &Gaussians,
+        camera: &Camera,
+        background: [f32; 3],
+    ) -> Result<Vec<[f32; 3]>, RenderError>;
 }
 
 /// Largest image the renderer accepts (per side); larger sizes are almost certainly bad input.
 pub const MAX_IMAGE_SIDE: u32 = 16384;
 
 fn check_image(camera: &Camera) -> Result<(), RenderError> {
-    if camera.width == 0 || camera.height == 0 || camera.width > MAX_IMAGE_SIDE || camera.height > MAX_IMAGE_SIDE {
-        return Err(RenderError::ImageSize { camera: camera.name.clone(), width: camera.width, height: camera.height });
+    if camera.width == 0
+        || camera.height == 0
+        || camera.width > MAX_IMAGE_SIDE
+        || camera.height > MAX_IMAGE_SIDE
+    {
+        return Err(RenderError::ImageSize {
+            camera: camera.name.clone(),
+            width: camera.width,
+            height: camera.height,
+        });
     }
     Ok(())
 }
@@ -85,11 +112,19 @@ impl Backend for CpuBackend {
         Ok(contrib::contributions(&prepared, mask_ids, threshold))
     }
 
-    fn alpha(&self, gaussians: &Gaussians, camera: &Camera, subset: Option<&[bool]>) -> Result<Vec<f32>, RenderError> {
+    fn alpha(
+        &self,
+        gaussians: &Gaussians,
+        camera: &Camera,
+        subset: Option<&[bool]>,
+    ) -> Result<Vec<f32>, RenderError> {
         check_image(camera)?;
         let prepared = match subset {
             Some(s) if s.len() != gaussians.len() => {
-                return Err(RenderError::SubsetSize { expected: gaussians.len(), found: s.len() })
+                return Err(RenderError::SubsetSize {
+                    expected: gaussians.len(),
+                    found: s.len(),
+                })
             }
             Some(s) => cpu::PreparedView::new(gaussians, camera, Some(&|i: usize| s[i])),
             None => cpu::PreparedView::new(gaussians, camera, None),
@@ -97,7 +132,12 @@ impl Backend for CpuBackend {
         Ok(cpu::alpha_image(&prepared))
     }
 
-    fn rgb(&self, gaussians: &Gaussians, camera: &Camera, background: [f32; 3]) -> Result<Vec<[f32; 3]>, RenderError> {
+    fn rgb(
+        &self,
+        gaussians: &Gaussians,
+        camera: &Camera,
+        background: [f32; 3],
+    ) -> Result<Vec<[f32; 3]>, RenderError> {
         check_image(camera)?;
         let prepared = cpu::PreparedView::new(gaussians, camera, None);
         let colours = sh::colours(gaussians, camera.centre());

@@ -41,7 +41,8 @@ pub struct Splat {
 
 impl Splat {
     pub fn tile_count(&self) -> u32 {
-        (self.tile_max[0] - self.tile_min[0]) * (self.tile_max[1] - self.tile_min[1])
+        self.tile_max[0].saturating_sub(self.tile_min[0])
+            * self.tile_max[1].saturating_sub(self.tile_min[1])
     }
 
     /// Alpha of this splat at a pixel centre, or `None` where it is skipped (power > 0 or
@@ -75,7 +76,12 @@ pub struct TileGrid {
 
 impl TileGrid {
     pub fn new(width: u32, height: u32) -> Self {
-        TileGrid { width, height, tiles_x: width.div_ceil(TILE), tiles_y: height.div_ceil(TILE) }
+        TileGrid {
+            width,
+            height,
+            tiles_x: width.div_ceil(TILE),
+            tiles_y: height.div_ceil(TILE),
+        }
     }
     pub fn tile_count(&self) -> usize {
         self.tiles_x as usize * self.tiles_y as usize
@@ -131,9 +137,21 @@ impl ViewTransform {
 pub fn covariance_3d(scale: [f32; 3], rotation: [f32; 4]) -> [f64; 6] {
     let [w, x, y, z] = rotation.map(f64::from);
     let r = [
-        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
-        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
-        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
+        [
+            1.0 - 2.0 * (y * y + z * z),
+            2.0 * (x * y - w * z),
+            2.0 * (x * z + w * y),
+        ],
+        [
+            2.0 * (x * y + w * z),
+            1.0 - 2.0 * (x * x + z * z),
+            2.0 * (y * z - w * x),
+        ],
+        [
+            2.0 * (x * z - w * y),
+            2.0 * (y * z + w * x),
+            1.0 - 2.0 * (x * x + y * y),
+        ],
     ];
     let s = scale.map(f64::from);
     // M = R S; Σ = M Mᵀ.
@@ -154,7 +172,8 @@ pub fn covariance_3d(scale: [f32; 3], rotation: [f32; 4]) -> [f64; 6] {
 }
 
 /// Projects Gaussian `index` into the view; `None` when it is culled (behind the near plane,
-/// degenerate covariance, or touching no tile).
+/// degenerate covariance, zero opacity, or its 3σ square entirely outside the image). A splat may still touch no tile (`tile_count() == 0`,
+/// off-screen): the binning stage drops those.
 pub fn project(g: &Gaussians, index: usize, view: &ViewTransform) -> Option<Splat> {
     let p = g.positions[index].map(f64::from);
     let t = view.to_camera(p);
@@ -211,17 +230,25 @@ pub fn project(g: &Gaussians, index: usize, view: &ViewTransform) -> Option<Spla
 
     let grid = view.grid;
     let r = radius;
+    // Entirely outside the image (gsplat's test): culled.
+    if mean_u + r <= 0.0
+        || mean_u - r >= grid.width as f64
+        || mean_v + r <= 0.0
+        || mean_v - r >= grid.height as f64
+    {
+        return None;
+    }
     let tile = TILE as f64;
     // Integer truncation (toward zero) then clamping, exactly as INRIA's getRect.
     let clamp = |v: f64, hi: u32| -> u32 { (v as i64).clamp(0, hi as i64) as u32 };
-    let tile_min = [clamp((mean_u - r) / tile, grid.tiles_x), clamp((mean_v - r) / tile, grid.tiles_y)];
+    let tile_min = [
+        clamp((mean_u - r) / tile, grid.tiles_x),
+        clamp((mean_v - r) / tile, grid.tiles_y),
+    ];
     let tile_max = [
         clamp((mean_u + r + tile - 1.0) / tile, grid.tiles_x),
         clamp((mean_v + r + tile - 1.0) / tile, grid.tiles_y),
     ];
-    if tile_max[0] <= tile_min[0] || tile_max[1] <= tile_min[1] {
-        return None;
-    }
     let opacity = g.opacities[index];
     if !(opacity > 0.0) {
         return None;

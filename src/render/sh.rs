@@ -6,9 +6,22 @@ use crate::scene::Gaussians;
 
 const C0: f32 = 0.282_094_79;
 const C1: f32 = 0.488_602_51;
-const C2: [f32; 5] = [1.092_548_4, -1.092_548_4, 0.315_391_57, -1.092_548_4, 0.546_274_2];
-const C3: [f32; 7] =
-    [-0.590_043_6, 2.890_611_4, -0.457_045_8, 0.373_176_34, -0.457_045_8, 1.445_305_7, -0.590_043_6];
+const C2: [f32; 5] = [
+    1.092_548_4,
+    -1.092_548_4,
+    0.315_391_57,
+    -1.092_548_4,
+    0.546_274_2,
+];
+const C3: [f32; 7] = [
+    -0.590_043_6,
+    2.890_611_4,
+    -0.457_045_8,
+    0.373_176_34,
+    -0.457_045_8,
+    1.445_305_7,
+    -0.590_043_6,
+];
 
 /// Colour of every Gaussian seen from `eye`: `0.5 + Σ SH`, clamped at 0. Without SH data the
 /// colours are mid grey.
@@ -21,7 +34,11 @@ pub fn colours(g: &Gaussians, eye: [f64; 3]) -> Vec<[f32; 3]> {
         .into_par_iter()
         .map(|i| {
             let p = g.positions[i];
-            let d = [p[0] as f64 - eye[0], p[1] as f64 - eye[1], p[2] as f64 - eye[2]];
+            let d = [
+                p[0] as f64 - eye[0],
+                p[1] as f64 - eye[1],
+                p[2] as f64 - eye[2],
+            ];
             let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt().max(1e-12);
             let dir = [(d[0] / n) as f32, (d[1] / n) as f32, (d[2] / n) as f32];
             eval(&g.sh[i * k * 3..(i + 1) * k * 3], g.sh_degree, dir)

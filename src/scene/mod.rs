@@ -119,10 +119,16 @@ pub enum SceneError {
 
 impl SceneError {
     pub fn malformed(path: impl Into<PathBuf>, message: impl Into<String>) -> Self {
-        SceneError::Malformed { path: path.into(), message: message.into() }
+        SceneError::Malformed {
+            path: path.into(),
+            message: message.into(),
+        }
     }
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        SceneError::Io { path: path.into(), source }
+        SceneError::Io {
+            path: path.into(),
+            source,
+        }
     }
 }
 

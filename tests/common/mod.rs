@@ -11,13 +11,24 @@ pub fn shared_testdata() -> Option<PathBuf> {
     if p.is_dir() {
         Some(p)
     } else {
-        eprintln!("SKIP: {} not found (tests that read shared test data are skipped)", p.display());
+        eprintln!(
+            "SKIP: {} not found (tests that read shared test data are skipped)",
+            p.display()
+        );
         None
     }
 }
 
 /// A camera from cameras.json-style camera-to-world rows and centre.
-pub fn camera_c2w(name: &str, w: u32, h: u32, fx: f64, fy: f64, rot_c2w: [[f64; 3]; 3], pos: [f64; 3]) -> Camera {
+pub fn camera_c2w(
+    name: &str,
+    w: u32,
+    h: u32,
+    fx: f64,
+    fy: f64,
+    rot_c2w: [[f64; 3]; 3],
+    pos: [f64; 3],
+) -> Camera {
     let mut r = [[0.0; 3]; 3];
     for i in 0..3 {
         for j in 0..3 {
@@ -43,7 +54,15 @@ pub fn camera_c2w(name: &str, w: u32, h: u32, fx: f64, fy: f64, rot_c2w: [[f64; 
 }
 
 pub fn identity_camera(w: u32, h: u32, f: f64) -> Camera {
-    camera_c2w("view", w, h, f, f, [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], [0.0; 3])
+    camera_c2w(
+        "view",
+        w,
+        h,
+        f,
+        f,
+        [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        [0.0; 3],
+    )
 }
 
 /// Gaussians from PLY-style (pre-activation) values.

@@ -97,11 +97,11 @@ fn matches_independent_conformance_vectors() {
             if let Some(s) = got {
                 let m = &exp["mean2d"][i];
                 assert!(
-                    (s.mean[0] as f64 - f(&m[0])).abs() < 1e-4,
+                    (s.kernel.mean[0] as f64 - f(&m[0])).abs() < 1e-4,
                     "{name}: mean2d x of {i}"
                 );
                 assert!(
-                    (s.mean[1] as f64 - f(&m[1])).abs() < 1e-4,
+                    (s.kernel.mean[1] as f64 - f(&m[1])).abs() < 1e-4,
                     "{name}: mean2d y of {i}"
                 );
             }
@@ -138,7 +138,7 @@ fn brute_force(g: &Gaussians, cam: &Camera) -> (Vec<Vec<(u32, f32)>>, Vec<f32>) 
         .filter_map(|i| project(g, i, &view))
         .filter(|s| s.tile_count() > 0)
         .collect();
-    splats.sort_by(|a, b| a.depth.total_cmp(&b.depth).then(a.index.cmp(&b.index)));
+    splats.sort_by(|a, b| a.depth.total_cmp(&b.depth).then(a.index().cmp(&b.index())));
     let n = (cam.width * cam.height) as usize;
     let mut lists = vec![Vec::new(); n];
     let mut ts = vec![1.0; n];
@@ -154,13 +154,13 @@ fn brute_force(g: &Gaussians, cam: &Camera) -> (Vec<Vec<(u32, f32)>>, Vec<f32>) 
                 {
                     continue;
                 }
-                let Some(a) = s.alpha_at(x as f32, y as f32) else {
+                let Some(a) = s.kernel.alpha_at(x as f32, y as f32) else {
                     continue;
                 };
                 if t * (1.0 - a) < T_MIN {
                     break;
                 }
-                lists[(y * cam.width + x) as usize].push((s.index, a * t));
+                lists[(y * cam.width + x) as usize].push((s.index(), a * t));
                 t *= 1.0 - a;
             }
             ts[(y * cam.width + x) as usize] = t;
@@ -317,7 +317,7 @@ fn pixel_centre_convention() {
     let g = gaussians_raw(&[one([0.0, 0.0, 3.0], -2.3, 2.0)]);
     let view = ViewTransform::new(&cam);
     let s = project(&g, 0, &view).unwrap();
-    assert!((s.mean[0] - 23.5).abs() < 1e-6 && (s.mean[1] - 15.5).abs() < 1e-6);
+    assert!((s.kernel.mean[0] - 23.5).abs() < 1e-6 && (s.kernel.mean[1] - 15.5).abs() < 1e-6);
     let alpha = CpuBackend.alpha(&g, &cam, None).unwrap();
     let at = |x: usize, y: usize| alpha[y * 48 + x];
     let c = at(23, 15);
@@ -328,7 +328,7 @@ fn pixel_centre_convention() {
     // Shifted by one pixel in x: x = z / fx moves the centre to 24.5 exactly.
     let g = gaussians_raw(&[one([3.0 / 40.0, 0.0, 3.0], -2.3, 2.0)]);
     let s = project(&g, 0, &view).unwrap();
-    assert!((s.mean[0] - 24.5).abs() < 1e-5);
+    assert!((s.kernel.mean[0] - 24.5).abs() < 1e-5);
 }
 
 #[test]

@@ -4,7 +4,7 @@
 
 use rayon::prelude::*;
 
-use super::project::{project, Splat, TileGrid, ViewTransform, TILE, T_MIN};
+use super::project::{project, Kernel, Splat, TileGrid, ViewTransform, TILE, T_MIN};
 use crate::scene::{Camera, Gaussians};
 
 /// A view ready to rasterize: the visible splats sorted front to back and their tile lists.
@@ -32,7 +32,9 @@ impl PreparedView {
             .filter_map(|i| project(gaussians, i, &view).filter(|s| s.tile_count() > 0))
             .collect();
         // Ties in depth keep index order, as INRIA's stable radix sort does.
-        splats.par_sort_unstable_by(|a, b| a.depth.total_cmp(&b.depth).then(a.index.cmp(&b.index)));
+        splats.par_sort_unstable_by(|a, b| {
+            a.depth.total_cmp(&b.depth).then(a.index().cmp(&b.index()))
+        });
 
         let grid = view.grid;
         let mut counts = vec![0u32; grid.tile_count() + 1];
@@ -124,9 +126,9 @@ fn blend_tile<V: TileVisitor>(prepared: &PreparedView, tile: TileId, visitor: &m
     let start = prepared.tile_offsets[tile.index] as usize;
     let end = prepared.tile_offsets[tile.index + 1] as usize;
     // Copy this tile's splats into a contiguous run: every pixel walks it.
-    let local: Vec<Splat> = prepared.tile_entries[start..end]
+    let local: Vec<Kernel> = prepared.tile_entries[start..end]
         .iter()
-        .map(|&k| prepared.splats[k as usize])
+        .map(|&k| prepared.splats[k as usize].kernel)
         .collect();
     let x0 = tile.x * TILE;
     let y0 = tile.y * TILE;

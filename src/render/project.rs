@@ -20,16 +20,47 @@ pub const ALPHA_MIN: f32 = 1.0 / 255.0;
 /// Blending stops before transmittance would fall below this.
 pub const T_MIN: f32 = 1e-4;
 
-/// One Gaussian as seen by a view.
+/// What the per-pixel loop needs of a splat, packed in 32 bytes.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Splat {
-    /// Index of the Gaussian in the scene.
-    pub index: u32,
+pub struct Kernel {
     /// Pixel-index coordinates of the projected centre (pixel centres are integers).
     pub mean: [f32; 2],
     /// Inverse 2D covariance (a, b, c): power = -½(a·dx² + c·dy²) − b·dx·dy.
     pub conic: [f32; 3],
     pub opacity: f32,
+    /// Below this power, alpha is certainly under 1/255: `ln(1/(255·o))` less a safety margin,
+    /// so the exact test still decides every case near the boundary.
+    pub power_cutoff: f32,
+    /// Index of the Gaussian in the scene.
+    pub index: u32,
+}
+
+impl Kernel {
+    /// Alpha of this splat at a pixel centre, or `None` where it is skipped (power > 0 or
+    /// alpha < 1/255). The exact expression every backend uses.
+    #[inline(always)]
+    pub fn alpha_at(&self, px: f32, py: f32) -> Option<f32> {
+        let dx = self.mean[0] - px;
+        let dy = self.mean[1] - py;
+        let power =
+            -0.5 * (self.conic[0] * dx * dx + self.conic[2] * dy * dy) - self.conic[1] * dx * dy;
+        // Most splats of a tile are far from a given pixel: reject them without the exp().
+        if power > 0.0 || power < self.power_cutoff {
+            return None;
+        }
+        let alpha = (self.opacity * power.exp()).min(ALPHA_MAX);
+        if alpha < ALPHA_MIN {
+            None
+        } else {
+            Some(alpha)
+        }
+    }
+}
+
+/// One Gaussian as seen by a view.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Splat {
+    pub kernel: Kernel,
     /// View-space z (the sort key).
     pub depth: f32,
     /// 3σ radius in pixels, > 0.
@@ -40,28 +71,12 @@ pub struct Splat {
 }
 
 impl Splat {
+    pub fn index(&self) -> u32 {
+        self.kernel.index
+    }
     pub fn tile_count(&self) -> u32 {
         self.tile_max[0].saturating_sub(self.tile_min[0])
             * self.tile_max[1].saturating_sub(self.tile_min[1])
-    }
-
-    /// Alpha of this splat at a pixel centre, or `None` where it is skipped (power > 0 or
-    /// alpha < 1/255). The exact expression every backend uses.
-    #[inline(always)]
-    pub fn alpha_at(&self, px: f32, py: f32) -> Option<f32> {
-        let dx = self.mean[0] - px;
-        let dy = self.mean[1] - py;
-        let power =
-            -0.5 * (self.conic[0] * dx * dx + self.conic[2] * dy * dy) - self.conic[1] * dx * dy;
-        if power > 0.0 {
-            return None;
-        }
-        let alpha = (self.opacity * power.exp()).min(ALPHA_MAX);
-        if alpha < ALPHA_MIN {
-            None
-        } else {
-            Some(alpha)
-        }
     }
 }
 
@@ -254,10 +269,13 @@ pub fn project(g: &Gaussians, index: usize, view: &ViewTransform) -> Option<Spla
         return None;
     }
     Some(Splat {
-        index: index as u32,
-        mean: [mean_u as f32, mean_v as f32],
-        conic: conic.map(|x| x as f32),
-        opacity,
+        kernel: Kernel {
+            mean: [mean_u as f32, mean_v as f32],
+            conic: conic.map(|x| x as f32),
+            opacity,
+            power_cutoff: ((ALPHA_MIN as f64 / opacity as f64).ln() - 1e-3) as f32,
+            index: index as u32,
+        },
         depth: z as f32,
         radius: radius as u32,
         tile_min,

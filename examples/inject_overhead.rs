@@ -1,0 +1,62 @@
+//! Fused-injection overhead: per view, a plain RGB render vs the render with fused injection,
+//! same Gaussians, same camera, same backend. Prints per-stage medians and their ratio.
+//!
+//! cargo run --release --example inject_overhead -- SCENE_DIR [views] [runs]
+
+use std::time::Instant;
+
+use lightsplat::render::cpu::PreparedView;
+use lightsplat::render::{Backend, CpuBackend};
+use lightsplat::scene::SceneSource;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn main() -> anyhow::Result<()> {
+    let a: Vec<String> = std::env::args().collect();
+    let scene = a
+        .get(1)
+        .ok_or_else(|| anyhow::anyhow!("usage: inject_overhead SCENE_DIR [views] [runs]"))?;
+    let n_views: usize = a.get(2).map(|s| s.parse()).transpose()?.unwrap_or(10);
+    let runs: usize = a.get(3).map(|s| s.parse()).transpose()?.unwrap_or(3);
+    let source = SceneSource::open(std::path::Path::new(scene))?;
+    let g = source.load_gaussians(true)?;
+    let step = (source.views.len() / n_views.max(1)).max(1);
+    let views: Vec<_> = source
+        .views
+        .iter()
+        .step_by(step)
+        .take(n_views)
+        .map(|v| v.load(3))
+        .collect::<Result<_, _>>()?;
+    let (mut plain, mut fused, mut prep) = (vec![], vec![], vec![]);
+    for _ in 0..runs {
+        for v in &views {
+            let t = Instant::now();
+            let img = CpuBackend.rgb(&g, &v.camera, [0.0; 3])?;
+            plain.push(t.elapsed().as_secs_f64());
+            std::hint::black_box(img);
+            let t = Instant::now();
+            let c = CpuBackend.contributions(&g, &v.camera, &v.mask_ids, 0.04)?;
+            fused.push(t.elapsed().as_secs_f64());
+            std::hint::black_box(c);
+            let t = Instant::now();
+            let p = PreparedView::new(&g, &v.camera, None);
+            prep.push(t.elapsed().as_secs_f64());
+            std::hint::black_box(p);
+        }
+    }
+    let (p, f, pr) = (median(plain), median(fused), median(prep));
+    println!(
+        "{} Gaussians, {} views x {runs} runs, {}x{}",
+        g.len(),
+        views.len(),
+        views[0].camera.width,
+        views[0].camera.height
+    );
+    println!("per view (median): project+sort+bin {pr:.3}s, plain RGB render {p:.3}s, render+fused injection {f:.3}s");
+    println!("ratio fused / plain: {:.2}", f / p);
+    Ok(())
+}

@@ -197,7 +197,15 @@ fn main() {
         Command::Demo(a) => run_demo(a),
     };
     if let Err(e) = result {
-        eprintln!("error: {e:#}");
+        // Typed errors already print their source in their message; add only causes not yet said.
+        let mut message = e.to_string();
+        for cause in e.chain().skip(1) {
+            let text = cause.to_string();
+            if !message.contains(&text) {
+                message = format!("{message}: {text}");
+            }
+        }
+        eprintln!("error: {message}");
         std::process::exit(1);
     }
 }
@@ -304,8 +312,17 @@ fn run_distill(a: DistillArgs, quiet: bool) -> Result<()> {
         let c = &report.counts;
         let t = &report.timings;
         eprintln!(
-            "{} Gaussians, {} views: {} masks visible, {} reached Gaussians, {} kept, {} clusters ({} non-empty), {} Gaussians assigned",
-            c.gaussians, c.views, c.masks_visible, c.masks_with_gaussians, c.masks_kept, c.clusters, c.clusters_nonempty, c.gaussians_assigned
+            "{} Gaussians, {} views: {} masks in tables, {} visible, {} reached Gaussians, {} kept ({} memberships), {} clusters ({} non-empty), {} Gaussians assigned",
+            c.gaussians,
+            c.views,
+            c.masks_in_tables,
+            c.masks_visible,
+            c.masks_with_gaussians,
+            c.masks_kept,
+            c.kept_memberships,
+            c.clusters,
+            c.clusters_nonempty,
+            c.gaussians_assigned
         );
         eprintln!(
             "time: render+inject {:.3}s, filter {:.3}s, cluster {:.3}s, waiting for input {:.3}s, total {:.3}s; peak RSS {}",

@@ -91,6 +91,8 @@ pub struct Counts {
     pub masks_with_gaussians: usize,
     /// Masks kept by the 3D-aware filter.
     pub masks_kept: usize,
+    /// Σ |G_k| over kept masks: the (mask, Gaussian) memberships held for clustering.
+    pub kept_memberships: usize,
     pub graph_edges: usize,
     pub overlapping_mask_pairs: usize,
     pub clusters: usize,
@@ -185,6 +187,7 @@ pub fn distill(
     timings.filter = injection.filter_seconds;
     counts.masks_with_gaussians = injection.masks.len();
     counts.masks_kept = injection.kept.len();
+    counts.kept_memberships = injection.kept.iter().map(|m| m.gaussians.len()).sum();
 
     progress.stage(Stage::Cluster);
     let cluster_started = Instant::now();

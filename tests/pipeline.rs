@@ -313,3 +313,51 @@ fn segment_labels_each_gaussian_with_its_cluster_class() {
         "{err}"
     );
 }
+
+/// The field opens in Python with `safetensors.numpy.load_file`, where Python has safetensors.
+#[test]
+fn field_loads_in_python_safetensors() {
+    let probe = std::process::Command::new("python3")
+        .args(["-c", "import safetensors.numpy, numpy"])
+        .output();
+    if !probe.map(|o| o.status.success()).unwrap_or(false) {
+        eprintln!("SKIP: python3 with safetensors and numpy not available");
+        return;
+    }
+    let spec = ToySpec {
+        gaussians_per_object: 800,
+        views: 10,
+        ..ToySpec::default()
+    };
+    let (_d, source, g, _) = toy(&spec);
+    let (field, report) = distill::distill(&source, &g, &CpuBackend, &params(), &Silent).unwrap();
+    let out = tempfile::tempdir().unwrap();
+    field
+        .save(out.path(), &meta_for(&source, &g, &field, report))
+        .unwrap();
+    let script = format!(
+        "from safetensors.numpy import load_file\nf = load_file({:?})\n\
+         print(f['cluster_ids'].dtype, f['cluster_ids'].shape[0], f['cluster_features'].shape[0], f['cluster_features'].shape[1], int((f['cluster_ids'] != 65535).sum()))",
+        out.path().join("field.safetensors").display().to_string()
+    );
+    let o = std::process::Command::new("python3")
+        .args(["-c", &script])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout).trim().to_string();
+    let assigned = field
+        .cluster_ids
+        .iter()
+        .filter(|&&c| c != NO_CLUSTER)
+        .count();
+    assert_eq!(
+        text,
+        format!(
+            "uint16 {} {} {} {assigned}",
+            g.len(),
+            field.n_clusters(),
+            field.dim
+        )
+    );
+}

@@ -363,3 +363,24 @@ fn rgb_of_degree_zero_is_constant_colour_times_alpha() {
         assert!((c[0] - a).abs() < 1e-5 && (c[1] - 0.5 * a).abs() < 1e-5 && c[2].abs() < 1e-5);
     }
 }
+
+#[test]
+fn sh_degree_one_follows_the_view_direction() {
+    use lightsplat::render::sh;
+    // Only the degree-1 coefficient along +z is set: colour = 0.5 + C1·z·k (INRIA's sign: +C1·z).
+    let c1 = 0.488_602_51f32;
+    let mut coeffs = vec![0.0f32; 4 * 3];
+    coeffs[2 * 3] = 0.4; // coefficient 2 (z), channel 0
+    let toward = sh::eval(&coeffs, 1, [0.0, 0.0, 1.0]);
+    let away = sh::eval(&coeffs, 1, [0.0, 0.0, -1.0]);
+    assert!((toward[0] - (0.5 + c1 * 0.4)).abs() < 1e-6);
+    assert!((away[0] - (0.5 - c1 * 0.4)).abs() < 1e-6);
+    assert_eq!(toward[1], 0.5);
+    // Degree 3 terms vanish along an axis where their polynomials are zero (x = y = 0 for the
+    // y(3x²−y²) term, coefficient 9).
+    let mut coeffs = vec![0.0f32; 16 * 3];
+    coeffs[9 * 3] = 1.0;
+    assert!((sh::eval(&coeffs, 3, [0.0, 0.0, 1.0])[0] - 0.5).abs() < 1e-6);
+    // Along +y: C3₀·y·(3x² − y²) = −0.5900436·(−1).
+    assert!((sh::eval(&coeffs, 3, [0.0, 1.0, 0.0])[0] - (0.5 + 0.590_043_6)).abs() < 1e-6);
+}

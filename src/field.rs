@@ -8,7 +8,10 @@ use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
 
+use std::time::{SystemTime, UNIX_EPOCH};
+
 use crate::distill::DistillReport;
+use crate::scene::SceneSource;
 
 /// Cluster id of a Gaussian that belongs to no cluster.
 pub const NO_CLUSTER: u16 = u16::MAX;
@@ -346,6 +349,43 @@ impl Field {
 }
 
 impl FieldMeta {
+    /// The metadata of a field just distilled from `source`.
+    pub fn describe(
+        source: &SceneSource,
+        n_gaussians: usize,
+        field: &Field,
+        report: DistillReport,
+    ) -> Result<FieldMeta, FieldError> {
+        let ply = &source.ply_path;
+        Ok(FieldMeta {
+            format_version: FORMAT_VERSION,
+            lightsplat_version: env!("CARGO_PKG_VERSION").to_string(),
+            created_unix: SystemTime::now()
+                .duration_since(UNIX_EPOCH)
+                .map(|d| d.as_secs())
+                .unwrap_or(0),
+            feature_dim: field.dim,
+            clusters: field.n_clusters(),
+            scene: SceneIdentity {
+                ply: ply
+                    .strip_prefix(&source.root)
+                    .unwrap_or(ply)
+                    .display()
+                    .to_string(),
+                ply_bytes: std::fs::metadata(ply).map_err(io_err(ply))?.len(),
+                ply_xxh3: file_xxh3(ply).map_err(io_err(ply))?,
+                gaussians: n_gaussians,
+                views: source.views.iter().map(|v| v.name.clone()).collect(),
+            },
+            inputs: source
+                .input_files()
+                .into_iter()
+                .map(|(path, bytes)| InputFile { path, bytes })
+                .collect(),
+            distill: report,
+        })
+    }
+
     /// Refuses a scene whose PLY is not the one the field was distilled from.
     pub fn check_scene(&self, ply_path: &Path, n_gaussians: usize) -> Result<(), FieldError> {
         if n_gaussians != self.scene.gaussians {

@@ -2,14 +2,13 @@
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
-use std::time::{SystemTime, UNIX_EPOCH};
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use lightsplat::distill::{self, Ablation, DistillParams, Preset, Progress, Stage};
-use lightsplat::field::{file_xxh3, Field, FieldMeta, InputFile, SceneIdentity, FORMAT_VERSION};
+use lightsplat::field::{Field, FieldMeta};
 use lightsplat::query::{self, SelectMode, DEFAULT_MULTI_DELTA};
 use lightsplat::render::{Backend, CpuBackend};
 use lightsplat::scene::{cameras, Camera, SceneSource};
@@ -281,29 +280,7 @@ fn run_distill(a: DistillArgs, quiet: bool) -> Result<()> {
     let (field, report) = distill::distill(&source, &gaussians, &backend, &params, &progress)?;
     progress.bar.finish_and_clear();
 
-    let meta = FieldMeta {
-        format_version: FORMAT_VERSION,
-        lightsplat_version: env!("CARGO_PKG_VERSION").to_string(),
-        created_unix: SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map(|d| d.as_secs())
-            .unwrap_or(0),
-        feature_dim: field.dim,
-        clusters: field.n_clusters(),
-        scene: SceneIdentity {
-            ply: relative(&source.root, &source.ply_path),
-            ply_bytes: std::fs::metadata(&source.ply_path)?.len(),
-            ply_xxh3: file_xxh3(&source.ply_path)?,
-            gaussians: gaussians.len(),
-            views: source.views.iter().map(|v| v.name.clone()).collect(),
-        },
-        inputs: source
-            .input_files()
-            .into_iter()
-            .map(|(path, bytes)| InputFile { path, bytes })
-            .collect(),
-        distill: report.clone(),
-    };
+    let meta = FieldMeta::describe(&source, gaussians.len(), &field, report.clone())?;
     field.save(&a.out, &meta)?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -336,13 +313,6 @@ fn run_distill(a: DistillArgs, quiet: bool) -> Result<()> {
         eprintln!("field written to {}", a.out.display());
     }
     Ok(())
-}
-
-fn relative(root: &Path, path: &Path) -> String {
-    path.strip_prefix(root)
-        .unwrap_or(path)
-        .display()
-        .to_string()
 }
 
 fn load_query(path: &Path) -> Result<Vec<f32>> {
@@ -487,29 +457,7 @@ fn run_demo(a: DemoArgs) -> Result<()> {
     };
     let (field, report) =
         distill::distill(&source, &gaussians, &CpuBackend, &params, &distill::Silent)?;
-    let meta = FieldMeta {
-        format_version: FORMAT_VERSION,
-        lightsplat_version: env!("CARGO_PKG_VERSION").to_string(),
-        created_unix: SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map(|d| d.as_secs())
-            .unwrap_or(0),
-        feature_dim: field.dim,
-        clusters: field.n_clusters(),
-        scene: SceneIdentity {
-            ply: relative(&source.root, &source.ply_path),
-            ply_bytes: std::fs::metadata(&source.ply_path)?.len(),
-            ply_xxh3: file_xxh3(&source.ply_path)?,
-            gaussians: gaussians.len(),
-            views: source.views.iter().map(|v| v.name.clone()).collect(),
-        },
-        inputs: source
-            .input_files()
-            .into_iter()
-            .map(|(path, bytes)| InputFile { path, bytes })
-            .collect(),
-        distill: report.clone(),
-    };
+    let meta = FieldMeta::describe(&source, gaussians.len(), &field, report.clone())?;
     field.save(&field_dir, &meta)?;
     let c = &report.counts;
     println!(

@@ -213,25 +213,7 @@ fn meta_for(
     field: &Field,
     report: distill::DistillReport,
 ) -> FieldMeta {
-    FieldMeta {
-        format_version: FORMAT_VERSION,
-        lightsplat_version: "test".into(),
-        created_unix: 0,
-        feature_dim: field.dim,
-        clusters: field.n_clusters(),
-        scene: SceneIdentity {
-            ply: "point_cloud.ply".into(),
-            ply_bytes: std::fs::metadata(&source.ply_path).unwrap().len(),
-            ply_xxh3: lightsplat::field::file_xxh3(&source.ply_path).unwrap(),
-            gaussians: g.len(),
-            views: source.views.iter().map(|v| v.name.clone()).collect(),
-        },
-        inputs: vec![InputFile {
-            path: "point_cloud.ply".into(),
-            bytes: 0,
-        }],
-        distill: report,
-    }
+    FieldMeta::describe(source, g.len(), field, report).unwrap()
 }
 
 #[test]

@@ -6,9 +6,11 @@
 //! - [`field`] is the distilled result on disk; [`query`] selects, segments and renders from it.
 
 pub mod distill;
+pub mod eval;
 pub mod field;
 pub mod query;
 pub mod render;
 pub mod scene;
+pub mod synth;
 pub mod toy;
 pub mod util;

@@ -8,10 +8,12 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use lightsplat::distill::{self, Ablation, DistillParams, Preset, Progress, Stage};
+use lightsplat::eval::{self, EvalReport, Frames};
 use lightsplat::field::{Field, FieldMeta};
 use lightsplat::query::{self, SelectMode, DEFAULT_MULTI_DELTA};
 use lightsplat::render::{Backend, CpuBackend};
 use lightsplat::scene::{cameras, Camera, SceneSource};
+use lightsplat::synth::{self, SynthPreset, SynthSpec};
 use lightsplat::toy::{self, ToySpec};
 use lightsplat::util;
 
@@ -41,6 +43,100 @@ enum Command {
     Render(RenderArgs),
     /// Build a small constructed scene, distill it, and answer a query per object.
     Demo(DemoArgs),
+    /// Write a synthetic benchmark scene with ground truth (upstream formats + gt/).
+    Synth(SynthArgs),
+    /// Score a field against a scene's ground truth (LERF-OVS 2D protocol, 3D IoU, semseg).
+    Eval(EvalArgs),
+    /// Distill with the full method and the paper's three ablations, evaluate each, compare.
+    Ablate(AblateArgs),
+    /// Measure distillation per stage, plain rendering, memory and select latency.
+    Bench(BenchArgs),
+}
+
+#[derive(Args)]
+struct EvalArgs {
+    scene: PathBuf,
+    /// Field directory written by `distill`.
+    #[arg(long)]
+    field: PathBuf,
+    /// Queries: JSON list of {text, embedding[, gt_objects]} (default: SCENE/gt/queries.json).
+    #[arg(long)]
+    queries: Option<PathBuf>,
+    /// LERF-OVS labelme directory (label/<scene>/); frames are matched to the scene's cameras
+    /// by name (or to --cameras), categories to query texts.
+    #[arg(long)]
+    labels: Option<PathBuf>,
+    /// cameras.json holding the labelled frames' cameras (default: the scene's cameras).
+    #[arg(long)]
+    cameras: Option<PathBuf>,
+    #[command(flatten)]
+    query: QueryArgs,
+    /// Write the full report as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct AblateArgs {
+    scene: PathBuf,
+    /// Directory for the four fields (full, no-filter, no-semantic, no-geometric).
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value = "lerf", value_parser = parse_preset)]
+    preset: Preset,
+    #[arg(long)]
+    noise: Option<u32>,
+    #[command(flatten)]
+    query: QueryArgs,
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    /// Scene to measure (default: a synthetic `tiny` scene written to a temp dir).
+    scene: Option<PathBuf>,
+    #[arg(long, default_value_t = 3)]
+    runs: usize,
+    #[arg(long, default_value = "lerf", value_parser = parse_preset)]
+    preset: Preset,
+    #[arg(long)]
+    noise: Option<u32>,
+}
+
+#[derive(Args)]
+struct SynthArgs {
+    /// Output scene directory.
+    out: PathBuf,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// tiny (seconds), lerf (~1M Gaussians, 150 views at 986x730), scannet, large (5M).
+    #[arg(long, default_value = "tiny", value_parser = |s: &str| s.parse::<SynthPreset>())]
+    preset: SynthPreset,
+    /// Override the preset's Gaussian count.
+    #[arg(long)]
+    gaussians: Option<usize>,
+    /// Override the preset's number of training views.
+    #[arg(long)]
+    views: Option<usize>,
+    /// Override the image size, WIDTHxHEIGHT.
+    #[arg(long, value_parser = parse_size)]
+    size: Option<(u32, u32)>,
+    /// Skip rendering images/ (faster; nothing else needs them).
+    #[arg(long)]
+    no_images: bool,
+}
+
+fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    let (w, h) = s
+        .split_once('x')
+        .ok_or_else(|| format!("expected WIDTHxHEIGHT, got {s:?}"))?;
+    let w: u32 = w.parse().map_err(|_| format!("bad width in {s:?}"))?;
+    let h: u32 = h.parse().map_err(|_| format!("bad height in {s:?}"))?;
+    if w == 0 || h == 0 || w > 16384 || h > 16384 {
+        return Err(format!("size {s} out of range (1..16384 per side)"));
+    }
+    Ok((w, h))
 }
 
 #[derive(Args)]
@@ -194,6 +290,10 @@ fn main() {
         Command::Segment(a) => run_segment(a, cli.quiet),
         Command::Render(a) => run_render(a, cli.quiet),
         Command::Demo(a) => run_demo(a),
+        Command::Synth(a) => run_synth(a, cli.quiet),
+        Command::Eval(a) => run_eval(a, cli.quiet),
+        Command::Ablate(a) => run_ablate(a, cli.quiet),
+        Command::Bench(a) => run_bench(a, cli.quiet),
     };
     if let Err(e) = result {
         // Typed errors already print their source in their message; add only causes not yet said.
@@ -501,6 +601,322 @@ fn run_demo(a: DemoArgs) -> Result<()> {
     println!(
         "field written to {} (field.safetensors + meta.json)",
         field_dir.display()
+    );
+    Ok(())
+}
+
+fn run_synth(a: SynthArgs, quiet: bool) -> Result<()> {
+    let mut spec = SynthSpec::preset(a.preset, a.seed);
+    if let Some(n) = a.gaussians {
+        spec.gaussians = n;
+    }
+    if let Some(v) = a.views {
+        if v == 0 {
+            bail!("--views must be at least 1");
+        }
+        spec.views = v;
+    }
+    if let Some((w, h)) = a.size {
+        spec.width = w;
+        spec.height = h;
+    }
+    spec.images = !a.no_images;
+    let bar = BarProgress::new(spec.views, quiet);
+    let progress = |stage: &str, done: usize, total: usize| {
+        bar.bar.set_prefix(stage.to_string());
+        bar.bar.set_length(total as u64);
+        bar.bar.set_position(done as u64);
+    };
+    let summary = synth::generate(&a.out, &spec, &progress)?;
+    bar.bar.finish_and_clear();
+    if !quiet {
+        eprintln!(
+            "{} Gaussians, {} objects of {} classes, {} views at {}x{} ({} level-3 masks), {} test views; written to {} in {:.1}s",
+            summary.gaussians,
+            summary.objects,
+            summary.classes,
+            spec.views,
+            spec.width,
+            spec.height,
+            summary.masks_level3,
+            spec.test_views,
+            a.out.display(),
+            summary.seconds
+        );
+    }
+    Ok(())
+}
+
+fn eval_queries(scene: &Path, explicit: Option<&Path>) -> Result<Vec<eval::EvalQuery>> {
+    let path = explicit
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| scene.join("gt/queries.json"));
+    if !path.is_file() {
+        bail!(
+            "no queries: {} does not exist (pass --queries FILE)",
+            path.display()
+        );
+    }
+    Ok(eval::read_queries(&path)?)
+}
+
+fn print_eval(name: &str, r: &EvalReport) {
+    let opt = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
+    println!(
+        "{name:<14} mIoU2D {:>5.1}  mAcc@.25 {:>5.1}  ({} pairs)  mIoU3D {:>5}  semseg mIoU {:>5} mAcc {:>5}  select median {:.3} ms p99 {:.3} ms",
+        r.selection_2d.miou,
+        r.selection_2d.macc_25,
+        r.selection_2d.pairs,
+        opt(r.miou_3d),
+        opt(r.semseg.as_ref().map(|s| s.miou)),
+        opt(r.semseg.as_ref().map(|s| s.macc)),
+        r.select_median_ms,
+        r.select_p99_ms
+    );
+}
+
+fn run_eval(a: EvalArgs, quiet: bool) -> Result<()> {
+    let (field, meta) = Field::load(&a.field)?;
+    let (source, gaussians) = eval::open_scene(&a.scene)?;
+    meta.check_scene(&source.ply_path, gaussians.len())?;
+    let queries = eval_queries(&a.scene, a.queries.as_deref())?;
+    let frames = match &a.labels {
+        Some(dir) => Frames::Labelme {
+            dir: dir.clone(),
+            cameras: match &a.cameras {
+                Some(p) => cameras::read_cameras_json(p)?,
+                None => source.views.iter().map(|v| v.camera.clone()).collect(),
+            },
+        },
+        None => Frames::SceneTest,
+    };
+    let report = eval::evaluate(
+        &a.scene,
+        &field,
+        &gaussians,
+        &queries,
+        &frames,
+        a.query.mode(),
+    )?;
+    if !quiet {
+        println!(
+            "{:<16} {:>7} {:>9} {:>7} {:>7}",
+            "query", "IoU2D", "selected", "IoU3D", "clusters"
+        );
+        for q in &report.queries {
+            let f = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
+            println!(
+                "{:<16} {:>7} {:>9} {:>7} {:>7}",
+                q.text,
+                f(q.iou_2d),
+                q.selected,
+                f(q.iou_3d),
+                q.clusters
+            );
+        }
+        if let Some(s) = &report.semseg {
+            println!(
+                "semantic segmentation ({} classes present): mIoU {:.1}, mAcc {:.1}",
+                s.per_class.len(),
+                s.miou,
+                s.macc
+            );
+        }
+    }
+    print_eval("total", &report);
+    if let Some(p) = &a.json {
+        std::fs::write(p, serde_json::to_vec_pretty(&report)?)?;
+    }
+    Ok(())
+}
+
+fn params_from(preset: Preset, noise: Option<u32>) -> DistillParams {
+    let mut p = DistillParams::preset(preset);
+    if let Some(n) = noise {
+        p.noise = n;
+    }
+    p
+}
+
+fn run_ablate(a: AblateArgs, quiet: bool) -> Result<()> {
+    let (source, gaussians) = eval::open_scene(&a.scene)?;
+    let queries = eval_queries(&a.scene, None)?;
+    let base = params_from(a.preset, a.noise);
+    let variants = [
+        ("full", Ablation::None),
+        ("no-filter", Ablation::NoFilter),
+        ("no-semantic", Ablation::NoSemantic),
+        ("no-geometric", Ablation::NoGeometric),
+    ];
+    let mut rows = Vec::new();
+    for (name, ablation) in variants {
+        let params = DistillParams { ablation, ..base };
+        let progress = BarProgress::new(source.views.len(), quiet);
+        let (field, report) =
+            distill::distill(&source, &gaussians, &CpuBackend, &params, &progress)?;
+        progress.bar.finish_and_clear();
+        let meta = FieldMeta::describe(&source, gaussians.len(), &field, report.clone())?;
+        field.save(&a.out.join(name), &meta)?;
+        let ev = eval::evaluate(
+            &a.scene,
+            &field,
+            &gaussians,
+            &queries,
+            &Frames::SceneTest,
+            a.query.mode(),
+        )?;
+        if !quiet {
+            eprintln!(
+                "{name}: {} clusters, distilled in {:.2}s",
+                report.counts.clusters, report.timings.total
+            );
+        }
+        rows.push((name, report, ev));
+    }
+    println!(
+        "{:<13} {:>8} {:>7} {:>9} {:>7} {:>8} {:>8} {:>9}",
+        "variant", "clusters", "mIoU2D", "mAcc@.25", "mIoU3D", "semseg", "semAcc", "distill s"
+    );
+    for (name, report, ev) in &rows {
+        let f = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
+        println!(
+            "{:<13} {:>8} {:>7.1} {:>9.1} {:>7} {:>8} {:>8} {:>9.2}",
+            name,
+            report.counts.clusters,
+            ev.selection_2d.miou,
+            ev.selection_2d.macc_25,
+            f(ev.miou_3d),
+            f(ev.semseg.as_ref().map(|s| s.miou)),
+            f(ev.semseg.as_ref().map(|s| s.macc)),
+            report.timings.total
+        );
+    }
+    if let Some(p) = &a.json {
+        let out: Vec<_> = rows
+            .iter()
+            .map(|(n, r, e)| serde_json::json!({"variant": n, "distill": r, "eval": e}))
+            .collect();
+        std::fs::write(p, serde_json::to_vec_pretty(&out)?)?;
+    }
+    Ok(())
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        return 0.0;
+    }
+    v[v.len() / 2]
+}
+
+fn run_bench(a: BenchArgs, quiet: bool) -> Result<()> {
+    let scene = match a.scene {
+        Some(s) => s,
+        None => {
+            let dir = std::env::temp_dir().join(format!("lightsplat-bench-{}", std::process::id()));
+            let spec = SynthSpec {
+                images: false,
+                ..SynthSpec::preset(SynthPreset::Tiny, 0)
+            };
+            synth::generate(&dir, &spec, &|_, _, _| {})?;
+            eprintln!(
+                "no scene given: measuring a synthetic tiny scene at {}",
+                dir.display()
+            );
+            dir
+        }
+    };
+    let source = SceneSource::open(&scene)?;
+    let plain_g = source.load_gaussians(true)?;
+    let gaussians = source.load_gaussians(false)?;
+    let params = params_from(a.preset, a.noise);
+    let views: Vec<_> = source
+        .views
+        .iter()
+        .map(|v| v.load(params.level))
+        .collect::<Result<_, _>>()?;
+    let (mut total, mut render_inject, mut filter, mut cluster, mut plain) =
+        (vec![], vec![], vec![], vec![], vec![]);
+    let mut last = None;
+    for run in 0..a.runs.max(1) {
+        let progress = BarProgress::new(source.views.len(), quiet);
+        let (field, report) =
+            distill::distill(&source, &gaussians, &CpuBackend, &params, &progress)?;
+        progress.bar.finish_and_clear();
+        let t = std::time::Instant::now();
+        for v in &views {
+            std::hint::black_box(CpuBackend.rgb(&plain_g, &v.camera, [0.0; 3])?);
+        }
+        plain.push(t.elapsed().as_secs_f64());
+        total.push(report.timings.total);
+        render_inject.push(report.timings.render_inject);
+        filter.push(report.timings.filter);
+        cluster.push(report.timings.cluster);
+        if !quiet {
+            eprintln!(
+                "run {}: distill {:.3}s, plain render {:.3}s",
+                run + 1,
+                report.timings.total,
+                plain[run]
+            );
+        }
+        last = Some((field, report));
+    }
+    let Some((field, report)) = last else {
+        bail!("no run")
+    };
+    // Select latency over random unit queries of the scene's dimension.
+    let mut rng_state = 0x9E3779B97F4A7C15u64;
+    let mut next = || {
+        rng_state ^= rng_state << 13;
+        rng_state ^= rng_state >> 7;
+        rng_state ^= rng_state << 17;
+        (rng_state >> 40) as f32 / (1u64 << 24) as f32 - 0.5
+    };
+    let mut times = Vec::new();
+    if field.cluster_sizes.iter().any(|&s| s > 0) {
+        for _ in 0..2000 {
+            let q: Vec<f32> = (0..field.dim).map(|_| next()).collect();
+            let t = std::time::Instant::now();
+            std::hint::black_box(query::select(&field, &q, SelectMode::Top1)?);
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    let p99 = times.get(times.len() * 99 / 100).copied().unwrap_or(0.0);
+    let c = &report.counts;
+    let (mt, mp) = (median(total.clone()), median(plain.clone()));
+    println!(
+        "scene: {} ({} Gaussians, {} views at {}x{}), backend {}",
+        scene.display(),
+        c.gaussians,
+        c.views,
+        views[0].camera.width,
+        views[0].camera.height,
+        CpuBackend.name()
+    );
+    println!("medians over {} runs:", total.len());
+    println!("  distill total          {:>9.3} s", mt);
+    println!("    render+inject        {:>9.3} s", median(render_inject));
+    println!("    filter+assign        {:>9.3} s", median(filter));
+    println!("    cluster              {:>9.3} s", median(cluster));
+    println!("  plain render, all views{:>9.3} s", mp);
+    println!("  ratio distill / plain render   {:.2}", mt / mp.max(1e-9));
+    println!(
+        "  peak RSS               {:>9.1} MiB",
+        util::peak_rss_bytes().unwrap_or(0) as f64 / 1048576.0
+    );
+    println!(
+        "  resident field         {:>9.3} bytes per Gaussian ({} bytes, {} clusters)",
+        field.resident_bytes() as f64 / c.gaussians.max(1) as f64,
+        field.resident_bytes(),
+        field.n_clusters()
+    );
+    println!(
+        "  select latency         median {:.4} ms, p99 {:.4} ms over {} queries",
+        median(times.clone()),
+        p99,
+        times.len()
     );
     Ok(())
 }

@@ -73,14 +73,29 @@ pub fn orbit_camera(
     height: u32,
     f: f64,
 ) -> Camera {
-    let eye = [r * angle.cos(), r * angle.sin(), h];
-    let fwd = {
-        let d = [-eye[0], -eye[1], -eye[2]];
-        let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-        [d[0] / n, d[1] / n, d[2] / n]
+    orbit_camera_at(
+        name,
+        [r * angle.cos(), r * angle.sin(), h],
+        [0.0; 3],
+        width,
+        height,
+        f,
+    )
+}
+
+/// A camera at `eye` looking at `target` with z up; OpenCV axes (x right, y down, z forward).
+pub fn orbit_camera_at(
+    name: &str,
+    eye: [f64; 3],
+    target: [f64; 3],
+    width: u32,
+    height: u32,
+    f: f64,
+) -> Camera {
+    let norm = |v: [f64; 3]| {
+        let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        [v[0] / n, v[1] / n, v[2] / n]
     };
-    let up = [0.0, 0.0, 1.0];
-    // right = fwd × up; down = fwd × right.
     let cross = |a: [f64; 3], b: [f64; 3]| {
         [
             a[1] * b[2] - a[2] * b[1],
@@ -88,11 +103,8 @@ pub fn orbit_camera(
             a[0] * b[1] - a[1] * b[0],
         ]
     };
-    let right = {
-        let c = cross(fwd, up);
-        let n = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
-        [c[0] / n, c[1] / n, c[2] / n]
-    };
+    let fwd = norm([target[0] - eye[0], target[1] - eye[1], target[2] - eye[2]]);
+    let right = norm(cross(fwd, [0.0, 0.0, 1.0]));
     let down = cross(fwd, right);
     let rotation = [right, down, fwd];
     let t = [

@@ -791,6 +791,23 @@ mod tests {
     }
 
     #[test]
+    fn extreme_coordinates_do_not_overflow() {
+        let (lo, hi) = (i32::MIN, i32::MAX);
+        for pts in [
+            vec![[lo, lo], [hi, lo], [hi, hi], [lo, hi]],
+            vec![[lo, 3], [hi, 4], [5, hi]],
+            vec![[lo, lo], [hi, hi]],
+            vec![[0, lo], [1, hi], [2, lo]],
+        ] {
+            let _ = raster(10, 8, &pts);
+        }
+        // A huge square covering the image fills all of it.
+        assert!(raster(10, 8, &[[lo, lo], [hi, lo], [hi, hi], [lo, hi]])
+            .iter()
+            .all(|&b| b));
+    }
+
+    #[test]
     fn short_mask_does_not_panic() {
         let mut m = vec![false; 5];
         fill_poly(&mut m, 10, 8, &[[0, 0], [9, 0], [9, 7], [0, 7]]);

@@ -14,7 +14,6 @@ use lightsplat::query::{self, SelectMode, DEFAULT_MULTI_DELTA};
 use lightsplat::render::{Backend, CpuBackend};
 use lightsplat::scene::{cameras, Camera, SceneSource};
 use lightsplat::synth::{self, SynthPreset, SynthSpec};
-use lightsplat::toy::{self, ToySpec};
 use lightsplat::util;
 
 #[derive(Parser)]
@@ -86,8 +85,9 @@ struct AblateArgs {
     preset: Preset,
     #[arg(long)]
     noise: Option<u32>,
-    #[command(flatten)]
-    query: QueryArgs,
+    /// δ of the multi-mode evaluation (top1 is always evaluated too).
+    #[arg(long, default_value_t = DEFAULT_MULTI_DELTA)]
+    delta: f32,
     #[arg(long)]
     json: Option<PathBuf>,
 }
@@ -535,75 +535,97 @@ fn run_demo(a: DemoArgs) -> Result<()> {
     };
     let scene_dir = root.join("scene");
     let field_dir = root.join("field");
-    let spec = ToySpec {
-        seed: a.seed,
-        ..ToySpec::default()
+    let spec = SynthSpec {
+        images: false,
+        ..SynthSpec::preset(SynthPreset::Tiny, a.seed)
     };
     println!(
-        "1. writing a constructed scene ({} spheres on a floor, {} views at {}x{}) to {}",
-        spec.objects,
+        "1. writing a synthetic room ({} Gaussians, {} views at {}x{}, SAM-like masks, CLIP-like features) to {}",
+        spec.gaussians,
         spec.views,
         spec.width,
         spec.height,
         scene_dir.display()
     );
-    let truth = toy::write_toy_scene(&scene_dir, &spec)?;
-    println!("2. distilling it (preset lerf, noise lowered to 50 for this small scene)");
+    let summary = synth::generate(&scene_dir, &spec, &|_, _, _| {})?;
     let source = SceneSource::open(&scene_dir)?;
     let gaussians = source.load_gaussians(false)?;
     let params = DistillParams {
-        noise: 50,
+        noise: DEMO_NOISE,
         ..DistillParams::preset(Preset::Lerf)
     };
+    println!(
+        "2. distilling it (preset lerf, τ_noise {} for this small scene's density)",
+        params.noise
+    );
     let (field, report) =
         distill::distill(&source, &gaussians, &CpuBackend, &params, &distill::Silent)?;
     let meta = FieldMeta::describe(&source, gaussians.len(), &field, report.clone())?;
     field.save(&field_dir, &meta)?;
     let c = &report.counts;
     println!(
-        "   {} Gaussians, {} masks kept of {}, {} clusters, {} Gaussians assigned, {:.3}s",
-        c.gaussians,
+        "   {} masks kept of {}, {} clusters, {} of {} Gaussians assigned, {:.2}s",
         c.masks_kept,
-        c.masks_with_gaussians,
+        c.masks_visible,
         c.clusters,
         c.gaussians_assigned,
+        c.gaussians,
         report.timings.total
     );
-    println!("3. querying each object by its feature prototype (top1):");
-    let dim = truth.dim;
-    for object in 0..=spec.objects {
-        let q = &truth.prototypes[object * dim..(object + 1) * dim];
-        let sel = query::select(&field, q, SelectMode::Top1)?;
-        let hits = sel
+    println!("3. querying its {} classes (multi mode, δ {DEFAULT_MULTI_DELTA}); precision = share of the selected Gaussians on the right objects:", summary.classes);
+    let queries = eval::read_queries(&scene_dir.join("gt/queries.json"))?;
+    let truth = eval::read_truth(&scene_dir)?
+        .ok_or_else(|| anyhow::anyhow!("synthetic scene without gt/"))?;
+    let mode = SelectMode::Multi {
+        delta: DEFAULT_MULTI_DELTA,
+    };
+    for q in &queries {
+        let t = std::time::Instant::now();
+        let sel = query::select(&field, &q.embedding, mode)?;
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        let on_target = sel
             .indices
             .iter()
-            .filter(|&&i| truth.object_of_gaussian[i as usize] == object as u32)
+            .filter(|&&i| {
+                truth
+                    .gaussian_object
+                    .get(i as usize)
+                    .is_some_and(|&o| o >= 0 && q.gt_objects.contains(&(o as u32)))
+            })
             .count();
-        let total = truth
-            .object_of_gaussian
-            .iter()
-            .filter(|&&o| o == object as u32)
-            .count();
-        let name = if object == 0 {
-            "floor".to_string()
-        } else {
-            format!("sphere {object}")
-        };
         println!(
-            "   {name:<9} -> cluster {:>3} (cos {:.3}): {} Gaussians selected, precision {:.3}, recall {:.3}",
-            sel.clusters[0].id,
-            sel.clusters[0].score,
+            "   {:<13} {:>2} cluster(s), {:>6} Gaussians, precision {:.2}  ({ms:.2} ms)",
+            q.text,
+            sel.clusters.len(),
             sel.indices.len(),
-            hits as f64 / sel.indices.len().max(1) as f64,
-            hits as f64 / total.max(1) as f64
+            on_target as f64 / sel.indices.len().max(1) as f64
         );
     }
+    let ev = eval::evaluate(
+        &scene_dir,
+        &field,
+        &gaussians,
+        &queries,
+        &Frames::SceneTest,
+        mode,
+    )?;
     println!(
-        "field written to {} (field.safetensors + meta.json)",
-        field_dir.display()
+        "4. LERF-OVS protocol at {} held-out views: mIoU {:.1}, mAcc@0.25 {:.1}; 3D mIoU {:.1}",
+        spec.test_views,
+        ev.selection_2d.miou,
+        ev.selection_2d.macc_25,
+        ev.miou_3d.unwrap_or(0.0)
+    );
+    println!(
+        "field written to {} (field.safetensors + meta.json); scene in {}",
+        field_dir.display(),
+        scene_dir.display()
     );
     Ok(())
 }
+
+/// τ_noise for the demo's tiny scene (60k Gaussians: ~15× sparser than a trained LERF scene).
+const DEMO_NOISE: u32 = 50;
 
 fn run_synth(a: SynthArgs, quiet: bool) -> Result<()> {
     let mut spec = SynthSpec::preset(a.preset, a.seed);
@@ -757,44 +779,66 @@ fn run_ablate(a: AblateArgs, quiet: bool) -> Result<()> {
         progress.bar.finish_and_clear();
         let meta = FieldMeta::describe(&source, gaussians.len(), &field, report.clone())?;
         field.save(&a.out.join(name), &meta)?;
-        let ev = eval::evaluate(
-            &a.scene,
-            &field,
-            &gaussians,
-            &queries,
-            &Frames::SceneTest,
-            a.query.mode(),
-        )?;
+        // Both selection rules: top1 (OpenGaussian protocol) and multi (within δ of the best).
+        let scene_eval = |mode| {
+            eval::evaluate(
+                &a.scene,
+                &field,
+                &gaussians,
+                &queries,
+                &Frames::SceneTest,
+                mode,
+            )
+        };
+        let top1 = scene_eval(SelectMode::Top1)?;
+        let multi = scene_eval(SelectMode::Multi { delta: a.delta })?;
         if !quiet {
             eprintln!(
                 "{name}: {} clusters, distilled in {:.2}s",
                 report.counts.clusters, report.timings.total
             );
         }
-        rows.push((name, report, ev));
+        rows.push((name, report, top1, multi));
     }
     println!(
-        "{:<13} {:>8} {:>7} {:>9} {:>7} {:>8} {:>8} {:>9}",
-        "variant", "clusters", "mIoU2D", "mAcc@.25", "mIoU3D", "semseg", "semAcc", "distill s"
+        "{:<13} {:>8} {:>9} | {:>6} {:>6} {:>6} | {:>6} {:>6} {:>6} | {:>6} {:>6}",
+        "variant",
+        "clusters",
+        "distill s",
+        "top1",
+        "mAcc",
+        "3D",
+        "multi",
+        "mAcc",
+        "3D",
+        "semseg",
+        "semAcc"
     );
-    for (name, report, ev) in &rows {
+    for (name, report, t, m) in &rows {
         let f = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
         println!(
-            "{:<13} {:>8} {:>7.1} {:>9.1} {:>7} {:>8} {:>8} {:>9.2}",
+            "{:<13} {:>8} {:>9.2} | {:>6.1} {:>6.1} {:>6} | {:>6.1} {:>6.1} {:>6} | {:>6} {:>6}",
             name,
             report.counts.clusters,
-            ev.selection_2d.miou,
-            ev.selection_2d.macc_25,
-            f(ev.miou_3d),
-            f(ev.semseg.as_ref().map(|s| s.miou)),
-            f(ev.semseg.as_ref().map(|s| s.macc)),
-            report.timings.total
+            report.timings.total,
+            t.selection_2d.miou,
+            t.selection_2d.macc_25,
+            f(t.miou_3d),
+            m.selection_2d.miou,
+            m.selection_2d.macc_25,
+            f(m.miou_3d),
+            f(t.semseg.as_ref().map(|s| s.miou)),
+            f(t.semseg.as_ref().map(|s| s.macc)),
         );
     }
+    println!(
+        "(2D: LERF-OVS protocol, mIoU and mAcc@0.25 over (frame, query) pairs at the held-out views; 3D: mean IoU over Gaussians; multi δ = {})",
+        a.delta
+    );
     if let Some(p) = &a.json {
         let out: Vec<_> = rows
             .iter()
-            .map(|(n, r, e)| serde_json::json!({"variant": n, "distill": r, "eval": e}))
+            .map(|(n, r, t, m)| serde_json::json!({"variant": n, "distill": r, "eval_top1": t, "eval_multi": m}))
             .collect();
         std::fs::write(p, serde_json::to_vec_pretty(&out)?)?;
     }

@@ -7,18 +7,18 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 /// Weight of the direction every image crop shares.
-const IMAGE_COMMON: f32 = 0.78;
+const IMAGE_COMMON: f32 = 0.877;
 /// Weight of the class's own direction in an image prototype.
-const IMAGE_CLASS: f32 = 0.62;
+const IMAGE_CLASS: f32 = 0.48;
 /// Per-instance offset (two chairs are not the same crop).
 const INSTANCE: f32 = 0.2;
 /// Offset of a non-principal part (a table leg does not look like a table top).
 const PART: f32 = 0.55;
 /// Crop-style directions shared by all crops, and their per-crop strength.
 const STYLE_DIMS: usize = 8;
-const STYLE: f32 = 0.12;
+const STYLE: f32 = 0.08;
 /// Isotropic per-crop noise (per component).
-const NOISE: f32 = 0.012;
+const NOISE: f32 = 0.01;
 /// Text embeddings: class direction, image-common and text-common weights.
 const TEXT_CLASS: f32 = 0.35;
 const TEXT_IMAGE_COMMON: f32 = 0.25;
@@ -168,27 +168,39 @@ mod tests {
         a.iter().zip(b).map(|(x, y)| x * y).sum()
     }
 
+    /// The realism targets of DESIGN.md, averaged over many crops: unrelated classes 0.6–0.8,
+    /// one object across views 0.85–0.98, text below image–image.
     #[test]
     fn cosines_look_like_clip() {
         let fs = FeatureSpace::new(512, 3);
         let mut rng = ChaCha8Rng::seed_from_u64(1);
-        let chair = fs.part_prototype("chair", 8, 0, "seat");
-        let sofa = fs.part_prototype("sofa", 10, 0, "seat");
-        let a = fs.crop(&[(chair.clone(), 1.0)], &mut rng);
-        let b = fs.crop(&[(chair.clone(), 1.0)], &mut rng);
-        let c = fs.crop(&[(sofa, 1.0)], &mut rng);
-        let same = cos(&a, &b);
-        let other = cos(&a, &c);
-        assert!(
-            (0.85..0.98).contains(&same),
-            "same object across views: {same}"
-        );
-        assert!((0.55..0.8).contains(&other), "unrelated crops: {other}");
+        let classes = [
+            "chair", "sofa", "table", "lamp", "cup", "book", "bottle", "door", "floor", "wall",
+        ];
+        let protos: Vec<Vec<f32>> = classes
+            .iter()
+            .enumerate()
+            .map(|(i, c)| fs.part_prototype(c, i as u32, 0, c))
+            .collect();
+        let (mut same, mut other) = (vec![], vec![]);
+        for (i, p) in protos.iter().enumerate() {
+            let a = fs.crop(&[(p.clone(), 1.0)], &mut rng);
+            let b = fs.crop(&[(p.clone(), 1.0)], &mut rng);
+            same.push(cos(&a, &b));
+            for q in &protos[i + 1..] {
+                other.push(cos(&a, &fs.crop(&[(q.clone(), 1.0)], &mut rng)));
+            }
+        }
+        let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+        let (ms, mo) = (mean(&same), mean(&other));
+        eprintln!("same object {ms:.3}, unrelated {mo:.3}");
+        assert!((0.85..0.98).contains(&ms), "same object across views: {ms}");
+        assert!((0.6..0.8).contains(&mo), "unrelated crops: {mo}");
         let q = fs.text_embedding("chair");
         let own = cos(&q, &fs.image_prototype("chair"));
         let not = cos(&q, &fs.image_prototype("sofa"));
         assert!(
-            own > not + 0.1 && own < 0.6,
+            own > not + 0.1 && own < mo,
             "text-image: own {own}, other {not}"
         );
         // Confusable pair: "apple" is closer to "green apple" than to an unrelated class.

@@ -195,9 +195,12 @@ fn gaussians(layout: &Layout, spec: &SynthSpec, rng: &mut ChaCha8Rng) -> (RawGau
         .map(|p| {
             let obj = &layout.objects[p.object as usize];
             let a = p.shape.area(p.sample_bottom);
-            // Small textured things and thin parts carry many more Gaussians per area.
+            // A trained 3DGS densifies where the image has texture: small textured things and
+            // thin parts carry many more Gaussians per area, large plain walls and floors far fewer.
             let density = if obj.small {
                 12.0
+            } else if obj.class == "wall" || obj.class == "floor" {
+                0.2
             } else if a < 0.08 {
                 4.0
             } else {

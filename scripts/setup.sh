@@ -1,11 +1,17 @@
 #!/usr/bin/env bash
 # Installs what LightSplat needs on a fresh Debian 12 machine. Idempotent; prints what it does.
-# Today the core engine needs only the Rust toolchain. Later capabilities (ONNX Runtime, Mesa's
-# software Vulkan) add their installs here, so CI and the Dockerfile get them through this script.
+# - the Rust toolchain must already be there (rustup);
+# - the ONNX Runtime shared library for text queries comes from the PyPI onnxruntime wheel
+#   (scripts/fetch-onnxruntime.sh caches it under ~/.cache/lightsplat, where lightsplat finds it).
+# Later capabilities (Mesa's software Vulkan for the GPU backend) add their installs here, so CI
+# and the Dockerfile get them through this one script.
 set -euo pipefail
+cd "$(dirname "$0")/.."
 
 if ! command -v cargo >/dev/null 2>&1; then
   echo "setup: cargo not found. Install Rust (rustup) first: this project builds with stable Rust >= 1.85." >&2
   exit 1
 fi
 echo "setup: $(cargo --version)"
+lib=$(bash scripts/fetch-onnxruntime.sh)
+echo "setup: ONNX Runtime library at $lib"

@@ -12,5 +12,6 @@ pub mod query;
 pub mod render;
 pub mod scene;
 pub mod synth;
+pub mod text;
 pub mod toy;
 pub mod util;

@@ -50,6 +50,55 @@ enum Command {
     Ablate(AblateArgs),
     /// Measure distillation per stage, plain rendering, memory and select latency.
     Bench(BenchArgs),
+    /// Encode text with the ONNX CLIP text encoder (prints JSON, or writes float32 .npy).
+    Embed(EmbedArgs),
+}
+
+#[derive(Args)]
+struct EmbedArgs {
+    text: String,
+    /// ONNX text tower (default: LIGHTSPLAT_MODEL or the bundled test encoder).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Write a float32 .npy of shape (D,) instead of printing JSON.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+/// Where a query comes from: an embedding file or text through the encoder.
+#[derive(Args)]
+struct QuerySource {
+    /// Query embedding: .npy float32 (D,) or .json list of numbers.
+    #[arg(long, required_unless_present = "text", conflicts_with = "text")]
+    embedding: Option<PathBuf>,
+    /// Query text, encoded with the ONNX text encoder (--model).
+    #[arg(long)]
+    text: Option<String>,
+    /// ONNX text tower for --text (default: LIGHTSPLAT_MODEL or the bundled test encoder).
+    #[arg(long)]
+    model: Option<PathBuf>,
+}
+
+fn open_encoder(model: Option<&Path>) -> Result<lightsplat::text::TextEncoder> {
+    Ok(match model {
+        Some(p) => lightsplat::text::TextEncoder::open(p)?,
+        None => lightsplat::text::TextEncoder::open_default()?,
+    })
+}
+
+impl QuerySource {
+    /// The query embedding, checked against the scene's feature dimension.
+    fn embedding(&self, scene_dim: usize) -> Result<Vec<f32>> {
+        match (&self.embedding, &self.text) {
+            (Some(path), _) => load_query(path),
+            (None, Some(text)) => {
+                let encoder = open_encoder(self.model.as_deref())?;
+                encoder.check_dim(scene_dim)?;
+                Ok(encoder.encode(text)?)
+            }
+            (None, None) => bail!("give --embedding FILE or --text TEXT"),
+        }
+    }
 }
 
 #[derive(Args)]
@@ -222,9 +271,8 @@ enum SelectFormat {
 struct SelectArgs {
     /// Field directory written by `distill`.
     field: PathBuf,
-    /// Query embedding: .npy float32 (D,) or .json list of numbers.
-    #[arg(long)]
-    embedding: PathBuf,
+    #[command(flatten)]
+    source: QuerySource,
     #[command(flatten)]
     query: QueryArgs,
     /// json: {clusters, count, indices}; indices: whitespace-separated Gaussian indices.
@@ -236,8 +284,13 @@ struct SelectArgs {
 struct SegmentArgs {
     field: PathBuf,
     /// Class embeddings: .npy float32 (K, D) or .json list of lists.
+    #[arg(long, required_unless_present = "classes", conflicts_with = "classes")]
+    embeddings: Option<PathBuf>,
+    /// Class names, comma-separated, encoded with the ONNX text encoder (--model).
+    #[arg(long, value_delimiter = ',')]
+    classes: Option<Vec<String>>,
     #[arg(long)]
-    embeddings: PathBuf,
+    model: Option<PathBuf>,
     /// Output .npy (int32 per Gaussian, class index or -1).
     #[arg(long)]
     out: PathBuf,
@@ -249,8 +302,8 @@ struct RenderArgs {
     /// The scene the field was distilled from (its PLY and cameras).
     #[arg(long)]
     scene: PathBuf,
-    #[arg(long)]
-    embedding: PathBuf,
+    #[command(flatten)]
+    source: QuerySource,
     /// Camera name (image name without extension).
     #[arg(long)]
     camera: String,
@@ -294,6 +347,7 @@ fn main() {
         Command::Eval(a) => run_eval(a, cli.quiet),
         Command::Ablate(a) => run_ablate(a, cli.quiet),
         Command::Bench(a) => run_bench(a, cli.quiet),
+        Command::Embed(a) => run_embed(a),
     };
     if let Err(e) = result {
         // Typed errors already print their source in their message; add only causes not yet said.
@@ -425,7 +479,7 @@ fn load_query(path: &Path) -> Result<Vec<f32>> {
 
 fn run_select(a: SelectArgs) -> Result<()> {
     let (field, _) = Field::load(&a.field)?;
-    let embedding = load_query(&a.embedding)?;
+    let embedding = a.source.embedding(field.dim)?;
     let selection = query::select(&field, &embedding, a.query.mode())?;
     match a.format {
         SelectFormat::Json => {
@@ -434,11 +488,11 @@ fn run_select(a: SelectArgs) -> Result<()> {
                 "count": selection.indices.len(),
                 "indices": selection.indices,
             });
-            println!("{out}");
+            emit(&out.to_string())?;
         }
         SelectFormat::Indices => {
             let text: Vec<String> = selection.indices.iter().map(|i| i.to_string()).collect();
-            println!("{}", text.join(" "));
+            emit(&text.join(" "))?;
         }
     }
     Ok(())
@@ -446,7 +500,19 @@ fn run_select(a: SelectArgs) -> Result<()> {
 
 fn run_segment(a: SegmentArgs, quiet: bool) -> Result<()> {
     let (field, _) = Field::load(&a.field)?;
-    let (classes, k) = query::read_embeddings(&a.embeddings)?;
+    let (classes, k) = match (&a.embeddings, &a.classes) {
+        (Some(p), _) => query::read_embeddings(p)?,
+        (None, Some(names)) => {
+            let encoder = open_encoder(a.model.as_deref())?;
+            encoder.check_dim(field.dim)?;
+            let mut rows = Vec::new();
+            for n in names {
+                rows.extend(encoder.encode(n.trim())?);
+            }
+            (rows, names.len())
+        }
+        (None, None) => bail!("give --embeddings FILE or --classes a,b,c"),
+    };
     let labels = query::segment(&field, &classes, k)?;
     write_npy_i32(&a.out, &labels).with_context(|| format!("writing {}", a.out.display()))?;
     if !quiet {
@@ -502,7 +568,7 @@ fn run_render(a: RenderArgs, quiet: bool) -> Result<()> {
     let gaussians = source.load_gaussians(false)?;
     meta.check_scene(&source.ply_path, gaussians.len())?;
     let camera = find_camera(&a, &source)?;
-    let embedding = load_query(&a.embedding)?;
+    let embedding = a.source.embedding(field.dim)?;
     let selection = query::select(&field, &embedding, a.query.mode())?;
     let alpha = query::render_selection(&CpuBackend, &gaussians, &camera, &selection)?;
     let image: Vec<f32> = match a.threshold {
@@ -963,4 +1029,34 @@ fn run_bench(a: BenchArgs, quiet: bool) -> Result<()> {
         times.len()
     );
     Ok(())
+}
+
+fn run_embed(a: EmbedArgs) -> Result<()> {
+    let encoder = open_encoder(a.model.as_deref())?;
+    let v = encoder.encode(&a.text)?;
+    match &a.out {
+        Some(path) => {
+            use npyz::WriterBuilder;
+            let file = std::io::BufWriter::new(std::fs::File::create(path)?);
+            let mut w = npyz::WriteOptions::new()
+                .default_dtype()
+                .shape(&[v.len() as u64])
+                .writer(file)
+                .begin_nd()?;
+            w.extend(v.iter().copied())?;
+            w.finish()?;
+        }
+        None => emit(&serde_json::to_string(&v)?)?,
+    }
+    Ok(())
+}
+
+/// Prints a result line on stdout; a closed pipe (`| head`) is not an error.
+fn emit(text: &str) -> Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match writeln!(out, "{text}").and_then(|_| out.flush()) {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        other => Ok(other?),
+    }
 }

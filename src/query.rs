@@ -10,8 +10,10 @@ use crate::render::{Backend, RenderError};
 use crate::scene::{Camera, Gaussians};
 
 /// Default δ of the multi-instance mode: every cluster whose cosine is within δ of the best one
-/// is selected too. See README "Selection modes" for how it was measured.
-pub const DEFAULT_MULTI_DELTA: f32 = 0.02;
+/// is selected too. Chosen on a synthetic `lerf` scene kept out of the reported results (seed 3):
+/// LERF-OVS mIoU 53.2 / 71.0 / 81.7 / 73.2 at δ = 0.01 / 0.02 / 0.05 / 0.10 (top1: 23.4).
+/// See README "Selection modes".
+pub const DEFAULT_MULTI_DELTA: f32 = 0.05;
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase", tag = "mode")]

@@ -514,7 +514,8 @@ fn run_segment(a: SegmentArgs, quiet: bool) -> Result<()> {
         (None, None) => bail!("give --embeddings FILE or --classes a,b,c"),
     };
     let labels = query::segment(&field, &classes, k)?;
-    write_npy_i32(&a.out, &labels).with_context(|| format!("writing {}", a.out.display()))?;
+    util::write_npy(&a.out, &[labels.len() as u64], &labels)
+        .with_context(|| format!("writing {}", a.out.display()))?;
     if !quiet {
         let mut counts = vec![0usize; k];
         for &l in &labels {
@@ -528,19 +529,6 @@ fn run_segment(a: SegmentArgs, quiet: bool) -> Result<()> {
             a.out.display()
         );
     }
-    Ok(())
-}
-
-fn write_npy_i32(path: &Path, values: &[i32]) -> Result<()> {
-    use npyz::WriterBuilder;
-    let file = std::io::BufWriter::new(std::fs::File::create(path)?);
-    let mut w = npyz::WriteOptions::new()
-        .default_dtype()
-        .shape(&[values.len() as u64])
-        .writer(file)
-        .begin_nd()?;
-    w.extend(values.iter().copied())?;
-    w.finish()?;
     Ok(())
 }
 
@@ -1035,17 +1023,7 @@ fn run_embed(a: EmbedArgs) -> Result<()> {
     let encoder = open_encoder(a.model.as_deref())?;
     let v = encoder.encode(&a.text)?;
     match &a.out {
-        Some(path) => {
-            use npyz::WriterBuilder;
-            let file = std::io::BufWriter::new(std::fs::File::create(path)?);
-            let mut w = npyz::WriteOptions::new()
-                .default_dtype()
-                .shape(&[v.len() as u64])
-                .writer(file)
-                .begin_nd()?;
-            w.extend(v.iter().copied())?;
-            w.finish()?;
-        }
+        Some(path) => util::write_npy(path, &[v.len() as u64], &v)?,
         None => emit(&serde_json::to_string(&v)?)?,
     }
     Ok(())

@@ -74,3 +74,20 @@ pub fn read_binary_png(path: &std::path::Path) -> Result<(u32, u32, Vec<bool>), 
         .collect();
     Ok((info.width, info.height, mask))
 }
+
+/// Writes a C-order `.npy` of `data` with `shape` (dtype from `T`: `<i4`, `<f4`, ...).
+pub fn write_npy<T: npyz::Serialize + npyz::AutoSerialize + Copy>(
+    path: &std::path::Path,
+    shape: &[u64],
+    data: &[T],
+) -> std::io::Result<()> {
+    use npyz::WriterBuilder;
+    let file = std::io::BufWriter::new(std::fs::File::create(path)?);
+    let mut w = npyz::WriteOptions::new()
+        .default_dtype()
+        .shape(shape)
+        .writer(file)
+        .begin_nd()?;
+    w.extend(data.iter().copied())?;
+    w.finish()
+}

@@ -298,24 +298,6 @@ fn gaussians(layout: &Layout, spec: &SynthSpec, rng: &mut ChaCha8Rng) -> (RawGau
     (shuffled, order.iter().map(|&i| object[i]).collect())
 }
 
-fn write_npy<T: npyz::Serialize + npyz::AutoSerialize + Copy>(
-    path: &Path,
-    shape: &[u64],
-    data: &[T],
-) -> Result<(), SceneError> {
-    use npyz::WriterBuilder;
-    let file = std::io::BufWriter::new(std::fs::File::create(path).map_err(io(path))?);
-    let err = |e: std::io::Error| SceneError::io(path, e);
-    let mut w = npyz::WriteOptions::new()
-        .default_dtype()
-        .shape(shape)
-        .writer(file)
-        .begin_nd()
-        .map_err(err)?;
-    w.extend(data.iter().copied()).map_err(err)?;
-    w.finish().map_err(err)
-}
-
 fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), SceneError> {
     let text =
         serde_json::to_vec_pretty(value).map_err(|e| SceneError::malformed(path, e.to_string()))?;
@@ -445,11 +427,13 @@ pub fn generate(
 
     // Ground truth.
     let gt = out.join("gt");
-    write_npy(
-        &gt.join("gaussian_object.npy"),
+    let objects_npy = gt.join("gaussian_object.npy");
+    crate::util::write_npy(
+        &objects_npy,
         &[gaussian_object.len() as u64],
         &gaussian_object,
-    )?;
+    )
+    .map_err(io(&objects_npy))?;
     let mut classes: Vec<String> = layout.objects.iter().map(|o| o.class.clone()).collect();
     classes.sort();
     classes.dedup();

@@ -8,6 +8,7 @@
 pub mod distill;
 pub mod eval;
 pub mod field;
+pub mod math;
 pub mod query;
 pub mod render;
 pub mod scene;

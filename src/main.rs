@@ -130,10 +130,8 @@ struct AblateArgs {
     /// Directory for the four fields (full, no-filter, no-semantic, no-geometric).
     #[arg(long)]
     out: PathBuf,
-    #[arg(long, default_value = "lerf", value_parser = parse_preset)]
-    preset: Preset,
-    #[arg(long)]
-    noise: Option<u32>,
+    #[command(flatten)]
+    params: ParamArgs,
     /// δ of the multi-mode evaluation (top1 is always evaluated too).
     #[arg(long, default_value_t = DEFAULT_MULTI_DELTA)]
     delta: f32,
@@ -147,10 +145,8 @@ struct BenchArgs {
     scene: Option<PathBuf>,
     #[arg(long, default_value_t = 3)]
     runs: usize,
-    #[arg(long, default_value = "lerf", value_parser = parse_preset)]
-    preset: Preset,
-    #[arg(long)]
-    noise: Option<u32>,
+    #[command(flatten)]
+    params: ParamArgs,
 }
 
 #[derive(Args)]
@@ -204,6 +200,25 @@ struct DistillArgs {
     /// Output directory for field.safetensors and meta.json.
     #[arg(long)]
     out: PathBuf,
+    #[command(flatten)]
+    params: ParamArgs,
+    /// Ablation: keep every mask (no 3D-aware filtering).
+    #[arg(long, conflicts_with_all = ["no_semantic", "no_geometric"])]
+    no_filter: bool,
+    /// Ablation: edges by 3D IoU only.
+    #[arg(long, conflicts_with = "no_geometric")]
+    no_semantic: bool,
+    /// Ablation: edges by CLIP cosine only.
+    #[arg(long)]
+    no_geometric: bool,
+    /// Print the distillation report as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Distillation parameters: a preset and per-value overrides (distill, ablate, bench).
+#[derive(Args)]
+struct ParamArgs {
     /// Dataset preset for (contrib, noise, iou, feat).
     #[arg(long, default_value = "lerf", value_parser = parse_preset)]
     preset: Preset,
@@ -222,18 +237,19 @@ struct DistillArgs {
     /// LangSplat mask level (0 default, 1 small, 2 medium, 3 large).
     #[arg(long, default_value_t = 3)]
     level: usize,
-    /// Ablation: keep every mask (no 3D-aware filtering).
-    #[arg(long, conflicts_with_all = ["no_semantic", "no_geometric"])]
-    no_filter: bool,
-    /// Ablation: edges by 3D IoU only.
-    #[arg(long, conflicts_with = "no_geometric")]
-    no_semantic: bool,
-    /// Ablation: edges by CLIP cosine only.
-    #[arg(long)]
-    no_geometric: bool,
-    /// Print the distillation report as JSON on stdout.
-    #[arg(long)]
-    json: bool,
+}
+
+impl ParamArgs {
+    fn params(&self) -> Result<DistillParams> {
+        let mut p = DistillParams::preset(self.preset);
+        p.contrib = self.contrib.unwrap_or(p.contrib);
+        p.noise = self.noise.unwrap_or(p.noise);
+        p.iou = self.iou.unwrap_or(p.iou);
+        p.feat = self.feat.unwrap_or(p.feat);
+        p.level = self.level;
+        p.validate().map_err(anyhow::Error::msg)?;
+        Ok(p)
+    }
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -399,20 +415,7 @@ impl Progress for BarProgress {
 }
 
 fn run_distill(a: DistillArgs, quiet: bool) -> Result<()> {
-    let mut params = DistillParams::preset(a.preset);
-    if let Some(v) = a.contrib {
-        params.contrib = v;
-    }
-    if let Some(v) = a.noise {
-        params.noise = v;
-    }
-    if let Some(v) = a.iou {
-        params.iou = v;
-    }
-    if let Some(v) = a.feat {
-        params.feat = v;
-    }
-    params.level = a.level;
+    let mut params = a.params.params()?;
     params.ablation = if a.no_filter {
         Ablation::NoFilter
     } else if a.no_semantic {
@@ -806,18 +809,10 @@ fn run_eval(a: EvalArgs, quiet: bool) -> Result<()> {
     Ok(())
 }
 
-fn params_from(preset: Preset, noise: Option<u32>) -> DistillParams {
-    let mut p = DistillParams::preset(preset);
-    if let Some(n) = noise {
-        p.noise = n;
-    }
-    p
-}
-
 fn run_ablate(a: AblateArgs, quiet: bool) -> Result<()> {
     let (source, gaussians) = eval::open_scene(&a.scene)?;
     let queries = eval_queries(&a.scene, None)?;
-    let base = params_from(a.preset, a.noise);
+    let base = a.params.params()?;
     let variants = [
         ("full", Ablation::None),
         ("no-filter", Ablation::NoFilter),
@@ -927,12 +922,9 @@ fn run_bench(a: BenchArgs, quiet: bool) -> Result<()> {
     let source = SceneSource::open(&scene)?;
     let plain_g = source.load_gaussians(true)?;
     let gaussians = source.load_gaussians(false)?;
-    let params = params_from(a.preset, a.noise);
-    let views: Vec<_> = source
-        .views
-        .iter()
-        .map(|v| v.load(params.level))
-        .collect::<Result<_, _>>()?;
+    let params = a.params.params()?;
+    // The plain render needs only the cameras, not the mask maps.
+    let cameras: Vec<Camera> = source.views.iter().map(|v| v.mask_camera()).collect();
     let (mut total, mut render_inject, mut filter, mut cluster, mut plain) =
         (vec![], vec![], vec![], vec![], vec![]);
     let mut last = None;
@@ -942,8 +934,8 @@ fn run_bench(a: BenchArgs, quiet: bool) -> Result<()> {
             distill::distill(&source, &gaussians, &CpuBackend, &params, &progress)?;
         progress.bar.finish_and_clear();
         let t = std::time::Instant::now();
-        for v in &views {
-            std::hint::black_box(CpuBackend.rgb(&plain_g, &v.camera, [0.0; 3])?);
+        for camera in &cameras {
+            std::hint::black_box(CpuBackend.rgb(&plain_g, camera, [0.0; 3])?);
         }
         plain.push(t.elapsed().as_secs_f64());
         total.push(report.timings.total);
@@ -989,8 +981,8 @@ fn run_bench(a: BenchArgs, quiet: bool) -> Result<()> {
         scene.display(),
         c.gaussians,
         c.views,
-        views[0].camera.width,
-        views[0].camera.height,
+        cameras[0].width,
+        cameras[0].height,
         CpuBackend.name()
     );
     println!("medians over {} runs:", total.len());

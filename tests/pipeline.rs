@@ -32,6 +32,15 @@ fn small_spec() -> ToySpec {
     }
 }
 
+/// The smallest toy scene that still clusters: for on-disk format checks.
+fn tiny_spec() -> ToySpec {
+    ToySpec {
+        gaussians_per_object: 800,
+        views: 10,
+        ..ToySpec::default()
+    }
+}
+
 fn params() -> DistillParams {
     DistillParams {
         noise: 50,
@@ -218,11 +227,7 @@ fn meta_for(
 
 #[test]
 fn field_round_trips_and_refuses_mismatches() {
-    let spec = ToySpec {
-        gaussians_per_object: 800,
-        views: 10,
-        ..ToySpec::default()
-    };
+    let spec = tiny_spec();
     let (_d, source, g, _) = toy(&spec);
     let (field, report) = distill::distill(&source, &g, &CpuBackend, &params(), &Silent).unwrap();
     let out = tempfile::tempdir().unwrap();
@@ -306,11 +311,7 @@ fn field_loads_in_python_safetensors() {
         eprintln!("SKIP: python3 with safetensors and numpy not available");
         return;
     }
-    let spec = ToySpec {
-        gaussians_per_object: 800,
-        views: 10,
-        ..ToySpec::default()
-    };
+    let spec = tiny_spec();
     let (_d, source, g, _) = toy(&spec);
     let (field, report) = distill::distill(&source, &g, &CpuBackend, &params(), &Silent).unwrap();
     let out = tempfile::tempdir().unwrap();

@@ -202,6 +202,17 @@ pub fn evaluate(
         .map(|q| query::select(field, &q.embedding, mode))
         .collect::<Result<_, _>>()?;
 
+    // Each query's Gaussian subset, built once and rendered at every frame.
+    let subsets: Vec<Vec<bool>> = selections.iter().map(|s| s.mask(gaussians.len())).collect();
+    // LERF-OVS: render the selection, binarise at alpha > 0.7, IoU with the GT mask.
+    let score = |qi: usize, cam: &Camera, gt: &[bool]| -> Result<f64, EvalError> {
+        let alpha = CpuBackend.alpha(gaussians, cam, Some(&subsets[qi]))?;
+        Ok(metrics::mask_iou(
+            &metrics::binarize(&alpha, ALPHA_THRESHOLD),
+            gt,
+        )?)
+    };
+
     // 2D: (frame, query) pairs with a non-empty GT mask.
     let mut per_query_ious: Vec<Vec<f64>> = vec![Vec::new(); queries.len()];
     match frames {
@@ -210,7 +221,7 @@ pub fn evaluate(
             if cams_path.is_file() {
                 let cams = cameras::read_cameras_json(&cams_path)?;
                 for cam in &cams {
-                    for (qi, sel) in selections.iter().enumerate() {
+                    for qi in 0..queries.len() {
                         let path = scene.join(format!("gt/test_masks/{}/{qi:03}.png", cam.name));
                         let Some(gt) = gt_mask_png(&path, cam)? else {
                             continue;
@@ -218,12 +229,7 @@ pub fn evaluate(
                         if !gt.iter().any(|&b| b) {
                             continue;
                         }
-                        let alpha =
-                            CpuBackend.alpha(gaussians, cam, Some(&sel.mask(gaussians.len())))?;
-                        per_query_ious[qi].push(metrics::mask_iou(
-                            &metrics::binarize(&alpha, ALPHA_THRESHOLD),
-                            &gt,
-                        )?);
+                        per_query_ious[qi].push(score(qi, cam, &gt)?);
                     }
                 }
             }
@@ -245,15 +251,7 @@ pub fn evaluate(
                     let Some(qi) = queries.iter().position(|q| &q.text == category) else {
                         continue;
                     };
-                    let alpha = CpuBackend.alpha(
-                        gaussians,
-                        &cam,
-                        Some(&selections[qi].mask(gaussians.len())),
-                    )?;
-                    per_query_ious[qi].push(metrics::mask_iou(
-                        &metrics::binarize(&alpha, ALPHA_THRESHOLD),
-                        gt,
-                    )?);
+                    per_query_ious[qi].push(score(qi, &cam, gt)?);
                 }
             }
         }
@@ -264,7 +262,12 @@ pub fn evaluate(
     // 3D IoU over Gaussians.
     let mut results = Vec::new();
     let mut ious_3d = Vec::new();
-    for ((q, sel), ious) in queries.iter().zip(&selections).zip(&per_query_ious) {
+    for (((q, sel), subset), ious) in queries
+        .iter()
+        .zip(&selections)
+        .zip(&subsets)
+        .zip(&per_query_ious)
+    {
         let iou_3d = match &truth {
             Some(t) if !q.gt_objects.is_empty() => {
                 let gt: Vec<bool> = t
@@ -272,7 +275,7 @@ pub fn evaluate(
                     .iter()
                     .map(|&o| o >= 0 && q.gt_objects.contains(&(o as u32)))
                     .collect();
-                let v = 100.0 * metrics::iou_3d(&sel.mask(gaussians.len()), &gt)?;
+                let v = 100.0 * metrics::iou_3d(subset, &gt)?;
                 ious_3d.push(v);
                 Some(v)
             }

@@ -150,24 +150,7 @@ impl ViewTransform {
 /// 3D covariance Σ = R S Sᵀ Rᵀ from activated scale and a unit (w, x, y, z) quaternion, as the
 /// symmetric upper triangle (xx, xy, xz, yy, yz, zz).
 pub fn covariance_3d(scale: [f32; 3], rotation: [f32; 4]) -> [f64; 6] {
-    let [w, x, y, z] = rotation.map(f64::from);
-    let r = [
-        [
-            1.0 - 2.0 * (y * y + z * z),
-            2.0 * (x * y - w * z),
-            2.0 * (x * z + w * y),
-        ],
-        [
-            2.0 * (x * y + w * z),
-            1.0 - 2.0 * (x * x + z * z),
-            2.0 * (y * z - w * x),
-        ],
-        [
-            2.0 * (x * z - w * y),
-            2.0 * (y * z + w * x),
-            1.0 - 2.0 * (x * x + y * y),
-        ],
-    ];
+    let r = crate::math::unit_quaternion_matrix(rotation.map(f64::from));
     let s = scale.map(f64::from);
     // M = R S; Σ = M Mᵀ.
     let m = [

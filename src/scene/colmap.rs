@@ -214,24 +214,7 @@ pub fn rotation_from_quaternion(q: [f64; 4]) -> Option<[[f64; 3]; 3]> {
     if !(n.is_finite() && n > 0.0) {
         return None;
     }
-    let [w, x, y, z] = q.map(|c| c / n);
-    Some([
-        [
-            1.0 - 2.0 * (y * y + z * z),
-            2.0 * (x * y - w * z),
-            2.0 * (x * z + w * y),
-        ],
-        [
-            2.0 * (x * y + w * z),
-            1.0 - 2.0 * (x * x + z * z),
-            2.0 * (y * z - w * x),
-        ],
-        [
-            2.0 * (x * z - w * y),
-            2.0 * (y * z + w * x),
-            1.0 - 2.0 * (x * x + y * y),
-        ],
-    ])
+    Some(crate::math::unit_quaternion_matrix(q.map(|c| c / n)))
 }
 
 /// Unit quaternion (w, x, y, z) with w ≥ 0 of a rotation matrix (Shepperd's method, stable for

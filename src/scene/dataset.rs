@@ -195,6 +195,16 @@ impl SceneSource {
 }
 
 impl ViewSource {
+    /// The camera at the mask maps' resolution (what distillation renders), without reading
+    /// the maps.
+    pub fn mask_camera(&self) -> Camera {
+        if (self.camera.width, self.camera.height) == (self.mask_width, self.mask_height) {
+            self.camera.clone()
+        } else {
+            self.camera.resized(self.mask_width, self.mask_height)
+        }
+    }
+
     /// Loads level `level` (0..=3; LERF-OVS uses 3) of this view.
     pub fn load(&self, level: usize) -> Result<LoadedView, SceneError> {
         if level >= LEVELS {
@@ -216,15 +226,9 @@ impl ViewSource {
                 self.features.display()
             )));
         }
-        let camera =
-            if (self.camera.width, self.camera.height) == (self.mask_width, self.mask_height) {
-                self.camera.clone()
-            } else {
-                self.camera.resized(self.mask_width, self.mask_height)
-            };
         Ok(LoadedView {
             name: self.name.clone(),
-            camera,
+            camera: self.mask_camera(),
             mask_ids: v.mask_ids,
             features: v.features,
             feature_rows: v.feature_rows,

@@ -468,13 +468,7 @@ mod tests {
         let tok = ClipTokenizer::new();
         let mut failures = Vec::new();
         for case in cases {
-            let text = case["text"].as_str().unwrap();
-            let want: Vec<i64> = case["ids"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|v| v.as_i64().unwrap())
-                .collect();
+            let (text, want) = reference_case(case);
             let got = tok.tokenize(text);
             if got != want {
                 failures.push(format!("{text:?}: got {got:?}, want {want:?}"));
@@ -495,6 +489,18 @@ mod tests {
         println!("{} OpenCLIP reference cases reproduced", cases.len());
     }
 
+    /// A reference case: its text and OpenCLIP's ids (trailing padding omitted).
+    fn reference_case(case: &serde_json::Value) -> (&str, Vec<i64>) {
+        let text = case["text"].as_str().expect("case text");
+        let ids = case["ids"].as_array().expect("case ids");
+        (
+            text,
+            ids.iter()
+                .map(|v| v.as_i64().expect("integer id"))
+                .collect(),
+        )
+    }
+
     /// Cases generated with open_clip 4.3.0's own SimpleTokenizer (ftfy 6.3.1, CPython 3.11)
     /// for the cleaning paths the shared reference does not reach.
     #[test]
@@ -505,13 +511,7 @@ mod tests {
         let mut failures = Vec::new();
         let cases = json["cases"].as_array().unwrap();
         for case in cases {
-            let text = case["text"].as_str().unwrap();
-            let want: Vec<i64> = case["ids"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|v| v.as_i64().unwrap())
-                .collect();
+            let (text, want) = reference_case(case);
             let got = tok.tokenize(text);
             if got != want {
                 failures.push(format!(

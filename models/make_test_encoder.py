@@ -8,7 +8,8 @@ Deterministic: fixed seeds and a fixed graph, so every run writes the same bytes
 
 Outputs (under --out, default models/test-encoder/):
   model.onnx            variable-length text tower: int64 input_ids [batch, sequence] ->
-                        float32 text_embeds [batch, 512]; width 32 (about 6.4 MB)
+                        float32 text_embeds [batch, 512]; width 64, float16 token table
+                        (about 6.5 MB); words dominate its embeddings (see make_weights)
   model-fixed77.onnx    the same graph with a fixed 77-token axis, width 4, dim 256 (about 0.8 MB),
                         for the fixed-length feed and the dimension-mismatch check
   reference.json        for each model and a handful of texts: OpenCLIP token ids and the
@@ -66,21 +67,36 @@ CASES = [
 ]
 
 
-def make_weights(width, dim, seed):
+SOT, EOT = 49406, 49407
+
+
+def make_weights(width, dim, seed, words_dominate):
+    """Random weights. With words_dominate, the special tokens and positions are small and the
+    attention nearly uniform, so the pooled EOT feature is mostly the mean of the words' values:
+    different words give clearly different embeddings and "green apple" lands near "apple"
+    (the synthetic benchmark builds its classes from these embeddings). Without it, every
+    embedding is dominated by the shared EOT and position vectors (cosines 0.5-0.9 between any
+    two texts), which is enough to pin down the computation but not to tell classes apart."""
     rng = np.random.default_rng(seed)
 
     def normal(shape, std):
         return (rng.standard_normal(shape) * std).astype(np.float32)
 
+    tokens = normal((VOCAB, width), 0.5)
+    if words_dominate:
+        tokens[[SOT, EOT]] *= 0.05
+    qk_std = width**-0.5 * (0.2 if words_dominate else 1.0)
+    vo_std = width**-0.5 * (2.0 if words_dominate else 1.0)
     w = {
-        "token_embedding": normal((VOCAB, width), 0.5),
-        "positional_embedding": normal((CONTEXT, width), 0.1),
+        # float16 halves the file; the graph casts it to float32 right after the Gather.
+        "token_embedding": tokens.astype(np.float16) if words_dominate else tokens,
+        "positional_embedding": normal((CONTEXT, width), 0.02 if words_dominate else 0.1),
         "ln_1.weight": (1.0 + normal((width,), 0.1)).astype(np.float32),
         "ln_1.bias": normal((width,), 0.1),
-        "attn.q": normal((width, width), width**-0.5),
-        "attn.k": normal((width, width), width**-0.5),
-        "attn.v": normal((width, width), width**-0.5),
-        "attn.out": normal((width, width), width**-0.5),
+        "attn.q": normal((width, width), qk_std),
+        "attn.k": normal((width, width), qk_std),
+        "attn.v": normal((width, width), vo_std),
+        "attn.out": normal((width, width), vo_std),
         "ln_final.weight": (1.0 + normal((width,), 0.1)).astype(np.float32),
         "ln_final.bias": normal((width,), 0.1),
         "text_projection": normal((width, dim), width**-0.5),
@@ -102,8 +118,13 @@ def build_graph(w, width, dim, fixed):
         numpy_helper.from_array(np.array([0, 1], dtype=np.int64), "axes01"),
     ]
     N = helper.make_node
+    half = w["token_embedding"].dtype == np.float16
     nodes = [
-        N("Gather", ["token_embedding", "input_ids"], ["tok"], axis=0),
+        N("Gather", ["token_embedding", "input_ids"], ["tok16" if half else "tok"], axis=0),
+    ]
+    if half:
+        nodes.append(N("Cast", ["tok16"], ["tok"], to=TensorProto.FLOAT))
+    nodes += [
         # L = shape(input_ids)[1], kept as a 1-element tensor for Slice.
         N("Shape", ["input_ids"], ["ids_shape"]),
         N("Slice", ["ids_shape", "one1", "two1"], ["seq_len"]),
@@ -233,16 +254,16 @@ def main():
         assert ids[0] == 49406 and ids[-1] == 49407 and len(ids) <= CONTEXT, text
 
     specs = [
-        # file, width, dim, fixed 77, seed
-        ("model.onnx", 32, 512, False, 0),
-        ("model-fixed77.onnx", 4, 256, True, 1),
+        # file, width, dim, fixed 77, seed, words dominate
+        ("model.onnx", 64, 512, False, 0, True),
+        ("model-fixed77.onnx", 4, 256, True, 1, False),
     ]
     reference = {
         "generator": "models/make_test_encoder.py (numpy float64 from the ONNX initializers)",
         "models": {},
     }
-    for name, width, dim, fixed, seed in specs:
-        w = make_weights(width, dim, seed)
+    for name, width, dim, fixed, seed, words in specs:
+        w = make_weights(width, dim, seed, words)
         model = build_graph(w, width, dim, fixed)
         with open(os.path.join(args.out, name), "wb") as f:
             f.write(model.SerializeToString())

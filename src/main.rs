@@ -170,6 +170,10 @@ struct SynthArgs {
     /// Skip rendering images/ (faster; nothing else needs them).
     #[arg(long)]
     no_images: bool,
+    /// ONNX text tower whose embedding space the features speak (default: LIGHTSPLAT_MODEL or
+    /// the bundled test encoder); query the scene with the same one.
+    #[arg(long)]
+    model: Option<PathBuf>,
 }
 
 fn parse_size(s: &str) -> Result<(u32, u32), String> {
@@ -191,6 +195,10 @@ struct DemoArgs {
     out: Option<PathBuf>,
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// ONNX text tower for the scene's features and the queries (default: LIGHTSPLAT_MODEL or
+    /// the bundled test encoder).
+    #[arg(long)]
+    model: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -592,8 +600,10 @@ fn run_demo(a: DemoArgs) -> Result<()> {
     };
     let scene_dir = root.join("scene");
     let field_dir = root.join("field");
+    let encoder = open_encoder(a.model.as_deref())?;
     let spec = SynthSpec {
         images: false,
+        dim: encoder.dim(),
         ..SynthSpec::preset(SynthPreset::Tiny, a.seed)
     };
     println!(
@@ -604,7 +614,7 @@ fn run_demo(a: DemoArgs) -> Result<()> {
         spec.height,
         scene_dir.display()
     );
-    let summary = synth::generate(&scene_dir, &spec, &|_, _, _| {})?;
+    let summary = synth::generate(&scene_dir, &spec, &encoder, &|_, _, _| {})?;
     let source = SceneSource::open(&scene_dir)?;
     let gaussians = source.load_gaussians(false)?;
     let params = DistillParams {
@@ -629,16 +639,22 @@ fn run_demo(a: DemoArgs) -> Result<()> {
         c.gaussians,
         report.timings.total
     );
-    println!("3. querying its {} classes (multi mode, δ {DEFAULT_MULTI_DELTA}); precision = share of the selected Gaussians on the right objects:", summary.classes);
+    println!(
+        "3. text queries, one per class, encoded by {} (multi mode, δ {DEFAULT_MULTI_DELTA}); precision = share of the selected Gaussians on the right objects:",
+        encoder.model_path().display()
+    );
+    println!("   ({} classes)", summary.classes);
     let queries = eval::read_queries(&scene_dir.join("gt/queries.json"))?;
     let truth = eval::read_truth(&scene_dir)?
         .ok_or_else(|| anyhow::anyhow!("synthetic scene without gt/"))?;
     let mode = SelectMode::Multi {
         delta: DEFAULT_MULTI_DELTA,
     };
+    encoder.check_dim(field.dim)?;
     for q in &queries {
         let t = std::time::Instant::now();
-        let sel = query::select(&field, &q.embedding, mode)?;
+        let embedding = encoder.encode(&q.text)?;
+        let sel = query::select(&field, &embedding, mode)?;
         let ms = t.elapsed().as_secs_f64() * 1e3;
         let on_target = sel
             .indices
@@ -651,7 +667,7 @@ fn run_demo(a: DemoArgs) -> Result<()> {
             })
             .count();
         println!(
-            "   {:<13} {:>2} cluster(s), {:>6} Gaussians, precision {:.2}  ({ms:.2} ms)",
+            "   {:<13} {:>2} cluster(s), {:>6} Gaussians, precision {:.2}  ({ms:.2} ms to encode and select)",
             q.text,
             sel.clusters.len(),
             sel.indices.len(),
@@ -700,13 +716,15 @@ fn run_synth(a: SynthArgs, quiet: bool) -> Result<()> {
         spec.height = h;
     }
     spec.images = !a.no_images;
+    let encoder = open_encoder(a.model.as_deref())?;
+    spec.dim = encoder.dim();
     let bar = BarProgress::new(spec.views, quiet);
     let progress = |stage: &str, done: usize, total: usize| {
         bar.bar.set_prefix(stage.to_string());
         bar.bar.set_length(total as u64);
         bar.bar.set_position(done as u64);
     };
-    let summary = synth::generate(&a.out, &spec, &progress)?;
+    let summary = synth::generate(&a.out, &spec, &encoder, &progress)?;
     bar.bar.finish_and_clear();
     if !quiet {
         eprintln!(
@@ -907,11 +925,13 @@ fn run_bench(a: BenchArgs, quiet: bool) -> Result<()> {
         Some(s) => s,
         None => {
             let dir = std::env::temp_dir().join(format!("lightsplat-bench-{}", std::process::id()));
+            let encoder = open_encoder(None)?;
             let spec = SynthSpec {
                 images: false,
+                dim: encoder.dim(),
                 ..SynthSpec::preset(SynthPreset::Tiny, 0)
             };
-            synth::generate(&dir, &spec, &|_, _, _| {})?;
+            synth::generate(&dir, &spec, &encoder, &|_, _, _| {})?;
             eprintln!(
                 "no scene given: measuring a synthetic tiny scene at {}",
                 dir.display()

@@ -40,14 +40,17 @@ fn small(seed: u64) -> SynthSpec {
 
 #[test]
 fn same_seed_same_bytes_other_seed_other_scene() {
+    let Some(encoder) = lightsplat::text::test_encoder_or_skip("same_seed_same_bytes") else {
+        return;
+    };
     let (a, b, c) = (
         tempfile::tempdir().unwrap(),
         tempfile::tempdir().unwrap(),
         tempfile::tempdir().unwrap(),
     );
-    generate(a.path(), &small(5), &|_, _, _| {}).unwrap();
-    generate(b.path(), &small(5), &|_, _, _| {}).unwrap();
-    generate(c.path(), &small(6), &|_, _, _| {}).unwrap();
+    generate(a.path(), &small(5), &encoder, &|_, _, _| {}).unwrap();
+    generate(b.path(), &small(5), &encoder, &|_, _, _| {}).unwrap();
+    generate(c.path(), &small(6), &encoder, &|_, _, _| {}).unwrap();
     let (ha, hb, hc) = (hashes(a.path()), hashes(b.path()), hashes(c.path()));
     assert!(ha.len() > 30, "{} files", ha.len());
     assert_eq!(ha, hb, "same seed must write the same bytes");
@@ -69,12 +72,15 @@ fn same_seed_same_bytes_other_seed_other_scene() {
 
 #[test]
 fn synthetic_scene_reads_distills_and_evaluates() {
+    let Some(encoder) = lightsplat::text::test_encoder_or_skip("synthetic_scene_reads") else {
+        return;
+    };
     let dir = tempfile::tempdir().unwrap();
     let spec = SynthSpec {
         images: false,
         ..SynthSpec::preset(SynthPreset::Tiny, 2)
     };
-    let summary = generate(dir.path(), &spec, &|_, _, _| {}).unwrap();
+    let summary = generate(dir.path(), &spec, &encoder, &|_, _, _| {}).unwrap();
     let source = SceneSource::open(dir.path()).unwrap();
     assert_eq!(source.views.len(), spec.views);
     assert_eq!(source.feature_dim, 512);

@@ -1,7 +1,11 @@
-//! The synthetic CLIP-like feature space. Measured facts it reproduces (DESIGN.md): crops of
-//! unrelated objects have cosine ~0.6–0.8 (a shared direction plus "crop style"), one object
-//! across views 0.85–0.98, text embeddings sit closer to each other than to images (lower
-//! text–image cosine), and some classes are confusable ("apple" / "green apple").
+//! The synthetic CLIP-like feature space, anchored to a real text encoder: a class's image
+//! direction comes from the encoder's embedding of its name, and text queries are the encoder's
+//! own output, so `select --text "chair"` works on a synthetic scene. Measured facts it
+//! reproduces (DESIGN.md): crops of unrelated objects have cosine ~0.6–0.8 (a shared direction
+//! plus "crop style"), one object across views 0.85–0.98, text–image cosine below image–image,
+//! and some classes are confusable ("apple" / "green apple", through the encoder).
+
+use std::collections::HashMap;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -19,17 +23,43 @@ const STYLE_DIMS: usize = 8;
 const STYLE: f32 = 0.08;
 /// Isotropic per-crop noise (per component).
 const NOISE: f32 = 0.01;
-/// Text embeddings: class direction, image-common and text-common weights.
-const TEXT_CLASS: f32 = 0.35;
-const TEXT_IMAGE_COMMON: f32 = 0.25;
-const TEXT_COMMON: f32 = 0.9;
+
+/// The text side of the synthetic world: the encoder the scene will be queried with. Class
+/// names are embedded through it, so a text query of a class name finds that class's crops.
+pub trait TextSpace {
+    /// Unit embeddings of `texts`, in order.
+    fn embed_all(&self, texts: &[String]) -> Result<Vec<Vec<f32>>, String>;
+    /// What produced the embeddings (recorded in gt/synth.json).
+    fn describe(&self) -> String;
+}
+
+impl TextSpace for crate::text::TextEncoder {
+    fn embed_all(&self, texts: &[String]) -> Result<Vec<Vec<f32>>, String> {
+        self.encode_batch(texts).map_err(|e| e.to_string())
+    }
+    fn describe(&self) -> String {
+        self.model_path().display().to_string()
+    }
+}
+
+/// Share of a class's image direction that its name's text embedding determines; the rest is
+/// appearance the name does not say (a direction seeded by the name). With the test encoder,
+/// 0.8 keeps every class's own text embedding its best match by a margin of >= 0.11 in cosine
+/// over every other class or part name of the generator, while unrelated classes' image
+/// directions stay within about +-0.4 of orthogonal (text embeddings alone spread +-0.6).
+const TEXT_SHARE: f32 = 0.8;
+
+struct Word {
+    text: Vec<f32>,
+    direction: Vec<f32>,
+}
 
 pub struct FeatureSpace {
     pub dim: usize,
     seed: u64,
     common: Vec<f32>,
-    text_common: Vec<f32>,
     style: Vec<Vec<f32>>,
+    words: HashMap<String, Word>,
 }
 
 fn unit_from(seed: u64, dim: usize) -> Vec<f32> {
@@ -64,37 +94,69 @@ fn name_seed(name: &str) -> u64 {
 }
 
 impl FeatureSpace {
-    pub fn new(dim: usize, seed: u64) -> Self {
-        let common = unit_from(seed ^ 0xC0FFEE, dim);
-        let text_common = unit_from(seed ^ 0x7E47, dim);
-        let style = (0..STYLE_DIMS)
-            .map(|k| unit_from(seed ^ (0x57E1 + k as u64), dim))
+    /// Embeds `vocabulary` (every class and part name the scene uses, and any others that
+    /// should shape the space) through `text`. A name's image direction is its text embedding
+    /// minus the vocabulary's mean (what all texts share says nothing about the class), mixed
+    /// with a seeded appearance direction.
+    pub fn new(text: &dyn TextSpace, vocabulary: &[String], seed: u64) -> Result<Self, String> {
+        let mut names: Vec<String> = vocabulary.to_vec();
+        names.sort();
+        names.dedup();
+        if names.is_empty() {
+            return Err("the synthetic vocabulary is empty".into());
+        }
+        let embedded = text.embed_all(&names)?;
+        let dim = embedded.first().map(Vec::len).unwrap_or(0);
+        if dim == 0 || embedded.iter().any(|e| e.len() != dim) {
+            return Err(format!(
+                "the text encoder returned embeddings of inconsistent or zero dimension ({dim})"
+            ));
+        }
+        if embedded.iter().flatten().any(|x| !x.is_finite()) {
+            return Err("the text encoder returned a non-finite embedding".into());
+        }
+        let mut mean = vec![0.0f32; dim];
+        for e in &embedded {
+            axpy(&mut mean, 1.0 / embedded.len() as f32, e);
+        }
+        let appearance = (1.0 - TEXT_SHARE * TEXT_SHARE).sqrt();
+        let words = names
+            .into_iter()
+            .zip(embedded)
+            .map(|(name, e)| {
+                let mut own = e.clone();
+                axpy(&mut own, -1.0, &mean);
+                let mut d = vec![0.0; dim];
+                axpy(&mut d, TEXT_SHARE, &normalized(own));
+                axpy(&mut d, appearance, &unit_from(seed ^ name_seed(&name), dim));
+                let word = Word {
+                    text: e,
+                    direction: normalized(d),
+                };
+                (name, word)
+            })
             .collect();
-        FeatureSpace {
+        Ok(FeatureSpace {
             dim,
             seed,
-            common,
-            text_common,
-            style,
-        }
+            common: unit_from(seed ^ 0xC0FFEE, dim),
+            style: (0..STYLE_DIMS)
+                .map(|k| unit_from(seed ^ (0x57E1 + k as u64), dim))
+                .collect(),
+            words,
+        })
     }
 
-    /// A word's own direction. Multi-word names mix their head noun with the modifier, which is
-    /// what makes "green apple" confusable with "apple".
+    fn word(&self, name: &str) -> &Word {
+        // Every name the generator uses is put in the vocabulary first; a miss is a bug here.
+        self.words
+            .get(name)
+            .unwrap_or_else(|| panic!("synthetic name {name:?} is not in the vocabulary"))
+    }
+
+    /// A name's image direction.
     pub fn class_direction(&self, name: &str) -> Vec<f32> {
-        let words: Vec<&str> = name.split_whitespace().collect();
-        if words.len() >= 2 {
-            let head = self.class_direction(words[words.len() - 1]);
-            let modifier = unit_from(
-                self.seed ^ name_seed(&words[..words.len() - 1].join(" ")),
-                self.dim,
-            );
-            let mut v = vec![0.0; self.dim];
-            axpy(&mut v, 0.8, &head);
-            axpy(&mut v, 0.6, &modifier);
-            return normalized(v);
-        }
-        unit_from(self.seed ^ name_seed(name), self.dim)
+        self.word(name).direction.clone()
     }
 
     /// Unit image prototype of a class.
@@ -149,14 +211,9 @@ impl FeatureSpace {
         self.crop(&[(normalized(v), 1.0)], rng)
     }
 
-    /// A text query's embedding: mostly the text modality's shared direction, so its cosine to
-    /// image prototypes is low (~0.4 for its class, ~0.2 for others) as with CLIP.
+    /// A text query's embedding: exactly what the encoder returns for it.
     pub fn text_embedding(&self, text: &str) -> Vec<f32> {
-        let mut v = vec![0.0; self.dim];
-        axpy(&mut v, TEXT_CLASS, &self.class_direction(text));
-        axpy(&mut v, TEXT_IMAGE_COMMON, &self.common);
-        axpy(&mut v, TEXT_COMMON, &self.text_common);
-        normalized(v)
+        self.word(text).text.clone()
     }
 }
 
@@ -172,7 +229,12 @@ mod tests {
     /// one object across views 0.85–0.98, text below image–image.
     #[test]
     fn cosines_look_like_clip() {
-        let fs = FeatureSpace::new(512, 3);
+        let Some(encoder) = crate::text::test_encoder_or_skip("cosines_look_like_clip") else {
+            return;
+        };
+        let mut vocabulary: Vec<String> = crate::synth::layout::vocabulary();
+        vocabulary.extend(["sofa", "lamp"].map(String::from));
+        let fs = FeatureSpace::new(&encoder, &vocabulary, 3).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let classes = [
             "chair", "sofa", "table", "lamp", "cup", "book", "bottle", "door", "floor", "wall",
@@ -203,13 +265,30 @@ mod tests {
             own > not + 0.1 && own < mo,
             "text-image: own {own}, other {not}"
         );
-        // Confusable pair: "apple" is closer to "green apple" than to an unrelated class.
+        // Every class's own text embedding is its best match among the classes.
+        for c in classes {
+            let q = fs.text_embedding(c);
+            let own = cos(&q, &fs.image_prototype(c));
+            for o in classes.iter().filter(|o| *o != &c) {
+                let other = cos(&q, &fs.image_prototype(o));
+                assert!(own > other + 0.05, "{c:?}: own {own}, {o:?} {other}");
+            }
+        }
+        // Confusable pair (through the encoder: the two texts share a word): "apple" is closer
+        // to "green apple" than to the unrelated classes on average, and closest to "apple".
         let qa = fs.text_embedding("apple");
         let ga = cos(&qa, &fs.image_prototype("green apple"));
         let ap = cos(&qa, &fs.image_prototype("apple"));
+        let unrelated = mean(
+            &classes
+                .iter()
+                .map(|c| cos(&qa, &fs.image_prototype(c)))
+                .collect::<Vec<_>>(),
+        );
+        eprintln!("apple query: apple {ap:.3}, green apple {ga:.3}, unrelated {unrelated:.3}");
         assert!(
-            ga > not + 0.05 && ga < ap,
-            "apple vs green apple: {ap} / {ga}"
+            ga > unrelated + 0.05 && ga < ap,
+            "apple vs green apple: {ap} / {ga} (unrelated mean {unrelated})"
         );
     }
 }

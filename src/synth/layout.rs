@@ -86,6 +86,33 @@ const SMALL: &[(&str, &[&str])] = &[
     ("camera", &["body", "lens"]),
 ];
 
+/// Furniture and room classes with their parts, as `build` names them.
+const FURNITURE: &[(&str, &[&str])] = &[
+    ("floor", &["floor"]),
+    ("wall", &["wall"]),
+    ("door", &["panel", "handle"]),
+    ("table", &["top", "leg"]),
+    ("chair", &["seat", "back", "leg"]),
+    ("sofa", &["seat", "back", "arm"]),
+    ("cabinet", &["body", "door"]),
+    ("lamp", &["shade", "pole", "base"]),
+    ("potted plant", &["pot", "leaves"]),
+];
+
+/// Every class and part name a synthetic room can contain (the feature space embeds them all,
+/// so its mean text direction does not depend on which objects one seed draws).
+pub fn vocabulary() -> Vec<String> {
+    let mut names: Vec<String> = FURNITURE
+        .iter()
+        .chain(SMALL)
+        .flat_map(|(class, parts)| std::iter::once(*class).chain(parts.iter().copied()))
+        .map(String::from)
+        .collect();
+    names.sort();
+    names.dedup();
+    names
+}
+
 /// Builds the room for `f`, deterministically from `rng`.
 pub fn build(f: &Furnishing, rng: &mut ChaCha8Rng) -> Layout {
     let mut b = Builder {
@@ -503,4 +530,29 @@ pub fn cameras(
         })
         .collect();
     (train, test)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn every_built_name_is_in_the_vocabulary() {
+        let vocabulary = vocabulary();
+        for seed in 0..20 {
+            let f = Furnishing {
+                tables: 2,
+                chairs: 4,
+                small_objects: 16,
+                room: [6.0, 5.0],
+            };
+            let layout = build(&f, &mut ChaCha8Rng::seed_from_u64(seed));
+            for o in &layout.objects {
+                for name in std::iter::once(&o.class).chain(&o.parts) {
+                    assert!(vocabulary.contains(name), "{name:?} missing from vocabulary()");
+                }
+            }
+        }
+    }
 }

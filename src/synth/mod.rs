@@ -18,6 +18,7 @@ use serde::{Deserialize, Serialize};
 use crate::render::{Backend, CpuBackend};
 use crate::scene::ply::RawGaussians;
 use crate::scene::{cameras, colmap, language, ply, Camera, SceneError};
+pub use features::TextSpace;
 use features::FeatureSpace;
 use geometry::{add, cross, normalize, scale, Primitive};
 use layout::{Furnishing, Layout, SynthObject};
@@ -145,6 +146,8 @@ pub struct SynthSummary {
     pub classes: usize,
     pub gaussians: usize,
     pub masks_level3: usize,
+    /// The text encoder whose embedding space the features speak.
+    pub text_encoder: String,
     pub seconds: f64,
 }
 
@@ -310,9 +313,14 @@ fn write_mask_png(path: &Path, w: u32, h: u32, mask: &[bool]) -> Result<(), Scen
 }
 
 /// Writes a complete synthetic scene into `out` and returns what it made.
+///
+/// `text` is the encoder the scene will be queried with: class and part names are embedded
+/// through it (see `features`), and the feature dimension is its output dimension (`spec.dim`
+/// must match it).
 pub fn generate(
     out: &Path,
     spec: &SynthSpec,
+    text: &dyn TextSpace,
     progress: &(dyn Fn(&str, usize, usize) + Sync),
 ) -> Result<SynthSummary, SceneError> {
     let started = std::time::Instant::now();
@@ -332,7 +340,26 @@ pub fn generate(
         spec.height,
         &mut rng,
     );
-    let fs = FeatureSpace::new(spec.dim, spec.seed ^ 0x5EED);
+    let mut vocabulary = layout::vocabulary();
+    for o in &layout.objects {
+        vocabulary.push(o.class.clone());
+        vocabulary.extend(o.parts.iter().cloned());
+    }
+    progress("embedding class names", 0, 1);
+    let fs = FeatureSpace::new(text, &vocabulary, spec.seed ^ 0x5EED).map_err(|e| {
+        SceneError::Inconsistent(format!(
+            "embedding the synthetic class names with {}: {e}",
+            text.describe()
+        ))
+    })?;
+    if fs.dim != spec.dim {
+        return Err(SceneError::Inconsistent(format!(
+            "the synthetic spec asks for {}-dimensional features but the text encoder {} gives {}",
+            spec.dim,
+            text.describe(),
+            fs.dim
+        )));
+    }
     for d in ["language_features", "images", "sparse/0", "gt/test_masks"] {
         let p = out.join(d);
         std::fs::create_dir_all(&p).map_err(io(&p))?;
@@ -499,6 +526,7 @@ pub fn generate(
         classes: classes.len(),
         gaussians: gaussian_object.len(),
         masks_level3: level3_masks.iter().sum(),
+        text_encoder: text.describe(),
         seconds: started.elapsed().as_secs_f64(),
     };
     // Provenance without the timing, so a seed always writes the same bytes.

@@ -23,3 +23,22 @@ pub use tokenizer::{
     clean_text, fix_text, html_unescape, padded, ClipTokenizer, CONTEXT_LENGTH, EOT, SOT,
     VOCAB_SIZE,
 };
+
+/// For tests (ours and downstream): the bundled test encoder, or `None` with a SKIP line when
+/// ONNX Runtime is missing — unless `REQUIRE_ORT=1`, where a missing runtime fails the test.
+#[doc(hidden)]
+pub fn test_encoder_or_skip(test: &str) -> Option<TextEncoder> {
+    let required = std::env::var_os("REQUIRE_ORT").is_some_and(|v| !v.is_empty() && v != "0");
+    if let Err(e) = find_runtime_library() {
+        if required {
+            panic!("REQUIRE_ORT is set but {e}");
+        }
+        println!("SKIP: {test}: {e}");
+        return None;
+    }
+    let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/test-encoder/model.onnx");
+    match TextEncoder::open(&model) {
+        Ok(e) => Some(e),
+        Err(e) => panic!("the bundled test encoder {} does not open: {e}", model.display()),
+    }
+}

@@ -1,8 +1,363 @@
 openapi: 3.1.0
 info:
-  title: LightSplat
+  title: LightSplat query server
   version: 0.1.0
-  description: >
-    The query server is not implemented yet; this build ships only the command line
-    (distill, select, segment, render, demo). Paths are added with the server.
-paths: {}
+  description: |
+    Upload a 3D Gaussian Splatting scene with its cameras and LangSplat-style SAM masks + CLIP
+    features; the server distills it (LightSplat, training-free) through a job queue and answers
+    text queries from memory. Every error is `{"error": {"code", "message"}}`. When the server
+    runs with `--api-key-file`, every route but /healthz and /readyz needs
+    `Authorization: Bearer <key>`.
+servers:
+  - url: http://127.0.0.1:7878
+security:
+  - bearer: []
+paths:
+  /healthz:
+    get:
+      summary: Liveness
+      security: []
+      responses:
+        "200":
+          description: The process is up.
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  status: {type: string, const: ok}
+  /readyz:
+    get:
+      summary: Readiness (data directory loaded, not shutting down), backend and text encoder
+      security: []
+      responses:
+        "200":
+          description: Ready.
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  status: {type: string, const: ready}
+                  backend: {type: string}
+                  text_encoder:
+                    type: object
+                    properties:
+                      available: {type: boolean}
+                      model: {type: string}
+                      error: {type: string}
+                  queue:
+                    type: object
+                    properties:
+                      waiting: {type: integer}
+                      capacity: {type: integer}
+        "503": {$ref: "#/components/responses/Error"}
+  /metrics:
+    get:
+      summary: Prometheus metrics
+      description: |
+        lightsplat_queue_depth, lightsplat_queue_capacity, lightsplat_scenes{state},
+        lightsplat_resident_bytes, lightsplat_resident_gaussians,
+        lightsplat_jobs_finished_total{outcome}, lightsplat_uploads_total{result},
+        lightsplat_job_seconds (histogram), lightsplat_query_seconds{kind} (histogram).
+      responses:
+        "200":
+          description: Prometheus text exposition format 0.0.4.
+          content:
+            text/plain:
+              schema: {type: string}
+        "401": {$ref: "#/components/responses/Error"}
+  /openapi.yaml:
+    get:
+      summary: This document
+      responses:
+        "200":
+          description: OpenAPI 3.1 YAML.
+          content:
+            application/yaml:
+              schema: {type: string}
+        "401": {$ref: "#/components/responses/Error"}
+  /scenes:
+    get:
+      summary: List scenes
+      responses:
+        "200":
+          description: Every scene, oldest first.
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  scenes:
+                    type: array
+                    items: {$ref: "#/components/schemas/Scene"}
+        "401": {$ref: "#/components/responses/Error"}
+    post:
+      summary: Upload a scene and queue its distillation
+      description: |
+        The body is a tar, tar.gz or zip archive of a scene directory (FORMATS.md:
+        point_cloud.ply or point_cloud/iteration_*/point_cloud.ply, cameras.json or sparse/0,
+        language_features/<image>_s.npy + _f.npy), optionally wrapped in one top folder. Entries
+        must be plain files or directories with relative paths inside the archive (no `..`, no
+        absolute paths, no links or devices); the entry count and unpacked size are bounded. The
+        scene is checked (headers of every file, camera/feature join) and staged on disk before
+        the 202 is sent.
+      parameters:
+        - {name: name, in: query, schema: {type: string}, description: Display name (default the archive's top folder).}
+        - {name: preset, in: query, schema: {type: string, enum: [lerf, scannet, dl3dv]}, description: Distillation preset (default lerf).}
+        - {name: contrib, in: query, schema: {type: number}, description: τ_contrib override.}
+        - {name: noise, in: query, schema: {type: integer}, description: τ_noise override.}
+        - {name: iou, in: query, schema: {type: number}, description: τ_IoU override.}
+        - {name: feat, in: query, schema: {type: number}, description: τ_feat override.}
+        - {name: level, in: query, schema: {type: integer, minimum: 0, maximum: 3}, description: LangSplat mask level (default 3).}
+      requestBody:
+        required: true
+        content:
+          application/x-tar: {schema: {type: string, format: binary}}
+          application/gzip: {schema: {type: string, format: binary}}
+          application/zip: {schema: {type: string, format: binary}}
+          application/octet-stream: {schema: {type: string, format: binary}}
+      responses:
+        "202":
+          description: Staged and queued.
+          headers:
+            Location: {schema: {type: string}}
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  id: {type: string}
+                  name: {type: string}
+                  status: {type: string, const: queued}
+                  links: {$ref: "#/components/schemas/Links"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "413": {$ref: "#/components/responses/Error"}
+        "415": {$ref: "#/components/responses/Error"}
+        "429":
+          description: The job queue is full.
+          headers:
+            Retry-After: {schema: {type: integer}}
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Error"}
+        "503": {$ref: "#/components/responses/Error"}
+  /scenes/{id}:
+    parameters:
+      - {$ref: "#/components/parameters/SceneId"}
+    get:
+      summary: Scene status (queued, running with progress, ready with counts, failed, canceled)
+      responses:
+        "200":
+          description: The scene.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Scene"}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+    delete:
+      summary: Delete a scene (a running job is canceled at its next view)
+      responses:
+        "204": {description: Deleted.}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+  /scenes/{id}/select:
+    parameters:
+      - {$ref: "#/components/parameters/SceneId"}
+    get:
+      summary: Select Gaussians by a text query
+      parameters:
+        - {name: q, in: query, required: true, schema: {type: string}, description: Query text.}
+        - {$ref: "#/components/parameters/Mode"}
+        - {$ref: "#/components/parameters/Delta"}
+        - {$ref: "#/components/parameters/Format"}
+        - {name: camera, in: query, schema: {type: string}, description: Training camera name (format=png).}
+        - {name: overlay, in: query, schema: {type: boolean}, description: "png: the RGB render with the selection tinted red instead of the alpha mask."}
+      responses:
+        "200": {$ref: "#/components/responses/Selection"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
+    post:
+      summary: Select Gaussians by text or embedding
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              type: object
+              properties:
+                text: {type: string}
+                embedding: {type: array, items: {type: number}, description: "Length D (the scene's feature dimension)."}
+                mode: {type: string, enum: [top1, multi]}
+                delta: {type: number}
+                format: {type: string, enum: [json, u32, bitmask, png]}
+                camera: {type: string}
+                overlay: {type: boolean}
+      responses:
+        "200": {$ref: "#/components/responses/Selection"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
+  /scenes/{id}/segment:
+    parameters:
+      - {$ref: "#/components/parameters/SceneId"}
+    post:
+      summary: 3D semantic segmentation into a list of classes
+      description: Each cluster takes its most similar class; each Gaussian its cluster's class.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              type: object
+              properties:
+                classes: {type: array, items: {type: string}, description: Class names (encoded as text).}
+                embeddings: {type: array, items: {type: array, items: {type: number}}}
+                format: {type: string, enum: [json, u16], description: "json: counts per class; u16: one little-endian label per Gaussian, 65535 = none."}
+      responses:
+        "200":
+          description: Labels.
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  scene: {type: string}
+                  gaussians: {type: integer}
+                  unlabeled: {type: integer}
+                  classes:
+                    type: array
+                    items:
+                      type: object
+                      properties:
+                        index: {type: integer}
+                        name: {type: [string, "null"]}
+                        gaussians: {type: integer}
+            application/octet-stream:
+              schema: {type: string, format: binary}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
+  /scenes/{id}/field:
+    parameters:
+      - {$ref: "#/components/parameters/SceneId"}
+    get:
+      summary: Download the distilled field.safetensors
+      responses:
+        "200":
+          description: safetensors file (cluster_ids u16, cluster_features f32, cluster_sizes, mask provenance).
+          content:
+            application/octet-stream:
+              schema: {type: string, format: binary}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+components:
+  securitySchemes:
+    bearer:
+      type: http
+      scheme: bearer
+  parameters:
+    SceneId:
+      name: id
+      in: path
+      required: true
+      schema: {type: string}
+    Mode:
+      name: mode
+      in: query
+      schema: {type: string, enum: [top1, multi], default: top1}
+      description: "top1: the best cluster; multi: every cluster within delta of the best."
+    Delta:
+      name: delta
+      in: query
+      schema: {type: number, default: 0.05}
+      description: Cosine margin of mode=multi.
+    Format:
+      name: format
+      in: query
+      schema: {type: string, enum: [json, u32, bitmask, png], default: json}
+      description: |
+        json: clusters, count and indices; u32: little-endian Gaussian indices; bitmask: one bit
+        per Gaussian (bit i%8 of byte i/8); png: the selection's alpha from `camera`.
+  responses:
+    Error:
+      description: An error.
+      content:
+        application/json:
+          schema: {$ref: "#/components/schemas/Error"}
+    Selection:
+      description: |
+        The selection. Binary formats carry X-Lightsplat-Count and X-Lightsplat-Gaussians.
+      content:
+        application/json:
+          schema:
+            type: object
+            properties:
+              scene: {type: string}
+              mode: {type: object}
+              clusters:
+                type: array
+                items:
+                  type: object
+                  properties:
+                    id: {type: integer}
+                    score: {type: number}
+                    gaussians: {type: integer}
+              count: {type: integer}
+              gaussians: {type: integer}
+              indices: {type: array, items: {type: integer}}
+        application/octet-stream:
+          schema: {type: string, format: binary}
+        image/png:
+          schema: {type: string, format: binary}
+  schemas:
+    Error:
+      type: object
+      required: [error]
+      properties:
+        error:
+          type: object
+          required: [code, message]
+          properties:
+            code:
+              type: string
+              enum: [bad_request, bad_archive, unauthorized, not_found, no_route, method_not_allowed, not_ready, empty_field, too_large, unsupported_media_type, dimension_mismatch, queue_full, encoder_unavailable, shutting_down, internal]
+            message: {type: string}
+    Links:
+      type: object
+      properties:
+        self: {type: string}
+        select: {type: string}
+        segment: {type: string}
+        field: {type: string}
+    Scene:
+      type: object
+      required: [id, name, status]
+      properties:
+        id: {type: string}
+        name: {type: string}
+        status: {type: string, enum: [queued, running, ready, failed, canceled]}
+        params: {type: object, description: Distillation parameters (contrib, noise, iou, feat, level, ablation).}
+        created: {type: integer, description: Unix seconds.}
+        updated: {type: integer}
+        attempts: {type: integer, description: Times a worker started the job.}
+        stage: {type: string, description: "running: loading, inject, cluster, saving."}
+        views_done: {type: integer}
+        views_total: {type: integer}
+        counts: {type: object, description: "ready: masks, clusters, Gaussians assigned."}
+        timings: {type: object, description: "ready: seconds per stage."}
+        resident_bytes: {type: integer, description: "ready: bytes held in memory for this scene."}
+        error: {type: string, description: "failed: what went wrong."}
+        links: {$ref: "#/components/schemas/Links"}

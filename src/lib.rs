@@ -12,6 +12,7 @@ pub mod math;
 pub mod query;
 pub mod render;
 pub mod scene;
+pub mod server;
 pub mod synth;
 pub mod text;
 pub mod toy;

@@ -52,6 +52,51 @@ enum Command {
     Bench(BenchArgs),
     /// Encode text with the ONNX CLIP text encoder (prints JSON, or writes float32 .npy).
     Embed(EmbedArgs),
+    /// Run the HTTP query server (scene upload, distillation job queue, text queries).
+    Serve(ServeArgs),
+}
+
+#[derive(Args)]
+struct ServeArgs {
+    /// Address to listen on (port 0: any free port; the bound address is printed).
+    #[arg(long, env = "LIGHTSPLAT_ADDR", default_value = "127.0.0.1:7878")]
+    addr: String,
+    /// Data directory: uploaded scenes, fields, job state.
+    #[arg(long, env = "LIGHTSPLAT_DATA", default_value = "lightsplat-data")]
+    data: PathBuf,
+    /// ONNX text tower (default: LIGHTSPLAT_MODEL or the bundled test encoder).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Distillation worker threads.
+    #[arg(long, env = "LIGHTSPLAT_WORKERS", default_value_t = 1)]
+    workers: usize,
+    /// Most jobs waiting for a worker; a full queue answers 429.
+    #[arg(long, env = "LIGHTSPLAT_QUEUE", default_value_t = 16)]
+    queue: usize,
+    /// Largest upload in bytes.
+    #[arg(long, env = "LIGHTSPLAT_MAX_UPLOAD", default_value_t = 8 << 30)]
+    max_upload: u64,
+    /// Most bytes an archive may unpack to.
+    #[arg(long, env = "LIGHTSPLAT_MAX_UNPACKED", default_value_t = 32 << 30)]
+    max_unpacked: u64,
+    /// Most entries an archive may hold.
+    #[arg(long, env = "LIGHTSPLAT_MAX_ENTRIES", default_value_t = 200_000)]
+    max_entries: usize,
+    /// File holding the bearer token required on every route but /healthz and /readyz.
+    #[arg(long, env = "LIGHTSPLAT_API_KEY_FILE")]
+    api_key_file: Option<PathBuf>,
+    /// Allowed CORS origins, comma-separated (`*` for any); none by default.
+    #[arg(long, env = "LIGHTSPLAT_CORS", value_delimiter = ',')]
+    cors: Vec<String>,
+    /// Per-request timeout in seconds (uploads included).
+    #[arg(long, env = "LIGHTSPLAT_REQUEST_TIMEOUT", default_value_t = 3600)]
+    request_timeout: u64,
+    /// Preload the synthetic demo scene (id `demo`).
+    #[arg(long)]
+    demo: bool,
+    /// Testing knob: milliseconds each job waits before it starts.
+    #[arg(long, env = "LIGHTSPLAT_JOB_DELAY_MS", default_value_t = 0, hide = true)]
+    job_delay_ms: u64,
 }
 
 #[derive(Args)]
@@ -145,6 +190,19 @@ struct BenchArgs {
     scene: Option<PathBuf>,
     #[arg(long, default_value_t = 3)]
     runs: usize,
+    /// ONNX text tower for the text-query latency lines (default: LIGHTSPLAT_MODEL or the
+    /// bundled test encoder).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// The short query whose encoding latency is measured.
+    #[arg(long, default_value = "a red coffee mug")]
+    query: String,
+    /// Encodings per latency figure.
+    #[arg(long, default_value_t = 200)]
+    text_runs: usize,
+    /// Only measure text-query latency (no scene, no distillation).
+    #[arg(long)]
+    text_only: bool,
     #[command(flatten)]
     params: ParamArgs,
 }
@@ -354,13 +412,18 @@ fn main() {
     } else {
         "warn,lightsplat=info"
     };
-    tracing_subscriber::fmt()
+    let logs = tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| filter.into()),
         )
         .with_writer(std::io::stderr)
-        .without_time()
-        .init();
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()));
+    // A server's log wants timestamps; a command's output does not.
+    if matches!(cli.command, Command::Serve(_)) {
+        logs.init();
+    } else {
+        logs.without_time().init();
+    }
     let result = match cli.command {
         Command::Distill(a) => run_distill(a, cli.quiet),
         Command::Select(a) => run_select(a),
@@ -372,6 +435,21 @@ fn main() {
         Command::Ablate(a) => run_ablate(a, cli.quiet),
         Command::Bench(a) => run_bench(a, cli.quiet),
         Command::Embed(a) => run_embed(a),
+        Command::Serve(a) => lightsplat::server::run(lightsplat::server::ServeConfig {
+            addr: a.addr,
+            data: a.data,
+            model: a.model,
+            workers: a.workers,
+            queue: a.queue,
+            max_upload: a.max_upload,
+            max_unpacked: a.max_unpacked,
+            max_entries: a.max_entries,
+            api_key_file: a.api_key_file,
+            cors_origins: a.cors,
+            request_timeout: std::time::Duration::from_secs(a.request_timeout.max(1)),
+            demo: a.demo,
+            job_delay: std::time::Duration::from_millis(a.job_delay_ms),
+        }),
     };
     if let Err(e) = result {
         // Typed errors already print their source in their message; add only causes not yet said.
@@ -920,7 +998,65 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+/// Median and p99 (nearest rank) of `runs` timings of `f`, in ms.
+fn latency_ms(runs: usize, mut f: impl FnMut() -> Result<()>) -> Result<(f64, f64)> {
+    let mut times = Vec::with_capacity(runs);
+    for _ in 0..runs.max(1) {
+        let t = std::time::Instant::now();
+        f()?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let p99 = lightsplat::eval::metrics::percentile(&times, 99.0).unwrap_or(0.0);
+    Ok((median(times), p99))
+}
+
+/// Latency of one short text query through the encoder: uncached (the tokenizer and the ONNX
+/// session every time), uncached fed padded to 77 tokens (what a fixed-length export costs),
+/// and cached (a repeated query).
+fn bench_text(model: Option<&Path>, query: &str, runs: usize) -> Result<()> {
+    use lightsplat::text::{TextEncoder, TextEncoderOptions};
+    let path = match model {
+        Some(p) => p.to_path_buf(),
+        None => lightsplat::text::default_model_path(),
+    };
+    let encoder = TextEncoder::open(&path)?;
+    let padded = TextEncoder::with_options(
+        &path,
+        &TextEncoderOptions {
+            pad_to_context: true,
+            ..TextEncoderOptions::default()
+        },
+    )?;
+    let tokens = encoder.tokenize(query).len();
+    // Warm-up: the first runs allocate ONNX Runtime's arenas.
+    for _ in 0..5 {
+        encoder.encode_uncached(query)?;
+        padded.encode_uncached(query)?;
+    }
+    let (um, up) = latency_ms(runs, || Ok(drop(std::hint::black_box(encoder.encode_uncached(query)?))))?;
+    let (pm, pp) = latency_ms(runs, || Ok(drop(std::hint::black_box(padded.encode_uncached(query)?))))?;
+    encoder.encode(query)?;
+    let (cm, cp) = latency_ms(runs.max(1000), || Ok(drop(std::hint::black_box(encoder.encode(query)?))))?;
+    println!(
+        "text query {query:?} ({tokens} tokens), {} (dim {}, {}), {} intra-op threads, {runs} runs:",
+        path.display(),
+        encoder.dim(),
+        match encoder.sequence_length() {
+            lightsplat::text::SequenceLength::Variable => "variable length".to_string(),
+            lightsplat::text::SequenceLength::Fixed(n) => format!("fixed length {n}"),
+        },
+        TextEncoderOptions::default().intra_threads
+    );
+    println!("  uncached, ids up to EOT    median {um:>8.4} ms, p99 {up:>8.4} ms");
+    println!("  uncached, padded to 77     median {pm:>8.4} ms, p99 {pp:>8.4} ms  ({:.1}x the EOT feed)", pm / um.max(1e-9));
+    println!("  cached                     median {cm:>8.4} ms, p99 {cp:>8.4} ms");
+    Ok(())
+}
+
 fn run_bench(a: BenchArgs, quiet: bool) -> Result<()> {
+    if a.text_only {
+        return bench_text(a.model.as_deref(), &a.query, a.text_runs);
+    }
     let scene = match a.scene {
         Some(s) => s,
         None => {
@@ -1028,7 +1164,7 @@ fn run_bench(a: BenchArgs, quiet: bool) -> Result<()> {
         p99,
         times.len()
     );
-    Ok(())
+    bench_text(a.model.as_deref(), &a.query, a.text_runs)
 }
 
 fn run_embed(a: EmbedArgs) -> Result<()> {

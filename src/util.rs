@@ -44,6 +44,38 @@ fn write_png(
     bytes: &[u8],
 ) -> std::io::Result<()> {
     let file = std::io::BufWriter::new(std::fs::File::create(path)?);
+    encode_png(file, width, height, colour, bytes)
+}
+
+/// A grayscale 8-bit PNG from values in [0, 1], in memory.
+pub fn gray_png_bytes(width: u32, height: u32, values: &[f32]) -> std::io::Result<Vec<u8>> {
+    let bytes: Vec<u8> = values
+        .iter()
+        .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+        .collect();
+    let mut out = Vec::new();
+    encode_png(&mut out, width, height, png::ColorType::Grayscale, &bytes)?;
+    Ok(out)
+}
+
+/// An RGB 8-bit PNG from values in [0, 1], in memory.
+pub fn rgb_png_bytes(width: u32, height: u32, values: &[[f32; 3]]) -> std::io::Result<Vec<u8>> {
+    let bytes: Vec<u8> = values
+        .iter()
+        .flat_map(|c| c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8))
+        .collect();
+    let mut out = Vec::new();
+    encode_png(&mut out, width, height, png::ColorType::Rgb, &bytes)?;
+    Ok(out)
+}
+
+fn encode_png<W: std::io::Write>(
+    file: W,
+    width: u32,
+    height: u32,
+    colour: png::ColorType,
+    bytes: &[u8],
+) -> std::io::Result<()> {
     let mut enc = png::Encoder::new(file, width, height);
     enc.set_color(colour);
     enc.set_depth(png::BitDepth::Eight);

@@ -1,0 +1,388 @@
+//! Unpacking uploaded scene archives (tar, tar.gz, zip) without trusting them: every entry's
+//! path must stay inside the destination (no absolute paths, no `..`), only regular files and
+//! directories are accepted (no links, devices or FIFOs), and the entry count and the bytes
+//! actually written are bounded (a compression bomb stops at the limit, whatever its headers
+//! claim).
+
+use std::io::{Read, Write};
+use std::path::{Component, Path, PathBuf};
+
+#[derive(Debug, Clone, Copy)]
+pub struct ArchiveLimits {
+    pub max_entries: usize,
+    pub max_unpacked_bytes: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ArchiveKind {
+    Tar,
+    TarGz,
+    Zip,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ArchiveError {
+    #[error("not a tar, tar.gz or zip archive ({0})")]
+    UnknownFormat(String),
+    #[error("archive entry {entry:?} refused: {reason}")]
+    UnsafeEntry { entry: String, reason: String },
+    #[error("archive has more than {0} entries")]
+    TooManyEntries(usize),
+    #[error("archive unpacks to more than {0} bytes")]
+    TooLarge(u64),
+    #[error("archive is corrupt or truncated: {0}")]
+    Corrupt(String),
+    #[error("unpacking: {0}")]
+    Io(String),
+}
+
+/// What the first bytes say the archive is.
+pub fn sniff(head: &[u8]) -> Option<ArchiveKind> {
+    if head.starts_with(&[0x1f, 0x8b]) {
+        Some(ArchiveKind::TarGz)
+    } else if head.starts_with(b"PK\x03\x04") || head.starts_with(b"PK\x05\x06") {
+        Some(ArchiveKind::Zip)
+    } else if head.len() >= 262 && &head[257..262] == b"ustar" {
+        Some(ArchiveKind::Tar)
+    } else {
+        None
+    }
+}
+
+/// A relative path with only normal components, or why not.
+pub fn safe_relative(raw: &str) -> Result<Option<PathBuf>, String> {
+    if raw.contains('\0') {
+        return Err("NUL in the name".into());
+    }
+    if raw.contains('\\') {
+        return Err("backslash in the name (not a portable path separator)".into());
+    }
+    let path = Path::new(raw);
+    let mut out = PathBuf::new();
+    for c in path.components() {
+        match c {
+            Component::Normal(p) => out.push(p),
+            Component::CurDir => {}
+            Component::ParentDir => return Err("`..` would leave the scene directory".into()),
+            Component::RootDir | Component::Prefix(_) => {
+                return Err("absolute path".into());
+            }
+        }
+    }
+    Ok(if out.as_os_str().is_empty() { None } else { Some(out) })
+}
+
+struct Budget {
+    limits: ArchiveLimits,
+    entries: usize,
+    bytes: u64,
+}
+
+impl Budget {
+    fn entry(&mut self) -> Result<(), ArchiveError> {
+        self.entries += 1;
+        if self.entries > self.limits.max_entries {
+            return Err(ArchiveError::TooManyEntries(self.limits.max_entries));
+        }
+        Ok(())
+    }
+
+    /// Copies `reader` to a new file at `path`, counting what is really written.
+    fn write_file(&mut self, reader: &mut dyn Read, path: &Path, entry: &str) -> Result<(), ArchiveError> {
+        if let Some(parent) = path.parent() {
+            std::fs::create_dir_all(parent).map_err(|e| io(entry, e))?;
+        }
+        let mut file = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(path)
+            .map_err(|e| {
+                if e.kind() == std::io::ErrorKind::AlreadyExists {
+                    ArchiveError::UnsafeEntry {
+                        entry: entry.to_string(),
+                        reason: "duplicate entry".into(),
+                    }
+                } else {
+                    io(entry, e)
+                }
+            })?;
+        let mut buf = vec![0u8; 1 << 16];
+        loop {
+            let n = reader
+                .read(&mut buf)
+                .map_err(|e| ArchiveError::Corrupt(format!("{entry}: {e}")))?;
+            if n == 0 {
+                break;
+            }
+            self.bytes += n as u64;
+            if self.bytes > self.limits.max_unpacked_bytes {
+                return Err(ArchiveError::TooLarge(self.limits.max_unpacked_bytes));
+            }
+            file.write_all(&buf[..n]).map_err(|e| io(entry, e))?;
+        }
+        file.sync_all().map_err(|e| io(entry, e))
+    }
+}
+
+fn io(entry: &str, e: std::io::Error) -> ArchiveError {
+    ArchiveError::Io(format!("{entry}: {e}"))
+}
+
+fn unsafe_entry(entry: &str, reason: impl Into<String>) -> ArchiveError {
+    ArchiveError::UnsafeEntry {
+        entry: entry.to_string(),
+        reason: reason.into(),
+    }
+}
+
+/// Unpacks `archive` into the (existing, empty) directory `dest`. Returns (entries, bytes).
+pub fn unpack(archive: &Path, dest: &Path, limits: ArchiveLimits) -> Result<(usize, u64), ArchiveError> {
+    let mut head = [0u8; 512];
+    let n = {
+        let mut f = std::fs::File::open(archive).map_err(|e| io("archive", e))?;
+        let mut read = 0;
+        while read < head.len() {
+            let k = f.read(&mut head[read..]).map_err(|e| io("archive", e))?;
+            if k == 0 {
+                break;
+            }
+            read += k;
+        }
+        read
+    };
+    let kind = sniff(&head[..n]).ok_or_else(|| {
+        ArchiveError::UnknownFormat(if n == 0 {
+            "the body is empty".into()
+        } else {
+            format!("{n} bytes starting {:02x?}", &head[..n.min(8)])
+        })
+    })?;
+    let mut budget = Budget {
+        limits,
+        entries: 0,
+        bytes: 0,
+    };
+    let file = std::fs::File::open(archive).map_err(|e| io("archive", e))?;
+    match kind {
+        ArchiveKind::Tar => unpack_tar(std::io::BufReader::new(file), dest, &mut budget)?,
+        ArchiveKind::TarGz => unpack_tar(
+            flate2::read::GzDecoder::new(std::io::BufReader::new(file)),
+            dest,
+            &mut budget,
+        )?,
+        ArchiveKind::Zip => unpack_zip(file, dest, &mut budget)?,
+    }
+    if budget.entries == 0 {
+        return Err(ArchiveError::Corrupt("the archive holds no entries".into()));
+    }
+    Ok((budget.entries, budget.bytes))
+}
+
+fn unpack_tar<R: Read>(reader: R, dest: &Path, budget: &mut Budget) -> Result<(), ArchiveError> {
+    use tar::EntryType;
+    let mut archive = tar::Archive::new(reader);
+    let entries = archive
+        .entries()
+        .map_err(|e| ArchiveError::Corrupt(e.to_string()))?;
+    for entry in entries {
+        let mut entry = entry.map_err(|e| ArchiveError::Corrupt(e.to_string()))?;
+        let raw = String::from_utf8_lossy(&entry.path_bytes()).into_owned();
+        let kind = entry.header().entry_type();
+        match kind {
+            // Extension headers (pax, GNU long names) describe the next entry; the tar crate
+            // applies them, and a global pax header carries no file.
+            EntryType::XGlobalHeader | EntryType::XHeader | EntryType::GNULongName => continue,
+            EntryType::Regular | EntryType::Continuous | EntryType::Directory => {}
+            EntryType::Symlink | EntryType::Link | EntryType::GNULongLink => {
+                return Err(unsafe_entry(&raw, "links are not accepted"));
+            }
+            EntryType::Char | EntryType::Block | EntryType::Fifo => {
+                return Err(unsafe_entry(&raw, "devices and FIFOs are not accepted"));
+            }
+            other => {
+                return Err(unsafe_entry(&raw, format!("unsupported entry type {other:?}")));
+            }
+        }
+        budget.entry()?;
+        let Some(rel) = safe_relative(&raw).map_err(|r| unsafe_entry(&raw, r))? else {
+            continue;
+        };
+        let target = dest.join(&rel);
+        if kind == EntryType::Directory {
+            std::fs::create_dir_all(&target).map_err(|e| io(&raw, e))?;
+        } else {
+            budget.write_file(&mut entry, &target, &raw)?;
+        }
+    }
+    Ok(())
+}
+
+fn unpack_zip(file: std::fs::File, dest: &Path, budget: &mut Budget) -> Result<(), ArchiveError> {
+    let mut archive = zip::ZipArchive::new(std::io::BufReader::new(file))
+        .map_err(|e| ArchiveError::Corrupt(e.to_string()))?;
+    for i in 0..archive.len() {
+        let mut entry = archive
+            .by_index(i)
+            .map_err(|e| ArchiveError::Corrupt(e.to_string()))?;
+        let raw = entry.name().to_string();
+        budget.entry()?;
+        // Unix mode bits, when the archiver recorded them: only files and directories.
+        if let Some(mode) = entry.unix_mode() {
+            let kind = mode & 0o170000;
+            if kind != 0 && kind != 0o100000 && kind != 0o040000 {
+                return Err(unsafe_entry(
+                    &raw,
+                    if kind == 0o120000 {
+                        "links are not accepted".to_string()
+                    } else {
+                        format!("special file (mode {mode:o}) not accepted")
+                    },
+                ));
+            }
+        }
+        let Some(rel) = safe_relative(&raw).map_err(|r| unsafe_entry(&raw, r))? else {
+            continue;
+        };
+        let target = dest.join(&rel);
+        if entry.is_dir() {
+            std::fs::create_dir_all(&target).map_err(|e| io(&raw, e))?;
+        } else {
+            budget.write_file(&mut entry, &target, &raw)?;
+        }
+    }
+    Ok(())
+}
+
+/// The scene directory inside an unpacked archive: `dest` itself, or its only subdirectory when
+/// the archive wrapped the scene in one folder (`tar czf scene.tgz my_scene/`).
+pub fn scene_root(dest: &Path) -> PathBuf {
+    let Ok(entries) = std::fs::read_dir(dest) else {
+        return dest.to_path_buf();
+    };
+    let entries: Vec<_> = entries.filter_map(Result::ok).collect();
+    if entries.len() == 1 && entries[0].path().is_dir() {
+        return entries[0].path();
+    }
+    dest.to_path_buf()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const LIMITS: ArchiveLimits = ArchiveLimits {
+        max_entries: 100,
+        max_unpacked_bytes: 1 << 20,
+    };
+
+    fn tar_with(entries: &[(&str, &[u8], tar::EntryType)]) -> Vec<u8> {
+        let mut b = tar::Builder::new(Vec::new());
+        for (name, data, kind) in entries {
+            let mut h = tar::Header::new_gnu();
+            // Raw name bytes: the builder's own set_path refuses `..`, an attacker's does not.
+            let bytes = name.as_bytes();
+            h.as_old_mut().name[..bytes.len()].copy_from_slice(bytes);
+            h.set_entry_type(*kind);
+            h.set_size(data.len() as u64);
+            h.set_mode(0o644);
+            h.set_cksum();
+            b.append(&h, *data).unwrap();
+        }
+        b.into_inner().unwrap()
+    }
+
+    fn unpack_bytes(bytes: &[u8], limits: ArchiveLimits) -> Result<(usize, u64), ArchiveError> {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a");
+        std::fs::write(&path, bytes).unwrap();
+        let dest = dir.path().join("out");
+        std::fs::create_dir(&dest).unwrap();
+        unpack(&path, &dest, limits)
+    }
+
+    #[test]
+    fn plain_files_and_directories_unpack() {
+        let t = tar_with(&[
+            ("scene/", b"", tar::EntryType::Directory),
+            ("scene/a.txt", b"hello", tar::EntryType::Regular),
+        ]);
+        assert_eq!(unpack_bytes(&t, LIMITS).unwrap(), (2, 5));
+    }
+
+    #[test]
+    fn traversal_absolute_links_and_devices_are_refused() {
+        for (name, kind, want) in [
+            ("../evil", tar::EntryType::Regular, ".."),
+            ("a/../../evil", tar::EntryType::Regular, ".."),
+            ("/etc/evil", tar::EntryType::Regular, "absolute"),
+            ("link", tar::EntryType::Symlink, "links"),
+            ("hard", tar::EntryType::Link, "links"),
+            ("dev", tar::EntryType::Char, "devices"),
+            ("fifo", tar::EntryType::Fifo, "FIFO"),
+        ] {
+            let t = tar_with(&[(name, b"x", kind)]);
+            let e = unpack_bytes(&t, LIMITS).unwrap_err().to_string();
+            assert!(e.contains(want) && e.contains(name), "{name}: {e}");
+        }
+    }
+
+    #[test]
+    fn bombs_stop_at_the_limits() {
+        // 8 MiB of zeros gzip to ~8 KiB; the limit is 1 MiB of output.
+        let t = tar_with(&[("big", &vec![0u8; 8 << 20], tar::EntryType::Regular)]);
+        let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
+        gz.write_all(&t).unwrap();
+        let gz = gz.finish().unwrap();
+        assert!(gz.len() < 100_000);
+        let e = unpack_bytes(&gz, LIMITS).unwrap_err();
+        assert!(matches!(e, ArchiveError::TooLarge(_)), "{e}");
+        let many: Vec<(String, Vec<u8>)> = (0..101).map(|i| (format!("f{i}"), vec![])).collect();
+        let refs: Vec<(&str, &[u8], tar::EntryType)> = many
+            .iter()
+            .map(|(n, d)| (n.as_str(), d.as_slice(), tar::EntryType::Regular))
+            .collect();
+        let e = unpack_bytes(&tar_with(&refs), LIMITS).unwrap_err();
+        assert!(matches!(e, ArchiveError::TooManyEntries(100)), "{e}");
+    }
+
+    #[test]
+    fn garbage_and_truncation_are_errors() {
+        let e = unpack_bytes(b"definitely not an archive", LIMITS).unwrap_err();
+        assert!(matches!(e, ArchiveError::UnknownFormat(_)), "{e}");
+        assert!(matches!(unpack_bytes(b"", LIMITS).unwrap_err(), ArchiveError::UnknownFormat(_)));
+        let t = tar_with(&[("a", &[7u8; 5000], tar::EntryType::Regular)]);
+        let e = unpack_bytes(&t[..3000], LIMITS).unwrap_err();
+        assert!(matches!(e, ArchiveError::Corrupt(_)), "{e}");
+        let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+        gz.write_all(&t).unwrap();
+        let gz = gz.finish().unwrap();
+        assert!(unpack_bytes(&gz[..gz.len() / 2], LIMITS).is_err());
+    }
+
+    #[test]
+    fn zip_traversal_and_symlinks_are_refused_and_files_unpack() {
+        use zip::write::SimpleFileOptions;
+        let build = |name: &str, symlink: bool| {
+            let mut w = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
+            if symlink {
+                w.add_symlink(name, "/etc/passwd", SimpleFileOptions::default()).unwrap();
+            } else {
+                w.start_file(name, SimpleFileOptions::default()).unwrap();
+                w.write_all(b"data").unwrap();
+            }
+            w.finish().unwrap().into_inner()
+        };
+        assert_eq!(unpack_bytes(&build("scene/x.txt", false), LIMITS).unwrap(), (1, 4));
+        let e = unpack_bytes(&build("../../x", false), LIMITS).unwrap_err().to_string();
+        assert!(e.contains(".."), "{e}");
+        let e = unpack_bytes(&build("l", true), LIMITS).unwrap_err().to_string();
+        assert!(e.contains("links"), "{e}");
+    }
+
+    #[test]
+    fn safe_relative_normalises() {
+        assert_eq!(safe_relative("./a/./b").unwrap(), Some(PathBuf::from("a/b")));
+        assert_eq!(safe_relative("./").unwrap(), None);
+        assert!(safe_relative("a\\..\\b").is_err());
+    }
+}

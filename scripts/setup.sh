@@ -13,5 +13,6 @@ if ! command -v cargo >/dev/null 2>&1; then
   exit 1
 fi
 echo "setup: $(cargo --version)"
+bash scripts/install-system-packages.sh build
 lib=$(bash scripts/fetch-onnxruntime.sh)
 echo "setup: ONNX Runtime library at $lib"

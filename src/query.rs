@@ -11,8 +11,9 @@ use crate::scene::{Camera, Gaussians};
 
 /// Default δ of the multi-instance mode: every cluster whose cosine is within δ of the best one
 /// is selected too. Chosen on a synthetic `lerf` scene kept out of the reported results (seed 3):
-/// LERF-OVS mIoU 53.2 / 71.0 / 81.7 / 73.2 at δ = 0.01 / 0.02 / 0.05 / 0.10 (top1: 23.4).
-/// See README "Selection modes".
+/// LERF-OVS mIoU 53.2 / 71.0 / 81.7 / 73.2 at δ = 0.01 / 0.02 / 0.05 / 0.10 (top1: 23.4) with
+/// the first generator; the current one (class directions from the test encoder) prefers 0.10
+/// (83.3 vs 76.2), kept at 0.05 for the reasons in README "Selection modes".
 pub const DEFAULT_MULTI_DELTA: f32 = 0.05;
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -7,7 +7,7 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use lightsplat::distill::{self, Ablation, DistillParams, Preset, Silent};
 use lightsplat::field::{
-    Field, FieldError, FieldMeta, InputFile, SceneIdentity, FORMAT_VERSION, NO_CLUSTER,
+    Field, FieldError, FieldMeta, NO_CLUSTER,
 };
 use lightsplat::query::{self, SelectMode};
 use lightsplat::render::cpu::{rasterize, PreparedView, TileVisitor};

@@ -23,7 +23,7 @@ impl Server {
         cmd.args(["serve", "--addr", "127.0.0.1:0", "--data"])
             .arg(data)
             .args(args)
-            .env("RUST_LOG", "warn,lightsplat=info")
+            .env("RUST_LOG", "warn")
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit());
         for (k, v) in env {
@@ -362,7 +362,7 @@ fn upload_poll_select_every_format_and_survive_a_restart() {
 }
 
 #[test]
-fn a_job_killed_mid_run_completes_after_restart() {
+fn a_job_killed_or_stopped_mid_run_completes_after_restart() {
     let tmp = tempfile::tempdir().unwrap();
     small_toy(&tmp.path().join("toy"));
     let data = tmp.path().join("data");
@@ -375,9 +375,18 @@ fn a_job_killed_mid_run_completes_after_restart() {
     let running = wait_status(&c, &s, &id, "running");
     assert_eq!(running["attempts"], 1);
     s.kill();
+    // SIGTERM while the job runs: the server exits promptly and leaves the job queued.
+    let s = Server::start(&data, &[], &[("LIGHTSPLAT_JOB_DELAY_MS", "60000")]);
+    let running = wait_status(&c, &s, &id, "running");
+    assert_eq!(running["attempts"], 2);
+    s.stop();
+    let record: Value =
+        serde_json::from_slice(&std::fs::read(data.join("scenes").join(&id).join("scene.json")).unwrap())
+            .unwrap();
+    assert_eq!(record["status"], "queued", "{record}");
     let s = Server::start(&data, &[], &[]);
     let ready = wait_status(&c, &s, &id, "ready");
-    assert_eq!(ready["attempts"], 2, "{ready}");
+    assert_eq!(ready["attempts"], 3, "{ready}");
     let r = c
         .post(s.url(&format!("/scenes/{id}/select")))
         .json(&json!({"embedding": vec![1.0f32; 64]}))

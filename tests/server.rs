@@ -1,6 +1,8 @@
 //! The query server end to end: the real binary on an ephemeral port with a temporary data
 //! directory, driven over HTTP with reqwest.
 
+mod common;
+
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -96,18 +98,10 @@ fn tar_gz(dir: &Path) -> Vec<u8> {
 fn zip_of(dir: &Path) -> Vec<u8> {
     let mut w = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
     let opts = zip::write::SimpleFileOptions::default();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                let rel = p.strip_prefix(dir).unwrap().to_str().unwrap().to_string();
-                w.start_file(rel, opts).unwrap();
-                w.write_all(&std::fs::read(&p).unwrap()).unwrap();
-            }
-        }
+    for p in common::files_under(dir) {
+        let rel = p.strip_prefix(dir).unwrap().to_str().unwrap().to_string();
+        w.start_file(rel, opts).unwrap();
+        w.write_all(&std::fs::read(&p).unwrap()).unwrap();
     }
     w.finish().unwrap().into_inner()
 }

@@ -1,6 +1,8 @@
 //! The synthetic benchmark: deterministic per seed, in formats our own readers (and so the
 //! upstream tools') accept, with ground truth the evaluation reads.
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -12,20 +14,13 @@ use lightsplat::scene::{colmap, SceneSource};
 use lightsplat::synth::{generate, SynthPreset, SynthSpec};
 
 fn hashes(dir: &Path) -> BTreeMap<String, u64> {
-    let mut out = BTreeMap::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                let rel = p.strip_prefix(dir).unwrap().display().to_string();
-                out.insert(rel, xxhash_rust::xxh3::xxh3_64(&std::fs::read(&p).unwrap()));
-            }
-        }
-    }
-    out
+    common::files_under(dir)
+        .into_iter()
+        .map(|p| {
+            let rel = p.strip_prefix(dir).unwrap().display().to_string();
+            (rel, xxhash_rust::xxh3::xxh3_64(&std::fs::read(&p).unwrap()))
+        })
+        .collect()
 }
 
 fn small(seed: u64) -> SynthSpec {

@@ -239,27 +239,42 @@ async fn upload_scene(
     headers: HeaderMap,
     RawQuery(raw): RawQuery,
     body: Body,
-) -> Result<Response, ApiError> {
-    let service = st.service.clone();
-    let result = receive_upload(&st, &headers, raw, body).await;
-    match &result {
-        Ok(_) => service
-            .metrics
-            .uploads_accepted
-            .fetch_add(1, std::sync::atomic::Ordering::Relaxed),
-        Err(_) => service
-            .metrics
-            .uploads_refused
-            .fetch_add(1, std::sync::atomic::Ordering::Relaxed),
-    };
-    result
+) -> Response {
+    use std::sync::atomic::Ordering::Relaxed;
+    let mut stream = body.into_data_stream();
+    match receive_upload(&st, &headers, raw, &mut stream).await {
+        Ok(r) => {
+            st.service.metrics.uploads_accepted.fetch_add(1, Relaxed);
+            r
+        }
+        Err(e) => {
+            st.service.metrics.uploads_refused.fetch_add(1, Relaxed);
+            // A refusal can come before the body is read. Read (and drop) a bounded rest of it
+            // so an ordinary client, still sending, gets the answer instead of a broken pipe;
+            // beyond the bound, or after 10 s, the connection is closed.
+            let drain = async {
+                let mut left: i64 = 64 << 20;
+                while left > 0 {
+                    match stream.next().await {
+                        Some(Ok(chunk)) => left -= chunk.len() as i64,
+                        _ => break,
+                    }
+                }
+            };
+            let _ = tokio::time::timeout(std::time::Duration::from_secs(10), drain).await;
+            let mut r = e.into_response();
+            r.headers_mut()
+                .insert(header::CONNECTION, HeaderValue::from_static("close"));
+            r
+        }
+    }
 }
 
 async fn receive_upload(
     st: &AppState,
     headers: &HeaderMap,
     raw: Option<String>,
-    body: Body,
+    stream: &mut axum::body::BodyDataStream,
 ) -> Result<Response, ApiError> {
     let q: UploadQuery = parse_query(raw)?;
     let params = q.params()?;
@@ -294,7 +309,6 @@ async fn receive_upload(
         let mut file = tokio::fs::File::create(&path)
             .await
             .map_err(|e| ApiError::Internal(format!("staging the upload: {e}")))?;
-        let mut stream = body.into_data_stream();
         let mut total = 0u64;
         while let Some(chunk) = stream.next().await {
             let chunk = chunk.map_err(|e| ApiError::BadRequest(format!("reading the upload: {e}")))?;

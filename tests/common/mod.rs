@@ -77,3 +77,20 @@ pub fn gaussians_raw(items: &[([f32; 3], [f32; 3], [f32; 4], f32)]) -> Gaussians
     }
     g
 }
+
+/// Every file under `dir`, recursively (no order guaranteed).
+pub fn files_under(dir: &std::path::Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push(p);
+            }
+        }
+    }
+    out
+}

@@ -2,9 +2,12 @@
 # Debian packages LightSplat needs, installed only when missing (idempotent). The same script
 # runs in CI (through scripts/setup.sh) and in both stages of docker/Dockerfile, so the image
 # is built by the steps CI exercises.
-#   scripts/install-system-packages.sh build     # building and testing: python3 + pip (fetching ONNX Runtime), ca-certificates
-#   scripts/install-system-packages.sh runtime   # running the server image: ca-certificates, curl (health check)
-# Later capabilities add their packages here (Mesa's software Vulkan for the GPU backend).
+#   scripts/install-system-packages.sh build     # building and testing: python3 + pip (fetching ONNX Runtime),
+#                                                # ca-certificates, Mesa >= 25 lavapipe (software Vulkan)
+#   scripts/install-system-packages.sh runtime   # running the server image: ca-certificates, curl (health
+#                                                # check), Mesa >= 25 lavapipe for hosts without a GPU
+# Mesa comes from bookworm-backports: bookworm's Mesa 22.3 silently truncates shader loops after
+# 65 535 iterations per invocation, which corrupts long per-tile loops (tests keep a canary).
 set -euo pipefail
 role=${1:-build}
 need=()
@@ -24,8 +27,15 @@ case "$role" in
     exit 2
     ;;
 esac
-if [ ${#need[@]} -eq 0 ]; then
-  echo "install-system-packages ($role): nothing missing" >&2
+# Mesa's lavapipe, major version >= 25 (both roles).
+mesa_major() {
+  dpkg-query -W -f='${Version}' mesa-vulkan-drivers 2>/dev/null | sed -E 's/^([0-9]+:)?([0-9]+).*/\2/'
+}
+want_mesa=0
+m=$(mesa_major || true)
+if [ -z "$m" ] || [ "$m" -lt 25 ]; then want_mesa=1; fi
+if [ ${#need[@]} -eq 0 ] && [ $want_mesa -eq 0 ]; then
+  echo "install-system-packages ($role): nothing missing (Mesa $(dpkg-query -W -f='${Version}' mesa-vulkan-drivers))" >&2
   exit 0
 fi
 if [ "$(id -u)" -ne 0 ] && ! have_cmd sudo; then
@@ -34,7 +44,28 @@ if [ "$(id -u)" -ne 0 ] && ! have_cmd sudo; then
 fi
 SUDO=""
 [ "$(id -u)" -ne 0 ] && SUDO=sudo
-echo "install-system-packages ($role): installing ${need[*]}" >&2
 export DEBIAN_FRONTEND=noninteractive
+if [ $want_mesa -eq 1 ]; then
+  # bookworm-backports beside the machine's own Debian source (same mirror and keyring).
+  list=/etc/apt/sources.list.d/lightsplat-bookworm-backports.sources
+  if ! grep -rqs "bookworm-backports" /etc/apt/sources.list /etc/apt/sources.list.d/; then
+    uri=$(grep -hsE '^URIs:.*debian/?$' /etc/apt/sources.list.d/*.sources | head -1 | awk '{print $2}')
+    [ -n "$uri" ] || uri=$(grep -hsE '^deb .*debian/? bookworm' /etc/apt/sources.list | head -1 | awk '{print $2}')
+    [ -n "$uri" ] || uri=http://deb.debian.org/debian
+    echo "install-system-packages: adding bookworm-backports from $uri" >&2
+    printf 'Types: deb\nURIs: %s\nSuites: bookworm-backports\nComponents: main\nSigned-By: /usr/share/keyrings/debian-archive-keyring.gpg\n' "$uri" | $SUDO tee "$list" >/dev/null
+  fi
+fi
+echo "install-system-packages ($role): installing ${need[*]}${need[*]:+ }$( [ $want_mesa -eq 1 ] && echo 'mesa-vulkan-drivers (bookworm-backports)')" >&2
 $SUDO apt-get update -qq
-$SUDO apt-get install -y -qq --no-install-recommends "${need[@]}"
+if [ ${#need[@]} -gt 0 ]; then
+  $SUDO apt-get install -y -qq --no-install-recommends "${need[@]}"
+fi
+if [ $want_mesa -eq 1 ]; then
+  $SUDO apt-get install -y -qq --no-install-recommends -t bookworm-backports mesa-vulkan-drivers libvulkan1
+  m=$(mesa_major || true)
+  if [ -z "$m" ] || [ "$m" -lt 25 ]; then
+    echo "install-system-packages: mesa-vulkan-drivers is ${m:-missing} after install; need >= 25" >&2
+    exit 1
+  fi
+fi

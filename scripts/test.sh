@@ -1,8 +1,11 @@
 #!/usr/bin/env bash
 # The whole test suite, as CI runs it. Tests that read ../shared/testdata skip with a message
-# when it is absent; the text-encoder tests require the ONNX Runtime library setup.sh fetched.
+# when it is absent; the text-encoder tests require the ONNX Runtime library setup.sh fetched,
+# and the GPU tests a Vulkan adapter (setup.sh installs Mesa 25's lavapipe where there is no GPU).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 export REQUIRE_ORT="${REQUIRE_ORT:-1}"
+export REQUIRE_GPU="${REQUIRE_GPU:-1}"
+export WGPU_BACKEND="${WGPU_BACKEND:-vulkan}"
 cargo test --release --locked 2>&1

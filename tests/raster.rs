@@ -8,7 +8,7 @@ use lightsplat::render::cpu::{rasterize, PreparedView, TileVisitor};
 use lightsplat::render::project::{project, ViewTransform, TILE, T_MIN};
 use lightsplat::render::{Backend, CpuBackend};
 use lightsplat::scene::{Camera, Gaussians};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 /// Every pixel's blended (Gaussian, w) list and final T, gathered through the visitor API.
@@ -167,46 +167,6 @@ fn brute_force(g: &Gaussians, cam: &Camera) -> (Vec<Vec<(u32, f32)>>, Vec<f32>) 
         }
     }
     (lists, ts)
-}
-
-fn random_scene(rng: &mut ChaCha8Rng, n: usize) -> Gaussians {
-    let items: Vec<_> = (0..n)
-        .map(|_| {
-            let p = [
-                rng.random_range(-2.0..2.0),
-                rng.random_range(-1.5..1.5),
-                rng.random_range(-1.0..6.0),
-            ];
-            let s = [
-                rng.random_range(-4.0..-1.0),
-                rng.random_range(-4.0..-1.0),
-                rng.random_range(-4.0..-1.0),
-            ];
-            let q = [
-                rng.random_range(-1.0..1.0),
-                rng.random_range(-1.0..1.0),
-                rng.random_range(-1.0..1.0),
-                rng.random_range(-1.0..1.0f32),
-            ];
-            (p, s, q, rng.random_range(-3.0..5.0))
-        })
-        .collect();
-    gaussians_raw(&items)
-}
-
-fn random_camera(rng: &mut ChaCha8Rng) -> Camera {
-    let a: f64 = rng.random_range(-0.3..0.3);
-    let rot = [
-        [a.cos(), 0.0, a.sin()],
-        [0.0, 1.0, 0.0],
-        [-a.sin(), 0.0, a.cos()],
-    ];
-    let pos = [
-        rng.random_range(-0.3..0.3),
-        rng.random_range(-0.3..0.3),
-        rng.random_range(-1.0..0.0),
-    ];
-    camera_c2w("r", 77, 53, 60.0, 55.0, rot, pos)
 }
 
 #[test]

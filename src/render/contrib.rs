@@ -84,18 +84,24 @@ impl TileVisitor for InjectTile<'_> {
 }
 
 impl InjectTile<'_> {
-    /// Sums duplicate pairs within the tile so the merge handles each (mask, Gaussian) once per tile.
-    fn compact(mut self) -> Vec<(u64, f32)> {
-        self.pairs.sort_unstable_by_key(|p| p.0);
-        let mut out: Vec<(u64, f32)> = Vec::with_capacity(self.pairs.len() / 4 + 1);
-        for (k, w) in self.pairs {
-            match out.last_mut() {
-                Some(last) if last.0 == k => last.1 += w,
-                _ => out.push((k, w)),
-            }
-        }
-        out
+    fn compact(self) -> Vec<(u64, f32)> {
+        compact_tile(self.pairs)
     }
+}
+
+/// Sums duplicate pairs within one tile (given in the visitor's order: pixels row-major, front
+/// to back) so the merge handles each (mask, Gaussian) once per tile. Shared by the backends so
+/// both sum in the same order.
+pub fn compact_tile(mut pairs: Vec<(u64, f32)>) -> Vec<(u64, f32)> {
+    pairs.sort_by_key(|p| p.0);
+    let mut out: Vec<(u64, f32)> = Vec::with_capacity(pairs.len() / 4 + 1);
+    for (k, w) in pairs {
+        match out.last_mut() {
+            Some(last) if last.0 == k => last.1 += w,
+            _ => out.push((k, w)),
+        }
+    }
+    out
 }
 
 /// Rasterizes one view and returns its per-mask contributions. `mask_ids` is the view's mask map

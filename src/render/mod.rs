@@ -3,6 +3,7 @@
 
 pub mod contrib;
 pub mod cpu;
+pub mod gpu;
 pub mod project;
 pub mod sh;
 

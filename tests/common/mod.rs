@@ -4,6 +4,8 @@
 use std::path::PathBuf;
 
 use lightsplat::scene::{Camera, Gaussians};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
 
 /// `../shared/testdata` beside the clone, or `None` (tests then skip with a message).
 pub fn shared_testdata() -> Option<PathBuf> {
@@ -94,3 +96,46 @@ pub fn files_under(dir: &std::path::Path) -> Vec<PathBuf> {
     }
     out
 }
+
+/// Random Gaussians in front of the default camera (PLY-style values).
+pub fn random_scene(rng: &mut ChaCha8Rng, n: usize) -> Gaussians {
+    let items: Vec<_> = (0..n)
+        .map(|_| {
+            let p = [
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-1.5..1.5),
+                rng.random_range(-1.0..6.0),
+            ];
+            let s = [
+                rng.random_range(-4.0..-1.0),
+                rng.random_range(-4.0..-1.0),
+                rng.random_range(-4.0..-1.0),
+            ];
+            let q = [
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0f32),
+            ];
+            (p, s, q, rng.random_range(-3.0..5.0))
+        })
+        .collect();
+    gaussians_raw(&items)
+}
+
+/// A 77x53 camera with a random small rotation and offset.
+pub fn random_camera(rng: &mut ChaCha8Rng) -> Camera {
+    let a: f64 = rng.random_range(-0.3..0.3);
+    let rot = [
+        [a.cos(), 0.0, a.sin()],
+        [0.0, 1.0, 0.0],
+        [-a.sin(), 0.0, a.cos()],
+    ];
+    let pos = [
+        rng.random_range(-0.3..0.3),
+        rng.random_range(-0.3..0.3),
+        rng.random_range(-1.0..0.0),
+    ];
+    camera_c2w("r", 77, 53, 60.0, 55.0, rot, pos)
+}
+

@@ -1,0 +1,638 @@
+//! The wgpu backend: per-tile blending and the fused injection on the GPU
+//! (`shaders/raster.wgsl`), behind the same [`Backend`] trait as the CPU reference.
+//!
+//! This stage keeps projection, depth sorting and tile binning on the host (the f64
+//! [`PreparedView`], exact to the reference) and runs the per-pixel work — the part that costs —
+//! on the device: an ALPHA pass for mask images, and for injection a COUNT pass (pairs with
+//! w ≥ τ per pixel), a host-side scan, and a WRITE pass that emits the compact (mask, Gaussian, w)
+//! list in the CPU visitor's order. Only that list is read back.
+//!
+//! Portability: no optional feature is requested; every buffer is sized against
+//! `adapter.limits()` (lavapipe allows 128 MiB per storage binding), and a view whose tile lists
+//! or pair lists exceed a binding is processed in tile-range chunks; dispatches are 2D past
+//! 65 535 workgroups. Validation errors, out-of-memory and device loss become [`RenderError`]s.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+
+use wgpu::util::DeviceExt;
+
+use super::contrib::ViewContributions;
+use super::cpu::PreparedView;
+use super::project::TILE;
+use super::{check_image, Backend, CpuBackend, RenderError};
+use crate::scene::{Camera, Gaussians};
+
+/// The WGSL source, compiled into the binary (and validated by naga in the tests).
+pub const RASTER_WGSL: &str = include_str!("../../shaders/raster.wgsl");
+
+const MODE_ALPHA: u32 = 0;
+const MODE_COUNT: u32 = 1;
+const MODE_WRITE: u32 = 2;
+const PIXELS_PER_TILE: usize = (TILE * TILE) as usize;
+const KERNEL_BYTES: u64 = 32;
+const PAIR_BYTES: u64 = 12;
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    width: u32,
+    height: u32,
+    tiles_x: u32,
+    tile_begin: u32,
+    tile_end: u32,
+    dispatch_x: u32,
+    mode: u32,
+    threshold: f32,
+    entry_base: u32,
+    pair_base: u32,
+    chunk_tile: u32,
+    _pad: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct GpuKernel {
+    mx: f32,
+    my: f32,
+    ca: f32,
+    cb: f32,
+    cc: f32,
+    opacity: f32,
+    cutoff: f32,
+    index: u32,
+}
+
+/// What the adapter is, for logs and for `auto` (which skips CPU adapters such as lavapipe).
+#[derive(Debug, Clone)]
+pub struct AdapterSummary {
+    pub name: String,
+    pub backend: String,
+    pub device_type: String,
+    pub driver: String,
+    pub is_cpu: bool,
+    pub max_binding: u64,
+}
+
+pub struct GpuBackend {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    pipeline: wgpu::ComputePipeline,
+    layout: wgpu::BindGroupLayout,
+    pub adapter: AdapterSummary,
+    /// Largest storage binding we use (the device limit, capped by max buffer size).
+    max_binding: u64,
+    lost: Arc<AtomicBool>,
+    /// One view at a time: buffers are per call, the queue is shared.
+    serial: Mutex<()>,
+}
+
+fn device_err(e: impl std::fmt::Display) -> RenderError {
+    RenderError::Device(e.to_string())
+}
+
+impl GpuBackend {
+    /// Opens the first adapter of the backends in `WGPU_BACKEND` (default: all enabled, i.e.
+    /// Vulkan here). `allow_cpu` admits software adapters (lavapipe).
+    pub fn new(allow_cpu: bool) -> Result<GpuBackend, RenderError> {
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+            power_preference: wgpu::PowerPreference::HighPerformance,
+            force_fallback_adapter: false,
+            compatible_surface: None,
+            ..Default::default()
+        }))
+        .map_err(|e| RenderError::Device(format!("no GPU adapter: {e}")))?;
+        let info = adapter.get_info();
+        let limits = adapter.limits();
+        let is_cpu = info.device_type == wgpu::DeviceType::Cpu;
+        if is_cpu && !allow_cpu {
+            return Err(RenderError::Device(format!(
+                "the only adapter is a CPU implementation ({}); use --backend gpu to run on it",
+                info.name
+            )));
+        }
+        let max_binding = (limits.max_storage_buffer_binding_size as u64).min(limits.max_buffer_size);
+        let summary = AdapterSummary {
+            name: info.name.clone(),
+            backend: format!("{:?}", info.backend),
+            device_type: format!("{:?}", info.device_type),
+            driver: format!("{} {}", info.driver, info.driver_info),
+            is_cpu,
+            max_binding,
+        };
+        // Ask for the adapter's own limits on what we size against; nothing optional.
+        let required_limits = wgpu::Limits {
+            max_storage_buffer_binding_size: limits.max_storage_buffer_binding_size,
+            max_buffer_size: limits.max_buffer_size,
+            max_compute_workgroups_per_dimension: limits.max_compute_workgroups_per_dimension,
+            ..wgpu::Limits::default()
+        };
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("lightsplat"),
+            required_features: wgpu::Features::empty(),
+            required_limits,
+            ..Default::default()
+        }))
+        .map_err(|e| RenderError::Device(format!("opening {}: {e}", info.name)))?;
+        let lost = Arc::new(AtomicBool::new(false));
+        {
+            let lost = lost.clone();
+            device.set_device_lost_callback(move |reason, message| {
+                tracing::error!("GPU device lost ({reason:?}): {message}");
+                lost.store(true, Ordering::SeqCst);
+            });
+        }
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("raster.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(RASTER_WGSL.into()),
+        });
+        let entry = |binding: u32, ty: wgpu::BufferBindingType| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer {
+                ty,
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
+            count: None,
+        };
+        let ro = wgpu::BufferBindingType::Storage { read_only: true };
+        let rw = wgpu::BufferBindingType::Storage { read_only: false };
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("raster"),
+            entries: &[
+                entry(0, wgpu::BufferBindingType::Uniform),
+                entry(1, ro),
+                entry(2, ro),
+                entry(3, ro),
+                entry(4, ro),
+                entry(5, rw),
+                entry(6, rw),
+                entry(7, rw),
+            ],
+        });
+        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("raster"),
+            bind_group_layouts: &[Some(&layout)],
+            immediate_size: 0,
+        });
+        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some("raster"),
+            layout: Some(&pipeline_layout),
+            module: &module,
+            entry_point: Some("main"),
+            compilation_options: Default::default(),
+            cache: None,
+        });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(RenderError::Device(format!("compiling raster.wgsl: {e}")));
+        }
+        tracing::info!(
+            "GPU backend: {} ({}, {}, driver {}), max storage binding {} MiB",
+            summary.name,
+            summary.backend,
+            summary.device_type,
+            summary.driver,
+            max_binding >> 20
+        );
+        Ok(GpuBackend {
+            device,
+            queue,
+            pipeline,
+            layout,
+            adapter: summary,
+            max_binding,
+            lost,
+            serial: Mutex::new(()),
+        })
+    }
+
+    /// Lowers the per-binding size this backend plans with (never above the adapter's limit):
+    /// a smaller cap forces the chunked paths, which the tests use to cover scenes larger than
+    /// one binding without allocating gigabytes.
+    pub fn set_max_binding(&mut self, bytes: u64) {
+        self.max_binding = bytes.clamp(1024, self.adapter.max_binding);
+    }
+
+    fn check_alive(&self) -> Result<(), RenderError> {
+        if self.lost.load(Ordering::SeqCst) {
+            return Err(RenderError::Device("the GPU device was lost".into()));
+        }
+        Ok(())
+    }
+
+    fn storage(&self, label: &str, bytes: &[u8]) -> wgpu::Buffer {
+        // wgpu refuses zero-sized bindings: pad to one element.
+        let padded;
+        let contents = if bytes.is_empty() {
+            padded = [0u8; 64];
+            &padded[..]
+        } else {
+            bytes
+        };
+        self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(label),
+            contents,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+        })
+    }
+
+    fn zeroed(&self, label: &str, bytes: u64) -> wgpu::Buffer {
+        self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: bytes.max(16).next_multiple_of(4),
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        })
+    }
+
+    /// Copies `bytes` bytes of `buffer` back to the host.
+    fn read_back(&self, buffer: &wgpu::Buffer, bytes: u64) -> Result<Vec<u8>, RenderError> {
+        if bytes == 0 {
+            return Ok(Vec::new());
+        }
+        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("readback"),
+            size: bytes.next_multiple_of(4),
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut enc = self.device.create_command_encoder(&Default::default());
+        enc.copy_buffer_to_buffer(buffer, 0, &staging, 0, bytes.next_multiple_of(4));
+        self.queue.submit([enc.finish()]);
+        let slice = staging.slice(..);
+        let (tx, rx) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(device_err)?;
+        rx.recv()
+            .map_err(device_err)?
+            .map_err(|e| RenderError::Device(format!("reading back: {e}")))?;
+        let data = slice.get_mapped_range().map_err(device_err)?;
+        let out = data[..bytes as usize].to_vec();
+        drop(data);
+        staging.unmap();
+        Ok(out)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn dispatch(
+        &self,
+        params: Params,
+        kernels: &wgpu::Buffer,
+        offsets: &wgpu::Buffer,
+        entries: &wgpu::Buffer,
+        masks: &wgpu::Buffer,
+        alpha: &wgpu::Buffer,
+        slots: &wgpu::Buffer,
+        pairs: &wgpu::Buffer,
+    ) -> Result<(), RenderError> {
+        let tiles = params.tile_end - params.tile_begin;
+        if tiles == 0 {
+            return Ok(());
+        }
+        let uniform = self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("params"),
+            contents: bytemuck::bytes_of(&params),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("raster"),
+            layout: &self.layout,
+            entries: &[
+                wgpu::BindGroupEntry { binding: 0, resource: uniform.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 1, resource: kernels.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 2, resource: offsets.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 3, resource: entries.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 4, resource: masks.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 5, resource: alpha.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 6, resource: slots.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 7, resource: pairs.as_entire_binding() },
+            ],
+        });
+        let mut enc = self.device.create_command_encoder(&Default::default());
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            pass.set_pipeline(&self.pipeline);
+            pass.set_bind_group(0, &bind, &[]);
+            pass.dispatch_workgroups(params.dispatch_x, tiles.div_ceil(params.dispatch_x), 1);
+        }
+        self.queue.submit([enc.finish()]);
+        Ok(())
+    }
+
+    /// Runs `f` inside out-of-memory and validation error scopes; their errors, and a lost
+    /// device, become [`RenderError::Device`].
+    fn scoped<T>(&self, what: &str, f: impl FnOnce() -> Result<T, RenderError>) -> Result<T, RenderError> {
+        self.check_alive()?;
+        let oom = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let validation = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let result = f();
+        let v = pollster::block_on(validation.pop());
+        let o = pollster::block_on(oom.pop());
+        if let Some(e) = o {
+            return Err(RenderError::Device(format!("{what}: out of GPU memory: {e}")));
+        }
+        if let Some(e) = v {
+            return Err(RenderError::Device(format!("{what}: {e}")));
+        }
+        self.check_alive()?;
+        result
+    }
+
+    /// Tile-range chunks whose entry slice fits one binding — and, when the view's kernels do
+    /// not fit one binding, whose own kernels (at most one per entry) do.
+    fn chunks(&self, prepared: &PreparedView, kernels_fit: bool) -> Vec<(usize, usize)> {
+        let per_entry = if kernels_fit { 4 } else { KERNEL_BYTES };
+        let max_entries = (self.max_binding / per_entry) as usize;
+        // Slots: 256 u32 per tile.
+        let max_tiles = ((self.max_binding / 4) as usize / PIXELS_PER_TILE).max(1);
+        let tiles = prepared.grid.tile_count();
+        let off = &prepared.tile_offsets;
+        let mut out = Vec::new();
+        let mut begin = 0;
+        while begin < tiles {
+            let mut end = begin + 1;
+            while end < tiles
+                && end - begin < max_tiles
+                && (off[end + 1] - off[begin]) as usize <= max_entries
+            {
+                end += 1;
+            }
+            out.push((begin, end));
+            begin = end;
+        }
+        out
+    }
+
+    fn kernels_of(prepared: &PreparedView) -> Vec<GpuKernel> {
+        prepared
+            .splats
+            .iter()
+            .map(|s| {
+                let k = s.kernel;
+                GpuKernel {
+                    mx: k.mean[0],
+                    my: k.mean[1],
+                    ca: k.conic[0],
+                    cb: k.conic[1],
+                    cc: k.conic[2],
+                    opacity: k.opacity,
+                    cutoff: k.power_cutoff,
+                    index: k.index,
+                }
+            })
+            .collect()
+    }
+
+    fn kernels_fit(&self, prepared: &PreparedView) -> bool {
+        prepared.splats.len() as u64 * KERNEL_BYTES <= self.max_binding
+    }
+
+    /// The kernel and entry buffers of chunk `[begin, end)`: the view's own when its kernels fit
+    /// one binding, else the chunk's kernels alone with its entries renumbered to them.
+    fn chunk_buffers(
+        &self,
+        prepared: &PreparedView,
+        all: &[GpuKernel],
+        shared: Option<&wgpu::Buffer>,
+        begin: usize,
+        end: usize,
+    ) -> (Option<wgpu::Buffer>, wgpu::Buffer) {
+        let (e0, e1) = (prepared.tile_offsets[begin] as usize, prepared.tile_offsets[end] as usize);
+        let slice = &prepared.tile_entries[e0..e1];
+        if shared.is_some() {
+            return (None, self.storage("entries", bytemuck::cast_slice(slice)));
+        }
+        let mut local_of = rustc_hash::FxHashMap::default();
+        let mut kernels = Vec::new();
+        let entries: Vec<u32> = slice
+            .iter()
+            .map(|&k| {
+                *local_of.entry(k).or_insert_with(|| {
+                    kernels.push(all[k as usize]);
+                    kernels.len() as u32 - 1
+                })
+            })
+            .collect();
+        (
+            Some(self.storage("chunk kernels", bytemuck::cast_slice(&kernels))),
+            self.storage("entries", bytemuck::cast_slice(&entries)),
+        )
+    }
+
+    fn base_params(prepared: &PreparedView, mode: u32, threshold: f32, dispatch_x: u32) -> Params {
+        Params {
+            width: prepared.grid.width,
+            height: prepared.grid.height,
+            tiles_x: prepared.grid.tiles_x,
+            tile_begin: 0,
+            tile_end: 0,
+            dispatch_x,
+            mode,
+            threshold,
+            entry_base: 0,
+            pair_base: 0,
+            chunk_tile: 0,
+            _pad: 0,
+        }
+    }
+
+    fn dispatch_x(tiles: usize) -> u32 {
+        tiles.clamp(1, 65_535) as u32
+    }
+
+    /// 1 − T per pixel of a prepared view.
+    pub fn alpha_prepared(&self, prepared: &PreparedView) -> Result<Vec<f32>, RenderError> {
+        let _guard = self.serial.lock().unwrap_or_else(|p| p.into_inner());
+        let pixels = prepared.grid.width as usize * prepared.grid.height as usize;
+        if pixels as u64 * 4 > self.max_binding {
+            return Err(RenderError::Device(format!(
+                "a {}x{} image does not fit one storage binding",
+                prepared.grid.width, prepared.grid.height
+            )));
+        }
+        self.scoped("alpha render", || {
+            let all = Self::kernels_of(prepared);
+            let fit = self.kernels_fit(prepared);
+            let shared = fit.then(|| self.storage("kernels", bytemuck::cast_slice(&all)));
+            let offsets = self.storage("tile offsets", bytemuck::cast_slice(&prepared.tile_offsets));
+            let alpha = self.zeroed("alpha", pixels as u64 * 4);
+            // Unused bindings: one buffer each (a read-write binding may not alias another).
+            let (no_masks, no_slots, no_pairs) =
+                (self.zeroed("no masks", 16), self.zeroed("no slots", 16), self.zeroed("no pairs", 16));
+            for (begin, end) in self.chunks(prepared, fit) {
+                let e0 = prepared.tile_offsets[begin] as usize;
+                let (own, entries) = self.chunk_buffers(prepared, &all, shared.as_ref(), begin, end);
+                let Some(kernels) = own.as_ref().or(shared.as_ref()) else {
+                    return Err(RenderError::Device("no kernel buffer".into()));
+                };
+                let mut p = Self::base_params(prepared, MODE_ALPHA, 0.0, Self::dispatch_x(end - begin));
+                p.tile_begin = begin as u32;
+                p.tile_end = end as u32;
+                p.chunk_tile = begin as u32;
+                p.entry_base = e0 as u32;
+                self.dispatch(p, kernels, &offsets, &entries, &no_masks, &alpha, &no_slots, &no_pairs)?;
+            }
+            let bytes = self.read_back(&alpha, pixels as u64 * 4)?;
+            Ok(bytemuck::pod_collect_to_vec::<u8, f32>(&bytes))
+        })
+    }
+
+    /// Fused injection of a prepared view: the compact per-mask contributions.
+    pub fn contributions_prepared(
+        &self,
+        prepared: &PreparedView,
+        mask_ids: &[i32],
+        threshold: f32,
+    ) -> Result<ViewContributions, RenderError> {
+        let _guard = self.serial.lock().unwrap_or_else(|p| p.into_inner());
+        if mask_ids.len() as u64 * 4 > self.max_binding {
+            return Err(RenderError::Device("the mask map does not fit one storage binding".into()));
+        }
+        self.scoped("fused injection", || {
+            let all = Self::kernels_of(prepared);
+            let fit = self.kernels_fit(prepared);
+            let shared = fit.then(|| self.storage("kernels", bytemuck::cast_slice(&all)));
+            let offsets = self.storage("tile offsets", bytemuck::cast_slice(&prepared.tile_offsets));
+            let masks = self.storage("mask ids", bytemuck::cast_slice(mask_ids));
+            let (no_alpha, no_pairs) = (self.zeroed("no alpha", 16), self.zeroed("no pairs", 16));
+            let mut per_tile_pairs: Vec<Vec<(u64, f32)>> = Vec::new();
+            for (begin, end) in self.chunks(prepared, fit) {
+                let e0 = prepared.tile_offsets[begin] as usize;
+                let (own, entries) = self.chunk_buffers(prepared, &all, shared.as_ref(), begin, end);
+                let Some(kernels) = own.as_ref().or(shared.as_ref()) else {
+                    return Err(RenderError::Device("no kernel buffer".into()));
+                };
+                let n_slots = (end - begin) * PIXELS_PER_TILE;
+                let slots = self.zeroed("slots", n_slots as u64 * 4);
+                let mut p = Self::base_params(prepared, MODE_COUNT, threshold, Self::dispatch_x(end - begin));
+                p.tile_begin = begin as u32;
+                p.tile_end = end as u32;
+                p.chunk_tile = begin as u32;
+                p.entry_base = e0 as u32;
+                self.dispatch(p, kernels, &offsets, &entries, &masks, &no_alpha, &slots, &no_pairs)?;
+                let counts: Vec<u32> = bytemuck::pod_collect_to_vec(&self.read_back(&slots, n_slots as u64 * 4)?);
+                // Exclusive scan → each slot's global pair offset.
+                let mut scanned = Vec::with_capacity(n_slots);
+                let mut total = 0u64;
+                for &c in &counts {
+                    scanned.push(total as u32);
+                    total += c as u64;
+                }
+                if total > u32::MAX as u64 {
+                    return Err(RenderError::Device("more than 2^32 pairs in one view".into()));
+                }
+                self.queue.write_buffer(&slots, 0, bytemuck::cast_slice(&scanned));
+                // WRITE in sub-ranges of tiles whose pairs fit one binding.
+                let max_pairs = (self.max_binding / PAIR_BYTES) as u64;
+                let tile_pairs = |t: usize| -> u64 {
+                    counts[(t - begin) * PIXELS_PER_TILE..(t - begin + 1) * PIXELS_PER_TILE]
+                        .iter()
+                        .map(|&c| c as u64)
+                        .sum()
+                };
+                let mut sub = begin;
+                while sub < end {
+                    let mut sub_end = sub;
+                    let mut n_pairs = 0u64;
+                    while sub_end < end && (sub_end == sub || n_pairs + tile_pairs(sub_end) <= max_pairs) {
+                        n_pairs += tile_pairs(sub_end);
+                        sub_end += 1;
+                    }
+                    if n_pairs > max_pairs {
+                        return Err(RenderError::Device(format!(
+                            "one tile produces {n_pairs} pairs, more than a storage binding holds"
+                        )));
+                    }
+                    let pair_base = scanned[(sub - begin) * PIXELS_PER_TILE];
+                    let pairs = self.zeroed("pairs", n_pairs * PAIR_BYTES);
+                    let mut p = p;
+                    p.mode = MODE_WRITE;
+                    p.tile_begin = sub as u32;
+                    p.tile_end = sub_end as u32;
+                    p.pair_base = pair_base;
+                    p.dispatch_x = Self::dispatch_x(sub_end - sub);
+                    self.dispatch(p, kernels, &offsets, &entries, &masks, &no_alpha, &slots, &pairs)?;
+                    let raw: Vec<u32> = bytemuck::pod_collect_to_vec(&self.read_back(&pairs, n_pairs * PAIR_BYTES)?);
+                    // Split per tile and compact each as the CPU visitor does.
+                    let mut at = 0usize;
+                    for t in sub..sub_end {
+                        let n = tile_pairs(t) as usize;
+                        let tile: Vec<(u64, f32)> = raw[at * 3..(at + n) * 3]
+                            .chunks_exact(3)
+                            .map(|p| (((p[0] as u64) << 32) | p[1] as u64, f32::from_bits(p[2])))
+                            .collect();
+                        per_tile_pairs.push(super::contrib::compact_tile(tile));
+                        at += n;
+                    }
+                    sub = sub_end;
+                }
+            }
+            Ok(ViewContributions::from_pairs(per_tile_pairs.concat()))
+        })
+    }
+}
+
+impl Backend for GpuBackend {
+    fn name(&self) -> String {
+        format!("gpu ({}, {})", self.adapter.name, self.adapter.backend)
+    }
+
+    fn contributions(
+        &self,
+        gaussians: &Gaussians,
+        camera: &Camera,
+        mask_ids: &[i32],
+        threshold: f32,
+    ) -> Result<ViewContributions, RenderError> {
+        check_image(camera)?;
+        let pixels = camera.width as usize * camera.height as usize;
+        if mask_ids.len() != pixels {
+            return Err(RenderError::MaskSize {
+                camera: camera.name.clone(),
+                width: camera.width,
+                height: camera.height,
+                found: mask_ids.len(),
+            });
+        }
+        let prepared = PreparedView::new(gaussians, camera, None);
+        self.contributions_prepared(&prepared, mask_ids, threshold)
+    }
+
+    fn alpha(
+        &self,
+        gaussians: &Gaussians,
+        camera: &Camera,
+        subset: Option<&[bool]>,
+    ) -> Result<Vec<f32>, RenderError> {
+        check_image(camera)?;
+        let prepared = match subset {
+            Some(s) if s.len() != gaussians.len() => {
+                return Err(RenderError::SubsetSize {
+                    expected: gaussians.len(),
+                    found: s.len(),
+                })
+            }
+            Some(s) => PreparedView::new(gaussians, camera, Some(&|i: usize| s[i])),
+            None => PreparedView::new(gaussians, camera, None),
+        };
+        self.alpha_prepared(&prepared)
+    }
+
+    /// Colour images are rendered by the CPU reference (SH evaluation and colour blending on the
+    /// GPU are not implemented; distillation does not need them).
+    fn rgb(
+        &self,
+        gaussians: &Gaussians,
+        camera: &Camera,
+        background: [f32; 3],
+    ) -> Result<Vec<[f32; 3]>, RenderError> {
+        CpuBackend.rgb(gaussians, camera, background)
+    }
+}

@@ -1,0 +1,209 @@
+//! The wgpu backend against the CPU reference: shader validation, per-pixel alpha and fused
+//! injection parity on random scenes, the long-loop canary, chunked views (bindings smaller
+//! than the view), an empty scene, and identical clustering on a synthetic scene.
+//! Without an adapter these print SKIP, unless REQUIRE_GPU=1 (CI), where they fail.
+
+mod common;
+
+use common::*;
+use lightsplat::render::cpu::PreparedView;
+use lightsplat::render::gpu::{GpuBackend, RASTER_WGSL};
+use lightsplat::render::{Backend, CpuBackend, ViewContributions};
+use lightsplat::scene::Gaussians;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+fn gpu_or_skip(test: &str) -> Option<GpuBackend> {
+    let required = std::env::var_os("REQUIRE_GPU").is_some_and(|v| !v.is_empty() && v != "0");
+    match GpuBackend::new(true) {
+        Ok(g) => {
+            eprintln!("{test}: adapter {} ({}, {}, {})", g.adapter.name, g.adapter.backend, g.adapter.device_type, g.adapter.driver);
+            if required && std::env::var("WGPU_BACKEND").is_ok_and(|b| b.eq_ignore_ascii_case("vulkan")) {
+                assert_eq!(g.adapter.backend, "Vulkan", "WGPU_BACKEND=vulkan but the adapter is {}", g.adapter.backend);
+            }
+            Some(g)
+        }
+        Err(e) => {
+            if required {
+                panic!("REQUIRE_GPU is set but {e}");
+            }
+            println!("SKIP: {test}: {e}");
+            None
+        }
+    }
+}
+
+#[test]
+fn shader_validates_with_naga() {
+    let module = naga::front::wgsl::parse_str(RASTER_WGSL).expect("raster.wgsl parses");
+    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty())
+        .validate(&module)
+        .expect("raster.wgsl validates without optional capabilities");
+}
+
+/// Alpha within 1e-4 on all but a handful of pixels (threshold flips from exp() rounding).
+fn assert_alpha_close(cpu: &[f32], gpu: &[f32], what: &str) {
+    assert_eq!(cpu.len(), gpu.len());
+    let off: Vec<(usize, f32, f32)> = cpu
+        .iter()
+        .zip(gpu)
+        .enumerate()
+        .filter(|(_, (a, b))| (*a - *b).abs() > 1e-4)
+        .map(|(i, (a, b))| (i, *a, *b))
+        .collect();
+    let allowed = (cpu.len() / 1000).max(2);
+    assert!(off.len() <= allowed, "{what}: {} of {} pixels differ by > 1e-4: {:?}", off.len(), cpu.len(), &off[..off.len().min(5)]);
+}
+
+/// Same (mask, Gaussian) sets except a handful of threshold flips; influences within 1e-4.
+fn assert_contributions_close(cpu: &ViewContributions, gpu: &ViewContributions, what: &str) {
+    use std::collections::HashMap;
+    let flat = |v: &ViewContributions| -> HashMap<(u32, u32), f32> {
+        v.masks
+            .iter()
+            .flat_map(|m| m.gaussians.iter().zip(&m.influence).map(move |(&g, &w)| ((m.mask, g), w)))
+            .collect()
+    };
+    let (a, b) = (flat(cpu), flat(gpu));
+    let only_cpu = a.keys().filter(|k| !b.contains_key(k)).count();
+    let only_gpu = b.keys().filter(|k| !a.contains_key(k)).count();
+    let allowed = (a.len() / 1000).max(2);
+    assert!(only_cpu + only_gpu <= allowed, "{what}: {only_cpu} pairs only on the CPU, {only_gpu} only on the GPU, of {}", a.len());
+    let mut worst = 0.0f32;
+    for (k, w) in &a {
+        if let Some(v) = b.get(k) {
+            worst = worst.max((w - v).abs());
+        }
+    }
+    assert!(worst <= 1e-4, "{what}: influence differs by {worst}");
+    assert!(!a.is_empty(), "{what}: nothing injected (a test that cannot fail)");
+}
+
+fn random_masks(rng: &mut ChaCha8Rng, w: u32, h: u32) -> Vec<i32> {
+    use rand::Rng;
+    // Blocky masks with background holes, like SAM maps.
+    let (bw, bh) = (8u32, 6u32);
+    let labels: Vec<i32> = (0..(w.div_ceil(bw) * h.div_ceil(bh))).map(|_| rng.random_range(-1..6)).collect();
+    (0..h)
+        .flat_map(|y| (0..w).map(move |x| (x, y)))
+        .map(|(x, y)| labels[((y / bh) * w.div_ceil(bw) + x / bw) as usize])
+        .collect()
+}
+
+#[test]
+fn alpha_and_injection_match_the_cpu_on_random_scenes() {
+    let Some(gpu) = gpu_or_skip("parity") else { return };
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    for round in 0..6 {
+        let g = random_scene(&mut rng, 300 + 400 * round);
+        let cam = random_camera(&mut rng);
+        let cpu_alpha = CpuBackend.alpha(&g, &cam, None).unwrap();
+        let gpu_alpha = gpu.alpha(&g, &cam, None).unwrap();
+        assert!(cpu_alpha.iter().any(|&a| a > 0.1), "round {round}: empty render");
+        assert_alpha_close(&cpu_alpha, &gpu_alpha, &format!("round {round} alpha"));
+        let subset: Vec<bool> = (0..g.len()).map(|i| i % 3 != 0).collect();
+        assert_alpha_close(
+            &CpuBackend.alpha(&g, &cam, Some(&subset)).unwrap(),
+            &gpu.alpha(&g, &cam, Some(&subset)).unwrap(),
+            &format!("round {round} subset alpha"),
+        );
+        let masks = random_masks(&mut rng, cam.width, cam.height);
+        for tau in [0.0f32, 0.04, 0.2] {
+            let c = CpuBackend.contributions(&g, &cam, &masks, tau).unwrap();
+            let d = gpu.contributions(&g, &cam, &masks, tau).unwrap();
+            assert_contributions_close(&c, &d, &format!("round {round} tau {tau}"));
+        }
+    }
+}
+
+#[test]
+fn chunked_views_equal_unchunked() {
+    use lightsplat::render::cpu::{rasterize, TileVisitor};
+    let Some(mut gpu) = gpu_or_skip("chunks") else { return };
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let g = random_scene(&mut rng, 12_000);
+    let cam = random_camera(&mut rng);
+    let masks = random_masks(&mut rng, cam.width, cam.height);
+    let tau = 0.01;
+    let whole_alpha = gpu.alpha(&g, &cam, None).unwrap();
+    let whole = gpu.contributions(&g, &cam, &masks, tau).unwrap();
+    // Raw (per pixel) pairs per tile, as the WRITE pass emits them.
+    struct Count<'a> {
+        masks: &'a [i32],
+        n: usize,
+    }
+    impl TileVisitor for Count<'_> {
+        fn wants_pixel(&self, p: usize) -> bool {
+            self.masks[p] >= 0
+        }
+        fn blend(&mut self, _: usize, _: u32, _: f32, w: f32) {
+            if w >= 0.01 {
+                self.n += 1;
+            }
+        }
+    }
+    let prepared = PreparedView::new(&g, &cam, None);
+    let per_tile: Vec<usize> =
+        rasterize(&prepared, |_| Count { masks: &masks, n: 0 }).into_iter().map(|c| c.n).collect();
+    let max_tile = *per_tile.iter().max().unwrap();
+    let total: usize = per_tile.iter().sum();
+    // A cap that holds the largest tile's pairs but not the view's, nor the view's kernels or
+    // tile lists: several chunks and several WRITE sub-ranges.
+    let cap = ((max_tile * 12).max(8 * 1024) as u64).next_multiple_of(1024);
+    gpu.set_max_binding(cap);
+    assert!(total as u64 * 12 > 2 * cap, "pairs {total} vs cap {cap}");
+    assert!(prepared.pair_count() as u64 * 32 > 2 * cap, "entries {} vs cap {cap}", prepared.pair_count());
+    assert_eq!(gpu.alpha(&g, &cam, None).unwrap(), whole_alpha);
+    assert_eq!(gpu.contributions(&g, &cam, &masks, tau).unwrap(), whole);
+}
+
+/// Mesa before 25 silently stops shader loops after 65 535 iterations per invocation: a tile
+/// with 70 000 splats ahead of a visible one must still blend the visible one.
+#[test]
+fn long_loop_canary() {
+    let Some(gpu) = gpu_or_skip("canary") else { return };
+    let cam = identity_camera(16, 16, 20.0);
+    let mut items = Vec::new();
+    // 70 000 faint, wide Gaussians in front (each alpha < 1/255: skipped, but iterated).
+    for i in 0..70_000 {
+        items.push(([0.0, 0.0, 1.0 + i as f32 * 1e-5], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], -7.0));
+    }
+    // One opaque Gaussian behind them.
+    items.push(([0.0, 0.0, 5.0], [0.5, 0.5, 0.5], [1.0, 0.0, 0.0, 0.0], 6.0));
+    let g = gaussians_raw(&items);
+    let prepared = PreparedView::new(&g, &cam, None);
+    assert!(prepared.pair_count() > 70_000);
+    let cpu = CpuBackend.alpha(&g, &cam, None).unwrap();
+    let gpu_a = gpu.alpha(&g, &cam, None).unwrap();
+    assert!(cpu[8 * 16 + 8] > 0.9, "reference: {}", cpu[8 * 16 + 8]);
+    assert_alpha_close(&cpu, &gpu_a, "canary");
+}
+
+#[test]
+fn empty_scene_and_bad_sizes() {
+    let Some(gpu) = gpu_or_skip("empty") else { return };
+    let cam = identity_camera(40, 30, 30.0);
+    let g = Gaussians::default();
+    assert!(gpu.alpha(&g, &cam, None).unwrap().iter().all(|&a| a == 0.0));
+    let masks = vec![0i32; 40 * 30];
+    assert!(gpu.contributions(&g, &cam, &masks, 0.04).unwrap().masks.is_empty());
+    assert!(gpu.contributions(&g, &cam, &masks[1..], 0.04).is_err());
+    assert!(gpu.alpha(&g, &cam, Some(&[true])).is_err());
+}
+
+#[test]
+fn distillation_on_the_gpu_clusters_like_the_cpu() {
+    let Some(gpu) = gpu_or_skip("distill") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let spec = lightsplat::toy::ToySpec { gaussians_per_object: 1500, views: 12, ..Default::default() };
+    lightsplat::toy::write_toy_scene(dir.path(), &spec).unwrap();
+    let source = lightsplat::scene::SceneSource::open(dir.path()).unwrap();
+    let g = source.load_gaussians(false).unwrap();
+    let params = lightsplat::distill::DistillParams { noise: 20, ..Default::default() };
+    let (a, ra) = lightsplat::distill::distill(&source, &g, &CpuBackend, &params, &lightsplat::distill::Silent).unwrap();
+    let (b, rb) = lightsplat::distill::distill(&source, &g, &gpu, &params, &lightsplat::distill::Silent).unwrap();
+    assert_eq!(ra.counts.clusters, rb.counts.clusters);
+    assert_eq!(ra.counts.masks_kept, rb.counts.masks_kept);
+    let same = a.cluster_ids.iter().zip(&b.cluster_ids).filter(|(x, y)| x == y).count();
+    assert!(same * 1000 >= a.cluster_ids.len() * 999, "{same} of {} Gaussians keep their cluster", a.cluster_ids.len());
+}

@@ -94,6 +94,11 @@ struct ServeArgs {
     /// Preload the synthetic demo scene (id `demo`).
     #[arg(long)]
     demo: bool,
+    /// Rasterizer: auto (a hardware GPU if there is one, else the CPU), gpu (any adapter,
+    /// lavapipe included), cpu (the reference).
+    #[arg(long, env = "LIGHTSPLAT_BACKEND", default_value = "auto", value_parser = |s: &str| s.parse::<lightsplat::render::BackendChoice>())]
+    backend: lightsplat::render::BackendChoice,
+
     /// Testing knob: milliseconds each job waits before it starts.
     #[arg(long, env = "LIGHTSPLAT_JOB_DELAY_MS", default_value_t = 0, hide = true)]
     job_delay_ms: u64,
@@ -177,6 +182,11 @@ struct AblateArgs {
     out: PathBuf,
     #[command(flatten)]
     params: ParamArgs,
+    /// Rasterizer: auto (a hardware GPU if there is one, else the CPU), gpu (any adapter,
+    /// lavapipe included), cpu (the reference).
+    #[arg(long, default_value = "auto", value_parser = |s: &str| s.parse::<lightsplat::render::BackendChoice>())]
+    backend: lightsplat::render::BackendChoice,
+
     /// δ of the multi-mode evaluation (top1 is always evaluated too).
     #[arg(long, default_value_t = DEFAULT_MULTI_DELTA)]
     delta: f32,
@@ -203,6 +213,9 @@ struct BenchArgs {
     /// Only measure text-query latency (no scene, no distillation).
     #[arg(long)]
     text_only: bool,
+    /// Backends to measure side by side, comma-separated: cpu, gpu, auto.
+    #[arg(long, value_delimiter = ',', default_value = "cpu", value_parser = |s: &str| s.parse::<lightsplat::render::BackendChoice>())]
+    backend: Vec<lightsplat::render::BackendChoice>,
     #[command(flatten)]
     params: ParamArgs,
 }
@@ -268,6 +281,11 @@ struct DistillArgs {
     out: PathBuf,
     #[command(flatten)]
     params: ParamArgs,
+    /// Rasterizer: auto (a hardware GPU if there is one, else the CPU), gpu (any adapter,
+    /// lavapipe included), cpu (the reference).
+    #[arg(long, default_value = "auto", value_parser = |s: &str| s.parse::<lightsplat::render::BackendChoice>())]
+    backend: lightsplat::render::BackendChoice,
+
     /// Ablation: keep every mask (no 3D-aware filtering).
     #[arg(long, conflicts_with_all = ["no_semantic", "no_geometric"])]
     no_filter: bool,
@@ -448,6 +466,7 @@ fn main() {
             cors_origins: a.cors,
             request_timeout: std::time::Duration::from_secs(a.request_timeout.max(1)),
             demo: a.demo,
+            backend: a.backend,
             job_delay: std::time::Duration::from_millis(a.job_delay_ms),
         }),
     };
@@ -518,9 +537,13 @@ fn run_distill(a: DistillArgs, quiet: bool) -> Result<()> {
         eprintln!("{}", source.report.summary());
     }
     let gaussians = source.load_gaussians(false)?;
-    let backend = CpuBackend;
+    let backend = lightsplat::render::open_backend(a.backend)?;
+    if !quiet {
+        eprintln!("rendering on {}", backend.name());
+    }
     let progress = BarProgress::new(source.views.len(), quiet);
-    let (field, report) = distill::distill(&source, &gaussians, &backend, &params, &progress)?;
+    let (field, report) =
+        distill::distill(&source, &gaussians, backend.as_ref(), &params, &progress)?;
     progress.bar.finish_and_clear();
 
     let meta = FieldMeta::describe(&source, gaussians.len(), &field, report.clone())?;
@@ -916,11 +939,12 @@ fn run_ablate(a: AblateArgs, quiet: bool) -> Result<()> {
         ("no-geometric", Ablation::NoGeometric),
     ];
     let mut rows = Vec::new();
+    let backend = lightsplat::render::open_backend(a.backend)?;
     for (name, ablation) in variants {
         let params = DistillParams { ablation, ..base };
         let progress = BarProgress::new(source.views.len(), quiet);
         let (field, report) =
-            distill::distill(&source, &gaussians, &CpuBackend, &params, &progress)?;
+            distill::distill(&source, &gaussians, backend.as_ref(), &params, &progress)?;
         progress.bar.finish_and_clear();
         let meta = FieldMeta::describe(&source, gaussians.len(), &field, report.clone())?;
         field.save(&a.out.join(name), &meta)?;
@@ -1081,32 +1105,69 @@ fn run_bench(a: BenchArgs, quiet: bool) -> Result<()> {
     let params = a.params.params()?;
     // The plain render needs only the cameras, not the mask maps.
     let cameras: Vec<Camera> = source.views.iter().map(|v| v.mask_camera()).collect();
-    let (mut total, mut render_inject, mut filter, mut cluster, mut plain) =
-        (vec![], vec![], vec![], vec![], vec![]);
+    struct Row {
+        name: String,
+        total: f64,
+        render_inject: f64,
+        filter: f64,
+        cluster: f64,
+        plain_alpha: f64,
+        plain_rgb: Option<f64>,
+        peak_rss: f64,
+        clusters: usize,
+    }
+    let mut rows: Vec<Row> = Vec::new();
     let mut last = None;
-    for run in 0..a.runs.max(1) {
-        let progress = BarProgress::new(source.views.len(), quiet);
-        let (field, report) =
-            distill::distill(&source, &gaussians, &CpuBackend, &params, &progress)?;
-        progress.bar.finish_and_clear();
-        let t = std::time::Instant::now();
-        for camera in &cameras {
-            std::hint::black_box(CpuBackend.rgb(&plain_g, camera, [0.0; 3])?);
+    for &choice in &a.backend {
+        let backend = lightsplat::render::open_backend(choice)?;
+        let (mut total, mut render_inject, mut filter, mut cluster, mut plain_a, mut plain_rgb) =
+            (vec![], vec![], vec![], vec![], vec![], vec![]);
+        for run in 0..a.runs.max(1) {
+            let progress = BarProgress::new(source.views.len(), quiet);
+            let (field, report) =
+                distill::distill(&source, &gaussians, backend.as_ref(), &params, &progress)?;
+            progress.bar.finish_and_clear();
+            // Plain renders of every view: the alpha of all Gaussians on this backend, and (CPU
+            // only; the GPU backend renders colour on the CPU) the RGB image.
+            let t = std::time::Instant::now();
+            for camera in &cameras {
+                std::hint::black_box(backend.alpha(&gaussians, camera, None)?);
+            }
+            plain_a.push(t.elapsed().as_secs_f64());
+            if choice == lightsplat::render::BackendChoice::Cpu {
+                let t = std::time::Instant::now();
+                for camera in &cameras {
+                    std::hint::black_box(CpuBackend.rgb(&plain_g, camera, [0.0; 3])?);
+                }
+                plain_rgb.push(t.elapsed().as_secs_f64());
+            }
+            total.push(report.timings.total);
+            render_inject.push(report.timings.render_inject);
+            filter.push(report.timings.filter);
+            cluster.push(report.timings.cluster);
+            if !quiet {
+                eprintln!(
+                    "{} run {}: distill {:.3}s, plain alpha render {:.3}s",
+                    backend.name(),
+                    run + 1,
+                    report.timings.total,
+                    plain_a[run]
+                );
+            }
+            last = Some((field, report));
         }
-        plain.push(t.elapsed().as_secs_f64());
-        total.push(report.timings.total);
-        render_inject.push(report.timings.render_inject);
-        filter.push(report.timings.filter);
-        cluster.push(report.timings.cluster);
-        if !quiet {
-            eprintln!(
-                "run {}: distill {:.3}s, plain render {:.3}s",
-                run + 1,
-                report.timings.total,
-                plain[run]
-            );
-        }
-        last = Some((field, report));
+        let clusters = last.as_ref().map(|(f, _)| f.n_clusters()).unwrap_or(0);
+        rows.push(Row {
+            name: backend.name(),
+            total: median(total),
+            render_inject: median(render_inject),
+            filter: median(filter),
+            cluster: median(cluster),
+            plain_alpha: median(plain_a),
+            plain_rgb: (!plain_rgb.is_empty()).then(|| median(plain_rgb)),
+            peak_rss: util::peak_rss_bytes().unwrap_or(0) as f64 / 1048576.0,
+            clusters,
+        });
     }
     let Some((field, report)) = last else {
         bail!("no run")
@@ -1131,27 +1192,29 @@ fn run_bench(a: BenchArgs, quiet: bool) -> Result<()> {
     times.sort_by(f64::total_cmp);
     let p99 = times.get(times.len() * 99 / 100).copied().unwrap_or(0.0);
     let c = &report.counts;
-    let (mt, mp) = (median(total.clone()), median(plain.clone()));
     println!(
-        "scene: {} ({} Gaussians, {} views at {}x{}), backend {}",
+        "scene: {} ({} Gaussians, {} views at {}x{}); medians over {} runs",
         scene.display(),
         c.gaussians,
         c.views,
         cameras[0].width,
         cameras[0].height,
-        CpuBackend.name()
+        a.runs.max(1)
     );
-    println!("medians over {} runs:", total.len());
-    println!("  distill total          {:>9.3} s", mt);
-    println!("    render+inject        {:>9.3} s", median(render_inject));
-    println!("    filter+assign        {:>9.3} s", median(filter));
-    println!("    cluster              {:>9.3} s", median(cluster));
-    println!("  plain render, all views{:>9.3} s", mp);
-    println!("  ratio distill / plain render   {:.2}", mt / mp.max(1e-9));
-    println!(
-        "  peak RSS               {:>9.1} MiB",
-        util::peak_rss_bytes().unwrap_or(0) as f64 / 1048576.0
-    );
+    let col = |f: &dyn Fn(&Row) -> String| -> String {
+        rows.iter().map(|r| format!("{:>30}", f(r))).collect::<Vec<_>>().join("")
+    };
+    println!("  {:<32}{}", "backend", col(&|r| r.name.chars().take(29).collect()));
+    println!("  {:<32}{}", "distill total, s", col(&|r| format!("{:.3}", r.total)));
+    println!("  {:<32}{}", "  render+inject, s", col(&|r| format!("{:.3}", r.render_inject)));
+    println!("  {:<32}{}", "  filter+assign, s", col(&|r| format!("{:.3}", r.filter)));
+    println!("  {:<32}{}", "  cluster, s", col(&|r| format!("{:.3}", r.cluster)));
+    println!("  {:<32}{}", "plain alpha render, all views, s", col(&|r| format!("{:.3}", r.plain_alpha)));
+    println!("  {:<32}{}", "ratio distill / plain alpha", col(&|r| format!("{:.2}", r.total / r.plain_alpha.max(1e-9))));
+    println!("  {:<32}{}", "plain RGB render, all views, s", col(&|r| r.plain_rgb.map(|v| format!("{v:.3}")).unwrap_or("-".into())));
+    println!("  {:<32}{}", "ratio distill / plain RGB", col(&|r| r.plain_rgb.map(|v| format!("{:.2}", r.total / v.max(1e-9))).unwrap_or("-".into())));
+    println!("  {:<32}{}", "clusters", col(&|r| r.clusters.to_string()));
+    println!("  {:<32}{}", "peak RSS so far, MiB", col(&|r| format!("{:.1}", r.peak_rss)));
     println!(
         "  resident field         {:>9.3} bytes per Gaussian ({} bytes, {} clusters)",
         field.resident_bytes() as f64 / c.gaussians.max(1) as f64,

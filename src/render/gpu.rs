@@ -581,7 +581,9 @@ impl GpuBackend {
 
 impl Backend for GpuBackend {
     fn name(&self) -> String {
-        format!("gpu ({}, {})", self.adapter.name, self.adapter.backend)
+        // "llvmpipe (LLVM 15.0.6, 256 bits)" → "llvmpipe": the first word names the device.
+        let short = self.adapter.name.split(" (").next().unwrap_or(&self.adapter.name);
+        format!("gpu ({short}, {})", self.adapter.backend)
     }
 
     fn contributions(

@@ -145,3 +145,41 @@ impl Backend for CpuBackend {
         Ok(cpu::rgb_image(&prepared, &colours, background))
     }
 }
+
+/// Which rasterizer to use: `auto` takes a hardware GPU when there is one and otherwise the
+/// CPU rasterizer (saying so in the log); `gpu` insists on an adapter (software ones such as
+/// lavapipe included); `cpu` is the reference.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum BackendChoice {
+    #[default]
+    Auto,
+    Gpu,
+    Cpu,
+}
+
+impl std::str::FromStr for BackendChoice {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "auto" => Ok(BackendChoice::Auto),
+            "gpu" => Ok(BackendChoice::Gpu),
+            "cpu" => Ok(BackendChoice::Cpu),
+            o => Err(format!("unknown backend {o:?} (auto, gpu, cpu)")),
+        }
+    }
+}
+
+/// Opens the backend `choice` names.
+pub fn open_backend(choice: BackendChoice) -> Result<std::sync::Arc<dyn Backend>, RenderError> {
+    match choice {
+        BackendChoice::Cpu => Ok(std::sync::Arc::new(CpuBackend)),
+        BackendChoice::Gpu => Ok(std::sync::Arc::new(gpu::GpuBackend::new(true)?)),
+        BackendChoice::Auto => match gpu::GpuBackend::new(false) {
+            Ok(g) => Ok(std::sync::Arc::new(g)),
+            Err(e) => {
+                tracing::info!("no GPU for rendering ({e}); using the CPU rasterizer");
+                Ok(std::sync::Arc::new(CpuBackend))
+            }
+        },
+    }
+}

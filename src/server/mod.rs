@@ -39,6 +39,7 @@ pub struct ServeConfig {
     pub cors_origins: Vec<String>,
     pub request_timeout: Duration,
     pub demo: bool,
+    pub backend: crate::render::BackendChoice,
     pub job_delay: Duration,
 }
 
@@ -137,6 +138,7 @@ pub fn run(config: ServeConfig) -> Result<()> {
         Ok(e) => tracing::info!("text encoder {} (dim {})", e.model_path().display(), e.dim()),
         Err(e) => tracing::warn!("text queries disabled: {e}"),
     }
+    let backend = crate::render::open_backend(config.backend).context("opening the render backend")?;
     let service = Service::open(
         ServiceConfig {
             data: config.data.clone(),
@@ -148,6 +150,7 @@ pub fn run(config: ServeConfig) -> Result<()> {
             job_delay: config.job_delay,
         },
         encoder,
+        backend,
     )
     .with_context(|| format!("opening the data directory {}", config.data.display()))?;
     if config.demo {

@@ -81,6 +81,8 @@ pub struct Service {
     encoder: Result<Arc<TextEncoder>, String>,
     pub shutdown: Arc<AtomicBool>,
     config: ServiceConfig,
+    /// The rasterizer the workers distill with and PNGs are rendered by.
+    backend: Arc<dyn Backend>,
 }
 
 fn internal(what: &str, e: impl std::fmt::Display) -> ApiError {
@@ -93,6 +95,7 @@ impl Service {
     pub fn open(
         config: ServiceConfig,
         encoder: Result<Arc<TextEncoder>, String>,
+        backend: Arc<dyn Backend>,
     ) -> std::io::Result<Arc<Service>> {
         let store = Store::open(&config.data)?;
         let service = Arc::new(Service {
@@ -103,6 +106,7 @@ impl Service {
             shutdown: Arc::new(AtomicBool::new(false)),
             store,
             config,
+            backend,
         });
         let mut requeued = 0;
         for mut record in service.store.load_all() {
@@ -163,7 +167,7 @@ impl Service {
     }
 
     pub fn backend_name(&self) -> String {
-        CpuBackend.name()
+        self.backend.name()
     }
 
     pub fn encoder(&self) -> Result<&Arc<TextEncoder>, ApiError> {
@@ -474,7 +478,7 @@ impl Service {
                 some.join(", ")
             ))
         })?;
-        let alpha = query::render_selection(&CpuBackend, &data.gaussians, cam, selection)?;
+        let alpha = query::render_selection(self.backend.as_ref(), &data.gaussians, cam, selection)?;
         let png = if overlay {
             let coloured = SceneSource::open(&self.store.input_dir(id))
                 .and_then(|s| s.load_gaussians(true))
@@ -600,7 +604,7 @@ impl Service {
             let mut p = progress.live.lock().unwrap_or_else(|p| p.into_inner());
             p.views_total = source.views.len();
         }
-        let (field, report) = match distill::distill(&source, &gaussians, &CpuBackend, params, progress) {
+        let (field, report) = match distill::distill(&source, &gaussians, self.backend.as_ref(), params, progress) {
             Ok(x) => x,
             Err(DistillError::Canceled) => return Err(JobError::Stopped),
             Err(e) => return Err(JobError::Failed(e.to_string())),

@@ -7,7 +7,7 @@ mod common;
 
 use common::*;
 use lightsplat::render::cpu::PreparedView;
-use lightsplat::render::gpu::{GpuBackend, RASTER_WGSL};
+use lightsplat::render::gpu::{GpuBackend, BIN_WGSL, PROJECT_WGSL, RADIX_WGSL, RASTER_WGSL, SCAN_WGSL};
 use lightsplat::render::{Backend, CpuBackend, ViewContributions};
 use lightsplat::scene::Gaussians;
 use rand::SeedableRng;
@@ -34,11 +34,19 @@ fn gpu_or_skip(test: &str) -> Option<GpuBackend> {
 }
 
 #[test]
-fn shader_validates_with_naga() {
-    let module = naga::front::wgsl::parse_str(RASTER_WGSL).expect("raster.wgsl parses");
-    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty())
-        .validate(&module)
-        .expect("raster.wgsl validates without optional capabilities");
+fn shaders_validate_with_naga() {
+    for (name, src) in [
+        ("raster.wgsl", RASTER_WGSL),
+        ("project.wgsl", PROJECT_WGSL),
+        ("radix.wgsl", RADIX_WGSL),
+        ("scan.wgsl", SCAN_WGSL),
+        ("bin.wgsl", BIN_WGSL),
+    ] {
+        let module = naga::front::wgsl::parse_str(src).unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(src)));
+        naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty())
+            .validate(&module)
+            .unwrap_or_else(|e| panic!("{name} does not validate without optional capabilities: {e:?}"));
+    }
 }
 
 /// Alpha within 1e-4 on all but a handful of pixels (threshold flips from exp() rounding).
@@ -69,13 +77,14 @@ fn assert_contributions_close(cpu: &ViewContributions, gpu: &ViewContributions, 
     let only_gpu = b.keys().filter(|k| !a.contains_key(k)).count();
     let allowed = (a.len() / 1000).max(2);
     assert!(only_cpu + only_gpu <= allowed, "{what}: {only_cpu} pairs only on the CPU, {only_gpu} only on the GPU, of {}", a.len());
+    // Influences are sums of up to hundreds of weights: relative tolerance.
     let mut worst = 0.0f32;
     for (k, w) in &a {
         if let Some(v) = b.get(k) {
-            worst = worst.max((w - v).abs());
+            worst = worst.max((w - v).abs() / w.abs().max(1.0));
         }
     }
-    assert!(worst <= 1e-4, "{what}: influence differs by {worst}");
+    assert!(worst <= 1e-4, "{what}: influence differs by {worst} (relative)");
     assert!(!a.is_empty(), "{what}: nothing injected (a test that cannot fail)");
 }
 
@@ -93,6 +102,7 @@ fn random_masks(rng: &mut ChaCha8Rng, w: u32, h: u32) -> Vec<i32> {
 #[test]
 fn alpha_and_injection_match_the_cpu_on_random_scenes() {
     let Some(gpu) = gpu_or_skip("parity") else { return };
+    let before = gpu.device_prepared_views();
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     for round in 0..6 {
         let g = random_scene(&mut rng, 300 + 400 * round);
@@ -112,8 +122,14 @@ fn alpha_and_injection_match_the_cpu_on_random_scenes() {
             let c = CpuBackend.contributions(&g, &cam, &masks, tau).unwrap();
             let d = gpu.contributions(&g, &cam, &masks, tau).unwrap();
             assert_contributions_close(&c, &d, &format!("round {round} tau {tau}"));
+            // The host-prepared path (used for views larger than a binding) agrees too.
+            let prepared = PreparedView::new(&g, &cam, None);
+            let h = gpu.contributions_prepared(&prepared, &masks, tau).unwrap();
+            assert_contributions_close(&c, &h, &format!("round {round} tau {tau}, host-prepared"));
         }
     }
+    // Projection, sorting and binning really ran on the device.
+    assert_eq!(gpu.device_prepared_views() - before, 6 * 5);
 }
 
 #[test]
@@ -125,8 +141,9 @@ fn chunked_views_equal_unchunked() {
     let cam = random_camera(&mut rng);
     let masks = random_masks(&mut rng, cam.width, cam.height);
     let tau = 0.01;
-    let whole_alpha = gpu.alpha(&g, &cam, None).unwrap();
-    let whole = gpu.contributions(&g, &cam, &masks, tau).unwrap();
+    let prepared = PreparedView::new(&g, &cam, None);
+    let whole_alpha = gpu.alpha_prepared(&prepared).unwrap();
+    let whole = gpu.contributions_prepared(&prepared, &masks, tau).unwrap();
     // Raw (per pixel) pairs per tile, as the WRITE pass emits them.
     struct Count<'a> {
         masks: &'a [i32],
@@ -142,7 +159,6 @@ fn chunked_views_equal_unchunked() {
             }
         }
     }
-    let prepared = PreparedView::new(&g, &cam, None);
     let per_tile: Vec<usize> =
         rasterize(&prepared, |_| Count { masks: &masks, n: 0 }).into_iter().map(|c| c.n).collect();
     let max_tile = *per_tile.iter().max().unwrap();
@@ -153,8 +169,11 @@ fn chunked_views_equal_unchunked() {
     gpu.set_max_binding(cap);
     assert!(total as u64 * 12 > 2 * cap, "pairs {total} vs cap {cap}");
     assert!(prepared.pair_count() as u64 * 32 > 2 * cap, "entries {} vs cap {cap}", prepared.pair_count());
+    let before = gpu.device_prepared_views();
+    // Through the trait: the device path declines (too big for the cap), the host chunks.
     assert_eq!(gpu.alpha(&g, &cam, None).unwrap(), whole_alpha);
     assert_eq!(gpu.contributions(&g, &cam, &masks, tau).unwrap(), whole);
+    assert_eq!(gpu.device_prepared_views(), before, "the capped view must take the host path");
 }
 
 /// Mesa before 25 silently stops shader loops after 65 535 iterations per invocation: a tile

@@ -19,12 +19,13 @@ use wgpu::util::DeviceExt;
 
 use super::contrib::ViewContributions;
 use super::cpu::PreparedView;
-use super::project::TILE;
+use super::project::{TileGrid, TILE};
 use super::{check_image, Backend, CpuBackend, RenderError};
 use crate::scene::{Camera, Gaussians};
 
-/// The WGSL source, compiled into the binary (and validated by naga in the tests).
+/// The WGSL sources, compiled into the binary (and validated by naga in the tests).
 pub const RASTER_WGSL: &str = include_str!("../../shaders/raster.wgsl");
+pub use super::gpu_prepare::{BIN_WGSL, PROJECT_WGSL, RADIX_WGSL, SCAN_WGSL};
 
 const MODE_ALPHA: u32 = 0;
 const MODE_COUNT: u32 = 1;
@@ -85,6 +86,9 @@ pub struct GpuBackend {
     lost: Arc<AtomicBool>,
     /// One view at a time: buffers are per call, the queue is shared.
     serial: Mutex<()>,
+    prep: super::gpu_prepare::PreparePipelines,
+    /// Views prepared on the device (the rest were prepared on the host): for logs and tests.
+    device_prepared: std::sync::atomic::AtomicU64,
 }
 
 fn device_err(e: impl std::fmt::Display) -> RenderError {
@@ -186,8 +190,9 @@ impl GpuBackend {
             compilation_options: Default::default(),
             cache: None,
         });
+        let prep = super::gpu_prepare::PreparePipelines::new(&device);
         if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(RenderError::Device(format!("compiling raster.wgsl: {e}")));
+            return Err(RenderError::Device(format!("compiling the shaders: {e}")));
         }
         tracing::info!(
             "GPU backend: {} ({}, {}, driver {}), max storage binding {} MiB",
@@ -206,6 +211,8 @@ impl GpuBackend {
             max_binding,
             lost,
             serial: Mutex::new(()),
+            prep,
+            device_prepared: std::sync::atomic::AtomicU64::new(0),
         })
     }
 
@@ -216,6 +223,24 @@ impl GpuBackend {
         self.max_binding = bytes.clamp(1024, self.adapter.max_binding);
     }
 
+    /// How many views were projected, sorted and binned on the device so far.
+    pub fn device_prepared_views(&self) -> u64 {
+        self.device_prepared.load(Ordering::Relaxed)
+    }
+
+    pub(crate) fn device(&self) -> &wgpu::Device {
+        &self.device
+    }
+    pub(crate) fn queue(&self) -> &wgpu::Queue {
+        &self.queue
+    }
+    pub(crate) fn prep(&self) -> &super::gpu_prepare::PreparePipelines {
+        &self.prep
+    }
+    pub(crate) fn max_binding(&self) -> u64 {
+        self.max_binding
+    }
+
     fn check_alive(&self) -> Result<(), RenderError> {
         if self.lost.load(Ordering::SeqCst) {
             return Err(RenderError::Device("the GPU device was lost".into()));
@@ -223,7 +248,7 @@ impl GpuBackend {
         Ok(())
     }
 
-    fn storage(&self, label: &str, bytes: &[u8]) -> wgpu::Buffer {
+    pub(crate) fn storage(&self, label: &str, bytes: &[u8]) -> wgpu::Buffer {
         // wgpu refuses zero-sized bindings: pad to one element.
         let padded;
         let contents = if bytes.is_empty() {
@@ -239,7 +264,7 @@ impl GpuBackend {
         })
     }
 
-    fn zeroed(&self, label: &str, bytes: u64) -> wgpu::Buffer {
+    pub(crate) fn zeroed(&self, label: &str, bytes: u64) -> wgpu::Buffer {
         self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some(label),
             size: bytes.max(16).next_multiple_of(4),
@@ -250,6 +275,11 @@ impl GpuBackend {
 
     /// Copies `bytes` bytes of `buffer` back to the host.
     fn read_back(&self, buffer: &wgpu::Buffer, bytes: u64) -> Result<Vec<u8>, RenderError> {
+        self.read_back_at(buffer, 0, bytes)
+    }
+
+    /// Copies `bytes` bytes of `buffer` from `offset` (a multiple of 4) back to the host.
+    pub(crate) fn read_back_at(&self, buffer: &wgpu::Buffer, offset: u64, bytes: u64) -> Result<Vec<u8>, RenderError> {
         if bytes == 0 {
             return Ok(Vec::new());
         }
@@ -260,7 +290,7 @@ impl GpuBackend {
             mapped_at_creation: false,
         });
         let mut enc = self.device.create_command_encoder(&Default::default());
-        enc.copy_buffer_to_buffer(buffer, 0, &staging, 0, bytes.next_multiple_of(4));
+        enc.copy_buffer_to_buffer(buffer, offset, &staging, 0, bytes.next_multiple_of(4));
         self.queue.submit([enc.finish()]);
         let slice = staging.slice(..);
         let (tx, rx) = std::sync::mpsc::channel();
@@ -426,11 +456,11 @@ impl GpuBackend {
         )
     }
 
-    fn base_params(prepared: &PreparedView, mode: u32, threshold: f32, dispatch_x: u32) -> Params {
+    fn base_params(grid: TileGrid, mode: u32, threshold: f32, dispatch_x: u32) -> Params {
         Params {
-            width: prepared.grid.width,
-            height: prepared.grid.height,
-            tiles_x: prepared.grid.tiles_x,
+            width: grid.width,
+            height: grid.height,
+            tiles_x: grid.tiles_x,
             tile_begin: 0,
             tile_end: 0,
             dispatch_x,
@@ -447,44 +477,63 @@ impl GpuBackend {
         tiles.clamp(1, 65_535) as u32
     }
 
-    /// 1 − T per pixel of a prepared view.
+    /// Uploads a host-prepared view, in tile-range chunks that fit the bindings.
+    fn host_view(&self, prepared: &PreparedView) -> ViewBuffers {
+        let all = Self::kernels_of(prepared);
+        let fit = self.kernels_fit(prepared);
+        let shared = fit.then(|| self.storage("kernels", bytemuck::cast_slice(&all)));
+        let offsets = self.storage("tile offsets", bytemuck::cast_slice(&prepared.tile_offsets));
+        let chunks = self
+            .chunks(prepared, fit)
+            .into_iter()
+            .map(|(begin, end)| {
+                let (kernels, entries) = self.chunk_buffers(prepared, &all, shared.as_ref(), begin, end);
+                ChunkBuffers {
+                    begin,
+                    end,
+                    entry_base: prepared.tile_offsets[begin],
+                    kernels,
+                    entries,
+                }
+            })
+            .collect();
+        ViewBuffers {
+            grid: prepared.grid,
+            offsets,
+            kernels: shared,
+            chunks,
+        }
+    }
+
+    /// The view's buffers: prepared on the device when everything fits one binding each,
+    /// else prepared on the host and chunked.
+    fn view(
+        &self,
+        gaussians: &Gaussians,
+        camera: &Camera,
+        subset: Option<&[bool]>,
+    ) -> Result<ViewBuffers, RenderError> {
+        if let Some(v) = self.device_view(gaussians, camera, subset)? {
+            self.device_prepared.fetch_add(1, Ordering::Relaxed);
+            return Ok(v);
+        }
+        let prepared = match subset {
+            Some(s) => PreparedView::new(gaussians, camera, Some(&|i: usize| s[i])),
+            None => PreparedView::new(gaussians, camera, None),
+        };
+        Ok(self.host_view(&prepared))
+    }
+
+    /// 1 − T per pixel of a prepared view (projection, sorting and binning done on the host).
     pub fn alpha_prepared(&self, prepared: &PreparedView) -> Result<Vec<f32>, RenderError> {
         let _guard = self.serial.lock().unwrap_or_else(|p| p.into_inner());
-        let pixels = prepared.grid.width as usize * prepared.grid.height as usize;
-        if pixels as u64 * 4 > self.max_binding {
-            return Err(RenderError::Device(format!(
-                "a {}x{} image does not fit one storage binding",
-                prepared.grid.width, prepared.grid.height
-            )));
-        }
         self.scoped("alpha render", || {
-            let all = Self::kernels_of(prepared);
-            let fit = self.kernels_fit(prepared);
-            let shared = fit.then(|| self.storage("kernels", bytemuck::cast_slice(&all)));
-            let offsets = self.storage("tile offsets", bytemuck::cast_slice(&prepared.tile_offsets));
-            let alpha = self.zeroed("alpha", pixels as u64 * 4);
-            // Unused bindings: one buffer each (a read-write binding may not alias another).
-            let (no_masks, no_slots, no_pairs) =
-                (self.zeroed("no masks", 16), self.zeroed("no slots", 16), self.zeroed("no pairs", 16));
-            for (begin, end) in self.chunks(prepared, fit) {
-                let e0 = prepared.tile_offsets[begin] as usize;
-                let (own, entries) = self.chunk_buffers(prepared, &all, shared.as_ref(), begin, end);
-                let Some(kernels) = own.as_ref().or(shared.as_ref()) else {
-                    return Err(RenderError::Device("no kernel buffer".into()));
-                };
-                let mut p = Self::base_params(prepared, MODE_ALPHA, 0.0, Self::dispatch_x(end - begin));
-                p.tile_begin = begin as u32;
-                p.tile_end = end as u32;
-                p.chunk_tile = begin as u32;
-                p.entry_base = e0 as u32;
-                self.dispatch(p, kernels, &offsets, &entries, &no_masks, &alpha, &no_slots, &no_pairs)?;
-            }
-            let bytes = self.read_back(&alpha, pixels as u64 * 4)?;
-            Ok(bytemuck::pod_collect_to_vec::<u8, f32>(&bytes))
+            let view = self.host_view(prepared);
+            self.alpha_view(&view)
         })
     }
 
-    /// Fused injection of a prepared view: the compact per-mask contributions.
+    /// Fused injection of a host-prepared view.
     pub fn contributions_prepared(
         &self,
         prepared: &PreparedView,
@@ -492,91 +541,151 @@ impl GpuBackend {
         threshold: f32,
     ) -> Result<ViewContributions, RenderError> {
         let _guard = self.serial.lock().unwrap_or_else(|p| p.into_inner());
+        self.scoped("fused injection", || {
+            let view = self.host_view(prepared);
+            self.contributions_view(&view, mask_ids, threshold)
+        })
+    }
+
+    fn alpha_view(&self, view: &ViewBuffers) -> Result<Vec<f32>, RenderError> {
+        let grid = view.grid;
+        let pixels = grid.width as usize * grid.height as usize;
+        if pixels as u64 * 4 > self.max_binding {
+            return Err(RenderError::Device(format!(
+                "a {}x{} image does not fit one storage binding",
+                grid.width, grid.height
+            )));
+        }
+        let alpha = self.zeroed("alpha", pixels as u64 * 4);
+        // Unused bindings: one buffer each (a read-write binding may not alias another).
+        let (no_masks, no_slots, no_pairs) =
+            (self.zeroed("no masks", 16), self.zeroed("no slots", 16), self.zeroed("no pairs", 16));
+        for c in &view.chunks {
+            let Some(kernels) = c.kernels.as_ref().or(view.kernels.as_ref()) else {
+                return Err(RenderError::Device("no kernel buffer".into()));
+            };
+            let mut p = Self::base_params(grid, MODE_ALPHA, 0.0, Self::dispatch_x(c.end - c.begin));
+            p.tile_begin = c.begin as u32;
+            p.tile_end = c.end as u32;
+            p.chunk_tile = c.begin as u32;
+            p.entry_base = c.entry_base;
+            self.dispatch(p, kernels, &view.offsets, &c.entries, &no_masks, &alpha, &no_slots, &no_pairs)?;
+        }
+        let bytes = self.read_back(&alpha, pixels as u64 * 4)?;
+        Ok(bytemuck::pod_collect_to_vec::<u8, f32>(&bytes))
+    }
+
+    fn contributions_view(
+        &self,
+        view: &ViewBuffers,
+        mask_ids: &[i32],
+        threshold: f32,
+    ) -> Result<ViewContributions, RenderError> {
         if mask_ids.len() as u64 * 4 > self.max_binding {
             return Err(RenderError::Device("the mask map does not fit one storage binding".into()));
         }
-        self.scoped("fused injection", || {
-            let all = Self::kernels_of(prepared);
-            let fit = self.kernels_fit(prepared);
-            let shared = fit.then(|| self.storage("kernels", bytemuck::cast_slice(&all)));
-            let offsets = self.storage("tile offsets", bytemuck::cast_slice(&prepared.tile_offsets));
-            let masks = self.storage("mask ids", bytemuck::cast_slice(mask_ids));
-            let (no_alpha, no_pairs) = (self.zeroed("no alpha", 16), self.zeroed("no pairs", 16));
-            let mut per_tile_pairs: Vec<Vec<(u64, f32)>> = Vec::new();
-            for (begin, end) in self.chunks(prepared, fit) {
-                let e0 = prepared.tile_offsets[begin] as usize;
-                let (own, entries) = self.chunk_buffers(prepared, &all, shared.as_ref(), begin, end);
-                let Some(kernels) = own.as_ref().or(shared.as_ref()) else {
-                    return Err(RenderError::Device("no kernel buffer".into()));
-                };
-                let n_slots = (end - begin) * PIXELS_PER_TILE;
-                let slots = self.zeroed("slots", n_slots as u64 * 4);
-                let mut p = Self::base_params(prepared, MODE_COUNT, threshold, Self::dispatch_x(end - begin));
-                p.tile_begin = begin as u32;
-                p.tile_end = end as u32;
-                p.chunk_tile = begin as u32;
-                p.entry_base = e0 as u32;
-                self.dispatch(p, kernels, &offsets, &entries, &masks, &no_alpha, &slots, &no_pairs)?;
-                let counts: Vec<u32> = bytemuck::pod_collect_to_vec(&self.read_back(&slots, n_slots as u64 * 4)?);
-                // Exclusive scan → each slot's global pair offset.
-                let mut scanned = Vec::with_capacity(n_slots);
-                let mut total = 0u64;
-                for &c in &counts {
-                    scanned.push(total as u32);
-                    total += c as u64;
-                }
-                if total > u32::MAX as u64 {
-                    return Err(RenderError::Device("more than 2^32 pairs in one view".into()));
-                }
-                self.queue.write_buffer(&slots, 0, bytemuck::cast_slice(&scanned));
-                // WRITE in sub-ranges of tiles whose pairs fit one binding.
-                let max_pairs = (self.max_binding / PAIR_BYTES) as u64;
-                let tile_pairs = |t: usize| -> u64 {
-                    counts[(t - begin) * PIXELS_PER_TILE..(t - begin + 1) * PIXELS_PER_TILE]
-                        .iter()
-                        .map(|&c| c as u64)
-                        .sum()
-                };
-                let mut sub = begin;
-                while sub < end {
-                    let mut sub_end = sub;
-                    let mut n_pairs = 0u64;
-                    while sub_end < end && (sub_end == sub || n_pairs + tile_pairs(sub_end) <= max_pairs) {
-                        n_pairs += tile_pairs(sub_end);
-                        sub_end += 1;
-                    }
-                    if n_pairs > max_pairs {
-                        return Err(RenderError::Device(format!(
-                            "one tile produces {n_pairs} pairs, more than a storage binding holds"
-                        )));
-                    }
-                    let pair_base = scanned[(sub - begin) * PIXELS_PER_TILE];
-                    let pairs = self.zeroed("pairs", n_pairs * PAIR_BYTES);
-                    let mut p = p;
-                    p.mode = MODE_WRITE;
-                    p.tile_begin = sub as u32;
-                    p.tile_end = sub_end as u32;
-                    p.pair_base = pair_base;
-                    p.dispatch_x = Self::dispatch_x(sub_end - sub);
-                    self.dispatch(p, kernels, &offsets, &entries, &masks, &no_alpha, &slots, &pairs)?;
-                    let raw: Vec<u32> = bytemuck::pod_collect_to_vec(&self.read_back(&pairs, n_pairs * PAIR_BYTES)?);
-                    // Split per tile and compact each as the CPU visitor does.
-                    let mut at = 0usize;
-                    for t in sub..sub_end {
-                        let n = tile_pairs(t) as usize;
-                        let tile: Vec<(u64, f32)> = raw[at * 3..(at + n) * 3]
-                            .chunks_exact(3)
-                            .map(|p| (((p[0] as u64) << 32) | p[1] as u64, f32::from_bits(p[2])))
-                            .collect();
-                        per_tile_pairs.push(super::contrib::compact_tile(tile));
-                        at += n;
-                    }
-                    sub = sub_end;
-                }
+        let grid = view.grid;
+        let masks = self.storage("mask ids", bytemuck::cast_slice(mask_ids));
+        let (no_alpha, no_pairs) = (self.zeroed("no alpha", 16), self.zeroed("no pairs", 16));
+        let mut per_tile_pairs: Vec<Vec<(u64, f32)>> = Vec::new();
+        for c in &view.chunks {
+            let (begin, end) = (c.begin, c.end);
+            let Some(kernels) = c.kernels.as_ref().or(view.kernels.as_ref()) else {
+                return Err(RenderError::Device("no kernel buffer".into()));
+            };
+            let entries = &c.entries;
+            let offsets = &view.offsets;
+            let n_slots = (end - begin) * PIXELS_PER_TILE;
+            let slots = self.zeroed("slots", n_slots as u64 * 4);
+            let mut p = Self::base_params(grid, MODE_COUNT, threshold, Self::dispatch_x(end - begin));
+            p.tile_begin = begin as u32;
+            p.tile_end = end as u32;
+            p.chunk_tile = begin as u32;
+            p.entry_base = c.entry_base;
+            self.dispatch(p, kernels, offsets, entries, &masks, &no_alpha, &slots, &no_pairs)?;
+            let counts: Vec<u32> = bytemuck::pod_collect_to_vec(&self.read_back(&slots, n_slots as u64 * 4)?);
+            // Exclusive scan → each slot's global pair offset.
+            let mut scanned = Vec::with_capacity(n_slots);
+            let mut total = 0u64;
+            for &c in &counts {
+                scanned.push(total as u32);
+                total += c as u64;
             }
-            Ok(ViewContributions::from_pairs(per_tile_pairs.concat()))
-        })
+            if total > u32::MAX as u64 {
+                return Err(RenderError::Device("more than 2^32 pairs in one view".into()));
+            }
+            self.queue.write_buffer(&slots, 0, bytemuck::cast_slice(&scanned));
+            // WRITE in sub-ranges of tiles whose pairs fit one binding.
+            let max_pairs = self.max_binding / PAIR_BYTES;
+            let tile_pairs = |t: usize| -> u64 {
+                counts[(t - begin) * PIXELS_PER_TILE..(t - begin + 1) * PIXELS_PER_TILE]
+                    .iter()
+                    .map(|&c| c as u64)
+                    .sum()
+            };
+            let mut sub = begin;
+            while sub < end {
+                let mut sub_end = sub;
+                let mut n_pairs = 0u64;
+                while sub_end < end && (sub_end == sub || n_pairs + tile_pairs(sub_end) <= max_pairs) {
+                    n_pairs += tile_pairs(sub_end);
+                    sub_end += 1;
+                }
+                if n_pairs > max_pairs {
+                    return Err(RenderError::Device(format!(
+                        "one tile produces {n_pairs} pairs, more than a storage binding holds"
+                    )));
+                }
+                if n_pairs == 0 {
+                    sub = sub_end;
+                    continue;
+                }
+                let pair_base = scanned[(sub - begin) * PIXELS_PER_TILE];
+                let pairs = self.zeroed("pairs", n_pairs * PAIR_BYTES);
+                let mut p = p;
+                p.mode = MODE_WRITE;
+                p.tile_begin = sub as u32;
+                p.tile_end = sub_end as u32;
+                p.pair_base = pair_base;
+                p.dispatch_x = Self::dispatch_x(sub_end - sub);
+                self.dispatch(p, kernels, offsets, entries, &masks, &no_alpha, &slots, &pairs)?;
+                let raw: Vec<u32> = bytemuck::pod_collect_to_vec(&self.read_back(&pairs, n_pairs * PAIR_BYTES)?);
+                // Split per tile and compact each as the CPU visitor does.
+                let mut at = 0usize;
+                for t in sub..sub_end {
+                    let n = tile_pairs(t) as usize;
+                    let tile: Vec<(u64, f32)> = raw[at * 3..(at + n) * 3]
+                        .chunks_exact(3)
+                        .map(|p| (((p[0] as u64) << 32) | p[1] as u64, f32::from_bits(p[2])))
+                        .collect();
+                    per_tile_pairs.push(super::contrib::compact_tile(tile));
+                    at += n;
+                }
+                sub = sub_end;
+            }
+        }
+        Ok(ViewContributions::from_pairs(per_tile_pairs.concat()))
     }
+}
+
+/// A view's blending inputs on the device.
+pub(crate) struct ViewBuffers {
+    pub(crate) grid: TileGrid,
+    /// Global tile offsets into the view's entry list (tiles + 1).
+    pub(crate) offsets: wgpu::Buffer,
+    /// Kernels of the whole view, indexed as the entries index them (absent when each chunk
+    /// carries its own).
+    pub(crate) kernels: Option<wgpu::Buffer>,
+    pub(crate) chunks: Vec<ChunkBuffers>,
+}
+
+pub(crate) struct ChunkBuffers {
+    pub(crate) begin: usize,
+    pub(crate) end: usize,
+    /// Index of `entries[0]` in the view's entry list.
+    pub(crate) entry_base: u32,
+    pub(crate) kernels: Option<wgpu::Buffer>,
+    pub(crate) entries: wgpu::Buffer,
 }
 
 impl Backend for GpuBackend {
@@ -603,8 +712,11 @@ impl Backend for GpuBackend {
                 found: mask_ids.len(),
             });
         }
-        let prepared = PreparedView::new(gaussians, camera, None);
-        self.contributions_prepared(&prepared, mask_ids, threshold)
+        let _guard = self.serial.lock().unwrap_or_else(|p| p.into_inner());
+        self.scoped("fused injection", || {
+            let view = self.view(gaussians, camera, None)?;
+            self.contributions_view(&view, mask_ids, threshold)
+        })
     }
 
     fn alpha(
@@ -614,17 +726,19 @@ impl Backend for GpuBackend {
         subset: Option<&[bool]>,
     ) -> Result<Vec<f32>, RenderError> {
         check_image(camera)?;
-        let prepared = match subset {
-            Some(s) if s.len() != gaussians.len() => {
+        if let Some(s) = subset {
+            if s.len() != gaussians.len() {
                 return Err(RenderError::SubsetSize {
                     expected: gaussians.len(),
                     found: s.len(),
-                })
+                });
             }
-            Some(s) => PreparedView::new(gaussians, camera, Some(&|i: usize| s[i])),
-            None => PreparedView::new(gaussians, camera, None),
-        };
-        self.alpha_prepared(&prepared)
+        }
+        let _guard = self.serial.lock().unwrap_or_else(|p| p.into_inner());
+        self.scoped("alpha render", || {
+            let view = self.view(gaussians, camera, subset)?;
+            self.alpha_view(&view)
+        })
     }
 
     /// Colour images are rendered by the CPU reference (SH evaluation and colour blending on the

@@ -4,6 +4,7 @@
 pub mod contrib;
 pub mod cpu;
 pub mod gpu;
+mod gpu_prepare;
 pub mod project;
 pub mod sh;
 

@@ -1,0 +1,84 @@
+// One pass of a stable LSD radix sort of (key, value) pairs by the 8-bit digit at `shift`:
+// per-block digit histograms (digit-major, so one exclusive scan gives every (digit, block) its
+// start), then a stable scatter (rank among earlier same-digit elements of the block). Blocks
+// of 4096 = 16 rounds of 256. Used for the depth order of splats and the tile order of pairs.
+
+struct Sort {
+    n: u32,
+    shift: u32,
+    blocks: u32,
+    dispatch_x: u32,
+}
+
+const BLOCK: u32 = 4096u;
+
+// ---------------------------------------------------------------- radix sort
+@group(0) @binding(0) var<uniform> sort: Sort;
+@group(0) @binding(1) var<storage, read> keys_in: array<u32>;
+@group(0) @binding(2) var<storage, read> vals_in: array<u32>;
+@group(0) @binding(3) var<storage, read_write> hist: array<u32>;
+@group(0) @binding(4) var<storage, read_write> keys_out: array<u32>;
+@group(0) @binding(5) var<storage, read_write> vals_out: array<u32>;
+
+var<workgroup> counters: array<atomic<u32>, 256>;
+var<workgroup> digits: array<u32, 256>;
+var<workgroup> running: array<u32, 256>;
+
+fn block_of(wid: vec3<u32>) -> u32 {
+    return wid.x + wid.y * sort.dispatch_x;
+}
+
+@compute @workgroup_size(256)
+fn radix_hist(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let block = block_of(wid);
+    if (block >= sort.blocks) {
+        return;
+    }
+    atomicStore(&counters[lid], 0u);
+    workgroupBarrier();
+    for (var round = 0u; round < BLOCK / 256u; round = round + 1u) {
+        let i = block * BLOCK + round * 256u + lid;
+        if (i < sort.n) {
+            atomicAdd(&counters[(keys_in[i] >> sort.shift) & 255u], 1u);
+        }
+    }
+    workgroupBarrier();
+    // Digit-major, so one exclusive scan gives every (digit, block) its global start.
+    hist[lid * sort.blocks + block] = atomicLoad(&counters[lid]);
+}
+
+@compute @workgroup_size(256)
+fn radix_scatter(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let block = block_of(wid);
+    if (block >= sort.blocks) {
+        return;
+    }
+    running[lid] = hist[lid * sort.blocks + block];
+    workgroupBarrier();
+    for (var round = 0u; round < BLOCK / 256u; round = round + 1u) {
+        let i = block * BLOCK + round * 256u + lid;
+        let valid = i < sort.n;
+        var d = 256u; // no digit
+        if (valid) {
+            d = (keys_in[i] >> sort.shift) & 255u;
+        }
+        digits[lid] = d;
+        atomicStore(&counters[lid], 0u);
+        workgroupBarrier();
+        if (valid) {
+            // Stable: rank among the earlier elements of this round with the same digit.
+            var rank = 0u;
+            for (var j = 0u; j < lid; j = j + 1u) {
+                rank = rank + select(0u, 1u, digits[j] == d);
+            }
+            let dst = running[d] + rank;
+            keys_out[dst] = keys_in[i];
+            vals_out[dst] = vals_in[i];
+            atomicAdd(&counters[d], 1u);
+        }
+        workgroupBarrier();
+        running[lid] = running[lid] + atomicLoad(&counters[lid]);
+        workgroupBarrier();
+    }
+}
+

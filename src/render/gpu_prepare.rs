@@ -1,0 +1,326 @@
+//! Preparing a view on the device (`shaders/{project,radix,scan,bin}.wgsl`): projection, a
+//! stable radix sort by depth, tile counts scanned in depth order, the (tile, Gaussian) pairs,
+//! a stable radix sort by tile, and the per-tile ranges — the GPU counterpart of
+//! [`PreparedView::new`](super::cpu::PreparedView::new). Only the total pair count is read back
+//! (to size the pair buffers). Views whose buffers would exceed one binding return `None`, and
+//! the backend prepares them on the host in chunks instead.
+
+use wgpu::util::DeviceExt;
+
+use super::gpu::{ChunkBuffers, GpuBackend, ViewBuffers};
+use super::project::{TileGrid, ViewTransform};
+use super::RenderError;
+use crate::scene::{Camera, Gaussians};
+
+pub const PROJECT_WGSL: &str = include_str!("../../shaders/project.wgsl");
+pub const RADIX_WGSL: &str = include_str!("../../shaders/radix.wgsl");
+pub const SCAN_WGSL: &str = include_str!("../../shaders/scan.wgsl");
+pub const BIN_WGSL: &str = include_str!("../../shaders/bin.wgsl");
+
+const RADIX_BLOCK: u32 = 4096;
+const SCAN_BLOCK: u32 = 1024;
+
+pub(crate) struct PreparePipelines {
+    project: wgpu::ComputePipeline,
+    radix_hist: wgpu::ComputePipeline,
+    radix_scatter: wgpu::ComputePipeline,
+    scan_block: wgpu::ComputePipeline,
+    scan_add: wgpu::ComputePipeline,
+    gather_counts: wgpu::ComputePipeline,
+    emit_pairs: wgpu::ComputePipeline,
+    tile_ranges: wgpu::ComputePipeline,
+}
+
+impl PreparePipelines {
+    pub(crate) fn new(device: &wgpu::Device) -> Self {
+        let module = |label: &str, src: &str| {
+            device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(label),
+                source: wgpu::ShaderSource::Wgsl(src.into()),
+            })
+        };
+        let (project, radix, scan, bin) = (
+            module("project.wgsl", PROJECT_WGSL),
+            module("radix.wgsl", RADIX_WGSL),
+            module("scan.wgsl", SCAN_WGSL),
+            module("bin.wgsl", BIN_WGSL),
+        );
+        let pipe = |m: &wgpu::ShaderModule, entry: &str| {
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(entry),
+                layout: None,
+                module: m,
+                entry_point: Some(entry),
+                compilation_options: Default::default(),
+                cache: None,
+            })
+        };
+        PreparePipelines {
+            project: pipe(&project, "project"),
+            radix_hist: pipe(&radix, "radix_hist"),
+            radix_scatter: pipe(&radix, "radix_scatter"),
+            scan_block: pipe(&scan, "scan_block"),
+            scan_add: pipe(&scan, "scan_add"),
+            gather_counts: pipe(&bin, "gather_counts"),
+            emit_pairs: pipe(&bin, "emit_pairs"),
+            tile_ranges: pipe(&bin, "tile_ranges"),
+        }
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct CameraUniform {
+    r0: [f32; 4],
+    r1: [f32; 4],
+    r2: [f32; 4],
+    t: [f32; 4],
+    fx: f32,
+    fy: f32,
+    px: f32,
+    py: f32,
+    lim_x: f32,
+    lim_y: f32,
+    width: u32,
+    height: u32,
+    tiles_x: u32,
+    tiles_y: u32,
+    n: u32,
+    use_subset: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct GpuGaussian {
+    p: [f32; 3],
+    s: [f32; 3],
+    q: [f32; 4],
+    opacity: f32,
+    _pad: f32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Quad {
+    a: u32,
+    b: u32,
+    c: u32,
+    d: u32,
+}
+
+/// (x, y) workgroup counts for `groups` workgroups, x at most 65 535.
+fn grid_2d(groups: u32) -> (u32, u32) {
+    let x = groups.clamp(1, 65_535);
+    (x, groups.div_ceil(x).max(1))
+}
+
+impl GpuBackend {
+    fn uniform(&self, bytes: &[u8]) -> wgpu::Buffer {
+        self.device().create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("uniform"),
+            contents: bytes,
+            usage: wgpu::BufferUsages::UNIFORM,
+        })
+    }
+
+    /// One dispatch of `pipeline` with `bindings` (binding number, buffer) of group 0.
+    fn run(&self, pipeline: &wgpu::ComputePipeline, bindings: &[(u32, &wgpu::Buffer)], groups: (u32, u32)) {
+        let layout = pipeline.get_bind_group_layout(0);
+        let entries: Vec<wgpu::BindGroupEntry> = bindings
+            .iter()
+            .map(|(b, buf)| wgpu::BindGroupEntry {
+                binding: *b,
+                resource: buf.as_entire_binding(),
+            })
+            .collect();
+        let bind = self.device().create_bind_group(&wgpu::BindGroupDescriptor {
+            label: None,
+            layout: &layout,
+            entries: &entries,
+        });
+        let mut enc = self.device().create_command_encoder(&Default::default());
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            pass.set_pipeline(pipeline);
+            pass.set_bind_group(0, &bind, &[]);
+            pass.dispatch_workgroups(groups.0, groups.1, 1);
+        }
+        self.queue().submit([enc.finish()]);
+    }
+
+    /// In-place exclusive scan of `n` u32 in `data`.
+    fn scan(&self, data: &wgpu::Buffer, n: u32) {
+        if n == 0 {
+            return;
+        }
+        let p = self.prep();
+        let blocks = n.div_ceil(SCAN_BLOCK);
+        let (gx, gy) = grid_2d(blocks);
+        let totals = self.zeroed("scan totals", blocks as u64 * 4);
+        let u = self.uniform(bytemuck::bytes_of(&Quad { a: n, b: blocks, c: gx, d: 0 }));
+        self.run(&p.scan_block, &[(0, &u), (1, data), (2, &totals)], (gx, gy));
+        if blocks > 1 {
+            self.scan(&totals, blocks);
+            self.run(&p.scan_add, &[(0, &u), (1, data), (2, &totals)], (gx, gy));
+        }
+    }
+
+    /// Stable LSD radix sort of `n` (key, value) pairs on the low `bits` bits of the keys.
+    /// Returns the buffers holding the result (the input pair or the scratch pair).
+    fn radix_sort<'a>(
+        &self,
+        keys: [&'a wgpu::Buffer; 2],
+        vals: [&'a wgpu::Buffer; 2],
+        n: u32,
+        bits: u32,
+    ) -> (&'a wgpu::Buffer, &'a wgpu::Buffer) {
+        let p = self.prep();
+        let blocks = n.div_ceil(RADIX_BLOCK).max(1);
+        let (gx, gy) = grid_2d(blocks);
+        let hist = self.zeroed("radix histogram", 256 * blocks as u64 * 4);
+        let mut cur = 0;
+        for pass in 0..bits.div_ceil(8) {
+            let u = self.uniform(bytemuck::bytes_of(&Quad { a: n, b: pass * 8, c: blocks, d: gx }));
+            let (ki, vi, ko, vo) = (keys[cur], vals[cur], keys[1 - cur], vals[1 - cur]);
+            self.run(&p.radix_hist, &[(0, &u), (1, ki), (3, &hist)], (gx, gy));
+            self.scan(&hist, 256 * blocks);
+            self.run(
+                &p.radix_scatter,
+                &[(0, &u), (1, ki), (2, vi), (3, &hist), (4, ko), (5, vo)],
+                (gx, gy),
+            );
+            cur = 1 - cur;
+        }
+        (keys[cur], vals[cur])
+    }
+
+    /// Prepares the view on the device, or `None` when it does not fit (then the host does).
+    pub(crate) fn device_view(
+        &self,
+        gaussians: &Gaussians,
+        camera: &Camera,
+        subset: Option<&[bool]>,
+    ) -> Result<Option<ViewBuffers>, RenderError> {
+        let n = gaussians.len();
+        let limit = self.max_binding();
+        if n == 0 || n >= u32::MAX as usize / 2 || n as u64 * 48 > limit {
+            return Ok(None);
+        }
+        let n32 = n as u32;
+        let view = ViewTransform::new(camera);
+        let grid: TileGrid = view.grid;
+        let tiles = grid.tile_count() as u32;
+        let r = view.rotation;
+        let cam = CameraUniform {
+            r0: [r[0][0] as f32, r[0][1] as f32, r[0][2] as f32, 0.0],
+            r1: [r[1][0] as f32, r[1][1] as f32, r[1][2] as f32, 0.0],
+            r2: [r[2][0] as f32, r[2][1] as f32, r[2][2] as f32, 0.0],
+            t: [view.translation[0] as f32, view.translation[1] as f32, view.translation[2] as f32, 0.0],
+            fx: view.fx as f32,
+            fy: view.fy as f32,
+            px: view.px as f32,
+            py: view.py as f32,
+            lim_x: view.lim_x as f32,
+            lim_y: view.lim_y as f32,
+            width: grid.width,
+            height: grid.height,
+            tiles_x: grid.tiles_x,
+            tiles_y: grid.tiles_y,
+            n: n32,
+            use_subset: subset.is_some() as u32,
+        };
+        let packed: Vec<GpuGaussian> = (0..n)
+            .map(|i| GpuGaussian {
+                p: gaussians.positions[i],
+                s: gaussians.scales[i],
+                q: gaussians.rotations[i],
+                opacity: gaussians.opacities[i],
+                _pad: 0.0,
+            })
+            .collect();
+        let bits: Vec<u32> = match subset {
+            Some(s) => {
+                let mut b = vec![0u32; n.div_ceil(32)];
+                for (i, &keep) in s.iter().enumerate() {
+                    if keep {
+                        b[i / 32] |= 1 << (i % 32);
+                    }
+                }
+                b
+            }
+            None => vec![0],
+        };
+        let p = self.prep();
+        let cam_u = self.uniform(bytemuck::bytes_of(&cam));
+        let g_buf = self.storage("gaussians", bytemuck::cast_slice(&packed));
+        let subset_buf = self.storage("subset", bytemuck::cast_slice(&bits));
+        let kernels = self.zeroed("kernels", n as u64 * 32);
+        let (d0, d1) = (self.zeroed("depth keys", n as u64 * 4), self.zeroed("depth keys 2", n as u64 * 4));
+        let (o0, o1) = (self.zeroed("order", n as u64 * 4), self.zeroed("order 2", n as u64 * 4));
+        let (depth, order) = ([&d0, &d1], [&o0, &o1]);
+        let rects = self.zeroed("rects", n as u64 * 8);
+        let counts = self.zeroed("tile counts", n as u64 * 4);
+        let (gx, gy) = grid_2d(n32.div_ceil(256));
+        self.run(
+            &p.project,
+            &[
+                (0, &cam_u),
+                (1, &g_buf),
+                (2, &subset_buf),
+                (3, &kernels),
+                (4, depth[0]),
+                (5, &rects),
+                (6, &counts),
+                (7, order[0]),
+            ],
+            (gx, gy),
+        );
+        // Front to back; equal depths keep index order (the sort is stable).
+        let (_, sorted) = self.radix_sort(depth, order, n32, 32);
+        // Tile counts in depth order (+ one zero), scanned: each splat's first pair.
+        let offsets = self.zeroed("pair offsets", (n as u64 + 1) * 4);
+        let bin_u = self.uniform(bytemuck::bytes_of(&Quad { a: n32, b: grid.tiles_x, c: tiles, d: gx }));
+        self.run(&p.gather_counts, &[(0, &bin_u), (1, sorted), (2, &counts), (4, &offsets)], (gx, gy));
+        self.scan(&offsets, n32 + 1);
+        let total = u32::from_le_bytes(
+            self.read_back_at(&offsets, n as u64 * 4, 4)?
+                .try_into()
+                .map_err(|_| RenderError::Device("reading the pair count".into()))?,
+        );
+        if total as u64 * 4 > limit || tiles as u64 * 256 * 4 > limit {
+            return Ok(None);
+        }
+        let (t0, t1) = (self.zeroed("pair tiles", total as u64 * 4), self.zeroed("pair tiles 2", total as u64 * 4));
+        let (g0, g1) = (self.zeroed("pair gaussians", total as u64 * 4), self.zeroed("pair gaussians 2", total as u64 * 4));
+        let (pair_tiles, pair_gauss) = ([&t0, &t1], [&g0, &g1]);
+        self.run(
+            &p.emit_pairs,
+            &[(0, &bin_u), (1, sorted), (2, &counts), (3, &rects), (4, &offsets), (5, pair_tiles[0]), (6, pair_gauss[0])],
+            (gx, gy),
+        );
+        let tile_bits = 32 - tiles.leading_zeros();
+        let (sorted_tiles, entries) = self.radix_sort(pair_tiles, pair_gauss, total, tile_bits);
+        let tile_offsets = self.zeroed("tile offsets", (tiles as u64 + 1) * 4);
+        let pairs_u = {
+            let (px, _) = grid_2d((total + 1).div_ceil(256));
+            (self.uniform(bytemuck::bytes_of(&Quad { a: total, b: grid.tiles_x, c: tiles, d: px })), px)
+        };
+        let (rx, ry) = grid_2d((total + 1).div_ceil(256));
+        debug_assert_eq!(rx, pairs_u.1);
+        self.run(&p.tile_ranges, &[(0, &pairs_u.0), (5, sorted_tiles), (7, &tile_offsets)], (rx, ry));
+        // Keep only what blending needs; the entries buffer is whichever side the sort ended on.
+        let entries = entries.clone();
+        Ok(Some(ViewBuffers {
+            grid,
+            offsets: tile_offsets,
+            kernels: Some(kernels),
+            chunks: vec![ChunkBuffers {
+                begin: 0,
+                end: tiles as usize,
+                entry_base: 0,
+                kernels: None,
+                entries,
+            }],
+        }))
+    }
+}

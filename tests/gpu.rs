@@ -7,7 +7,7 @@ mod common;
 
 use common::*;
 use lightsplat::render::cpu::PreparedView;
-use lightsplat::render::gpu::{GpuBackend, BIN_WGSL, PROJECT_WGSL, RADIX_WGSL, RASTER_WGSL, SCAN_WGSL};
+use lightsplat::render::gpu::{GpuBackend, BIN_WGSL, PROJECT_WGSL, RADIX_WGSL, RASTER_WGSL, REDUCE_WGSL, SCAN_WGSL};
 use lightsplat::render::{Backend, CpuBackend, ViewContributions};
 use lightsplat::scene::Gaussians;
 use rand::SeedableRng;
@@ -41,6 +41,7 @@ fn shaders_validate_with_naga() {
         ("radix.wgsl", RADIX_WGSL),
         ("scan.wgsl", SCAN_WGSL),
         ("bin.wgsl", BIN_WGSL),
+        ("reduce.wgsl", REDUCE_WGSL),
     ] {
         let module = naga::front::wgsl::parse_str(src).unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(src)));
         naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty())
@@ -172,7 +173,14 @@ fn chunked_views_equal_unchunked() {
     let before = gpu.device_prepared_views();
     // Through the trait: the device path declines (too big for the cap), the host chunks.
     assert_eq!(gpu.alpha(&g, &cam, None).unwrap(), whole_alpha);
-    assert_eq!(gpu.contributions(&g, &cam, &masks, tau).unwrap(), whole);
+    // Sub-ranges are reduced separately and merged on the host: the same sets, influences
+    // equal up to float summation order.
+    let chunked = gpu.contributions(&g, &cam, &masks, tau).unwrap();
+    let sets = |v: &ViewContributions| -> Vec<(u32, Vec<u32>)> {
+        v.masks.iter().map(|m| (m.mask, m.gaussians.clone())).collect()
+    };
+    assert_eq!(sets(&chunked), sets(&whole));
+    assert_contributions_close(&whole, &chunked, "chunked");
     assert_eq!(gpu.device_prepared_views(), before, "the capped view must take the host path");
 }
 

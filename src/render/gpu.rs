@@ -25,7 +25,7 @@ use crate::scene::{Camera, Gaussians};
 
 /// The WGSL sources, compiled into the binary (and validated by naga in the tests).
 pub const RASTER_WGSL: &str = include_str!("../../shaders/raster.wgsl");
-pub use super::gpu_prepare::{BIN_WGSL, PROJECT_WGSL, RADIX_WGSL, SCAN_WGSL};
+pub use super::gpu_prepare::{BIN_WGSL, PROJECT_WGSL, RADIX_WGSL, REDUCE_WGSL, SCAN_WGSL};
 
 const MODE_ALPHA: u32 = 0;
 const MODE_COUNT: u32 = 1;
@@ -274,7 +274,7 @@ impl GpuBackend {
     }
 
     /// Copies `bytes` bytes of `buffer` back to the host.
-    fn read_back(&self, buffer: &wgpu::Buffer, bytes: u64) -> Result<Vec<u8>, RenderError> {
+    pub(crate) fn read_back(&self, buffer: &wgpu::Buffer, bytes: u64) -> Result<Vec<u8>, RenderError> {
         self.read_back_at(buffer, 0, bytes)
     }
 
@@ -585,6 +585,8 @@ impl GpuBackend {
             return Err(RenderError::Device("the mask map does not fit one storage binding".into()));
         }
         let grid = view.grid;
+        let max_mask = mask_ids.iter().copied().max().unwrap_or(-1).max(0) as u32;
+        let mask_bits = 32 - max_mask.leading_zeros();
         let masks = self.storage("mask ids", bytemuck::cast_slice(mask_ids));
         let (no_alpha, no_pairs) = (self.zeroed("no alpha", 16), self.zeroed("no pairs", 16));
         let mut per_tile_pairs: Vec<Vec<(u64, f32)>> = Vec::new();
@@ -649,18 +651,9 @@ impl GpuBackend {
                 p.pair_base = pair_base;
                 p.dispatch_x = Self::dispatch_x(sub_end - sub);
                 self.dispatch(p, kernels, offsets, entries, &masks, &no_alpha, &slots, &pairs)?;
-                let raw: Vec<u32> = bytemuck::pod_collect_to_vec(&self.read_back(&pairs, n_pairs * PAIR_BYTES)?);
-                // Split per tile and compact each as the CPU visitor does.
-                let mut at = 0usize;
-                for t in sub..sub_end {
-                    let n = tile_pairs(t) as usize;
-                    let tile: Vec<(u64, f32)> = raw[at * 3..(at + n) * 3]
-                        .chunks_exact(3)
-                        .map(|p| (((p[0] as u64) << 32) | p[1] as u64, f32::from_bits(p[2])))
-                        .collect();
-                    per_tile_pairs.push(super::contrib::compact_tile(tile));
-                    at += n;
-                }
+                // Reduced on the device; only the compact (mask, Gaussian, influence) list
+                // comes back. Sub-ranges that share a key are merged by from_pairs below.
+                per_tile_pairs.push(self.reduce_pairs(&pairs, n_pairs as u32, mask_bits)?);
                 sub = sub_end;
             }
         }

@@ -16,6 +16,7 @@ pub const PROJECT_WGSL: &str = include_str!("../../shaders/project.wgsl");
 pub const RADIX_WGSL: &str = include_str!("../../shaders/radix.wgsl");
 pub const SCAN_WGSL: &str = include_str!("../../shaders/scan.wgsl");
 pub const BIN_WGSL: &str = include_str!("../../shaders/bin.wgsl");
+pub const REDUCE_WGSL: &str = include_str!("../../shaders/reduce.wgsl");
 
 const RADIX_BLOCK: u32 = 4096;
 const SCAN_BLOCK: u32 = 1024;
@@ -29,6 +30,10 @@ pub(crate) struct PreparePipelines {
     gather_counts: wgpu::ComputePipeline,
     emit_pairs: wgpu::ComputePipeline,
     tile_ranges: wgpu::ComputePipeline,
+    split: wgpu::ComputePipeline,
+    gather: wgpu::ComputePipeline,
+    mark_heads: wgpu::ComputePipeline,
+    sums: wgpu::ComputePipeline,
 }
 
 impl PreparePipelines {
@@ -39,11 +44,12 @@ impl PreparePipelines {
                 source: wgpu::ShaderSource::Wgsl(src.into()),
             })
         };
-        let (project, radix, scan, bin) = (
+        let (project, radix, scan, bin, reduce) = (
             module("project.wgsl", PROJECT_WGSL),
             module("radix.wgsl", RADIX_WGSL),
             module("scan.wgsl", SCAN_WGSL),
             module("bin.wgsl", BIN_WGSL),
+            module("reduce.wgsl", REDUCE_WGSL),
         );
         let pipe = |m: &wgpu::ShaderModule, entry: &str| {
             device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
@@ -64,6 +70,10 @@ impl PreparePipelines {
             gather_counts: pipe(&bin, "gather_counts"),
             emit_pairs: pipe(&bin, "emit_pairs"),
             tile_ranges: pipe(&bin, "tile_ranges"),
+            split: pipe(&reduce, "split"),
+            gather: pipe(&reduce, "gather"),
+            mark_heads: pipe(&reduce, "mark_heads"),
+            sums: pipe(&reduce, "sums"),
         }
     }
 }
@@ -322,5 +332,49 @@ impl GpuBackend {
                 entries,
             }],
         }))
+    }
+
+    /// Reduces `n` raw (mask, Gaussian, w) records in `raw` to the compact per-(mask, Gaussian)
+    /// sums on the device and reads back only those. `mask_bits` bounds the mask indices.
+    pub(crate) fn reduce_pairs(
+        &self,
+        raw: &wgpu::Buffer,
+        n: u32,
+        mask_bits: u32,
+    ) -> Result<Vec<(u64, f32)>, RenderError> {
+        if n == 0 {
+            return Ok(Vec::new());
+        }
+        let p = self.prep();
+        let (gx, gy) = grid_2d(n.div_ceil(256));
+        let u = self.uniform(bytemuck::bytes_of(&Quad { a: n, b: gx, c: 0, d: 0 }));
+        let bytes = n as u64 * 4;
+        let (k0, k1) = (self.zeroed("reduce keys", bytes), self.zeroed("reduce keys 2", bytes));
+        let (p0, p1) = (self.zeroed("reduce perm", bytes), self.zeroed("reduce perm 2", bytes));
+        let heads = self.zeroed("reduce heads", bytes + 4);
+        self.run(&p.split, &[(0, &u), (1, raw), (2, &k0), (3, &p0)], (gx, gy));
+        let (_, perm) = self.radix_sort([&k0, &k1], [&p0, &p1], n, 32);
+        // The second sort's input keys go in the buffer the first sort did not end in.
+        let (mk, mk2, perm_in, perm_out) = if std::ptr::eq(perm, &p0) {
+            (&k0, &k1, &p0, &p1)
+        } else {
+            (&k1, &k0, &p1, &p0)
+        };
+        self.run(&p.gather, &[(0, &u), (1, raw), (2, mk), (3, perm_in)], (gx, gy));
+        let (_, perm) = self.radix_sort([mk, mk2], [perm_in, perm_out], n, mask_bits.max(1));
+        self.run(&p.mark_heads, &[(0, &u), (1, raw), (3, perm), (4, &heads)], (gx, gy));
+        self.scan(&heads, n + 1);
+        let count = u32::from_le_bytes(
+            self.read_back_at(&heads, n as u64 * 4, 4)?
+                .try_into()
+                .map_err(|_| RenderError::Device("reading the compact count".into()))?,
+        );
+        let compact = self.zeroed("compact pairs", count as u64 * 12);
+        self.run(&p.sums, &[(0, &u), (1, raw), (3, perm), (4, &heads), (5, &compact)], (gx, gy));
+        let out: Vec<u32> = bytemuck::pod_collect_to_vec(&self.read_back(&compact, count as u64 * 12)?);
+        Ok(out
+            .chunks_exact(3)
+            .map(|t| (((t[0] as u64) << 32) | t[1] as u64, f32::from_bits(t[2])))
+            .collect())
     }
 }

@@ -234,3 +234,33 @@ fn distillation_on_the_gpu_clusters_like_the_cpu() {
     let same = a.cluster_ids.iter().zip(&b.cluster_ids).filter(|(x, y)| x == y).count();
     assert!(same * 1000 >= a.cluster_ids.len() * 999, "{same} of {} Gaussians keep their cluster", a.cluster_ids.len());
 }
+
+/// The synthetic benchmark's scene: the GPU backend yields the same clustering as the CPU.
+#[test]
+fn synthetic_scene_clusters_identically_on_the_gpu() {
+    let Some(gpu) = gpu_or_skip("synthetic clustering") else { return };
+    let Some(encoder) = lightsplat::text::test_encoder_or_skip("synthetic clustering") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let spec = lightsplat::synth::SynthSpec {
+        gaussians: 30_000,
+        views: 12,
+        width: 120,
+        height: 90,
+        images: false,
+        ..lightsplat::synth::SynthSpec::preset(lightsplat::synth::SynthPreset::Tiny, 7)
+    };
+    lightsplat::synth::generate(dir.path(), &spec, &encoder, &|_, _, _| {}).unwrap();
+    let source = lightsplat::scene::SceneSource::open(dir.path()).unwrap();
+    let g = source.load_gaussians(false).unwrap();
+    let params = lightsplat::distill::DistillParams { noise: 50, ..Default::default() };
+    let silent = &lightsplat::distill::Silent;
+    let (a, ra) = lightsplat::distill::distill(&source, &g, &CpuBackend, &params, silent).unwrap();
+    let (b, rb) = lightsplat::distill::distill(&source, &g, &gpu, &params, silent).unwrap();
+    assert!(ra.counts.clusters > 10, "{:?}", ra.counts);
+    assert_eq!(ra.counts.masks_kept, rb.counts.masks_kept);
+    assert_eq!(ra.counts.clusters, rb.counts.clusters);
+    assert_eq!(ra.counts.graph_edges, rb.counts.graph_edges);
+    let same = a.cluster_ids.iter().zip(&b.cluster_ids).filter(|(x, y)| x == y).count();
+    eprintln!("{same} of {} Gaussians keep their cluster", a.cluster_ids.len());
+    assert!(same * 1000 >= a.cluster_ids.len() * 999, "{same} of {}", a.cluster_ids.len());
+}

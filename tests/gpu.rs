@@ -17,6 +17,9 @@ fn gpu_or_skip(test: &str) -> Option<GpuBackend> {
     let required = std::env::var_os("REQUIRE_GPU").is_some_and(|v| !v.is_empty() && v != "0");
     match GpuBackend::new(true) {
         Ok(g) => {
+            // The device-side preparation and reduction are what these tests are about, also
+            // on lavapipe (where the backend would otherwise prepare on the host).
+            g.set_device_side(true);
             eprintln!("{test}: adapter {} ({}, {}, {})", g.adapter.name, g.adapter.backend, g.adapter.device_type, g.adapter.driver);
             if required && std::env::var("WGPU_BACKEND").is_ok_and(|b| b.eq_ignore_ascii_case("vulkan")) {
                 assert_eq!(g.adapter.backend, "Vulkan", "WGPU_BACKEND=vulkan but the adapter is {}", g.adapter.backend);

@@ -89,6 +89,10 @@ pub struct GpuBackend {
     prep: super::gpu_prepare::PreparePipelines,
     /// Views prepared on the device (the rest were prepared on the host): for logs and tests.
     device_prepared: std::sync::atomic::AtomicU64,
+    /// Whether projection/sorting/binning and the pair reduction run on the device (default on
+    /// hardware GPUs) or on the host (default on CPU adapters such as lavapipe, where the
+    /// host's own code is faster: 4.1 s against 16.4 s for the tiny synthetic scene).
+    device_side: AtomicBool,
 }
 
 fn device_err(e: impl std::fmt::Display) -> RenderError {
@@ -213,6 +217,12 @@ impl GpuBackend {
             serial: Mutex::new(()),
             prep,
             device_prepared: std::sync::atomic::AtomicU64::new(0),
+            // LIGHTSPLAT_GPU_PREPARE=device|host overrides the default (benchmarks).
+            device_side: AtomicBool::new(match std::env::var("LIGHTSPLAT_GPU_PREPARE").as_deref() {
+                Ok("device") => true,
+                Ok("host") => false,
+                _ => !is_cpu,
+            }),
         })
     }
 
@@ -221,6 +231,15 @@ impl GpuBackend {
     /// one binding without allocating gigabytes.
     pub fn set_max_binding(&mut self, bytes: u64) {
         self.max_binding = bytes.clamp(1024, self.adapter.max_binding);
+    }
+
+    /// Runs view preparation and the pair reduction on the device (`true`) or the host.
+    pub fn set_device_side(&self, on: bool) {
+        self.device_side.store(on, Ordering::Relaxed);
+    }
+
+    pub fn device_side(&self) -> bool {
+        self.device_side.load(Ordering::Relaxed)
     }
 
     /// How many views were projected, sorted and binned on the device so far.
@@ -513,9 +532,11 @@ impl GpuBackend {
         camera: &Camera,
         subset: Option<&[bool]>,
     ) -> Result<ViewBuffers, RenderError> {
-        if let Some(v) = self.device_view(gaussians, camera, subset)? {
-            self.device_prepared.fetch_add(1, Ordering::Relaxed);
-            return Ok(v);
+        if self.device_side() {
+            if let Some(v) = self.device_view(gaussians, camera, subset)? {
+                self.device_prepared.fetch_add(1, Ordering::Relaxed);
+                return Ok(v);
+            }
         }
         let prepared = match subset {
             Some(s) => PreparedView::new(gaussians, camera, Some(&|i: usize| s[i])),
@@ -651,9 +672,26 @@ impl GpuBackend {
                 p.pair_base = pair_base;
                 p.dispatch_x = Self::dispatch_x(sub_end - sub);
                 self.dispatch(p, kernels, offsets, entries, &masks, &no_alpha, &slots, &pairs)?;
-                // Reduced on the device; only the compact (mask, Gaussian, influence) list
-                // comes back. Sub-ranges that share a key are merged by from_pairs below.
-                per_tile_pairs.push(self.reduce_pairs(&pairs, n_pairs as u32, mask_bits)?);
+                if self.device_side() {
+                    // Reduced on the device; only the compact (mask, Gaussian, influence) list
+                    // comes back. Sub-ranges that share a key are merged by from_pairs below.
+                    per_tile_pairs.push(self.reduce_pairs(&pairs, n_pairs as u32, mask_bits)?);
+                } else {
+                    // The raw records come back and each tile is compacted as the CPU visitor
+                    // does (faster where the "GPU" is the CPU itself, as with lavapipe).
+                    let raw: Vec<u32> =
+                        bytemuck::pod_collect_to_vec(&self.read_back(&pairs, n_pairs * PAIR_BYTES)?);
+                    let mut at = 0usize;
+                    for t in sub..sub_end {
+                        let n = tile_pairs(t) as usize;
+                        let tile: Vec<(u64, f32)> = raw[at * 3..(at + n) * 3]
+                            .chunks_exact(3)
+                            .map(|p| (((p[0] as u64) << 32) | p[1] as u64, f32::from_bits(p[2])))
+                            .collect();
+                        per_tile_pairs.push(super::contrib::compact_tile(tile));
+                        at += n;
+                    }
+                }
                 sub = sub_end;
             }
         }
@@ -685,7 +723,8 @@ impl Backend for GpuBackend {
     fn name(&self) -> String {
         // "llvmpipe (LLVM 15.0.6, 256 bits)" → "llvmpipe": the first word names the device.
         let short = self.adapter.name.split(" (").next().unwrap_or(&self.adapter.name);
-        format!("gpu ({short}, {})", self.adapter.backend)
+        let side = if self.device_side() { "" } else { ", host prep" };
+        format!("gpu ({short}, {}{side})", self.adapter.backend)
     }
 
     fn contributions(

@@ -130,10 +130,33 @@ fn alpha_and_injection_match_the_cpu_on_random_scenes() {
             let prepared = PreparedView::new(&g, &cam, None);
             let h = gpu.contributions_prepared(&prepared, &masks, tau).unwrap();
             assert_contributions_close(&c, &h, &format!("round {round} tau {tau}, host-prepared"));
+            // The host-side mode (CPU adapters' default): host preparation and reduction.
+            gpu.set_device_side(false);
+            let h = gpu.contributions(&g, &cam, &masks, tau).unwrap();
+            let ha = gpu.alpha(&g, &cam, None).unwrap();
+            gpu.set_device_side(true);
+            assert_contributions_close(&c, &h, &format!("round {round} tau {tau}, host side"));
+            assert_alpha_close(&cpu_alpha, &ha, &format!("round {round} alpha, host side"));
         }
     }
     // Projection, sorting and binning really ran on the device.
     assert_eq!(gpu.device_prepared_views() - before, 6 * 5);
+}
+
+/// Every kernel with its grid folded into 2D (as past 65 535 workgroups): the same results.
+#[test]
+fn two_dimensional_dispatch_changes_nothing() {
+    let Some(gpu) = gpu_or_skip("2D dispatch") else { return };
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let g = random_scene(&mut rng, 5000);
+    let cam = random_camera(&mut rng);
+    let masks = random_masks(&mut rng, cam.width, cam.height);
+    let (a1, c1) = (gpu.alpha(&g, &cam, None).unwrap(), gpu.contributions(&g, &cam, &masks, 0.04).unwrap());
+    gpu.set_max_dispatch_x(3);
+    let (a2, c2) = (gpu.alpha(&g, &cam, None).unwrap(), gpu.contributions(&g, &cam, &masks, 0.04).unwrap());
+    gpu.set_max_dispatch_x(65_535);
+    assert_eq!(a1, a2);
+    assert_eq!(c1, c2);
 }
 
 #[test]

@@ -93,6 +93,7 @@ pub struct GpuBackend {
     /// hardware GPUs) or on the host (default on CPU adapters such as lavapipe, where the
     /// host's own code is faster: 4.1 s against 16.4 s for the tiny synthetic scene).
     device_side: AtomicBool,
+    max_dispatch_x: std::sync::atomic::AtomicU32,
 }
 
 fn device_err(e: impl std::fmt::Display) -> RenderError {
@@ -223,6 +224,7 @@ impl GpuBackend {
                 Ok("host") => false,
                 _ => !is_cpu,
             }),
+            max_dispatch_x: std::sync::atomic::AtomicU32::new(65_535),
         })
     }
 
@@ -399,8 +401,8 @@ impl GpuBackend {
     fn chunks(&self, prepared: &PreparedView, kernels_fit: bool) -> Vec<(usize, usize)> {
         let per_entry = if kernels_fit { 4 } else { KERNEL_BYTES };
         let max_entries = (self.max_binding / per_entry) as usize;
-        // Slots: 256 u32 per tile.
-        let max_tiles = ((self.max_binding / 4) as usize / PIXELS_PER_TILE).max(1);
+        // Slots: 256 u32 per tile, plus the total.
+        let max_tiles = (((self.max_binding / 4) as usize - 1) / PIXELS_PER_TILE).max(1);
         let tiles = prepared.grid.tile_count();
         let off = &prepared.tile_offsets;
         let mut out = Vec::new();
@@ -492,8 +494,20 @@ impl GpuBackend {
         }
     }
 
-    fn dispatch_x(tiles: usize) -> u32 {
-        tiles.clamp(1, 65_535) as u32
+    fn dispatch_x(&self, tiles: usize) -> u32 {
+        tiles.clamp(1, self.max_dispatch_x.load(Ordering::Relaxed) as usize) as u32
+    }
+
+    /// (x, y) workgroup counts for `groups` workgroups, x at most the dispatch limit (65 535).
+    pub(crate) fn grid_2d(&self, groups: u32) -> (u32, u32) {
+        let x = groups.clamp(1, self.max_dispatch_x.load(Ordering::Relaxed));
+        (x, groups.div_ceil(x).max(1))
+    }
+
+    /// Lowers the per-dimension workgroup count (default 65 535) so tests exercise the 2D
+    /// dispatch of every kernel without scenes of millions of tiles.
+    pub fn set_max_dispatch_x(&self, x: u32) {
+        self.max_dispatch_x.store(x.clamp(1, 65_535), Ordering::Relaxed);
     }
 
     /// Uploads a host-prepared view, in tile-range chunks that fit the bindings.
@@ -513,6 +527,7 @@ impl GpuBackend {
                     entry_base: prepared.tile_offsets[begin],
                     kernels,
                     entries,
+                    entry_count: prepared.tile_offsets[end] - prepared.tile_offsets[begin],
                 }
             })
             .collect();
@@ -585,7 +600,7 @@ impl GpuBackend {
             let Some(kernels) = c.kernels.as_ref().or(view.kernels.as_ref()) else {
                 return Err(RenderError::Device("no kernel buffer".into()));
             };
-            let mut p = Self::base_params(grid, MODE_ALPHA, 0.0, Self::dispatch_x(c.end - c.begin));
+            let mut p = Self::base_params(grid, MODE_ALPHA, 0.0, self.dispatch_x(c.end - c.begin));
             p.tile_begin = c.begin as u32;
             p.tile_end = c.end as u32;
             p.chunk_tile = c.begin as u32;
@@ -619,40 +634,58 @@ impl GpuBackend {
             let entries = &c.entries;
             let offsets = &view.offsets;
             let n_slots = (end - begin) * PIXELS_PER_TILE;
-            let slots = self.zeroed("slots", n_slots as u64 * 4);
-            let mut p = Self::base_params(grid, MODE_COUNT, threshold, Self::dispatch_x(end - begin));
+            // The u32 scan must not wrap: a pixel records at most 1/τ + 1 weights w ≥ τ (they sum
+            // to at most 1), and never more than the chunk's splats.
+            let per_pixel = if threshold > 0.0 { (1.0 / threshold) as u64 + 1 } else { u64::MAX };
+            let chunk_entries = view.chunks.iter().find(|x| x.begin == begin).map(|x| x.entry_count).unwrap_or(0);
+            if (n_slots as u64).saturating_mul(per_pixel.min(chunk_entries as u64 + 1)) >= u32::MAX as u64 {
+                return Err(RenderError::Device(format!(
+                    "this view could record more than 2^32 contributions at τ = {threshold}; use the CPU backend"
+                )));
+            }
+            // One slot per pixel of the chunk, plus one that the scan turns into the total.
+            let slots = self.zeroed("slots", (n_slots as u64 + 1) * 4);
+            let mut p = Self::base_params(grid, MODE_COUNT, threshold, self.dispatch_x(end - begin));
             p.tile_begin = begin as u32;
             p.tile_end = end as u32;
             p.chunk_tile = begin as u32;
             p.entry_base = c.entry_base;
             self.dispatch(p, kernels, offsets, entries, &masks, &no_alpha, &slots, &no_pairs)?;
-            let counts: Vec<u32> = bytemuck::pod_collect_to_vec(&self.read_back(&slots, n_slots as u64 * 4)?);
-            // Exclusive scan → each slot's global pair offset.
-            let mut scanned = Vec::with_capacity(n_slots);
-            let mut total = 0u64;
-            for &c in &counts {
-                scanned.push(total as u32);
-                total += c as u64;
-            }
-            if total > u32::MAX as u64 {
-                return Err(RenderError::Device("more than 2^32 pairs in one view".into()));
-            }
-            self.queue.write_buffer(&slots, 0, bytemuck::cast_slice(&scanned));
-            // WRITE in sub-ranges of tiles whose pairs fit one binding.
+            // Exclusive scan on the device → each slot's pair offset; only the total comes back
+            // unless the host needs the per-tile split (host reduction, or more pairs than one
+            // binding holds).
+            self.scan(&slots, n_slots as u32 + 1);
+            let total = u32::from_le_bytes(
+                self.read_back_at(&slots, n_slots as u64 * 4, 4)?
+                    .try_into()
+                    .map_err(|_| RenderError::Device("reading the pair total".into()))?,
+            ) as u64;
             let max_pairs = self.max_binding / PAIR_BYTES;
-            let tile_pairs = |t: usize| -> u64 {
-                counts[(t - begin) * PIXELS_PER_TILE..(t - begin + 1) * PIXELS_PER_TILE]
-                    .iter()
-                    .map(|&c| c as u64)
-                    .sum()
+            let scanned: Vec<u32> = if !self.device_side() || total > max_pairs {
+                bytemuck::pod_collect_to_vec(&self.read_back(&slots, n_slots as u64 * 4)?)
+            } else {
+                Vec::new()
             };
+            let tile_start = |t: usize| -> u64 {
+                if t >= end {
+                    total
+                } else {
+                    scanned.get((t - begin) * PIXELS_PER_TILE).map(|&v| v as u64).unwrap_or(0)
+                }
+            };
+            let tile_pairs = |t: usize| -> u64 { tile_start(t + 1) - tile_start(t) };
             let mut sub = begin;
             while sub < end {
-                let mut sub_end = sub;
-                let mut n_pairs = 0u64;
-                while sub_end < end && (sub_end == sub || n_pairs + tile_pairs(sub_end) <= max_pairs) {
-                    n_pairs += tile_pairs(sub_end);
-                    sub_end += 1;
+                let (mut sub_end, mut n_pairs) = (sub, 0u64);
+                if scanned.is_empty() {
+                    // Everything fits: one WRITE over the chunk.
+                    sub_end = end;
+                    n_pairs = total;
+                } else {
+                    while sub_end < end && (sub_end == sub || n_pairs + tile_pairs(sub_end) <= max_pairs) {
+                        n_pairs += tile_pairs(sub_end);
+                        sub_end += 1;
+                    }
                 }
                 if n_pairs > max_pairs {
                     return Err(RenderError::Device(format!(
@@ -663,14 +696,14 @@ impl GpuBackend {
                     sub = sub_end;
                     continue;
                 }
-                let pair_base = scanned[(sub - begin) * PIXELS_PER_TILE];
+                let pair_base = tile_start(sub) as u32;
                 let pairs = self.zeroed("pairs", n_pairs * PAIR_BYTES);
                 let mut p = p;
                 p.mode = MODE_WRITE;
                 p.tile_begin = sub as u32;
                 p.tile_end = sub_end as u32;
                 p.pair_base = pair_base;
-                p.dispatch_x = Self::dispatch_x(sub_end - sub);
+                p.dispatch_x = self.dispatch_x(sub_end - sub);
                 self.dispatch(p, kernels, offsets, entries, &masks, &no_alpha, &slots, &pairs)?;
                 if self.device_side() {
                     // Reduced on the device; only the compact (mask, Gaussian, influence) list
@@ -717,6 +750,8 @@ pub(crate) struct ChunkBuffers {
     pub(crate) entry_base: u32,
     pub(crate) kernels: Option<wgpu::Buffer>,
     pub(crate) entries: wgpu::Buffer,
+    /// Number of entries in `entries`.
+    pub(crate) entry_count: u32,
 }
 
 impl Backend for GpuBackend {

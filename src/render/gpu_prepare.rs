@@ -118,11 +118,6 @@ struct Quad {
     d: u32,
 }
 
-/// (x, y) workgroup counts for `groups` workgroups, x at most 65 535.
-fn grid_2d(groups: u32) -> (u32, u32) {
-    let x = groups.clamp(1, 65_535);
-    (x, groups.div_ceil(x).max(1))
-}
 
 impl GpuBackend {
     fn uniform(&self, bytes: &[u8]) -> wgpu::Buffer {
@@ -159,13 +154,13 @@ impl GpuBackend {
     }
 
     /// In-place exclusive scan of `n` u32 in `data`.
-    fn scan(&self, data: &wgpu::Buffer, n: u32) {
+    pub(crate) fn scan(&self, data: &wgpu::Buffer, n: u32) {
         if n == 0 {
             return;
         }
         let p = self.prep();
         let blocks = n.div_ceil(SCAN_BLOCK);
-        let (gx, gy) = grid_2d(blocks);
+        let (gx, gy) = self.grid_2d(blocks);
         let totals = self.zeroed("scan totals", blocks as u64 * 4);
         let u = self.uniform(bytemuck::bytes_of(&Quad { a: n, b: blocks, c: gx, d: 0 }));
         self.run(&p.scan_block, &[(0, &u), (1, data), (2, &totals)], (gx, gy));
@@ -186,7 +181,7 @@ impl GpuBackend {
     ) -> (&'a wgpu::Buffer, &'a wgpu::Buffer) {
         let p = self.prep();
         let blocks = n.div_ceil(RADIX_BLOCK).max(1);
-        let (gx, gy) = grid_2d(blocks);
+        let (gx, gy) = self.grid_2d(blocks);
         let hist = self.zeroed("radix histogram", 256 * blocks as u64 * 4);
         let mut cur = 0;
         for pass in 0..bits.div_ceil(8) {
@@ -270,7 +265,7 @@ impl GpuBackend {
         let (depth, order) = ([&d0, &d1], [&o0, &o1]);
         let rects = self.zeroed("rects", n as u64 * 8);
         let counts = self.zeroed("tile counts", n as u64 * 4);
-        let (gx, gy) = grid_2d(n32.div_ceil(256));
+        let (gx, gy) = self.grid_2d(n32.div_ceil(256));
         self.run(
             &p.project,
             &[
@@ -312,10 +307,10 @@ impl GpuBackend {
         let (sorted_tiles, entries) = self.radix_sort(pair_tiles, pair_gauss, total, tile_bits);
         let tile_offsets = self.zeroed("tile offsets", (tiles as u64 + 1) * 4);
         let pairs_u = {
-            let (px, _) = grid_2d((total + 1).div_ceil(256));
+            let (px, _) = self.grid_2d((total + 1).div_ceil(256));
             (self.uniform(bytemuck::bytes_of(&Quad { a: total, b: grid.tiles_x, c: tiles, d: px })), px)
         };
-        let (rx, ry) = grid_2d((total + 1).div_ceil(256));
+        let (rx, ry) = self.grid_2d((total + 1).div_ceil(256));
         debug_assert_eq!(rx, pairs_u.1);
         self.run(&p.tile_ranges, &[(0, &pairs_u.0), (5, sorted_tiles), (7, &tile_offsets)], (rx, ry));
         // Keep only what blending needs; the entries buffer is whichever side the sort ended on.
@@ -330,6 +325,7 @@ impl GpuBackend {
                 entry_base: 0,
                 kernels: None,
                 entries,
+                entry_count: total,
             }],
         }))
     }
@@ -346,7 +342,7 @@ impl GpuBackend {
             return Ok(Vec::new());
         }
         let p = self.prep();
-        let (gx, gy) = grid_2d(n.div_ceil(256));
+        let (gx, gy) = self.grid_2d(n.div_ceil(256));
         let u = self.uniform(bytemuck::bytes_of(&Quad { a: n, b: gx, c: 0, d: 0 }));
         let bytes = n as u64 * 4;
         let (k0, k1) = (self.zeroed("reduce keys", bytes), self.zeroed("reduce keys 2", bytes));

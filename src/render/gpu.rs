@@ -20,7 +20,7 @@ use wgpu::util::DeviceExt;
 use super::contrib::ViewContributions;
 use super::cpu::PreparedView;
 use super::project::{TileGrid, TILE};
-use super::{check_image, Backend, CpuBackend, RenderError};
+use super::{check_alpha_input, check_mask_input, Backend, CpuBackend, RenderError};
 use crate::scene::{Camera, Gaussians};
 
 /// The WGSL sources, compiled into the binary (and validated by naga in the tests).
@@ -769,16 +769,7 @@ impl Backend for GpuBackend {
         mask_ids: &[i32],
         threshold: f32,
     ) -> Result<ViewContributions, RenderError> {
-        check_image(camera)?;
-        let pixels = camera.width as usize * camera.height as usize;
-        if mask_ids.len() != pixels {
-            return Err(RenderError::MaskSize {
-                camera: camera.name.clone(),
-                width: camera.width,
-                height: camera.height,
-                found: mask_ids.len(),
-            });
-        }
+        check_mask_input(camera, mask_ids)?;
         let _guard = self.serial.lock().unwrap_or_else(|p| p.into_inner());
         self.scoped("fused injection", || {
             let view = self.view(gaussians, camera, None)?;
@@ -792,15 +783,7 @@ impl Backend for GpuBackend {
         camera: &Camera,
         subset: Option<&[bool]>,
     ) -> Result<Vec<f32>, RenderError> {
-        check_image(camera)?;
-        if let Some(s) = subset {
-            if s.len() != gaussians.len() {
-                return Err(RenderError::SubsetSize {
-                    expected: gaussians.len(),
-                    found: s.len(),
-                });
-            }
-        }
+        check_alpha_input(gaussians, camera, subset)?;
         let _guard = self.serial.lock().unwrap_or_else(|p| p.into_inner());
         self.scoped("alpha render", || {
             let view = self.view(gaussians, camera, subset)?;

@@ -84,6 +84,37 @@ fn check_image(camera: &Camera) -> Result<(), RenderError> {
     Ok(())
 }
 
+/// The checks every backend's `contributions` makes: a sane image, one mask id per pixel.
+fn check_mask_input(camera: &Camera, mask_ids: &[i32]) -> Result<(), RenderError> {
+    check_image(camera)?;
+    let pixels = camera.width as usize * camera.height as usize;
+    if mask_ids.len() != pixels {
+        return Err(RenderError::MaskSize {
+            camera: camera.name.clone(),
+            width: camera.width,
+            height: camera.height,
+            found: mask_ids.len(),
+        });
+    }
+    Ok(())
+}
+
+/// The checks every backend's `alpha` makes: a sane image, one subset flag per Gaussian.
+fn check_alpha_input(
+    gaussians: &Gaussians,
+    camera: &Camera,
+    subset: Option<&[bool]>,
+) -> Result<(), RenderError> {
+    check_image(camera)?;
+    match subset {
+        Some(s) if s.len() != gaussians.len() => Err(RenderError::SubsetSize {
+            expected: gaussians.len(),
+            found: s.len(),
+        }),
+        _ => Ok(()),
+    }
+}
+
 /// The reference backend: tile rasterizer on the CPU, parallel over tiles.
 #[derive(Debug, Default, Clone, Copy)]
 pub struct CpuBackend;
@@ -100,16 +131,7 @@ impl Backend for CpuBackend {
         mask_ids: &[i32],
         threshold: f32,
     ) -> Result<ViewContributions, RenderError> {
-        check_image(camera)?;
-        let pixels = camera.width as usize * camera.height as usize;
-        if mask_ids.len() != pixels {
-            return Err(RenderError::MaskSize {
-                camera: camera.name.clone(),
-                width: camera.width,
-                height: camera.height,
-                found: mask_ids.len(),
-            });
-        }
+        check_mask_input(camera, mask_ids)?;
         let prepared = cpu::PreparedView::new(gaussians, camera, None);
         Ok(contrib::contributions(&prepared, mask_ids, threshold))
     }
@@ -120,14 +142,8 @@ impl Backend for CpuBackend {
         camera: &Camera,
         subset: Option<&[bool]>,
     ) -> Result<Vec<f32>, RenderError> {
-        check_image(camera)?;
+        check_alpha_input(gaussians, camera, subset)?;
         let prepared = match subset {
-            Some(s) if s.len() != gaussians.len() => {
-                return Err(RenderError::SubsetSize {
-                    expected: gaussians.len(),
-                    found: s.len(),
-                })
-            }
             Some(s) => cpu::PreparedView::new(gaussians, camera, Some(&|i: usize| s[i])),
             None => cpu::PreparedView::new(gaussians, camera, None),
         };

@@ -1057,10 +1057,19 @@ fn bench_text(model: Option<&Path>, query: &str, runs: usize) -> Result<()> {
         encoder.encode_uncached(query)?;
         padded.encode_uncached(query)?;
     }
-    let (um, up) = latency_ms(runs, || Ok(drop(std::hint::black_box(encoder.encode_uncached(query)?))))?;
-    let (pm, pp) = latency_ms(runs, || Ok(drop(std::hint::black_box(padded.encode_uncached(query)?))))?;
+    let (um, up) = latency_ms(runs, || {
+        std::hint::black_box(encoder.encode_uncached(query)?);
+        Ok(())
+    })?;
+    let (pm, pp) = latency_ms(runs, || {
+        std::hint::black_box(padded.encode_uncached(query)?);
+        Ok(())
+    })?;
     encoder.encode(query)?;
-    let (cm, cp) = latency_ms(runs.max(1000), || Ok(drop(std::hint::black_box(encoder.encode(query)?))))?;
+    let (cm, cp) = latency_ms(runs.max(1000), || {
+        std::hint::black_box(encoder.encode(query)?);
+        Ok(())
+    })?;
     println!(
         "text query {query:?} ({tokens} tokens), {} (dim {}, {}), {} intra-op threads, {runs} runs:",
         path.display(),

@@ -290,3 +290,34 @@ fn synthetic_scene_clusters_identically_on_the_gpu() {
     eprintln!("{same} of {} Gaussians keep their cluster", a.cluster_ids.len());
     assert!(same * 1000 >= a.cluster_ids.len() * 999, "{same} of {}", a.cluster_ids.len());
 }
+
+/// The CLI wiring: `distill --backend gpu` and `--backend cpu` agree; a bad name is refused.
+#[test]
+fn distill_cli_backend_flag() {
+    if gpu_or_skip("distill --backend").is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("toy");
+    let spec = lightsplat::toy::ToySpec { gaussians_per_object: 800, views: 8, ..Default::default() };
+    lightsplat::toy::write_toy_scene(&scene, &spec).unwrap();
+    let run = |backend: &str, out: &str| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_lightsplat"))
+            .args(["-q", "distill", scene.to_str().unwrap(), "--noise", "20", "--json", "--backend", backend, "--out"])
+            .arg(dir.path().join(out))
+            .output()
+            .unwrap()
+    };
+    let (cpu, gpu) = (run("cpu", "f-cpu"), run("gpu", "f-gpu"));
+    assert!(cpu.status.success() && gpu.status.success(), "{}", String::from_utf8_lossy(&gpu.stderr));
+    let counts = |o: &std::process::Output| -> serde_json::Value {
+        serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()["counts"].clone()
+    };
+    let (a, b) = (counts(&cpu), counts(&gpu));
+    for k in ["masks_kept", "clusters", "graph_edges"] {
+        assert_eq!(a[k], b[k], "{k}: {a} vs {b}");
+    }
+    let bad = run("quantum", "f-bad");
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("auto, gpu, cpu"));
+}

@@ -33,7 +33,12 @@ fn run(base: &str, scene: &str, clients: usize, seconds: f64, query: &str, uniqu
                         i += 1;
                         let url = format!("{base}/scenes/{scene}/select?mode=multi&q={text}");
                         let t = Instant::now();
-                        match client.get(&url).send().and_then(|r| r.error_for_status()).and_then(|r| r.bytes()) {
+                        match client
+                            .get(&url)
+                            .send()
+                            .and_then(|r| r.error_for_status())
+                            .and_then(|r| r.bytes())
+                        {
                             Ok(_) => times.push(t.elapsed().as_secs_f64() * 1e3),
                             Err(_) => errors += 1,
                         }

@@ -100,7 +100,12 @@ struct ServeArgs {
     backend: lightsplat::render::BackendChoice,
 
     /// Testing knob: milliseconds each job waits before it starts.
-    #[arg(long, env = "LIGHTSPLAT_JOB_DELAY_MS", default_value_t = 0, hide = true)]
+    #[arg(
+        long,
+        env = "LIGHTSPLAT_JOB_DELAY_MS",
+        default_value_t = 0,
+        hide = true
+    )]
     job_delay_ms: u64,
 }
 
@@ -174,6 +179,15 @@ struct EvalArgs {
     json: Option<PathBuf>,
 }
 
+/// `--backend` of the commands that distill.
+#[derive(Args)]
+struct BackendArg {
+    /// Rasterizer: auto (a hardware GPU if there is one, else the CPU), gpu (any adapter,
+    /// lavapipe included), cpu (the reference).
+    #[arg(long = "backend", value_name = "BACKEND", default_value = "auto", value_parser = |s: &str| s.parse::<lightsplat::render::BackendChoice>())]
+    choice: lightsplat::render::BackendChoice,
+}
+
 #[derive(Args)]
 struct AblateArgs {
     scene: PathBuf,
@@ -182,10 +196,8 @@ struct AblateArgs {
     out: PathBuf,
     #[command(flatten)]
     params: ParamArgs,
-    /// Rasterizer: auto (a hardware GPU if there is one, else the CPU), gpu (any adapter,
-    /// lavapipe included), cpu (the reference).
-    #[arg(long, default_value = "auto", value_parser = |s: &str| s.parse::<lightsplat::render::BackendChoice>())]
-    backend: lightsplat::render::BackendChoice,
+    #[command(flatten)]
+    backend: BackendArg,
 
     /// δ of the multi-mode evaluation (top1 is always evaluated too).
     #[arg(long, default_value_t = DEFAULT_MULTI_DELTA)]
@@ -281,10 +293,8 @@ struct DistillArgs {
     out: PathBuf,
     #[command(flatten)]
     params: ParamArgs,
-    /// Rasterizer: auto (a hardware GPU if there is one, else the CPU), gpu (any adapter,
-    /// lavapipe included), cpu (the reference).
-    #[arg(long, default_value = "auto", value_parser = |s: &str| s.parse::<lightsplat::render::BackendChoice>())]
-    backend: lightsplat::render::BackendChoice,
+    #[command(flatten)]
+    backend: BackendArg,
 
     /// Ablation: keep every mask (no 3D-aware filtering).
     #[arg(long, conflicts_with_all = ["no_semantic", "no_geometric"])]
@@ -537,7 +547,7 @@ fn run_distill(a: DistillArgs, quiet: bool) -> Result<()> {
         eprintln!("{}", source.report.summary());
     }
     let gaussians = source.load_gaussians(false)?;
-    let backend = lightsplat::render::open_backend(a.backend)?;
+    let backend = lightsplat::render::open_backend(a.backend.choice)?;
     if !quiet {
         eprintln!("rendering on {}", backend.name());
     }
@@ -939,7 +949,7 @@ fn run_ablate(a: AblateArgs, quiet: bool) -> Result<()> {
         ("no-geometric", Ablation::NoGeometric),
     ];
     let mut rows = Vec::new();
-    let backend = lightsplat::render::open_backend(a.backend)?;
+    let backend = lightsplat::render::open_backend(a.backend.choice)?;
     for (name, ablation) in variants {
         let params = DistillParams { ablation, ..base };
         let progress = BarProgress::new(source.views.len(), quiet);
@@ -1081,7 +1091,10 @@ fn bench_text(model: Option<&Path>, query: &str, runs: usize) -> Result<()> {
         TextEncoderOptions::default().intra_threads
     );
     println!("  uncached, ids up to EOT    median {um:>8.4} ms, p99 {up:>8.4} ms");
-    println!("  uncached, padded to 77     median {pm:>8.4} ms, p99 {pp:>8.4} ms  ({:.1}x the EOT feed)", pm / um.max(1e-9));
+    println!(
+        "  uncached, padded to 77     median {pm:>8.4} ms, p99 {pp:>8.4} ms  ({:.1}x the EOT feed)",
+        pm / um.max(1e-9)
+    );
     println!("  cached                     median {cm:>8.4} ms, p99 {cp:>8.4} ms");
     Ok(())
 }
@@ -1211,19 +1224,65 @@ fn run_bench(a: BenchArgs, quiet: bool) -> Result<()> {
         a.runs.max(1)
     );
     let col = |f: &dyn Fn(&Row) -> String| -> String {
-        rows.iter().map(|r| format!("{:>30}", f(r))).collect::<Vec<_>>().join("")
+        rows.iter()
+            .map(|r| format!("{:>30}", f(r)))
+            .collect::<Vec<_>>()
+            .join("")
     };
-    println!("  {:<32}{}", "backend", col(&|r| r.name.chars().take(29).collect()));
-    println!("  {:<32}{}", "distill total, s", col(&|r| format!("{:.3}", r.total)));
-    println!("  {:<32}{}", "  render+inject, s", col(&|r| format!("{:.3}", r.render_inject)));
-    println!("  {:<32}{}", "  filter+assign, s", col(&|r| format!("{:.3}", r.filter)));
-    println!("  {:<32}{}", "  cluster, s", col(&|r| format!("{:.3}", r.cluster)));
-    println!("  {:<32}{}", "plain alpha render, all views, s", col(&|r| format!("{:.3}", r.plain_alpha)));
-    println!("  {:<32}{}", "ratio distill / plain alpha", col(&|r| format!("{:.2}", r.total / r.plain_alpha.max(1e-9))));
-    println!("  {:<32}{}", "plain RGB render, all views, s", col(&|r| r.plain_rgb.map(|v| format!("{v:.3}")).unwrap_or("-".into())));
-    println!("  {:<32}{}", "ratio distill / plain RGB", col(&|r| r.plain_rgb.map(|v| format!("{:.2}", r.total / v.max(1e-9))).unwrap_or("-".into())));
+    println!(
+        "  {:<32}{}",
+        "backend",
+        col(&|r| r.name.chars().take(29).collect())
+    );
+    println!(
+        "  {:<32}{}",
+        "distill total, s",
+        col(&|r| format!("{:.3}", r.total))
+    );
+    println!(
+        "  {:<32}{}",
+        "  render+inject, s",
+        col(&|r| format!("{:.3}", r.render_inject))
+    );
+    println!(
+        "  {:<32}{}",
+        "  filter+assign, s",
+        col(&|r| format!("{:.3}", r.filter))
+    );
+    println!(
+        "  {:<32}{}",
+        "  cluster, s",
+        col(&|r| format!("{:.3}", r.cluster))
+    );
+    println!(
+        "  {:<32}{}",
+        "plain alpha render, all views, s",
+        col(&|r| format!("{:.3}", r.plain_alpha))
+    );
+    println!(
+        "  {:<32}{}",
+        "ratio distill / plain alpha",
+        col(&|r| format!("{:.2}", r.total / r.plain_alpha.max(1e-9)))
+    );
+    println!(
+        "  {:<32}{}",
+        "plain RGB render, all views, s",
+        col(&|r| r.plain_rgb.map(|v| format!("{v:.3}")).unwrap_or("-".into()))
+    );
+    println!(
+        "  {:<32}{}",
+        "ratio distill / plain RGB",
+        col(&|r| r
+            .plain_rgb
+            .map(|v| format!("{:.2}", r.total / v.max(1e-9)))
+            .unwrap_or("-".into()))
+    );
     println!("  {:<32}{}", "clusters", col(&|r| r.clusters.to_string()));
-    println!("  {:<32}{}", "peak RSS so far, MiB", col(&|r| format!("{:.1}", r.peak_rss)));
+    println!(
+        "  {:<32}{}",
+        "peak RSS so far, MiB",
+        col(&|r| format!("{:.1}", r.peak_rss))
+    );
     println!(
         "  resident field         {:>9.3} bytes per Gaussian ({} bytes, {} clusters)",
         field.resident_bytes() as f64 / c.gaussians.max(1) as f64,

@@ -80,8 +80,14 @@ fn synth_distill_select_text_picks_the_right_objects() {
         return;
     }
     assert!(o.status.success(), "synth: {stderr}");
-    let o = lightsplat(&["distill", scene_s, "--out", field_s, "--noise", "50", "--quiet"]);
-    assert!(o.status.success(), "distill: {}", String::from_utf8_lossy(&o.stderr));
+    let o = lightsplat(&[
+        "distill", scene_s, "--out", field_s, "--noise", "50", "--quiet",
+    ]);
+    assert!(
+        o.status.success(),
+        "distill: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 
     let truth = lightsplat::eval::read_truth(&scene).unwrap().unwrap();
     let queries = lightsplat::eval::read_queries(&scene.join("gt/queries.json")).unwrap();
@@ -91,7 +97,12 @@ fn synth_distill_select_text_picks_the_right_objects() {
         let o = lightsplat(&[
             "select", field_s, "--text", &q.text, "--mode", "multi", "--format", "indices",
         ]);
-        assert!(o.status.success(), "select {:?}: {}", q.text, String::from_utf8_lossy(&o.stderr));
+        assert!(
+            o.status.success(),
+            "select {:?}: {}",
+            q.text,
+            String::from_utf8_lossy(&o.stderr)
+        );
         let indices: Vec<usize> = String::from_utf8_lossy(&o.stdout)
             .split_whitespace()
             .map(|t| t.parse().unwrap())
@@ -109,7 +120,10 @@ fn synth_distill_select_text_picks_the_right_objects() {
         for &i in &indices {
             *per_object.entry(truth.gaussian_object[i]).or_default() += 1;
         }
-        let dominant = per_object.into_iter().max_by_key(|&(o, n)| (n, o)).map(|(o, _)| o);
+        let dominant = per_object
+            .into_iter()
+            .max_by_key(|&(o, n)| (n, o))
+            .map(|(o, _)| o);
         let hit = dominant.is_some_and(|o| o >= 0 && q.gt_objects.contains(&(o as u32)));
         lines.push(format!(
             "{:>14}: {:>5} selected, precision {precision:.2}, mostly on {dominant:?} (gt {:?}){}",

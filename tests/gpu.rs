@@ -7,7 +7,9 @@ mod common;
 
 use common::*;
 use lightsplat::render::cpu::PreparedView;
-use lightsplat::render::gpu::{GpuBackend, BIN_WGSL, PROJECT_WGSL, RADIX_WGSL, RASTER_WGSL, REDUCE_WGSL, SCAN_WGSL};
+use lightsplat::render::gpu::{
+    GpuBackend, BIN_WGSL, PROJECT_WGSL, RADIX_WGSL, RASTER_WGSL, REDUCE_WGSL, SCAN_WGSL,
+};
 use lightsplat::render::{Backend, CpuBackend, ViewContributions};
 use lightsplat::scene::Gaussians;
 use rand::SeedableRng;
@@ -20,9 +22,18 @@ fn gpu_or_skip(test: &str) -> Option<GpuBackend> {
             // The device-side preparation and reduction are what these tests are about, also
             // on lavapipe (where the backend would otherwise prepare on the host).
             g.set_device_side(true);
-            eprintln!("{test}: adapter {} ({}, {}, {})", g.adapter.name, g.adapter.backend, g.adapter.device_type, g.adapter.driver);
-            if required && std::env::var("WGPU_BACKEND").is_ok_and(|b| b.eq_ignore_ascii_case("vulkan")) {
-                assert_eq!(g.adapter.backend, "Vulkan", "WGPU_BACKEND=vulkan but the adapter is {}", g.adapter.backend);
+            eprintln!(
+                "{test}: adapter {} ({}, {}, {})",
+                g.adapter.name, g.adapter.backend, g.adapter.device_type, g.adapter.driver
+            );
+            if required
+                && std::env::var("WGPU_BACKEND").is_ok_and(|b| b.eq_ignore_ascii_case("vulkan"))
+            {
+                assert_eq!(
+                    g.adapter.backend, "Vulkan",
+                    "WGPU_BACKEND=vulkan but the adapter is {}",
+                    g.adapter.backend
+                );
             }
             Some(g)
         }
@@ -46,10 +57,16 @@ fn shaders_validate_with_naga() {
         ("bin.wgsl", BIN_WGSL),
         ("reduce.wgsl", REDUCE_WGSL),
     ] {
-        let module = naga::front::wgsl::parse_str(src).unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(src)));
-        naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty())
-            .validate(&module)
-            .unwrap_or_else(|e| panic!("{name} does not validate without optional capabilities: {e:?}"));
+        let module = naga::front::wgsl::parse_str(src)
+            .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(src)));
+        naga::valid::Validator::new(
+            naga::valid::ValidationFlags::all(),
+            naga::valid::Capabilities::empty(),
+        )
+        .validate(&module)
+        .unwrap_or_else(|e| {
+            panic!("{name} does not validate without optional capabilities: {e:?}")
+        });
     }
 }
 
@@ -64,7 +81,13 @@ fn assert_alpha_close(cpu: &[f32], gpu: &[f32], what: &str) {
         .map(|(i, (a, b))| (i, *a, *b))
         .collect();
     let allowed = (cpu.len() / 1000).max(2);
-    assert!(off.len() <= allowed, "{what}: {} of {} pixels differ by > 1e-4: {:?}", off.len(), cpu.len(), &off[..off.len().min(5)]);
+    assert!(
+        off.len() <= allowed,
+        "{what}: {} of {} pixels differ by > 1e-4: {:?}",
+        off.len(),
+        cpu.len(),
+        &off[..off.len().min(5)]
+    );
 }
 
 /// Same (mask, Gaussian) sets except a handful of threshold flips; influences within 1e-4.
@@ -73,14 +96,23 @@ fn assert_contributions_close(cpu: &ViewContributions, gpu: &ViewContributions, 
     let flat = |v: &ViewContributions| -> HashMap<(u32, u32), f32> {
         v.masks
             .iter()
-            .flat_map(|m| m.gaussians.iter().zip(&m.influence).map(move |(&g, &w)| ((m.mask, g), w)))
+            .flat_map(|m| {
+                m.gaussians
+                    .iter()
+                    .zip(&m.influence)
+                    .map(move |(&g, &w)| ((m.mask, g), w))
+            })
             .collect()
     };
     let (a, b) = (flat(cpu), flat(gpu));
     let only_cpu = a.keys().filter(|k| !b.contains_key(k)).count();
     let only_gpu = b.keys().filter(|k| !a.contains_key(k)).count();
     let allowed = (a.len() / 1000).max(2);
-    assert!(only_cpu + only_gpu <= allowed, "{what}: {only_cpu} pairs only on the CPU, {only_gpu} only on the GPU, of {}", a.len());
+    assert!(
+        only_cpu + only_gpu <= allowed,
+        "{what}: {only_cpu} pairs only on the CPU, {only_gpu} only on the GPU, of {}",
+        a.len()
+    );
     // Influences are sums of up to hundreds of weights: relative tolerance.
     let mut worst = 0.0f32;
     for (k, w) in &a {
@@ -88,15 +120,23 @@ fn assert_contributions_close(cpu: &ViewContributions, gpu: &ViewContributions, 
             worst = worst.max((w - v).abs() / w.abs().max(1.0));
         }
     }
-    assert!(worst <= 1e-4, "{what}: influence differs by {worst} (relative)");
-    assert!(!a.is_empty(), "{what}: nothing injected (a test that cannot fail)");
+    assert!(
+        worst <= 1e-4,
+        "{what}: influence differs by {worst} (relative)"
+    );
+    assert!(
+        !a.is_empty(),
+        "{what}: nothing injected (a test that cannot fail)"
+    );
 }
 
 fn random_masks(rng: &mut ChaCha8Rng, w: u32, h: u32) -> Vec<i32> {
     use rand::Rng;
     // Blocky masks with background holes, like SAM maps.
     let (bw, bh) = (8u32, 6u32);
-    let labels: Vec<i32> = (0..(w.div_ceil(bw) * h.div_ceil(bh))).map(|_| rng.random_range(-1..6)).collect();
+    let labels: Vec<i32> = (0..(w.div_ceil(bw) * h.div_ceil(bh)))
+        .map(|_| rng.random_range(-1..6))
+        .collect();
     (0..h)
         .flat_map(|y| (0..w).map(move |x| (x, y)))
         .map(|(x, y)| labels[((y / bh) * w.div_ceil(bw) + x / bw) as usize])
@@ -105,7 +145,9 @@ fn random_masks(rng: &mut ChaCha8Rng, w: u32, h: u32) -> Vec<i32> {
 
 #[test]
 fn alpha_and_injection_match_the_cpu_on_random_scenes() {
-    let Some(gpu) = gpu_or_skip("parity") else { return };
+    let Some(gpu) = gpu_or_skip("parity") else {
+        return;
+    };
     let before = gpu.device_prepared_views();
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     for round in 0..6 {
@@ -113,7 +155,10 @@ fn alpha_and_injection_match_the_cpu_on_random_scenes() {
         let cam = random_camera(&mut rng);
         let cpu_alpha = CpuBackend.alpha(&g, &cam, None).unwrap();
         let gpu_alpha = gpu.alpha(&g, &cam, None).unwrap();
-        assert!(cpu_alpha.iter().any(|&a| a > 0.1), "round {round}: empty render");
+        assert!(
+            cpu_alpha.iter().any(|&a| a > 0.1),
+            "round {round}: empty render"
+        );
         assert_alpha_close(&cpu_alpha, &gpu_alpha, &format!("round {round} alpha"));
         let subset: Vec<bool> = (0..g.len()).map(|i| i % 3 != 0).collect();
         assert_alpha_close(
@@ -146,14 +191,22 @@ fn alpha_and_injection_match_the_cpu_on_random_scenes() {
 /// Every kernel with its grid folded into 2D (as past 65 535 workgroups): the same results.
 #[test]
 fn two_dimensional_dispatch_changes_nothing() {
-    let Some(gpu) = gpu_or_skip("2D dispatch") else { return };
+    let Some(gpu) = gpu_or_skip("2D dispatch") else {
+        return;
+    };
     let mut rng = ChaCha8Rng::seed_from_u64(21);
     let g = random_scene(&mut rng, 5000);
     let cam = random_camera(&mut rng);
     let masks = random_masks(&mut rng, cam.width, cam.height);
-    let (a1, c1) = (gpu.alpha(&g, &cam, None).unwrap(), gpu.contributions(&g, &cam, &masks, 0.04).unwrap());
+    let (a1, c1) = (
+        gpu.alpha(&g, &cam, None).unwrap(),
+        gpu.contributions(&g, &cam, &masks, 0.04).unwrap(),
+    );
     gpu.set_max_dispatch_x(3);
-    let (a2, c2) = (gpu.alpha(&g, &cam, None).unwrap(), gpu.contributions(&g, &cam, &masks, 0.04).unwrap());
+    let (a2, c2) = (
+        gpu.alpha(&g, &cam, None).unwrap(),
+        gpu.contributions(&g, &cam, &masks, 0.04).unwrap(),
+    );
     gpu.set_max_dispatch_x(65_535);
     assert_eq!(a1, a2);
     assert_eq!(c1, c2);
@@ -162,7 +215,9 @@ fn two_dimensional_dispatch_changes_nothing() {
 #[test]
 fn chunked_views_equal_unchunked() {
     use lightsplat::render::cpu::{rasterize, TileVisitor};
-    let Some(mut gpu) = gpu_or_skip("chunks") else { return };
+    let Some(mut gpu) = gpu_or_skip("chunks") else {
+        return;
+    };
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let g = random_scene(&mut rng, 12_000);
     let cam = random_camera(&mut rng);
@@ -186,8 +241,13 @@ fn chunked_views_equal_unchunked() {
             }
         }
     }
-    let per_tile: Vec<usize> =
-        rasterize(&prepared, |_| Count { masks: &masks, n: 0 }).into_iter().map(|c| c.n).collect();
+    let per_tile: Vec<usize> = rasterize(&prepared, |_| Count {
+        masks: &masks,
+        n: 0,
+    })
+    .into_iter()
+    .map(|c| c.n)
+    .collect();
     let max_tile = *per_tile.iter().max().unwrap();
     let total: usize = per_tile.iter().sum();
     // A cap that holds the largest tile's pairs but not the view's, nor the view's kernels or
@@ -195,7 +255,11 @@ fn chunked_views_equal_unchunked() {
     let cap = ((max_tile * 12).max(8 * 1024) as u64).next_multiple_of(1024);
     gpu.set_max_binding(cap);
     assert!(total as u64 * 12 > 2 * cap, "pairs {total} vs cap {cap}");
-    assert!(prepared.pair_count() as u64 * 32 > 2 * cap, "entries {} vs cap {cap}", prepared.pair_count());
+    assert!(
+        prepared.pair_count() as u64 * 32 > 2 * cap,
+        "entries {} vs cap {cap}",
+        prepared.pair_count()
+    );
     let before = gpu.device_prepared_views();
     // Through the trait: the device path declines (too big for the cap), the host chunks.
     assert_eq!(gpu.alpha(&g, &cam, None).unwrap(), whole_alpha);
@@ -203,23 +267,37 @@ fn chunked_views_equal_unchunked() {
     // equal up to float summation order.
     let chunked = gpu.contributions(&g, &cam, &masks, tau).unwrap();
     let sets = |v: &ViewContributions| -> Vec<(u32, Vec<u32>)> {
-        v.masks.iter().map(|m| (m.mask, m.gaussians.clone())).collect()
+        v.masks
+            .iter()
+            .map(|m| (m.mask, m.gaussians.clone()))
+            .collect()
     };
     assert_eq!(sets(&chunked), sets(&whole));
     assert_contributions_close(&whole, &chunked, "chunked");
-    assert_eq!(gpu.device_prepared_views(), before, "the capped view must take the host path");
+    assert_eq!(
+        gpu.device_prepared_views(),
+        before,
+        "the capped view must take the host path"
+    );
 }
 
 /// Mesa before 25 silently stops shader loops after 65 535 iterations per invocation: a tile
 /// with 70 000 splats ahead of a visible one must still blend the visible one.
 #[test]
 fn long_loop_canary() {
-    let Some(gpu) = gpu_or_skip("canary") else { return };
+    let Some(gpu) = gpu_or_skip("canary") else {
+        return;
+    };
     let cam = identity_camera(16, 16, 20.0);
     let mut items = Vec::new();
     // 70 000 faint, wide Gaussians in front (each alpha < 1/255: skipped, but iterated).
     for i in 0..70_000 {
-        items.push(([0.0, 0.0, 1.0 + i as f32 * 1e-5], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], -7.0));
+        items.push((
+            [0.0, 0.0, 1.0 + i as f32 * 1e-5],
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0, 0.0],
+            -7.0,
+        ));
     }
     // One opaque Gaussian behind them.
     items.push(([0.0, 0.0, 5.0], [0.5, 0.5, 0.5], [1.0, 0.0, 0.0, 0.0], 6.0));
@@ -234,38 +312,75 @@ fn long_loop_canary() {
 
 #[test]
 fn empty_scene_and_bad_sizes() {
-    let Some(gpu) = gpu_or_skip("empty") else { return };
+    let Some(gpu) = gpu_or_skip("empty") else {
+        return;
+    };
     let cam = identity_camera(40, 30, 30.0);
     let g = Gaussians::default();
     assert!(gpu.alpha(&g, &cam, None).unwrap().iter().all(|&a| a == 0.0));
     let masks = vec![0i32; 40 * 30];
-    assert!(gpu.contributions(&g, &cam, &masks, 0.04).unwrap().masks.is_empty());
+    assert!(gpu
+        .contributions(&g, &cam, &masks, 0.04)
+        .unwrap()
+        .masks
+        .is_empty());
     assert!(gpu.contributions(&g, &cam, &masks[1..], 0.04).is_err());
     assert!(gpu.alpha(&g, &cam, Some(&[true])).is_err());
 }
 
 #[test]
 fn distillation_on_the_gpu_clusters_like_the_cpu() {
-    let Some(gpu) = gpu_or_skip("distill") else { return };
+    let Some(gpu) = gpu_or_skip("distill") else {
+        return;
+    };
     let dir = tempfile::tempdir().unwrap();
-    let spec = lightsplat::toy::ToySpec { gaussians_per_object: 1500, views: 12, ..Default::default() };
+    let spec = lightsplat::toy::ToySpec {
+        gaussians_per_object: 1500,
+        views: 12,
+        ..Default::default()
+    };
     lightsplat::toy::write_toy_scene(dir.path(), &spec).unwrap();
     let source = lightsplat::scene::SceneSource::open(dir.path()).unwrap();
     let g = source.load_gaussians(false).unwrap();
-    let params = lightsplat::distill::DistillParams { noise: 20, ..Default::default() };
-    let (a, ra) = lightsplat::distill::distill(&source, &g, &CpuBackend, &params, &lightsplat::distill::Silent).unwrap();
-    let (b, rb) = lightsplat::distill::distill(&source, &g, &gpu, &params, &lightsplat::distill::Silent).unwrap();
+    let params = lightsplat::distill::DistillParams {
+        noise: 20,
+        ..Default::default()
+    };
+    let (a, ra) = lightsplat::distill::distill(
+        &source,
+        &g,
+        &CpuBackend,
+        &params,
+        &lightsplat::distill::Silent,
+    )
+    .unwrap();
+    let (b, rb) =
+        lightsplat::distill::distill(&source, &g, &gpu, &params, &lightsplat::distill::Silent)
+            .unwrap();
     assert_eq!(ra.counts.clusters, rb.counts.clusters);
     assert_eq!(ra.counts.masks_kept, rb.counts.masks_kept);
-    let same = a.cluster_ids.iter().zip(&b.cluster_ids).filter(|(x, y)| x == y).count();
-    assert!(same * 1000 >= a.cluster_ids.len() * 999, "{same} of {} Gaussians keep their cluster", a.cluster_ids.len());
+    let same = a
+        .cluster_ids
+        .iter()
+        .zip(&b.cluster_ids)
+        .filter(|(x, y)| x == y)
+        .count();
+    assert!(
+        same * 1000 >= a.cluster_ids.len() * 999,
+        "{same} of {} Gaussians keep their cluster",
+        a.cluster_ids.len()
+    );
 }
 
 /// The synthetic benchmark's scene: the GPU backend yields the same clustering as the CPU.
 #[test]
 fn synthetic_scene_clusters_identically_on_the_gpu() {
-    let Some(gpu) = gpu_or_skip("synthetic clustering") else { return };
-    let Some(encoder) = lightsplat::text::test_encoder_or_skip("synthetic clustering") else { return };
+    let Some(gpu) = gpu_or_skip("synthetic clustering") else {
+        return;
+    };
+    let Some(encoder) = lightsplat::text::test_encoder_or_skip("synthetic clustering") else {
+        return;
+    };
     let dir = tempfile::tempdir().unwrap();
     let spec = lightsplat::synth::SynthSpec {
         gaussians: 30_000,
@@ -278,7 +393,10 @@ fn synthetic_scene_clusters_identically_on_the_gpu() {
     lightsplat::synth::generate(dir.path(), &spec, &encoder, &|_, _, _| {}).unwrap();
     let source = lightsplat::scene::SceneSource::open(dir.path()).unwrap();
     let g = source.load_gaussians(false).unwrap();
-    let params = lightsplat::distill::DistillParams { noise: 50, ..Default::default() };
+    let params = lightsplat::distill::DistillParams {
+        noise: 50,
+        ..Default::default()
+    };
     let silent = &lightsplat::distill::Silent;
     let (a, ra) = lightsplat::distill::distill(&source, &g, &CpuBackend, &params, silent).unwrap();
     let (b, rb) = lightsplat::distill::distill(&source, &g, &gpu, &params, silent).unwrap();
@@ -286,9 +404,21 @@ fn synthetic_scene_clusters_identically_on_the_gpu() {
     assert_eq!(ra.counts.masks_kept, rb.counts.masks_kept);
     assert_eq!(ra.counts.clusters, rb.counts.clusters);
     assert_eq!(ra.counts.graph_edges, rb.counts.graph_edges);
-    let same = a.cluster_ids.iter().zip(&b.cluster_ids).filter(|(x, y)| x == y).count();
-    eprintln!("{same} of {} Gaussians keep their cluster", a.cluster_ids.len());
-    assert!(same * 1000 >= a.cluster_ids.len() * 999, "{same} of {}", a.cluster_ids.len());
+    let same = a
+        .cluster_ids
+        .iter()
+        .zip(&b.cluster_ids)
+        .filter(|(x, y)| x == y)
+        .count();
+    eprintln!(
+        "{same} of {} Gaussians keep their cluster",
+        a.cluster_ids.len()
+    );
+    assert!(
+        same * 1000 >= a.cluster_ids.len() * 999,
+        "{same} of {}",
+        a.cluster_ids.len()
+    );
 }
 
 /// The CLI wiring: `distill --backend gpu` and `--backend cpu` agree; a bad name is refused.
@@ -299,17 +429,35 @@ fn distill_cli_backend_flag() {
     }
     let dir = tempfile::tempdir().unwrap();
     let scene = dir.path().join("toy");
-    let spec = lightsplat::toy::ToySpec { gaussians_per_object: 800, views: 8, ..Default::default() };
+    let spec = lightsplat::toy::ToySpec {
+        gaussians_per_object: 800,
+        views: 8,
+        ..Default::default()
+    };
     lightsplat::toy::write_toy_scene(&scene, &spec).unwrap();
     let run = |backend: &str, out: &str| {
         std::process::Command::new(env!("CARGO_BIN_EXE_lightsplat"))
-            .args(["-q", "distill", scene.to_str().unwrap(), "--noise", "20", "--json", "--backend", backend, "--out"])
+            .args([
+                "-q",
+                "distill",
+                scene.to_str().unwrap(),
+                "--noise",
+                "20",
+                "--json",
+                "--backend",
+                backend,
+                "--out",
+            ])
             .arg(dir.path().join(out))
             .output()
             .unwrap()
     };
     let (cpu, gpu) = (run("cpu", "f-cpu"), run("gpu", "f-gpu"));
-    assert!(cpu.status.success() && gpu.status.success(), "{}", String::from_utf8_lossy(&gpu.stderr));
+    assert!(
+        cpu.status.success() && gpu.status.success(),
+        "{}",
+        String::from_utf8_lossy(&gpu.stderr)
+    );
     let counts = |o: &std::process::Output| -> serde_json::Value {
         serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()["counts"].clone()
     };

@@ -6,9 +6,7 @@ mod common;
 use std::collections::{BTreeMap, BTreeSet};
 
 use lightsplat::distill::{self, Ablation, DistillParams, Preset, Silent};
-use lightsplat::field::{
-    Field, FieldError, FieldMeta, NO_CLUSTER,
-};
+use lightsplat::field::{Field, FieldError, FieldMeta, NO_CLUSTER};
 use lightsplat::query::{self, SelectMode};
 use lightsplat::render::cpu::{rasterize, PreparedView, TileVisitor};
 use lightsplat::render::{Backend, CpuBackend};

@@ -128,7 +128,12 @@ fn upload(c: &Client, s: &Server, body: Vec<u8>, query: &str) -> reqwest::blocki
 fn wait_status(c: &Client, s: &Server, id: &str, want: &str) -> Value {
     let deadline = Instant::now() + Duration::from_secs(300);
     loop {
-        let v: Value = c.get(s.url(&format!("/scenes/{id}"))).send().unwrap().json().unwrap();
+        let v: Value = c
+            .get(s.url(&format!("/scenes/{id}")))
+            .send()
+            .unwrap()
+            .json()
+            .unwrap();
         let status = v["status"].as_str().unwrap_or("").to_string();
         if status == want {
             return v;
@@ -206,7 +211,12 @@ fn upload_poll_select_every_format_and_survive_a_restart() {
         .filter(|q| q.text != "wall" && q.text != "floor")
         .max_by_key(|q| gt_size(q))
         .unwrap();
-    let sel_url = |fmt: &str| s.url(&format!("/scenes/{id}/select?q={}&mode=multi&format={fmt}", q.text));
+    let sel_url = |fmt: &str| {
+        s.url(&format!(
+            "/scenes/{id}/select?q={}&mode=multi&format={fmt}",
+            q.text
+        ))
+    };
     let json_sel: Value = c.get(sel_url("json")).send().unwrap().json().unwrap();
     let indices: Vec<u32> = json_sel["indices"]
         .as_array()
@@ -220,7 +230,10 @@ fn upload_poll_select_every_format_and_survive_a_restart() {
     assert_eq!(n, 30_000);
     let r = c.get(sel_url("u32")).send().unwrap();
     assert_eq!(r.headers()["content-type"], "application/octet-stream");
-    assert_eq!(r.headers()["x-lightsplat-count"].to_str().unwrap(), indices.len().to_string());
+    assert_eq!(
+        r.headers()["x-lightsplat-count"].to_str().unwrap(),
+        indices.len().to_string()
+    );
     let raw = r.bytes().unwrap();
     let from_u32: Vec<u32> = raw
         .chunks_exact(4)
@@ -241,11 +254,19 @@ fn upload_poll_select_every_format_and_survive_a_restart() {
             o >= 0 && q.gt_objects.contains(&(o as u32))
         })
         .count();
-    assert!(on * 2 > indices.len(), "{}: {on} of {}", q.text, indices.len());
+    assert!(
+        on * 2 > indices.len(),
+        "{}: {on} of {}",
+        q.text,
+        indices.len()
+    );
 
     // png from a training camera: a real PNG of the camera's size; the overlay is RGB.
     let r = c
-        .get(s.url(&format!("/scenes/{id}/select?q={}&format=png&camera=frame_00002", q.text)))
+        .get(s.url(&format!(
+            "/scenes/{id}/select?q={}&format=png&camera=frame_00002",
+            q.text
+        )))
         .send()
         .unwrap();
     assert_eq!(r.status().as_u16(), 200);
@@ -256,7 +277,10 @@ fn upload_poll_select_every_format_and_survive_a_restart() {
     assert_eq!((reader.info().width, reader.info().height), (120, 90));
     assert_eq!(reader.info().color_type, png::ColorType::Grayscale);
     let r = c
-        .get(s.url(&format!("/scenes/{id}/select?q={}&format=png&camera=frame_00002&overlay=true", q.text)))
+        .get(s.url(&format!(
+            "/scenes/{id}/select?q={}&format=png&camera=frame_00002&overlay=true",
+            q.text
+        )))
         .send()
         .unwrap();
     let reader = png::Decoder::new(std::io::Cursor::new(r.bytes().unwrap().to_vec()))
@@ -264,7 +288,9 @@ fn upload_poll_select_every_format_and_survive_a_restart() {
         .unwrap();
     assert_eq!(reader.info().color_type, png::ColorType::Rgb);
     let (status, code, msg) = error_code(
-        c.get(s.url(&format!("/scenes/{id}/select?q=x&format=png&camera=nope"))).send().unwrap(),
+        c.get(s.url(&format!("/scenes/{id}/select?q=x&format=png&camera=nope")))
+            .send()
+            .unwrap(),
     );
     assert_eq!((status, code.as_str()), (400, "bad_request"), "{msg}");
     assert!(msg.contains("nope"), "{msg}");
@@ -304,7 +330,10 @@ fn upload_poll_select_every_format_and_survive_a_restart() {
         .bytes()
         .unwrap();
     assert_eq!(labels.len(), 2 * n);
-    let labels: Vec<u16> = labels.chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect();
+    let labels: Vec<u16> = labels
+        .chunks_exact(2)
+        .map(|b| u16::from_le_bytes([b[0], b[1]]))
+        .collect();
     for (k, class) in seg["classes"].as_array().unwrap().iter().enumerate() {
         let count = labels.iter().filter(|&&l| l as usize == k).count();
         assert_eq!(class["gaussians"].as_u64().unwrap() as usize, count);
@@ -315,8 +344,18 @@ fn upload_poll_select_every_format_and_survive_a_restart() {
     );
 
     // The field download is the file on disk.
-    let field = c.get(s.url(&format!("/scenes/{id}/field"))).send().unwrap().bytes().unwrap();
-    let on_disk = std::fs::read(data.join("scenes").join(&id).join("field/field.safetensors")).unwrap();
+    let field = c
+        .get(s.url(&format!("/scenes/{id}/field")))
+        .send()
+        .unwrap()
+        .bytes()
+        .unwrap();
+    let on_disk = std::fs::read(
+        data.join("scenes")
+            .join(&id)
+            .join("field/field.safetensors"),
+    )
+    .unwrap();
     assert_eq!(field.to_vec(), on_disk);
 
     // A zip of the same scene is accepted too; DELETE removes it.
@@ -327,17 +366,33 @@ fn upload_poll_select_every_format_and_survive_a_restart() {
         .send()
         .unwrap();
     assert_eq!(r.status().as_u16(), 202);
-    let zip_id = r.json::<Value>().unwrap()["id"].as_str().unwrap().to_string();
+    let zip_id = r.json::<Value>().unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
     let list: Value = c.get(s.url("/scenes")).send().unwrap().json().unwrap();
     assert_eq!(list["scenes"].as_array().unwrap().len(), 2);
-    assert_eq!(c.delete(s.url(&format!("/scenes/{zip_id}"))).send().unwrap().status().as_u16(), 204);
+    assert_eq!(
+        c.delete(s.url(&format!("/scenes/{zip_id}")))
+            .send()
+            .unwrap()
+            .status()
+            .as_u16(),
+        204
+    );
     let (status, code, _) = error_code(c.get(s.url(&format!("/scenes/{zip_id}"))).send().unwrap());
     assert_eq!((status, code.as_str()), (404, "not_found"));
     assert!(!data.join("scenes").join(&zip_id).exists());
 
     let metrics = c.get(s.url("/metrics")).send().unwrap().text().unwrap();
-    assert!(metrics.contains("lightsplat_scenes{state=\"ready\"} 1"), "{metrics}");
-    assert!(metrics.contains("lightsplat_query_seconds_count{kind=\"select\"}"), "{metrics}");
+    assert!(
+        metrics.contains("lightsplat_scenes{state=\"ready\"} 1"),
+        "{metrics}"
+    );
+    assert!(
+        metrics.contains("lightsplat_query_seconds_count{kind=\"select\"}"),
+        "{metrics}"
+    );
 
     // Restart on the same data: the scene is still there and answers the same.
     s.stop();
@@ -351,7 +406,11 @@ fn upload_poll_select_every_format_and_survive_a_restart() {
     assert_eq!(again["indices"], json_sel["indices"]);
     assert_eq!(again["clusters"], json_sel["clusters"]);
     let list: Value = c.get(s.url("/scenes")).send().unwrap().json().unwrap();
-    assert_eq!(list["scenes"].as_array().unwrap().len(), 1, "the deleted scene stays deleted");
+    assert_eq!(
+        list["scenes"].as_array().unwrap().len(),
+        1,
+        "the deleted scene stays deleted"
+    );
     s.stop();
 }
 
@@ -365,7 +424,10 @@ fn a_job_killed_or_stopped_mid_run_completes_after_restart() {
     let s = Server::start(&data, &[], &[("LIGHTSPLAT_JOB_DELAY_MS", "60000")]);
     let r = upload(&c, &s, tar_gz(&tmp.path().join("toy")), "?noise=20");
     assert_eq!(r.status().as_u16(), 202);
-    let id = r.json::<Value>().unwrap()["id"].as_str().unwrap().to_string();
+    let id = r.json::<Value>().unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
     let running = wait_status(&c, &s, &id, "running");
     assert_eq!(running["attempts"], 1);
     s.kill();
@@ -374,9 +436,10 @@ fn a_job_killed_or_stopped_mid_run_completes_after_restart() {
     let running = wait_status(&c, &s, &id, "running");
     assert_eq!(running["attempts"], 2);
     s.stop();
-    let record: Value =
-        serde_json::from_slice(&std::fs::read(data.join("scenes").join(&id).join("scene.json")).unwrap())
-            .unwrap();
+    let record: Value = serde_json::from_slice(
+        &std::fs::read(data.join("scenes").join(&id).join("scene.json")).unwrap(),
+    )
+    .unwrap();
     assert_eq!(record["status"], "queued", "{record}");
     let s = Server::start(&data, &[], &[]);
     let ready = wait_status(&c, &s, &id, "ready");
@@ -414,8 +477,12 @@ fn bad_uploads_get_4xx_and_the_server_stays_healthy() {
         &[],
     );
     let mut bomb = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
-    bomb.write_all(&raw_tar("scene/big.npy", tar::EntryType::Regular, &vec![0u8; 8 << 20]))
-        .unwrap();
+    bomb.write_all(&raw_tar(
+        "scene/big.npy",
+        tar::EntryType::Regular,
+        &vec![0u8; 8 << 20],
+    ))
+    .unwrap();
     let bomb = bomb.finish().unwrap();
     assert!(bomb.len() < 100_000);
     let missing = {
@@ -424,20 +491,69 @@ fn bad_uploads_get_4xx_and_the_server_stays_healthy() {
         h.set_size(5);
         h.set_mode(0o644);
         h.set_cksum();
-        b.append_data(&mut h, "scene/README.txt", &b"hello"[..]).unwrap();
+        b.append_data(&mut h, "scene/README.txt", &b"hello"[..])
+            .unwrap();
         b.into_inner().unwrap()
     };
     let cases: Vec<(&str, Vec<u8>, &str, u16, &str)> = vec![
-        ("traversal", raw_tar("../../evil.txt", tar::EntryType::Regular, b"x"), "application/x-tar", 400, "bad_archive"),
-        ("absolute", raw_tar("/tmp/evil.txt", tar::EntryType::Regular, b"x"), "application/x-tar", 400, "bad_archive"),
-        ("symlink", raw_tar("scene/link", tar::EntryType::Symlink, b""), "application/x-tar", 400, "bad_archive"),
-        ("device", raw_tar("scene/dev", tar::EntryType::Char, b""), "application/x-tar", 400, "bad_archive"),
+        (
+            "traversal",
+            raw_tar("../../evil.txt", tar::EntryType::Regular, b"x"),
+            "application/x-tar",
+            400,
+            "bad_archive",
+        ),
+        (
+            "absolute",
+            raw_tar("/tmp/evil.txt", tar::EntryType::Regular, b"x"),
+            "application/x-tar",
+            400,
+            "bad_archive",
+        ),
+        (
+            "symlink",
+            raw_tar("scene/link", tar::EntryType::Symlink, b""),
+            "application/x-tar",
+            400,
+            "bad_archive",
+        ),
+        (
+            "device",
+            raw_tar("scene/dev", tar::EntryType::Char, b""),
+            "application/x-tar",
+            400,
+            "bad_archive",
+        ),
         ("bomb", bomb, "application/gzip", 413, "too_large"),
-        ("missing files", missing, "application/x-tar", 400, "bad_archive"),
-        ("garbage", b"this is not an archive at all".to_vec(), "application/octet-stream", 400, "bad_archive"),
+        (
+            "missing files",
+            missing,
+            "application/x-tar",
+            400,
+            "bad_archive",
+        ),
+        (
+            "garbage",
+            b"this is not an archive at all".to_vec(),
+            "application/octet-stream",
+            400,
+            "bad_archive",
+        ),
         ("empty", Vec::new(), "application/gzip", 400, "bad_archive"),
-        ("too large", vec![0u8; 2_500_000], "application/gzip", 413, "too_large"),
-        ("wrong type", b"{}".to_vec(), "application/json", 415, "unsupported_media_type"),
+        (
+            "too large",
+            vec![0u8; 2_500_000],
+            "application/gzip",
+            413,
+            "too_large",
+        ),
+        (
+            "wrong type",
+            b"{}".to_vec(),
+            "application/json",
+            415,
+            "unsupported_media_type",
+        ),
     ];
     for (what, body, ct, want_status, want_code) in cases {
         let r = c
@@ -447,17 +563,37 @@ fn bad_uploads_get_4xx_and_the_server_stays_healthy() {
             .send()
             .unwrap();
         let (status, code, msg) = error_code(r);
-        assert_eq!((status, code.as_str()), (want_status, want_code), "{what}: {msg}");
+        assert_eq!(
+            (status, code.as_str()),
+            (want_status, want_code),
+            "{what}: {msg}"
+        );
         assert!(!msg.is_empty(), "{what}");
         let h = c.get(s.url("/healthz")).send().unwrap();
         assert_eq!(h.status().as_u16(), 200, "after {what}");
     }
-    let (status, code, msg) = error_code(c.post(s.url("/scenes?noise=-3")).body(vec![1]).send().unwrap());
+    let (status, code, msg) = error_code(
+        c.post(s.url("/scenes?noise=-3"))
+            .body(vec![1])
+            .send()
+            .unwrap(),
+    );
     assert_eq!((status, code.as_str()), (400, "bad_request"), "{msg}");
-    let (status, code, msg) = error_code(c.post(s.url("/scenes?bogus=1")).body(vec![1]).send().unwrap());
+    let (status, code, msg) = error_code(
+        c.post(s.url("/scenes?bogus=1"))
+            .body(vec![1])
+            .send()
+            .unwrap(),
+    );
     assert_eq!((status, code.as_str()), (400, "bad_request"), "{msg}");
-    assert!(entries(&data.join("scenes")).is_empty(), "nothing was registered");
-    assert!(entries(&data.join("staging")).is_empty(), "staging cleaned up");
+    assert!(
+        entries(&data.join("scenes")).is_empty(),
+        "nothing was registered"
+    );
+    assert!(
+        entries(&data.join("staging")).is_empty(),
+        "staging cleaned up"
+    );
     assert!(!tmp.path().join("evil.txt").exists() && !Path::new("/tmp/evil.txt").exists());
     s.stop();
 }
@@ -476,7 +612,10 @@ fn a_full_queue_answers_429_with_retry_after() {
     );
     let first = upload(&c, &s, body.clone(), "?noise=20");
     assert_eq!(first.status().as_u16(), 202);
-    let first = first.json::<Value>().unwrap()["id"].as_str().unwrap().to_string();
+    let first = first.json::<Value>().unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
     wait_status(&c, &s, &first, "running");
     let second = upload(&c, &s, body.clone(), "?noise=20");
     assert_eq!(second.status().as_u16(), 202, "one job may wait");
@@ -486,7 +625,14 @@ fn a_full_queue_answers_429_with_retry_after() {
     let (_, code, _) = error_code(r);
     assert_eq!(code, "queue_full");
     // Deleting the running job cancels it; the waiting one starts.
-    assert_eq!(c.delete(s.url(&format!("/scenes/{first}"))).send().unwrap().status().as_u16(), 204);
+    assert_eq!(
+        c.delete(s.url(&format!("/scenes/{first}")))
+            .send()
+            .unwrap()
+            .status()
+            .as_u16(),
+        204
+    );
     s.stop();
 }
 
@@ -501,20 +647,45 @@ fn api_key_unknown_scene_dimension_mismatch_and_every_documented_route() {
     let s = Server::start(&data, &["--api-key-file", key_file.to_str().unwrap()], &[]);
     let auth = "Bearer correct-horse-battery-staple";
 
-    assert_eq!(c.get(s.url("/healthz")).send().unwrap().status().as_u16(), 200);
-    assert_eq!(c.get(s.url("/readyz")).send().unwrap().status().as_u16(), 200);
+    assert_eq!(
+        c.get(s.url("/healthz")).send().unwrap().status().as_u16(),
+        200
+    );
+    assert_eq!(
+        c.get(s.url("/readyz")).send().unwrap().status().as_u16(),
+        200
+    );
     let (status, code, _) = error_code(c.get(s.url("/scenes")).send().unwrap());
     assert_eq!((status, code.as_str()), (401, "unauthorized"));
-    let r = c.get(s.url("/scenes")).header("authorization", "Bearer wrong").send().unwrap();
+    let r = c
+        .get(s.url("/scenes"))
+        .header("authorization", "Bearer wrong")
+        .send()
+        .unwrap();
     assert_eq!(r.status().as_u16(), 401);
     assert_eq!(r.headers()["www-authenticate"], "Bearer");
-    assert_eq!(c.get(s.url("/scenes")).header("authorization", auth).send().unwrap().status().as_u16(), 200);
+    assert_eq!(
+        c.get(s.url("/scenes"))
+            .header("authorization", auth)
+            .send()
+            .unwrap()
+            .status()
+            .as_u16(),
+        200
+    );
 
-    let (status, code, _) =
-        error_code(c.get(s.url("/scenes/0123456789abcdef")).header("authorization", auth).send().unwrap());
+    let (status, code, _) = error_code(
+        c.get(s.url("/scenes/0123456789abcdef"))
+            .header("authorization", auth)
+            .send()
+            .unwrap(),
+    );
     assert_eq!((status, code.as_str()), (404, "not_found"));
     let (status, code, _) = error_code(
-        c.get(s.url("/scenes/..%2F..%2Fetc/select?q=x")).header("authorization", auth).send().unwrap(),
+        c.get(s.url("/scenes/..%2F..%2Fetc/select?q=x"))
+            .header("authorization", auth)
+            .send()
+            .unwrap(),
     );
     assert_eq!(status, 404, "{code}");
 
@@ -527,7 +698,10 @@ fn api_key_unknown_scene_dimension_mismatch_and_every_documented_route() {
         .send()
         .unwrap();
     assert_eq!(r.status().as_u16(), 202);
-    let id = r.json::<Value>().unwrap()["id"].as_str().unwrap().to_string();
+    let id = r.json::<Value>().unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
     let deadline = Instant::now() + Duration::from_secs(120);
     loop {
         let v: Value = c
@@ -550,7 +724,11 @@ fn api_key_unknown_scene_dimension_mismatch_and_every_documented_route() {
         .send()
         .unwrap();
     let (status, code, msg) = error_code(r);
-    assert_eq!((status, code.as_str()), (422, "dimension_mismatch"), "{msg}");
+    assert_eq!(
+        (status, code.as_str()),
+        (422, "dimension_mismatch"),
+        "{msg}"
+    );
     assert!(msg.contains("512") && msg.contains("64"), "{msg}");
     let r = c
         .get(s.url(&format!("/scenes/{id}/select?q=chair")))
@@ -559,7 +737,11 @@ fn api_key_unknown_scene_dimension_mismatch_and_every_documented_route() {
         .unwrap();
     let (status, code, msg) = error_code(r);
     if code != "encoder_unavailable" || std::env::var_os("REQUIRE_ORT").is_some() {
-        assert_eq!((status, code.as_str()), (422, "dimension_mismatch"), "{msg}");
+        assert_eq!(
+            (status, code.as_str()),
+            (422, "dimension_mismatch"),
+            "{msg}"
+        );
         assert!(msg.contains("512") && msg.contains("64"), "{msg}");
     }
     let (status, code, _) = error_code(
@@ -571,7 +753,13 @@ fn api_key_unknown_scene_dimension_mismatch_and_every_documented_route() {
     assert_eq!((status, code.as_str()), (400, "bad_request"));
 
     // Every operation in openapi.yaml reaches a handler (no 404 no_route, no 405).
-    let yaml = c.get(s.url("/openapi.yaml")).header("authorization", auth).send().unwrap().text().unwrap();
+    let yaml = c
+        .get(s.url("/openapi.yaml"))
+        .header("authorization", auth)
+        .send()
+        .unwrap()
+        .text()
+        .unwrap();
     assert!(yaml.starts_with("openapi: 3.1"));
     let mut path = None;
     let mut checked = 0;
@@ -598,7 +786,10 @@ fn api_key_unknown_scene_dimension_mismatch_and_every_documented_route() {
                 .unwrap();
             let status = r.status().as_u16();
             let (_, code, _) = error_code(r);
-            assert!(status != 405 && code != "no_route", "{m} {p}: {status} {code}");
+            assert!(
+                status != 405 && code != "no_route",
+                "{m} {p}: {status} {code}"
+            );
             checked += 1;
         }
     }

@@ -104,7 +104,8 @@ impl GpuBackend {
     /// Opens the first adapter of the backends in `WGPU_BACKEND` (default: all enabled, i.e.
     /// Vulkan here). `allow_cpu` admits software adapters (lavapipe).
     pub fn new(allow_cpu: bool) -> Result<GpuBackend, RenderError> {
-        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let instance =
+            wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
         let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
             power_preference: wgpu::PowerPreference::HighPerformance,
             force_fallback_adapter: false,
@@ -121,7 +122,8 @@ impl GpuBackend {
                 info.name
             )));
         }
-        let max_binding = (limits.max_storage_buffer_binding_size as u64).min(limits.max_buffer_size);
+        let max_binding =
+            (limits.max_storage_buffer_binding_size as u64).min(limits.max_buffer_size);
         let summary = AdapterSummary {
             name: info.name.clone(),
             backend: format!("{:?}", info.backend),
@@ -219,11 +221,13 @@ impl GpuBackend {
             prep,
             device_prepared: std::sync::atomic::AtomicU64::new(0),
             // LIGHTSPLAT_GPU_PREPARE=device|host overrides the default (benchmarks).
-            device_side: AtomicBool::new(match std::env::var("LIGHTSPLAT_GPU_PREPARE").as_deref() {
-                Ok("device") => true,
-                Ok("host") => false,
-                _ => !is_cpu,
-            }),
+            device_side: AtomicBool::new(
+                match std::env::var("LIGHTSPLAT_GPU_PREPARE").as_deref() {
+                    Ok("device") => true,
+                    Ok("host") => false,
+                    _ => !is_cpu,
+                },
+            ),
             max_dispatch_x: std::sync::atomic::AtomicU32::new(65_535),
         })
     }
@@ -278,29 +282,43 @@ impl GpuBackend {
         } else {
             bytes
         };
-        self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some(label),
-            contents,
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
-        })
+        self.device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents,
+                usage: wgpu::BufferUsages::STORAGE
+                    | wgpu::BufferUsages::COPY_SRC
+                    | wgpu::BufferUsages::COPY_DST,
+            })
     }
 
     pub(crate) fn zeroed(&self, label: &str, bytes: u64) -> wgpu::Buffer {
         self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some(label),
             size: bytes.max(16).next_multiple_of(4),
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+            usage: wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_SRC
+                | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         })
     }
 
     /// Copies `bytes` bytes of `buffer` back to the host.
-    pub(crate) fn read_back(&self, buffer: &wgpu::Buffer, bytes: u64) -> Result<Vec<u8>, RenderError> {
+    pub(crate) fn read_back(
+        &self,
+        buffer: &wgpu::Buffer,
+        bytes: u64,
+    ) -> Result<Vec<u8>, RenderError> {
         self.read_back_at(buffer, 0, bytes)
     }
 
     /// Copies `bytes` bytes of `buffer` from `offset` (a multiple of 4) back to the host.
-    pub(crate) fn read_back_at(&self, buffer: &wgpu::Buffer, offset: u64, bytes: u64) -> Result<Vec<u8>, RenderError> {
+    pub(crate) fn read_back_at(
+        &self,
+        buffer: &wgpu::Buffer,
+        offset: u64,
+        bytes: u64,
+    ) -> Result<Vec<u8>, RenderError> {
         if bytes == 0 {
             return Ok(Vec::new());
         }
@@ -347,23 +365,49 @@ impl GpuBackend {
         if tiles == 0 {
             return Ok(());
         }
-        let uniform = self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("params"),
-            contents: bytemuck::bytes_of(&params),
-            usage: wgpu::BufferUsages::UNIFORM,
-        });
+        let uniform = self
+            .device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("params"),
+                contents: bytemuck::bytes_of(&params),
+                usage: wgpu::BufferUsages::UNIFORM,
+            });
         let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("raster"),
             layout: &self.layout,
             entries: &[
-                wgpu::BindGroupEntry { binding: 0, resource: uniform.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 1, resource: kernels.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 2, resource: offsets.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 3, resource: entries.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 4, resource: masks.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 5, resource: alpha.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 6, resource: slots.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 7, resource: pairs.as_entire_binding() },
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: uniform.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: kernels.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 2,
+                    resource: offsets.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 3,
+                    resource: entries.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 4,
+                    resource: masks.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 5,
+                    resource: alpha.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 6,
+                    resource: slots.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 7,
+                    resource: pairs.as_entire_binding(),
+                },
             ],
         });
         let mut enc = self.device.create_command_encoder(&Default::default());
@@ -379,7 +423,11 @@ impl GpuBackend {
 
     /// Runs `f` inside out-of-memory and validation error scopes; their errors, and a lost
     /// device, become [`RenderError::Device`].
-    fn scoped<T>(&self, what: &str, f: impl FnOnce() -> Result<T, RenderError>) -> Result<T, RenderError> {
+    fn scoped<T>(
+        &self,
+        what: &str,
+        f: impl FnOnce() -> Result<T, RenderError>,
+    ) -> Result<T, RenderError> {
         self.check_alive()?;
         let oom = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
         let validation = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
@@ -387,7 +435,9 @@ impl GpuBackend {
         let v = pollster::block_on(validation.pop());
         let o = pollster::block_on(oom.pop());
         if let Some(e) = o {
-            return Err(RenderError::Device(format!("{what}: out of GPU memory: {e}")));
+            return Err(RenderError::Device(format!(
+                "{what}: out of GPU memory: {e}"
+            )));
         }
         if let Some(e) = v {
             return Err(RenderError::Device(format!("{what}: {e}")));
@@ -455,7 +505,10 @@ impl GpuBackend {
         begin: usize,
         end: usize,
     ) -> (Option<wgpu::Buffer>, wgpu::Buffer) {
-        let (e0, e1) = (prepared.tile_offsets[begin] as usize, prepared.tile_offsets[end] as usize);
+        let (e0, e1) = (
+            prepared.tile_offsets[begin] as usize,
+            prepared.tile_offsets[end] as usize,
+        );
         let slice = &prepared.tile_entries[e0..e1];
         if shared.is_some() {
             return (None, self.storage("entries", bytemuck::cast_slice(slice)));
@@ -507,7 +560,8 @@ impl GpuBackend {
     /// Lowers the per-dimension workgroup count (default 65 535) so tests exercise the 2D
     /// dispatch of every kernel without scenes of millions of tiles.
     pub fn set_max_dispatch_x(&self, x: u32) {
-        self.max_dispatch_x.store(x.clamp(1, 65_535), Ordering::Relaxed);
+        self.max_dispatch_x
+            .store(x.clamp(1, 65_535), Ordering::Relaxed);
     }
 
     /// Uploads a host-prepared view, in tile-range chunks that fit the bindings.
@@ -520,7 +574,8 @@ impl GpuBackend {
             .chunks(prepared, fit)
             .into_iter()
             .map(|(begin, end)| {
-                let (kernels, entries) = self.chunk_buffers(prepared, &all, shared.as_ref(), begin, end);
+                let (kernels, entries) =
+                    self.chunk_buffers(prepared, &all, shared.as_ref(), begin, end);
                 ChunkBuffers {
                     begin,
                     end,
@@ -594,8 +649,11 @@ impl GpuBackend {
         }
         let alpha = self.zeroed("alpha", pixels as u64 * 4);
         // Unused bindings: one buffer each (a read-write binding may not alias another).
-        let (no_masks, no_slots, no_pairs) =
-            (self.zeroed("no masks", 16), self.zeroed("no slots", 16), self.zeroed("no pairs", 16));
+        let (no_masks, no_slots, no_pairs) = (
+            self.zeroed("no masks", 16),
+            self.zeroed("no slots", 16),
+            self.zeroed("no pairs", 16),
+        );
         for c in &view.chunks {
             let Some(kernels) = c.kernels.as_ref().or(view.kernels.as_ref()) else {
                 return Err(RenderError::Device("no kernel buffer".into()));
@@ -605,7 +663,16 @@ impl GpuBackend {
             p.tile_end = c.end as u32;
             p.chunk_tile = c.begin as u32;
             p.entry_base = c.entry_base;
-            self.dispatch(p, kernels, &view.offsets, &c.entries, &no_masks, &alpha, &no_slots, &no_pairs)?;
+            self.dispatch(
+                p,
+                kernels,
+                &view.offsets,
+                &c.entries,
+                &no_masks,
+                &alpha,
+                &no_slots,
+                &no_pairs,
+            )?;
         }
         let bytes = self.read_back(&alpha, pixels as u64 * 4)?;
         Ok(bytemuck::pod_collect_to_vec::<u8, f32>(&bytes))
@@ -618,7 +685,9 @@ impl GpuBackend {
         threshold: f32,
     ) -> Result<ViewContributions, RenderError> {
         if mask_ids.len() as u64 * 4 > self.max_binding {
-            return Err(RenderError::Device("the mask map does not fit one storage binding".into()));
+            return Err(RenderError::Device(
+                "the mask map does not fit one storage binding".into(),
+            ));
         }
         let grid = view.grid;
         let max_mask = mask_ids.iter().copied().max().unwrap_or(-1).max(0) as u32;
@@ -636,21 +705,35 @@ impl GpuBackend {
             let n_slots = (end - begin) * PIXELS_PER_TILE;
             // The u32 scan must not wrap: a pixel records at most 1/τ + 1 weights w ≥ τ (they sum
             // to at most 1), and never more than the chunk's splats.
-            let per_pixel = if threshold > 0.0 { (1.0 / threshold) as u64 + 1 } else { u64::MAX };
-            let chunk_entries = view.chunks.iter().find(|x| x.begin == begin).map(|x| x.entry_count).unwrap_or(0);
-            if (n_slots as u64).saturating_mul(per_pixel.min(chunk_entries as u64 + 1)) >= u32::MAX as u64 {
+            let per_pixel = if threshold > 0.0 {
+                (1.0 / threshold) as u64 + 1
+            } else {
+                u64::MAX
+            };
+            let chunk_entries = view
+                .chunks
+                .iter()
+                .find(|x| x.begin == begin)
+                .map(|x| x.entry_count)
+                .unwrap_or(0);
+            if (n_slots as u64).saturating_mul(per_pixel.min(chunk_entries as u64 + 1))
+                >= u32::MAX as u64
+            {
                 return Err(RenderError::Device(format!(
                     "this view could record more than 2^32 contributions at τ = {threshold}; use the CPU backend"
                 )));
             }
             // One slot per pixel of the chunk, plus one that the scan turns into the total.
             let slots = self.zeroed("slots", (n_slots as u64 + 1) * 4);
-            let mut p = Self::base_params(grid, MODE_COUNT, threshold, self.dispatch_x(end - begin));
+            let mut p =
+                Self::base_params(grid, MODE_COUNT, threshold, self.dispatch_x(end - begin));
             p.tile_begin = begin as u32;
             p.tile_end = end as u32;
             p.chunk_tile = begin as u32;
             p.entry_base = c.entry_base;
-            self.dispatch(p, kernels, offsets, entries, &masks, &no_alpha, &slots, &no_pairs)?;
+            self.dispatch(
+                p, kernels, offsets, entries, &masks, &no_alpha, &slots, &no_pairs,
+            )?;
             // Exclusive scan on the device → each slot's pair offset; only the total comes back
             // unless the host needs the per-tile split (host reduction, or more pairs than one
             // binding holds).
@@ -670,7 +753,10 @@ impl GpuBackend {
                 if t >= end {
                     total
                 } else {
-                    scanned.get((t - begin) * PIXELS_PER_TILE).map(|&v| v as u64).unwrap_or(0)
+                    scanned
+                        .get((t - begin) * PIXELS_PER_TILE)
+                        .map(|&v| v as u64)
+                        .unwrap_or(0)
                 }
             };
             let tile_pairs = |t: usize| -> u64 { tile_start(t + 1) - tile_start(t) };
@@ -682,7 +768,9 @@ impl GpuBackend {
                     sub_end = end;
                     n_pairs = total;
                 } else {
-                    while sub_end < end && (sub_end == sub || n_pairs + tile_pairs(sub_end) <= max_pairs) {
+                    while sub_end < end
+                        && (sub_end == sub || n_pairs + tile_pairs(sub_end) <= max_pairs)
+                    {
                         n_pairs += tile_pairs(sub_end);
                         sub_end += 1;
                     }
@@ -704,7 +792,9 @@ impl GpuBackend {
                 p.tile_end = sub_end as u32;
                 p.pair_base = pair_base;
                 p.dispatch_x = self.dispatch_x(sub_end - sub);
-                self.dispatch(p, kernels, offsets, entries, &masks, &no_alpha, &slots, &pairs)?;
+                self.dispatch(
+                    p, kernels, offsets, entries, &masks, &no_alpha, &slots, &pairs,
+                )?;
                 if self.device_side() {
                     // Reduced on the device; only the compact (mask, Gaussian, influence) list
                     // comes back. Sub-ranges that share a key are merged by from_pairs below.
@@ -712,8 +802,9 @@ impl GpuBackend {
                 } else {
                     // The raw records come back and each tile is compacted as the CPU visitor
                     // does (faster where the "GPU" is the CPU itself, as with lavapipe).
-                    let raw: Vec<u32> =
-                        bytemuck::pod_collect_to_vec(&self.read_back(&pairs, n_pairs * PAIR_BYTES)?);
+                    let raw: Vec<u32> = bytemuck::pod_collect_to_vec(
+                        &self.read_back(&pairs, n_pairs * PAIR_BYTES)?,
+                    );
                     let mut at = 0usize;
                     for t in sub..sub_end {
                         let n = tile_pairs(t) as usize;
@@ -757,8 +848,17 @@ pub(crate) struct ChunkBuffers {
 impl Backend for GpuBackend {
     fn name(&self) -> String {
         // "llvmpipe (LLVM 15.0.6, 256 bits)" → "llvmpipe": the first word names the device.
-        let short = self.adapter.name.split(" (").next().unwrap_or(&self.adapter.name);
-        let side = if self.device_side() { "" } else { ", host prep" };
+        let short = self
+            .adapter
+            .name
+            .split(" (")
+            .next()
+            .unwrap_or(&self.adapter.name);
+        let side = if self.device_side() {
+            ""
+        } else {
+            ", host prep"
+        };
         format!("gpu ({short}, {}{side})", self.adapter.backend)
     }
 

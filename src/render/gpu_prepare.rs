@@ -118,18 +118,23 @@ struct Quad {
     d: u32,
 }
 
-
 impl GpuBackend {
     fn uniform(&self, bytes: &[u8]) -> wgpu::Buffer {
-        self.device().create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("uniform"),
-            contents: bytes,
-            usage: wgpu::BufferUsages::UNIFORM,
-        })
+        self.device()
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("uniform"),
+                contents: bytes,
+                usage: wgpu::BufferUsages::UNIFORM,
+            })
     }
 
     /// One dispatch of `pipeline` with `bindings` (binding number, buffer) of group 0.
-    fn run(&self, pipeline: &wgpu::ComputePipeline, bindings: &[(u32, &wgpu::Buffer)], groups: (u32, u32)) {
+    fn run(
+        &self,
+        pipeline: &wgpu::ComputePipeline,
+        bindings: &[(u32, &wgpu::Buffer)],
+        groups: (u32, u32),
+    ) {
         let layout = pipeline.get_bind_group_layout(0);
         let entries: Vec<wgpu::BindGroupEntry> = bindings
             .iter()
@@ -162,7 +167,12 @@ impl GpuBackend {
         let blocks = n.div_ceil(SCAN_BLOCK);
         let (gx, gy) = self.grid_2d(blocks);
         let totals = self.zeroed("scan totals", blocks as u64 * 4);
-        let u = self.uniform(bytemuck::bytes_of(&Quad { a: n, b: blocks, c: gx, d: 0 }));
+        let u = self.uniform(bytemuck::bytes_of(&Quad {
+            a: n,
+            b: blocks,
+            c: gx,
+            d: 0,
+        }));
         self.run(&p.scan_block, &[(0, &u), (1, data), (2, &totals)], (gx, gy));
         if blocks > 1 {
             self.scan(&totals, blocks);
@@ -185,7 +195,12 @@ impl GpuBackend {
         let hist = self.zeroed("radix histogram", 256 * blocks as u64 * 4);
         let mut cur = 0;
         for pass in 0..bits.div_ceil(8) {
-            let u = self.uniform(bytemuck::bytes_of(&Quad { a: n, b: pass * 8, c: blocks, d: gx }));
+            let u = self.uniform(bytemuck::bytes_of(&Quad {
+                a: n,
+                b: pass * 8,
+                c: blocks,
+                d: gx,
+            }));
             let (ki, vi, ko, vo) = (keys[cur], vals[cur], keys[1 - cur], vals[1 - cur]);
             self.run(&p.radix_hist, &[(0, &u), (1, ki), (3, &hist)], (gx, gy));
             self.scan(&hist, 256 * blocks);
@@ -220,7 +235,12 @@ impl GpuBackend {
             r0: [r[0][0] as f32, r[0][1] as f32, r[0][2] as f32, 0.0],
             r1: [r[1][0] as f32, r[1][1] as f32, r[1][2] as f32, 0.0],
             r2: [r[2][0] as f32, r[2][1] as f32, r[2][2] as f32, 0.0],
-            t: [view.translation[0] as f32, view.translation[1] as f32, view.translation[2] as f32, 0.0],
+            t: [
+                view.translation[0] as f32,
+                view.translation[1] as f32,
+                view.translation[2] as f32,
+                0.0,
+            ],
             fx: view.fx as f32,
             fy: view.fy as f32,
             px: view.px as f32,
@@ -260,8 +280,14 @@ impl GpuBackend {
         let g_buf = self.storage("gaussians", bytemuck::cast_slice(&packed));
         let subset_buf = self.storage("subset", bytemuck::cast_slice(&bits));
         let kernels = self.zeroed("kernels", n as u64 * 32);
-        let (d0, d1) = (self.zeroed("depth keys", n as u64 * 4), self.zeroed("depth keys 2", n as u64 * 4));
-        let (o0, o1) = (self.zeroed("order", n as u64 * 4), self.zeroed("order 2", n as u64 * 4));
+        let (d0, d1) = (
+            self.zeroed("depth keys", n as u64 * 4),
+            self.zeroed("depth keys 2", n as u64 * 4),
+        );
+        let (o0, o1) = (
+            self.zeroed("order", n as u64 * 4),
+            self.zeroed("order 2", n as u64 * 4),
+        );
         let (depth, order) = ([&d0, &d1], [&o0, &o1]);
         let rects = self.zeroed("rects", n as u64 * 8);
         let counts = self.zeroed("tile counts", n as u64 * 4);
@@ -284,8 +310,17 @@ impl GpuBackend {
         let (_, sorted) = self.radix_sort(depth, order, n32, 32);
         // Tile counts in depth order (+ one zero), scanned: each splat's first pair.
         let offsets = self.zeroed("pair offsets", (n as u64 + 1) * 4);
-        let bin_u = self.uniform(bytemuck::bytes_of(&Quad { a: n32, b: grid.tiles_x, c: tiles, d: gx }));
-        self.run(&p.gather_counts, &[(0, &bin_u), (1, sorted), (2, &counts), (4, &offsets)], (gx, gy));
+        let bin_u = self.uniform(bytemuck::bytes_of(&Quad {
+            a: n32,
+            b: grid.tiles_x,
+            c: tiles,
+            d: gx,
+        }));
+        self.run(
+            &p.gather_counts,
+            &[(0, &bin_u), (1, sorted), (2, &counts), (4, &offsets)],
+            (gx, gy),
+        );
         self.scan(&offsets, n32 + 1);
         let total = u32::from_le_bytes(
             self.read_back_at(&offsets, n as u64 * 4, 4)?
@@ -295,12 +330,26 @@ impl GpuBackend {
         if total as u64 * 4 > limit || tiles as u64 * 256 * 4 > limit {
             return Ok(None);
         }
-        let (t0, t1) = (self.zeroed("pair tiles", total as u64 * 4), self.zeroed("pair tiles 2", total as u64 * 4));
-        let (g0, g1) = (self.zeroed("pair gaussians", total as u64 * 4), self.zeroed("pair gaussians 2", total as u64 * 4));
+        let (t0, t1) = (
+            self.zeroed("pair tiles", total as u64 * 4),
+            self.zeroed("pair tiles 2", total as u64 * 4),
+        );
+        let (g0, g1) = (
+            self.zeroed("pair gaussians", total as u64 * 4),
+            self.zeroed("pair gaussians 2", total as u64 * 4),
+        );
         let (pair_tiles, pair_gauss) = ([&t0, &t1], [&g0, &g1]);
         self.run(
             &p.emit_pairs,
-            &[(0, &bin_u), (1, sorted), (2, &counts), (3, &rects), (4, &offsets), (5, pair_tiles[0]), (6, pair_gauss[0])],
+            &[
+                (0, &bin_u),
+                (1, sorted),
+                (2, &counts),
+                (3, &rects),
+                (4, &offsets),
+                (5, pair_tiles[0]),
+                (6, pair_gauss[0]),
+            ],
             (gx, gy),
         );
         let tile_bits = 32 - tiles.leading_zeros();
@@ -308,11 +357,23 @@ impl GpuBackend {
         let tile_offsets = self.zeroed("tile offsets", (tiles as u64 + 1) * 4);
         let pairs_u = {
             let (px, _) = self.grid_2d((total + 1).div_ceil(256));
-            (self.uniform(bytemuck::bytes_of(&Quad { a: total, b: grid.tiles_x, c: tiles, d: px })), px)
+            (
+                self.uniform(bytemuck::bytes_of(&Quad {
+                    a: total,
+                    b: grid.tiles_x,
+                    c: tiles,
+                    d: px,
+                })),
+                px,
+            )
         };
         let (rx, ry) = self.grid_2d((total + 1).div_ceil(256));
         debug_assert_eq!(rx, pairs_u.1);
-        self.run(&p.tile_ranges, &[(0, &pairs_u.0), (5, sorted_tiles), (7, &tile_offsets)], (rx, ry));
+        self.run(
+            &p.tile_ranges,
+            &[(0, &pairs_u.0), (5, sorted_tiles), (7, &tile_offsets)],
+            (rx, ry),
+        );
         // Keep only what blending needs; the entries buffer is whichever side the sort ended on.
         let entries = entries.clone();
         Ok(Some(ViewBuffers {
@@ -343,10 +404,21 @@ impl GpuBackend {
         }
         let p = self.prep();
         let (gx, gy) = self.grid_2d(n.div_ceil(256));
-        let u = self.uniform(bytemuck::bytes_of(&Quad { a: n, b: gx, c: 0, d: 0 }));
+        let u = self.uniform(bytemuck::bytes_of(&Quad {
+            a: n,
+            b: gx,
+            c: 0,
+            d: 0,
+        }));
         let bytes = n as u64 * 4;
-        let (k0, k1) = (self.zeroed("reduce keys", bytes), self.zeroed("reduce keys 2", bytes));
-        let (p0, p1) = (self.zeroed("reduce perm", bytes), self.zeroed("reduce perm 2", bytes));
+        let (k0, k1) = (
+            self.zeroed("reduce keys", bytes),
+            self.zeroed("reduce keys 2", bytes),
+        );
+        let (p0, p1) = (
+            self.zeroed("reduce perm", bytes),
+            self.zeroed("reduce perm 2", bytes),
+        );
         let heads = self.zeroed("reduce heads", bytes + 4);
         self.run(&p.split, &[(0, &u), (1, raw), (2, &k0), (3, &p0)], (gx, gy));
         let (_, perm) = self.radix_sort([&k0, &k1], [&p0, &p1], n, 32);
@@ -356,9 +428,17 @@ impl GpuBackend {
         } else {
             (&k1, &k0, &p1, &p0)
         };
-        self.run(&p.gather, &[(0, &u), (1, raw), (2, mk), (3, perm_in)], (gx, gy));
+        self.run(
+            &p.gather,
+            &[(0, &u), (1, raw), (2, mk), (3, perm_in)],
+            (gx, gy),
+        );
         let (_, perm) = self.radix_sort([mk, mk2], [perm_in, perm_out], n, mask_bits.max(1));
-        self.run(&p.mark_heads, &[(0, &u), (1, raw), (3, perm), (4, &heads)], (gx, gy));
+        self.run(
+            &p.mark_heads,
+            &[(0, &u), (1, raw), (3, perm), (4, &heads)],
+            (gx, gy),
+        );
         self.scan(&heads, n + 1);
         let count = u32::from_le_bytes(
             self.read_back_at(&heads, n as u64 * 4, 4)?
@@ -366,8 +446,13 @@ impl GpuBackend {
                 .map_err(|_| RenderError::Device("reading the compact count".into()))?,
         );
         let compact = self.zeroed("compact pairs", count as u64 * 12);
-        self.run(&p.sums, &[(0, &u), (1, raw), (3, perm), (4, &heads), (5, &compact)], (gx, gy));
-        let out: Vec<u32> = bytemuck::pod_collect_to_vec(&self.read_back(&compact, count as u64 * 12)?);
+        self.run(
+            &p.sums,
+            &[(0, &u), (1, raw), (3, perm), (4, &heads), (5, &compact)],
+            (gx, gy),
+        );
+        let out: Vec<u32> =
+            bytemuck::pod_collect_to_vec(&self.read_back(&compact, count as u64 * 12)?);
         Ok(out
             .chunks_exact(3)
             .map(|t| (((t[0] as u64) << 32) | t[1] as u64, f32::from_bits(t[2])))

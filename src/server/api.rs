@@ -119,7 +119,10 @@ async fn metrics(State(st): St) -> Response {
         resident_gaussians: gaussians,
     });
     (
-        [(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")],
+        [(
+            header::CONTENT_TYPE,
+            "text/plain; version=0.0.4; charset=utf-8",
+        )],
         body,
     )
         .into_response()
@@ -177,7 +180,10 @@ async fn list_scenes(State(st): St) -> Json<serde_json::Value> {
     Json(json!({ "scenes": scenes }))
 }
 
-async fn scene_status(State(st): St, Path(id): Path<String>) -> Result<Json<serde_json::Value>, ApiError> {
+async fn scene_status(
+    State(st): St,
+    Path(id): Path<String>,
+) -> Result<Json<serde_json::Value>, ApiError> {
     let id = scene_id(&id)?;
     let r = st.service.get(id)?;
     let mut v = serde_json::to_value(&r).map_err(|e| ApiError::Internal(e.to_string()))?;
@@ -279,7 +285,14 @@ async fn receive_upload(
     let q: UploadQuery = parse_query(raw)?;
     let params = q.params()?;
     if let Some(ct) = headers.get(header::CONTENT_TYPE) {
-        let ct = ct.to_str().unwrap_or("").split(';').next().unwrap_or("").trim().to_ascii_lowercase();
+        let ct = ct
+            .to_str()
+            .unwrap_or("")
+            .split(';')
+            .next()
+            .unwrap_or("")
+            .trim()
+            .to_ascii_lowercase();
         if !ARCHIVE_TYPES.contains(&ct.as_str()) {
             return Err(ApiError::UnsupportedMediaType(format!(
                 "content type {ct:?}; send the scene as a tar, tar.gz or zip archive ({})",
@@ -311,7 +324,8 @@ async fn receive_upload(
             .map_err(|e| ApiError::Internal(format!("staging the upload: {e}")))?;
         let mut total = 0u64;
         while let Some(chunk) = stream.next().await {
-            let chunk = chunk.map_err(|e| ApiError::BadRequest(format!("reading the upload: {e}")))?;
+            let chunk =
+                chunk.map_err(|e| ApiError::BadRequest(format!("reading the upload: {e}")))?;
             total += chunk.len() as u64;
             if total > st.max_upload {
                 return Err(too_large());
@@ -413,16 +427,21 @@ fn text_input(text: String) -> Result<QueryInput, ApiError> {
         return Err(ApiError::BadRequest("the query text is empty".into()));
     }
     if text.len() > 4096 {
-        return Err(ApiError::BadRequest("the query text is longer than 4096 bytes".into()));
+        return Err(ApiError::BadRequest(
+            "the query text is longer than 4096 bytes".into(),
+        ));
     }
     Ok(QueryInput::Text(text))
 }
 
-async fn select_get(State(st): St, Path(id): Path<String>, RawQuery(raw): RawQuery) -> Result<Response, ApiError> {
+async fn select_get(
+    State(st): St,
+    Path(id): Path<String>,
+    RawQuery(raw): RawQuery,
+) -> Result<Response, ApiError> {
     let q: SelectGet = parse_query(raw)?;
-    let text = q
-        .q
-        .ok_or_else(|| ApiError::BadRequest("missing q (the query text)".into()))?;
+    let text =
+        q.q.ok_or_else(|| ApiError::BadRequest("missing q (the query text)".into()))?;
     let req = SelectRequest {
         input: text_input(text)?,
         mode: mode_of(q.mode, q.delta)?,
@@ -433,13 +452,19 @@ async fn select_get(State(st): St, Path(id): Path<String>, RawQuery(raw): RawQue
     run_select(st, id, req).await
 }
 
-async fn select_post(State(st): St, Path(id): Path<String>, body: Bytes) -> Result<Response, ApiError> {
+async fn select_post(
+    State(st): St,
+    Path(id): Path<String>,
+    body: Bytes,
+) -> Result<Response, ApiError> {
     let b: SelectPost = parse_json(&body)?;
     let input = match (b.text, b.embedding) {
         (Some(t), None) => text_input(t)?,
         (None, Some(e)) => QueryInput::Embedding(e),
         (Some(_), Some(_)) => {
-            return Err(ApiError::BadRequest("give text or embedding, not both".into()))
+            return Err(ApiError::BadRequest(
+                "give text or embedding, not both".into(),
+            ))
         }
         (None, None) => return Err(ApiError::BadRequest("give text or embedding".into())),
     };
@@ -463,7 +488,11 @@ fn binary(bytes: Vec<u8>, headers: &[(&'static str, String)]) -> Response {
     r
 }
 
-async fn run_select(st: Arc<AppState>, id: String, req: SelectRequest) -> Result<Response, ApiError> {
+async fn run_select(
+    st: Arc<AppState>,
+    id: String,
+    req: SelectRequest,
+) -> Result<Response, ApiError> {
     let id = scene_id(&id)?.to_string();
     if req.format == SelectFormat::Png && req.camera.is_none() {
         return Err(ApiError::BadRequest(
@@ -490,9 +519,10 @@ async fn run_select(st: Arc<AppState>, id: String, req: SelectRequest) -> Result
                 "indices": sel.indices,
             }))
             .into_response(),
-            SelectFormat::U32 => {
-                binary(bytemuck::cast_slice::<u32, u8>(&sel.indices).to_vec(), &meta)
-            }
+            SelectFormat::U32 => binary(
+                bytemuck::cast_slice::<u32, u8>(&sel.indices).to_vec(),
+                &meta,
+            ),
             SelectFormat::Bitmask => {
                 let mut bits = vec![0u8; n.div_ceil(8)];
                 for &i in &sel.indices {
@@ -508,7 +538,10 @@ async fn run_select(st: Arc<AppState>, id: String, req: SelectRequest) -> Result
         })
     })
     .await;
-    st.service.metrics.select.observe(started.elapsed().as_secs_f64());
+    st.service
+        .metrics
+        .select
+        .observe(started.elapsed().as_secs_f64());
     response
 }
 
@@ -539,8 +572,15 @@ async fn segment(State(st): St, Path(id): Path<String>, body: Bytes) -> Result<R
             }
             (c.into_iter().map(Some).collect(), inputs)
         }
-        (None, Some(e)) => (vec![None; e.len()], e.into_iter().map(QueryInput::Embedding).collect()),
-        _ => return Err(ApiError::BadRequest("give exactly one of classes (texts) or embeddings".into())),
+        (None, Some(e)) => (
+            vec![None; e.len()],
+            e.into_iter().map(QueryInput::Embedding).collect(),
+        ),
+        _ => {
+            return Err(ApiError::BadRequest(
+                "give exactly one of classes (texts) or embeddings".into(),
+            ))
+        }
     };
     if inputs.len() > 65534 {
         return Err(ApiError::BadRequest("more than 65534 classes".into()));
@@ -556,7 +596,10 @@ async fn segment(State(st): St, Path(id): Path<String>, body: Bytes) -> Result<R
                     .iter()
                     .flat_map(|&l| (if l == NO_LABEL { u16::MAX } else { l as u16 }).to_le_bytes())
                     .collect();
-                binary(bytes, &[("x-lightsplat-gaussians", labels.len().to_string())])
+                binary(
+                    bytes,
+                    &[("x-lightsplat-gaussians", labels.len().to_string())],
+                )
             }
             SegmentFormat::Json => {
                 let mut counts = vec![0usize; inputs.len()];
@@ -584,7 +627,10 @@ async fn segment(State(st): St, Path(id): Path<String>, body: Bytes) -> Result<R
         })
     })
     .await;
-    st.service.metrics.segment.observe(started.elapsed().as_secs_f64());
+    st.service
+        .metrics
+        .segment
+        .observe(started.elapsed().as_secs_f64());
     response
 }
 
@@ -598,7 +644,10 @@ async fn download_field(State(st): St, Path(id): Path<String>) -> Result<Respons
     let stream = tokio_util::io::ReaderStream::new(file);
     let mut r = Response::new(Body::from_stream(stream));
     let h = r.headers_mut();
-    h.insert(header::CONTENT_TYPE, HeaderValue::from_static("application/octet-stream"));
+    h.insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/octet-stream"),
+    );
     if let Ok(v) = HeaderValue::from_str(&format!("attachment; filename=\"{id}.safetensors\"")) {
         h.insert(header::CONTENT_DISPOSITION, v);
     }
@@ -617,8 +666,12 @@ mod tests {
         let src = include_str!("api.rs");
         let mut out = Vec::new();
         for line in src.lines().map(str::trim) {
-            let Some(rest) = line.strip_prefix(".route(\"") else { continue };
-            let Some((path, handlers)) = rest.split_once('"') else { continue };
+            let Some(rest) = line.strip_prefix(".route(\"") else {
+                continue;
+            };
+            let Some((path, handlers)) = rest.split_once('"') else {
+                continue;
+            };
             for m in ["get", "post", "delete", "put", "patch"] {
                 if handlers.contains(&format!("{m}(")) {
                     out.push((m.to_uppercase(), path.to_string()));

@@ -69,7 +69,11 @@ pub fn safe_relative(raw: &str) -> Result<Option<PathBuf>, String> {
             }
         }
     }
-    Ok(if out.as_os_str().is_empty() { None } else { Some(out) })
+    Ok(if out.as_os_str().is_empty() {
+        None
+    } else {
+        Some(out)
+    })
 }
 
 struct Budget {
@@ -88,7 +92,12 @@ impl Budget {
     }
 
     /// Copies `reader` to a new file at `path`, counting what is really written.
-    fn write_file(&mut self, reader: &mut dyn Read, path: &Path, entry: &str) -> Result<(), ArchiveError> {
+    fn write_file(
+        &mut self,
+        reader: &mut dyn Read,
+        path: &Path,
+        entry: &str,
+    ) -> Result<(), ArchiveError> {
         if let Some(parent) = path.parent() {
             std::fs::create_dir_all(parent).map_err(|e| io(entry, e))?;
         }
@@ -136,7 +145,11 @@ fn unsafe_entry(entry: &str, reason: impl Into<String>) -> ArchiveError {
 }
 
 /// Unpacks `archive` into the (existing, empty) directory `dest`. Returns (entries, bytes).
-pub fn unpack(archive: &Path, dest: &Path, limits: ArchiveLimits) -> Result<(usize, u64), ArchiveError> {
+pub fn unpack(
+    archive: &Path,
+    dest: &Path,
+    limits: ArchiveLimits,
+) -> Result<(usize, u64), ArchiveError> {
     let mut head = [0u8; 512];
     let n = {
         let mut f = std::fs::File::open(archive).map_err(|e| io("archive", e))?;
@@ -200,7 +213,10 @@ fn unpack_tar<R: Read>(reader: R, dest: &Path, budget: &mut Budget) -> Result<()
                 return Err(unsafe_entry(&raw, "devices and FIFOs are not accepted"));
             }
             other => {
-                return Err(unsafe_entry(&raw, format!("unsupported entry type {other:?}")));
+                return Err(unsafe_entry(
+                    &raw,
+                    format!("unsupported entry type {other:?}"),
+                ));
             }
         }
         budget.entry()?;
@@ -349,7 +365,10 @@ mod tests {
     fn garbage_and_truncation_are_errors() {
         let e = unpack_bytes(b"definitely not an archive", LIMITS).unwrap_err();
         assert!(matches!(e, ArchiveError::UnknownFormat(_)), "{e}");
-        assert!(matches!(unpack_bytes(b"", LIMITS).unwrap_err(), ArchiveError::UnknownFormat(_)));
+        assert!(matches!(
+            unpack_bytes(b"", LIMITS).unwrap_err(),
+            ArchiveError::UnknownFormat(_)
+        ));
         let t = tar_with(&[("a", &[7u8; 5000], tar::EntryType::Regular)]);
         let e = unpack_bytes(&t[..3000], LIMITS).unwrap_err();
         assert!(matches!(e, ArchiveError::Corrupt(_)), "{e}");
@@ -365,23 +384,34 @@ mod tests {
         let build = |name: &str, symlink: bool| {
             let mut w = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
             if symlink {
-                w.add_symlink(name, "/etc/passwd", SimpleFileOptions::default()).unwrap();
+                w.add_symlink(name, "/etc/passwd", SimpleFileOptions::default())
+                    .unwrap();
             } else {
                 w.start_file(name, SimpleFileOptions::default()).unwrap();
                 w.write_all(b"data").unwrap();
             }
             w.finish().unwrap().into_inner()
         };
-        assert_eq!(unpack_bytes(&build("scene/x.txt", false), LIMITS).unwrap(), (1, 4));
-        let e = unpack_bytes(&build("../../x", false), LIMITS).unwrap_err().to_string();
+        assert_eq!(
+            unpack_bytes(&build("scene/x.txt", false), LIMITS).unwrap(),
+            (1, 4)
+        );
+        let e = unpack_bytes(&build("../../x", false), LIMITS)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains(".."), "{e}");
-        let e = unpack_bytes(&build("l", true), LIMITS).unwrap_err().to_string();
+        let e = unpack_bytes(&build("l", true), LIMITS)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("links"), "{e}");
     }
 
     #[test]
     fn safe_relative_normalises() {
-        assert_eq!(safe_relative("./a/./b").unwrap(), Some(PathBuf::from("a/b")));
+        assert_eq!(
+            safe_relative("./a/./b").unwrap(),
+            Some(PathBuf::from("a/b"))
+        );
         assert_eq!(safe_relative("./").unwrap(), None);
         assert!(safe_relative("a\\..\\b").is_err());
     }

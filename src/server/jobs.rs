@@ -138,13 +138,15 @@ impl Progress for JobProgress {
 /// A worker: takes jobs until the queue closes. Each job runs inside `catch_unwind`, so a
 /// panic becomes the scene's error.
 pub fn worker_loop(service: Arc<Service>, worker: usize) {
-    tracing::info!("worker {worker} started (backend {})", service.backend_name());
+    tracing::info!(
+        "worker {worker} started (backend {})",
+        service.backend_name()
+    );
     while let Some(id) = service.queue.pop() {
         let svc = service.clone();
         let job_id = id.clone();
-        let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(move || {
-            svc.run_job(&job_id)
-        }));
+        let outcome =
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(move || svc.run_job(&job_id)));
         if let Err(panic) = outcome {
             let message = panic
                 .downcast_ref::<&str>()

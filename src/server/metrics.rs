@@ -46,7 +46,13 @@ impl Histogram {
         }
         let n = self.count.load(Ordering::Relaxed);
         let _ = writeln!(out, "{name}_bucket{{{labels}{sep}le=\"+Inf\"}} {n}");
-        let brace = |s: &str| if s.is_empty() { String::new() } else { format!("{{{s}}}") };
+        let brace = |s: &str| {
+            if s.is_empty() {
+                String::new()
+            } else {
+                format!("{{{s}}}")
+            }
+        };
         let _ = writeln!(
             out,
             "{name}_sum{} {}",
@@ -57,8 +63,12 @@ impl Histogram {
     }
 }
 
-const QUERY_BOUNDS: &[f64] = &[0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 1.0, 5.0];
-const JOB_BOUNDS: &[f64] = &[0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 120.0, 300.0, 900.0, 3600.0];
+const QUERY_BOUNDS: &[f64] = &[
+    0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 1.0, 5.0,
+];
+const JOB_BOUNDS: &[f64] = &[
+    0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 120.0, 300.0, 900.0, 3600.0,
+];
 
 pub struct Metrics {
     pub select: Histogram,
@@ -108,9 +118,22 @@ impl Metrics {
         let gauge = |out: &mut String, name: &str, help: &str, v: f64| {
             let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} gauge\n{name} {v}");
         };
-        gauge(&mut out, "lightsplat_queue_depth", "Jobs waiting for a worker.", snap.queue_depth as f64);
-        gauge(&mut out, "lightsplat_queue_capacity", "Most jobs that may wait.", snap.queue_capacity as f64);
-        let _ = writeln!(out, "# HELP lightsplat_scenes Scenes by job state.\n# TYPE lightsplat_scenes gauge");
+        gauge(
+            &mut out,
+            "lightsplat_queue_depth",
+            "Jobs waiting for a worker.",
+            snap.queue_depth as f64,
+        );
+        gauge(
+            &mut out,
+            "lightsplat_queue_capacity",
+            "Most jobs that may wait.",
+            snap.queue_capacity as f64,
+        );
+        let _ = writeln!(
+            out,
+            "# HELP lightsplat_scenes Scenes by job state.\n# TYPE lightsplat_scenes gauge"
+        );
         for state in ["queued", "running", "ready", "failed", "canceled"] {
             let n = snap
                 .scenes_by_state
@@ -120,20 +143,48 @@ impl Metrics {
                 .unwrap_or(0);
             let _ = writeln!(out, "lightsplat_scenes{{state=\"{state}\"}} {n}");
         }
-        gauge(&mut out, "lightsplat_resident_bytes", "Bytes held in memory for queries, all scenes.", snap.resident_bytes as f64);
-        gauge(&mut out, "lightsplat_resident_gaussians", "Gaussians of the ready scenes.", snap.resident_gaussians as f64);
+        gauge(
+            &mut out,
+            "lightsplat_resident_bytes",
+            "Bytes held in memory for queries, all scenes.",
+            snap.resident_bytes as f64,
+        );
+        gauge(
+            &mut out,
+            "lightsplat_resident_gaussians",
+            "Gaussians of the ready scenes.",
+            snap.resident_gaussians as f64,
+        );
         let _ = writeln!(out, "# HELP lightsplat_jobs_finished_total Jobs that ended, by outcome.\n# TYPE lightsplat_jobs_finished_total counter");
-        for (state, n) in self.finished.lock().unwrap_or_else(|p| p.into_inner()).iter() {
-            let _ = writeln!(out, "lightsplat_jobs_finished_total{{outcome=\"{state}\"}} {n}");
+        for (state, n) in self
+            .finished
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .iter()
+        {
+            let _ = writeln!(
+                out,
+                "lightsplat_jobs_finished_total{{outcome=\"{state}\"}} {n}"
+            );
         }
         let _ = writeln!(out, "# HELP lightsplat_uploads_total Scene uploads, by result.\n# TYPE lightsplat_uploads_total counter");
-        let _ = writeln!(out, "lightsplat_uploads_total{{result=\"accepted\"}} {}", self.uploads_accepted.load(Ordering::Relaxed));
-        let _ = writeln!(out, "lightsplat_uploads_total{{result=\"refused\"}} {}", self.uploads_refused.load(Ordering::Relaxed));
+        let _ = writeln!(
+            out,
+            "lightsplat_uploads_total{{result=\"accepted\"}} {}",
+            self.uploads_accepted.load(Ordering::Relaxed)
+        );
+        let _ = writeln!(
+            out,
+            "lightsplat_uploads_total{{result=\"refused\"}} {}",
+            self.uploads_refused.load(Ordering::Relaxed)
+        );
         let _ = writeln!(out, "# HELP lightsplat_job_seconds Distillation job wall time.\n# TYPE lightsplat_job_seconds histogram");
         self.job.render(&mut out, "lightsplat_job_seconds", "");
         let _ = writeln!(out, "# HELP lightsplat_query_seconds Query latency inside the server (encode + select + format).\n# TYPE lightsplat_query_seconds histogram");
-        self.select.render(&mut out, "lightsplat_query_seconds", "kind=\"select\"");
-        self.segment.render(&mut out, "lightsplat_query_seconds", "kind=\"segment\"");
+        self.select
+            .render(&mut out, "lightsplat_query_seconds", "kind=\"select\"");
+        self.segment
+            .render(&mut out, "lightsplat_query_seconds", "kind=\"segment\"");
         out
     }
 }

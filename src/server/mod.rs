@@ -135,10 +135,15 @@ pub fn run(config: ServeConfig) -> Result<()> {
     .map(Arc::new)
     .map_err(|e| e.to_string());
     match &encoder {
-        Ok(e) => tracing::info!("text encoder {} (dim {})", e.model_path().display(), e.dim()),
+        Ok(e) => tracing::info!(
+            "text encoder {} (dim {})",
+            e.model_path().display(),
+            e.dim()
+        ),
         Err(e) => tracing::warn!("text queries disabled: {e}"),
     }
-    let backend = crate::render::open_backend(config.backend).context("opening the render backend")?;
+    let backend =
+        crate::render::open_backend(config.backend).context("opening the render backend")?;
     let service = Service::open(
         ServiceConfig {
             data: config.data.clone(),
@@ -206,7 +211,9 @@ pub fn run(config: ServeConfig) -> Result<()> {
         axum::serve(listener, app)
             .with_graceful_shutdown(async move {
                 shutdown_signal().await;
-                tracing::info!("shutting down: running jobs stop at their next view and stay queued");
+                tracing::info!(
+                    "shutting down: running jobs stop at their next view and stay queued"
+                );
                 shutdown_service.shutdown.store(true, Ordering::SeqCst);
                 shutdown_service.queue.close();
             })

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use crate::distill::{self, DistillError, DistillParams};
 use crate::field::{Field, FieldMeta};
-use crate::query::{self, Selection, SelectMode};
+use crate::query::{self, SelectMode, Selection};
 use crate::render::{Backend, CpuBackend};
 use crate::scene::{Camera, Gaussians, SceneSource};
 use crate::text::TextEncoder;
@@ -45,7 +45,11 @@ pub struct RenderData {
 impl RenderData {
     fn bytes(&self) -> usize {
         let g = &self.gaussians;
-        g.positions.len() * 12 + g.scales.len() * 12 + g.rotations.len() * 16 + g.opacities.len() * 4 + g.sh.len() * 4
+        g.positions.len() * 12
+            + g.scales.len() * 12
+            + g.rotations.len() * 16
+            + g.opacities.len() * 4
+            + g.sh.len() * 4
     }
 }
 
@@ -185,7 +189,9 @@ impl Service {
 
     /// A fresh path in the staging area for an upload being received.
     pub fn upload_path(&self) -> PathBuf {
-        self.store.staging_dir().join(format!("{}.upload", store::new_id()))
+        self.store
+            .staging_dir()
+            .join(format!("{}.upload", store::new_id()))
     }
 
     /// Refuses early when no job could be queued.
@@ -279,13 +285,13 @@ impl Service {
     ) -> Result<SceneRecord, ApiError> {
         let (entries, bytes) = archive::unpack(archive_path, staging, self.config.archive_limits)
             .map_err(|e| match e {
-                ArchiveError::TooLarge(_) => ApiError::TooLarge(e.to_string()),
-                ArchiveError::Io(_) => internal("unpacking", e),
-                ArchiveError::UnknownFormat(_)
-                | ArchiveError::UnsafeEntry { .. }
-                | ArchiveError::TooManyEntries(_)
-                | ArchiveError::Corrupt(_) => ApiError::BadArchive(e.to_string()),
-            })?;
+            ArchiveError::TooLarge(_) => ApiError::TooLarge(e.to_string()),
+            ArchiveError::Io(_) => internal("unpacking", e),
+            ArchiveError::UnknownFormat(_)
+            | ArchiveError::UnsafeEntry { .. }
+            | ArchiveError::TooManyEntries(_)
+            | ArchiveError::Corrupt(_) => ApiError::BadArchive(e.to_string()),
+        })?;
         let root = archive::scene_root(staging);
         let source = SceneSource::open(&root)
             .map_err(|e| ApiError::BadArchive(format!("the archive's scene is not usable: {e}")))?;
@@ -418,7 +424,11 @@ impl Service {
     }
 
     /// Labels per Gaussian for `classes` (each a text or an embedding).
-    pub fn segment(&self, id: &str, classes: &[QueryInput]) -> Result<(Arc<Resident>, Vec<i32>), ApiError> {
+    pub fn segment(
+        &self,
+        id: &str,
+        classes: &[QueryInput],
+    ) -> Result<(Arc<Resident>, Vec<i32>), ApiError> {
         let resident = self.resident(id)?;
         if classes.is_empty() {
             return Err(ApiError::BadRequest("the class list is empty".into()));
@@ -470,15 +480,25 @@ impl Service {
         overlay: bool,
     ) -> Result<Vec<u8>, ApiError> {
         let data = self.render_data(id, resident)?;
-        let cam = data.cameras.iter().find(|c| c.name == camera).ok_or_else(|| {
-            let some: Vec<&str> = data.cameras.iter().take(5).map(|c| c.name.as_str()).collect();
-            ApiError::BadRequest(format!(
-                "no training camera {camera:?} in this scene ({} cameras, e.g. {})",
-                data.cameras.len(),
-                some.join(", ")
-            ))
-        })?;
-        let alpha = query::render_selection(self.backend.as_ref(), &data.gaussians, cam, selection)?;
+        let cam = data
+            .cameras
+            .iter()
+            .find(|c| c.name == camera)
+            .ok_or_else(|| {
+                let some: Vec<&str> = data
+                    .cameras
+                    .iter()
+                    .take(5)
+                    .map(|c| c.name.as_str())
+                    .collect();
+                ApiError::BadRequest(format!(
+                    "no training camera {camera:?} in this scene ({} cameras, e.g. {})",
+                    data.cameras.len(),
+                    some.join(", ")
+                ))
+            })?;
+        let alpha =
+            query::render_selection(self.backend.as_ref(), &data.gaussians, cam, selection)?;
         let png = if overlay {
             let coloured = SceneSource::open(&self.store.input_dir(id))
                 .and_then(|s| s.load_gaussians(true))
@@ -604,15 +624,20 @@ impl Service {
             let mut p = progress.live.lock().unwrap_or_else(|p| p.into_inner());
             p.views_total = source.views.len();
         }
-        let (field, report) = match distill::distill(&source, &gaussians, self.backend.as_ref(), params, progress) {
-            Ok(x) => x,
-            Err(DistillError::Canceled) => return Err(JobError::Stopped),
-            Err(e) => return Err(JobError::Failed(e.to_string())),
-        };
+        let (field, report) =
+            match distill::distill(&source, &gaussians, self.backend.as_ref(), params, progress) {
+                Ok(x) => x,
+                Err(DistillError::Canceled) => return Err(JobError::Stopped),
+                Err(e) => return Err(JobError::Failed(e.to_string())),
+            };
         if distill::Progress::canceled(progress) {
             return Err(JobError::Stopped);
         }
-        progress.live.lock().unwrap_or_else(|p| p.into_inner()).stage = "saving".into();
+        progress
+            .live
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .stage = "saving".into();
         let meta = FieldMeta::describe(&source, gaussians.len(), &field, report)
             .map_err(|e| JobError::Failed(e.to_string()))?;
         field

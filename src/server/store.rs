@@ -140,8 +140,14 @@ impl Store {
                 .and_then(|b| serde_json::from_slice::<SceneRecord>(&b).map_err(|e| e.to_string()))
             {
                 Ok(r) if e.file_name().to_str() == Some(r.id.as_str()) => out.push(r),
-                Ok(r) => tracing::warn!("{}: id {} does not match its directory; skipped", path.display(), r.id),
-                Err(err) => tracing::warn!("{}: unreadable record ({err}); skipped", path.display()),
+                Ok(r) => tracing::warn!(
+                    "{}: id {} does not match its directory; skipped",
+                    path.display(),
+                    r.id
+                ),
+                Err(err) => {
+                    tracing::warn!("{}: unreadable record ({err}); skipped", path.display())
+                }
             }
         }
         out.sort_by(|a, b| (a.created, &a.id).cmp(&(b.created, &b.id)));

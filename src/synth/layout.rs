@@ -550,7 +550,10 @@ mod tests {
             let layout = build(&f, &mut ChaCha8Rng::seed_from_u64(seed));
             for o in &layout.objects {
                 for name in std::iter::once(&o.class).chain(&o.parts) {
-                    assert!(vocabulary.contains(name), "{name:?} missing from vocabulary()");
+                    assert!(
+                        vocabulary.contains(name),
+                        "{name:?} missing from vocabulary()"
+                    );
                 }
             }
         }

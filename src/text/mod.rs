@@ -36,9 +36,13 @@ pub fn test_encoder_or_skip(test: &str) -> Option<TextEncoder> {
         println!("SKIP: {test}: {e}");
         return None;
     }
-    let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/test-encoder/model.onnx");
+    let model =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/test-encoder/model.onnx");
     match TextEncoder::open(&model) {
         Ok(e) => Some(e),
-        Err(e) => panic!("the bundled test encoder {} does not open: {e}", model.display()),
+        Err(e) => panic!(
+            "the bundled test encoder {} does not open: {e}",
+            model.display()
+        ),
     }
 }

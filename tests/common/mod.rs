@@ -138,4 +138,3 @@ pub fn random_camera(rng: &mut ChaCha8Rng) -> Camera {
     ];
     camera_c2w("r", 77, 53, 60.0, 55.0, rot, pos)
 }
-

@@ -1223,66 +1223,34 @@ fn run_bench(a: BenchArgs, quiet: bool) -> Result<()> {
         cameras[0].height,
         a.runs.max(1)
     );
-    let col = |f: &dyn Fn(&Row) -> String| -> String {
-        rows.iter()
-            .map(|r| format!("{:>30}", f(r)))
-            .collect::<Vec<_>>()
-            .join("")
-    };
-    println!(
-        "  {:<32}{}",
-        "backend",
-        col(&|r| r.name.chars().take(29).collect())
-    );
-    println!(
-        "  {:<32}{}",
-        "distill total, s",
-        col(&|r| format!("{:.3}", r.total))
-    );
-    println!(
-        "  {:<32}{}",
-        "  render+inject, s",
-        col(&|r| format!("{:.3}", r.render_inject))
-    );
-    println!(
-        "  {:<32}{}",
-        "  filter+assign, s",
-        col(&|r| format!("{:.3}", r.filter))
-    );
-    println!(
-        "  {:<32}{}",
-        "  cluster, s",
-        col(&|r| format!("{:.3}", r.cluster))
-    );
-    println!(
-        "  {:<32}{}",
-        "plain alpha render, all views, s",
-        col(&|r| format!("{:.3}", r.plain_alpha))
-    );
-    println!(
-        "  {:<32}{}",
-        "ratio distill / plain alpha",
-        col(&|r| format!("{:.2}", r.total / r.plain_alpha.max(1e-9)))
-    );
-    println!(
-        "  {:<32}{}",
-        "plain RGB render, all views, s",
-        col(&|r| r.plain_rgb.map(|v| format!("{v:.3}")).unwrap_or("-".into()))
-    );
-    println!(
-        "  {:<32}{}",
-        "ratio distill / plain RGB",
-        col(&|r| r
-            .plain_rgb
-            .map(|v| format!("{:.2}", r.total / v.max(1e-9)))
-            .unwrap_or("-".into()))
-    );
-    println!("  {:<32}{}", "clusters", col(&|r| r.clusters.to_string()));
-    println!(
-        "  {:<32}{}",
-        "peak RSS so far, MiB",
-        col(&|r| format!("{:.1}", r.peak_rss))
-    );
+    type Cell = fn(&Row) -> String;
+    let table: [(&str, Cell); 11] = [
+        ("backend", |r| r.name.chars().take(29).collect()),
+        ("distill total, s", |r| format!("{:.3}", r.total)),
+        ("  render+inject, s", |r| format!("{:.3}", r.render_inject)),
+        ("  filter+assign, s", |r| format!("{:.3}", r.filter)),
+        ("  cluster, s", |r| format!("{:.3}", r.cluster)),
+        ("plain alpha render, all views, s", |r| {
+            format!("{:.3}", r.plain_alpha)
+        }),
+        ("ratio distill / plain alpha", |r| {
+            format!("{:.2}", r.total / r.plain_alpha.max(1e-9))
+        }),
+        ("plain RGB render, all views, s", |r| {
+            r.plain_rgb.map(|v| format!("{v:.3}")).unwrap_or("-".into())
+        }),
+        ("ratio distill / plain RGB", |r| {
+            r.plain_rgb
+                .map(|v| format!("{:.2}", r.total / v.max(1e-9)))
+                .unwrap_or("-".into())
+        }),
+        ("clusters", |r| r.clusters.to_string()),
+        ("peak RSS so far, MiB", |r| format!("{:.1}", r.peak_rss)),
+    ];
+    for (label, cell) in table {
+        let cells: String = rows.iter().map(|r| format!("{:>30}", cell(r))).collect();
+        println!("  {label:<32}{cells}");
+    }
     println!(
         "  resident field         {:>9.3} bytes per Gaussian ({} bytes, {} clusters)",
         field.resident_bytes() as f64 / c.gaussians.max(1) as f64,

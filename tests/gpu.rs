@@ -328,6 +328,40 @@ fn empty_scene_and_bad_sizes() {
     assert!(gpu.alpha(&g, &cam, Some(&[true])).is_err());
 }
 
+/// Distills with both backends: the same masks kept and clusters, and at least 99.9 % of the
+/// Gaussians in the same cluster (the rest are threshold flips). Returns both reports.
+fn assert_same_clustering(
+    source: &lightsplat::scene::SceneSource,
+    g: &Gaussians,
+    gpu: &GpuBackend,
+    params: &lightsplat::distill::DistillParams,
+) -> (
+    lightsplat::distill::DistillReport,
+    lightsplat::distill::DistillReport,
+) {
+    let silent = &lightsplat::distill::Silent;
+    let (a, ra) = lightsplat::distill::distill(source, g, &CpuBackend, params, silent).unwrap();
+    let (b, rb) = lightsplat::distill::distill(source, g, gpu, params, silent).unwrap();
+    assert_eq!(ra.counts.clusters, rb.counts.clusters);
+    assert_eq!(ra.counts.masks_kept, rb.counts.masks_kept);
+    let same = a
+        .cluster_ids
+        .iter()
+        .zip(&b.cluster_ids)
+        .filter(|(x, y)| x == y)
+        .count();
+    eprintln!(
+        "{same} of {} Gaussians keep their cluster",
+        a.cluster_ids.len()
+    );
+    assert!(
+        same * 1000 >= a.cluster_ids.len() * 999,
+        "{same} of {} Gaussians keep their cluster",
+        a.cluster_ids.len()
+    );
+    (ra, rb)
+}
+
 #[test]
 fn distillation_on_the_gpu_clusters_like_the_cpu() {
     let Some(gpu) = gpu_or_skip("distill") else {
@@ -346,30 +380,7 @@ fn distillation_on_the_gpu_clusters_like_the_cpu() {
         noise: 20,
         ..Default::default()
     };
-    let (a, ra) = lightsplat::distill::distill(
-        &source,
-        &g,
-        &CpuBackend,
-        &params,
-        &lightsplat::distill::Silent,
-    )
-    .unwrap();
-    let (b, rb) =
-        lightsplat::distill::distill(&source, &g, &gpu, &params, &lightsplat::distill::Silent)
-            .unwrap();
-    assert_eq!(ra.counts.clusters, rb.counts.clusters);
-    assert_eq!(ra.counts.masks_kept, rb.counts.masks_kept);
-    let same = a
-        .cluster_ids
-        .iter()
-        .zip(&b.cluster_ids)
-        .filter(|(x, y)| x == y)
-        .count();
-    assert!(
-        same * 1000 >= a.cluster_ids.len() * 999,
-        "{same} of {} Gaussians keep their cluster",
-        a.cluster_ids.len()
-    );
+    assert_same_clustering(&source, &g, &gpu, &params);
 }
 
 /// The synthetic benchmark's scene: the GPU backend yields the same clustering as the CPU.
@@ -397,28 +408,9 @@ fn synthetic_scene_clusters_identically_on_the_gpu() {
         noise: 50,
         ..Default::default()
     };
-    let silent = &lightsplat::distill::Silent;
-    let (a, ra) = lightsplat::distill::distill(&source, &g, &CpuBackend, &params, silent).unwrap();
-    let (b, rb) = lightsplat::distill::distill(&source, &g, &gpu, &params, silent).unwrap();
+    let (ra, rb) = assert_same_clustering(&source, &g, &gpu, &params);
     assert!(ra.counts.clusters > 10, "{:?}", ra.counts);
-    assert_eq!(ra.counts.masks_kept, rb.counts.masks_kept);
-    assert_eq!(ra.counts.clusters, rb.counts.clusters);
     assert_eq!(ra.counts.graph_edges, rb.counts.graph_edges);
-    let same = a
-        .cluster_ids
-        .iter()
-        .zip(&b.cluster_ids)
-        .filter(|(x, y)| x == y)
-        .count();
-    eprintln!(
-        "{same} of {} Gaussians keep their cluster",
-        a.cluster_ids.len()
-    );
-    assert!(
-        same * 1000 >= a.cluster_ids.len() * 999,
-        "{same} of {}",
-        a.cluster_ids.len()
-    );
 }
 
 /// The CLI wiring: `distill --backend gpu` and `--backend cpu` agree; a bad name is refused.

@@ -355,23 +355,17 @@ impl GpuBackend {
         let tile_bits = 32 - tiles.leading_zeros();
         let (sorted_tiles, entries) = self.radix_sort(pair_tiles, pair_gauss, total, tile_bits);
         let tile_offsets = self.zeroed("tile offsets", (tiles as u64 + 1) * 4);
-        let pairs_u = {
-            let (px, _) = self.grid_2d((total + 1).div_ceil(256));
-            (
-                self.uniform(bytemuck::bytes_of(&Quad {
-                    a: total,
-                    b: grid.tiles_x,
-                    c: tiles,
-                    d: px,
-                })),
-                px,
-            )
-        };
+        // One invocation per pair and one past the end (it closes the last tiles' ranges).
         let (rx, ry) = self.grid_2d((total + 1).div_ceil(256));
-        debug_assert_eq!(rx, pairs_u.1);
+        let ranges_u = self.uniform(bytemuck::bytes_of(&Quad {
+            a: total,
+            b: grid.tiles_x,
+            c: tiles,
+            d: rx,
+        }));
         self.run(
             &p.tile_ranges,
-            &[(0, &pairs_u.0), (5, sorted_tiles), (7, &tile_offsets)],
+            &[(0, &ranges_u), (5, sorted_tiles), (7, &tile_offsets)],
             (rx, ry),
         );
         // Keep only what blending needs; the entries buffer is whichever side the sort ended on.

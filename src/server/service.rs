@@ -194,16 +194,20 @@ impl Service {
             .join(format!("{}.upload", store::new_id()))
     }
 
+    fn queue_full(&self) -> ApiError {
+        ApiError::QueueFull {
+            capacity: self.queue.capacity(),
+            retry_after_s: 5,
+        }
+    }
+
     /// Refuses early when no job could be queued.
     pub fn check_accepting(&self) -> Result<(), ApiError> {
         if self.shutdown.load(Ordering::SeqCst) {
             return Err(ApiError::ShuttingDown);
         }
         if self.queue.is_full() {
-            return Err(ApiError::QueueFull {
-                capacity: self.queue.capacity(),
-                retry_after_s: 5,
-            });
+            return Err(self.queue_full());
         }
         Ok(())
     }
@@ -265,10 +269,7 @@ impl Service {
         } else if self.queue.push(id.to_string()).is_err() {
             self.write().remove(id);
             let _ = self.store.remove(id);
-            return Err(ApiError::QueueFull {
-                capacity: self.queue.capacity(),
-                retry_after_s: 5,
-            });
+            return Err(self.queue_full());
         }
         tracing::info!("scene {id} queued ({} waiting)", self.queue.len());
         Ok(record)

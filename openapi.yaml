@@ -162,6 +162,25 @@ paths:
         "204": {description: Deleted.}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+  /scenes/{id}/cancel:
+    parameters:
+      - {$ref: "#/components/parameters/SceneId"}
+    post:
+      summary: Cancel a scene's job (the scene stays, with status canceled)
+      description: |
+        A queued job is canceled at once; a running one stops at its next view, and its record
+        then reads `canceled`. The answer is the record at the time of the request (a running
+        job may still show `running`). Canceling a job that is over (ready, failed, canceled)
+        is a 409.
+      responses:
+        "200":
+          description: The scene.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Scene"}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
   /scenes/{id}/select:
     parameters:
       - {$ref: "#/components/parameters/SceneId"}
@@ -333,12 +352,13 @@ components:
           properties:
             code:
               type: string
-              enum: [bad_request, bad_archive, unauthorized, not_found, no_route, method_not_allowed, not_ready, empty_field, too_large, unsupported_media_type, dimension_mismatch, queue_full, encoder_unavailable, shutting_down, internal]
+              enum: [bad_request, bad_archive, unauthorized, not_found, no_route, method_not_allowed, not_ready, conflict, empty_field, too_large, unsupported_media_type, dimension_mismatch, queue_full, encoder_unavailable, shutting_down, internal]
             message: {type: string}
     Links:
       type: object
       properties:
         self: {type: string}
+        cancel: {type: string}
         select: {type: string}
         segment: {type: string}
         field: {type: string}
@@ -350,14 +370,24 @@ components:
         name: {type: string}
         status: {type: string, enum: [queued, running, ready, failed, canceled]}
         params: {type: object, description: Distillation parameters (contrib, noise, iou, feat, level, ablation).}
-        created: {type: integer, description: Unix seconds.}
-        updated: {type: integer}
+        created: {type: integer, description: "Unix seconds: when the upload was acknowledged (the job enqueued)."}
+        updated: {type: integer, description: Unix seconds of the record's last change.}
+        started: {type: integer, description: Unix seconds when a worker last started the job (absent before).}
+        finished: {type: integer, description: "Unix seconds when the job became ready, failed or canceled (absent before)."}
         attempts: {type: integer, description: Times a worker started the job.}
-        stage: {type: string, description: "running: loading, inject, cluster, saving."}
+        stage: {type: string, enum: [loading, inject, cluster, saving], description: "running: what the job is doing."}
         views_done: {type: integer}
         views_total: {type: integer}
         counts: {type: object, description: "ready: masks, clusters, Gaussians assigned."}
         timings: {type: object, description: "ready: seconds per stage."}
         resident_bytes: {type: integer, description: "ready: bytes held in memory for this scene."}
-        error: {type: string, description: "failed: what went wrong."}
+        error:
+          type: object
+          description: "failed: what went wrong."
+          required: [code, message]
+          properties:
+            code:
+              type: string
+              enum: [invalid_scene, invalid_parameters, too_large, render_failed, storage, internal]
+            message: {type: string}
         links: {$ref: "#/components/schemas/Links"}

@@ -5,9 +5,9 @@
 
 use std::time::Instant;
 
-use lightsplat::render::cpu::PreparedView;
-use lightsplat::render::{Backend, CpuBackend};
-use lightsplat::scene::SceneSource;
+use lightsplat_core::render::cpu::PreparedView;
+use lightsplat_core::render::{Backend, CpuBackend};
+use lightsplat_core::scene::SceneSource;
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);

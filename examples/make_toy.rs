@@ -1,8 +1,8 @@
-//! Writes a constructed toy scene (see `lightsplat::toy`) of any size, e.g. for scaling runs:
+//! Writes a constructed toy scene (see `lightsplat_bench::toy`) of any size, e.g. for scaling runs:
 //!
 //! cargo run --release --example make_toy -- OUT_DIR [gaussians_per_object] [views] [width] [height] [objects] [dim]
 
-use lightsplat::toy::{write_toy_scene, ToySpec};
+use lightsplat_bench::toy::{write_toy_scene, ToySpec};
 
 fn main() -> anyhow::Result<()> {
     let a: Vec<String> = std::env::args().collect();

@@ -12,7 +12,7 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use lightsplat::text::{default_model_path, TextEncoder, TextEncoderOptions};
+use lightsplat_text::{default_model_path, TextEncoder, TextEncoderOptions};
 
 fn stats(mut us: Vec<f64>) -> (f64, f64) {
     us.sort_by(f64::total_cmp);

@@ -7,10 +7,10 @@
 
 use std::path::PathBuf;
 
-use lightsplat::field::Field;
-use lightsplat::query::{self, SelectMode};
-use lightsplat::render::{Backend, CpuBackend};
-use lightsplat::scene::{cameras, SceneSource};
+use lightsplat_core::field::Field;
+use lightsplat_core::query::{self, SelectMode};
+use lightsplat_core::render::{Backend, CpuBackend};
+use lightsplat_core::scene::{cameras, SceneSource};
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
@@ -68,7 +68,7 @@ fn main() -> anyhow::Result<()> {
                 let alpha = CpuBackend.alpha(&g, cam, Some(&subset))?;
                 let path = scene.join(format!("gt/test_masks/{}/{:03}.png", cam.name, qi));
                 let (_, _, gt_mask) =
-                    lightsplat::util::read_binary_png(&path).map_err(anyhow::Error::msg)?;
+                    lightsplat_core::image::read_binary_png(&path).map_err(anyhow::Error::msg)?;
                 let (mut i, mut u) = (0usize, 0usize);
                 for (a, m) in alpha.iter().zip(&gt_mask) {
                     let p = *a > 0.7;

@@ -8,4 +8,4 @@ bash scripts/setup.sh
 export REQUIRE_ORT="${REQUIRE_ORT:-1}"
 export REQUIRE_GPU="${REQUIRE_GPU:-1}"
 export WGPU_BACKEND="${WGPU_BACKEND:-vulkan}"
-cargo test --release --locked 2>&1
+cargo test --workspace --release --locked 2>&1

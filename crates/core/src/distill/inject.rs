@@ -1,0 +1,125 @@
+//! Indexed feature injection (§3.3): turning each view's per-mask contributions into the kept
+//! masks' Gaussian sets G_k and each Gaussian's most influential kept mask.
+
+use crate::render::ViewContributions;
+
+use super::filter::keep_mask;
+use crate::params::DistillParams;
+
+/// Every mask that reached at least one Gaussian, in the order views were processed.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct MaskTable {
+    /// Index of the mask's view (in the scene's sorted view list).
+    pub view: Vec<u32>,
+    /// Row of the mask in the view's `<name>_f.npy`.
+    pub row: Vec<u32>,
+    /// |G_k|.
+    pub size: Vec<u32>,
+    /// Position among the kept masks, or `u32::MAX` when filtered out.
+    pub kept: Vec<u32>,
+}
+
+impl MaskTable {
+    pub fn len(&self) -> usize {
+        self.view.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.view.is_empty()
+    }
+}
+
+/// A mask that survived the 3D-aware filter.
+#[derive(Debug, Clone)]
+pub struct KeptMask {
+    /// Index into [`MaskTable`].
+    pub mask: u32,
+    /// Sorted Gaussian indices (G_k).
+    pub gaussians: Vec<u32>,
+    /// Unit-norm CLIP feature.
+    pub feature: Vec<f32>,
+}
+
+/// Accumulates injection across views. Memory: two values per Gaussian plus the kept sets.
+pub struct Injection {
+    pub masks: MaskTable,
+    pub kept: Vec<KeptMask>,
+    /// Per Gaussian: the largest influence seen on a kept mask, and that mask (kept index).
+    best_influence: Vec<f32>,
+    best_mask: Vec<u32>,
+    pub filter_seconds: f64,
+}
+
+/// No kept mask assigned.
+pub const UNASSIGNED: u32 = u32::MAX;
+
+impl Injection {
+    pub fn new(n_gaussians: usize) -> Self {
+        Injection {
+            masks: MaskTable::default(),
+            kept: Vec::new(),
+            best_influence: vec![0.0; n_gaussians],
+            best_mask: vec![UNASSIGNED; n_gaussians],
+            filter_seconds: 0.0,
+        }
+    }
+
+    /// Adds one view. `features` is the view's K×dim table (local mask order), `rows` their rows in
+    /// the view's `_f.npy`.
+    pub fn add_view(
+        &mut self,
+        view: u32,
+        contributions: ViewContributions,
+        features: &[f32],
+        rows: &[u32],
+        dim: usize,
+        params: &DistillParams,
+    ) {
+        let started = std::time::Instant::now();
+        let noise = params.effective_noise();
+        for mc in contributions.masks {
+            let local = mc.mask as usize;
+            let mask_index = self.masks.len() as u32;
+            let size = mc.gaussians.len() as u32;
+            self.masks.view.push(view);
+            self.masks
+                .row
+                .push(rows.get(local).copied().unwrap_or(u32::MAX));
+            self.masks.size.push(size);
+            let feature = features.get(local * dim..(local + 1) * dim);
+            let Some(feature) = feature.filter(|_| keep_mask(size, noise)) else {
+                self.masks.kept.push(UNASSIGNED);
+                continue;
+            };
+            let kept_index = self.kept.len() as u32;
+            self.masks.kept.push(kept_index);
+            for (&g, &inf) in mc.gaussians.iter().zip(&mc.influence) {
+                let g = g as usize;
+                // Strictly greater: ties go to the earlier mask, deterministically.
+                if inf > self.best_influence[g] {
+                    self.best_influence[g] = inf;
+                    self.best_mask[g] = kept_index;
+                }
+            }
+            self.kept.push(KeptMask {
+                mask: mask_index,
+                gaussians: mc.gaussians,
+                feature: normalized(feature),
+            });
+        }
+        self.filter_seconds += started.elapsed().as_secs_f64();
+    }
+
+    /// Each Gaussian's most influential kept mask (kept index) or [`UNASSIGNED`].
+    pub fn assignment(&self) -> &[u32] {
+        &self.best_mask
+    }
+}
+
+pub fn normalized(v: &[f32]) -> Vec<f32> {
+    let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+    if n > 0.0 {
+        v.iter().map(|x| x / n).collect()
+    } else {
+        v.to_vec()
+    }
+}

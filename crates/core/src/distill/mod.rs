@@ -1,0 +1,211 @@
+//! The LightSplat distillation pipeline: fused render + injection per view, 3D-aware filtering,
+//! single-step clustering, cluster features, and the u16 cluster-id field.
+
+pub mod cluster;
+pub mod filter;
+pub mod inject;
+
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+pub use crate::field::meta::{Counts, DistillReport, Timings};
+pub use crate::params::{Ablation, DistillOverrides, DistillParams, Preset};
+
+use crate::field::{Field, MaskProvenance, NO_CLUSTER};
+use crate::render::{Backend, RenderError};
+use crate::scene::{Gaussians, SceneError, SceneSource};
+use inject::{Injection, UNASSIGNED};
+
+#[derive(Debug, thiserror::Error)]
+pub enum DistillError {
+    #[error(transparent)]
+    Scene(#[from] SceneError),
+    #[error("rendering view {view}: {source}")]
+    Render {
+        view: String,
+        #[source]
+        source: RenderError,
+    },
+    #[error("invalid parameters: {0}")]
+    Params(String),
+    #[error("{clusters} clusters exceed the u16 field's limit of 65534; raise --noise or lower --iou/--feat")]
+    TooManyClusters { clusters: usize },
+    #[error("the scene has {0} Gaussians; cluster ids are indexed by u32 (at most 4294967295)")]
+    TooManyGaussians(usize),
+    #[error("view {view} has feature dimension {found}, the scene's is {expected}")]
+    FeatureDim {
+        view: String,
+        expected: usize,
+        found: usize,
+    },
+    #[error("canceled")]
+    Canceled,
+}
+
+/// Pipeline stages reported to [`Progress`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stage {
+    Inject,
+    Cluster,
+}
+
+/// Observer of a running distillation; also the cancellation point (checked between views).
+pub trait Progress: Sync {
+    fn stage(&self, _stage: Stage) {}
+    fn view_done(&self, _done: usize, _total: usize, _name: &str) {}
+    fn canceled(&self) -> bool {
+        false
+    }
+}
+
+/// A progress observer that does nothing.
+pub struct Silent;
+impl Progress for Silent {}
+
+/// Distills `source` (whose Gaussians are `gaussians`) into a cluster-id field.
+pub fn distill(
+    source: &SceneSource,
+    gaussians: &Gaussians,
+    backend: &dyn Backend,
+    params: &DistillParams,
+    progress: &dyn Progress,
+) -> Result<(Field, DistillReport), DistillError> {
+    params.validate().map_err(DistillError::Params)?;
+    if gaussians.len() > u32::MAX as usize {
+        return Err(DistillError::TooManyGaussians(gaussians.len()));
+    }
+    let started = Instant::now();
+    let dim = source.feature_dim;
+    let mut timings = Timings::default();
+    let mut counts = Counts {
+        gaussians: gaussians.len(),
+        views: source.views.len(),
+        ..Default::default()
+    };
+    let mut injection = Injection::new(gaussians.len());
+    progress.stage(Stage::Inject);
+
+    // Loading the next view's npy files overlaps with rasterizing the current one.
+    let total_views = source.views.len();
+    std::thread::scope(|scope| -> Result<(), DistillError> {
+        let (tx, rx) = std::sync::mpsc::sync_channel(1);
+        let level = params.level;
+        let views = &source.views;
+        scope.spawn(move || {
+            for v in views {
+                if tx.send(v.load(level)).is_err() {
+                    break;
+                }
+            }
+        });
+        for (i, _) in views.iter().enumerate() {
+            if progress.canceled() {
+                return Err(DistillError::Canceled);
+            }
+            let wait = Instant::now();
+            let loaded = match rx.recv() {
+                Ok(v) => v?,
+                Err(_) => return Err(DistillError::Canceled),
+            };
+            timings.load_wait += wait.elapsed().as_secs_f64();
+            if loaded.dim != dim {
+                return Err(DistillError::FeatureDim {
+                    view: loaded.name,
+                    expected: dim,
+                    found: loaded.dim,
+                });
+            }
+            counts.masks_in_tables += loaded.feature_rows.len();
+            counts.masks_visible += loaded.masks_visible;
+            let render_started = Instant::now();
+            let contributions = backend
+                .contributions(gaussians, &loaded.camera, &loaded.mask_ids, params.contrib)
+                .map_err(|source| DistillError::Render {
+                    view: loaded.name.clone(),
+                    source,
+                })?;
+            timings.render_inject += render_started.elapsed().as_secs_f64();
+            injection.add_view(
+                i as u32,
+                contributions,
+                &loaded.features,
+                &loaded.feature_rows,
+                dim,
+                params,
+            );
+            progress.view_done(i + 1, total_views, &loaded.name);
+        }
+        Ok(())
+    })?;
+    timings.filter = injection.filter_seconds;
+    counts.masks_with_gaussians = injection.masks.len();
+    counts.masks_kept = injection.kept.len();
+    counts.kept_memberships = injection.kept.iter().map(|m| m.gaussians.len()).sum();
+
+    progress.stage(Stage::Cluster);
+    let cluster_started = Instant::now();
+    let clustering = cluster::cluster(&injection.kept, gaussians.len(), params);
+    if clustering.n_clusters > (u16::MAX - 1) as usize {
+        return Err(DistillError::TooManyClusters {
+            clusters: clustering.n_clusters,
+        });
+    }
+    let features = cluster::cluster_features(&injection.kept, &clustering, dim);
+    let mut cluster_sizes = vec![0u32; clustering.n_clusters];
+    let cluster_ids: Vec<u16> = injection
+        .assignment()
+        .iter()
+        .map(|&k| {
+            if k == UNASSIGNED {
+                NO_CLUSTER
+            } else {
+                let c = clustering.mask_cluster[k as usize];
+                cluster_sizes[c as usize] += 1;
+                c as u16
+            }
+        })
+        .collect();
+    timings.cluster = cluster_started.elapsed().as_secs_f64();
+    timings.total = started.elapsed().as_secs_f64();
+
+    counts.graph_edges = clustering.n_edges;
+    counts.overlapping_mask_pairs = clustering.n_overlapping_pairs;
+    counts.clusters = clustering.n_clusters;
+    counts.clusters_nonempty = cluster_sizes.iter().filter(|&&s| s > 0).count();
+    counts.gaussians_assigned = cluster_sizes.iter().map(|&s| s as usize).sum();
+
+    let masks = &injection.masks;
+    let mask_cluster = masks
+        .kept
+        .iter()
+        .map(|&k| {
+            if k == UNASSIGNED {
+                -1
+            } else {
+                clustering.mask_cluster[k as usize] as i32
+            }
+        })
+        .collect();
+    let provenance = MaskProvenance {
+        view: masks.view.clone(),
+        row: masks.row.clone(),
+        size: masks.size.clone(),
+        cluster: mask_cluster,
+    };
+    let field = Field {
+        cluster_ids,
+        cluster_features: features,
+        dim,
+        cluster_sizes,
+        masks: provenance,
+    };
+    let report = DistillReport {
+        params: *params,
+        backend: backend.name(),
+        counts,
+        timings,
+    };
+    Ok((field, report))
+}

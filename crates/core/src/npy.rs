@@ -1,0 +1,253 @@
+//! The one `.npy` reader and writer. Reading is bounded: the header is size-checked before
+//! `npyz` parses it, and the data length is checked against the file before anything is
+//! allocated, so a hostile header cannot make us allocate. Every `.npy` the project reads (mask
+//! maps, feature tables, query embeddings, ground truth) goes through [`read_info`].
+
+use std::fs::File;
+use std::io::{BufReader, BufWriter, Read, Seek, SeekFrom, Write};
+use std::path::Path;
+
+use npyz::{DType, NpyFile, NpyHeader, Order, TypeChar, WriterBuilder};
+
+use crate::scene::SceneError;
+
+/// numpy writes headers of ~128 bytes; anything past this is corruption.
+const MAX_HEADER_BYTES: usize = 1 << 20;
+
+/// The element type of a plain numeric array.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Scalar {
+    F32,
+    F64,
+    I16,
+    I32,
+    I64,
+}
+
+impl Scalar {
+    fn size(self) -> u64 {
+        match self {
+            Scalar::I16 => 2,
+            Scalar::F32 | Scalar::I32 => 4,
+            Scalar::F64 | Scalar::I64 => 8,
+        }
+    }
+}
+
+/// What the header says, already validated: C order, a plain numeric dtype, and a file length
+/// that matches the shape exactly.
+#[derive(Clone)]
+pub struct NpyInfo {
+    pub shape: Vec<u64>,
+    /// numpy's type string, e.g. `<f4`.
+    pub descr: String,
+    pub scalar: Scalar,
+    /// Product of `shape`.
+    pub len: u64,
+    header: NpyHeader,
+    data_offset: u64,
+}
+
+impl std::fmt::Debug for NpyInfo {
+    // `NpyHeader` has no Debug; its content is shape and dtype, shown here.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("NpyInfo")
+            .field("shape", &self.shape)
+            .field("descr", &self.descr)
+            .field("data_offset", &self.data_offset)
+            .finish()
+    }
+}
+
+/// Reads and validates the header only (cheap: a few hundred bytes).
+pub fn read_info(path: &Path) -> Result<NpyInfo, SceneError> {
+    let mut f = File::open(path).map_err(|e| SceneError::io(path, e))?;
+    let file_len = f.metadata().map_err(|e| SceneError::io(path, e))?.len();
+    let bad = |m: String| SceneError::malformed(path, m);
+
+    let mut pre = [0u8; 8];
+    f.read_exact(&mut pre)
+        .map_err(|_| bad("not a .npy file (shorter than its magic)".into()))?;
+    let [m0, m1, m2, m3, m4, m5, major, _minor] = pre;
+    if [m0, m1, m2, m3, m4, m5] != *b"\x93NUMPY" {
+        return Err(bad("not a .npy file (bad magic)".into()));
+    }
+    // Version 1 stores the header length as u16, versions 2 and 3 as u32 (both little endian).
+    let len_bytes = match major {
+        1 => 2usize,
+        2 | 3 => 4,
+        v => return Err(bad(format!("unsupported .npy version {v}"))),
+    };
+    let mut len_buf = [0u8; 4];
+    f.read_exact(len_buf.get_mut(..len_bytes).unwrap_or_default())
+        .map_err(|_| bad("truncated .npy header".into()))?;
+    let header_len = u32::from_le_bytes(len_buf) as usize;
+    let prefix_len = 8 + len_bytes;
+    if header_len > MAX_HEADER_BYTES || (prefix_len + header_len) as u64 > file_len {
+        return Err(bad(format!(
+            "truncated or corrupt .npy header (claims {header_len} bytes, file has {file_len})"
+        )));
+    }
+    let mut bytes = Vec::with_capacity(prefix_len + header_len);
+    bytes.extend_from_slice(&pre);
+    bytes.extend_from_slice(len_buf.get(..len_bytes).unwrap_or_default());
+    bytes.resize(prefix_len + header_len, 0);
+    f.read_exact(bytes.get_mut(prefix_len..).unwrap_or_default())
+        .map_err(|_| bad("truncated .npy header".into()))?;
+
+    // npyz multiplies the dimensions without overflow checks; refuse absurd shapes first.
+    let text = String::from_utf8_lossy(bytes.get(prefix_len..).unwrap_or_default()).into_owned();
+    check_shape_product(&text).map_err(&bad)?;
+
+    let header = NpyHeader::from_reader(bytes.as_slice())
+        .map_err(|e| bad(format!("invalid .npy header: {e}")))?;
+    if header.order() != Order::C {
+        return Err(bad(
+            "fortran_order arrays are not supported; expected C order".into(),
+        ));
+    }
+    let DType::Plain(ts) = header.dtype() else {
+        return Err(bad(format!(
+            "expected a plain numeric dtype, found {:?}",
+            header.dtype()
+        )));
+    };
+    let scalar = match (ts.type_char(), ts.size_field()) {
+        (TypeChar::Float, 4) => Scalar::F32,
+        (TypeChar::Float, 8) => Scalar::F64,
+        (TypeChar::Int, 2) => Scalar::I16,
+        (TypeChar::Int, 4) => Scalar::I32,
+        (TypeChar::Int, 8) => Scalar::I64,
+        _ => return Err(bad(format!("unsupported dtype {ts}"))),
+    };
+    let shape = header.shape().to_vec();
+    let len = shape
+        .iter()
+        .try_fold(1u64, |a, &d| a.checked_mul(d))
+        .ok_or_else(|| bad(format!("shape {shape:?} overflows")))?;
+    let data_offset = (prefix_len + header_len) as u64;
+    let need = len
+        .checked_mul(scalar.size())
+        .and_then(|b| b.checked_add(data_offset))
+        .ok_or_else(|| bad(format!("shape {shape:?} overflows")))?;
+    if file_len < need {
+        return Err(bad(format!(
+            "truncated: shape {shape:?} of {ts} needs {need} bytes, file has {file_len}"
+        )));
+    }
+    if file_len > need {
+        return Err(bad(format!(
+            "{} unexpected trailing bytes after the {shape:?} array",
+            file_len - need
+        )));
+    }
+    Ok(NpyInfo {
+        shape,
+        descr: ts.to_string(),
+        scalar,
+        len,
+        header,
+        data_offset,
+    })
+}
+
+/// Finds `'shape': (a, b, ...)` in the header text and checks the product fits in u64.
+fn check_shape_product(text: &str) -> Result<(), String> {
+    let Some(after) = text.split_once("'shape'").map(|(_, r)| r) else {
+        return Ok(()); // npyz reports the missing key
+    };
+    let Some(inner) = after
+        .split_once('(')
+        .and_then(|(_, r)| r.split_once(')'))
+        .map(|(i, _)| i)
+    else {
+        return Ok(());
+    };
+    let mut product = 1u64;
+    for tok in inner.split(',').map(str::trim).filter(|t| !t.is_empty()) {
+        let d: u64 = tok
+            .parse()
+            .map_err(|_| format!("shape dimension {tok:?} not understood"))?;
+        product = product
+            .checked_mul(d)
+            .ok_or_else(|| format!("shape ({inner}) overflows"))?;
+    }
+    Ok(())
+}
+
+/// Reads the whole array as `T` (the caller picked `T` from `info.scalar`). The allocation is
+/// bounded by the file size, which `read_info` matched against the shape.
+pub fn read_data<T: npyz::Deserialize>(path: &Path, info: &NpyInfo) -> Result<Vec<T>, SceneError> {
+    let mut f = File::open(path).map_err(|e| SceneError::io(path, e))?;
+    f.seek(SeekFrom::Start(info.data_offset))
+        .map_err(|e| SceneError::io(path, e))?;
+    NpyFile::with_header(info.header.clone(), BufReader::new(f))
+        .into_vec::<T>()
+        .map_err(|e| SceneError::malformed(path, format!("reading {} data: {e}", info.descr)))
+}
+
+/// Reads a whole array of any float dtype (`<f4`, `<f8`) as `f32`, with its shape.
+pub fn read_f32(path: &Path) -> Result<(Vec<u64>, Vec<f32>), SceneError> {
+    let info = read_info(path)?;
+    let data = match info.scalar {
+        Scalar::F32 => read_data::<f32>(path, &info)?,
+        Scalar::F64 => read_data::<f64>(path, &info)?
+            .into_iter()
+            .map(|v| v as f32)
+            .collect(),
+        _ => {
+            return Err(SceneError::malformed(
+                path,
+                format!("dtype {}, expected float32 or float64", info.descr),
+            ))
+        }
+    };
+    Ok((info.shape, data))
+}
+
+/// Reads a whole array of any integer dtype (`<i2`, `<i4`, `<i8`) as `i32`, with its shape.
+pub fn read_i32(path: &Path) -> Result<(Vec<u64>, Vec<i32>), SceneError> {
+    let info = read_info(path)?;
+    let data = match info.scalar {
+        Scalar::I16 => read_data::<i16>(path, &info)?
+            .into_iter()
+            .map(i32::from)
+            .collect(),
+        Scalar::I32 => read_data::<i32>(path, &info)?,
+        Scalar::I64 => read_data::<i64>(path, &info)?
+            .into_iter()
+            .map(|v| {
+                i32::try_from(v).map_err(|_| {
+                    SceneError::malformed(path, format!("value {v} does not fit in int32"))
+                })
+            })
+            .collect::<Result<_, _>>()?,
+        _ => {
+            return Err(SceneError::malformed(
+                path,
+                format!("dtype {}, expected an integer dtype", info.descr),
+            ))
+        }
+    };
+    Ok((info.shape, data))
+}
+
+/// Writes a C-order array of `shape` (dtype from `T`: `<i4`, `<f4`, ...).
+pub fn write<T: npyz::Serialize + npyz::AutoSerialize + Copy>(
+    path: &Path,
+    shape: &[u64],
+    data: &[T],
+) -> Result<(), SceneError> {
+    let io = |e| SceneError::io(path, e);
+    let mut file = BufWriter::new(File::create(path).map_err(io)?);
+    let mut w = npyz::WriteOptions::<T>::new()
+        .default_dtype()
+        .shape(shape)
+        .writer(&mut file)
+        .begin_nd()
+        .map_err(io)?;
+    w.extend(data.iter().copied()).map_err(io)?;
+    w.finish().map_err(io)?;
+    // Flush explicitly: BufWriter's drop would swallow a write error.
+    file.flush().map_err(io)
+}

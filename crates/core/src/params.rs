@@ -1,0 +1,195 @@
+//! Distillation hyperparameters: the paper's per-dataset presets, the per-value overrides a
+//! user gives (the same type on the command line and in the HTTP API), and the Table 4
+//! ablations.
+
+use serde::{Deserialize, Serialize};
+
+/// The paper's per-dataset settings (supplement §B.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
+pub enum Preset {
+    /// LERF-OVS: (contrib 0.04, noise 200, IoU 0.6, feat 0.75).
+    #[default]
+    Lerf,
+    /// ScanNet: (0.04, 500, 0.35, 0.8).
+    Scannet,
+    /// DL3DV-OVS: (0.09, 450, 0.5, 0.8).
+    Dl3dv,
+}
+
+impl std::str::FromStr for Preset {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.to_ascii_lowercase().as_str() {
+            "lerf" => Ok(Preset::Lerf),
+            "scannet" => Ok(Preset::Scannet),
+            "dl3dv" => Ok(Preset::Dl3dv),
+            other => Err(format!(
+                "unknown preset {other:?} (expected lerf, scannet or dl3dv)"
+            )),
+        }
+    }
+}
+
+/// Which part of the method to switch off (the paper's Table 4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Ablation {
+    /// The full method.
+    #[default]
+    None,
+    /// Keep every mask that reached at least one Gaussian (no 3D-aware filtering).
+    NoFilter,
+    /// Edges by 3D IoU alone (no CLIP cosine condition).
+    NoSemantic,
+    /// Edges by CLIP cosine alone (no 3D IoU condition).
+    NoGeometric,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DistillParams {
+    /// τ_contrib: minimum w = α·T for a Gaussian to join a mask's set.
+    pub contrib: f32,
+    /// τ_noise: minimum |G_k| for a mask to be kept.
+    pub noise: u32,
+    /// τ_IoU: minimum 3D IoU of two masks' Gaussian sets for an edge.
+    pub iou: f32,
+    /// τ_feat: minimum cosine of two masks' CLIP features for an edge.
+    pub feat: f32,
+    /// LangSplat mask level (0 default, 1 small, 2 medium, 3 large).
+    pub level: usize,
+    pub ablation: Ablation,
+}
+
+impl DistillParams {
+    pub fn preset(preset: Preset) -> Self {
+        let (contrib, noise, iou, feat) = match preset {
+            Preset::Lerf => (0.04, 200, 0.6, 0.75),
+            Preset::Scannet => (0.04, 500, 0.35, 0.8),
+            Preset::Dl3dv => (0.09, 450, 0.5, 0.8),
+        };
+        DistillParams {
+            contrib,
+            noise,
+            iou,
+            feat,
+            level: 3,
+            ablation: Ablation::None,
+        }
+    }
+
+    /// Rejects values that cannot mean anything (a clear error instead of an empty field).
+    pub fn validate(&self) -> Result<(), String> {
+        let unit = |name: &str, v: f32, lo: f32| {
+            if v.is_finite() && v >= lo && v <= 1.0 {
+                Ok(())
+            } else {
+                Err(format!("{name} must be in [{lo}, 1], got {v}"))
+            }
+        };
+        unit("contrib", self.contrib, 0.0)?;
+        unit("iou", self.iou, 0.0)?;
+        unit("feat", self.feat, -1.0)?;
+        if self.level > 3 {
+            return Err(format!(
+                "level must be 0..=3 (LangSplat has four), got {}",
+                self.level
+            ));
+        }
+        Ok(())
+    }
+
+    /// τ_noise in force (0 under the no-filter ablation).
+    pub fn effective_noise(&self) -> u32 {
+        if self.ablation == Ablation::NoFilter {
+            0
+        } else {
+            self.noise
+        }
+    }
+}
+
+impl Default for DistillParams {
+    fn default() -> Self {
+        DistillParams::preset(Preset::Lerf)
+    }
+}
+
+/// A preset with per-value overrides: what a user asks for, on the command line
+/// (`--preset --contrib --noise --iou --feat --level`) and in an upload's query string alike.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::Args))]
+#[serde(deny_unknown_fields)]
+pub struct DistillOverrides {
+    /// Dataset preset for (contrib, noise, iou, feat): lerf (0.04, 200, 0.6, 0.75), scannet
+    /// (0.04, 500, 0.35, 0.8), dl3dv (0.09, 450, 0.5, 0.8).
+    #[cfg_attr(feature = "clap", arg(long, value_enum, default_value_t = Preset::Lerf))]
+    #[serde(default)]
+    pub preset: Preset,
+    /// τ_contrib: minimum α·T for a Gaussian to join a mask (default: the preset's).
+    #[cfg_attr(feature = "clap", arg(long))]
+    pub contrib: Option<f32>,
+    /// τ_noise: minimum Gaussians for a mask to be kept (default: the preset's).
+    #[cfg_attr(feature = "clap", arg(long))]
+    pub noise: Option<u32>,
+    /// τ_IoU: minimum 3D IoU for an edge between two masks (default: the preset's).
+    #[cfg_attr(feature = "clap", arg(long))]
+    pub iou: Option<f32>,
+    /// τ_feat: minimum CLIP cosine for an edge between two masks (default: the preset's).
+    #[cfg_attr(feature = "clap", arg(long))]
+    pub feat: Option<f32>,
+    /// LangSplat mask level: 0 default, 1 small, 2 medium, 3 large (default 3).
+    #[cfg_attr(feature = "clap", arg(long))]
+    pub level: Option<usize>,
+}
+
+impl DistillOverrides {
+    /// The preset with every given value in its place, validated.
+    pub fn resolve(&self) -> Result<DistillParams, String> {
+        let mut p = DistillParams::preset(self.preset);
+        p.contrib = self.contrib.unwrap_or(p.contrib);
+        p.noise = self.noise.unwrap_or(p.noise);
+        p.iou = self.iou.unwrap_or(p.iou);
+        p.feat = self.feat.unwrap_or(p.feat);
+        p.level = self.level.unwrap_or(p.level);
+        p.validate()?;
+        Ok(p)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn overrides_replace_only_what_they_name() {
+        let o = DistillOverrides {
+            preset: Preset::Scannet,
+            noise: Some(50),
+            ..Default::default()
+        };
+        let p = o.resolve().unwrap();
+        assert_eq!(
+            p,
+            DistillParams {
+                noise: 50,
+                ..DistillParams::preset(Preset::Scannet)
+            }
+        );
+        assert_eq!(
+            DistillOverrides::default().resolve().unwrap(),
+            DistillParams::default()
+        );
+        let bad = DistillOverrides {
+            iou: Some(1.5),
+            ..Default::default()
+        };
+        assert!(bad.resolve().unwrap_err().contains("iou"));
+        let bad = DistillOverrides {
+            level: Some(4),
+            ..Default::default()
+        };
+        assert!(bad.resolve().unwrap_err().contains("level"));
+    }
+}

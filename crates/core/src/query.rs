@@ -1,0 +1,287 @@
+//! The query core: select Gaussians by a query embedding, segment by a list of class
+//! embeddings, and render a selection's mask. Knows nothing of HTTP or text.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::field::{Field, NO_CLUSTER};
+use crate::render::{Backend, RenderError};
+use crate::scene::{Camera, Gaussians};
+
+/// Default δ of the multi-instance mode: every cluster whose cosine is within δ of the best one
+/// is selected too. Chosen on a synthetic `lerf` scene kept out of the reported results (seed 3):
+/// LERF-OVS mIoU 53.2 / 71.0 / 81.7 / 73.2 at δ = 0.01 / 0.02 / 0.05 / 0.10 (top1: 23.4) with
+/// the first generator; the current one (class directions from the test encoder) prefers 0.10
+/// (83.3 vs 76.2), kept at 0.05 for the reasons in README "Selection modes".
+pub const DEFAULT_MULTI_DELTA: f32 = 0.05;
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase", tag = "mode")]
+pub enum SelectMode {
+    /// The single best cluster (OpenGaussian protocol).
+    Top1,
+    /// The best cluster and every other one with cosine ≥ best − delta.
+    Multi { delta: f32 },
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScoredCluster {
+    pub id: u16,
+    pub score: f32,
+    pub gaussians: u32,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Selection {
+    /// Selected clusters, best first.
+    pub clusters: Vec<ScoredCluster>,
+    /// Selected Gaussian indices, ascending.
+    pub indices: Vec<u32>,
+}
+
+impl Selection {
+    /// One flag per Gaussian.
+    pub fn mask(&self, n_gaussians: usize) -> Vec<bool> {
+        let mut m = vec![false; n_gaussians];
+        for &i in &self.indices {
+            if let Some(slot) = m.get_mut(i as usize) {
+                *slot = true;
+            }
+        }
+        m
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum QueryError {
+    #[error(
+        "query embedding has dimension {found}, the scene's features have dimension {expected}"
+    )]
+    Dimension { expected: usize, found: usize },
+    #[error("query embedding {0}")]
+    BadEmbedding(String),
+    #[error("the field has no clusters (nothing was distilled)")]
+    EmptyField,
+    #[error("multi-mode delta must be a finite number ≥ 0, got {0}")]
+    BadDelta(f32),
+    #[error("{path}: {message}")]
+    File { path: String, message: String },
+    #[error(transparent)]
+    Render(#[from] RenderError),
+}
+
+/// Checks and L2-normalises a query embedding.
+pub fn normalize_query(embedding: &[f32], dim: usize) -> Result<Vec<f32>, QueryError> {
+    if embedding.len() != dim {
+        return Err(QueryError::Dimension {
+            expected: dim,
+            found: embedding.len(),
+        });
+    }
+    if let Some(i) = embedding.iter().position(|v| !v.is_finite()) {
+        return Err(QueryError::BadEmbedding(format!(
+            "has a non-finite value at index {i}"
+        )));
+    }
+    let norm = embedding.iter().map(|v| v * v).sum::<f32>().sqrt();
+    if norm == 0.0 {
+        return Err(QueryError::BadEmbedding("is all zeros".into()));
+    }
+    Ok(embedding.iter().map(|v| v / norm).collect())
+}
+
+/// Cosine of the query against every cluster (features are unit-norm).
+pub fn cluster_scores(field: &Field, query: &[f32]) -> Result<Vec<f32>, QueryError> {
+    let q = normalize_query(query, field.dim)?;
+    Ok((0..field.n_clusters())
+        .map(|c| {
+            field
+                .cluster_feature(c)
+                .iter()
+                .zip(&q)
+                .map(|(a, b)| a * b)
+                .sum()
+        })
+        .collect())
+}
+
+/// Selects Gaussians for a query embedding.
+pub fn select(field: &Field, query: &[f32], mode: SelectMode) -> Result<Selection, QueryError> {
+    if let SelectMode::Multi { delta } = mode {
+        if !(delta.is_finite() && delta >= 0.0) {
+            return Err(QueryError::BadDelta(delta));
+        }
+    }
+    let scores = cluster_scores(field, query)?;
+    // Clusters that own no Gaussian cannot be selected: they would return nothing.
+    let mut ranked: Vec<(usize, f32)> = scores
+        .iter()
+        .copied()
+        .enumerate()
+        .filter(|&(c, _)| field.cluster_sizes[c] > 0)
+        .collect();
+    if ranked.is_empty() {
+        return Err(QueryError::EmptyField);
+    }
+    ranked.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+    let best = ranked[0].1;
+    let chosen: Vec<(usize, f32)> = match mode {
+        SelectMode::Top1 => ranked[..1].to_vec(),
+        SelectMode::Multi { delta } => ranked
+            .into_iter()
+            .take_while(|&(_, s)| s >= best - delta)
+            .collect(),
+    };
+    let mut wanted = vec![false; field.n_clusters()];
+    for &(c, _) in &chosen {
+        wanted[c] = true;
+    }
+    let indices = field
+        .cluster_ids
+        .iter()
+        .enumerate()
+        .filter(|&(_, &id)| id != NO_CLUSTER && wanted[id as usize])
+        .map(|(i, _)| i as u32)
+        .collect();
+    let clusters = chosen
+        .into_iter()
+        .map(|(c, score)| ScoredCluster {
+            id: c as u16,
+            score,
+            gaussians: field.cluster_sizes[c],
+        })
+        .collect();
+    Ok(Selection { clusters, indices })
+}
+
+/// Label of a Gaussian that belongs to no cluster in [`segment`].
+pub const NO_LABEL: i32 = -1;
+
+/// 3D semantic segmentation: each cluster takes the class whose embedding is most similar to its
+/// feature; each Gaussian takes its cluster's class ([`NO_LABEL`] for none).
+/// `classes` is K × dim, row-major.
+pub fn segment(field: &Field, classes: &[f32], k: usize) -> Result<Vec<i32>, QueryError> {
+    if k == 0 {
+        return Err(QueryError::BadEmbedding("list is empty".into()));
+    }
+    if classes.len() != k * field.dim {
+        return Err(QueryError::Dimension {
+            expected: field.dim,
+            found: classes.len() / k,
+        });
+    }
+    let mut normalized = Vec::with_capacity(classes.len());
+    for row in classes.chunks(field.dim) {
+        normalized.extend(normalize_query(row, field.dim)?);
+    }
+    let cluster_label: Vec<i32> = (0..field.n_clusters())
+        .map(|c| {
+            let f = field.cluster_feature(c);
+            let mut best = (NO_LABEL, f32::NEG_INFINITY);
+            for (j, row) in normalized.chunks(field.dim).enumerate() {
+                let s: f32 = f.iter().zip(row).map(|(a, b)| a * b).sum();
+                if s > best.1 {
+                    best = (j as i32, s);
+                }
+            }
+            best.0
+        })
+        .collect();
+    Ok(field
+        .cluster_ids
+        .iter()
+        .map(|&id| {
+            if id == NO_CLUSTER {
+                NO_LABEL
+            } else {
+                cluster_label[id as usize]
+            }
+        })
+        .collect())
+}
+
+/// Accumulated alpha of the selected Gaussians seen from `camera` (row-major, 0..1).
+pub fn render_selection(
+    backend: &dyn Backend,
+    gaussians: &Gaussians,
+    camera: &Camera,
+    selection: &Selection,
+) -> Result<Vec<f32>, QueryError> {
+    let subset = selection.mask(gaussians.len());
+    Ok(backend.alpha(gaussians, camera, Some(&subset))?)
+}
+
+fn file_err(path: &Path, message: impl Into<String>) -> QueryError {
+    QueryError::File {
+        path: path.display().to_string(),
+        message: message.into(),
+    }
+}
+
+/// The reader's message without the path it starts with (the caller names the path once).
+fn strip_path(path: &Path, e: crate::scene::SceneError) -> String {
+    let text = e.to_string();
+    let prefix = format!("{}: ", path.display());
+    text.strip_prefix(&prefix)
+        .map(str::to_string)
+        .unwrap_or(text)
+}
+
+/// Reads query embeddings: `.npy` float32 or float64 of shape (D,) or (K, D), or `.json` (a list of numbers
+/// or a list of lists). Returns the flat rows and K.
+pub fn read_embeddings(path: &Path) -> Result<(Vec<f32>, usize), QueryError> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    match ext.as_str() {
+        "npy" => {
+            let (shape, data) =
+                crate::npy::read_f32(path).map_err(|e| file_err(path, strip_path(path, e)))?;
+            let k = match shape.as_slice() {
+                [_] => 1,
+                [k, _] => *k as usize,
+                _ => {
+                    return Err(file_err(
+                        path,
+                        format!("shape {shape:?}, expected (D,) or (K, D)"),
+                    ))
+                }
+            };
+            Ok((data, k))
+        }
+        "json" => {
+            let bytes = std::fs::read(path).map_err(|e| file_err(path, e.to_string()))?;
+            let v: serde_json::Value = serde_json::from_slice(&bytes)
+                .map_err(|e| file_err(path, format!("not JSON: {e}")))?;
+            let as_row = |v: &serde_json::Value| -> Option<Vec<f32>> {
+                v.as_array()?
+                    .iter()
+                    .map(|x| x.as_f64().map(|f| f as f32))
+                    .collect()
+            };
+            if let Some(row) = as_row(&v) {
+                return Ok((row, 1));
+            }
+            let rows: Option<Vec<Vec<f32>>> = v
+                .as_array()
+                .map(|a| a.iter().map(as_row).collect())
+                .flatten();
+            let rows = rows.ok_or_else(|| {
+                file_err(
+                    path,
+                    "expected a list of numbers or a list of lists of numbers",
+                )
+            })?;
+            let d = rows.first().map(|r| r.len()).unwrap_or(0);
+            if rows.iter().any(|r| r.len() != d) {
+                return Err(file_err(path, "rows have different lengths"));
+            }
+            let k = rows.len();
+            Ok((rows.concat(), k))
+        }
+        _ => Err(file_err(path, "expected a .npy or .json file")),
+    }
+}

@@ -1,0 +1,187 @@
+//! Rendering: the shared projection math, the CPU tile rasterizer, and the [`Backend`] trait
+//! the GPU backend (crate `lightsplat-gpu`) implements too.
+
+pub mod contrib;
+pub mod cpu;
+pub mod project;
+pub mod sh;
+
+pub use contrib::{MaskContributions, ViewContributions};
+
+use crate::scene::{Camera, Gaussians};
+
+#[derive(Debug, thiserror::Error)]
+pub enum RenderError {
+    #[error("mask map has {found} pixels but the camera {camera} is {width}x{height}")]
+    MaskSize {
+        camera: String,
+        width: u32,
+        height: u32,
+        found: usize,
+    },
+    #[error("subset has {found} entries but the scene has {expected} Gaussians")]
+    SubsetSize { expected: usize, found: usize },
+    #[error("image size {width}x{height} of camera {camera} is empty or too large")]
+    ImageSize {
+        camera: String,
+        width: u32,
+        height: u32,
+    },
+    #[error("GPU backend: {0}")]
+    Device(String),
+}
+
+/// What every rendering backend provides. The CPU implementation is the reference.
+pub trait Backend: Send + Sync {
+    fn name(&self) -> String;
+
+    /// Fused injection for one view: rasterize and gather, per mask of `mask_ids` (local index per
+    /// pixel, −1 background), the Gaussians blended there with w = α·T ≥ `threshold` and their
+    /// summed weights.
+    fn contributions(
+        &self,
+        gaussians: &Gaussians,
+        camera: &Camera,
+        mask_ids: &[i32],
+        threshold: f32,
+    ) -> Result<ViewContributions, RenderError>;
+
+    /// Accumulated alpha (1 − T) per pixel, row-major, rendering only the Gaussians where
+    /// `subset[i]` is true (all of them when `None`).
+    fn alpha(
+        &self,
+        gaussians: &Gaussians,
+        camera: &Camera,
+        subset: Option<&[bool]>,
+    ) -> Result<Vec<f32>, RenderError>;
+
+    /// Colour image (SH up to degree 3) over `background`, row-major.
+    fn rgb(
+        &self,
+        gaussians: &Gaussians,
+        camera: &Camera,
+        background: [f32; 3],
+    ) -> Result<Vec<[f32; 3]>, RenderError>;
+}
+
+/// Largest image the renderer accepts (per side); larger sizes are almost certainly bad input.
+pub const MAX_IMAGE_SIDE: u32 = 16384;
+
+pub fn check_image(camera: &Camera) -> Result<(), RenderError> {
+    if camera.width == 0
+        || camera.height == 0
+        || camera.width > MAX_IMAGE_SIDE
+        || camera.height > MAX_IMAGE_SIDE
+    {
+        return Err(RenderError::ImageSize {
+            camera: camera.name.clone(),
+            width: camera.width,
+            height: camera.height,
+        });
+    }
+    Ok(())
+}
+
+/// The checks every backend's `contributions` makes: a sane image, one mask id per pixel.
+pub fn check_mask_input(camera: &Camera, mask_ids: &[i32]) -> Result<(), RenderError> {
+    check_image(camera)?;
+    let pixels = camera.width as usize * camera.height as usize;
+    if mask_ids.len() != pixels {
+        return Err(RenderError::MaskSize {
+            camera: camera.name.clone(),
+            width: camera.width,
+            height: camera.height,
+            found: mask_ids.len(),
+        });
+    }
+    Ok(())
+}
+
+/// The checks every backend's `alpha` makes: a sane image, one subset flag per Gaussian.
+pub fn check_alpha_input(
+    gaussians: &Gaussians,
+    camera: &Camera,
+    subset: Option<&[bool]>,
+) -> Result<(), RenderError> {
+    check_image(camera)?;
+    match subset {
+        Some(s) if s.len() != gaussians.len() => Err(RenderError::SubsetSize {
+            expected: gaussians.len(),
+            found: s.len(),
+        }),
+        _ => Ok(()),
+    }
+}
+
+/// The reference backend: tile rasterizer on the CPU, parallel over tiles.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct CpuBackend;
+
+impl Backend for CpuBackend {
+    fn name(&self) -> String {
+        format!("cpu ({} threads)", rayon::current_num_threads())
+    }
+
+    fn contributions(
+        &self,
+        gaussians: &Gaussians,
+        camera: &Camera,
+        mask_ids: &[i32],
+        threshold: f32,
+    ) -> Result<ViewContributions, RenderError> {
+        check_mask_input(camera, mask_ids)?;
+        let prepared = cpu::PreparedView::new(gaussians, camera, None);
+        Ok(contrib::contributions(&prepared, mask_ids, threshold))
+    }
+
+    fn alpha(
+        &self,
+        gaussians: &Gaussians,
+        camera: &Camera,
+        subset: Option<&[bool]>,
+    ) -> Result<Vec<f32>, RenderError> {
+        check_alpha_input(gaussians, camera, subset)?;
+        let prepared = match subset {
+            Some(s) => cpu::PreparedView::new(gaussians, camera, Some(&|i: usize| s[i])),
+            None => cpu::PreparedView::new(gaussians, camera, None),
+        };
+        Ok(cpu::alpha_image(&prepared))
+    }
+
+    fn rgb(
+        &self,
+        gaussians: &Gaussians,
+        camera: &Camera,
+        background: [f32; 3],
+    ) -> Result<Vec<[f32; 3]>, RenderError> {
+        check_image(camera)?;
+        let prepared = cpu::PreparedView::new(gaussians, camera, None);
+        let colours = sh::colours(gaussians, camera.centre());
+        Ok(cpu::rgb_image(&prepared, &colours, background))
+    }
+}
+
+/// Which rasterizer to use: `auto` takes a hardware GPU when there is one and otherwise the
+/// CPU rasterizer (saying so in the log); `gpu` insists on an adapter (software ones such as
+/// lavapipe included); `cpu` is the reference.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
+pub enum BackendChoice {
+    #[default]
+    Auto,
+    Gpu,
+    Cpu,
+}
+
+impl std::str::FromStr for BackendChoice {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "auto" => Ok(BackendChoice::Auto),
+            "gpu" => Ok(BackendChoice::Gpu),
+            "cpu" => Ok(BackendChoice::Cpu),
+            o => Err(format!("unknown backend {o:?} (auto, gpu, cpu)")),
+        }
+    }
+}

@@ -1,0 +1,308 @@
+//! LangSplat language features: `<name>_s.npy` (4 mask maps of global mask ids, -1 background)
+//! and `<name>_f.npy` (one CLIP feature row per mask, levels in order).
+
+#[cfg(test)]
+mod tests;
+
+use std::path::{Path, PathBuf};
+
+use super::SceneError;
+use crate::npy;
+pub use crate::npy::{NpyInfo, Scalar};
+
+/// Number of SAM levels LangSplat stores: default, s, m, l.
+pub const LEVELS: usize = 4;
+
+/// Header-only check (shape, dtype, order, file length); cheap enough to run on every view
+/// before a long job.
+pub fn read_header_info(path: &Path) -> Result<NpyInfo, SceneError> {
+    npy::read_info(path)
+}
+
+/// The shape of a `.npy` file, from its header alone.
+pub fn read_header_shape(path: &Path) -> Result<Vec<u64>, SceneError> {
+    Ok(npy::read_info(path)?.shape)
+}
+
+/// One level of a segmentation file, with the row range of the feature table it owns.
+#[derive(Debug, Clone)]
+pub struct LevelMap {
+    pub level: usize,
+    pub height: usize,
+    pub width: usize,
+    /// `height·width` global mask ids (rows of `_f.npy`), -1 = background.
+    pub ids: Vec<i32>,
+    /// First feature row of this level: 1 + the largest id of the lower levels (0 if none).
+    pub start: u32,
+    /// One past this level's last row (= start of the next level) for levels 0..2; `None` for
+    /// the last level, which runs to the end of the feature table.
+    pub end: Option<u32>,
+    /// Largest id per level (-1 if a level is all background), to check against the table.
+    pub level_max: [i64; LEVELS],
+}
+
+/// Reads `<name>_s.npy` (shape `(4, H, W)`) and returns level `level`. Every value must be an
+/// integer, -1 or ≥ 0; the level's ids must lie above all ids of lower levels.
+pub fn read_segmentation(path: &Path, level: usize) -> Result<LevelMap, SceneError> {
+    let bad = |m: String| SceneError::malformed(path, m);
+    if level >= LEVELS {
+        // A caller error, not a defect of the file.
+        return Err(SceneError::Inconsistent(format!(
+            "{}: level {level} out of range 0..={}",
+            path.display(),
+            LEVELS - 1
+        )));
+    }
+    let info = npy::read_info(path)?;
+    let (h, w) = match info.shape.as_slice() {
+        &[4, h, w] => (to_usize(path, h)?, to_usize(path, w)?),
+        s => return Err(bad(format!("expected shape (4, H, W), found {s:?}"))),
+    };
+    let all = read_ids(path, &info)?;
+    let plane = h * w; // fits: 4·h·w elements are in the file
+    let mut level_max = [-1i64; LEVELS];
+    for (l, m) in level_max.iter_mut().enumerate() {
+        let ids = all.get(l * plane..(l + 1) * plane).unwrap_or_default();
+        *m = ids.iter().copied().max().map_or(-1, i64::from);
+    }
+    let below = |l: usize| {
+        level_max
+            .get(..l)
+            .and_then(|s| s.iter().copied().max())
+            .unwrap_or(-1)
+    };
+    // Ids fit in i32 (checked in read_ids), so these do in u32.
+    let start = (below(level) + 1) as u32;
+    let end = (level + 1 < LEVELS).then(|| (below(level + 1) + 1) as u32);
+    let ids = all
+        .get(level * plane..(level + 1) * plane)
+        .unwrap_or_default()
+        .to_vec();
+    if let Some(&low) = ids.iter().filter(|&&v| v >= 0).min() {
+        if (low as u32) < start {
+            return Err(bad(format!(
+                "level {level} has mask id {low}, which belongs to a lower level (level {level} \
+                 starts at {start}); levels must use increasing id ranges"
+            )));
+        }
+    }
+    Ok(LevelMap {
+        level,
+        height: h,
+        width: w,
+        ids,
+        start,
+        end,
+        level_max,
+    })
+}
+
+/// All values converted to i32 ids, rejecting non-integers, NaN and negatives other than -1.
+fn read_ids(path: &Path, info: &NpyInfo) -> Result<Vec<i32>, SceneError> {
+    fn conv<T: Copy + Into<f64>>(path: &Path, v: Vec<T>) -> Result<Vec<i32>, SceneError> {
+        v.into_iter()
+            .enumerate()
+            .map(|(i, x)| id_of(path, i, x.into()))
+            .collect()
+    }
+    match info.scalar {
+        Scalar::F32 => conv(path, npy::read_data::<f32>(path, info)?),
+        Scalar::F64 => conv(path, npy::read_data::<f64>(path, info)?),
+        Scalar::I16 => conv(path, npy::read_data::<i16>(path, info)?),
+        Scalar::I32 => conv(path, npy::read_data::<i32>(path, info)?),
+        // i64 → f64 is exact for every valid id (< 2^31); larger values fail the range check.
+        Scalar::I64 => conv(
+            path,
+            npy::read_data::<i64>(path, info)?
+                .into_iter()
+                .map(|x| x as f64)
+                .collect(),
+        ),
+    }
+}
+
+fn id_of(path: &Path, index: usize, v: f64) -> Result<i32, SceneError> {
+    let ok = v.is_finite() && v.fract() == 0.0 && (-1.0..=i32::MAX as f64).contains(&v);
+    if !ok {
+        return Err(SceneError::malformed(
+            path,
+            format!("invalid mask id {v} at element {index} (expected -1 or an integer ≥ 0)"),
+        ));
+    }
+    Ok(v as i32)
+}
+
+fn to_usize(path: &Path, v: u64) -> Result<usize, SceneError> {
+    usize::try_from(v).map_err(|_| SceneError::malformed(path, format!("dimension {v} too large")))
+}
+
+/// The feature table of one view.
+#[derive(Debug, Clone)]
+pub struct FeatureTable {
+    pub rows: usize,
+    pub dim: usize,
+    /// `rows × dim`, row-major.
+    pub data: Vec<f32>,
+}
+
+/// Reads `<name>_f.npy`: float32 `(N, D)`, every value finite.
+pub fn read_features(path: &Path) -> Result<FeatureTable, SceneError> {
+    let info = npy::read_info(path)?;
+    let (rows, dim) = match info.shape.as_slice() {
+        &[n, d] => (to_usize(path, n)?, to_usize(path, d)?),
+        s => {
+            return Err(SceneError::malformed(
+                path,
+                format!("expected shape (N, D), found {s:?}"),
+            ))
+        }
+    };
+    if info.scalar != Scalar::F32 {
+        return Err(SceneError::malformed(
+            path,
+            format!("expected float32 features, found dtype {}", info.descr),
+        ));
+    }
+    // Mask ids are i32 in every map, so a longer table cannot be addressed (and row numbers
+    // must fit the u32 provenance).
+    if rows > i32::MAX as usize {
+        return Err(SceneError::malformed(
+            path,
+            format!("{rows} feature rows exceed i32 mask ids"),
+        ));
+    }
+    let data = npy::read_data::<f32>(path, &info)?;
+    if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+        return Err(SceneError::malformed(
+            path,
+            format!(
+                "non-finite feature value in row {} (column {})",
+                i / dim.max(1),
+                i % dim.max(1)
+            ),
+        ));
+    }
+    Ok(FeatureTable { rows, dim, data })
+}
+
+/// One view's masks at one level, re-indexed locally (see `LoadedView`).
+#[derive(Debug, Clone)]
+pub struct ViewFeatures {
+    pub width: usize,
+    pub height: usize,
+    /// Local index 0..K-1 into `features`, -1 = background.
+    pub mask_ids: Vec<i32>,
+    /// K × dim: the level's rows of the table, in table order.
+    pub features: Vec<f32>,
+    /// Table row of each local mask.
+    pub feature_rows: Vec<u32>,
+    pub dim: usize,
+    /// Local masks that appear at least once in the map.
+    pub masks_visible: usize,
+}
+
+/// Reads a segmentation/feature pair and extracts level `level`.
+pub fn read_view_features(
+    seg_path: &Path,
+    feat_path: &Path,
+    level: usize,
+) -> Result<ViewFeatures, SceneError> {
+    let map = read_segmentation(seg_path, level)?;
+    let table = read_features(feat_path)?;
+    for (l, &m) in map.level_max.iter().enumerate() {
+        if m >= table.rows as i64 {
+            return Err(SceneError::malformed(
+                seg_path,
+                format!(
+                    "level {l} has mask id {m}, outside the feature table {} ({} rows)",
+                    feat_path.display(),
+                    table.rows
+                ),
+            ));
+        }
+    }
+    // After the check above every level's ids are < rows, so start ≤ end ≤ rows.
+    let start = map.start as usize;
+    let end = map.end.map_or(table.rows, |e| e as usize).max(start);
+    let features = table
+        .data
+        .get(start * table.dim..end * table.dim)
+        .ok_or_else(|| SceneError::malformed(feat_path, "feature rows out of range"))?
+        .to_vec();
+    let k = end - start;
+    let mut seen = vec![false; k];
+    let mut mask_ids = Vec::with_capacity(map.ids.len());
+    for &id in &map.ids {
+        if id < 0 {
+            mask_ids.push(-1);
+            continue;
+        }
+        // read_segmentation guarantees start ≤ id < end; checked again rather than trusted.
+        let local = (id as usize)
+            .checked_sub(start)
+            .filter(|&l| l < k)
+            .ok_or_else(|| {
+                SceneError::malformed(
+                    seg_path,
+                    format!("level {level} mask id {id} outside its level"),
+                )
+            })?;
+        if let Some(s) = seen.get_mut(local) {
+            *s = true;
+        }
+        mask_ids.push(local as i32);
+    }
+    Ok(ViewFeatures {
+        width: map.width,
+        height: map.height,
+        mask_ids,
+        features,
+        feature_rows: (map.start..map.start + k as u32).collect(),
+        dim: table.dim,
+        masks_visible: seen.iter().filter(|&&s| s).count(),
+    })
+}
+
+/// Paths of a view's two files.
+pub fn feature_paths(dir: &Path, name: &str) -> (PathBuf, PathBuf) {
+    (
+        dir.join(format!("{name}_s.npy")),
+        dir.join(format!("{name}_f.npy")),
+    )
+}
+
+/// Writes `<name>_s.npy` (float32 `(4, h, w)` from `seg`, global ids) and `<name>_f.npy`
+/// (float32 `(N, dim)`), as LangSplat's preprocessing does. For tests and synthetic scenes.
+pub fn write_language_features(
+    dir: &Path,
+    name: &str,
+    seg: &[i32],
+    h: usize,
+    w: usize,
+    features: &[f32],
+    dim: usize,
+) -> Result<(), SceneError> {
+    let (s_path, f_path) = feature_paths(dir, name);
+    if seg.len() != LEVELS * h * w {
+        return Err(SceneError::Inconsistent(format!(
+            "{}: segmentation has {} values, expected 4·{h}·{w}",
+            s_path.display(),
+            seg.len()
+        )));
+    }
+    if dim == 0 || features.len() % dim != 0 {
+        return Err(SceneError::Inconsistent(format!(
+            "{}: {} feature values are not a multiple of dim {dim}",
+            f_path.display(),
+            features.len()
+        )));
+    }
+    std::fs::create_dir_all(dir).map_err(|e| SceneError::io(dir, e))?;
+    let seg_f: Vec<f32> = seg.iter().map(|&v| v as f32).collect();
+    npy::write(&s_path, &[LEVELS as u64, h as u64, w as u64], &seg_f)?;
+    npy::write(
+        &f_path,
+        &[(features.len() / dim) as u64, dim as u64],
+        features,
+    )
+}

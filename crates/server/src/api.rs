@@ -1,0 +1,731 @@
+//! The HTTP transport: parses requests, calls the [`Service`], formats answers. Every failure
+//! is an [`ApiError`]; axum's own rejections are avoided by parsing query strings and bodies
+//! here, so even a malformed request gets the JSON error body.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use axum::body::{Body, Bytes};
+use axum::extract::{DefaultBodyLimit, Path, RawQuery, Request, State};
+use axum::http::{header, HeaderMap, HeaderValue, Method, StatusCode, Uri};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{Json, Router};
+use futures_util::StreamExt;
+use serde::Deserialize;
+use serde_json::json;
+use subtle::ConstantTimeEq;
+use tokio::io::AsyncWriteExt;
+
+use lightsplat_core::distill::{DistillOverrides, DistillParams};
+use lightsplat_core::query::{SelectMode, DEFAULT_MULTI_DELTA, NO_LABEL};
+
+use crate::error::ApiError;
+use crate::metrics::Snapshot;
+use crate::service::{QueryInput, Service};
+use crate::store;
+
+/// Largest JSON request body (select with an embedding, segment with many classes).
+pub const MAX_JSON_BODY: usize = 16 << 20;
+
+pub struct AppState {
+    pub service: Arc<Service>,
+    /// Bearer token required on every route but /healthz and /readyz.
+    pub api_key: Option<Vec<u8>>,
+    pub max_upload: u64,
+}
+
+type St = State<Arc<AppState>>;
+
+pub const OPENAPI_YAML: &str = include_str!("../../../openapi.yaml");
+
+pub fn router(state: Arc<AppState>) -> Router {
+    let protected = Router::new()
+        .route("/metrics", get(metrics))
+        .route("/openapi.yaml", get(openapi))
+        .route("/scenes", get(list_scenes).post(upload_scene))
+        .route("/scenes/{id}", get(scene_status).delete(delete_scene))
+        .route("/scenes/{id}/cancel", post(cancel_scene))
+        .route("/scenes/{id}/select", get(select_get).post(select_post))
+        .route("/scenes/{id}/segment", post(segment))
+        .route("/scenes/{id}/field", get(download_field))
+        .route_layer(middleware::from_fn_with_state(state.clone(), require_key));
+    Router::new()
+        .route("/healthz", get(healthz))
+        .route("/readyz", get(readyz))
+        .merge(protected)
+        .fallback(no_route)
+        .method_not_allowed_fallback(method_not_allowed)
+        .layer(DefaultBodyLimit::max(MAX_JSON_BODY))
+        .with_state(state)
+}
+
+async fn require_key(State(st): St, req: Request, next: Next) -> Response {
+    if let Some(key) = &st.api_key {
+        let given = req
+            .headers()
+            .get(header::AUTHORIZATION)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.strip_prefix("Bearer "))
+            .map(str::trim)
+            .unwrap_or("");
+        if !bool::from(given.as_bytes().ct_eq(key)) {
+            return ApiError::Unauthorized.into_response();
+        }
+    }
+    next.run(req).await
+}
+
+async fn no_route(uri: Uri) -> ApiError {
+    ApiError::NoRoute(format!("no route {}", uri.path()))
+}
+
+async fn method_not_allowed(method: Method, uri: Uri) -> ApiError {
+    ApiError::MethodNotAllowed {
+        method: method.to_string(),
+        path: uri.path().to_string(),
+    }
+}
+
+async fn healthz() -> Json<serde_json::Value> {
+    Json(json!({"status": "ok"}))
+}
+
+async fn readyz(State(st): St) -> Result<Json<serde_json::Value>, ApiError> {
+    let s = &st.service;
+    if s.shutdown.load(std::sync::atomic::Ordering::SeqCst) {
+        return Err(ApiError::ShuttingDown);
+    }
+    Ok(Json(json!({
+        "status": "ready",
+        "backend": s.backend_name(),
+        "text_encoder": match s.encoder_status() {
+            Ok(path) => json!({"available": true, "model": path}),
+            Err(e) => json!({"available": false, "error": e}),
+        },
+        "queue": {"waiting": s.queue.len(), "capacity": s.queue.capacity()},
+    })))
+}
+
+async fn metrics(State(st): St) -> Response {
+    let s = &st.service;
+    let (by_state, bytes, gaussians) = s.census();
+    let by_state: Vec<(&'static str, usize)> = by_state.into_iter().collect();
+    let body = s.metrics.render(&Snapshot {
+        queue_depth: s.queue.len(),
+        queue_capacity: s.queue.capacity(),
+        scenes_by_state: &by_state,
+        resident_bytes: bytes,
+        resident_gaussians: gaussians,
+    });
+    (
+        [(
+            header::CONTENT_TYPE,
+            "text/plain; version=0.0.4; charset=utf-8",
+        )],
+        body,
+    )
+        .into_response()
+}
+
+async fn openapi() -> Response {
+    ([(header::CONTENT_TYPE, "application/yaml")], OPENAPI_YAML).into_response()
+}
+
+fn scene_id(id: &str) -> Result<&str, ApiError> {
+    if store::valid_id(id) {
+        Ok(id)
+    } else {
+        Err(ApiError::NotFound(format!("no scene {id:?}")))
+    }
+}
+
+fn links(id: &str) -> serde_json::Value {
+    json!({
+        "self": format!("/scenes/{id}"),
+        "cancel": format!("/scenes/{id}/cancel"),
+        "select": format!("/scenes/{id}/select"),
+        "segment": format!("/scenes/{id}/segment"),
+        "field": format!("/scenes/{id}/field"),
+    })
+}
+
+fn parse_query<T: serde::de::DeserializeOwned>(raw: Option<String>) -> Result<T, ApiError> {
+    serde_urlencoded::from_str(raw.as_deref().unwrap_or(""))
+        .map_err(|e| ApiError::BadRequest(format!("query string: {e}")))
+}
+
+fn parse_json<T: serde::de::DeserializeOwned>(body: &Bytes) -> Result<T, ApiError> {
+    serde_json::from_slice(body).map_err(|e| ApiError::BadRequest(format!("JSON body: {e}")))
+}
+
+async fn blocking<T: Send + 'static>(
+    f: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
+) -> Result<T, ApiError> {
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(|e| ApiError::Internal(format!("request task failed: {e}")))?
+}
+
+/// A record as the API shows it: the record's fields plus `links`.
+fn record_json(r: &store::SceneRecord) -> Result<serde_json::Value, ApiError> {
+    let mut v = serde_json::to_value(r)
+        .map_err(|e| ApiError::Internal(format!("serializing scene {}: {e}", r.id)))?;
+    v["links"] = links(&r.id);
+    Ok(v)
+}
+
+async fn list_scenes(State(st): St) -> Result<Json<serde_json::Value>, ApiError> {
+    let scenes = st
+        .service
+        .list()
+        .iter()
+        .map(record_json)
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(Json(json!({ "scenes": scenes })))
+}
+
+async fn scene_status(
+    State(st): St,
+    Path(id): Path<String>,
+) -> Result<Json<serde_json::Value>, ApiError> {
+    let id = scene_id(&id)?;
+    Ok(Json(record_json(&st.service.get(id)?)?))
+}
+
+async fn cancel_scene(
+    State(st): St,
+    Path(id): Path<String>,
+) -> Result<Json<serde_json::Value>, ApiError> {
+    let id = scene_id(&id)?.to_string();
+    let service = st.service.clone();
+    let record = blocking(move || service.cancel(&id)).await?;
+    Ok(Json(record_json(&record)?))
+}
+
+async fn delete_scene(State(st): St, Path(id): Path<String>) -> Result<StatusCode, ApiError> {
+    let id = scene_id(&id)?.to_string();
+    let service = st.service.clone();
+    blocking(move || service.delete(&id)).await?;
+    Ok(StatusCode::NO_CONTENT)
+}
+
+/// An upload's query string: `name` and the distillation overrides (the same
+/// [`DistillOverrides`] the command line takes).
+struct UploadQuery {
+    name: Option<String>,
+    params: DistillParams,
+}
+
+fn parse_upload_query(raw: Option<String>) -> Result<UploadQuery, ApiError> {
+    let mut pairs: Vec<(String, String)> = parse_query(raw)?;
+    let mut name = None;
+    pairs.retain(|(k, v)| {
+        if k == "name" {
+            name = Some(v.clone());
+            false
+        } else {
+            true
+        }
+    });
+    // The rest is the overrides; re-encoded so serde checks names and values in one place.
+    let rest = serde_urlencoded::to_string(&pairs)
+        .map_err(|e| ApiError::BadRequest(format!("query string: {e}")))?;
+    let overrides: DistillOverrides = parse_query(Some(rest))?;
+    let params = overrides.resolve().map_err(ApiError::BadRequest)?;
+    Ok(UploadQuery { name, params })
+}
+
+const ARCHIVE_TYPES: &[&str] = &[
+    "application/x-tar",
+    "application/tar",
+    "application/gzip",
+    "application/x-gzip",
+    "application/x-gtar",
+    "application/x-compressed-tar",
+    "application/tar+gzip",
+    "application/zip",
+    "application/x-zip-compressed",
+    "application/octet-stream",
+];
+
+async fn upload_scene(
+    State(st): St,
+    headers: HeaderMap,
+    RawQuery(raw): RawQuery,
+    body: Body,
+) -> Response {
+    use std::sync::atomic::Ordering::Relaxed;
+    let mut stream = body.into_data_stream();
+    match receive_upload(&st, &headers, raw, &mut stream).await {
+        Ok(r) => {
+            st.service.metrics.uploads_accepted.fetch_add(1, Relaxed);
+            r
+        }
+        Err(e) => {
+            st.service.metrics.uploads_refused.fetch_add(1, Relaxed);
+            // A refusal can come before the body is read. Read (and drop) a bounded rest of it
+            // so an ordinary client, still sending, gets the answer instead of a broken pipe;
+            // beyond the bound, or after 10 s, the connection is closed.
+            let drain = async {
+                let mut left: i64 = 64 << 20;
+                while left > 0 {
+                    match stream.next().await {
+                        Some(Ok(chunk)) => left -= chunk.len() as i64,
+                        _ => break,
+                    }
+                }
+            };
+            let _ = tokio::time::timeout(std::time::Duration::from_secs(10), drain).await;
+            let mut r = e.into_response();
+            r.headers_mut()
+                .insert(header::CONNECTION, HeaderValue::from_static("close"));
+            r
+        }
+    }
+}
+
+async fn receive_upload(
+    st: &AppState,
+    headers: &HeaderMap,
+    raw: Option<String>,
+    stream: &mut axum::body::BodyDataStream,
+) -> Result<Response, ApiError> {
+    let q = parse_upload_query(raw)?;
+    let params = q.params;
+    if let Some(ct) = headers.get(header::CONTENT_TYPE) {
+        let ct = ct
+            .to_str()
+            .unwrap_or("")
+            .split(';')
+            .next()
+            .unwrap_or("")
+            .trim()
+            .to_ascii_lowercase();
+        if !ARCHIVE_TYPES.contains(&ct.as_str()) {
+            return Err(ApiError::UnsupportedMediaType(format!(
+                "content type {ct:?}; send the scene as a tar, tar.gz or zip archive ({})",
+                ARCHIVE_TYPES.join(", ")
+            )));
+        }
+    }
+    let too_large = || {
+        ApiError::TooLarge(format!(
+            "the upload exceeds the server's limit of {} bytes (--max-upload)",
+            st.max_upload
+        ))
+    };
+    if let Some(len) = headers
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse::<u64>().ok())
+    {
+        if len > st.max_upload {
+            return Err(too_large());
+        }
+    }
+    st.service.check_accepting()?;
+    // Stream the body to disk: scenes are gigabytes, memory is not.
+    let path = st.service.upload_path();
+    let written = async {
+        let mut file = tokio::fs::File::create(&path)
+            .await
+            .map_err(|e| ApiError::Internal(format!("staging the upload: {e}")))?;
+        let mut total = 0u64;
+        while let Some(chunk) = stream.next().await {
+            let chunk =
+                chunk.map_err(|e| ApiError::BadRequest(format!("reading the upload: {e}")))?;
+            total += chunk.len() as u64;
+            if total > st.max_upload {
+                return Err(too_large());
+            }
+            file.write_all(&chunk)
+                .await
+                .map_err(|e| ApiError::Internal(format!("staging the upload: {e}")))?;
+        }
+        file.sync_all()
+            .await
+            .map_err(|e| ApiError::Internal(format!("staging the upload: {e}")))?;
+        Ok(total)
+    }
+    .await;
+    if let Err(e) = written {
+        let _ = tokio::fs::remove_file(&path).await;
+        return Err(e);
+    }
+    let service = st.service.clone();
+    let name = q.name.clone();
+    let record = blocking(move || service.submit_archive(&path, name, params)).await?;
+    let location = format!("/scenes/{}", record.id);
+    let body = json!({
+        "id": record.id,
+        "name": record.name,
+        "status": record.state.name(),
+        "links": links(&record.id),
+    });
+    let mut response = (StatusCode::ACCEPTED, Json(body)).into_response();
+    if let Ok(v) = HeaderValue::from_str(&location) {
+        response.headers_mut().insert(header::LOCATION, v);
+    }
+    Ok(response)
+}
+
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+enum SelectFormat {
+    #[default]
+    Json,
+    U32,
+    Bitmask,
+    Png,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+enum ModeName {
+    #[default]
+    Top1,
+    Multi,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SelectGet {
+    q: Option<String>,
+    mode: Option<ModeName>,
+    delta: Option<f32>,
+    format: Option<SelectFormat>,
+    camera: Option<String>,
+    overlay: Option<bool>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SelectPost {
+    text: Option<String>,
+    embedding: Option<Vec<f32>>,
+    mode: Option<ModeName>,
+    delta: Option<f32>,
+    format: Option<SelectFormat>,
+    camera: Option<String>,
+    overlay: Option<bool>,
+}
+
+struct SelectRequest {
+    input: QueryInput,
+    mode: SelectMode,
+    format: SelectFormat,
+    camera: Option<String>,
+    overlay: bool,
+}
+
+fn mode_of(mode: Option<ModeName>, delta: Option<f32>) -> Result<SelectMode, ApiError> {
+    match (mode.unwrap_or_default(), delta) {
+        (ModeName::Top1, Some(_)) => Err(ApiError::BadRequest(
+            "delta applies to mode=multi only".into(),
+        )),
+        (ModeName::Top1, None) => Ok(SelectMode::Top1),
+        (ModeName::Multi, d) => Ok(SelectMode::Multi {
+            delta: d.unwrap_or(DEFAULT_MULTI_DELTA),
+        }),
+    }
+}
+
+fn text_input(text: String) -> Result<QueryInput, ApiError> {
+    if text.trim().is_empty() {
+        return Err(ApiError::BadRequest("the query text is empty".into()));
+    }
+    if text.len() > 4096 {
+        return Err(ApiError::BadRequest(
+            "the query text is longer than 4096 bytes".into(),
+        ));
+    }
+    Ok(QueryInput::Text(text))
+}
+
+async fn select_get(
+    State(st): St,
+    Path(id): Path<String>,
+    RawQuery(raw): RawQuery,
+) -> Result<Response, ApiError> {
+    let q: SelectGet = parse_query(raw)?;
+    let text =
+        q.q.ok_or_else(|| ApiError::BadRequest("missing q (the query text)".into()))?;
+    let req = SelectRequest {
+        input: text_input(text)?,
+        mode: mode_of(q.mode, q.delta)?,
+        format: q.format.unwrap_or_default(),
+        camera: q.camera,
+        overlay: q.overlay.unwrap_or(false),
+    };
+    run_select(st, id, req).await
+}
+
+async fn select_post(
+    State(st): St,
+    Path(id): Path<String>,
+    body: Bytes,
+) -> Result<Response, ApiError> {
+    let b: SelectPost = parse_json(&body)?;
+    let input = match (b.text, b.embedding) {
+        (Some(t), None) => text_input(t)?,
+        (None, Some(e)) => QueryInput::Embedding(e),
+        (Some(_), Some(_)) => {
+            return Err(ApiError::BadRequest(
+                "give text or embedding, not both".into(),
+            ))
+        }
+        (None, None) => return Err(ApiError::BadRequest("give text or embedding".into())),
+    };
+    let req = SelectRequest {
+        input,
+        mode: mode_of(b.mode, b.delta)?,
+        format: b.format.unwrap_or_default(),
+        camera: b.camera,
+        overlay: b.overlay.unwrap_or(false),
+    };
+    run_select(st, id, req).await
+}
+
+fn binary(bytes: Vec<u8>, headers: &[(&'static str, String)]) -> Response {
+    let mut r = ([(header::CONTENT_TYPE, "application/octet-stream")], bytes).into_response();
+    for (k, v) in headers {
+        if let Ok(v) = HeaderValue::from_str(v) {
+            r.headers_mut().insert(*k, v);
+        }
+    }
+    r
+}
+
+async fn run_select(
+    st: Arc<AppState>,
+    id: String,
+    req: SelectRequest,
+) -> Result<Response, ApiError> {
+    let id = scene_id(&id)?.to_string();
+    if req.format == SelectFormat::Png && req.camera.is_none() {
+        return Err(ApiError::BadRequest(
+            "format=png needs camera=NAME (a training camera of the scene)".into(),
+        ));
+    }
+    let service = st.service.clone();
+    let started = Instant::now();
+    let response = blocking(move || {
+        let (resident, sel) = service.select(&id, &req.input, req.mode)?;
+        let n = resident.field.n_gaussians();
+        let count = sel.indices.len();
+        let meta = [
+            ("x-lightsplat-count", count.to_string()),
+            ("x-lightsplat-gaussians", n.to_string()),
+        ];
+        Ok(match req.format {
+            SelectFormat::Json => Json(json!({
+                "scene": id,
+                "mode": req.mode,
+                "clusters": sel.clusters,
+                "count": count,
+                "gaussians": n,
+                "indices": sel.indices,
+            }))
+            .into_response(),
+            SelectFormat::U32 => binary(
+                bytemuck::cast_slice::<u32, u8>(&sel.indices).to_vec(),
+                &meta,
+            ),
+            SelectFormat::Bitmask => {
+                let mut bits = vec![0u8; n.div_ceil(8)];
+                for &i in &sel.indices {
+                    bits[i as usize / 8] |= 1 << (i % 8);
+                }
+                binary(bits, &meta)
+            }
+            SelectFormat::Png => {
+                let camera = req.camera.as_deref().unwrap_or_default();
+                let png = service.render_png(&id, &resident, &sel, camera, req.overlay)?;
+                ([(header::CONTENT_TYPE, "image/png")], png).into_response()
+            }
+        })
+    })
+    .await;
+    st.service
+        .metrics
+        .select
+        .observe(started.elapsed().as_secs_f64());
+    response
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SegmentBody {
+    classes: Option<Vec<String>>,
+    embeddings: Option<Vec<Vec<f32>>>,
+    format: Option<SegmentFormat>,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+enum SegmentFormat {
+    #[default]
+    Json,
+    U16,
+}
+
+async fn segment(State(st): St, Path(id): Path<String>, body: Bytes) -> Result<Response, ApiError> {
+    let id = scene_id(&id)?.to_string();
+    let b: SegmentBody = parse_json(&body)?;
+    let (names, inputs): (Vec<Option<String>>, Vec<QueryInput>) = match (b.classes, b.embeddings) {
+        (Some(c), None) => {
+            let mut inputs = Vec::new();
+            for t in &c {
+                inputs.push(text_input(t.clone())?);
+            }
+            (c.into_iter().map(Some).collect(), inputs)
+        }
+        (None, Some(e)) => (
+            vec![None; e.len()],
+            e.into_iter().map(QueryInput::Embedding).collect(),
+        ),
+        _ => {
+            return Err(ApiError::BadRequest(
+                "give exactly one of classes (texts) or embeddings".into(),
+            ))
+        }
+    };
+    if inputs.len() > 65534 {
+        return Err(ApiError::BadRequest("more than 65534 classes".into()));
+    }
+    let format = b.format.unwrap_or_default();
+    let service = st.service.clone();
+    let started = Instant::now();
+    let response = blocking(move || {
+        let (resident, labels) = service.segment(&id, &inputs)?;
+        Ok(match format {
+            SegmentFormat::U16 => {
+                let bytes: Vec<u8> = labels
+                    .iter()
+                    .flat_map(|&l| (if l == NO_LABEL { u16::MAX } else { l as u16 }).to_le_bytes())
+                    .collect();
+                binary(
+                    bytes,
+                    &[("x-lightsplat-gaussians", labels.len().to_string())],
+                )
+            }
+            SegmentFormat::Json => {
+                let mut counts = vec![0usize; inputs.len()];
+                let mut unlabeled = 0usize;
+                for &l in &labels {
+                    match usize::try_from(l).ok().and_then(|i| counts.get_mut(i)) {
+                        Some(c) => *c += 1,
+                        None => unlabeled += 1,
+                    }
+                }
+                let classes: Vec<serde_json::Value> = names
+                    .iter()
+                    .zip(&counts)
+                    .enumerate()
+                    .map(|(i, (name, n))| json!({"index": i, "name": name, "gaussians": n}))
+                    .collect();
+                Json(json!({
+                    "scene": id,
+                    "gaussians": resident.field.n_gaussians(),
+                    "classes": classes,
+                    "unlabeled": unlabeled,
+                }))
+                .into_response()
+            }
+        })
+    })
+    .await;
+    st.service
+        .metrics
+        .segment
+        .observe(started.elapsed().as_secs_f64());
+    response
+}
+
+async fn download_field(State(st): St, Path(id): Path<String>) -> Result<Response, ApiError> {
+    let id = scene_id(&id)?.to_string();
+    let path = st.service.field_path(&id)?;
+    let file = tokio::fs::File::open(&path)
+        .await
+        .map_err(|e| ApiError::Internal(format!("opening {}: {e}", path.display())))?;
+    let len = file.metadata().await.map(|m| m.len()).ok();
+    let stream = tokio_util::io::ReaderStream::new(file);
+    let mut r = Response::new(Body::from_stream(stream));
+    let h = r.headers_mut();
+    h.insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/octet-stream"),
+    );
+    if let Ok(v) = HeaderValue::from_str(&format!("attachment; filename=\"{id}.safetensors\"")) {
+        h.insert(header::CONTENT_DISPOSITION, v);
+    }
+    if let Some(len) = len {
+        h.insert(header::CONTENT_LENGTH, HeaderValue::from(len));
+    }
+    Ok(r)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `(METHOD, path)` of every route the router declares, read from this file's source.
+    pub fn declared_routes() -> Vec<(String, String)> {
+        let src = include_str!("api.rs");
+        let mut out = Vec::new();
+        for line in src.lines().map(str::trim) {
+            let Some(rest) = line.strip_prefix(".route(\"") else {
+                continue;
+            };
+            let Some((path, handlers)) = rest.split_once('"') else {
+                continue;
+            };
+            for m in ["get", "post", "delete", "put", "patch"] {
+                if handlers.contains(&format!("{m}(")) {
+                    out.push((m.to_uppercase(), path.to_string()));
+                }
+            }
+        }
+        out.sort();
+        out
+    }
+
+    /// `(METHOD, path)` of every operation in openapi.yaml.
+    fn documented_routes() -> Vec<(String, String)> {
+        let mut out = Vec::new();
+        let mut in_paths = false;
+        let mut path = None;
+        for line in OPENAPI_YAML.lines() {
+            if line.starts_with("paths:") {
+                in_paths = true;
+                continue;
+            }
+            if in_paths && !line.starts_with(' ') && !line.is_empty() {
+                in_paths = false;
+            }
+            if !in_paths {
+                continue;
+            }
+            if let Some(p) = line.strip_prefix("  /") {
+                path = Some(format!("/{}", p.trim_end_matches(':')));
+            } else if let (Some(p), Some(m)) = (&path, line.strip_prefix("    ")) {
+                let m = m.trim_end_matches(':');
+                if ["get", "post", "delete", "put", "patch"].contains(&m) {
+                    out.push((m.to_uppercase(), p.clone()));
+                }
+            }
+        }
+        out.sort();
+        out
+    }
+
+    #[test]
+    fn every_route_is_documented_and_every_documented_route_exists() {
+        let declared = declared_routes();
+        assert!(declared.len() >= 12, "{declared:?}");
+        assert_eq!(declared, documented_routes(), "router vs openapi.yaml");
+        assert!(OPENAPI_YAML.starts_with("openapi: 3.1"), "OpenAPI 3.1");
+    }
+}

@@ -1,0 +1,210 @@
+//! The one error type of the HTTP API. Every failure becomes `{"error": {"code", "message"}}`
+//! with a status chosen by the exhaustive match in [`ApiError::status`]: adding a variant does
+//! not compile until it has a status.
+
+use axum::http::{header, HeaderValue, StatusCode};
+use axum::response::{IntoResponse, Response};
+use serde::Serialize;
+
+use lightsplat_core::distill::DistillError;
+use lightsplat_core::scene::SceneError;
+
+use crate::archive::ArchiveError;
+use crate::store::{JobErrorCode, JobFailure};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ApiError {
+    /// Malformed request: query string, JSON body, parameter values.
+    #[error("{0}")]
+    BadRequest(String),
+    /// The uploaded archive or the scene inside it is unusable.
+    #[error("{0}")]
+    BadArchive(String),
+    #[error("missing or wrong API key")]
+    Unauthorized,
+    #[error("{0}")]
+    NotFound(String),
+    /// No such route (as opposed to no such scene).
+    #[error("{0}")]
+    NoRoute(String),
+    #[error("{method} is not allowed on {path}")]
+    MethodNotAllowed { method: String, path: String },
+    /// The scene exists but has no field yet (queued, running, failed or canceled).
+    #[error("scene {id} is {status}, not ready")]
+    NotReady { id: String, status: String },
+    /// The request contradicts the scene's state (e.g. canceling a job that is over).
+    #[error("{0}")]
+    Conflict(String),
+    /// The scene is ready but its field has no clusters: nothing can be selected.
+    #[error("{0}")]
+    EmptyField(String),
+    #[error("{0}")]
+    TooLarge(String),
+    #[error("{0}")]
+    UnsupportedMediaType(String),
+    /// Query and scene disagree on the embedding dimension.
+    #[error("{0}")]
+    DimensionMismatch(String),
+    #[error("the job queue is full ({capacity} jobs waiting); retry in {retry_after_s} s")]
+    QueueFull { capacity: usize, retry_after_s: u64 },
+    /// Text queries need the ONNX text encoder, which did not load.
+    #[error("text queries are unavailable: {0}")]
+    EncoderUnavailable(String),
+    #[error("the server is shutting down")]
+    ShuttingDown,
+    /// A bug or an unexpected I/O failure on the server's side.
+    #[error("internal error: {0}")]
+    Internal(String),
+}
+
+#[derive(Serialize)]
+struct Body<'a> {
+    error: Inner<'a>,
+}
+
+#[derive(Serialize)]
+struct Inner<'a> {
+    code: &'a str,
+    message: String,
+}
+
+impl ApiError {
+    pub fn status(&self) -> StatusCode {
+        match self {
+            ApiError::BadRequest(_) | ApiError::BadArchive(_) => StatusCode::BAD_REQUEST,
+            ApiError::Unauthorized => StatusCode::UNAUTHORIZED,
+            ApiError::NotFound(_) | ApiError::NoRoute(_) => StatusCode::NOT_FOUND,
+            ApiError::MethodNotAllowed { .. } => StatusCode::METHOD_NOT_ALLOWED,
+            ApiError::NotReady { .. } | ApiError::Conflict(_) | ApiError::EmptyField(_) => {
+                StatusCode::CONFLICT
+            }
+            ApiError::TooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
+            ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            ApiError::DimensionMismatch(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            ApiError::QueueFull { .. } => StatusCode::TOO_MANY_REQUESTS,
+            ApiError::EncoderUnavailable(_) | ApiError::ShuttingDown => {
+                StatusCode::SERVICE_UNAVAILABLE
+            }
+            ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
+        }
+    }
+
+    /// Stable machine-readable code.
+    pub fn code(&self) -> &'static str {
+        match self {
+            ApiError::BadRequest(_) => "bad_request",
+            ApiError::BadArchive(_) => "bad_archive",
+            ApiError::Unauthorized => "unauthorized",
+            ApiError::NotFound(_) => "not_found",
+            ApiError::NoRoute(_) => "no_route",
+            ApiError::MethodNotAllowed { .. } => "method_not_allowed",
+            ApiError::NotReady { .. } => "not_ready",
+            ApiError::Conflict(_) => "conflict",
+            ApiError::EmptyField(_) => "empty_field",
+            ApiError::TooLarge(_) => "too_large",
+            ApiError::UnsupportedMediaType(_) => "unsupported_media_type",
+            ApiError::DimensionMismatch(_) => "dimension_mismatch",
+            ApiError::QueueFull { .. } => "queue_full",
+            ApiError::EncoderUnavailable(_) => "encoder_unavailable",
+            ApiError::ShuttingDown => "shutting_down",
+            ApiError::Internal(_) => "internal",
+        }
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        let status = self.status();
+        if status == StatusCode::INTERNAL_SERVER_ERROR {
+            tracing::error!("{self}");
+        }
+        let body = Body {
+            error: Inner {
+                code: self.code(),
+                message: self.to_string(),
+            },
+        };
+        let mut response = (status, axum::Json(body)).into_response();
+        match &self {
+            ApiError::QueueFull { retry_after_s, .. } => {
+                if let Ok(v) = HeaderValue::from_str(&retry_after_s.to_string()) {
+                    response.headers_mut().insert(header::RETRY_AFTER, v);
+                }
+            }
+            ApiError::Unauthorized => {
+                response
+                    .headers_mut()
+                    .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+            }
+            _ => {}
+        }
+        response
+    }
+}
+
+// ---- Every domain error → its API error, in one place.
+
+impl ApiError {
+    /// The uploaded scene cannot be opened as a scene (its files are unusable).
+    pub fn unusable_scene(e: SceneError) -> Self {
+        ApiError::BadArchive(format!("the archive's scene is not usable: {e}"))
+    }
+}
+
+impl From<ArchiveError> for ApiError {
+    fn from(e: ArchiveError) -> Self {
+        match e {
+            ArchiveError::TooLarge(_) => ApiError::TooLarge(e.to_string()),
+            ArchiveError::Io(_) => ApiError::Internal(format!("unpacking: {e}")),
+            ArchiveError::UnknownFormat(_)
+            | ArchiveError::UnsafeEntry { .. }
+            | ArchiveError::TooManyEntries(_)
+            | ArchiveError::Corrupt(_) => ApiError::BadArchive(e.to_string()),
+        }
+    }
+}
+
+impl From<&DistillError> for JobFailure {
+    fn from(e: &DistillError) -> Self {
+        let code = match e {
+            DistillError::Scene(_) | DistillError::FeatureDim { .. } => JobErrorCode::InvalidScene,
+            DistillError::Params(_) => JobErrorCode::InvalidParameters,
+            DistillError::TooManyClusters { .. } | DistillError::TooManyGaussians(_) => {
+                JobErrorCode::TooLarge
+            }
+            DistillError::Render { .. } => JobErrorCode::RenderFailed,
+            // Cancellation is not a failure; it never reaches here (see service::JobError).
+            DistillError::Canceled => JobErrorCode::Internal,
+        };
+        JobFailure::new(code, e.to_string())
+    }
+}
+
+impl From<lightsplat_core::query::QueryError> for ApiError {
+    fn from(e: lightsplat_core::query::QueryError) -> Self {
+        use lightsplat_core::query::QueryError as Q;
+        match e {
+            Q::Dimension { .. } => ApiError::DimensionMismatch(e.to_string()),
+            Q::BadEmbedding(_) | Q::BadDelta(_) => ApiError::BadRequest(e.to_string()),
+            Q::EmptyField => ApiError::EmptyField(e.to_string()),
+            // Reading a file or rendering on the server's side: not the request's fault.
+            Q::File { .. } | Q::Render(_) => ApiError::Internal(e.to_string()),
+        }
+    }
+}
+
+impl From<lightsplat_text::TextError> for ApiError {
+    fn from(e: lightsplat_text::TextError) -> Self {
+        use lightsplat_text::TextError as T;
+        match e {
+            T::Dimension { .. } => ApiError::DimensionMismatch(e.to_string()),
+            T::RuntimeMissing { .. }
+            | T::RuntimeLoad { .. }
+            | T::RuntimeVersion { .. }
+            | T::ModelMissing { .. }
+            | T::UnexpectedInputs { .. }
+            | T::UnexpectedOutputs { .. } => ApiError::EncoderUnavailable(e.to_string()),
+            T::Ort(_) => ApiError::Internal(format!("text encoder: {e}")),
+        }
+    }
+}

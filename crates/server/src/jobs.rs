@@ -1,0 +1,240 @@
+//! The distillation job queue: bounded, FIFO, served by worker threads that run off the async
+//! runtime. Progress and cancellation are checked between views; a job's error (or panic) is
+//! recorded on its scene and never takes the server down. The queue knows nothing of what a job
+//! does: workers hand each id to a [`JobRunner`] (the service).
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use parking_lot::{Condvar, Mutex};
+
+use lightsplat_core::distill::{Progress, Stage};
+
+use crate::store::JobStage;
+
+/// FIFO of scene ids. `capacity` bounds the jobs waiting (not the running ones).
+pub struct JobQueue {
+    waiting: Mutex<VecDeque<String>>,
+    wake: Condvar,
+    capacity: usize,
+    closed: AtomicBool,
+}
+
+#[derive(Debug, PartialEq, Eq)]
+pub struct QueueFull;
+
+impl JobQueue {
+    pub fn new(capacity: usize) -> Self {
+        JobQueue {
+            waiting: Mutex::new(VecDeque::new()),
+            wake: Condvar::new(),
+            capacity,
+            closed: AtomicBool::new(false),
+        }
+    }
+
+    fn lock(&self) -> parking_lot::MutexGuard<'_, VecDeque<String>> {
+        self.waiting.lock()
+    }
+
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    pub fn len(&self) -> usize {
+        self.lock().len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn is_full(&self) -> bool {
+        self.len() >= self.capacity
+    }
+
+    /// Queues a new job, or refuses when `capacity` jobs are already waiting.
+    pub fn push(&self, id: String) -> Result<(), QueueFull> {
+        let mut q = self.lock();
+        if q.len() >= self.capacity {
+            return Err(QueueFull);
+        }
+        q.push_back(id);
+        self.wake.notify_one();
+        Ok(())
+    }
+
+    /// Queues a job that was already acknowledged (requeued on start): never refused.
+    pub fn push_acknowledged(&self, id: String) {
+        self.lock().push_back(id);
+        self.wake.notify_one();
+    }
+
+    /// Removes a waiting job; true if it was waiting.
+    pub fn remove(&self, id: &str) -> bool {
+        let mut q = self.lock();
+        let before = q.len();
+        q.retain(|x| x != id);
+        before != q.len()
+    }
+
+    /// Blocks until a job is available; `None` once the queue is closed.
+    pub fn pop(&self) -> Option<String> {
+        let mut q = self.lock();
+        loop {
+            if self.closed.load(Ordering::SeqCst) {
+                return None;
+            }
+            if let Some(id) = q.pop_front() {
+                return Some(id);
+            }
+            self.wake.wait(&mut q);
+        }
+    }
+
+    /// Wakes every worker and makes `pop` return `None` (waiting jobs stay on disk as queued).
+    pub fn close(&self) {
+        self.closed.store(true, Ordering::SeqCst);
+        let _guard = self.lock();
+        self.wake.notify_all();
+    }
+}
+
+/// Live progress of one running job, read by `GET /scenes/{id}`.
+#[derive(Debug, Clone, Default)]
+pub struct LiveProgress {
+    pub stage: JobStage,
+    pub views_done: usize,
+    pub views_total: usize,
+}
+
+/// The [`Progress`] a worker hands to `distill`: publishes views done and answers "stop?" when
+/// the scene was canceled or deleted, or the server is shutting down.
+pub struct JobProgress {
+    pub live: Arc<Mutex<LiveProgress>>,
+    pub cancel: Arc<AtomicBool>,
+    pub shutdown: Arc<AtomicBool>,
+}
+
+impl JobProgress {
+    pub fn set_stage(&self, stage: JobStage) {
+        self.live.lock().stage = stage;
+    }
+}
+
+impl Progress for JobProgress {
+    fn stage(&self, stage: Stage) {
+        self.set_stage(match stage {
+            Stage::Inject => JobStage::Inject,
+            Stage::Cluster => JobStage::Cluster,
+        });
+    }
+    fn view_done(&self, done: usize, total: usize, _name: &str) {
+        let mut p = self.live.lock();
+        p.views_done = done;
+        p.views_total = total;
+    }
+    fn canceled(&self) -> bool {
+        self.cancel.load(Ordering::SeqCst) || self.shutdown.load(Ordering::SeqCst)
+    }
+}
+
+/// What runs a job: the service. `run_job` records the job's outcome itself; `job_panicked` is
+/// told when `run_job` panicked instead.
+pub trait JobRunner {
+    fn runner_name(&self) -> String;
+    fn run_job(&self, id: &str);
+    fn job_panicked(&self, id: &str, message: String);
+}
+
+/// A worker: takes jobs until the queue closes. Each job runs inside `catch_unwind`, so a
+/// panic becomes the scene's error.
+pub fn worker_loop(queue: &JobQueue, runner: &(impl JobRunner + ?Sized), worker: usize) {
+    tracing::info!("worker {worker} started (backend {})", runner.runner_name());
+    while let Some(id) = queue.pop() {
+        let outcome =
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| runner.run_job(&id)));
+        if let Err(panic) = outcome {
+            let message = panic
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| panic.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "unknown panic".into());
+            tracing::error!("job {id} panicked: {message}");
+            runner.job_panicked(&id, message);
+        }
+    }
+    tracing::info!("worker {worker} stopped");
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    struct Recorder {
+        ran: Mutex<Vec<String>>,
+        panicked: Mutex<Vec<(String, String)>>,
+    }
+
+    impl JobRunner for Recorder {
+        fn runner_name(&self) -> String {
+            "test".into()
+        }
+        fn run_job(&self, id: &str) {
+            if id == "boom" {
+                panic!("exploded on purpose");
+            }
+            self.ran.lock().push(id.to_string());
+        }
+        fn job_panicked(&self, id: &str, message: String) {
+            self.panicked.lock().push((id.to_string(), message));
+        }
+    }
+
+    #[test]
+    fn a_panicking_job_is_reported_and_the_worker_goes_on() {
+        let q = JobQueue::new(4);
+        for id in ["a", "boom", "b"] {
+            q.push(id.into()).unwrap();
+        }
+        let r = Recorder {
+            ran: Mutex::new(Vec::new()),
+            panicked: Mutex::new(Vec::new()),
+        };
+        std::thread::scope(|s| {
+            s.spawn(|| worker_loop(&q, &r, 0));
+            let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+            while r.ran.lock().len() + r.panicked.lock().len() < 3 {
+                assert!(std::time::Instant::now() < deadline, "jobs did not run");
+                std::thread::sleep(std::time::Duration::from_millis(5));
+            }
+            q.close();
+        });
+        assert_eq!(*r.ran.lock(), vec!["a".to_string(), "b".to_string()]);
+        assert_eq!(
+            *r.panicked.lock(),
+            vec![("boom".to_string(), "exploded on purpose".to_string())]
+        );
+    }
+
+    #[test]
+    fn bounded_fifo_with_acknowledged_overflow_and_close() {
+        let q = JobQueue::new(2);
+        q.push("a".into()).unwrap();
+        q.push("b".into()).unwrap();
+        assert_eq!(q.push("c".into()), Err(QueueFull));
+        q.push_acknowledged("d".into());
+        assert_eq!(q.len(), 3);
+        assert!(q.remove("b"));
+        assert!(!q.remove("b"));
+        assert_eq!(q.pop().as_deref(), Some("a"));
+        assert_eq!(q.pop().as_deref(), Some("d"));
+        let q = Arc::new(q);
+        let q2 = q.clone();
+        let waiter = std::thread::spawn(move || q2.pop());
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        q.close();
+        assert_eq!(waiter.join().unwrap(), None);
+    }
+}

@@ -1,0 +1,338 @@
+//! # lightsplat-server
+//!
+//! `lightsplat serve`: the query server. A thin axum transport ([`api`]) over a core that knows
+//! no HTTP ([`service`]): scenes are uploaded as archives ([`archive`] unpacks them without
+//! trusting them), distilled by a bounded job queue ([`jobs`]) on worker threads, persisted under
+//! the data directory ([`store`]) and answered from memory. Every failure is one [`ApiError`]
+//! whose status comes from one table ([`error`]). The `clap` feature derives the command-line
+//! arguments of [`ServeConfig`].
+
+pub mod api;
+pub mod archive;
+pub mod error;
+pub mod jobs;
+pub mod metrics;
+pub mod service;
+pub mod store;
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+
+use lightsplat_core::render::BackendChoice;
+use lightsplat_text::TextEncoder;
+
+pub use error::ApiError;
+pub use service::{Service, ServiceConfig};
+
+/// The server's configuration; with the `clap` feature, also the `lightsplat serve` arguments
+/// (each with an environment variable).
+#[derive(Debug, Clone)]
+#[cfg_attr(feature = "clap", derive(clap::Args))]
+pub struct ServeConfig {
+    /// Address to listen on (port 0: any free port; the bound address is printed).
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, env = "LIGHTSPLAT_ADDR", default_value = "127.0.0.1:7878")
+    )]
+    pub addr: String,
+    /// Data directory: uploaded scenes, fields, job state.
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, env = "LIGHTSPLAT_DATA", default_value = "lightsplat-data")
+    )]
+    pub data: PathBuf,
+    /// ONNX text tower (default: LIGHTSPLAT_MODEL or the bundled test encoder).
+    #[cfg_attr(feature = "clap", arg(long))]
+    pub model: Option<PathBuf>,
+    /// Distillation worker threads.
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, env = "LIGHTSPLAT_WORKERS", default_value_t = 1)
+    )]
+    pub workers: usize,
+    /// Most jobs waiting for a worker; a full queue answers 429.
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, env = "LIGHTSPLAT_QUEUE", default_value_t = 16)
+    )]
+    pub queue: usize,
+    /// Largest upload in bytes.
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, env = "LIGHTSPLAT_MAX_UPLOAD", default_value_t = 8 << 30)
+    )]
+    pub max_upload: u64,
+    /// Most bytes an archive may unpack to.
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, env = "LIGHTSPLAT_MAX_UNPACKED", default_value_t = 32 << 30)
+    )]
+    pub max_unpacked: u64,
+    /// Most entries an archive may hold.
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, env = "LIGHTSPLAT_MAX_ENTRIES", default_value_t = 200_000)
+    )]
+    pub max_entries: usize,
+    /// File holding the bearer token required on every route but /healthz and /readyz.
+    #[cfg_attr(feature = "clap", arg(long, env = "LIGHTSPLAT_API_KEY_FILE"))]
+    pub api_key_file: Option<PathBuf>,
+    /// Allowed CORS origins, comma-separated (`*` for any); none by default.
+    #[cfg_attr(
+        feature = "clap",
+        arg(long = "cors", env = "LIGHTSPLAT_CORS", value_delimiter = ',')
+    )]
+    pub cors_origins: Vec<String>,
+    /// Per-request timeout in seconds (uploads included).
+    #[cfg_attr(
+        feature = "clap",
+        arg(
+            long = "request-timeout",
+            env = "LIGHTSPLAT_REQUEST_TIMEOUT",
+            default_value_t = 3600
+        )
+    )]
+    pub request_timeout_s: u64,
+    /// Rasterizer: auto (a hardware GPU if there is one, else the CPU), gpu (any adapter,
+    /// lavapipe included), cpu (the reference).
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, env = "LIGHTSPLAT_BACKEND", value_enum, default_value_t = BackendChoice::Auto)
+    )]
+    pub backend: BackendChoice,
+    /// Testing knob: milliseconds each job waits before it starts.
+    #[cfg_attr(
+        feature = "clap",
+        arg(
+            long = "job-delay-ms",
+            env = "LIGHTSPLAT_JOB_DELAY_MS",
+            default_value_t = 0,
+            hide = true
+        )
+    )]
+    pub job_delay_ms: u64,
+}
+
+impl Default for ServeConfig {
+    fn default() -> Self {
+        ServeConfig {
+            addr: "127.0.0.1:7878".into(),
+            data: PathBuf::from("lightsplat-data"),
+            model: None,
+            workers: 1,
+            queue: 16,
+            max_upload: 8 << 30,
+            max_unpacked: 32 << 30,
+            max_entries: 200_000,
+            api_key_file: None,
+            cors_origins: Vec::new(),
+            request_timeout_s: 3600,
+            backend: BackendChoice::Auto,
+            job_delay_ms: 0,
+        }
+    }
+}
+
+/// The id of the scene `serve --demo` preloads.
+pub const DEMO_ID: &str = "demo";
+
+fn read_api_key(path: &std::path::Path) -> Result<Vec<u8>> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading the API key file {}", path.display()))?;
+    let key = text.trim();
+    if key.len() < 16 {
+        bail!(
+            "the API key in {} is {} characters; use at least 16",
+            path.display(),
+            key.len()
+        );
+    }
+    Ok(key.as_bytes().to_vec())
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {},
+        _ = term => {},
+    }
+}
+
+/// An opened server: the service is loaded (ready scenes resident, interrupted jobs requeued)
+/// but nothing listens and no worker runs until [`Server::run`]. In between, a caller can queue
+/// scenes of its own (the CLI's `--demo`).
+pub struct Server {
+    config: ServeConfig,
+    service: Arc<Service>,
+    api_key: Option<Vec<u8>>,
+}
+
+impl Server {
+    pub fn open(config: ServeConfig) -> Result<Server> {
+        if config.workers == 0 {
+            bail!("--workers must be at least 1");
+        }
+        if config.queue == 0 {
+            bail!("--queue must be at least 1");
+        }
+        let api_key = match &config.api_key_file {
+            Some(p) => Some(read_api_key(p)?),
+            None => None,
+        };
+        let encoder = match &config.model {
+            Some(p) => TextEncoder::open(p),
+            None => TextEncoder::open_default(),
+        }
+        .map(Arc::new)
+        .map_err(|e| e.to_string());
+        match &encoder {
+            Ok(e) => tracing::info!(
+                "text encoder {} (dim {})",
+                e.model_path().display(),
+                e.dim()
+            ),
+            Err(e) => tracing::warn!("text queries disabled: {e}"),
+        }
+        let backend =
+            lightsplat_gpu::open_backend(config.backend).context("opening the render backend")?;
+        let service = Service::open(
+            ServiceConfig {
+                data: config.data.clone(),
+                queue_capacity: config.queue,
+                archive_limits: archive::ArchiveLimits {
+                    max_entries: config.max_entries,
+                    max_unpacked_bytes: config.max_unpacked,
+                },
+                job_delay: Duration::from_millis(config.job_delay_ms),
+            },
+            encoder,
+            backend,
+        )
+        .with_context(|| format!("opening the data directory {}", config.data.display()))?;
+        Ok(Server {
+            config,
+            service,
+            api_key,
+        })
+    }
+
+    pub fn service(&self) -> &Arc<Service> {
+        &self.service
+    }
+
+    /// Starts the workers and serves until SIGINT/SIGTERM. Prints `listening on http://ADDR`
+    /// on stdout once the socket is bound (tests read it to find an ephemeral port).
+    pub fn run(self) -> Result<()> {
+        let Server {
+            config,
+            service,
+            api_key,
+        } = self;
+        let workers: Vec<_> = (0..config.workers)
+            .map(|i| {
+                let s = service.clone();
+                std::thread::Builder::new()
+                    .name(format!("lightsplat-worker-{i}"))
+                    .spawn(move || jobs::worker_loop(&s.queue, s.as_ref(), i))
+            })
+            .collect::<std::io::Result<_>>()
+            .context("starting worker threads")?;
+
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .enable_all()
+            .build()
+            .context("starting the async runtime")?;
+        let state = Arc::new(api::AppState {
+            service: service.clone(),
+            api_key,
+            max_upload: config.max_upload,
+        });
+        let served = runtime.block_on(async {
+            let listener = tokio::net::TcpListener::bind(&config.addr)
+                .await
+                .with_context(|| format!("binding {}", config.addr))?;
+            let addr: SocketAddr = listener.local_addr()?;
+            let mut app = api::router(state)
+                .layer(tower_http::trace::TraceLayer::new_for_http())
+                .layer(tower_http::timeout::TimeoutLayer::with_status_code(
+                    axum::http::StatusCode::REQUEST_TIMEOUT,
+                    Duration::from_secs(config.request_timeout_s.max(1)),
+                ));
+            if !config.cors_origins.is_empty() {
+                app = app.layer(cors_layer(&config.cors_origins)?);
+            }
+            {
+                use std::io::Write;
+                let mut out = std::io::stdout().lock();
+                let _ = writeln!(out, "listening on http://{addr}");
+                let _ = out.flush();
+            }
+            tracing::info!(
+                "serving on http://{addr}: data {}, {} worker(s), queue {}, backend {}",
+                config.data.display(),
+                config.workers,
+                config.queue,
+                service.backend_name()
+            );
+            let shutdown_service = service.clone();
+            axum::serve(listener, app)
+                .with_graceful_shutdown(async move {
+                    shutdown_signal().await;
+                    tracing::info!(
+                        "shutting down: running jobs stop at their next view and stay queued"
+                    );
+                    shutdown_service.shutdown.store(true, Ordering::SeqCst);
+                    shutdown_service.queue.close();
+                })
+                .await
+                .context("serving")
+        });
+        service.shutdown.store(true, Ordering::SeqCst);
+        service.queue.close();
+        for w in workers {
+            let _ = w.join();
+        }
+        tracing::info!("stopped");
+        served
+    }
+}
+
+fn cors_layer(origins: &[String]) -> Result<tower_http::cors::CorsLayer> {
+    use tower_http::cors::{AllowOrigin, Any, CorsLayer};
+    let layer = CorsLayer::new()
+        .allow_methods([
+            axum::http::Method::GET,
+            axum::http::Method::POST,
+            axum::http::Method::DELETE,
+        ])
+        .allow_headers(Any);
+    if origins.iter().any(|o| o == "*") {
+        return Ok(layer.allow_origin(Any));
+    }
+    let list = origins
+        .iter()
+        .map(|o| {
+            o.parse::<axum::http::HeaderValue>()
+                .with_context(|| format!("bad CORS origin {o:?}"))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok(layer.allow_origin(AllowOrigin::list(list)))
+}

@@ -1,0 +1,782 @@
+//! The service core: scenes, their jobs and their resident fields. Knows no HTTP — the
+//! transport (`api.rs`) only parses requests and maps [`ApiError`]s to statuses.
+//!
+//! Locking: one map of scenes behind a read-write lock, held only for in-memory edits. Disk
+//! writes of a scene's record happen outside it, serialized per scene, and always write the
+//! record's latest state (so two updates can never land on disk in the wrong order).
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use parking_lot::{Mutex, RwLock};
+
+use lightsplat_core::distill::{self, DistillError, DistillParams};
+use lightsplat_core::field::{Field, FieldMeta};
+use lightsplat_core::query::{self, SelectMode, Selection};
+use lightsplat_core::render::{Backend, CpuBackend};
+use lightsplat_core::scene::{Camera, Gaussians, SceneSource};
+use lightsplat_text::TextEncoder;
+
+use crate::archive::{self, ArchiveLimits};
+use crate::error::ApiError;
+use crate::jobs::{JobProgress, JobQueue, JobRunner, LiveProgress};
+use crate::metrics::Metrics;
+use crate::store::{self, JobErrorCode, JobFailure, JobStage, JobState, SceneRecord, Store};
+
+#[derive(Debug, Clone)]
+pub struct ServiceConfig {
+    pub data: PathBuf,
+    pub queue_capacity: usize,
+    pub archive_limits: ArchiveLimits,
+    /// Sleep before each job starts (testing the queue and crash recovery; 0 in production).
+    pub job_delay: Duration,
+}
+
+/// What a ready scene keeps in memory: the u16 field and cluster table always; the Gaussians'
+/// geometry and the cameras once a PNG was asked for.
+pub struct Resident {
+    pub field: Field,
+    pub meta: FieldMeta,
+    /// Loaded on first use. A failed load is not kept: the next request tries again.
+    render: Mutex<Option<Arc<RenderData>>>,
+}
+
+pub struct RenderData {
+    pub gaussians: Gaussians,
+    pub cameras: Vec<Camera>,
+}
+
+impl RenderData {
+    fn bytes(&self) -> usize {
+        let g = &self.gaussians;
+        g.positions.len() * 12
+            + g.scales.len() * 12
+            + g.rotations.len() * 16
+            + g.opacities.len() * 4
+            + g.sh.len() * 4
+    }
+}
+
+impl Resident {
+    fn new(field: Field, meta: FieldMeta) -> Self {
+        Resident {
+            field,
+            meta,
+            render: Mutex::new(None),
+        }
+    }
+
+    pub fn bytes(&self) -> usize {
+        self.field.resident_bytes() + self.render.lock().as_ref().map_or(0, |r| r.bytes())
+    }
+}
+
+struct Entry {
+    record: SceneRecord,
+    cancel: Arc<AtomicBool>,
+    live: Arc<Mutex<LiveProgress>>,
+    resident: Option<Arc<Resident>>,
+    /// Serializes this scene's record writes (held while writing, never with the map lock).
+    persist: Arc<Mutex<()>>,
+}
+
+/// A query: text (through the encoder) or an embedding.
+#[derive(Debug, Clone)]
+pub enum QueryInput {
+    Text(String),
+    Embedding(Vec<f32>),
+}
+
+pub struct Service {
+    pub store: Store,
+    pub queue: JobQueue,
+    pub metrics: Metrics,
+    scenes: RwLock<HashMap<String, Entry>>,
+    encoder: Result<Arc<TextEncoder>, String>,
+    pub shutdown: Arc<AtomicBool>,
+    config: ServiceConfig,
+    /// The rasterizer the workers distill with and PNGs are rendered by.
+    backend: Arc<dyn Backend>,
+}
+
+fn internal(what: &str, e: impl std::fmt::Display) -> ApiError {
+    ApiError::Internal(format!("{what}: {e}"))
+}
+
+/// How a job ended without a field.
+enum JobError {
+    /// Canceled, deleted, or interrupted by shutdown.
+    Stopped,
+    Failed(JobFailure),
+}
+
+impl From<DistillError> for JobError {
+    fn from(e: DistillError) -> Self {
+        match e {
+            DistillError::Canceled => JobError::Stopped,
+            e => JobError::Failed(JobFailure::from(&e)),
+        }
+    }
+}
+
+impl Service {
+    /// Opens the data directory: ready scenes are loaded into memory, jobs that were queued or
+    /// running when the server stopped are queued again.
+    pub fn open(
+        config: ServiceConfig,
+        encoder: Result<Arc<TextEncoder>, String>,
+        backend: Arc<dyn Backend>,
+    ) -> std::io::Result<Arc<Service>> {
+        let store = Store::open(&config.data)?;
+        let service = Arc::new(Service {
+            queue: JobQueue::new(config.queue_capacity),
+            metrics: Metrics::default(),
+            scenes: RwLock::new(HashMap::new()),
+            encoder,
+            shutdown: Arc::new(AtomicBool::new(false)),
+            store,
+            config,
+            backend,
+        });
+        let mut requeued = 0;
+        for mut record in service.store.load_all() {
+            let mut resident = None;
+            match &record.state {
+                JobState::Ready { .. } => match Field::load(&service.store.field_dir(&record.id)) {
+                    Ok((field, meta)) => resident = Some(Arc::new(Resident::new(field, meta))),
+                    Err(e) => {
+                        tracing::error!("scene {}: its field does not load: {e}", record.id);
+                        record.state = JobState::Failed {
+                            error: JobFailure::new(
+                                JobErrorCode::Storage,
+                                format!("the distilled field does not load: {e}"),
+                            ),
+                        };
+                        service.store.save(&record)?;
+                    }
+                },
+                JobState::Queued | JobState::Running { .. } => {
+                    record.state = JobState::Queued;
+                    record.updated = store::now();
+                    service.store.save(&record)?;
+                    service.queue.push_acknowledged(record.id.clone());
+                    requeued += 1;
+                }
+                JobState::Failed { .. } | JobState::Canceled => {}
+            }
+            service.insert(record, resident);
+        }
+        let n = service.scenes.read().len();
+        tracing::info!(
+            "data directory {}: {n} scenes, {requeued} jobs requeued",
+            service.store.root.display()
+        );
+        Ok(service)
+    }
+
+    fn insert(&self, record: SceneRecord, resident: Option<Arc<Resident>>) {
+        self.scenes.write().insert(
+            record.id.clone(),
+            Entry {
+                record,
+                cancel: Arc::new(AtomicBool::new(false)),
+                live: Arc::new(Mutex::new(LiveProgress::default())),
+                resident,
+                persist: Arc::new(Mutex::new(())),
+            },
+        );
+    }
+
+    /// Changes a scene's record: the new record is written to disk first (outside the map
+    /// lock, serialized per scene), then published in memory with `publish`'s other changes, so
+    /// whatever a client has seen is already on disk. `false` when the scene no longer exists
+    /// (nothing written). A failed write is returned, and the change is published anyway.
+    fn update(
+        &self,
+        id: &str,
+        change: impl FnOnce(&mut SceneRecord),
+        publish: impl FnOnce(&mut Entry),
+    ) -> std::io::Result<bool> {
+        let Some(persist) = self.scenes.read().get(id).map(|e| e.persist.clone()) else {
+            return Ok(false);
+        };
+        // Every record change goes through here holding this lock: nothing can change the
+        // record between the copy and the publish.
+        let _writing = persist.lock();
+        let Some(mut record) = self.scenes.read().get(id).map(|e| e.record.clone()) else {
+            return Ok(false); // deleted meanwhile: its directory is gone, write nothing
+        };
+        change(&mut record);
+        record.updated = store::now();
+        let saved = self.store.save(&record);
+        let mut map = self.scenes.write();
+        let Some(e) = map.get_mut(id) else {
+            return Ok(false);
+        };
+        e.record = record;
+        publish(e);
+        saved.map(|_| true)
+    }
+
+    fn update_logged(
+        &self,
+        id: &str,
+        change: impl FnOnce(&mut SceneRecord),
+        publish: impl FnOnce(&mut Entry),
+    ) {
+        if let Err(err) = self.update(id, change, publish) {
+            tracing::error!("scene {id}: could not write scene.json: {err}");
+        }
+    }
+
+    pub fn backend_name(&self) -> String {
+        self.backend.name()
+    }
+
+    pub fn encoder(&self) -> Result<&Arc<TextEncoder>, ApiError> {
+        self.encoder
+            .as_ref()
+            .map_err(|e| ApiError::EncoderUnavailable(e.clone()))
+    }
+
+    pub fn encoder_status(&self) -> Result<String, String> {
+        self.encoder
+            .as_ref()
+            .map(|e| e.model_path().display().to_string())
+            .map_err(|e| e.clone())
+    }
+
+    /// A fresh path in the staging area for an upload being received.
+    pub fn upload_path(&self) -> PathBuf {
+        self.store
+            .staging_dir()
+            .join(format!("{}.upload", store::new_id()))
+    }
+
+    fn queue_full(&self) -> ApiError {
+        ApiError::QueueFull {
+            capacity: self.queue.capacity(),
+            retry_after_s: 5,
+        }
+    }
+
+    /// Refuses early when no job could be queued.
+    pub fn check_accepting(&self) -> Result<(), ApiError> {
+        if self.shutdown.load(Ordering::SeqCst) {
+            return Err(ApiError::ShuttingDown);
+        }
+        if self.queue.is_full() {
+            return Err(self.queue_full());
+        }
+        Ok(())
+    }
+
+    /// Unpacks and checks an uploaded archive, stages it, records the scene and queues its
+    /// job. Blocking (unpacking is disk work); the record is on disk before this returns.
+    /// The upload file is removed either way.
+    pub fn submit_archive(
+        &self,
+        upload: &Path,
+        name: Option<String>,
+        params: DistillParams,
+    ) -> Result<SceneRecord, ApiError> {
+        let result = self.check_accepting().and_then(|_| {
+            let id = store::new_id();
+            let staging = self.store.staging_dir().join(&id);
+            std::fs::create_dir_all(&staging).map_err(|e| internal("staging", e))?;
+            let r = self.stage_archive(upload, &staging, &id, name, params);
+            if staging.exists() {
+                let _ = std::fs::remove_dir_all(&staging);
+            }
+            r
+        });
+        let _ = std::fs::remove_file(upload);
+        result
+    }
+
+    /// Registers a scene whose input directory is already staged at `input` (moved into the
+    /// store), and queues its job.
+    fn register(
+        &self,
+        id: &str,
+        input: &Path,
+        name: String,
+        params: DistillParams,
+        acknowledged: bool,
+    ) -> Result<SceneRecord, ApiError> {
+        let dir = self.store.scene_dir(id);
+        std::fs::create_dir_all(&dir).map_err(|e| internal("creating the scene directory", e))?;
+        lightsplat_core::fs::rename_durable(input, &self.store.input_dir(id))
+            .map_err(|e| internal("moving the staged scene", e))?;
+        let now = store::now();
+        let record = SceneRecord {
+            id: id.to_string(),
+            name,
+            params,
+            created: now,
+            updated: now,
+            started: None,
+            finished: None,
+            attempts: 0,
+            state: JobState::Queued,
+        };
+        if let Err(e) = self.store.save(&record) {
+            let _ = self.store.remove(id);
+            return Err(internal("writing scene.json", e));
+        }
+        self.insert(record.clone(), None);
+        if acknowledged {
+            self.queue.push_acknowledged(id.to_string());
+        } else if self.queue.push(id.to_string()).is_err() {
+            self.scenes.write().remove(id);
+            let _ = self.store.remove(id);
+            return Err(self.queue_full());
+        }
+        tracing::info!("scene {id} queued ({} waiting)", self.queue.len());
+        Ok(record)
+    }
+
+    /// Unpacks `archive` into `staging`, checks the scene, and registers it.
+    fn stage_archive(
+        &self,
+        archive_path: &Path,
+        staging: &Path,
+        id: &str,
+        name: Option<String>,
+        params: DistillParams,
+    ) -> Result<SceneRecord, ApiError> {
+        let (entries, bytes) = archive::unpack(archive_path, staging, self.config.archive_limits)?;
+        let root = archive::scene_root(staging);
+        let source = SceneSource::open(&root).map_err(ApiError::unusable_scene)?;
+        let name = name.unwrap_or_else(|| {
+            root.file_name()
+                .and_then(|n| n.to_str())
+                .filter(|_| root != staging)
+                .unwrap_or(id)
+                .to_string()
+        });
+        tracing::info!(
+            "scene {id} ({name}): {entries} entries, {bytes} bytes unpacked; {}",
+            source.report.summary()
+        );
+        self.register(id, &root, name, params, false)
+    }
+
+    /// A scene from a directory on this machine (the demo): moved into the store and queued.
+    pub fn submit_directory(
+        &self,
+        id: &str,
+        dir: &Path,
+        name: String,
+        params: DistillParams,
+    ) -> Result<SceneRecord, ApiError> {
+        SceneSource::open(dir).map_err(ApiError::unusable_scene)?;
+        self.register(id, dir, name, params, true)
+    }
+
+    /// The record with live progress.
+    pub fn get(&self, id: &str) -> Result<SceneRecord, ApiError> {
+        let map = self.scenes.read();
+        let e = map
+            .get(id)
+            .ok_or_else(|| ApiError::NotFound(format!("no scene {id:?}")))?;
+        let mut r = e.record.clone();
+        if let JobState::Running { .. } = r.state {
+            let live = e.live.lock().clone();
+            r.state = JobState::Running {
+                stage: live.stage,
+                views_done: live.views_done,
+                views_total: live.views_total,
+            };
+        }
+        if let (JobState::Ready { resident_bytes, .. }, Some(res)) = (&mut r.state, &e.resident) {
+            *resident_bytes = res.bytes();
+        }
+        Ok(r)
+    }
+
+    pub fn contains(&self, id: &str) -> bool {
+        self.scenes.read().contains_key(id)
+    }
+
+    pub fn list(&self) -> Vec<SceneRecord> {
+        let ids: Vec<String> = self.scenes.read().keys().cloned().collect();
+        let mut out: Vec<SceneRecord> = ids.iter().filter_map(|id| self.get(id).ok()).collect();
+        out.sort_by(|a, b| (a.created, &a.id).cmp(&(b.created, &b.id)));
+        out
+    }
+
+    /// Counts by state, resident bytes in all: for /metrics.
+    pub fn census(&self) -> (HashMap<&'static str, usize>, usize, usize) {
+        let map = self.scenes.read();
+        let mut by_state = HashMap::new();
+        let (mut bytes, mut gaussians) = (0, 0);
+        for e in map.values() {
+            *by_state.entry(e.record.state.name()).or_insert(0) += 1;
+            if let Some(r) = &e.resident {
+                bytes += r.bytes();
+                gaussians += r.field.n_gaussians();
+            }
+        }
+        (by_state, bytes, gaussians)
+    }
+
+    /// Deletes a scene; a running job stops at its next view.
+    pub fn delete(&self, id: &str) -> Result<(), ApiError> {
+        let entry = self
+            .scenes
+            .write()
+            .remove(id)
+            .ok_or_else(|| ApiError::NotFound(format!("no scene {id:?}")))?;
+        entry.cancel.store(true, Ordering::SeqCst);
+        if self.queue.remove(id) {
+            self.metrics.job_finished("canceled", None);
+        }
+        // Wait for a record write in flight, so it cannot land in the directory being removed.
+        let _writing = entry.persist.lock();
+        self.store
+            .remove(id)
+            .map_err(|e| internal("removing the scene's files", e))?;
+        tracing::info!("scene {id} deleted (was {})", entry.record.state.name());
+        Ok(())
+    }
+
+    /// Cancels a scene's job: a queued job is canceled at once, a running one at its next
+    /// view. The scene stays, `canceled`, until deleted. Canceling a job that is over is a
+    /// conflict.
+    pub fn cancel(&self, id: &str) -> Result<SceneRecord, ApiError> {
+        let was_waiting = {
+            let map = self.scenes.read();
+            let e = map
+                .get(id)
+                .ok_or_else(|| ApiError::NotFound(format!("no scene {id:?}")))?;
+            if e.record.state.is_final() {
+                return Err(ApiError::Conflict(format!(
+                    "scene {id} is {}; only a queued or running job can be canceled",
+                    e.record.state.name()
+                )));
+            }
+            e.cancel.store(true, Ordering::SeqCst);
+            self.queue.remove(id)
+        };
+        if was_waiting {
+            self.update(
+                id,
+                |r| {
+                    r.state = JobState::Canceled;
+                    r.finished = Some(store::now());
+                },
+                |_| {},
+            )
+            .map_err(|e| internal("writing scene.json", e))?;
+            self.metrics.job_finished("canceled", None);
+            tracing::info!("scene {id}: queued job canceled");
+        } else {
+            tracing::info!("scene {id}: cancel requested; the job stops at its next view");
+        }
+        self.get(id)
+    }
+
+    pub fn resident(&self, id: &str) -> Result<Arc<Resident>, ApiError> {
+        let map = self.scenes.read();
+        let e = map
+            .get(id)
+            .ok_or_else(|| ApiError::NotFound(format!("no scene {id:?}")))?;
+        e.resident.clone().ok_or_else(|| ApiError::NotReady {
+            id: id.to_string(),
+            status: e.record.state.name().to_string(),
+        })
+    }
+
+    pub fn field_path(&self, id: &str) -> Result<PathBuf, ApiError> {
+        self.resident(id)?;
+        Ok(self.store.field_dir(id).join("field.safetensors"))
+    }
+
+    /// The query embedding for a scene of dimension `dim`.
+    pub fn embedding(&self, input: &QueryInput, dim: usize) -> Result<Vec<f32>, ApiError> {
+        match input {
+            QueryInput::Embedding(e) => Ok(e.clone()),
+            QueryInput::Text(t) => {
+                let encoder = self.encoder()?;
+                encoder.check_dim(dim)?;
+                Ok(encoder.encode(t)?)
+            }
+        }
+    }
+
+    pub fn select(
+        &self,
+        id: &str,
+        input: &QueryInput,
+        mode: SelectMode,
+    ) -> Result<(Arc<Resident>, Selection), ApiError> {
+        let resident = self.resident(id)?;
+        let q = self.embedding(input, resident.field.dim)?;
+        let selection = query::select(&resident.field, &q, mode)?;
+        Ok((resident, selection))
+    }
+
+    /// Labels per Gaussian for `classes` (each a text or an embedding).
+    pub fn segment(
+        &self,
+        id: &str,
+        classes: &[QueryInput],
+    ) -> Result<(Arc<Resident>, Vec<i32>), ApiError> {
+        let resident = self.resident(id)?;
+        if classes.is_empty() {
+            return Err(ApiError::BadRequest("the class list is empty".into()));
+        }
+        let dim = resident.field.dim;
+        let mut rows = Vec::with_capacity(classes.len() * dim);
+        for (i, c) in classes.iter().enumerate() {
+            let e = self.embedding(c, dim)?;
+            if e.len() != dim {
+                return Err(ApiError::DimensionMismatch(format!(
+                    "class {i} has dimension {}, the scene's features have dimension {dim}",
+                    e.len()
+                )));
+            }
+            rows.extend(e);
+        }
+        let labels = query::segment(&resident.field, &rows, classes.len())?;
+        Ok((resident, labels))
+    }
+
+    /// Geometry and cameras for rendering, loaded on first use; a failure is reported and
+    /// tried again by the next request.
+    pub fn render_data(&self, id: &str, resident: &Resident) -> Result<Arc<RenderData>, ApiError> {
+        let mut slot = resident.render.lock();
+        if let Some(data) = slot.as_ref() {
+            return Ok(data.clone());
+        }
+        let input = self.store.input_dir(id);
+        let load = || -> Result<RenderData, String> {
+            let source = SceneSource::open(&input).map_err(|e| e.to_string())?;
+            // Geometry only: the alpha mask needs no colour (the overlay loads SH per request).
+            let gaussians = source.load_gaussians(false).map_err(|e| e.to_string())?;
+            resident
+                .meta
+                .check_scene(&source.ply_path, gaussians.len())
+                .map_err(|e| e.to_string())?;
+            let cameras = source.views.iter().map(|v| v.mask_camera()).collect();
+            Ok(RenderData { gaussians, cameras })
+        };
+        let data = Arc::new(load().map_err(|e| internal("loading the scene for rendering", e))?);
+        *slot = Some(data.clone());
+        Ok(data)
+    }
+
+    /// The selection's accumulated alpha from a training camera, as a grayscale PNG; with
+    /// `overlay`, the RGB render with the selection tinted red.
+    pub fn render_png(
+        &self,
+        id: &str,
+        resident: &Resident,
+        selection: &Selection,
+        camera: &str,
+        overlay: bool,
+    ) -> Result<Vec<u8>, ApiError> {
+        let data = self.render_data(id, resident)?;
+        let cam = data
+            .cameras
+            .iter()
+            .find(|c| c.name == camera)
+            .ok_or_else(|| {
+                let some: Vec<&str> = data
+                    .cameras
+                    .iter()
+                    .take(5)
+                    .map(|c| c.name.as_str())
+                    .collect();
+                ApiError::BadRequest(format!(
+                    "no training camera {camera:?} in this scene ({} cameras, e.g. {})",
+                    data.cameras.len(),
+                    some.join(", ")
+                ))
+            })?;
+        let alpha =
+            query::render_selection(self.backend.as_ref(), &data.gaussians, cam, selection)?;
+        let png = if overlay {
+            let coloured = SceneSource::open(&self.store.input_dir(id))
+                .and_then(|s| s.load_gaussians(true))
+                .map_err(|e| internal("loading the scene's colours", e))?;
+            let rgb = CpuBackend
+                .rgb(&coloured, cam, [0.0; 3])
+                .map_err(|e| internal("rendering", e))?;
+            let tinted: Vec<[f32; 3]> = rgb
+                .iter()
+                .zip(&alpha)
+                .map(|(c, &a)| {
+                    let a = 0.6 * a.clamp(0.0, 1.0);
+                    [c[0] * (1.0 - a) + a, c[1] * (1.0 - a), c[2] * (1.0 - a)]
+                })
+                .collect();
+            lightsplat_core::image::rgb_png_bytes(cam.width, cam.height, &tinted)
+        } else {
+            lightsplat_core::image::gray_png_bytes(cam.width, cam.height, &alpha)
+        };
+        png.map_err(|e| internal("encoding the PNG", e))
+    }
+
+    /// Records a job's final state if the scene still exists (a deleted scene stays deleted).
+    fn finish(&self, id: &str, state: JobState, resident: Option<Arc<Resident>>) {
+        let is_final = state.is_final();
+        self.update_logged(
+            id,
+            |r| {
+                r.state = state;
+                if is_final {
+                    r.finished = Some(store::now());
+                }
+            },
+            |e| {
+                if resident.is_some() {
+                    e.resident = resident;
+                }
+            },
+        );
+    }
+
+    fn fail_job(&self, id: &str, error: JobFailure) {
+        self.finish(id, JobState::Failed { error }, None);
+        self.metrics.job_finished("failed", None);
+    }
+
+    /// Marks the job started; its settings, or `None` when the scene was deleted meanwhile.
+    fn start_job(
+        &self,
+        id: &str,
+    ) -> Option<(DistillParams, Arc<AtomicBool>, Arc<Mutex<LiveProgress>>)> {
+        let mut started = None;
+        self.update_logged(
+            id,
+            |r| {
+                r.attempts += 1;
+                r.started = Some(store::now());
+                r.state = JobState::Running {
+                    stage: JobStage::Loading,
+                    views_done: 0,
+                    views_total: 0,
+                };
+            },
+            |e| {
+                *e.live.lock() = LiveProgress::default();
+                started = Some((e.record.params, e.cancel.clone(), e.live.clone()));
+            },
+        );
+        started
+    }
+
+    fn distill_into_store(
+        &self,
+        id: &str,
+        params: &DistillParams,
+        progress: &JobProgress,
+    ) -> Result<Arc<Resident>, JobError> {
+        let scene_failure = |e: &dyn std::fmt::Display| {
+            JobError::Failed(JobFailure::new(JobErrorCode::InvalidScene, e.to_string()))
+        };
+        let source = SceneSource::open(&self.store.input_dir(id)).map_err(|e| scene_failure(&e))?;
+        let gaussians = source
+            .load_gaussians(false)
+            .map_err(|e| scene_failure(&e))?;
+        progress.live.lock().views_total = source.views.len();
+        let (field, report) =
+            distill::distill(&source, &gaussians, self.backend.as_ref(), params, progress)?;
+        if distill::Progress::canceled(progress) {
+            return Err(JobError::Stopped);
+        }
+        progress.set_stage(JobStage::Saving);
+        let storage = |e: &dyn std::fmt::Display| {
+            JobError::Failed(JobFailure::new(
+                JobErrorCode::Storage,
+                format!("saving the field: {e}"),
+            ))
+        };
+        let meta = FieldMeta::describe(&source, gaussians.len(), &field, report)
+            .map_err(|e| storage(&e))?;
+        field
+            .save(&self.store.field_dir(id), &meta)
+            .map_err(|e| storage(&e))?;
+        Ok(Arc::new(Resident::new(field, meta)))
+    }
+}
+
+impl JobRunner for Service {
+    fn runner_name(&self) -> String {
+        self.backend_name()
+    }
+
+    /// Runs one job to its end (called by a worker thread) and records how it ended.
+    fn run_job(&self, id: &str) {
+        let started = Instant::now();
+        let Some((params, cancel, live)) = self.start_job(id) else {
+            return; // deleted while waiting
+        };
+        tracing::info!("scene {id}: job started");
+        let stop = || cancel.load(Ordering::SeqCst) || self.shutdown.load(Ordering::SeqCst);
+        let delay_end = Instant::now() + self.config.job_delay;
+        while Instant::now() < delay_end && !stop() {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let progress = JobProgress {
+            live,
+            cancel: cancel.clone(),
+            shutdown: self.shutdown.clone(),
+        };
+        let outcome = if stop() {
+            Err(JobError::Stopped)
+        } else {
+            self.distill_into_store(id, &params, &progress)
+        };
+        let canceled = cancel.load(Ordering::SeqCst);
+        let exists = self.contains(id);
+        match outcome {
+            Ok(resident) => {
+                let state = JobState::Ready {
+                    counts: resident.meta.distill.counts.clone(),
+                    timings: resident.meta.distill.timings.clone(),
+                    resident_bytes: resident.bytes(),
+                };
+                self.finish(id, state, Some(resident));
+                let s = started.elapsed().as_secs_f64();
+                self.metrics.job_finished("ready", Some(s));
+                tracing::info!("scene {id}: ready in {s:.2} s");
+            }
+            // A deleted scene's job usually fails on its vanished files; either way it was
+            // canceled, not failed.
+            Err(_) if canceled && !exists => {
+                tracing::info!("scene {id}: job stopped (scene deleted)");
+                self.metrics.job_finished("canceled", None);
+            }
+            Err(JobError::Stopped) if canceled => {
+                self.finish(id, JobState::Canceled, None);
+                tracing::info!("scene {id}: job canceled");
+                self.metrics.job_finished("canceled", None);
+            }
+            Err(JobError::Stopped) => {
+                // Shutting down: leave it queued on disk so the next start runs it.
+                self.finish(id, JobState::Queued, None);
+                tracing::info!("scene {id}: job interrupted by shutdown; stays queued");
+            }
+            Err(JobError::Failed(error)) => {
+                tracing::warn!("scene {id}: job failed: {}", error.message);
+                self.fail_job(id, error);
+            }
+        }
+    }
+
+    fn job_panicked(&self, id: &str, message: String) {
+        self.fail_job(
+            id,
+            JobFailure::new(
+                JobErrorCode::Internal,
+                format!("internal error (panic in the job): {message}"),
+            ),
+        );
+    }
+}

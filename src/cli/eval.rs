@@ -1,0 +1,225 @@
+//! Scoring fields: `eval` (one field against a scene's ground truth) and `ablate` (the full
+//! method and the paper's three ablations, each distilled and scored).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Result};
+use clap::Args;
+
+use lightsplat_bench::eval::{self, EvalReport, Frames};
+use lightsplat_core::distill::{self, Ablation, DistillOverrides, DistillParams};
+use lightsplat_core::field::{Field, FieldMeta};
+use lightsplat_core::query::{SelectMode, DEFAULT_MULTI_DELTA};
+use lightsplat_core::scene::cameras;
+
+use super::{BackendArg, BarProgress, QueryArgs};
+
+#[derive(Args)]
+pub struct EvalArgs {
+    pub scene: PathBuf,
+    /// Field directory written by `distill`.
+    #[arg(long)]
+    pub field: PathBuf,
+    /// Queries: JSON list of {text, embedding[, gt_objects]} (default: SCENE/gt/queries.json).
+    #[arg(long)]
+    pub queries: Option<PathBuf>,
+    /// LERF-OVS labelme directory (label/<scene>/); frames are matched to the scene's cameras
+    /// by name (or to --cameras), categories to query texts.
+    #[arg(long)]
+    pub labels: Option<PathBuf>,
+    /// cameras.json holding the labelled frames' cameras (default: the scene's cameras).
+    #[arg(long)]
+    pub cameras: Option<PathBuf>,
+    #[command(flatten)]
+    pub query: QueryArgs,
+    /// Write the full report as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+#[derive(Args)]
+pub struct AblateArgs {
+    pub scene: PathBuf,
+    /// Directory for the four fields (full, no-filter, no-semantic, no-geometric).
+    #[arg(long)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub params: DistillOverrides,
+    #[command(flatten)]
+    pub backend: BackendArg,
+
+    /// δ of the multi-mode evaluation (top1 is always evaluated too).
+    #[arg(long, default_value_t = DEFAULT_MULTI_DELTA)]
+    pub delta: f32,
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+fn eval_queries(scene: &Path, explicit: Option<&Path>) -> Result<Vec<eval::EvalQuery>> {
+    let path = explicit
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| scene.join("gt/queries.json"));
+    if !path.is_file() {
+        bail!(
+            "no queries: {} does not exist (pass --queries FILE)",
+            path.display()
+        );
+    }
+    Ok(eval::read_queries(&path)?)
+}
+
+fn print_eval(name: &str, r: &EvalReport) {
+    let opt = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
+    println!(
+        "{name:<14} mIoU2D {:>5.1}  mAcc@.25 {:>5.1}  ({} pairs)  mIoU3D {:>5}  semseg mIoU {:>5} mAcc {:>5}  select median {:.3} ms p99 {:.3} ms",
+        r.selection_2d.miou,
+        r.selection_2d.macc_25,
+        r.selection_2d.pairs,
+        opt(r.miou_3d),
+        opt(r.semseg.as_ref().map(|s| s.miou)),
+        opt(r.semseg.as_ref().map(|s| s.macc)),
+        r.select_median_ms,
+        r.select_p99_ms
+    );
+}
+
+pub fn run(a: EvalArgs, quiet: bool) -> Result<()> {
+    let (field, meta) = Field::load(&a.field)?;
+    let (source, gaussians) = eval::open_scene(&a.scene)?;
+    meta.check_scene(&source.ply_path, gaussians.len())?;
+    let queries = eval_queries(&a.scene, a.queries.as_deref())?;
+    let frames = match &a.labels {
+        Some(dir) => Frames::Labelme {
+            dir: dir.clone(),
+            cameras: match &a.cameras {
+                Some(p) => cameras::read_cameras_json(p)?,
+                None => source.views.iter().map(|v| v.camera.clone()).collect(),
+            },
+        },
+        None => Frames::SceneTest,
+    };
+    let report = eval::evaluate(
+        &a.scene,
+        &field,
+        &gaussians,
+        &queries,
+        &frames,
+        a.query.mode(),
+    )?;
+    if !quiet {
+        println!(
+            "{:<16} {:>7} {:>9} {:>7} {:>7}",
+            "query", "IoU2D", "selected", "IoU3D", "clusters"
+        );
+        for q in &report.queries {
+            let f = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
+            println!(
+                "{:<16} {:>7} {:>9} {:>7} {:>7}",
+                q.text,
+                f(q.iou_2d),
+                q.selected,
+                f(q.iou_3d),
+                q.clusters
+            );
+        }
+        if let Some(s) = &report.semseg {
+            println!(
+                "semantic segmentation ({} classes present): mIoU {:.1}, mAcc {:.1}",
+                s.per_class.len(),
+                s.miou,
+                s.macc
+            );
+        }
+    }
+    print_eval("total", &report);
+    if let Some(p) = &a.json {
+        std::fs::write(p, serde_json::to_vec_pretty(&report)?)?;
+    }
+    Ok(())
+}
+
+pub fn ablate(a: AblateArgs, quiet: bool) -> Result<()> {
+    let (source, gaussians) = eval::open_scene(&a.scene)?;
+    let queries = eval_queries(&a.scene, None)?;
+    let base = a.params.resolve().map_err(anyhow::Error::msg)?;
+    let variants = [
+        ("full", Ablation::None),
+        ("no-filter", Ablation::NoFilter),
+        ("no-semantic", Ablation::NoSemantic),
+        ("no-geometric", Ablation::NoGeometric),
+    ];
+    let mut rows = Vec::new();
+    let backend = lightsplat_gpu::open_backend(a.backend.choice)?;
+    for (name, ablation) in variants {
+        let params = DistillParams { ablation, ..base };
+        let progress = BarProgress::new(source.views.len(), quiet);
+        let (field, report) =
+            distill::distill(&source, &gaussians, backend.as_ref(), &params, &progress)?;
+        progress.bar.finish_and_clear();
+        let meta = FieldMeta::describe(&source, gaussians.len(), &field, report.clone())?;
+        field.save(&a.out.join(name), &meta)?;
+        // Both selection rules: top1 (OpenGaussian protocol) and multi (within δ of the best).
+        let scene_eval = |mode| {
+            eval::evaluate(
+                &a.scene,
+                &field,
+                &gaussians,
+                &queries,
+                &Frames::SceneTest,
+                mode,
+            )
+        };
+        let top1 = scene_eval(SelectMode::Top1)?;
+        let multi = scene_eval(SelectMode::Multi { delta: a.delta })?;
+        if !quiet {
+            eprintln!(
+                "{name}: {} clusters, distilled in {:.2}s",
+                report.counts.clusters, report.timings.total
+            );
+        }
+        rows.push((name, report, top1, multi));
+    }
+    println!(
+        "{:<13} {:>8} {:>9} | {:>6} {:>6} {:>6} | {:>6} {:>6} {:>6} | {:>6} {:>6}",
+        "variant",
+        "clusters",
+        "distill s",
+        "top1",
+        "mAcc",
+        "3D",
+        "multi",
+        "mAcc",
+        "3D",
+        "semseg",
+        "semAcc"
+    );
+    for (name, report, t, m) in &rows {
+        let f = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
+        println!(
+            "{:<13} {:>8} {:>9.2} | {:>6.1} {:>6.1} {:>6} | {:>6.1} {:>6.1} {:>6} | {:>6} {:>6}",
+            name,
+            report.counts.clusters,
+            report.timings.total,
+            t.selection_2d.miou,
+            t.selection_2d.macc_25,
+            f(t.miou_3d),
+            m.selection_2d.miou,
+            m.selection_2d.macc_25,
+            f(m.miou_3d),
+            f(t.semseg.as_ref().map(|s| s.miou)),
+            f(t.semseg.as_ref().map(|s| s.macc)),
+        );
+    }
+    println!(
+        "(2D: LERF-OVS protocol, mIoU and mAcc@0.25 over (frame, query) pairs at the held-out views; 3D: mean IoU over Gaussians; multi δ = {})",
+        a.delta
+    );
+    if let Some(p) = &a.json {
+        let out: Vec<_> = rows
+            .iter()
+            .map(|(n, r, t, m)| serde_json::json!({"variant": n, "distill": r, "eval_top1": t, "eval_multi": m}))
+            .collect();
+        std::fs::write(p, serde_json::to_vec_pretty(&out)?)?;
+    }
+    Ok(())
+}

@@ -1,0 +1,191 @@
+//! The `lightsplat` commands, one module each, and what they share: the query source
+//! (`--embedding` or `--text`), the selection rule, the backend choice, progress bars, and
+//! printing results on stdout.
+
+pub mod bench;
+pub mod distill;
+pub mod eval;
+pub mod query;
+pub mod serve;
+pub mod synth;
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Result};
+use clap::{Args, ValueEnum};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+use lightsplat_core::distill::{Progress, Stage};
+use lightsplat_core::query::{read_embeddings, SelectMode, DEFAULT_MULTI_DELTA};
+use lightsplat_core::render::BackendChoice;
+use lightsplat_text::TextEncoder;
+
+/// `--backend` of the commands that distill.
+#[derive(Args)]
+pub struct BackendArg {
+    /// Rasterizer: auto (a hardware GPU if there is one, else the CPU), gpu (any adapter,
+    /// lavapipe included), cpu (the reference).
+    #[arg(long = "backend", value_name = "BACKEND", value_enum, default_value_t = BackendChoice::Auto)]
+    pub choice: BackendChoice,
+}
+
+/// Opens the ONNX text tower at `model`, or the default one (`LIGHTSPLAT_MODEL` or the bundled
+/// test encoder).
+pub fn open_encoder(model: Option<&Path>) -> Result<TextEncoder> {
+    Ok(match model {
+        Some(p) => TextEncoder::open(p)?,
+        None => TextEncoder::open_default()?,
+    })
+}
+
+/// Where a query comes from: an embedding file or text through the encoder.
+#[derive(Args)]
+pub struct QuerySource {
+    /// Query embedding: .npy float32/float64 (D,) or (1, D), or .json list of numbers.
+    #[arg(long, required_unless_present = "text", conflicts_with = "text")]
+    pub embedding: Option<PathBuf>,
+    /// Query text, encoded with the ONNX text encoder (--model).
+    #[arg(long)]
+    pub text: Option<String>,
+    /// ONNX text tower for --text (default: LIGHTSPLAT_MODEL or the bundled test encoder).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+}
+
+impl QuerySource {
+    /// The query embedding, checked against the scene's feature dimension.
+    pub fn embedding(&self, scene_dim: usize) -> Result<Vec<f32>> {
+        match (&self.embedding, &self.text) {
+            (Some(path), _) => load_query(path),
+            (None, Some(text)) => {
+                let encoder = open_encoder(self.model.as_deref())?;
+                encoder.check_dim(scene_dim)?;
+                Ok(encoder.encode(text)?)
+            }
+            (None, None) => bail!("give --embedding FILE or --text TEXT"),
+        }
+    }
+}
+
+fn load_query(path: &Path) -> Result<Vec<f32>> {
+    let (rows, k) = read_embeddings(path)?;
+    if k != 1 {
+        bail!("{}: expected one embedding, found {k}", path.display());
+    }
+    Ok(rows)
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum ModeArg {
+    Top1,
+    Multi,
+}
+
+/// The selection rule.
+#[derive(Args)]
+pub struct QueryArgs {
+    /// Selection rule: the best cluster (top1) or every cluster within --delta of it (multi).
+    #[arg(long, value_enum, default_value = "top1")]
+    pub mode: ModeArg,
+    /// δ of the multi mode (cosine below the best cluster's).
+    #[arg(long, default_value_t = DEFAULT_MULTI_DELTA)]
+    pub delta: f32,
+}
+
+impl QueryArgs {
+    pub fn mode(&self) -> SelectMode {
+        match self.mode {
+            ModeArg::Top1 => SelectMode::Top1,
+            ModeArg::Multi => SelectMode::Multi { delta: self.delta },
+        }
+    }
+}
+
+/// A progress bar on a terminal, nothing otherwise.
+pub struct BarProgress {
+    pub bar: ProgressBar,
+}
+
+impl BarProgress {
+    pub fn new(total: usize, quiet: bool) -> Self {
+        let bar = ProgressBar::new(total as u64);
+        if quiet || !std::io::stderr().is_terminal() {
+            bar.set_draw_target(ProgressDrawTarget::hidden());
+        }
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{prefix:>8} [{bar:30}] {pos}/{len} views {msg} ({elapsed})",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+        );
+        BarProgress { bar }
+    }
+}
+
+impl Progress for BarProgress {
+    fn stage(&self, stage: Stage) {
+        self.bar.set_prefix(match stage {
+            Stage::Inject => "inject",
+            Stage::Cluster => "cluster",
+        });
+    }
+    fn view_done(&self, done: usize, _total: usize, name: &str) {
+        self.bar.set_position(done as u64);
+        self.bar.set_message(name.to_string());
+    }
+}
+
+/// Prints a result line on stdout; a closed pipe (`| head`) is not an error.
+pub fn emit(text: &str) -> Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match writeln!(out, "{text}").and_then(|_| out.flush()) {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        other => Ok(other?),
+    }
+}
+
+/// The message of an error and its causes, each cause said once. Typed errors of this project
+/// often end their message with their source's (`"{path}: {source}"`), so a cause is left out
+/// only when the text so far already ends with it — a cause that merely occurs somewhere inside
+/// the message is a different fact and is kept.
+pub fn error_message(e: &anyhow::Error) -> String {
+    let mut message = e.to_string();
+    for cause in e.chain().skip(1) {
+        let text = cause.to_string();
+        if !text.is_empty() && !message.ends_with(&text) {
+            message = format!("{message}: {text}");
+        }
+    }
+    message
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("{0}")]
+    struct Msg(&'static str, #[source] Option<Box<Msg>>);
+
+    #[test]
+    fn error_chain_keeps_every_cause_once() {
+        // The source repeated at the end of the message: said once.
+        let e = anyhow::Error::new(Msg(
+            "/a/b.ply: unexpected end of file",
+            Some(Box::new(Msg("unexpected end of file", None))),
+        ));
+        assert_eq!(error_message(&e), "/a/b.ply: unexpected end of file");
+        // A cause whose text occurs inside the message but is not its source text: kept.
+        let e = anyhow::Error::new(Msg(
+            "reading the PLY failed",
+            Some(Box::new(Msg("PLY", None))),
+        ));
+        assert_eq!(error_message(&e), "reading the PLY failed: PLY");
+        // Context over a typed error.
+        let e = anyhow::Error::new(Msg("disk full", None)).context("writing /x/field");
+        assert_eq!(error_message(&e), "writing /x/field: disk full");
+    }
+}

@@ -1,0 +1,202 @@
+//! Answering from a field: `select`, `segment`, `render`, and `embed` (text → embedding).
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+
+use lightsplat_core::field::Field;
+use lightsplat_core::query;
+use lightsplat_core::render::{Backend, CpuBackend};
+use lightsplat_core::scene::{cameras, Camera, SceneSource};
+
+use super::{emit, open_encoder, QueryArgs, QuerySource};
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum SelectFormat {
+    Json,
+    Indices,
+}
+
+#[derive(Args)]
+pub struct SelectArgs {
+    /// Field directory written by `distill`.
+    pub field: PathBuf,
+    #[command(flatten)]
+    pub source: QuerySource,
+    #[command(flatten)]
+    pub query: QueryArgs,
+    /// json: {clusters, count, indices}; indices: whitespace-separated Gaussian indices.
+    #[arg(long, value_enum, default_value = "json")]
+    pub format: SelectFormat,
+}
+
+pub fn select(a: SelectArgs) -> Result<()> {
+    let (field, _) = Field::load(&a.field)?;
+    let embedding = a.source.embedding(field.dim)?;
+    let selection = query::select(&field, &embedding, a.query.mode())?;
+    match a.format {
+        SelectFormat::Json => {
+            let out = serde_json::json!({
+                "clusters": selection.clusters,
+                "count": selection.indices.len(),
+                "indices": selection.indices,
+            });
+            emit(&out.to_string())?;
+        }
+        SelectFormat::Indices => {
+            let text: Vec<String> = selection.indices.iter().map(|i| i.to_string()).collect();
+            emit(&text.join(" "))?;
+        }
+    }
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct SegmentArgs {
+    /// Field directory written by `distill`.
+    pub field: PathBuf,
+    /// Class embeddings: .npy float32/float64 (K, D) or .json list of lists.
+    #[arg(long, required_unless_present = "classes", conflicts_with = "classes")]
+    pub embeddings: Option<PathBuf>,
+    /// Class names, comma-separated, encoded with the ONNX text encoder (--model).
+    #[arg(long, value_delimiter = ',')]
+    pub classes: Option<Vec<String>>,
+    /// ONNX text tower for --classes (default: LIGHTSPLAT_MODEL or the bundled test encoder).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Output .npy (int32 per Gaussian, class index or -1).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+pub fn segment(a: SegmentArgs, quiet: bool) -> Result<()> {
+    let (field, _) = Field::load(&a.field)?;
+    let (classes, k) = match (&a.embeddings, &a.classes) {
+        (Some(p), _) => query::read_embeddings(p)?,
+        (None, Some(names)) => {
+            let encoder = open_encoder(a.model.as_deref())?;
+            encoder.check_dim(field.dim)?;
+            let mut rows = Vec::new();
+            for n in names {
+                rows.extend(encoder.encode(n.trim())?);
+            }
+            (rows, names.len())
+        }
+        (None, None) => bail!("give --embeddings FILE or --classes a,b,c"),
+    };
+    let labels = query::segment(&field, &classes, k)?;
+    lightsplat_core::npy::write(&a.out, &[labels.len() as u64], &labels)?;
+    if !quiet {
+        let mut counts = vec![0usize; k];
+        for &l in &labels {
+            if l >= 0 {
+                counts[l as usize] += 1;
+            }
+        }
+        eprintln!(
+            "labels for {} Gaussians written to {}; per class: {counts:?}",
+            labels.len(),
+            a.out.display()
+        );
+    }
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct RenderArgs {
+    /// Field directory written by `distill`.
+    pub field: PathBuf,
+    /// The scene the field was distilled from (its PLY and cameras).
+    #[arg(long)]
+    pub scene: PathBuf,
+    #[command(flatten)]
+    pub source: QuerySource,
+    /// Camera name (image name without extension).
+    #[arg(long)]
+    pub camera: String,
+    /// Take the camera from this cameras.json instead of the scene's (e.g. held-out test views).
+    #[arg(long)]
+    pub cameras: Option<PathBuf>,
+    #[command(flatten)]
+    pub query: QueryArgs,
+    /// Write a binary mask (alpha > threshold) instead of the alpha itself.
+    #[arg(long)]
+    pub threshold: Option<f32>,
+    /// Output PNG.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+fn find_camera(a: &RenderArgs, source: &SceneSource) -> Result<Camera> {
+    let list: Vec<Camera> = match &a.cameras {
+        Some(p) => cameras::read_cameras_json(p)?,
+        None => source.views.iter().map(|v| v.camera.clone()).collect(),
+    };
+    match list.iter().find(|c| c.name == a.camera) {
+        Some(c) => Ok(c.clone()),
+        None => {
+            let names: Vec<&str> = list.iter().map(|c| c.name.as_str()).take(10).collect();
+            bail!(
+                "no camera named {:?}; known cameras include: {}",
+                a.camera,
+                names.join(", ")
+            )
+        }
+    }
+}
+
+pub fn render(a: RenderArgs, quiet: bool) -> Result<()> {
+    let (field, meta) = Field::load(&a.field)?;
+    let source = SceneSource::open(&a.scene)?;
+    let gaussians = source.load_gaussians(false)?;
+    meta.check_scene(&source.ply_path, gaussians.len())?;
+    let camera = find_camera(&a, &source)?;
+    let embedding = a.source.embedding(field.dim)?;
+    let selection = query::select(&field, &embedding, a.query.mode())?;
+    let alpha = query::render_selection(&CpuBackend, &gaussians, &camera, &selection)?;
+    let image: Vec<f32> = match a.threshold {
+        Some(t) => alpha
+            .iter()
+            .map(|&v| if v > t { 1.0 } else { 0.0 })
+            .collect(),
+        None => alpha,
+    };
+    lightsplat_core::image::write_gray_png(&a.out, camera.width, camera.height, &image)
+        .with_context(|| format!("writing {}", a.out.display()))?;
+    if !quiet {
+        eprintln!(
+            "{} Gaussians in {} clusters rendered from {} ({}x{}) with {}; written to {}",
+            selection.indices.len(),
+            selection.clusters.len(),
+            camera.name,
+            camera.width,
+            camera.height,
+            CpuBackend.name(),
+            a.out.display()
+        );
+    }
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct EmbedArgs {
+    /// The text to encode.
+    pub text: String,
+    /// ONNX text tower (default: LIGHTSPLAT_MODEL or the bundled test encoder).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Write a float32 .npy of shape (D,) instead of printing JSON.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+pub fn embed(a: EmbedArgs) -> Result<()> {
+    let encoder = open_encoder(a.model.as_deref())?;
+    let v = encoder.encode(&a.text)?;
+    match &a.out {
+        Some(path) => lightsplat_core::npy::write(path, &[v.len() as u64], &v)?,
+        None => emit(&serde_json::to_string(&v)?)?,
+    }
+    Ok(())
+}

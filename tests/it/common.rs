@@ -1,0 +1,132 @@
+#![allow(dead_code)]
+//! Helpers shared by the integration tests.
+
+use std::path::PathBuf;
+
+use lightsplat_core::scene::{Camera, Gaussians};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+/// The shared test data (`../shared/testdata`), or `None` after a SKIP line; a failure under
+/// `REQUIRE_TESTDATA=1` (CI).
+pub fn shared_testdata() -> Option<PathBuf> {
+    lightsplat_testkit::shared_testdata("shared-data test")
+}
+
+/// A camera from cameras.json-style camera-to-world rows and centre.
+pub fn camera_c2w(
+    name: &str,
+    w: u32,
+    h: u32,
+    fx: f64,
+    fy: f64,
+    rot_c2w: [[f64; 3]; 3],
+    pos: [f64; 3],
+) -> Camera {
+    let mut r = [[0.0; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            r[i][j] = rot_c2w[j][i];
+        }
+    }
+    let t = [
+        -(r[0][0] * pos[0] + r[0][1] * pos[1] + r[0][2] * pos[2]),
+        -(r[1][0] * pos[0] + r[1][1] * pos[1] + r[1][2] * pos[2]),
+        -(r[2][0] * pos[0] + r[2][1] * pos[1] + r[2][2] * pos[2]),
+    ];
+    Camera {
+        name: name.into(),
+        width: w,
+        height: h,
+        fx,
+        fy,
+        cx: w as f64 / 2.0,
+        cy: h as f64 / 2.0,
+        rotation: r,
+        translation: t,
+    }
+}
+
+pub fn identity_camera(w: u32, h: u32, f: f64) -> Camera {
+    camera_c2w(
+        "view",
+        w,
+        h,
+        f,
+        f,
+        [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        [0.0; 3],
+    )
+}
+
+/// Gaussians from PLY-style (pre-activation) values.
+pub fn gaussians_raw(items: &[([f32; 3], [f32; 3], [f32; 4], f32)]) -> Gaussians {
+    let mut g = Gaussians::default();
+    for &(p, log_s, q, logit) in items {
+        g.positions.push(p);
+        g.scales.push(log_s.map(f32::exp));
+        let n = (q.iter().map(|v| v * v).sum::<f32>()).sqrt();
+        g.rotations.push(q.map(|v| v / n));
+        g.opacities.push(1.0 / (1.0 + (-logit).exp()));
+    }
+    g
+}
+
+/// Every file under `dir`, recursively (no order guaranteed).
+pub fn files_under(dir: &std::path::Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push(p);
+            }
+        }
+    }
+    out
+}
+
+/// Random Gaussians in front of the default camera (PLY-style values).
+pub fn random_scene(rng: &mut ChaCha8Rng, n: usize) -> Gaussians {
+    let items: Vec<_> = (0..n)
+        .map(|_| {
+            let p = [
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-1.5..1.5),
+                rng.random_range(-1.0..6.0),
+            ];
+            let s = [
+                rng.random_range(-4.0..-1.0),
+                rng.random_range(-4.0..-1.0),
+                rng.random_range(-4.0..-1.0),
+            ];
+            let q = [
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0f32),
+            ];
+            (p, s, q, rng.random_range(-3.0..5.0))
+        })
+        .collect();
+    gaussians_raw(&items)
+}
+
+/// A 77x53 camera with a random small rotation and offset.
+pub fn random_camera(rng: &mut ChaCha8Rng) -> Camera {
+    let a: f64 = rng.random_range(-0.3..0.3);
+    let rot = [
+        [a.cos(), 0.0, a.sin()],
+        [0.0, 1.0, 0.0],
+        [-a.sin(), 0.0, a.cos()],
+    ];
+    let pos = [
+        rng.random_range(-0.3..0.3),
+        rng.random_range(-0.3..0.3),
+        rng.random_range(-1.0..0.0),
+    ];
+    camera_c2w("r", 77, 53, 60.0, 55.0, rot, pos)
+}

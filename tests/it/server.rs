@@ -1,0 +1,798 @@
+//! The query server end to end: the real binary on an ephemeral port with a temporary data
+//! directory, driven over HTTP with reqwest.
+
+use crate::common;
+
+use std::io::{BufRead, BufReader, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use reqwest::blocking::Client;
+use serde_json::{json, Value};
+
+use lightsplat_bench::synth::{self, SynthPreset, SynthSpec};
+use lightsplat_bench::toy::{write_toy_scene, ToySpec};
+
+struct Server {
+    child: Child,
+    base: String,
+}
+
+impl Server {
+    fn start(data: &Path, args: &[&str], env: &[(&str, &str)]) -> Server {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_lightsplat"));
+        cmd.args(["serve", "--addr", "127.0.0.1:0", "--data"])
+            .arg(data)
+            .args(args)
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit());
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
+        let mut child = cmd.spawn().expect("start lightsplat serve");
+        let stdout = child.stdout.take().expect("stdout");
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                if let Some(addr) = line.strip_prefix("listening on ") {
+                    let _ = tx.send(addr.to_string());
+                }
+            }
+        });
+        let base = rx
+            .recv_timeout(Duration::from_secs(120))
+            .expect("the server printed its address");
+        Server { child, base }
+    }
+
+    fn url(&self, path: &str) -> String {
+        format!("{}{path}", self.base)
+    }
+
+    /// SIGTERM, then wait (graceful shutdown).
+    fn stop(mut self) {
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while Instant::now() < deadline {
+            if let Ok(Some(_)) = self.child.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        panic!("the server did not stop within 30 s of SIGTERM");
+    }
+
+    /// kill -9.
+    fn kill(mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn client() -> Client {
+    Client::builder()
+        .timeout(Duration::from_secs(120))
+        .build()
+        .expect("http client")
+}
+
+/// tar.gz of `dir` with its files under a top folder `scene/`.
+fn tar_gz(dir: &Path) -> Vec<u8> {
+    let gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+    let mut b = tar::Builder::new(gz);
+    b.append_dir_all("scene", dir).unwrap();
+    b.into_inner().unwrap().finish().unwrap()
+}
+
+fn zip_of(dir: &Path) -> Vec<u8> {
+    let mut w = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
+    let opts = zip::write::SimpleFileOptions::default();
+    for p in common::files_under(dir) {
+        let rel = p.strip_prefix(dir).unwrap().to_str().unwrap().to_string();
+        w.start_file(rel, opts).unwrap();
+        w.write_all(&std::fs::read(&p).unwrap()).unwrap();
+    }
+    w.finish().unwrap().into_inner()
+}
+
+fn small_toy(dir: &Path) {
+    let spec = ToySpec {
+        gaussians_per_object: 600,
+        views: 8,
+        width: 96,
+        height: 72,
+        ..ToySpec::default()
+    };
+    write_toy_scene(dir, &spec).unwrap();
+}
+
+fn upload(c: &Client, s: &Server, body: Vec<u8>, query: &str) -> reqwest::blocking::Response {
+    c.post(s.url(&format!("/scenes{query}")))
+        .header("content-type", "application/gzip")
+        .body(body)
+        .send()
+        .unwrap()
+}
+
+fn wait_status(c: &Client, s: &Server, id: &str, want: &str) -> Value {
+    let deadline = Instant::now() + Duration::from_secs(300);
+    loop {
+        let v: Value = c
+            .get(s.url(&format!("/scenes/{id}")))
+            .send()
+            .unwrap()
+            .json()
+            .unwrap();
+        let status = v["status"].as_str().unwrap_or("").to_string();
+        if status == want {
+            return v;
+        }
+        assert!(
+            !(status == "failed" && want != "failed"),
+            "scene {id} failed: {v}"
+        );
+        assert!(Instant::now() < deadline, "scene {id} still {status}: {v}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn error_code(r: reqwest::blocking::Response) -> (u16, String, String) {
+    let status = r.status().as_u16();
+    let v: Value = r.json().unwrap_or(Value::Null);
+    (
+        status,
+        v["error"]["code"].as_str().unwrap_or("").to_string(),
+        v["error"]["message"].as_str().unwrap_or("").to_string(),
+    )
+}
+
+fn entries(dir: &Path) -> Vec<PathBuf> {
+    std::fs::read_dir(dir)
+        .map(|d| d.flatten().map(|e| e.path()).collect())
+        .unwrap_or_default()
+}
+
+#[test]
+fn upload_poll_select_every_format_and_survive_a_restart() {
+    let Some(encoder) = lightsplat_text::test_encoder_or_skip("server upload/select") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = tmp.path().join("room");
+    let spec = SynthSpec {
+        gaussians: 30_000,
+        views: 12,
+        width: 120,
+        height: 90,
+        images: false,
+        ..SynthSpec::preset(SynthPreset::Tiny, 3)
+    };
+    synth::generate(&scene, &spec, &encoder, &|_, _, _| {}).unwrap();
+    let queries = lightsplat_bench::eval::read_queries(&scene.join("gt/queries.json")).unwrap();
+    let data = tmp.path().join("data");
+    let c = client();
+    let s = Server::start(&data, &[], &[]);
+
+    let r = upload(&c, &s, tar_gz(&scene), "?name=room&noise=50");
+    assert_eq!(r.status().as_u16(), 202);
+    let location = r.headers()["location"].to_str().unwrap().to_string();
+    let v: Value = r.json().unwrap();
+    let id = v["id"].as_str().unwrap().to_string();
+    assert_eq!(location, format!("/scenes/{id}"));
+    assert_eq!(v["status"], "queued");
+    let ready = wait_status(&c, &s, &id, "ready");
+    assert_eq!(ready["name"], "room");
+    assert!(ready["counts"]["clusters"].as_u64().unwrap() > 5, "{ready}");
+    assert!(ready["resident_bytes"].as_u64().unwrap() >= 60_000);
+
+    // json, u32, bitmask: the same selection. The query: the class with the most Gaussians
+    // among the furniture (a small object in this 12-view room is barely seen).
+    let truth = lightsplat_bench::eval::read_truth(&scene).unwrap().unwrap();
+    let gt_size = |q: &&lightsplat_bench::eval::EvalQuery| {
+        truth
+            .gaussian_object
+            .iter()
+            .filter(|&&o| o >= 0 && q.gt_objects.contains(&(o as u32)))
+            .count()
+    };
+    let q = queries
+        .iter()
+        .filter(|q| q.text != "wall" && q.text != "floor")
+        .max_by_key(|q| gt_size(q))
+        .unwrap();
+    let sel_url = |fmt: &str| {
+        s.url(&format!(
+            "/scenes/{id}/select?q={}&mode=multi&format={fmt}",
+            q.text
+        ))
+    };
+    let json_sel: Value = c.get(sel_url("json")).send().unwrap().json().unwrap();
+    let indices: Vec<u32> = json_sel["indices"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap() as u32)
+        .collect();
+    assert!(!indices.is_empty());
+    assert_eq!(json_sel["count"].as_u64().unwrap() as usize, indices.len());
+    let n = json_sel["gaussians"].as_u64().unwrap() as usize;
+    assert_eq!(n, 30_000);
+    let r = c.get(sel_url("u32")).send().unwrap();
+    assert_eq!(r.headers()["content-type"], "application/octet-stream");
+    assert_eq!(
+        r.headers()["x-lightsplat-count"].to_str().unwrap(),
+        indices.len().to_string()
+    );
+    let raw = r.bytes().unwrap();
+    let from_u32: Vec<u32> = raw
+        .chunks_exact(4)
+        .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    assert_eq!(from_u32, indices);
+    let bits = c.get(sel_url("bitmask")).send().unwrap().bytes().unwrap();
+    assert_eq!(bits.len(), n.div_ceil(8));
+    let from_bits: Vec<u32> = (0..n as u32)
+        .filter(|&i| bits[i as usize / 8] & (1 << (i % 8)) != 0)
+        .collect();
+    assert_eq!(from_bits, indices);
+    // The selection hits the query's objects mostly.
+    let on = indices
+        .iter()
+        .filter(|&&i| {
+            let o = truth.gaussian_object[i as usize];
+            o >= 0 && q.gt_objects.contains(&(o as u32))
+        })
+        .count();
+    assert!(
+        on * 2 > indices.len(),
+        "{}: {on} of {}",
+        q.text,
+        indices.len()
+    );
+
+    // png from a training camera: a real PNG of the camera's size; the overlay is RGB.
+    let r = c
+        .get(s.url(&format!(
+            "/scenes/{id}/select?q={}&format=png&camera=frame_00002",
+            q.text
+        )))
+        .send()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    assert_eq!(r.headers()["content-type"], "image/png");
+    let png = r.bytes().unwrap();
+    let decoder = png::Decoder::new(std::io::Cursor::new(png.to_vec()));
+    let reader = decoder.read_info().unwrap();
+    assert_eq!((reader.info().width, reader.info().height), (120, 90));
+    assert_eq!(reader.info().color_type, png::ColorType::Grayscale);
+    let r = c
+        .get(s.url(&format!(
+            "/scenes/{id}/select?q={}&format=png&camera=frame_00002&overlay=true",
+            q.text
+        )))
+        .send()
+        .unwrap();
+    let reader = png::Decoder::new(std::io::Cursor::new(r.bytes().unwrap().to_vec()))
+        .read_info()
+        .unwrap();
+    assert_eq!(reader.info().color_type, png::ColorType::Rgb);
+    let (status, code, msg) = error_code(
+        c.get(s.url(&format!("/scenes/{id}/select?q=x&format=png&camera=nope")))
+            .send()
+            .unwrap(),
+    );
+    assert_eq!((status, code.as_str()), (400, "bad_request"), "{msg}");
+    assert!(msg.contains("nope"), "{msg}");
+
+    // POST with the embedding the encoder gives for the text: the same answer.
+    let post: Value = c
+        .post(s.url(&format!("/scenes/{id}/select")))
+        .json(&json!({"embedding": q.embedding, "mode": "multi"}))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    assert_eq!(post["indices"], json_sel["indices"]);
+    let post_text: Value = c
+        .post(s.url(&format!("/scenes/{id}/select")))
+        .json(&json!({"text": q.text, "mode": "multi"}))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    assert_eq!(post_text["indices"], json_sel["indices"]);
+
+    // segment: json counts and u16 labels agree.
+    let classes: Vec<&str> = queries.iter().map(|q| q.text.as_str()).collect();
+    let seg: Value = c
+        .post(s.url(&format!("/scenes/{id}/segment")))
+        .json(&json!({"classes": classes}))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    let labels = c
+        .post(s.url(&format!("/scenes/{id}/segment")))
+        .json(&json!({"classes": classes, "format": "u16"}))
+        .send()
+        .unwrap()
+        .bytes()
+        .unwrap();
+    assert_eq!(labels.len(), 2 * n);
+    let labels: Vec<u16> = labels
+        .chunks_exact(2)
+        .map(|b| u16::from_le_bytes([b[0], b[1]]))
+        .collect();
+    for (k, class) in seg["classes"].as_array().unwrap().iter().enumerate() {
+        let count = labels.iter().filter(|&&l| l as usize == k).count();
+        assert_eq!(class["gaussians"].as_u64().unwrap() as usize, count);
+    }
+    assert_eq!(
+        seg["unlabeled"].as_u64().unwrap() as usize,
+        labels.iter().filter(|&&l| l == u16::MAX).count()
+    );
+
+    // The field download is the file on disk.
+    let field = c
+        .get(s.url(&format!("/scenes/{id}/field")))
+        .send()
+        .unwrap()
+        .bytes()
+        .unwrap();
+    let on_disk = std::fs::read(
+        data.join("scenes")
+            .join(&id)
+            .join("field/field.safetensors"),
+    )
+    .unwrap();
+    assert_eq!(field.to_vec(), on_disk);
+
+    // A zip of the same scene is accepted too; DELETE removes it.
+    let r = c
+        .post(s.url("/scenes?noise=50"))
+        .header("content-type", "application/zip")
+        .body(zip_of(&scene))
+        .send()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 202);
+    let zip_id = r.json::<Value>().unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let list: Value = c.get(s.url("/scenes")).send().unwrap().json().unwrap();
+    assert_eq!(list["scenes"].as_array().unwrap().len(), 2);
+    assert_eq!(
+        c.delete(s.url(&format!("/scenes/{zip_id}")))
+            .send()
+            .unwrap()
+            .status()
+            .as_u16(),
+        204
+    );
+    let (status, code, _) = error_code(c.get(s.url(&format!("/scenes/{zip_id}"))).send().unwrap());
+    assert_eq!((status, code.as_str()), (404, "not_found"));
+    assert!(!data.join("scenes").join(&zip_id).exists());
+
+    let metrics = c.get(s.url("/metrics")).send().unwrap().text().unwrap();
+    assert!(
+        metrics.contains("lightsplat_scenes{state=\"ready\"} 1"),
+        "{metrics}"
+    );
+    assert!(
+        metrics.contains("lightsplat_query_seconds_count{kind=\"select\"}"),
+        "{metrics}"
+    );
+
+    // Restart on the same data: the scene is still there and answers the same.
+    s.stop();
+    let s = Server::start(&data, &[], &[]);
+    let again: Value = c
+        .get(s.url(&format!("/scenes/{id}/select?q={}&mode=multi", q.text)))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    assert_eq!(again["indices"], json_sel["indices"]);
+    assert_eq!(again["clusters"], json_sel["clusters"]);
+    let list: Value = c.get(s.url("/scenes")).send().unwrap().json().unwrap();
+    assert_eq!(
+        list["scenes"].as_array().unwrap().len(),
+        1,
+        "the deleted scene stays deleted"
+    );
+    s.stop();
+}
+
+#[test]
+fn a_job_killed_or_stopped_mid_run_completes_after_restart() {
+    let tmp = tempfile::tempdir().unwrap();
+    small_toy(&tmp.path().join("toy"));
+    let data = tmp.path().join("data");
+    let c = client();
+    // Each job waits 60 s before it starts: long enough to be killed while "running".
+    let s = Server::start(&data, &[], &[("LIGHTSPLAT_JOB_DELAY_MS", "60000")]);
+    let r = upload(&c, &s, tar_gz(&tmp.path().join("toy")), "?noise=20");
+    assert_eq!(r.status().as_u16(), 202);
+    let id = r.json::<Value>().unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let running = wait_status(&c, &s, &id, "running");
+    assert_eq!(running["attempts"], 1);
+    s.kill();
+    // SIGTERM while the job runs: the server exits promptly and leaves the job queued.
+    let s = Server::start(&data, &[], &[("LIGHTSPLAT_JOB_DELAY_MS", "60000")]);
+    let running = wait_status(&c, &s, &id, "running");
+    assert_eq!(running["attempts"], 2);
+    s.stop();
+    let record: Value = serde_json::from_slice(
+        &std::fs::read(data.join("scenes").join(&id).join("scene.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(record["status"], "queued", "{record}");
+    let s = Server::start(&data, &[], &[]);
+    let ready = wait_status(&c, &s, &id, "ready");
+    assert_eq!(ready["attempts"], 3, "{ready}");
+    let r = c
+        .post(s.url(&format!("/scenes/{id}/select")))
+        .json(&json!({"embedding": vec![1.0f32; 64]}))
+        .send()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    s.stop();
+}
+
+/// A tar with one entry whose raw name is `name` (the tar crate's builder refuses `..`).
+fn raw_tar(name: &str, kind: tar::EntryType, data: &[u8]) -> Vec<u8> {
+    let mut b = tar::Builder::new(Vec::new());
+    let mut h = tar::Header::new_gnu();
+    h.as_old_mut().name[..name.len()].copy_from_slice(name.as_bytes());
+    h.set_entry_type(kind);
+    h.set_size(data.len() as u64);
+    h.set_mode(0o644);
+    h.set_cksum();
+    b.append(&h, data).unwrap();
+    b.into_inner().unwrap()
+}
+
+#[test]
+fn bad_uploads_get_4xx_and_the_server_stays_healthy() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    let c = client();
+    let s = Server::start(
+        &data,
+        &["--max-unpacked", "3000000", "--max-upload", "2000000"],
+        &[],
+    );
+    let mut bomb = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
+    bomb.write_all(&raw_tar(
+        "scene/big.npy",
+        tar::EntryType::Regular,
+        &vec![0u8; 8 << 20],
+    ))
+    .unwrap();
+    let bomb = bomb.finish().unwrap();
+    assert!(bomb.len() < 100_000);
+    let missing = {
+        let mut b = tar::Builder::new(Vec::new());
+        let mut h = tar::Header::new_gnu();
+        h.set_size(5);
+        h.set_mode(0o644);
+        h.set_cksum();
+        b.append_data(&mut h, "scene/README.txt", &b"hello"[..])
+            .unwrap();
+        b.into_inner().unwrap()
+    };
+    let cases: Vec<(&str, Vec<u8>, &str, u16, &str)> = vec![
+        (
+            "traversal",
+            raw_tar("../../evil.txt", tar::EntryType::Regular, b"x"),
+            "application/x-tar",
+            400,
+            "bad_archive",
+        ),
+        (
+            "absolute",
+            raw_tar("/tmp/evil.txt", tar::EntryType::Regular, b"x"),
+            "application/x-tar",
+            400,
+            "bad_archive",
+        ),
+        (
+            "symlink",
+            raw_tar("scene/link", tar::EntryType::Symlink, b""),
+            "application/x-tar",
+            400,
+            "bad_archive",
+        ),
+        (
+            "device",
+            raw_tar("scene/dev", tar::EntryType::Char, b""),
+            "application/x-tar",
+            400,
+            "bad_archive",
+        ),
+        ("bomb", bomb, "application/gzip", 413, "too_large"),
+        (
+            "missing files",
+            missing,
+            "application/x-tar",
+            400,
+            "bad_archive",
+        ),
+        (
+            "garbage",
+            b"this is not an archive at all".to_vec(),
+            "application/octet-stream",
+            400,
+            "bad_archive",
+        ),
+        ("empty", Vec::new(), "application/gzip", 400, "bad_archive"),
+        (
+            "too large",
+            vec![0u8; 2_500_000],
+            "application/gzip",
+            413,
+            "too_large",
+        ),
+        (
+            "wrong type",
+            b"{}".to_vec(),
+            "application/json",
+            415,
+            "unsupported_media_type",
+        ),
+    ];
+    for (what, body, ct, want_status, want_code) in cases {
+        let r = c
+            .post(s.url("/scenes"))
+            .header("content-type", ct)
+            .body(body)
+            .send()
+            .unwrap();
+        let (status, code, msg) = error_code(r);
+        assert_eq!(
+            (status, code.as_str()),
+            (want_status, want_code),
+            "{what}: {msg}"
+        );
+        assert!(!msg.is_empty(), "{what}");
+        let h = c.get(s.url("/healthz")).send().unwrap();
+        assert_eq!(h.status().as_u16(), 200, "after {what}");
+    }
+    let (status, code, msg) = error_code(
+        c.post(s.url("/scenes?noise=-3"))
+            .body(vec![1])
+            .send()
+            .unwrap(),
+    );
+    assert_eq!((status, code.as_str()), (400, "bad_request"), "{msg}");
+    let (status, code, msg) = error_code(
+        c.post(s.url("/scenes?bogus=1"))
+            .body(vec![1])
+            .send()
+            .unwrap(),
+    );
+    assert_eq!((status, code.as_str()), (400, "bad_request"), "{msg}");
+    assert!(
+        entries(&data.join("scenes")).is_empty(),
+        "nothing was registered"
+    );
+    assert!(
+        entries(&data.join("staging")).is_empty(),
+        "staging cleaned up"
+    );
+    assert!(!tmp.path().join("evil.txt").exists() && !Path::new("/tmp/evil.txt").exists());
+    s.stop();
+}
+
+#[test]
+fn a_full_queue_answers_429_with_retry_after() {
+    let tmp = tempfile::tempdir().unwrap();
+    small_toy(&tmp.path().join("toy"));
+    let body = tar_gz(&tmp.path().join("toy"));
+    let data = tmp.path().join("data");
+    let c = client();
+    let s = Server::start(
+        &data,
+        &["--queue", "1", "--workers", "1"],
+        &[("LIGHTSPLAT_JOB_DELAY_MS", "60000")],
+    );
+    let first = upload(&c, &s, body.clone(), "?noise=20");
+    assert_eq!(first.status().as_u16(), 202);
+    let first = first.json::<Value>().unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    wait_status(&c, &s, &first, "running");
+    let second = upload(&c, &s, body.clone(), "?noise=20");
+    assert_eq!(second.status().as_u16(), 202, "one job may wait");
+    let r = upload(&c, &s, body, "?noise=20");
+    assert_eq!(r.status().as_u16(), 429);
+    assert_eq!(r.headers()["retry-after"], "5");
+    let (_, code, _) = error_code(r);
+    assert_eq!(code, "queue_full");
+    // Deleting the running job cancels it; the waiting one starts.
+    assert_eq!(
+        c.delete(s.url(&format!("/scenes/{first}")))
+            .send()
+            .unwrap()
+            .status()
+            .as_u16(),
+        204
+    );
+    s.stop();
+}
+
+#[test]
+fn api_key_unknown_scene_dimension_mismatch_and_every_documented_route() {
+    let tmp = tempfile::tempdir().unwrap();
+    small_toy(&tmp.path().join("toy"));
+    let key_file = tmp.path().join("key");
+    std::fs::write(&key_file, "correct-horse-battery-staple\n").unwrap();
+    let data = tmp.path().join("data");
+    let c = client();
+    let s = Server::start(&data, &["--api-key-file", key_file.to_str().unwrap()], &[]);
+    let auth = "Bearer correct-horse-battery-staple";
+
+    assert_eq!(
+        c.get(s.url("/healthz")).send().unwrap().status().as_u16(),
+        200
+    );
+    assert_eq!(
+        c.get(s.url("/readyz")).send().unwrap().status().as_u16(),
+        200
+    );
+    let (status, code, _) = error_code(c.get(s.url("/scenes")).send().unwrap());
+    assert_eq!((status, code.as_str()), (401, "unauthorized"));
+    let r = c
+        .get(s.url("/scenes"))
+        .header("authorization", "Bearer wrong")
+        .send()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 401);
+    assert_eq!(r.headers()["www-authenticate"], "Bearer");
+    assert_eq!(
+        c.get(s.url("/scenes"))
+            .header("authorization", auth)
+            .send()
+            .unwrap()
+            .status()
+            .as_u16(),
+        200
+    );
+
+    let (status, code, _) = error_code(
+        c.get(s.url("/scenes/0123456789abcdef"))
+            .header("authorization", auth)
+            .send()
+            .unwrap(),
+    );
+    assert_eq!((status, code.as_str()), (404, "not_found"));
+    let (status, code, _) = error_code(
+        c.get(s.url("/scenes/..%2F..%2Fetc/select?q=x"))
+            .header("authorization", auth)
+            .send()
+            .unwrap(),
+    );
+    assert_eq!(status, 404, "{code}");
+
+    // A 64-dimensional scene: text through the 512-d encoder and a 512-d embedding are 422.
+    let r = c
+        .post(s.url("/scenes?noise=20"))
+        .header("authorization", auth)
+        .header("content-type", "application/gzip")
+        .body(tar_gz(&tmp.path().join("toy")))
+        .send()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 202);
+    let id = r.json::<Value>().unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        let v: Value = c
+            .get(s.url(&format!("/scenes/{id}")))
+            .header("authorization", auth)
+            .send()
+            .unwrap()
+            .json()
+            .unwrap();
+        if v["status"] == "ready" {
+            break;
+        }
+        assert!(v["status"] != "failed" && Instant::now() < deadline, "{v}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let r = c
+        .post(s.url(&format!("/scenes/{id}/select")))
+        .header("authorization", auth)
+        .json(&json!({"embedding": vec![0.1f32; 512]}))
+        .send()
+        .unwrap();
+    let (status, code, msg) = error_code(r);
+    assert_eq!(
+        (status, code.as_str()),
+        (422, "dimension_mismatch"),
+        "{msg}"
+    );
+    assert!(msg.contains("512") && msg.contains("64"), "{msg}");
+    let r = c
+        .get(s.url(&format!("/scenes/{id}/select?q=chair")))
+        .header("authorization", auth)
+        .send()
+        .unwrap();
+    let (status, code, msg) = error_code(r);
+    if code != "encoder_unavailable" || std::env::var_os("REQUIRE_ORT").is_some() {
+        assert_eq!(
+            (status, code.as_str()),
+            (422, "dimension_mismatch"),
+            "{msg}"
+        );
+        assert!(msg.contains("512") && msg.contains("64"), "{msg}");
+    }
+    let (status, code, _) = error_code(
+        c.get(s.url(&format!("/scenes/{id}/select?q=chair&mode=top1&delta=0.1")))
+            .header("authorization", auth)
+            .send()
+            .unwrap(),
+    );
+    assert_eq!((status, code.as_str()), (400, "bad_request"));
+
+    // Every operation in openapi.yaml reaches a handler (no 404 no_route, no 405).
+    let yaml = c
+        .get(s.url("/openapi.yaml"))
+        .header("authorization", auth)
+        .send()
+        .unwrap()
+        .text()
+        .unwrap();
+    assert!(yaml.starts_with("openapi: 3.1"));
+    let mut path = None;
+    let mut checked = 0;
+    for line in yaml.lines() {
+        if line.starts_with("components:") {
+            break;
+        }
+        if let Some(p) = line.strip_prefix("  /") {
+            path = Some(format!("/{}", p.trim_end_matches(':')).replace("{id}", &id));
+        } else if let (Some(p), Some(m)) = (&path, line.strip_prefix("    ")) {
+            let m = m.trim_end_matches(':');
+            let method = match m {
+                "get" => reqwest::Method::GET,
+                "post" => reqwest::Method::POST,
+                "delete" => continue, // would remove the scene; DELETE is exercised elsewhere
+                _ => continue,
+            };
+            let r = c
+                .request(method, s.url(p))
+                .header("authorization", auth)
+                .header("content-type", "application/json")
+                .body("{}")
+                .send()
+                .unwrap();
+            let status = r.status().as_u16();
+            let (_, code, _) = error_code(r);
+            assert!(
+                status != 405 && code != "no_route",
+                "{m} {p}: {status} {code}"
+            );
+            checked += 1;
+        }
+    }
+    assert!(checked >= 10, "{checked} operations checked");
+    s.stop();
+}

@@ -1,0 +1,115 @@
+//! The synthetic benchmark: deterministic per seed, in formats our own readers (and so the
+//! upstream tools') accept, with ground truth the evaluation reads.
+
+use crate::common;
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use lightsplat_bench::eval::{self, Frames};
+use lightsplat_bench::synth::{generate, SynthPreset, SynthSpec};
+use lightsplat_core::distill::{self, DistillParams, Preset, Silent};
+use lightsplat_core::query::SelectMode;
+use lightsplat_core::render::CpuBackend;
+use lightsplat_core::scene::{colmap, SceneSource};
+
+fn hashes(dir: &Path) -> BTreeMap<String, u64> {
+    common::files_under(dir)
+        .into_iter()
+        .map(|p| {
+            let rel = p.strip_prefix(dir).unwrap().display().to_string();
+            (rel, xxhash_rust::xxh3::xxh3_64(&std::fs::read(&p).unwrap()))
+        })
+        .collect()
+}
+
+fn small(seed: u64) -> SynthSpec {
+    SynthSpec {
+        gaussians: 30_000,
+        views: 10,
+        width: 120,
+        height: 90,
+        ..SynthSpec::preset(SynthPreset::Tiny, seed)
+    }
+}
+
+#[test]
+fn same_seed_same_bytes_other_seed_other_scene() {
+    let Some(encoder) = lightsplat_text::test_encoder_or_skip("same_seed_same_bytes") else {
+        return;
+    };
+    let (a, b, c) = (
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+    );
+    generate(a.path(), &small(5), &encoder, &|_, _, _| {}).unwrap();
+    generate(b.path(), &small(5), &encoder, &|_, _, _| {}).unwrap();
+    generate(c.path(), &small(6), &encoder, &|_, _, _| {}).unwrap();
+    let (ha, hb, hc) = (hashes(a.path()), hashes(b.path()), hashes(c.path()));
+    assert!(ha.len() > 30, "{} files", ha.len());
+    assert_eq!(ha, hb, "same seed must write the same bytes");
+    assert_ne!(ha.get("point_cloud.ply"), hc.get("point_cloud.ply"));
+    for required in [
+        "cameras.json",
+        "sparse/0/cameras.bin",
+        "sparse/0/images.bin",
+        "gt/queries.json",
+        "gt/objects.json",
+        "gt/gaussian_object.npy",
+        "gt/test_cameras.json",
+        "images/frame_00001.png",
+        "language_features/frame_00001_s.npy",
+    ] {
+        assert!(ha.contains_key(required), "missing {required}");
+    }
+}
+
+#[test]
+fn synthetic_scene_reads_distills_and_evaluates() {
+    let Some(encoder) = lightsplat_text::test_encoder_or_skip("synthetic_scene_reads") else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let spec = SynthSpec {
+        images: false,
+        ..SynthSpec::preset(SynthPreset::Tiny, 2)
+    };
+    let summary = generate(dir.path(), &spec, &encoder, &|_, _, _| {}).unwrap();
+    let source = SceneSource::open(dir.path()).unwrap();
+    assert_eq!(source.views.len(), spec.views);
+    assert_eq!(source.feature_dim, 512);
+    // COLMAP and cameras.json describe the same cameras.
+    let (cams, _) = colmap::read_colmap(&dir.path().join("sparse/0")).unwrap();
+    for (c, v) in cams.iter().zip(&source.views) {
+        assert_eq!(c.name, v.camera.name);
+        for i in 0..3 {
+            assert!((c.translation[i] - v.camera.translation[i]).abs() < 1e-9);
+        }
+    }
+    let g = source.load_gaussians(false).unwrap();
+    assert_eq!(g.len(), summary.gaussians);
+    let params = DistillParams {
+        noise: 50,
+        ..DistillParams::preset(Preset::Lerf)
+    };
+    let (field, report) = distill::distill(&source, &g, &CpuBackend, &params, &Silent).unwrap();
+    assert!(report.counts.clusters > 5);
+    let queries = eval::read_queries(&dir.path().join("gt/queries.json")).unwrap();
+    assert_eq!(queries.len(), summary.classes);
+    let ev = eval::evaluate(
+        dir.path(),
+        &field,
+        &g,
+        &queries,
+        &Frames::SceneTest,
+        SelectMode::Multi { delta: 0.05 },
+    )
+    .unwrap();
+    assert!(ev.selection_2d.pairs > 0);
+    assert!(ev.selection_2d.miou > 0.0 && ev.selection_2d.miou <= 100.0);
+    let sem = ev.semseg.expect("semseg from gt/objects.json");
+    assert_eq!(sem.per_class.len(), summary.classes);
+    assert!(sem.miou > 0.0);
+    assert!(ev.miou_3d.unwrap() > 0.0);
+}

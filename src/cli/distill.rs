@@ -7,10 +7,11 @@ use clap::Args;
 
 use lightsplat_core::distill::{self, Ablation, DistillOverrides};
 use lightsplat_core::field::FieldMeta;
+use lightsplat_core::render::BackendOption;
 use lightsplat_core::scene::SceneSource;
 use lightsplat_core::stats::peak_rss_text;
 
-use super::{BackendArg, BarProgress};
+use super::BarProgress;
 
 #[derive(Args)]
 pub struct DistillArgs {
@@ -22,7 +23,7 @@ pub struct DistillArgs {
     #[command(flatten)]
     pub params: DistillOverrides,
     #[command(flatten)]
-    pub backend: BackendArg,
+    pub backend: BackendOption,
 
     /// Ablation: keep every mask (no 3D-aware filtering).
     #[arg(long, conflicts_with_all = ["no_semantic", "no_geometric"])]

@@ -10,9 +10,10 @@ use lightsplat_bench::eval::{self, EvalReport, Frames};
 use lightsplat_core::distill::{self, Ablation, DistillOverrides, DistillParams};
 use lightsplat_core::field::{Field, FieldMeta};
 use lightsplat_core::query::{SelectMode, DEFAULT_MULTI_DELTA};
+use lightsplat_core::render::BackendOption;
 use lightsplat_core::scene::cameras;
 
-use super::{BackendArg, BarProgress, QueryArgs};
+use super::{BarProgress, QueryArgs};
 
 #[derive(Args)]
 pub struct EvalArgs {
@@ -46,7 +47,7 @@ pub struct AblateArgs {
     #[command(flatten)]
     pub params: DistillOverrides,
     #[command(flatten)]
-    pub backend: BackendArg,
+    pub backend: BackendOption,
 
     /// δ of the multi-mode evaluation (top1 is always evaluated too).
     #[arg(long, default_value_t = DEFAULT_MULTI_DELTA)]

@@ -18,17 +18,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use lightsplat_core::distill::{Progress, Stage};
 use lightsplat_core::query::{read_embeddings, SelectMode, DEFAULT_MULTI_DELTA};
-use lightsplat_core::render::BackendChoice;
 use lightsplat_text::TextEncoder;
-
-/// `--backend` of the commands that distill.
-#[derive(Args)]
-pub struct BackendArg {
-    /// Rasterizer: auto (a hardware GPU if there is one, else the CPU), gpu (any adapter,
-    /// lavapipe included), cpu (the reference).
-    #[arg(long = "backend", value_name = "BACKEND", value_enum, default_value_t = BackendChoice::Auto)]
-    pub choice: BackendChoice,
-}
 
 /// Opens the ONNX text tower at `model`, or the default one (`LIGHTSPLAT_MODEL` or the bundled
 /// test encoder).

@@ -406,7 +406,7 @@ fn synthetic_scene_clusters_identically_on_the_gpu() {
     assert_eq!(ra.counts.graph_edges, rb.counts.graph_edges);
 }
 
-/// The CLI wiring: `distill --backend gpu` and `--backend cpu` agree; a bad name is refused.
+/// The CLI wiring: `distill --backend gpu` and `--backend cpu` agree.
 #[test]
 fn distill_cli_backend_flag() {
     if gpu_or_skip("distill --backend").is_none() {
@@ -450,7 +450,22 @@ fn distill_cli_backend_flag() {
     for k in ["masks_kept", "clusters", "graph_edges"] {
         assert_eq!(a[k], b[k], "{k}: {a} vs {b}");
     }
-    let bad = run("quantum", "f-bad");
-    assert!(!bad.status.success());
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("auto, gpu, cpu"));
+}
+
+/// A bad backend name is refused with the list of names, whether or not there is a GPU.
+#[test]
+fn distill_cli_refuses_an_unknown_backend() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_lightsplat"))
+        .args(["distill", "nowhere", "--backend", "quantum", "--out"])
+        .arg(dir.path().join("f"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("quantum") && err.contains("auto, gpu, cpu"),
+        "{err}"
+    );
+    assert!(!dir.path().join("f").exists());
 }

@@ -297,6 +297,21 @@ fn segment_labels_each_gaussian_with_its_cluster_class() {
         err.contains(&field.dim.to_string()) && err.contains('7'),
         "{err}"
     );
+    // The found size is the row length, exactly (here 7 of 3·7 + 1 values does not divide).
+    let err = query::segment(&field, &vec![0.5; 3 * 7 + 1], 3)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("22 values") && err.contains("3 classes"),
+        "{err}"
+    );
+    let err = query::segment(&field, &vec![0.5; 2 * (field.dim + 1)], 2)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains(&format!("dimension {}", field.dim + 1)),
+        "{err}"
+    );
 }
 
 /// The field opens in Python with `safetensors.numpy.load_file`, where Python has safetensors.

@@ -165,6 +165,12 @@ pub fn segment(field: &Field, classes: &[f32], k: usize) -> Result<Vec<i32>, Que
     if k == 0 {
         return Err(QueryError::BadEmbedding("list is empty".into()));
     }
+    if classes.len() % k != 0 {
+        return Err(QueryError::BadEmbedding(format!(
+            "table of {k} classes has {} values, not a multiple of {k}",
+            classes.len()
+        )));
+    }
     if classes.len() != k * field.dim {
         return Err(QueryError::Dimension {
             expected: field.dim,

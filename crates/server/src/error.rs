@@ -167,7 +167,9 @@ impl From<ArchiveError> for ApiError {
 impl From<&DistillError> for JobFailure {
     fn from(e: &DistillError) -> Self {
         let code = match e {
-            DistillError::Scene(_) | DistillError::FeatureDim { .. } => JobErrorCode::InvalidScene,
+            DistillError::Scene(_)
+            | DistillError::FeatureDim { .. }
+            | DistillError::MaskTable { .. } => JobErrorCode::InvalidScene,
             DistillError::Params(_) => JobErrorCode::InvalidParameters,
             DistillError::TooManyClusters { .. } | DistillError::TooManyGaussians(_) => {
                 JobErrorCode::TooLarge

@@ -23,7 +23,7 @@ use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
 
-use lightsplat_core::render::BackendChoice;
+use lightsplat_core::render::BackendOption;
 use lightsplat_text::TextEncoder;
 
 pub use error::ApiError;
@@ -98,13 +98,8 @@ pub struct ServeConfig {
         )
     )]
     pub request_timeout_s: u64,
-    /// Rasterizer: auto (a hardware GPU if there is one, else the CPU), gpu (any adapter,
-    /// lavapipe included), cpu (the reference).
-    #[cfg_attr(
-        feature = "clap",
-        arg(long, env = "LIGHTSPLAT_BACKEND", value_enum, default_value_t = BackendChoice::Auto)
-    )]
-    pub backend: BackendChoice,
+    #[cfg_attr(feature = "clap", command(flatten))]
+    pub backend: BackendOption,
     /// Testing knob: milliseconds each job waits before it starts.
     #[cfg_attr(
         feature = "clap",
@@ -132,7 +127,7 @@ impl Default for ServeConfig {
             api_key_file: None,
             cors_origins: Vec::new(),
             request_timeout_s: 3600,
-            backend: BackendChoice::Auto,
+            backend: BackendOption::default(),
             job_delay_ms: 0,
         }
     }
@@ -211,8 +206,8 @@ impl Server {
             ),
             Err(e) => tracing::warn!("text queries disabled: {e}"),
         }
-        let backend =
-            lightsplat_gpu::open_backend(config.backend).context("opening the render backend")?;
+        let backend = lightsplat_gpu::open_backend(config.backend.choice)
+            .context("opening the render backend")?;
         let service = Service::open(
             ServiceConfig {
                 data: config.data.clone(),

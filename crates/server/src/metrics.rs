@@ -113,6 +113,15 @@ impl Metrics {
         }
     }
 
+    /// Jobs that ended with `outcome` (ready, failed, canceled) since start.
+    pub fn jobs_finished(&self, outcome: &str) -> u64 {
+        self.finished
+            .lock()
+            .iter()
+            .find(|(s, _)| *s == outcome)
+            .map_or(0, |(_, n)| *n)
+    }
+
     pub fn render(&self, snap: &Snapshot) -> String {
         let mut out = String::new();
         let gauge = |out: &mut String, name: &str, help: &str, v: f64| {

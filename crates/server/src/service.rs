@@ -780,3 +780,166 @@ impl JobRunner for Service {
         );
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lightsplat_bench::toy::{write_toy_scene, ToySpec};
+
+    struct Fixture {
+        _tmp: tempfile::TempDir,
+        service: Arc<Service>,
+        worker: Option<std::thread::JoinHandle<()>>,
+    }
+
+    impl Drop for Fixture {
+        fn drop(&mut self) {
+            self.service.shutdown.store(true, Ordering::SeqCst);
+            self.service.queue.close();
+            if let Some(w) = self.worker.take() {
+                let _ = w.join();
+            }
+        }
+    }
+
+    /// A service over a temporary data directory with one worker; each job waits `delay`
+    /// before it starts (so tests can act on a running job).
+    fn fixture(delay: Duration, worker: bool) -> Fixture {
+        let tmp = tempfile::tempdir().unwrap();
+        let service = Service::open(
+            ServiceConfig {
+                data: tmp.path().join("data"),
+                queue_capacity: 4,
+                archive_limits: ArchiveLimits {
+                    max_entries: 1000,
+                    max_unpacked_bytes: 1 << 30,
+                },
+                job_delay: delay,
+            },
+            Err("no encoder in this test".into()),
+            Arc::new(CpuBackend),
+        )
+        .unwrap();
+        let worker = worker.then(|| {
+            let s = service.clone();
+            std::thread::spawn(move || crate::jobs::worker_loop(&s.queue, s.as_ref(), 0))
+        });
+        Fixture {
+            _tmp: tmp,
+            service,
+            worker,
+        }
+    }
+
+    fn submit_toy(f: &Fixture, id: &str) {
+        let dir = f.service.store.staging_dir().join(format!("toy-{id}"));
+        let spec = ToySpec {
+            gaussians_per_object: 300,
+            views: 4,
+            width: 64,
+            height: 48,
+            ..ToySpec::default()
+        };
+        write_toy_scene(&dir, &spec).unwrap();
+        let params = DistillParams {
+            noise: 10,
+            ..DistillParams::default()
+        };
+        f.service
+            .submit_directory(id, &dir, "toy".into(), params)
+            .unwrap();
+    }
+
+    fn wait_for(what: &str, mut done: impl FnMut() -> bool) {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while !done() {
+            assert!(Instant::now() < deadline, "timed out waiting for {what}");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    fn status(f: &Fixture, id: &str) -> &'static str {
+        f.service.get(id).map(|r| r.state.name()).unwrap_or("gone")
+    }
+
+    fn on_disk(f: &Fixture, id: &str) -> serde_json::Value {
+        let bytes = std::fs::read(f.service.store.scene_dir(id).join("scene.json")).unwrap();
+        serde_json::from_slice(&bytes).unwrap()
+    }
+
+    #[test]
+    fn deleting_a_running_scene_counts_a_canceled_job_not_a_failed_one() {
+        let f = fixture(Duration::from_millis(400), true);
+        submit_toy(&f, "a");
+        wait_for("running", || status(&f, "a") == "running");
+        f.service.delete("a").unwrap();
+        wait_for("the job to end", || {
+            f.service.metrics.jobs_finished("canceled") + f.service.metrics.jobs_finished("failed")
+                > 0
+        });
+        assert_eq!(f.service.metrics.jobs_finished("canceled"), 1);
+        assert_eq!(f.service.metrics.jobs_finished("failed"), 0);
+        assert!(!f.service.store.scene_dir("a").exists());
+    }
+
+    #[test]
+    fn cancel_writes_canceled_for_a_queued_and_for_a_running_job() {
+        let f = fixture(Duration::from_millis(400), true);
+        submit_toy(&f, "run");
+        submit_toy(&f, "wait");
+        wait_for("running", || status(&f, "run") == "running");
+        // The second job is still waiting behind the first: canceled at once.
+        let r = f.service.cancel("wait").unwrap();
+        assert_eq!(r.state, JobState::Canceled);
+        assert_eq!(on_disk(&f, "wait")["status"], "canceled");
+        assert!(on_disk(&f, "wait")["finished"].is_u64());
+        // The running one stops at its next check.
+        f.service.cancel("run").unwrap();
+        wait_for("canceled", || status(&f, "run") == "canceled");
+        assert_eq!(on_disk(&f, "run")["status"], "canceled");
+        assert_eq!(f.service.metrics.jobs_finished("canceled"), 2);
+        // Over is over.
+        assert!(matches!(
+            f.service.cancel("run"),
+            Err(ApiError::Conflict(_))
+        ));
+        assert!(matches!(
+            f.service.cancel("nope"),
+            Err(ApiError::NotFound(_))
+        ));
+        // A canceled scene stays canceled across a restart and can be deleted.
+        f.service.delete("run").unwrap();
+    }
+
+    #[test]
+    fn a_failed_render_load_is_not_kept_and_the_next_request_succeeds() {
+        let f = fixture(Duration::ZERO, true);
+        submit_toy(&f, "r");
+        wait_for("ready", || status(&f, "r") == "ready");
+        let resident = f.service.resident("r").unwrap();
+        let ply = f.service.store.input_dir("r").join("point_cloud.ply");
+        let aside = ply.with_extension("aside");
+        std::fs::rename(&ply, &aside).unwrap();
+        assert!(matches!(
+            f.service.render_data("r", &resident),
+            Err(ApiError::Internal(_))
+        ));
+        std::fs::rename(&aside, &ply).unwrap();
+        let data = f.service.render_data("r", &resident).unwrap();
+        assert_eq!(data.gaussians.len(), resident.field.n_gaussians());
+    }
+
+    #[test]
+    fn a_record_change_is_on_disk_before_anyone_can_see_it() {
+        let f = fixture(Duration::ZERO, false);
+        submit_toy(&f, "d");
+        // No worker: start the job by hand and look at the disk at once.
+        let started = f.service.start_job("d");
+        assert!(started.is_some());
+        assert_eq!(status(&f, "d"), "running");
+        let disk = on_disk(&f, "d");
+        assert_eq!(disk["status"], "running");
+        assert_eq!(disk["attempts"], 1);
+        assert_eq!(disk["stage"], "loading");
+    }
+}

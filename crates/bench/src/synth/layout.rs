@@ -112,8 +112,29 @@ pub fn vocabulary() -> Vec<String> {
     names
 }
 
+impl Furnishing {
+    /// Refuses what cannot be built: chairs and small objects stand at (or on) tables, and the
+    /// room must have an area.
+    pub fn check(&self) -> Result<(), String> {
+        if self.tables == 0 && (self.chairs > 0 || self.small_objects > 0) {
+            return Err(format!(
+                "{} chairs and {} small objects need at least one table to stand at (tables: 0)",
+                self.chairs, self.small_objects
+            ));
+        }
+        if !self.room.iter().all(|v| v.is_finite() && *v >= 2.0) {
+            return Err(format!(
+                "the room must be at least 2 m on each side, got {:?}",
+                self.room
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// Builds the room for `f`, deterministically from `rng`.
-pub fn build(f: &Furnishing, rng: &mut ChaCha8Rng) -> Layout {
+pub fn build(f: &Furnishing, rng: &mut ChaCha8Rng) -> Result<Layout, String> {
+    f.check()?;
     let mut b = Builder {
         objects: vec![],
         primitives: vec![],
@@ -469,12 +490,12 @@ pub fn build(f: &Furnishing, rng: &mut ChaCha8Rng) -> Layout {
             }
         }
     }
-    Layout {
+    Ok(Layout {
         objects: b.objects,
         primitives: b.primitives,
         half: [hx, hy],
         height: h,
-    }
+    })
 }
 
 /// The capture: a continuous walk around the room at eye height, looking toward the tables like
@@ -546,7 +567,7 @@ mod tests {
                 small_objects: 16,
                 room: [6.0, 5.0],
             };
-            let layout = build(&f, &mut ChaCha8Rng::seed_from_u64(seed));
+            let layout = build(&f, &mut ChaCha8Rng::seed_from_u64(seed)).unwrap();
             for o in &layout.objects {
                 for name in std::iter::once(&o.class).chain(&o.parts) {
                     assert!(
@@ -556,5 +577,23 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn chairs_without_tables_are_refused_not_a_panic() {
+        let mut f = Furnishing {
+            tables: 0,
+            chairs: 3,
+            small_objects: 0,
+            room: [6.0, 5.0],
+        };
+        let e = build(&f, &mut ChaCha8Rng::seed_from_u64(0)).unwrap_err();
+        assert!(e.contains("3 chairs") && e.contains("table"), "{e}");
+        f.chairs = 0;
+        f.small_objects = 2;
+        assert!(build(&f, &mut ChaCha8Rng::seed_from_u64(0)).is_err());
+        f.small_objects = 0;
+        let empty = build(&f, &mut ChaCha8Rng::seed_from_u64(0)).unwrap();
+        assert!(empty.objects.iter().all(|o| o.class != "chair"));
     }
 }

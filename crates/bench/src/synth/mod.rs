@@ -331,7 +331,8 @@ pub fn generate(
         small_objects: spec.small_objects,
         room: spec.room,
     };
-    let layout = layout::build(&furnishing, &mut rng);
+    let layout = layout::build(&furnishing, &mut rng)
+        .map_err(|e| SceneError::Inconsistent(format!("synthetic spec: {e}")))?;
     let (train, test) = layout::cameras(
         &layout,
         spec.views,

@@ -49,6 +49,14 @@ pub struct Injection {
     pub filter_seconds: f64,
 }
 
+/// A view's contributions name a mask its feature table does not have.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("mask {mask} received contributions but the view's feature table has {masks} masks")]
+pub struct MaskOutOfRange {
+    pub mask: u32,
+    pub masks: usize,
+}
+
 /// No kept mask assigned.
 pub const UNASSIGNED: u32 = u32::MAX;
 
@@ -64,7 +72,8 @@ impl Injection {
     }
 
     /// Adds one view. `features` is the view's K×dim table (local mask order), `rows` their rows in
-    /// the view's `_f.npy`.
+    /// the view's `_f.npy`. A contribution to a mask the table does not have is an error (the
+    /// mask map and the table disagree), never a silently dropped mask.
     pub fn add_view(
         &mut self,
         view: u32,
@@ -73,23 +82,32 @@ impl Injection {
         rows: &[u32],
         dim: usize,
         params: &DistillParams,
-    ) {
+    ) -> Result<(), MaskOutOfRange> {
         let started = std::time::Instant::now();
         let noise = params.effective_noise();
+        let table = if dim == 0 { 0 } else { features.len() / dim };
+        if let Some(bad) = contributions
+            .masks
+            .iter()
+            .find(|mc| mc.mask as usize >= table.min(rows.len()))
+        {
+            return Err(MaskOutOfRange {
+                mask: bad.mask,
+                masks: table.min(rows.len()),
+            });
+        }
         for mc in contributions.masks {
             let local = mc.mask as usize;
             let mask_index = self.masks.len() as u32;
             let size = mc.gaussians.len() as u32;
             self.masks.view.push(view);
-            self.masks
-                .row
-                .push(rows.get(local).copied().unwrap_or(u32::MAX));
+            self.masks.row.push(rows[local]);
             self.masks.size.push(size);
-            let feature = features.get(local * dim..(local + 1) * dim);
-            let Some(feature) = feature.filter(|_| keep_mask(size, noise)) else {
+            if !keep_mask(size, noise) {
                 self.masks.kept.push(UNASSIGNED);
                 continue;
-            };
+            }
+            let feature = &features[local * dim..(local + 1) * dim];
             let kept_index = self.kept.len() as u32;
             self.masks.kept.push(kept_index);
             for (&g, &inf) in mc.gaussians.iter().zip(&mc.influence) {
@@ -107,6 +125,7 @@ impl Injection {
             });
         }
         self.filter_seconds += started.elapsed().as_secs_f64();
+        Ok(())
     }
 
     /// Each Gaussian's most influential kept mask (kept index) or [`UNASSIGNED`].
@@ -121,5 +140,43 @@ pub fn normalized(v: &[f32]) -> Vec<f32> {
         v.iter().map(|x| x / n).collect()
     } else {
         v.to_vec()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::render::MaskContributions;
+
+    fn view(masks: &[(u32, usize)]) -> ViewContributions {
+        ViewContributions {
+            masks: masks
+                .iter()
+                .map(|&(mask, n)| MaskContributions {
+                    mask,
+                    gaussians: (0..n as u32).collect(),
+                    influence: vec![0.5; n],
+                })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn a_mask_outside_the_feature_table_is_an_error_not_a_filtered_mask() {
+        let params = DistillParams {
+            noise: 1,
+            ..DistillParams::default()
+        };
+        let mut inj = Injection::new(10);
+        // Two masks in the table (dim 2), a contribution to mask 2.
+        let features = [1.0, 0.0, 0.0, 1.0];
+        let err = inj
+            .add_view(0, view(&[(0, 3), (2, 3)]), &features, &[0, 1], 2, &params)
+            .unwrap_err();
+        assert_eq!(err, MaskOutOfRange { mask: 2, masks: 2 });
+        assert!(inj.masks.is_empty(), "nothing half-added");
+        inj.add_view(0, view(&[(0, 3), (1, 1)]), &features, &[0, 1], 2, &params)
+            .unwrap();
+        assert_eq!(inj.kept.len(), 2);
     }
 }

@@ -39,6 +39,12 @@ pub enum DistillError {
         expected: usize,
         found: usize,
     },
+    #[error("view {view}: {source}")]
+    MaskTable {
+        view: String,
+        #[source]
+        source: inject::MaskOutOfRange,
+    },
     #[error("canceled")]
     Canceled,
 }
@@ -127,14 +133,19 @@ pub fn distill(
                     source,
                 })?;
             timings.render_inject += render_started.elapsed().as_secs_f64();
-            injection.add_view(
-                i as u32,
-                contributions,
-                &loaded.features,
-                &loaded.feature_rows,
-                dim,
-                params,
-            );
+            injection
+                .add_view(
+                    i as u32,
+                    contributions,
+                    &loaded.features,
+                    &loaded.feature_rows,
+                    dim,
+                    params,
+                )
+                .map_err(|source| DistillError::MaskTable {
+                    view: loaded.name.clone(),
+                    source,
+                })?;
             progress.view_done(i + 1, total_views, &loaded.name);
         }
         Ok(())

@@ -174,6 +174,26 @@ pub enum BackendChoice {
     Cpu,
 }
 
+/// The `--backend` option (environment `LIGHTSPLAT_BACKEND`), the same on every command that
+/// renders and on the server.
+#[derive(Debug, Clone, Copy, Default)]
+#[cfg_attr(feature = "clap", derive(clap::Args))]
+pub struct BackendOption {
+    /// Rasterizer: auto (a hardware GPU if there is one, else the CPU), gpu (any adapter,
+    /// lavapipe included), cpu (the reference).
+    #[cfg_attr(
+        feature = "clap",
+        arg(
+            long = "backend",
+            env = "LIGHTSPLAT_BACKEND",
+            value_name = "BACKEND",
+            value_enum,
+            default_value_t = BackendChoice::Auto
+        )
+    )]
+    pub choice: BackendChoice,
+}
+
 impl std::str::FromStr for BackendChoice {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {

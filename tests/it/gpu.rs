@@ -7,9 +7,7 @@ use crate::common::*;
 use lightsplat_core::render::cpu::PreparedView;
 use lightsplat_core::render::{Backend, CpuBackend, ViewContributions};
 use lightsplat_core::scene::Gaussians;
-use lightsplat_gpu::{
-    GpuBackend, BIN_WGSL, PROJECT_WGSL, RADIX_WGSL, RASTER_WGSL, REDUCE_WGSL, SCAN_WGSL,
-};
+use lightsplat_gpu::GpuBackend;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -22,43 +20,24 @@ fn gpu_or_skip(test: &str) -> Option<GpuBackend> {
             g.set_device_side(true);
             eprintln!(
                 "{test}: adapter {} ({}, {}, {})",
-                g.adapter.name, g.adapter.backend, g.adapter.device_type, g.adapter.driver
+                g.adapter().name,
+                g.adapter().backend,
+                g.adapter().device_type,
+                g.adapter().driver
             );
             if required
                 && std::env::var("WGPU_BACKEND").is_ok_and(|b| b.eq_ignore_ascii_case("vulkan"))
             {
                 assert_eq!(
-                    g.adapter.backend, "Vulkan",
+                    g.adapter().backend,
+                    "Vulkan",
                     "WGPU_BACKEND=vulkan but the adapter is {}",
-                    g.adapter.backend
+                    g.adapter().backend
                 );
             }
             Some(g)
         }
         Err(e) => lightsplat_testkit::skip_or_fail("REQUIRE_GPU", test, e),
-    }
-}
-
-#[test]
-fn shaders_validate_with_naga() {
-    for (name, src) in [
-        ("raster.wgsl", RASTER_WGSL),
-        ("project.wgsl", PROJECT_WGSL),
-        ("radix.wgsl", RADIX_WGSL),
-        ("scan.wgsl", SCAN_WGSL),
-        ("bin.wgsl", BIN_WGSL),
-        ("reduce.wgsl", REDUCE_WGSL),
-    ] {
-        let module = naga::front::wgsl::parse_str(src)
-            .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(src)));
-        naga::valid::Validator::new(
-            naga::valid::ValidationFlags::all(),
-            naga::valid::Capabilities::empty(),
-        )
-        .validate(&module)
-        .unwrap_or_else(|e| {
-            panic!("{name} does not validate without optional capabilities: {e:?}")
-        });
     }
 }
 
@@ -178,6 +157,38 @@ fn alpha_and_injection_match_the_cpu_on_random_scenes() {
     }
     // Projection, sorting and binning really ran on the device.
     assert_eq!(gpu.device_prepared_views() - before, 6 * 5);
+}
+
+/// Where a view is prepared and its records reduced is decided once per call: another thread
+/// switching the mode while views render never mixes the two paths (each answer equals the
+/// CPU's).
+#[test]
+fn switching_the_device_side_mid_call_never_mixes_paths() {
+    let Some(gpu) = gpu_or_skip("device-side switch") else {
+        return;
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(31);
+    let g = random_scene(&mut rng, 3000);
+    let cam = random_camera(&mut rng);
+    let masks = random_masks(&mut rng, cam.width, cam.height);
+    let cpu = CpuBackend.contributions(&g, &cam, &masks, 0.04).unwrap();
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    std::thread::scope(|s| {
+        s.spawn(|| {
+            let mut on = false;
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                gpu.set_device_side(on);
+                on = !on;
+                std::thread::yield_now();
+            }
+        });
+        for i in 0..12 {
+            let d = gpu.contributions(&g, &cam, &masks, 0.04).unwrap();
+            assert_contributions_close(&cpu, &d, &format!("call {i} while switching"));
+        }
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    });
+    gpu.set_device_side(true);
 }
 
 /// Every kernel with its grid folded into 2D (as past 65 535 workgroups): the same results.

@@ -18,9 +18,9 @@ struct Bin {
 @group(0) @binding(5) var<storage, read_write> pair_tiles: array<u32>;
 @group(0) @binding(6) var<storage, read_write> pair_gaussians: array<u32>;
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(WORKGROUP)
 fn gather_counts(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let p = gid.x + gid.y * bin.dispatch_x * 256u;
+    let p = gid.x + gid.y * bin.dispatch_x * WORKGROUP;
     if (p >= bin.n) {
         return;
     }
@@ -28,9 +28,9 @@ fn gather_counts(@builtin(global_invocation_id) gid: vec3<u32>) {
 }
 
 // counts_sorted holds the scanned offsets here.
-@compute @workgroup_size(256)
+@compute @workgroup_size(WORKGROUP)
 fn emit_pairs(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let p = gid.x + gid.y * bin.dispatch_x * 256u;
+    let p = gid.x + gid.y * bin.dispatch_x * WORKGROUP;
     if (p >= bin.n) {
         return;
     }
@@ -57,9 +57,9 @@ fn emit_pairs(@builtin(global_invocation_id) gid: vec3<u32>) {
 // Per-tile ranges of the tile-sorted pair list: tile_offsets[t] = first pair of tile >= t.
 @group(0) @binding(7) var<storage, read_write> tile_offsets: array<u32>;
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(WORKGROUP)
 fn tile_ranges(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let j = gid.x + gid.y * bin.dispatch_x * 256u;
+    let j = gid.x + gid.y * bin.dispatch_x * WORKGROUP;
     if (j > bin.n) {
         return;
     }

@@ -39,12 +39,6 @@ struct Kernel {
     index: u32,
 }
 
-const TILE: f32 = 16.0;
-const NEAR: f32 = 0.2;
-const DILATION: f32 = 0.3;
-const ALPHA_MIN: f32 = 1.0 / 255.0;
-const NO_KEY: u32 = 0xffffffffu;
-const BLOCK: u32 = 4096u; // radix block: 16 rounds of 256
 
 // ---------------------------------------------------------------- projection
 @group(0) @binding(0) var<uniform> cam: Camera;
@@ -61,9 +55,9 @@ fn cull(i: u32) {
     tile_counts[i] = 0u;
 }
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(WORKGROUP)
 fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
-    let i = gid.x + gid.y * nw.x * 256u;
+    let i = gid.x + gid.y * nw.x * WORKGROUP;
     if (i >= cam.n) {
         return;
     }
@@ -142,12 +136,12 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
         return;
     }
     // INRIA's getRect: truncation toward zero, then clamping.
-    let x0 = u32(clamp(i32((mean_u - r) / TILE), 0, i32(cam.tiles_x)));
-    let y0 = u32(clamp(i32((mean_v - r) / TILE), 0, i32(cam.tiles_y)));
-    let x1 = u32(clamp(i32((mean_u + r + TILE - 1.0) / TILE), 0, i32(cam.tiles_x)));
-    let y1 = u32(clamp(i32((mean_v + r + TILE - 1.0) / TILE), 0, i32(cam.tiles_y)));
+    let x0 = u32(clamp(i32((mean_u - r) / TILE_F), 0, i32(cam.tiles_x)));
+    let y0 = u32(clamp(i32((mean_v - r) / TILE_F), 0, i32(cam.tiles_y)));
+    let x1 = u32(clamp(i32((mean_u + r + TILE_F - 1.0) / TILE_F), 0, i32(cam.tiles_x)));
+    let y1 = u32(clamp(i32((mean_v + r + TILE_F - 1.0) / TILE_F), 0, i32(cam.tiles_y)));
     let count = (x1 - x0) * (y1 - y0);
-    kernels[i] = Kernel(mean_u, mean_v, c / det, -b / det, a / det, g.opacity, log(ALPHA_MIN / g.opacity) - 1e-3, i);
+    kernels[i] = Kernel(mean_u, mean_v, c / det, -b / det, a / det, g.opacity, log(ALPHA_MIN / g.opacity) - CUTOFF_MARGIN, i);
     rects[i] = vec2<u32>(x0 | (y0 << 16u), x1 | (y1 << 16u));
     tile_counts[i] = count;
     // Positive floats order like their bits; a splat on no tile sorts last.

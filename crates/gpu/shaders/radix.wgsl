@@ -10,7 +10,6 @@ struct Sort {
     dispatch_x: u32,
 }
 
-const BLOCK: u32 = 4096u;
 
 // ---------------------------------------------------------------- radix sort
 @group(0) @binding(0) var<uniform> sort: Sort;
@@ -28,7 +27,7 @@ fn block_of(wid: vec3<u32>) -> u32 {
     return wid.x + wid.y * sort.dispatch_x;
 }
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(WORKGROUP)
 fn radix_hist(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let block = block_of(wid);
     if (block >= sort.blocks) {
@@ -36,8 +35,8 @@ fn radix_hist(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
     }
     atomicStore(&counters[lid], 0u);
     workgroupBarrier();
-    for (var round = 0u; round < BLOCK / 256u; round = round + 1u) {
-        let i = block * BLOCK + round * 256u + lid;
+    for (var round = 0u; round < RADIX_BLOCK / WORKGROUP; round = round + 1u) {
+        let i = block * RADIX_BLOCK + round * WORKGROUP + lid;
         if (i < sort.n) {
             atomicAdd(&counters[(keys_in[i] >> sort.shift) & 255u], 1u);
         }
@@ -47,7 +46,7 @@ fn radix_hist(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
     hist[lid * sort.blocks + block] = atomicLoad(&counters[lid]);
 }
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(WORKGROUP)
 fn radix_scatter(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let block = block_of(wid);
     if (block >= sort.blocks) {
@@ -55,8 +54,8 @@ fn radix_scatter(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocatio
     }
     running[lid] = hist[lid * sort.blocks + block];
     workgroupBarrier();
-    for (var round = 0u; round < BLOCK / 256u; round = round + 1u) {
-        let i = block * BLOCK + round * 256u + lid;
+    for (var round = 0u; round < RADIX_BLOCK / WORKGROUP; round = round + 1u) {
+        let i = block * RADIX_BLOCK + round * WORKGROUP + lid;
         let valid = i < sort.n;
         var d = 256u; // no digit
         if (valid) {

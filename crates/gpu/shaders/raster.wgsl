@@ -39,10 +39,6 @@ struct Kernel {
     index: u32,
 }
 
-const TILE: u32 = 16u;
-const ALPHA_MAX: f32 = 0.99;
-const ALPHA_MIN: f32 = 1.0 / 255.0;
-const T_MIN: f32 = 1e-4;
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> kernels: array<Kernel>;
@@ -59,11 +55,11 @@ const T_MIN: f32 = 1e-4;
 // (mask, gaussian, bits of w) triples (WRITE).
 @group(0) @binding(7) var<storage, read_write> pairs: array<u32>;
 
-var<workgroup> batch: array<Kernel, 256>;
+var<workgroup> batch: array<Kernel, PIXELS_PER_TILE>;
 var<workgroup> done_count: atomic<u32>;
 var<workgroup> done_total: u32;
 
-@compute @workgroup_size(16, 16, 1)
+@compute @workgroup_size(TILE, TILE, 1)
 fn main(
     @builtin(workgroup_id) wid: vec3<u32>,
     @builtin(local_invocation_id) lid3: vec3<u32>,
@@ -80,7 +76,7 @@ fn main(
     let py = ty * TILE + lid3.y;
     let inside = px < params.width && py < params.height;
     let pixel = py * params.width + px;
-    let slot = (tile - params.chunk_tile) * 256u + lid;
+    let slot = (tile - params.chunk_tile) * PIXELS_PER_TILE + lid;
 
     var mask = -1;
     if (inside && params.mode != 0u) {
@@ -92,13 +88,13 @@ fn main(
     let start = tile_offsets[tile];
     let end = tile_offsets[tile + 1u];
     let n = end - start;
-    let rounds = (n + 255u) / 256u;
+    let rounds = (n + PIXELS_PER_TILE - 1u) / PIXELS_PER_TILE;
     let fx = f32(px);
     let fy = f32(py);
     var t = 1.0;
     var count = 0u;
     var out_pos = 0u;
-    if (params.mode == 2u && !done) {
+    if (params.mode == MODE_WRITE && !done) {
         out_pos = slots[slot] - params.pair_base;
     }
 
@@ -115,15 +111,15 @@ fn main(
         if (lid == 0u) {
             done_total = atomicLoad(&done_count);
         }
-        if (workgroupUniformLoad(&done_total) == 256u) {
+        if (workgroupUniformLoad(&done_total) == PIXELS_PER_TILE) {
             break;
         }
-        let e = start + r * 256u + lid;
+        let e = start + r * PIXELS_PER_TILE + lid;
         if (e < end) {
             batch[lid] = kernels[entries[e - params.entry_base]];
         }
         workgroupBarrier();
-        let batch_len = min(256u, n - r * 256u);
+        let batch_len = min(PIXELS_PER_TILE, n - r * PIXELS_PER_TILE);
         for (var j = 0u; j < batch_len; j = j + 1u) {
             if (done) {
                 break;
@@ -146,9 +142,9 @@ fn main(
             }
             let w = alpha * t;
             if (w >= params.threshold) {
-                if (params.mode == 1u) {
+                if (params.mode == MODE_COUNT) {
                     count = count + 1u;
-                } else if (params.mode == 2u) {
+                } else if (params.mode == MODE_WRITE) {
                     let o = out_pos * 3u;
                     pairs[o] = u32(mask);
                     pairs[o + 1u] = k.index;
@@ -162,11 +158,11 @@ fn main(
         workgroupBarrier();
     }
 
-    if (params.mode == 0u) {
+    if (params.mode == MODE_ALPHA) {
         if (inside) {
             alpha_out[pixel] = 1.0 - t;
         }
-    } else if (params.mode == 1u) {
+    } else if (params.mode == MODE_COUNT) {
         slots[slot] = count;
     }
 }

@@ -23,10 +23,10 @@ struct Reduce {
 @group(0) @binding(5) var<storage, read_write> compact: array<u32>;
 
 fn index(gid: vec3<u32>) -> u32 {
-    return gid.x + gid.y * red.dispatch_x * 256u;
+    return gid.x + gid.y * red.dispatch_x * WORKGROUP;
 }
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(WORKGROUP)
 fn split(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = index(gid);
     if (i >= red.n) {
@@ -36,7 +36,7 @@ fn split(@builtin(global_invocation_id) gid: vec3<u32>) {
     perm[i] = i;
 }
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(WORKGROUP)
 fn gather(@builtin(global_invocation_id) gid: vec3<u32>) {
     let j = index(gid);
     if (j >= red.n) {
@@ -49,7 +49,7 @@ fn same_key(a: u32, b: u32) -> bool {
     return raw[3u * a] == raw[3u * b] && raw[3u * a + 1u] == raw[3u * b + 1u];
 }
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(WORKGROUP)
 fn mark_heads(@builtin(global_invocation_id) gid: vec3<u32>) {
     let j = index(gid);
     if (j >= red.n) {
@@ -59,7 +59,7 @@ fn mark_heads(@builtin(global_invocation_id) gid: vec3<u32>) {
 }
 
 // `heads` holds the scanned slots here (n + 1 values, the last = the compact count).
-@compute @workgroup_size(256)
+@compute @workgroup_size(WORKGROUP)
 fn sums(@builtin(global_invocation_id) gid: vec3<u32>) {
     let j = index(gid);
     if (j >= red.n) {

@@ -13,16 +13,16 @@ struct Scan {
 @group(0) @binding(1) var<storage, read_write> data: array<u32>;
 @group(0) @binding(2) var<storage, read_write> totals: array<u32>;
 
-var<workgroup> partial: array<u32, 256>;
+var<workgroup> partial: array<u32, WORKGROUP>;
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(WORKGROUP)
 fn scan_block(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let block = wid.x + wid.y * scan.dispatch_x;
     if (block >= scan.blocks) {
         return;
     }
     // Each invocation owns 4 consecutive elements of the 1024-element block.
-    let base = block * 1024u + lid * 4u;
+    let base = block * SCAN_BLOCK + lid * 4u;
     var v: array<u32, 4>;
     var sum = 0u;
     for (var k = 0u; k < 4u; k = k + 1u) {
@@ -37,7 +37,7 @@ fn scan_block(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
     partial[lid] = sum;
     workgroupBarrier();
     // Hillis-Steele inclusive scan of the 256 partial sums.
-    for (var off = 1u; off < 256u; off = off * 2u) {
+    for (var off = 1u; off < WORKGROUP; off = off * 2u) {
         var add = 0u;
         if (lid >= off) {
             add = partial[lid - off];
@@ -53,12 +53,12 @@ fn scan_block(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
             data[i] = before + v[k];
         }
     }
-    if (lid == 255u) {
-        totals[block] = partial[255];
+    if (lid == WORKGROUP - 1u) {
+        totals[block] = partial[WORKGROUP - 1u];
     }
 }
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(WORKGROUP)
 fn scan_add(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let block = wid.x + wid.y * scan.dispatch_x;
     if (block >= scan.blocks) {
@@ -66,7 +66,7 @@ fn scan_add(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_ind
     }
     let add = totals[block];
     for (var k = 0u; k < 4u; k = k + 1u) {
-        let i = block * 1024u + lid * 4u + k;
+        let i = block * SCAN_BLOCK + lid * 4u + k;
         if (i < scan.n) {
             data[i] = data[i] + add;
         }

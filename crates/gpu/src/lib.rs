@@ -8,14 +8,35 @@
 //! [`open_backend`] turns a [`BackendChoice`] into a backend, choosing the CPU where `auto` finds
 //! no hardware GPU.
 
-mod gpu;
-mod gpu_prepare;
+//!
+//! The crate is split by stage, each depending only on those before it: [`constants`] and
+//! [`layouts`] (the one source of the values and structs the shaders share with the host; the
+//! build script composes and validates every shader with them), `context` (device, buffers,
+//! dispatch, error scopes), `pipelines`, `primitives` (scan, radix sort), `view` (host-prepared
+//! views and their chunked upload), `prepare` (projection, depth sort and binning on the
+//! device), `reduce`, `raster` (blending and fused injection), and `backend`.
+
+mod backend;
+pub mod constants;
+mod context;
+pub mod layouts;
+mod pipelines;
+mod prepare;
+mod primitives;
+mod raster;
+mod reduce;
+pub mod shaders;
+mod view;
+
+#[cfg(test)]
+mod test_support;
 
 use std::sync::Arc;
 
-pub use gpu::{AdapterSummary, GpuBackend, RASTER_WGSL};
-pub use gpu_prepare::{BIN_WGSL, PROJECT_WGSL, RADIX_WGSL, REDUCE_WGSL, SCAN_WGSL};
+pub use backend::GpuBackend;
+pub use context::AdapterSummary;
 pub use lightsplat_core::render::{Backend, BackendChoice, CpuBackend, RenderError};
+pub use shaders::{BIN_WGSL, PROJECT_WGSL, RADIX_WGSL, RASTER_WGSL, REDUCE_WGSL, SCAN_WGSL};
 
 /// Opens the backend `choice` names: `cpu` the reference; `gpu` any adapter (software ones such
 /// as lavapipe included); `auto` a hardware GPU, else the CPU rasterizer (saying why in the log).

@@ -19,6 +19,9 @@ pub const ALPHA_MAX: f32 = 0.99;
 pub const ALPHA_MIN: f32 = 1.0 / 255.0;
 /// Blending stops before transmittance would fall below this.
 pub const T_MIN: f32 = 1e-4;
+/// Margin (in log space) below the exact α ≥ 1/255 boundary of a splat's power cut-off: far
+/// splats are rejected before `exp()`, and the exact test still decides near the boundary.
+pub const CUTOFF_MARGIN: f64 = 1e-3;
 
 /// What the per-pixel loop needs of a splat, packed in 32 bytes.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -256,7 +259,7 @@ pub fn project(g: &Gaussians, index: usize, view: &ViewTransform) -> Option<Spla
             mean: [mean_u as f32, mean_v as f32],
             conic: conic.map(|x| x as f32),
             opacity,
-            power_cutoff: ((ALPHA_MIN as f64 / opacity as f64).ln() - 1e-3) as f32,
+            power_cutoff: ((ALPHA_MIN as f64 / opacity as f64).ln() - CUTOFF_MARGIN) as f32,
             index: index as u32,
         },
         depth: z as f32,

@@ -1,0 +1,217 @@
+//! [`GpuBackend`]: the [`Backend`] trait on wgpu. Each call decides once where the view is
+//! prepared and the records reduced (the device on hardware GPUs; the host on CPU adapters such
+//! as lavapipe, where the host's own code is faster), then runs the stages.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+use parking_lot::Mutex;
+
+use lightsplat_core::render::contrib::ViewContributions;
+use lightsplat_core::render::cpu::PreparedView;
+use lightsplat_core::render::{
+    check_alpha_input, check_mask_input, Backend, CpuBackend, RenderError,
+};
+use lightsplat_core::scene::{Camera, Gaussians};
+
+use crate::context::{AdapterSummary, GpuContext};
+use crate::pipelines::{Gpu, Pipelines};
+use crate::raster::{self, Reduction};
+use crate::view::{self, ViewBuffers};
+
+pub struct GpuBackend {
+    ctx: GpuContext,
+    pipes: Pipelines,
+    /// One view at a time: buffers are per call, the queue is shared.
+    serial: Mutex<()>,
+    /// Views prepared on the device (the rest were prepared on the host): for logs and tests.
+    device_prepared: AtomicU64,
+    /// Whether projection/sorting/binning and the pair reduction run on the device (default on
+    /// hardware GPUs) or on the host (default on CPU adapters such as lavapipe, where the
+    /// host's own code is faster: 4.1 s against 16.4 s for the tiny synthetic scene).
+    device_side: AtomicBool,
+}
+
+impl GpuBackend {
+    /// Opens the first adapter of the backends in `WGPU_BACKEND` (default: all enabled, i.e.
+    /// Vulkan here) and compiles the pipelines. `allow_cpu` admits software adapters (lavapipe).
+    pub fn new(allow_cpu: bool) -> Result<GpuBackend, RenderError> {
+        let ctx = GpuContext::open(allow_cpu)?;
+        let pipes = Pipelines::new(&ctx)?;
+        let a = &ctx.adapter;
+        tracing::info!(
+            "GPU backend: {} ({}, {}, driver {}), max storage binding {} MiB",
+            a.name,
+            a.backend,
+            a.device_type,
+            a.driver,
+            ctx.max_binding() >> 20
+        );
+        // LIGHTSPLAT_GPU_PREPARE=device|host overrides the default (benchmarks).
+        let device_side = match std::env::var("LIGHTSPLAT_GPU_PREPARE").as_deref() {
+            Ok("device") => true,
+            Ok("host") => false,
+            _ => !a.is_cpu,
+        };
+        Ok(GpuBackend {
+            ctx,
+            pipes,
+            serial: Mutex::new(()),
+            device_prepared: AtomicU64::new(0),
+            device_side: AtomicBool::new(device_side),
+        })
+    }
+
+    pub fn adapter(&self) -> &AdapterSummary {
+        &self.ctx.adapter
+    }
+
+    pub(crate) fn gpu(&self) -> Gpu<'_> {
+        Gpu {
+            ctx: &self.ctx,
+            pipes: &self.pipes,
+        }
+    }
+
+    /// Lowers the per-binding size this backend plans with (never above the adapter's limit):
+    /// a smaller cap forces the chunked paths, which the tests use to cover scenes larger than
+    /// one binding without allocating gigabytes.
+    pub fn set_max_binding(&mut self, bytes: u64) {
+        self.ctx.set_max_binding(bytes);
+    }
+
+    /// Lowers the per-dimension workgroup count (default 65 535) so tests exercise the 2D
+    /// dispatch of every kernel without scenes of millions of tiles.
+    pub fn set_max_dispatch_x(&self, x: u32) {
+        self.ctx.set_max_dispatch_x(x);
+    }
+
+    /// Runs view preparation and the pair reduction on the device (`true`) or the host.
+    pub fn set_device_side(&self, on: bool) {
+        self.device_side.store(on, Ordering::Relaxed);
+    }
+
+    pub fn device_side(&self) -> bool {
+        self.device_side.load(Ordering::Relaxed)
+    }
+
+    /// How many views were projected, sorted and binned on the device so far.
+    pub fn device_prepared_views(&self) -> u64 {
+        self.device_prepared.load(Ordering::Relaxed)
+    }
+
+    /// The view's buffers: prepared on the device when asked and everything fits one binding
+    /// each, else prepared on the host and chunked.
+    fn view(
+        &self,
+        gaussians: &Gaussians,
+        camera: &Camera,
+        subset: Option<&[bool]>,
+        on_device: bool,
+    ) -> Result<ViewBuffers, RenderError> {
+        if on_device {
+            if let Some(v) = crate::prepare::device_view(self.gpu(), gaussians, camera, subset)? {
+                self.device_prepared.fetch_add(1, Ordering::Relaxed);
+                return Ok(v);
+            }
+        }
+        let prepared = match subset {
+            Some(s) => PreparedView::new(gaussians, camera, Some(&|i: usize| s[i])),
+            None => PreparedView::new(gaussians, camera, None),
+        };
+        Ok(view::upload(&self.ctx, &prepared))
+    }
+
+    fn reduction(on_device: bool) -> Reduction {
+        if on_device {
+            Reduction::Device
+        } else {
+            Reduction::Host
+        }
+    }
+
+    /// 1 − T per pixel of a prepared view (projection, sorting and binning done on the host).
+    pub fn alpha_prepared(&self, prepared: &PreparedView) -> Result<Vec<f32>, RenderError> {
+        let _guard = self.serial.lock();
+        self.ctx.scoped("alpha render", || {
+            raster::alpha(self.gpu(), &view::upload(&self.ctx, prepared))
+        })
+    }
+
+    /// Fused injection of a host-prepared view.
+    pub fn contributions_prepared(
+        &self,
+        prepared: &PreparedView,
+        mask_ids: &[i32],
+        threshold: f32,
+    ) -> Result<ViewContributions, RenderError> {
+        let _guard = self.serial.lock();
+        let reduction = Self::reduction(self.device_side());
+        self.ctx.scoped("fused injection", || {
+            let view = view::upload(&self.ctx, prepared);
+            raster::contributions(self.gpu(), &view, mask_ids, threshold, reduction)
+        })
+    }
+}
+
+impl Backend for GpuBackend {
+    fn name(&self) -> String {
+        // "llvmpipe (LLVM 15.0.6, 256 bits)" → "llvmpipe": the first word names the device.
+        let a = &self.ctx.adapter;
+        let short = a.name.split(" (").next().unwrap_or(&a.name);
+        let side = if self.device_side() {
+            ""
+        } else {
+            ", host prep"
+        };
+        format!("gpu ({short}, {}{side})", a.backend)
+    }
+
+    fn contributions(
+        &self,
+        gaussians: &Gaussians,
+        camera: &Camera,
+        mask_ids: &[i32],
+        threshold: f32,
+    ) -> Result<ViewContributions, RenderError> {
+        check_mask_input(camera, mask_ids)?;
+        let _guard = self.serial.lock();
+        // Decided once per call: a concurrent set_device_side cannot mix the two paths.
+        let on_device = self.device_side();
+        self.ctx.scoped("fused injection", || {
+            let view = self.view(gaussians, camera, None, on_device)?;
+            raster::contributions(
+                self.gpu(),
+                &view,
+                mask_ids,
+                threshold,
+                Self::reduction(on_device),
+            )
+        })
+    }
+
+    fn alpha(
+        &self,
+        gaussians: &Gaussians,
+        camera: &Camera,
+        subset: Option<&[bool]>,
+    ) -> Result<Vec<f32>, RenderError> {
+        check_alpha_input(gaussians, camera, subset)?;
+        let _guard = self.serial.lock();
+        let on_device = self.device_side();
+        self.ctx.scoped("alpha render", || {
+            let view = self.view(gaussians, camera, subset, on_device)?;
+            raster::alpha(self.gpu(), &view)
+        })
+    }
+
+    /// Colour images are rendered by the CPU reference (SH evaluation and colour blending on the
+    /// GPU are not implemented; distillation does not need them).
+    fn rgb(
+        &self,
+        gaussians: &Gaussians,
+        camera: &Camera,
+        background: [f32; 3],
+    ) -> Result<Vec<[f32; 3]>, RenderError> {
+        CpuBackend.rgb(gaussians, camera, background)
+    }
+}

@@ -1,0 +1,275 @@
+//! Per-tile blending on the device (`raster.wgsl`): the accumulated alpha of a view (ALPHA),
+//! and the fused injection — COUNT the (mask, Gaussian) records with w ≥ τ per pixel, scan the
+//! counts on the device, WRITE the records at their offsets, then reduce them on the device (or,
+//! where the "GPU" is the CPU itself, read them back and compact each tile on the host).
+
+use lightsplat_core::render::contrib::{compact_tile, ViewContributions};
+use lightsplat_core::render::RenderError;
+
+use crate::constants::{MODE_ALPHA, MODE_COUNT, MODE_WRITE, PIXELS_PER_TILE};
+use crate::layouts::{RasterParams, PAIR_BYTES};
+use crate::pipelines::Gpu;
+use crate::primitives::scan;
+use crate::reduce::reduce_pairs;
+use crate::view::{ChunkBuffers, ViewBuffers};
+
+/// Where the injection's records are reduced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reduction {
+    /// On the device; only the compact list is read back.
+    Device,
+    /// Raw records read back and compacted per tile on the host.
+    Host,
+}
+
+/// The buffers of one blending dispatch.
+struct Bindings<'a> {
+    kernels: &'a wgpu::Buffer,
+    offsets: &'a wgpu::Buffer,
+    entries: &'a wgpu::Buffer,
+    masks: &'a wgpu::Buffer,
+    alpha: &'a wgpu::Buffer,
+    slots: &'a wgpu::Buffer,
+    pairs: &'a wgpu::Buffer,
+}
+
+fn dispatch(gpu: Gpu, params: RasterParams, b: &Bindings) {
+    let tiles = params.tile_end - params.tile_begin;
+    if tiles == 0 {
+        return;
+    }
+    let ctx = gpu.ctx;
+    let uniform = ctx.uniform(&params);
+    ctx.run(
+        &gpu.pipes.raster,
+        Some(&gpu.pipes.raster_layout),
+        &[
+            (0, &uniform),
+            (1, b.kernels),
+            (2, b.offsets),
+            (3, b.entries),
+            (4, b.masks),
+            (5, b.alpha),
+            (6, b.slots),
+            (7, b.pairs),
+        ],
+        (params.dispatch_x, tiles.div_ceil(params.dispatch_x)),
+    );
+}
+
+/// The parameters of a dispatch over chunk `c` in `mode`.
+fn chunk_params(
+    gpu: Gpu,
+    view: &ViewBuffers,
+    c: &ChunkBuffers,
+    mode: u32,
+    threshold: f32,
+) -> RasterParams {
+    let grid = view.grid;
+    RasterParams {
+        width: grid.width,
+        height: grid.height,
+        tiles_x: grid.tiles_x,
+        tile_begin: c.begin as u32,
+        tile_end: c.end as u32,
+        dispatch_x: gpu.ctx.dispatch_x(c.end - c.begin),
+        mode,
+        threshold,
+        entry_base: c.entry_base,
+        pair_base: 0,
+        chunk_tile: c.begin as u32,
+        _pad: 0,
+    }
+}
+
+fn kernels_of<'a>(
+    view: &'a ViewBuffers,
+    c: &'a ChunkBuffers,
+) -> Result<&'a wgpu::Buffer, RenderError> {
+    c.kernels
+        .as_ref()
+        .or(view.kernels.as_ref())
+        .ok_or_else(|| RenderError::Device("no kernel buffer".into()))
+}
+
+/// 1 − T per pixel, row-major.
+pub fn alpha(gpu: Gpu, view: &ViewBuffers) -> Result<Vec<f32>, RenderError> {
+    let ctx = gpu.ctx;
+    let grid = view.grid;
+    let pixels = grid.width as usize * grid.height as usize;
+    if pixels as u64 * 4 > ctx.max_binding() {
+        return Err(RenderError::Device(format!(
+            "a {}x{} image does not fit one storage binding",
+            grid.width, grid.height
+        )));
+    }
+    let alpha = ctx.zeroed("alpha", pixels as u64 * 4);
+    // Unused bindings: one buffer each (a read-write binding may not alias another).
+    let (no_masks, no_slots, no_pairs) = (
+        ctx.zeroed("no masks", 16),
+        ctx.zeroed("no slots", 16),
+        ctx.zeroed("no pairs", 16),
+    );
+    for c in &view.chunks {
+        let params = chunk_params(gpu, view, c, MODE_ALPHA, 0.0);
+        dispatch(
+            gpu,
+            params,
+            &Bindings {
+                kernels: kernels_of(view, c)?,
+                offsets: &view.offsets,
+                entries: &c.entries,
+                masks: &no_masks,
+                alpha: &alpha,
+                slots: &no_slots,
+                pairs: &no_pairs,
+            },
+        );
+    }
+    let bytes = ctx.read_back(&alpha, pixels as u64 * 4)?;
+    Ok(bytemuck::pod_collect_to_vec::<u8, f32>(&bytes))
+}
+
+/// The fused injection of one view: per mask of `mask_ids` (local index per pixel, −1
+/// background), the Gaussians blended there with w ≥ `threshold` and their summed weights.
+pub fn contributions(
+    gpu: Gpu,
+    view: &ViewBuffers,
+    mask_ids: &[i32],
+    threshold: f32,
+    reduction: Reduction,
+) -> Result<ViewContributions, RenderError> {
+    let ctx = gpu.ctx;
+    let max_binding = ctx.max_binding();
+    if mask_ids.len() as u64 * 4 > max_binding {
+        return Err(RenderError::Device(
+            "the mask map does not fit one storage binding".into(),
+        ));
+    }
+    let max_mask = mask_ids.iter().copied().max().unwrap_or(-1).max(0) as u32;
+    let mask_bits = 32 - max_mask.leading_zeros();
+    let masks = ctx.storage("mask ids", bytemuck::cast_slice(mask_ids));
+    let (no_alpha, no_pairs) = (ctx.zeroed("no alpha", 16), ctx.zeroed("no pairs", 16));
+    let per_tile = PIXELS_PER_TILE as usize;
+    let mut per_tile_pairs: Vec<Vec<(u64, f32)>> = Vec::new();
+    for c in &view.chunks {
+        let (begin, end) = (c.begin, c.end);
+        let kernels = kernels_of(view, c)?;
+        let n_slots = (end - begin) * per_tile;
+        // The u32 scan must not wrap: a pixel records at most 1/τ + 1 weights w ≥ τ (they sum
+        // to at most 1), and never more than the chunk's splats.
+        let per_pixel = if threshold > 0.0 {
+            (1.0 / threshold) as u64 + 1
+        } else {
+            u64::MAX
+        };
+        if (n_slots as u64).saturating_mul(per_pixel.min(c.entry_count as u64 + 1))
+            >= u32::MAX as u64
+        {
+            return Err(RenderError::Device(format!(
+                "this view could record more than 2^32 contributions at τ = {threshold}; use the CPU backend"
+            )));
+        }
+        // One slot per pixel of the chunk, plus one that the scan turns into the total.
+        let slots = ctx.zeroed("slots", (n_slots as u64 + 1) * 4);
+        let count = chunk_params(gpu, view, c, MODE_COUNT, threshold);
+        let counting = Bindings {
+            kernels,
+            offsets: &view.offsets,
+            entries: &c.entries,
+            masks: &masks,
+            alpha: &no_alpha,
+            slots: &slots,
+            pairs: &no_pairs,
+        };
+        dispatch(gpu, count, &counting);
+        // Exclusive scan on the device → each slot's pair offset; only the total comes back
+        // unless the host needs the per-tile split (host reduction, or more pairs than one
+        // binding holds).
+        scan(gpu, &slots, n_slots as u32 + 1);
+        let total = ctx.read_u32(&slots, n_slots as u64)? as u64;
+        let max_pairs = max_binding / PAIR_BYTES;
+        let scanned: Vec<u32> = if reduction == Reduction::Host || total > max_pairs {
+            bytemuck::pod_collect_to_vec(&ctx.read_back(&slots, n_slots as u64 * 4)?)
+        } else {
+            Vec::new()
+        };
+        let tile_start = |t: usize| -> u64 {
+            if t >= end {
+                total
+            } else {
+                scanned
+                    .get((t - begin) * per_tile)
+                    .map(|&v| v as u64)
+                    .unwrap_or(0)
+            }
+        };
+        let tile_pairs = |t: usize| -> u64 { tile_start(t + 1) - tile_start(t) };
+        let mut sub = begin;
+        while sub < end {
+            let (mut sub_end, mut n_pairs) = (sub, 0u64);
+            if scanned.is_empty() {
+                // Everything fits: one WRITE over the chunk.
+                sub_end = end;
+                n_pairs = total;
+            } else {
+                while sub_end < end
+                    && (sub_end == sub || n_pairs + tile_pairs(sub_end) <= max_pairs)
+                {
+                    n_pairs += tile_pairs(sub_end);
+                    sub_end += 1;
+                }
+            }
+            if n_pairs > max_pairs {
+                return Err(RenderError::Device(format!(
+                    "one tile produces {n_pairs} pairs, more than a storage binding holds"
+                )));
+            }
+            if n_pairs == 0 {
+                sub = sub_end;
+                continue;
+            }
+            let pairs = ctx.zeroed("pairs", n_pairs * PAIR_BYTES);
+            let write = RasterParams {
+                mode: MODE_WRITE,
+                tile_begin: sub as u32,
+                tile_end: sub_end as u32,
+                pair_base: tile_start(sub) as u32,
+                dispatch_x: ctx.dispatch_x(sub_end - sub),
+                ..count
+            };
+            dispatch(
+                gpu,
+                write,
+                &Bindings {
+                    pairs: &pairs,
+                    ..counting
+                },
+            );
+            match reduction {
+                // Only the compact (mask, Gaussian, influence) list comes back. Sub-ranges that
+                // share a key are merged by from_pairs below.
+                Reduction::Device => {
+                    per_tile_pairs.push(reduce_pairs(gpu, &pairs, n_pairs as u32, mask_bits)?)
+                }
+                // The raw records come back and each tile is compacted as the CPU visitor does.
+                Reduction::Host => {
+                    let raw: Vec<u32> =
+                        bytemuck::pod_collect_to_vec(&ctx.read_back(&pairs, n_pairs * PAIR_BYTES)?);
+                    let mut at = 0usize;
+                    for t in sub..sub_end {
+                        let n = tile_pairs(t) as usize;
+                        let tile: Vec<(u64, f32)> = raw[at * 3..(at + n) * 3]
+                            .chunks_exact(3)
+                            .map(|p| (((p[0] as u64) << 32) | p[1] as u64, f32::from_bits(p[2])))
+                            .collect();
+                        per_tile_pairs.push(compact_tile(tile));
+                        at += n;
+                    }
+                }
+            }
+            sub = sub_end;
+        }
+    }
+    Ok(ViewContributions::from_pairs(per_tile_pairs.concat()))
+}

@@ -9,9 +9,8 @@ use lightsplat_core::render::cpu::PreparedView;
 use lightsplat_core::render::{Backend, CpuBackend};
 use lightsplat_core::scene::SceneSource;
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+fn median(v: Vec<f64>) -> f64 {
+    lightsplat_core::stats::median(&v).unwrap_or(0.0)
 }
 
 fn main() -> anyhow::Result<()> {

@@ -7,12 +7,8 @@
 
 use std::time::{Duration, Instant};
 
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let rank = ((p / 100.0) * sorted.len() as f64).ceil() as usize;
-    sorted[rank.clamp(1, sorted.len()) - 1]
+fn percentile(values: &[f64], p: f64) -> f64 {
+    lightsplat_core::stats::percentile(values, p).unwrap_or(f64::NAN)
 }
 
 fn run(base: &str, scene: &str, clients: usize, seconds: f64, query: &str, unique: bool) {

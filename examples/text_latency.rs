@@ -14,11 +14,8 @@ use std::time::Instant;
 
 use lightsplat_text::{default_model_path, TextEncoder, TextEncoderOptions};
 
-fn stats(mut us: Vec<f64>) -> (f64, f64) {
-    us.sort_by(f64::total_cmp);
-    let median = us[us.len() / 2];
-    let p99 = us[((us.len() as f64 * 0.99).ceil() as usize).clamp(1, us.len()) - 1];
-    (median, p99)
+fn stats(us: Vec<f64>) -> (f64, f64) {
+    lightsplat_core::stats::median_p99(&us)
 }
 
 fn time_us(runs: usize, mut f: impl FnMut()) -> Vec<f64> {

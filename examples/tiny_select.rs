@@ -23,9 +23,7 @@ fn main() -> anyhow::Result<()> {
     let (field, _) = Field::load(&field_dir)?;
     let source = SceneSource::open(&scene)?;
     let g = source.load_gaussians(false)?;
-    let objects: Vec<i32> =
-        npyz::NpyFile::new(std::fs::read(scene.join("gt/gaussian_object.npy"))?.as_slice())?
-            .into_vec()?;
+    let (_, objects) = lightsplat_core::npy::read_i32(&scene.join("gt/gaussian_object.npy"))?;
     let queries: serde_json::Value =
         serde_json::from_slice(&std::fs::read(scene.join("gt/queries.json"))?)?;
     let cams = cameras::read_cameras_json(&scene.join("gt/test_cameras.json"))?;

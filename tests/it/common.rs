@@ -13,6 +13,12 @@ pub fn shared_testdata() -> Option<PathBuf> {
     lightsplat_testkit::shared_testdata("shared-data test")
 }
 
+/// `scene_tiny` of the shared test data, or `None` after a SKIP line (a failure under
+/// `REQUIRE_TESTDATA=1`).
+pub fn scene_tiny() -> Option<PathBuf> {
+    lightsplat_testkit::scene_tiny("scene_tiny test")
+}
+
 /// A camera from cameras.json-style camera-to-world rows and centre.
 pub fn camera_c2w(
     name: &str,
@@ -59,8 +65,11 @@ pub fn identity_camera(w: u32, h: u32, f: f64) -> Camera {
     )
 }
 
+/// One Gaussian as a PLY stores it: position, log-scales, wxyz quaternion, opacity logit.
+pub type RawGaussian = ([f32; 3], [f32; 3], [f32; 4], f32);
+
 /// Gaussians from PLY-style (pre-activation) values.
-pub fn gaussians_raw(items: &[([f32; 3], [f32; 3], [f32; 4], f32)]) -> Gaussians {
+pub fn gaussians_raw(items: &[RawGaussian]) -> Gaussians {
     let mut g = Gaussians::default();
     for &(p, log_s, q, logit) in items {
         g.positions.push(p);

@@ -169,7 +169,7 @@ fn fused_injection_equals_brute_force_gathering() {
     let g = common::gaussians_raw(&items);
     let cam = common::identity_camera(70, 50, 50.0);
     let mask_ids: Vec<i32> = (0..70 * 50)
-        .map(|p| ((p % 70) / 18) as i32 - (p / 70 < 10) as i32)
+        .map(|p| ((p % 70) / 18) - (p / 70 < 10) as i32)
         .collect();
     let tau = 0.04;
     let got = CpuBackend.contributions(&g, &cam, &mask_ids, tau).unwrap();
@@ -290,7 +290,7 @@ fn segment_labels_each_gaussian_with_its_cluster_class() {
             .count()
     );
     // Wrong dimension is refused and names both dimensions.
-    let err = query::segment(&field, &vec![0.5; 3 * 7], 3)
+    let err = query::segment(&field, &[0.5; 3 * 7], 3)
         .unwrap_err()
         .to_string();
     assert!(
@@ -298,7 +298,7 @@ fn segment_labels_each_gaussian_with_its_cluster_class() {
         "{err}"
     );
     // The found size is the row length, exactly (here 7 of 3·7 + 1 values does not divide).
-    let err = query::segment(&field, &vec![0.5; 3 * 7 + 1], 3)
+    let err = query::segment(&field, &[0.5; 3 * 7 + 1], 3)
         .unwrap_err()
         .to_string();
     assert!(

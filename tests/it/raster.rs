@@ -3,16 +3,22 @@
 
 use crate::common::*;
 use lightsplat_core::render::cpu::{rasterize, PreparedView, TileVisitor};
-use lightsplat_core::render::project::{project, ViewTransform, TILE, T_MIN};
+use lightsplat_core::render::project::{project, ViewTransform};
 use lightsplat_core::render::{Backend, CpuBackend};
 use lightsplat_core::scene::{Camera, Gaussians};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+/// A pixel, its blended (Gaussian, w) list, its final T.
+type PixelList = (usize, Vec<(u32, f32)>, f32);
+
+/// Per pixel: the (Gaussian, w) list, the final T, and whether a decision was borderline.
+type Reference = (Vec<Vec<(u32, f64)>>, Vec<f64>, Vec<bool>);
+
 /// Every pixel's blended (Gaussian, w) list and final T, gathered through the visitor API.
 fn per_pixel(g: &Gaussians, cam: &Camera) -> (Vec<Vec<(u32, f32)>>, Vec<f32>) {
     struct Collect {
-        lists: Vec<(usize, Vec<(u32, f32)>, f32)>,
+        lists: Vec<PixelList>,
         current: Vec<(u32, f32)>,
     }
     impl TileVisitor for Collect {
@@ -129,67 +135,209 @@ fn matches_independent_conformance_vectors() {
     }
 }
 
-/// Brute force: every pixel walks every Gaussian whose tile rect covers it, depth-sorted.
-fn brute_force(g: &Gaussians, cam: &Camera) -> (Vec<Vec<(u32, f32)>>, Vec<f32>) {
-    let view = ViewTransform::new(cam);
-    let mut splats: Vec<_> = (0..g.len())
-        .filter_map(|i| project(g, i, &view))
-        .filter(|s| s.tile_count() > 0)
-        .collect();
-    splats.sort_by(|a, b| a.depth.total_cmp(&b.depth).then(a.index().cmp(&b.index())));
-    let n = (cam.width * cam.height) as usize;
-    let mut lists = vec![Vec::new(); n];
-    let mut ts = vec![1.0; n];
-    for y in 0..cam.height {
-        for x in 0..cam.width {
-            let (tx, ty) = (x / TILE, y / TILE);
-            let mut t = 1.0f32;
+/// An independent reference, written from FORMATS.md and nothing of the renderer: the INRIA /
+/// gsplat forward pass in plain f64, every pixel walking every Gaussian whose tile rectangle
+/// covers it, front to back. Returns per pixel the blended (Gaussian, w) list and the final T,
+/// and whether a decision at that pixel sat within a hair of a threshold (α at 1/255, or T
+/// crossing 1e-4), where f32 and f64 arithmetic may legitimately decide differently.
+fn reference_f64(g: &Gaussians, cam: &Camera) -> Reference {
+    struct RefSplat {
+        index: u32,
+        depth: f64,
+        u: f64,
+        v: f64,
+        conic: [f64; 3],
+        opacity: f64,
+        rect: [i64; 4],
+    }
+    let (w, h) = (cam.width as f64, cam.height as f64);
+    let tiles = [
+        cam.width.div_ceil(16) as i64,
+        cam.height.div_ceil(16) as i64,
+    ];
+    let r = cam.rotation;
+    let mut splats = Vec::new();
+    for i in 0..g.len() {
+        let p = g.positions[i].map(f64::from);
+        let x = [
+            r[0][0] * p[0] + r[0][1] * p[1] + r[0][2] * p[2] + cam.translation[0],
+            r[1][0] * p[0] + r[1][1] * p[1] + r[1][2] * p[2] + cam.translation[1],
+            r[2][0] * p[0] + r[2][1] * p[1] + r[2][2] * p[2] + cam.translation[2],
+        ];
+        let z = x[2];
+        if !(z > 0.2) {
+            continue;
+        }
+        // Σ = R S Sᵀ Rᵀ with R from the normalised (w, x, y, z) quaternion.
+        let q = g.rotations[i].map(f64::from);
+        let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+        let (qw, qx, qy, qz) = (q[0] / n, q[1] / n, q[2] / n, q[3] / n);
+        let rq = [
+            [
+                1.0 - 2.0 * (qy * qy + qz * qz),
+                2.0 * (qx * qy - qw * qz),
+                2.0 * (qx * qz + qw * qy),
+            ],
+            [
+                2.0 * (qx * qy + qw * qz),
+                1.0 - 2.0 * (qx * qx + qz * qz),
+                2.0 * (qy * qz - qw * qx),
+            ],
+            [
+                2.0 * (qx * qz - qw * qy),
+                2.0 * (qy * qz + qw * qx),
+                1.0 - 2.0 * (qx * qx + qy * qy),
+            ],
+        ];
+        let sc = g.scales[i].map(f64::from);
+        let mut sigma = [[0.0f64; 3]; 3];
+        for a in 0..3 {
+            for b in 0..3 {
+                sigma[a][b] = (0..3).map(|k| rq[a][k] * sc[k] * sc[k] * rq[b][k]).sum();
+            }
+        }
+        // J at x/z, y/z clamped to ±1.3·tan(fov/2); Σ2D = J W Σ Wᵀ Jᵀ + 0.3 I.
+        let (lx, ly) = (1.3 * w / (2.0 * cam.fx), 1.3 * h / (2.0 * cam.fy));
+        let tx = (x[0] / z).clamp(-lx, lx) * z;
+        let ty = (x[1] / z).clamp(-ly, ly) * z;
+        let j = [
+            [cam.fx / z, 0.0, -cam.fx * tx / (z * z)],
+            [0.0, cam.fy / z, -cam.fy * ty / (z * z)],
+        ];
+        let mut t = [[0.0f64; 3]; 2]; // J W
+        for a in 0..2 {
+            for b in 0..3 {
+                t[a][b] = (0..3).map(|k| j[a][k] * r[k][b]).sum();
+            }
+        }
+        let mut cov = [[0.0f64; 2]; 2];
+        for a in 0..2 {
+            for b in 0..2 {
+                cov[a][b] = (0..3)
+                    .map(|k| (0..3).map(|l| t[a][k] * sigma[k][l] * t[b][l]).sum::<f64>())
+                    .sum();
+            }
+        }
+        let (ca, cb, cc) = (cov[0][0] + 0.3, cov[0][1], cov[1][1] + 0.3);
+        let det = ca * cc - cb * cb;
+        if !(det > 0.0) {
+            continue;
+        }
+        let mid = 0.5 * (ca + cc);
+        let radius = (3.0 * (mid + (mid * mid - det).max(0.1).sqrt()).sqrt()).ceil();
+        // Pixel centres at integer coordinates.
+        let u = cam.fx * x[0] / z + cam.cx - 0.5;
+        let v = cam.fy * x[1] / z + cam.cy - 0.5;
+        // gsplat: the 3σ square entirely outside the image is culled.
+        if u + radius <= 0.0 || u - radius >= w || v + radius <= 0.0 || v - radius >= h {
+            continue;
+        }
+        // INRIA's rectangle: truncation toward zero, then clamping to the grid.
+        let cl = |f: f64, hi: i64| (f as i64).clamp(0, hi);
+        let rect = [
+            cl((u - radius) / 16.0, tiles[0]),
+            cl((v - radius) / 16.0, tiles[1]),
+            cl((u + radius + 15.0) / 16.0, tiles[0]),
+            cl((v + radius + 15.0) / 16.0, tiles[1]),
+        ];
+        let opacity = g.opacities[i] as f64;
+        if !(opacity > 0.0) {
+            continue;
+        }
+        splats.push(RefSplat {
+            index: i as u32,
+            depth: z,
+            u,
+            v,
+            conic: [cc / det, -cb / det, ca / det],
+            opacity,
+            rect,
+        });
+    }
+    splats.sort_by(|a, b| a.depth.total_cmp(&b.depth).then(a.index.cmp(&b.index)));
+    let npx = (cam.width * cam.height) as usize;
+    let (mut lists, mut ts, mut near) = (vec![Vec::new(); npx], vec![1.0; npx], vec![false; npx]);
+    for py in 0..cam.height {
+        for px in 0..cam.width {
+            let (tx, ty) = ((px / 16) as i64, (py / 16) as i64);
+            let p = (py * cam.width + px) as usize;
+            let mut t = 1.0f64;
             for s in &splats {
-                if !(tx >= s.tile_min[0]
-                    && tx < s.tile_max[0]
-                    && ty >= s.tile_min[1]
-                    && ty < s.tile_max[1])
-                {
+                if !(tx >= s.rect[0] && tx < s.rect[2] && ty >= s.rect[1] && ty < s.rect[3]) {
                     continue;
                 }
-                let Some(a) = s.kernel.alpha_at(x as f32, y as f32) else {
+                let (dx, dy) = (s.u - px as f64, s.v - py as f64);
+                let power =
+                    -0.5 * (s.conic[0] * dx * dx + s.conic[2] * dy * dy) - s.conic[1] * dx * dy;
+                if power > 0.0 {
                     continue;
-                };
-                if t * (1.0 - a) < T_MIN {
+                }
+                let alpha = (s.opacity * power.exp()).min(0.99);
+                if (alpha - 1.0 / 255.0).abs() < 1e-5 {
+                    near[p] = true;
+                }
+                if alpha < 1.0 / 255.0 {
+                    continue;
+                }
+                let next = t * (1.0 - alpha);
+                if (next - 1e-4).abs() < 1e-6 {
+                    near[p] = true;
+                }
+                if next < 1e-4 {
                     break;
                 }
-                lists[(y * cam.width + x) as usize].push((s.index(), a * t));
-                t *= 1.0 - a;
+                lists[p].push((s.index, alpha * t));
+                t = next;
             }
-            ts[(y * cam.width + x) as usize] = t;
+            ts[p] = t;
         }
     }
-    (lists, ts)
+    (lists, ts, near)
 }
 
 #[test]
-fn equals_brute_force_on_random_scenes() {
+fn equals_an_independent_f64_reference_on_random_scenes() {
     let mut rng = ChaCha8Rng::seed_from_u64(7);
-    for _ in 0..6 {
+    let (mut blended, mut pixels, mut borderline) = (0usize, 0usize, 0usize);
+    for round in 0..6 {
         let g = random_scene(&mut rng, 400);
         let cam = random_camera(&mut rng);
         let (got, got_t) = per_pixel(&g, &cam);
-        let (want, want_t) = brute_force(&g, &cam);
-        let mut blended = 0;
+        let (want, want_t, near) = reference_f64(&g, &cam);
         for p in 0..got.len() {
-            assert_eq!(got[p].len(), want[p].len(), "pixel {p}");
-            for (a, b) in got[p].iter().zip(&want[p]) {
-                assert_eq!(a.0, b.0);
-                assert!((a.1 - b.1).abs() <= 1e-6, "pixel {p}: {} vs {}", a.1, b.1);
+            pixels += 1;
+            let ids = |l: &[(u32, f64)]| l.iter().map(|e| e.0).collect::<Vec<_>>();
+            let got_ids: Vec<u32> = got[p].iter().map(|e| e.0).collect();
+            if got_ids != ids(&want[p]) {
+                // Only a decision within a hair of a threshold may differ (f32 vs f64).
+                assert!(
+                    near[p],
+                    "round {round} pixel {p}: blended {got_ids:?}, reference {:?}",
+                    ids(&want[p])
+                );
+                borderline += 1;
+                continue;
             }
-            assert!((got_t[p] - want_t[p]).abs() <= 1e-6);
+            for (a, b) in got[p].iter().zip(&want[p]) {
+                assert!(
+                    (a.1 as f64 - b.1).abs() <= 1e-5,
+                    "round {round} pixel {p}: w {} vs {}",
+                    a.1,
+                    b.1
+                );
+            }
+            assert!((got_t[p] as f64 - want_t[p]).abs() <= 1e-5, "pixel {p}: T");
             blended += got[p].len();
         }
-        assert!(
-            blended > 1000,
-            "the random scene should actually cover the image ({blended})"
-        );
     }
+    assert!(
+        blended > 6000,
+        "the random scenes should actually cover the images ({blended})"
+    );
+    assert!(
+        borderline * 1000 <= pixels,
+        "{borderline} of {pixels} pixels differ at a threshold"
+    );
 }
 
 #[test]

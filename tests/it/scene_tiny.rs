@@ -15,10 +15,9 @@ fn lightsplat(args: &[&str]) -> std::process::Output {
 
 #[test]
 fn distill_then_select_finds_the_right_objects() {
-    let Some(data) = common::shared_testdata() else {
+    let Some(scene) = common::scene_tiny() else {
         return;
     };
-    let scene = data.join("scene_tiny");
     let out = tempfile::tempdir().unwrap();
     let field = out.path().join("field");
     // The parameters of the testdata's cross-check (its Gaussians are sparser than a trained scene's).
@@ -50,14 +49,8 @@ fn distill_then_select_finds_the_right_objects() {
     assert!(near(&c["clusters"], 117.0), "{c}");
     assert!(near(&c["gaussians_assigned"], 15666.0), "{c}");
 
-    let objects: Vec<i32> = npyz::NpyFile::new(
-        std::fs::read(scene.join("gt/gaussian_object.npy"))
-            .unwrap()
-            .as_slice(),
-    )
-    .unwrap()
-    .into_vec()
-    .unwrap();
+    let (_, objects) =
+        lightsplat_core::npy::read_i32(&scene.join("gt/gaussian_object.npy")).unwrap();
     let queries: serde_json::Value =
         serde_json::from_slice(&std::fs::read(scene.join("gt/queries.json")).unwrap()).unwrap();
     let mut right = 0;

@@ -271,10 +271,8 @@ pub fn read_embeddings(path: &Path) -> Result<(Vec<f32>, usize), QueryError> {
             if let Some(row) = as_row(&v) {
                 return Ok((row, 1));
             }
-            let rows: Option<Vec<Vec<f32>>> = v
-                .as_array()
-                .map(|a| a.iter().map(as_row).collect())
-                .flatten();
+            let rows: Option<Vec<Vec<f32>>> =
+                v.as_array().and_then(|a| a.iter().map(as_row).collect());
             let rows = rows.ok_or_else(|| {
                 file_err(
                     path,

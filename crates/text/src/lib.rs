@@ -42,7 +42,7 @@ pub fn test_encoder_or_skip(test: &str) -> Option<TextEncoder> {
         return None;
     }
     let model = std::path::Path::new(BUNDLED_TEST_ENCODER);
-    match TextEncoder::open(&model) {
+    match TextEncoder::open(model) {
         Ok(e) => Some(e),
         Err(e) => panic!(
             "the bundled test encoder {} does not open: {e}",

@@ -222,7 +222,7 @@ pub fn evaluate(
             if cams_path.is_file() {
                 let cams = cameras::read_cameras_json(&cams_path)?;
                 for cam in &cams {
-                    for qi in 0..queries.len() {
+                    for (qi, ious) in per_query_ious.iter_mut().enumerate() {
                         let path = scene.join(format!("gt/test_masks/{}/{qi:03}.png", cam.name));
                         let Some(gt) = gt_mask_png(&path, cam)? else {
                             continue;
@@ -230,7 +230,7 @@ pub fn evaluate(
                         if !gt.iter().any(|&b| b) {
                             continue;
                         }
-                        per_query_ious[qi].push(score(qi, cam, &gt)?);
+                        ious.push(score(qi, cam, &gt)?);
                     }
                 }
             }

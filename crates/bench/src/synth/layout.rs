@@ -187,7 +187,7 @@ pub fn build(f: &Furnishing, rng: &mut ChaCha8Rng) -> Result<Layout, String> {
             bx([c[0], c[1], th - 0.02], [tw, td, 0.02], yaw),
             true,
         );
-        let (s, co) = (yaw as f64).sin_cos();
+        let (s, co) = yaw.sin_cos();
         for (lx, ly) in [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)] {
             let (ox, oy) = (lx * (tw - 0.05), ly * (td - 0.05));
             let base = [c[0] + co * ox - s * oy, c[1] + s * ox + co * oy, 0.0];

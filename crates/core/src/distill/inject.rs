@@ -85,7 +85,7 @@ impl Injection {
     ) -> Result<(), MaskOutOfRange> {
         let started = std::time::Instant::now();
         let noise = params.effective_noise();
-        let table = if dim == 0 { 0 } else { features.len() / dim };
+        let table = features.len().checked_div(dim).unwrap_or(0);
         if let Some(bad) = contributions
             .masks
             .iter()

@@ -139,7 +139,7 @@ impl ViewTransform {
     }
 
     #[inline]
-    fn to_camera(&self, p: [f64; 3]) -> [f64; 3] {
+    fn world_to_camera(&self, p: [f64; 3]) -> [f64; 3] {
         let r = &self.rotation;
         let t = &self.translation;
         [
@@ -177,7 +177,7 @@ pub fn covariance_3d(scale: [f32; 3], rotation: [f32; 4]) -> [f64; 6] {
 /// off-screen): the binning stage drops those.
 pub fn project(g: &Gaussians, index: usize, view: &ViewTransform) -> Option<Splat> {
     let p = g.positions[index].map(f64::from);
-    let t = view.to_camera(p);
+    let t = view.world_to_camera(p);
     let z = t[2];
     // NaN-safe: a NaN depth is culled too.
     if !(z > NEAR_PLANE) {

@@ -11,4 +11,13 @@ bash scripts/lint.sh
 export REQUIRE_ORT="${REQUIRE_ORT:-1}"
 export REQUIRE_GPU="${REQUIRE_GPU:-1}"
 export WGPU_BACKEND="${WGPU_BACKEND:-vulkan}"
-cargo test --workspace --release --locked 2>&1
+log=$(mktemp)
+trap 'rm -f "$log"' EXIT
+set +e
+cargo test --workspace --release --locked 2>&1 | tee "$log"
+status=${PIPESTATUS[0]}
+set -e
+# One line over every test binary (cargo prints a result line per binary).
+awk '/^test result:/ { bins++; for (i = 1; i <= NF; i++) { if ($(i+1) ~ /^passed/) p += $i; if ($(i+1) ~ /^failed/) f += $i; if ($(i+1) ~ /^ignored/) g += $i } }
+     END { printf "test summary: %d passed, %d failed, %d ignored, in %d test binaries\n", p, f, g, bins }' "$log"
+exit "$status"

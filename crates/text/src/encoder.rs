@@ -15,7 +15,9 @@
 use std::collections::{BTreeMap, HashMap};
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::Arc;
+
+use parking_lot::Mutex;
 
 use ort::session::Session;
 use ort::value::{Tensor, TensorElementType, ValueType};
@@ -215,10 +217,6 @@ struct Runtime {
 
 static RUNTIME: Mutex<Option<Arc<Runtime>>> = Mutex::new(None);
 
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
-}
-
 fn load_error(e: ort::LoadDynamicError, path: &Path) -> TextError {
     match e {
         ort::LoadDynamicError::BadVersion { version_str, path } => TextError::RuntimeVersion {
@@ -234,7 +232,7 @@ fn load_error(e: ort::LoadDynamicError, path: &Path) -> TextError {
 }
 
 fn runtime(explicit: Option<&Path>) -> Result<Arc<Runtime>, TextError> {
-    let mut slot = lock(&RUNTIME);
+    let mut slot = RUNTIME.lock();
     if let Some(rt) = slot.as_ref() {
         if let Some(p) = explicit {
             if p != rt.library {
@@ -270,7 +268,7 @@ fn runtime(explicit: Option<&Path>) -> Result<Arc<Runtime>, TextError> {
 
 /// The ONNX Runtime library this process loaded, if any encoder was opened.
 pub fn loaded_runtime_library() -> Option<PathBuf> {
-    lock(&RUNTIME).as_ref().map(|rt| rt.library.clone())
+    RUNTIME.lock().as_ref().map(|rt| rt.library.clone())
 }
 
 /// A bounded least-recently-used map from cleaned text to embedding.
@@ -533,7 +531,7 @@ impl TextEncoder {
     /// and `"a cat"` are one entry) come from the cache.
     pub fn encode(&self, text: &str) -> Result<Vec<f32>, TextError> {
         let key = clean_text(text);
-        if let Some(hit) = lock(&self.cache).get(&key) {
+        if let Some(hit) = self.cache.lock().get(&key) {
             return Ok(hit.to_vec());
         }
         let ids = self.tokenizer.tokenize_cleaned(&key);
@@ -541,7 +539,7 @@ impl TextEncoder {
             .run_rows(&[ids])?
             .pop()
             .expect("one row in, one row out");
-        lock(&self.cache).put(&key, Arc::from(emb.as_slice()));
+        self.cache.lock().put(&key, Arc::from(emb.as_slice()));
         Ok(emb)
     }
 
@@ -558,7 +556,7 @@ impl TextEncoder {
         let mut out: Vec<Option<Vec<f32>>> = vec![None; keys.len()];
         let mut missing: Vec<&str> = Vec::new();
         {
-            let mut cache = lock(&self.cache);
+            let mut cache = self.cache.lock();
             for (slot, key) in out.iter_mut().zip(&keys) {
                 match cache.get(key) {
                     Some(hit) => *slot = Some(hit.to_vec()),
@@ -574,7 +572,7 @@ impl TextEncoder {
                 .map(|k| self.tokenizer.tokenize_cleaned(k))
                 .collect();
             let embs = self.run_rows(&rows)?;
-            let mut cache = lock(&self.cache);
+            let mut cache = self.cache.lock();
             for (key, emb) in chunk.iter().zip(embs) {
                 cache.put(key, Arc::from(emb.as_slice()));
                 computed.insert(*key, emb);
@@ -596,11 +594,11 @@ impl TextEncoder {
 
     /// Number of cached embeddings.
     pub fn cache_len(&self) -> usize {
-        lock(&self.cache).len()
+        self.cache.lock().len()
     }
 
     pub fn clear_cache(&self) {
-        lock(&self.cache).clear();
+        self.cache.lock().clear();
     }
 
     /// Pads tokenized rows to what the model takes and runs them.
@@ -632,7 +630,7 @@ impl TextEncoder {
     ) -> Result<Vec<Vec<f32>>, TextError> {
         let input = Tensor::from_array(([batch, len], data))?;
         let flat = {
-            let mut session = lock(&self.session);
+            let mut session = self.session.lock();
             let outputs = session.run(ort::inputs![self.input_name.as_str() => input])?;
             let (shape, values) = outputs[self.output_name.as_str()].try_extract_tensor::<f32>()?;
             let dim = if shape.len() == 2 && shape[0] == batch as i64 && shape[1] > 0 {

@@ -858,7 +858,7 @@ mod tests {
         enc.encode("a photo of a cat").unwrap();
         enc.encode("three").unwrap();
         assert_eq!(enc.cache_len(), 3);
-        let cache = lock(&enc.cache);
+        let cache = enc.cache.lock();
         assert!(cache.map.contains_key("a photo of a cat"));
         assert!(!cache.map.contains_key("one"));
     }

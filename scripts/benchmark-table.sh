@@ -19,8 +19,8 @@ mkdir -p "$work"
 for s in $seeds; do
   [ -f "$work/lerf$s/gt/synth.json" ] || $bin -q synth "$work/lerf$s" --preset lerf --seed "$s" --no-images
   echo "== lerf seed $s (default lerf preset parameters)"
-  $bin -q ablate "$work/lerf$s" --out "$work/lerf$s-fields" --json "$work/lerf$s-ablate.json"
+  $bin -q ablate "$work/lerf$s" --out "$work/lerf$s-fields" --json > "$work/lerf$s-ablate.json"
 done
 [ -f "$work/scannet0/gt/synth.json" ] || $bin -q synth "$work/scannet0" --preset scannet --seed 0 --no-images
 echo "== scannet seed 0 (scannet preset)"
-$bin -q ablate "$work/scannet0" --out "$work/scannet0-fields" --preset scannet --json "$work/scannet0-ablate.json"
+$bin -q ablate "$work/scannet0" --out "$work/scannet0-fields" --preset scannet --json > "$work/scannet0-ablate.json"

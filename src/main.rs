@@ -67,7 +67,7 @@ fn main() {
     let quiet = cli.quiet;
     let result = match cli.command {
         Command::Distill(a) => cli::distill::run(a, quiet),
-        Command::Select(a) => cli::query::select(a),
+        Command::Select(a) => cli::query::select(a, quiet),
         Command::Segment(a) => cli::query::segment(a, quiet),
         Command::Render(a) => cli::query::render(a, quiet),
         Command::Demo(a) => cli::synth::demo(a),

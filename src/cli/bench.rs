@@ -10,15 +10,16 @@ use lightsplat_bench::synth::{self, SynthPreset, SynthSpec};
 use lightsplat_core::distill::{self, DistillOverrides};
 use lightsplat_core::query::{self, SelectMode};
 use lightsplat_core::render::{Backend, BackendChoice, CpuBackend};
-use lightsplat_core::scene::{Camera, SceneSource};
+use lightsplat_core::scene::Camera;
 use lightsplat_core::stats::{median, median_p99, peak_rss_bytes};
 
-use super::{open_encoder, BarProgress};
+use super::{open_encoder, BarProgress, SceneArgs};
 
 #[derive(Args)]
 pub struct BenchArgs {
-    /// Scene to measure (default: a synthetic `tiny` scene written to a temp dir).
-    pub scene: Option<PathBuf>,
+    /// The scene to measure (default: a synthetic `tiny` scene written to a temp dir).
+    #[command(flatten)]
+    pub scene: SceneArgs,
     #[arg(long, default_value_t = 3)]
     pub runs: usize,
     /// ONNX text tower for the text-query latency lines (default: LIGHTSPLAT_MODEL or the
@@ -116,9 +117,16 @@ pub fn run(a: BenchArgs, quiet: bool) -> Result<()> {
     if a.text_only {
         return bench_text(a.model.as_deref(), &a.query, a.text_runs);
     }
-    let scene = match a.scene {
-        Some(s) => s,
-        None => {
+    let given = a.scene.scene.is_some()
+        || a.scene.source.is_some()
+        || a.scene.model_path.is_some()
+        || a.scene.ply.is_some();
+    let mut scene_args = a.scene.clone();
+    let scene = match given {
+        true => scene_args
+            .truth_root()
+            .unwrap_or_else(|_| PathBuf::from("(files)")),
+        false => {
             let dir = std::env::temp_dir().join(format!("lightsplat-bench-{}", std::process::id()));
             let encoder = open_encoder(None)?;
             let spec = SynthSpec {
@@ -131,10 +139,11 @@ pub fn run(a: BenchArgs, quiet: bool) -> Result<()> {
                 "no scene given: measuring a synthetic tiny scene at {}",
                 dir.display()
             );
+            scene_args.scene = Some(dir.clone());
             dir
         }
     };
-    let source = SceneSource::open(&scene)?;
+    let source = scene_args.open(quiet)?;
     let plain_g = source.load_gaussians(true)?;
     let gaussians = source.load_gaussians(false)?;
     let params = a.params.resolve().map_err(anyhow::Error::msg)?;

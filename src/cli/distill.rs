@@ -8,15 +8,14 @@ use clap::Args;
 use lightsplat_core::distill::{self, Ablation, DistillOverrides};
 use lightsplat_core::field::FieldMeta;
 use lightsplat_core::render::BackendOption;
-use lightsplat_core::scene::SceneSource;
 use lightsplat_core::stats::peak_rss_text;
 
-use super::BarProgress;
+use super::{BarProgress, SceneArgs};
 
 #[derive(Args)]
 pub struct DistillArgs {
-    /// Scene directory (point_cloud.ply, cameras.json or sparse/0, language_features/).
-    pub scene: PathBuf,
+    #[command(flatten)]
+    pub scene: SceneArgs,
     /// Output directory for field.safetensors and meta.json.
     #[arg(long)]
     pub out: PathBuf,
@@ -52,10 +51,7 @@ pub fn run(a: DistillArgs, quiet: bool) -> Result<()> {
     };
     params.validate().map_err(anyhow::Error::msg)?;
 
-    let source = SceneSource::open(&a.scene)?;
-    if !quiet {
-        eprintln!("{}", source.report.summary());
-    }
+    let source = a.scene.open(quiet)?;
     let gaussians = source.load_gaussians(false)?;
     let backend = lightsplat_gpu::open_backend(a.backend.choice)?;
     if !quiet {

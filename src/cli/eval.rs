@@ -13,34 +13,37 @@ use lightsplat_core::query::{SelectMode, DEFAULT_MULTI_DELTA};
 use lightsplat_core::render::BackendOption;
 use lightsplat_core::scene::cameras;
 
-use super::{BarProgress, QueryArgs};
+use super::{BarProgress, QueryArgs, SceneArgs};
 
 #[derive(Args)]
 pub struct EvalArgs {
-    pub scene: PathBuf,
+    #[command(flatten)]
+    pub scene: SceneArgs,
     /// Field directory written by `distill`.
     #[arg(long)]
     pub field: PathBuf,
-    /// Queries: JSON list of {text, embedding[, gt_objects]} (default: SCENE/gt/queries.json).
+    /// Queries: JSON list of {text, embedding[, gt_objects]} (default: gt/queries.json of the
+    /// scene or data folder).
     #[arg(long)]
     pub queries: Option<PathBuf>,
     /// LERF-OVS labelme directory (label/<scene>/); frames are matched to the scene's cameras
-    /// by name (or to --cameras), categories to query texts.
+    /// by name (or to --label-cameras), categories to query texts.
     #[arg(long)]
     pub labels: Option<PathBuf>,
     /// cameras.json holding the labelled frames' cameras (default: the scene's cameras).
-    #[arg(long)]
-    pub cameras: Option<PathBuf>,
+    #[arg(long, value_name = "FILE")]
+    pub label_cameras: Option<PathBuf>,
     #[command(flatten)]
     pub query: QueryArgs,
-    /// Write the full report as JSON here.
+    /// Print the full report as JSON on stdout (the tables go to stderr).
     #[arg(long)]
-    pub json: Option<PathBuf>,
+    pub json: bool,
 }
 
 #[derive(Args)]
 pub struct AblateArgs {
-    pub scene: PathBuf,
+    #[command(flatten)]
+    pub scene: SceneArgs,
     /// Directory for the four fields (full, no-filter, no-semantic, no-geometric).
     #[arg(long)]
     pub out: PathBuf,
@@ -52,8 +55,19 @@ pub struct AblateArgs {
     /// δ of the multi-mode evaluation (top1 is always evaluated too).
     #[arg(long, default_value_t = DEFAULT_MULTI_DELTA)]
     pub delta: f32,
+    /// Print every variant's distillation report and evaluations as JSON on stdout (the table
+    /// goes to stderr).
     #[arg(long)]
-    pub json: Option<PathBuf>,
+    pub json: bool,
+}
+
+/// Where human-readable tables go: stdout, or stderr when stdout carries JSON.
+fn table_out(json: bool) -> Box<dyn std::io::Write> {
+    if json {
+        Box::new(std::io::stderr())
+    } else {
+        Box::new(std::io::stdout())
+    }
 }
 
 fn eval_queries(scene: &Path, explicit: Option<&Path>) -> Result<Vec<eval::EvalQuery>> {
@@ -69,9 +83,10 @@ fn eval_queries(scene: &Path, explicit: Option<&Path>) -> Result<Vec<eval::EvalQ
     Ok(eval::read_queries(&path)?)
 }
 
-fn print_eval(name: &str, r: &EvalReport) {
+fn print_eval(out: &mut dyn std::io::Write, name: &str, r: &EvalReport) -> Result<()> {
     let opt = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
-    println!(
+    writeln!(
+        out,
         "{name:<14} mIoU2D {:>5.1}  mAcc@.25 {:>5.1}  ({} pairs)  mIoU3D {:>5}  semseg mIoU {:>5} mAcc {:>5}  select median {:.3} ms p99 {:.3} ms",
         r.selection_2d.miou,
         r.selection_2d.macc_25,
@@ -81,18 +96,21 @@ fn print_eval(name: &str, r: &EvalReport) {
         opt(r.semseg.as_ref().map(|s| s.macc)),
         r.select_median_ms,
         r.select_p99_ms
-    );
+    )?;
+    Ok(())
 }
 
 pub fn run(a: EvalArgs, quiet: bool) -> Result<()> {
     let (field, meta) = Field::load(&a.field)?;
-    let (source, gaussians) = eval::open_scene(&a.scene)?;
+    let source = a.scene.open(quiet)?;
+    let gaussians = source.load_gaussians(false)?;
     meta.check_scene(&source.ply_path, gaussians.len())?;
-    let queries = eval_queries(&a.scene, a.queries.as_deref())?;
+    let truth = a.scene.truth_root()?;
+    let queries = eval_queries(&truth, a.queries.as_deref())?;
     let frames = match &a.labels {
         Some(dir) => Frames::Labelme {
             dir: dir.clone(),
-            cameras: match &a.cameras {
+            cameras: match &a.label_cameras {
                 Some(p) => cameras::read_cameras_json(p)?,
                 None => source.views.iter().map(|v| v.camera.clone()).collect(),
             },
@@ -100,48 +118,54 @@ pub fn run(a: EvalArgs, quiet: bool) -> Result<()> {
         None => Frames::SceneTest,
     };
     let report = eval::evaluate(
-        &a.scene,
+        &truth,
         &field,
         &gaussians,
         &queries,
         &frames,
         a.query.mode(),
     )?;
+    let mut out = table_out(a.json);
     if !quiet {
-        println!(
+        writeln!(
+            out,
             "{:<16} {:>7} {:>9} {:>7} {:>7}",
             "query", "IoU2D", "selected", "IoU3D", "clusters"
-        );
+        )?;
         for q in &report.queries {
             let f = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
-            println!(
+            writeln!(
+                out,
                 "{:<16} {:>7} {:>9} {:>7} {:>7}",
                 q.text,
                 f(q.iou_2d),
                 q.selected,
                 f(q.iou_3d),
                 q.clusters
-            );
+            )?;
         }
         if let Some(s) = &report.semseg {
-            println!(
+            writeln!(
+                out,
                 "semantic segmentation ({} classes present): mIoU {:.1}, mAcc {:.1}",
                 s.per_class.len(),
                 s.miou,
                 s.macc
-            );
+            )?;
         }
     }
-    print_eval("total", &report);
-    if let Some(p) = &a.json {
-        std::fs::write(p, serde_json::to_vec_pretty(&report)?)?;
+    print_eval(&mut out, "total", &report)?;
+    if a.json {
+        super::emit(&serde_json::to_string_pretty(&report)?)?;
     }
     Ok(())
 }
 
 pub fn ablate(a: AblateArgs, quiet: bool) -> Result<()> {
-    let (source, gaussians) = eval::open_scene(&a.scene)?;
-    let queries = eval_queries(&a.scene, None)?;
+    let source = a.scene.open(quiet)?;
+    let gaussians = source.load_gaussians(false)?;
+    let truth = a.scene.truth_root()?;
+    let queries = eval_queries(&truth, None)?;
     let base = a.params.resolve().map_err(anyhow::Error::msg)?;
     let variants = [
         ("full", Ablation::None),
@@ -162,7 +186,7 @@ pub fn ablate(a: AblateArgs, quiet: bool) -> Result<()> {
         // Both selection rules: top1 (OpenGaussian protocol) and multi (within δ of the best).
         let scene_eval = |mode| {
             eval::evaluate(
-                &a.scene,
+                &truth,
                 &field,
                 &gaussians,
                 &queries,
@@ -180,7 +204,9 @@ pub fn ablate(a: AblateArgs, quiet: bool) -> Result<()> {
         }
         rows.push((name, report, top1, multi));
     }
-    println!(
+    let mut out = table_out(a.json);
+    writeln!(
+        out,
         "{:<13} {:>8} {:>9} | {:>6} {:>6} {:>6} | {:>6} {:>6} {:>6} | {:>6} {:>6}",
         "variant",
         "clusters",
@@ -193,10 +219,11 @@ pub fn ablate(a: AblateArgs, quiet: bool) -> Result<()> {
         "3D",
         "semseg",
         "semAcc"
-    );
+    )?;
     for (name, report, t, m) in &rows {
         let f = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
-        println!(
+        writeln!(
+            out,
             "{:<13} {:>8} {:>9.2} | {:>6.1} {:>6.1} {:>6} | {:>6.1} {:>6.1} {:>6} | {:>6} {:>6}",
             name,
             report.counts.clusters,
@@ -209,18 +236,19 @@ pub fn ablate(a: AblateArgs, quiet: bool) -> Result<()> {
             f(m.miou_3d),
             f(t.semseg.as_ref().map(|s| s.miou)),
             f(t.semseg.as_ref().map(|s| s.macc)),
-        );
+        )?;
     }
-    println!(
+    writeln!(
+        out,
         "(2D: LERF-OVS protocol, mIoU and mAcc@0.25 over (frame, query) pairs at the held-out views; 3D: mean IoU over Gaussians; multi δ = {})",
         a.delta
-    );
-    if let Some(p) = &a.json {
-        let out: Vec<_> = rows
+    )?;
+    if a.json {
+        let report: Vec<_> = rows
             .iter()
             .map(|(n, r, t, m)| serde_json::json!({"variant": n, "distill": r, "eval_top1": t, "eval_multi": m}))
             .collect();
-        std::fs::write(p, serde_json::to_vec_pretty(&out)?)?;
+        super::emit(&serde_json::to_string_pretty(&report)?)?;
     }
     Ok(())
 }

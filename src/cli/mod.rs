@@ -18,7 +18,74 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use lightsplat_core::distill::{Progress, Stage};
 use lightsplat_core::query::{read_embeddings, SelectMode, DEFAULT_MULTI_DELTA};
+use lightsplat_core::scene::{FeatureEncoder, SceneInputs, SceneSource};
 use lightsplat_text::TextEncoder;
+
+/// Where a scene is: one folder, LangSplat's two (`-s DATA -m MODEL`), or explicit files.
+#[derive(Args, Clone, Debug)]
+pub struct SceneArgs {
+    /// Scene folder with everything in it: point_cloud.ply (or point_cloud/iteration_N/),
+    /// cameras.json or sparse/0, language_features/.
+    #[arg(value_name = "SCENE", conflicts_with_all = ["source", "model_path"])]
+    pub scene: Option<PathBuf>,
+    /// The data folder, as LangSplat's -s: images/, sparse/0/, language_features/.
+    #[arg(short = 's', long = "source", value_name = "DATA")]
+    pub source: Option<PathBuf>,
+    /// The 3DGS model folder, as LangSplat's -m: point_cloud/iteration_N/point_cloud.ply
+    /// (the highest N is taken), cameras.json.
+    #[arg(short = 'm', long = "model-path", value_name = "MODEL")]
+    pub model_path: Option<PathBuf>,
+    /// Use this PLY instead of the one found in the folders.
+    #[arg(long, value_name = "FILE")]
+    pub ply: Option<PathBuf>,
+    /// Use these cameras: a cameras.json file, or a COLMAP sparse folder.
+    #[arg(long, value_name = "FILE|DIR")]
+    pub cameras: Option<PathBuf>,
+    /// Use this language_features folder (<image>_s.npy + <image>_f.npy).
+    #[arg(long, value_name = "DIR")]
+    pub language_features: Option<PathBuf>,
+}
+
+impl SceneArgs {
+    pub fn inputs(&self) -> SceneInputs {
+        let mut inputs = match &self.scene {
+            Some(dir) => SceneInputs::folder(dir),
+            None => SceneInputs {
+                source: self.source.clone(),
+                model: self.model_path.clone(),
+                ..Default::default()
+            },
+        };
+        inputs.ply = self.ply.clone();
+        inputs.cameras = self.cameras.clone();
+        inputs.language_features = self.language_features.clone();
+        inputs
+    }
+
+    /// Resolves and joins the scene; says on stderr which PLY, cameras and features it took and
+    /// how many views were joined (unless quiet).
+    pub fn open(&self, quiet: bool) -> Result<SceneSource> {
+        let source = SceneSource::open_inputs(&self.inputs())?;
+        if !quiet {
+            eprintln!("{}", source.layout.summary());
+            eprintln!("{}", source.report.summary());
+        }
+        Ok(source)
+    }
+
+    /// Where the ground truth (`gt/`) of a synthetic or `scene_tiny`-style scene is: the scene
+    /// folder, else the data folder.
+    pub fn truth_root(&self) -> Result<PathBuf> {
+        self.scene
+            .clone()
+            .or_else(|| self.source.clone())
+            .ok_or_else(|| {
+                anyhow::anyhow!(
+                    "ground truth is read from the scene (or -s data) folder's gt/; give one"
+                )
+            })
+    }
+}
 
 /// Opens the ONNX text tower at `model`, or the default one (`LIGHTSPLAT_MODEL` or the bundled
 /// test encoder).
@@ -38,24 +105,75 @@ pub struct QuerySource {
     /// Query text, encoded with the ONNX text encoder (--model).
     #[arg(long)]
     pub text: Option<String>,
-    /// ONNX text tower for --text (default: LIGHTSPLAT_MODEL or the bundled test encoder).
+    /// ONNX text tower for --text (default: LIGHTSPLAT_MODEL, an installed CLIP, or the
+    /// bundled test encoder).
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// Refuse (exit 1) instead of warning when the query's encoder is not the scene's, or the
+    /// best cluster's score is implausibly low for a query in the features' own space.
+    #[arg(long)]
+    pub strict: bool,
+}
+
+/// A query embedding and, for text, the encoder that made it.
+pub struct Query {
+    pub embedding: Vec<f32>,
+    pub encoder: Option<FeatureEncoder>,
 }
 
 impl QuerySource {
     /// The query embedding, checked against the scene's feature dimension.
-    pub fn embedding(&self, scene_dim: usize) -> Result<Vec<f32>> {
+    pub fn query(&self, scene_dim: usize) -> Result<Query> {
         match (&self.embedding, &self.text) {
-            (Some(path), _) => load_query(path),
+            (Some(path), _) => Ok(Query {
+                embedding: load_query(path)?,
+                encoder: None,
+            }),
             (None, Some(text)) => {
                 let encoder = open_encoder(self.model.as_deref())?;
                 encoder.check_dim(scene_dim)?;
-                Ok(encoder.encode(text)?)
+                Ok(Query {
+                    embedding: encoder.encode(text)?,
+                    encoder: Some(feature_encoder(&encoder)),
+                })
             }
             (None, None) => bail!("give --embedding FILE or --text TEXT"),
         }
     }
+}
+
+/// A text encoder as a scene records it.
+pub fn feature_encoder(e: &TextEncoder) -> FeatureEncoder {
+    let id = e.identity();
+    FeatureEncoder {
+        name: id.name.clone(),
+        dim: id.dim,
+        xxh3: Some(id.xxh3.clone()),
+    }
+}
+
+/// Says on stderr which encoder made a text query, and warns (or with `strict`, fails) when it
+/// is not the scene's or the best score is implausible.
+pub fn check_text_query(
+    encoder: Option<&FeatureEncoder>,
+    scene: Option<&FeatureEncoder>,
+    best: f32,
+    strict: bool,
+    quiet: bool,
+) -> Result<()> {
+    let Some(encoder) = encoder else {
+        return Ok(()); // an embedding: nothing to check
+    };
+    if !quiet {
+        eprintln!("query encoded by {} (dim {})", encoder.name, encoder.dim);
+    }
+    if let Some(w) = lightsplat_core::query::encoder_warning(best, scene, encoder) {
+        if strict {
+            bail!("{w} (--strict)");
+        }
+        eprintln!("warning: {w}");
+    }
+    Ok(())
 }
 
 fn load_query(path: &Path) -> Result<Vec<f32>> {

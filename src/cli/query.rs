@@ -10,7 +10,7 @@ use lightsplat_core::query;
 use lightsplat_core::render::{Backend, CpuBackend};
 use lightsplat_core::scene::{cameras, Camera, SceneSource};
 
-use super::{emit, open_encoder, QueryArgs, QuerySource};
+use super::{check_text_query, emit, feature_encoder, open_encoder, QueryArgs, QuerySource};
 
 #[derive(Clone, Copy, ValueEnum)]
 pub enum SelectFormat {
@@ -31,10 +31,21 @@ pub struct SelectArgs {
     pub format: SelectFormat,
 }
 
-pub fn select(a: SelectArgs) -> Result<()> {
-    let (field, _) = Field::load(&a.field)?;
-    let embedding = a.source.embedding(field.dim)?;
-    let selection = query::select(&field, &embedding, a.query.mode())?;
+pub fn select(a: SelectArgs, quiet: bool) -> Result<()> {
+    let (field, meta) = Field::load(&a.field)?;
+    let q = a.source.query(field.dim)?;
+    let selection = query::select(&field, &q.embedding, a.query.mode())?;
+    let best = selection
+        .clusters
+        .first()
+        .map_or(f32::NEG_INFINITY, |c| c.score);
+    check_text_query(
+        q.encoder.as_ref(),
+        meta.feature_encoder.as_ref(),
+        best,
+        a.source.strict,
+        quiet,
+    )?;
     match a.format {
         SelectFormat::Json => {
             let out = serde_json::json!({
@@ -62,18 +73,26 @@ pub struct SegmentArgs {
     /// Class names, comma-separated, encoded with the ONNX text encoder (--model).
     #[arg(long, value_delimiter = ',')]
     pub classes: Option<Vec<String>>,
-    /// ONNX text tower for --classes (default: LIGHTSPLAT_MODEL or the bundled test encoder).
+    /// ONNX text tower for --classes (default: LIGHTSPLAT_MODEL, an installed CLIP, or the
+    /// bundled test encoder).
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// Refuse instead of warning when the encoder is not the scene's or no class scores
+    /// plausibly (see select --strict).
+    #[arg(long)]
+    pub strict: bool,
     /// Output .npy (int32 per Gaussian, class index or -1).
     #[arg(long)]
     pub out: PathBuf,
 }
 
 pub fn segment(a: SegmentArgs, quiet: bool) -> Result<()> {
-    let (field, _) = Field::load(&a.field)?;
-    let (classes, k) = match (&a.embeddings, &a.classes) {
-        (Some(p), _) => query::read_embeddings(p)?,
+    let (field, meta) = Field::load(&a.field)?;
+    let (classes, k, encoder) = match (&a.embeddings, &a.classes) {
+        (Some(p), _) => {
+            let (rows, k) = query::read_embeddings(p)?;
+            (rows, k, None)
+        }
         (None, Some(names)) => {
             let encoder = open_encoder(a.model.as_deref())?;
             encoder.check_dim(field.dim)?;
@@ -81,11 +100,21 @@ pub fn segment(a: SegmentArgs, quiet: bool) -> Result<()> {
             for n in names {
                 rows.extend(encoder.encode(n.trim())?);
             }
-            (rows, names.len())
+            (rows, names.len(), Some(feature_encoder(&encoder)))
         }
         (None, None) => bail!("give --embeddings FILE or --classes a,b,c"),
     };
     let labels = query::segment(&field, &classes, k)?;
+    if encoder.is_some() {
+        let best = query::best_score(&field, &classes)?;
+        check_text_query(
+            encoder.as_ref(),
+            meta.feature_encoder.as_ref(),
+            best,
+            a.strict,
+            quiet,
+        )?;
+    }
     lightsplat_core::npy::write(&a.out, &[labels.len() as u64], &labels)?;
     if !quiet {
         let mut counts = vec![0usize; k];
@@ -152,8 +181,19 @@ pub fn render(a: RenderArgs, quiet: bool) -> Result<()> {
     let gaussians = source.load_gaussians(false)?;
     meta.check_scene(&source.ply_path, gaussians.len())?;
     let camera = find_camera(&a, &source)?;
-    let embedding = a.source.embedding(field.dim)?;
-    let selection = query::select(&field, &embedding, a.query.mode())?;
+    let q = a.source.query(field.dim)?;
+    let selection = query::select(&field, &q.embedding, a.query.mode())?;
+    let best = selection
+        .clusters
+        .first()
+        .map_or(f32::NEG_INFINITY, |c| c.score);
+    check_text_query(
+        q.encoder.as_ref(),
+        meta.feature_encoder.as_ref(),
+        best,
+        a.source.strict,
+        quiet,
+    )?;
     let alpha = query::render_selection(&CpuBackend, &gaussians, &camera, &selection)?;
     let image: Vec<f32> = match a.threshold {
         Some(t) => alpha

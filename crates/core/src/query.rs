@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::field::{Field, NO_CLUSTER};
 use crate::render::{Backend, RenderError};
-use crate::scene::{Camera, Gaussians};
+use crate::scene::{Camera, FeatureEncoder, Gaussians};
 
 /// Default δ of the multi-instance mode: every cluster whose cosine is within δ of the best one
 /// is selected too. Chosen on a synthetic `lerf` scene kept out of the reported results (seed 3):
@@ -155,6 +155,60 @@ pub fn select(field: &Field, query: &[f32], mode: SelectMode) -> Result<Selectio
     Ok(Selection { clusters, indices })
 }
 
+/// Below this best cluster cosine, a text query was almost certainly not encoded by the CLIP
+/// the scene's features come from. Measured (README "Text encoders and their scenes"): with
+/// the right encoder the best cluster of every class query scored at least 0.26 on the
+/// synthetic scenes; the bundled test encoder's queries on `scene_tiny` (whose features are in
+/// another space) scored at most 0.07. Real CLIP text–image cosines sit around 0.2–0.35 even
+/// for weak matches, so 0.12 stays clear of both.
+pub const IMPLAUSIBLE_BEST_COSINE: f32 = 0.12;
+
+/// Why a text query's answer deserves a warning: the scene records another encoder than the
+/// query's, or the best cluster scores implausibly low for a query in the features' own space.
+/// `None` when neither.
+pub fn encoder_warning(
+    best_score: f32,
+    scene: Option<&FeatureEncoder>,
+    query: &FeatureEncoder,
+) -> Option<String> {
+    if let Some(s) = scene {
+        let differs = match (&s.xxh3, &query.xxh3) {
+            (Some(a), Some(b)) => a != b,
+            _ => s.name != query.name,
+        };
+        if differs {
+            return Some(format!(
+                "the scene's features speak {} but the query was encoded by {}: the two \
+                 spaces are unrelated, so the answer is noise (query with the scene's encoder)",
+                s.name, query.name
+            ));
+        }
+    }
+    if best_score < IMPLAUSIBLE_BEST_COSINE {
+        return Some(format!(
+            "the best cluster scores only {best_score:.3} (queries in the features' own space \
+             score above {IMPLAUSIBLE_BEST_COSINE}): {} is probably not the CLIP these \
+             features were made with",
+            query.name
+        ));
+    }
+    None
+}
+
+/// The best cosine of any cluster that owns Gaussians against any of `queries` (K × dim).
+pub fn best_score(field: &Field, queries: &[f32]) -> Result<f32, QueryError> {
+    let mut best = f32::NEG_INFINITY;
+    for q in queries.chunks(field.dim.max(1)) {
+        let scores = cluster_scores(field, q)?;
+        for (c, s) in scores.into_iter().enumerate() {
+            if field.cluster_sizes[c] > 0 && s > best {
+                best = s;
+            }
+        }
+    }
+    Ok(best)
+}
+
 /// Label of a Gaussian that belongs to no cluster in [`segment`].
 pub const NO_LABEL: i32 = -1;
 
@@ -287,5 +341,36 @@ pub fn read_embeddings(path: &Path) -> Result<(Vec<f32>, usize), QueryError> {
             Ok((rows.concat(), k))
         }
         _ => Err(file_err(path, "expected a .npy or .json file")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn enc(name: &str, xxh3: Option<&str>) -> FeatureEncoder {
+        FeatureEncoder {
+            name: name.into(),
+            dim: 8,
+            xxh3: xxh3.map(str::to_string),
+        }
+    }
+
+    #[test]
+    fn warnings_for_another_encoder_or_an_implausible_score_only() {
+        let a = enc("clip-a", Some("0001"));
+        // Same encoder, plausible score: nothing to say.
+        assert_eq!(encoder_warning(0.3, Some(&a), &a), None);
+        // The scene records another encoder (by hash, then by name when a hash is missing).
+        let w = encoder_warning(0.3, Some(&a), &enc("clip-a", Some("0002"))).unwrap();
+        assert!(w.contains("speak clip-a"), "{w}");
+        assert!(
+            encoder_warning(0.3, Some(&enc("clip-a", None)), &enc("clip-b", Some("1"))).is_some()
+        );
+        assert_eq!(encoder_warning(0.3, Some(&enc("clip-a", None)), &a), None);
+        // Unknown scene encoder: only the score speaks.
+        assert_eq!(encoder_warning(0.3, None, &a), None);
+        let w = encoder_warning(0.041, None, &a).unwrap();
+        assert!(w.contains("0.041") && w.contains("clip-a"), "{w}");
     }
 }

@@ -20,10 +20,11 @@ use tokio::io::AsyncWriteExt;
 
 use lightsplat_core::distill::{DistillOverrides, DistillParams};
 use lightsplat_core::query::{SelectMode, DEFAULT_MULTI_DELTA, NO_LABEL};
+use lightsplat_core::scene::FeatureEncoder;
 
 use crate::error::ApiError;
 use crate::metrics::Snapshot;
-use crate::service::{QueryInput, Service};
+use crate::service::{QueryInput, Service, TextOptions};
 use crate::store;
 
 /// Largest JSON request body (select with an embedding, segment with many classes).
@@ -101,7 +102,10 @@ async fn readyz(State(st): St) -> Result<Json<serde_json::Value>, ApiError> {
         "status": "ready",
         "backend": s.backend_name(),
         "text_encoder": match s.encoder_status() {
-            Ok(path) => json!({"available": true, "model": path}),
+            Ok(list) => json!({
+                "available": true,
+                "models": list.iter().map(|(name, dim)| json!({"name": name, "dim": dim})).collect::<Vec<_>>(),
+            }),
             Err(e) => json!({"available": false, "error": e}),
         },
         "queue": {"waiting": s.queue.len(), "capacity": s.queue.capacity()},
@@ -398,6 +402,8 @@ struct SelectGet {
     format: Option<SelectFormat>,
     camera: Option<String>,
     overlay: Option<bool>,
+    model: Option<String>,
+    strict: Option<bool>,
 }
 
 #[derive(Deserialize)]
@@ -410,6 +416,8 @@ struct SelectPost {
     format: Option<SelectFormat>,
     camera: Option<String>,
     overlay: Option<bool>,
+    model: Option<String>,
+    strict: Option<bool>,
 }
 
 struct SelectRequest {
@@ -418,6 +426,7 @@ struct SelectRequest {
     format: SelectFormat,
     camera: Option<String>,
     overlay: bool,
+    text: TextOptions,
 }
 
 fn mode_of(mode: Option<ModeName>, delta: Option<f32>) -> Result<SelectMode, ApiError> {
@@ -458,6 +467,10 @@ async fn select_get(
         format: q.format.unwrap_or_default(),
         camera: q.camera,
         overlay: q.overlay.unwrap_or(false),
+        text: TextOptions {
+            model: q.model,
+            strict: q.strict.unwrap_or(false),
+        },
     };
     run_select(st, id, req).await
 }
@@ -484,8 +497,38 @@ async fn select_post(
         format: b.format.unwrap_or_default(),
         camera: b.camera,
         overlay: b.overlay.unwrap_or(false),
+        text: TextOptions {
+            model: b.model,
+            strict: b.strict.unwrap_or(false),
+        },
     };
     run_select(st, id, req).await
+}
+
+/// `X-LightSplat-Encoder` (the encoder of a text query) and `X-LightSplat-Warning`, on every
+/// format. Header values are visible ASCII: anything else is replaced.
+fn query_headers(r: &mut Response, encoder: Option<&FeatureEncoder>, warning: Option<&str>) {
+    let ascii = |s: &str| -> String {
+        s.chars()
+            .map(|c| {
+                if c.is_ascii_graphic() || c == ' ' {
+                    c
+                } else {
+                    '?'
+                }
+            })
+            .collect()
+    };
+    if let Some(e) = encoder {
+        if let Ok(v) = HeaderValue::from_str(&ascii(&e.name)) {
+            r.headers_mut().insert("x-lightsplat-encoder", v);
+        }
+    }
+    if let Some(w) = warning {
+        if let Ok(v) = HeaderValue::from_str(&ascii(w)) {
+            r.headers_mut().insert("x-lightsplat-warning", v);
+        }
+    }
 }
 
 fn binary(bytes: Vec<u8>, headers: &[(&'static str, String)]) -> Response {
@@ -512,14 +555,15 @@ async fn run_select(
     let service = st.service.clone();
     let started = Instant::now();
     let response = blocking(move || {
-        let (resident, sel) = service.select(&id, &req.input, req.mode)?;
+        let answer = service.select(&id, &req.input, req.mode, &req.text)?;
+        let (resident, sel) = (&answer.resident, &answer.value);
         let n = resident.field.n_gaussians();
         let count = sel.indices.len();
         let meta = [
             ("x-lightsplat-count", count.to_string()),
             ("x-lightsplat-gaussians", n.to_string()),
         ];
-        Ok(match req.format {
+        let mut response = match req.format {
             SelectFormat::Json => Json(json!({
                 "scene": id,
                 "mode": req.mode,
@@ -527,6 +571,8 @@ async fn run_select(
                 "count": count,
                 "gaussians": n,
                 "indices": sel.indices,
+                "encoder": answer.encoder.as_ref().map(|e| json!({"name": e.name, "dim": e.dim})),
+                "warning": answer.warning,
             }))
             .into_response(),
             SelectFormat::U32 => binary(
@@ -542,10 +588,16 @@ async fn run_select(
             }
             SelectFormat::Png => {
                 let camera = req.camera.as_deref().unwrap_or_default();
-                let png = service.render_png(&id, &resident, &sel, camera, req.overlay)?;
+                let png = service.render_png(&id, resident, sel, camera, req.overlay)?;
                 ([(header::CONTENT_TYPE, "image/png")], png).into_response()
             }
-        })
+        };
+        query_headers(
+            &mut response,
+            answer.encoder.as_ref(),
+            answer.warning.as_deref(),
+        );
+        Ok(response)
     })
     .await;
     st.service
@@ -561,6 +613,8 @@ struct SegmentBody {
     classes: Option<Vec<String>>,
     embeddings: Option<Vec<Vec<f32>>>,
     format: Option<SegmentFormat>,
+    model: Option<String>,
+    strict: Option<bool>,
 }
 
 #[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq, Default)]
@@ -596,11 +650,16 @@ async fn segment(State(st): St, Path(id): Path<String>, body: Bytes) -> Result<R
         return Err(ApiError::BadRequest("more than 65534 classes".into()));
     }
     let format = b.format.unwrap_or_default();
+    let text = TextOptions {
+        model: b.model,
+        strict: b.strict.unwrap_or(false),
+    };
     let service = st.service.clone();
     let started = Instant::now();
     let response = blocking(move || {
-        let (resident, labels) = service.segment(&id, &inputs)?;
-        Ok(match format {
+        let answer = service.segment(&id, &inputs, &text)?;
+        let (resident, labels) = (&answer.resident, &answer.value);
+        let mut response = match format {
             SegmentFormat::U16 => {
                 let bytes: Vec<u8> = labels
                     .iter()
@@ -614,7 +673,7 @@ async fn segment(State(st): St, Path(id): Path<String>, body: Bytes) -> Result<R
             SegmentFormat::Json => {
                 let mut counts = vec![0usize; inputs.len()];
                 let mut unlabeled = 0usize;
-                for &l in &labels {
+                for &l in labels {
                     match usize::try_from(l).ok().and_then(|i| counts.get_mut(i)) {
                         Some(c) => *c += 1,
                         None => unlabeled += 1,
@@ -631,10 +690,14 @@ async fn segment(State(st): St, Path(id): Path<String>, body: Bytes) -> Result<R
                     "gaussians": resident.field.n_gaussians(),
                     "classes": classes,
                     "unlabeled": unlabeled,
+                    "encoder": answer.encoder.as_ref().map(|e| json!({"name": e.name, "dim": e.dim})),
+                    "warning": answer.warning,
                 }))
                 .into_response()
             }
-        })
+        };
+        query_headers(&mut response, answer.encoder.as_ref(), answer.warning.as_deref());
+        Ok(response)
     })
     .await;
     st.service

@@ -269,19 +269,6 @@ fn unpack_zip(file: std::fs::File, dest: &Path, budget: &mut Budget) -> Result<(
     Ok(())
 }
 
-/// The scene directory inside an unpacked archive: `dest` itself, or its only subdirectory when
-/// the archive wrapped the scene in one folder (`tar czf scene.tgz my_scene/`).
-pub fn scene_root(dest: &Path) -> PathBuf {
-    let Ok(entries) = std::fs::read_dir(dest) else {
-        return dest.to_path_buf();
-    };
-    let entries: Vec<_> = entries.filter_map(Result::ok).collect();
-    if entries.len() == 1 && entries[0].path().is_dir() {
-        return entries[0].path();
-    }
-    dest.to_path_buf()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

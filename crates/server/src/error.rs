@@ -7,7 +7,6 @@ use axum::response::{IntoResponse, Response};
 use serde::Serialize;
 
 use lightsplat_core::distill::DistillError;
-use lightsplat_core::scene::SceneError;
 
 use crate::archive::ArchiveError;
 use crate::store::{JobErrorCode, JobFailure};
@@ -45,6 +44,9 @@ pub enum ApiError {
     /// Query and scene disagree on the embedding dimension.
     #[error("{0}")]
     DimensionMismatch(String),
+    /// `strict`: the text query's encoder is not the scene's, or its best score is implausible.
+    #[error("{0}")]
+    EncoderMismatch(String),
     #[error("the job queue is full ({capacity} jobs waiting); retry in {retry_after_s} s")]
     QueueFull { capacity: usize, retry_after_s: u64 },
     /// Text queries need the ONNX text encoder, which did not load.
@@ -80,7 +82,9 @@ impl ApiError {
             }
             ApiError::TooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
-            ApiError::DimensionMismatch(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            ApiError::DimensionMismatch(_) | ApiError::EncoderMismatch(_) => {
+                StatusCode::UNPROCESSABLE_ENTITY
+            }
             ApiError::QueueFull { .. } => StatusCode::TOO_MANY_REQUESTS,
             ApiError::EncoderUnavailable(_) | ApiError::ShuttingDown => {
                 StatusCode::SERVICE_UNAVAILABLE
@@ -104,6 +108,7 @@ impl ApiError {
             ApiError::TooLarge(_) => "too_large",
             ApiError::UnsupportedMediaType(_) => "unsupported_media_type",
             ApiError::DimensionMismatch(_) => "dimension_mismatch",
+            ApiError::EncoderMismatch(_) => "encoder_mismatch",
             ApiError::QueueFull { .. } => "queue_full",
             ApiError::EncoderUnavailable(_) => "encoder_unavailable",
             ApiError::ShuttingDown => "shutting_down",
@@ -145,9 +150,10 @@ impl IntoResponse for ApiError {
 // ---- Every domain error → its API error, in one place.
 
 impl ApiError {
-    /// The uploaded scene cannot be opened as a scene (its files are unusable).
-    pub fn unusable_scene(e: SceneError) -> Self {
-        ApiError::BadArchive(format!("the archive's scene is not usable: {e}"))
+    /// The uploaded scene cannot be opened as a scene (its files are unusable); `message`
+    /// names the files relative to the upload, never by server-side paths.
+    pub fn unusable_scene_message(message: String) -> Self {
+        ApiError::BadArchive(format!("the archive's scene is not usable: {message}"))
     }
 }
 
@@ -204,6 +210,7 @@ impl From<lightsplat_text::TextError> for ApiError {
             | T::RuntimeLoad { .. }
             | T::RuntimeVersion { .. }
             | T::ModelMissing { .. }
+            | T::ModelRead { .. }
             | T::UnexpectedInputs { .. }
             | T::UnexpectedOutputs { .. } => ApiError::EncoderUnavailable(e.to_string()),
             T::Ort(_) => ApiError::Internal(format!("text encoder: {e}")),

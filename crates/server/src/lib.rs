@@ -46,9 +46,12 @@ pub struct ServeConfig {
         arg(long, env = "LIGHTSPLAT_DATA", default_value = "lightsplat-data")
     )]
     pub data: PathBuf,
-    /// ONNX text tower (default: LIGHTSPLAT_MODEL or the bundled test encoder).
-    #[cfg_attr(feature = "clap", arg(long))]
-    pub model: Option<PathBuf>,
+    /// ONNX text tower, as PATH or NAME=PATH; repeat for several (queries pick one with
+    /// model=NAME; by default the one the scene's features record, else the first). Without
+    /// any: LIGHTSPLAT_MODEL, an installed CLIP (scripts/fetch-clip.sh), or the bundled test
+    /// encoder.
+    #[cfg_attr(feature = "clap", arg(long = "model", value_name = "[NAME=]PATH"))]
+    pub models: Vec<String>,
     /// Distillation worker threads.
     #[cfg_attr(
         feature = "clap",
@@ -118,7 +121,7 @@ impl Default for ServeConfig {
         ServeConfig {
             addr: "127.0.0.1:7878".into(),
             data: PathBuf::from("lightsplat-data"),
-            model: None,
+            models: Vec::new(),
             workers: 1,
             queue: 16,
             max_upload: 8 << 30,
@@ -131,6 +134,31 @@ impl Default for ServeConfig {
             job_delay_ms: 0,
         }
     }
+}
+
+/// The encoders `--model [NAME=]PATH` names (each name once), or the default one.
+fn open_encoders(specs: &[String]) -> Result<Vec<service::NamedEncoder>, String> {
+    if specs.is_empty() {
+        let e = TextEncoder::open_default().map_err(|e| e.to_string())?;
+        return Ok(vec![service::NamedEncoder::new(None, Arc::new(e))]);
+    }
+    let mut out: Vec<service::NamedEncoder> = Vec::new();
+    for spec in specs {
+        let (name, path) = match spec.split_once('=') {
+            Some((n, p)) if !n.is_empty() && !n.contains('/') => (Some(n.to_string()), p),
+            _ => (None, spec.as_str()),
+        };
+        let e = TextEncoder::open(path).map_err(|e| e.to_string())?;
+        let named = service::NamedEncoder::new(name, Arc::new(e));
+        if out.iter().any(|o| o.name == named.name) {
+            return Err(format!(
+                "two text encoders are named {:?}; name them with --model NAME=PATH",
+                named.name
+            ));
+        }
+        out.push(named);
+    }
+    Ok(out)
 }
 
 /// The id of the scene `serve --demo` preloads.
@@ -192,18 +220,18 @@ impl Server {
             Some(p) => Some(read_api_key(p)?),
             None => None,
         };
-        let encoder = match &config.model {
-            Some(p) => TextEncoder::open(p),
-            None => TextEncoder::open_default(),
-        }
-        .map(Arc::new)
-        .map_err(|e| e.to_string());
-        match &encoder {
-            Ok(e) => tracing::info!(
-                "text encoder {} (dim {})",
-                e.model_path().display(),
-                e.dim()
-            ),
+        let encoders = open_encoders(&config.models);
+        match &encoders {
+            Ok(list) => {
+                for e in list {
+                    tracing::info!(
+                        "text encoder {} (dim {}, {})",
+                        e.name,
+                        e.encoder.dim(),
+                        e.encoder.model_path().display()
+                    );
+                }
+            }
             Err(e) => tracing::warn!("text queries disabled: {e}"),
         }
         let backend = lightsplat_gpu::open_backend(config.backend.choice)
@@ -218,7 +246,7 @@ impl Server {
                 },
                 job_delay: Duration::from_millis(config.job_delay_ms),
             },
-            encoder,
+            encoders,
             backend,
         )
         .with_context(|| format!("opening the data directory {}", config.data.display()))?;

@@ -17,7 +17,9 @@ use lightsplat_core::distill::{self, DistillError, DistillParams};
 use lightsplat_core::field::{Field, FieldMeta};
 use lightsplat_core::query::{self, SelectMode, Selection};
 use lightsplat_core::render::{Backend, CpuBackend};
-use lightsplat_core::scene::{Camera, Gaussians, SceneSource};
+use lightsplat_core::scene::{
+    Camera, FeatureEncoder, Gaussians, SceneError, SceneInputs, SceneSource,
+};
 use lightsplat_text::TextEncoder;
 
 use crate::archive::{self, ArchiveLimits};
@@ -83,6 +85,48 @@ struct Entry {
     persist: Arc<Mutex<()>>,
 }
 
+/// A text encoder the server holds, under the name queries use (`model=NAME`).
+pub struct NamedEncoder {
+    pub name: String,
+    pub encoder: Arc<TextEncoder>,
+    /// The encoder as scenes record it.
+    pub identity: FeatureEncoder,
+}
+
+impl NamedEncoder {
+    pub fn new(name: Option<String>, encoder: Arc<TextEncoder>) -> Self {
+        let id = encoder.identity();
+        let identity = FeatureEncoder {
+            name: id.name.clone(),
+            dim: id.dim,
+            xxh3: Some(id.xxh3.clone()),
+        };
+        NamedEncoder {
+            name: name.unwrap_or_else(|| id.name.clone()),
+            encoder,
+            identity,
+        }
+    }
+}
+
+/// How a text query is checked against the scene (see [`query::encoder_warning`]).
+#[derive(Debug, Clone, Default)]
+pub struct TextOptions {
+    /// The encoder to use by name; default: the one the scene records, else the first.
+    pub model: Option<String>,
+    /// Refuse (422) instead of warning.
+    pub strict: bool,
+}
+
+/// A selection with what the answer says about its query.
+pub struct Answer<T> {
+    pub resident: Arc<Resident>,
+    pub value: T,
+    /// The encoder that made a text query.
+    pub encoder: Option<FeatureEncoder>,
+    pub warning: Option<String>,
+}
+
 /// A query: text (through the encoder) or an embedding.
 #[derive(Debug, Clone)]
 pub enum QueryInput {
@@ -95,11 +139,30 @@ pub struct Service {
     pub queue: JobQueue,
     pub metrics: Metrics,
     scenes: RwLock<HashMap<String, Entry>>,
-    encoder: Result<Arc<TextEncoder>, String>,
+    /// The text encoders, the first the default; or why there are none.
+    encoders: Result<Vec<NamedEncoder>, String>,
     pub shutdown: Arc<AtomicBool>,
     config: ServiceConfig,
     /// The rasterizer the workers distill with and PNGs are rendered by.
     backend: Arc<dyn Backend>,
+}
+
+/// A stored scene: a merged folder, or a data and a model folder side by side.
+fn open_scene(dir: &Path) -> Result<SceneSource, SceneError> {
+    SceneSource::open_inputs(&SceneInputs::discover(dir)?)
+}
+
+/// A scene error as a client may see it: paths relative to the upload, not the server's own
+/// (staging or data directory).
+fn client_message(root: &Path, e: &dyn std::fmt::Display) -> String {
+    let root = root.display().to_string();
+    e.to_string()
+        .replace(&format!("{root}/"), "")
+        .replace(&root, "<upload>")
+}
+
+fn scene_error(root: &Path, e: SceneError) -> ApiError {
+    ApiError::unusable_scene_message(client_message(root, &e))
 }
 
 fn internal(what: &str, e: impl std::fmt::Display) -> ApiError {
@@ -127,7 +190,7 @@ impl Service {
     /// running when the server stopped are queued again.
     pub fn open(
         config: ServiceConfig,
-        encoder: Result<Arc<TextEncoder>, String>,
+        encoders: Result<Vec<NamedEncoder>, String>,
         backend: Arc<dyn Backend>,
     ) -> std::io::Result<Arc<Service>> {
         let store = Store::open(&config.data)?;
@@ -135,7 +198,13 @@ impl Service {
             queue: JobQueue::new(config.queue_capacity),
             metrics: Metrics::default(),
             scenes: RwLock::new(HashMap::new()),
-            encoder,
+            encoders: encoders.and_then(|e| {
+                if e.is_empty() {
+                    Err("no text encoder was given".into())
+                } else {
+                    Ok(e)
+                }
+            }),
             shutdown: Arc::new(AtomicBool::new(false)),
             store,
             config,
@@ -236,17 +305,64 @@ impl Service {
         self.backend.name()
     }
 
+    /// The default text encoder (the first given).
     pub fn encoder(&self) -> Result<&Arc<TextEncoder>, ApiError> {
-        self.encoder
-            .as_ref()
+        self.encoders()
+            .and_then(|e| {
+                e.first()
+                    .ok_or_else(|| ApiError::EncoderUnavailable("none".into()))
+            })
+            .map(|e| &e.encoder)
+    }
+
+    fn encoders(&self) -> Result<&[NamedEncoder], ApiError> {
+        self.encoders
+            .as_deref()
             .map_err(|e| ApiError::EncoderUnavailable(e.clone()))
     }
 
-    pub fn encoder_status(&self) -> Result<String, String> {
-        self.encoder
+    /// (name, dimension) of every encoder, or why there are none: for /readyz.
+    pub fn encoder_status(&self) -> Result<Vec<(String, usize)>, String> {
+        self.encoders
             .as_ref()
-            .map(|e| e.model_path().display().to_string())
+            .map(|list| {
+                list.iter()
+                    .map(|e| (e.name.clone(), e.encoder.dim()))
+                    .collect()
+            })
             .map_err(|e| e.clone())
+    }
+
+    /// The encoder for a text query on `resident`: the one named, else the one the scene's
+    /// features record (same content hash, else same name), else the default.
+    fn encoder_for(
+        &self,
+        resident: &Resident,
+        model: Option<&str>,
+    ) -> Result<&NamedEncoder, ApiError> {
+        let list = self.encoders()?;
+        if let Some(name) = model {
+            return list.iter().find(|e| e.name == name).ok_or_else(|| {
+                ApiError::BadRequest(format!(
+                    "no text encoder named {name:?}; this server has {}",
+                    list.iter()
+                        .map(|e| e.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ))
+            });
+        }
+        if let Some(scene) = &resident.meta.feature_encoder {
+            let by_hash = scene
+                .xxh3
+                .as_ref()
+                .and_then(|h| list.iter().find(|e| e.identity.xxh3.as_ref() == Some(h)));
+            if let Some(e) = by_hash.or_else(|| list.iter().find(|e| e.identity.name == scene.name))
+            {
+                return Ok(e);
+            }
+        }
+        Ok(&list[0])
     }
 
     /// A fresh path in the staging area for an upload being received.
@@ -349,20 +465,28 @@ impl Service {
         params: DistillParams,
     ) -> Result<SceneRecord, ApiError> {
         let (entries, bytes) = archive::unpack(archive_path, staging, self.config.archive_limits)?;
-        let root = archive::scene_root(staging);
-        let source = SceneSource::open(&root).map_err(ApiError::unusable_scene)?;
+        // One merged scene folder, or a data folder and a model folder side by side.
+        let inputs = SceneInputs::discover(staging).map_err(|e| scene_error(staging, e))?;
+        let source = SceneSource::open_inputs(&inputs).map_err(|e| scene_error(staging, e))?;
         let name = name.unwrap_or_else(|| {
-            root.file_name()
+            inputs
+                .source
+                .as_deref()
+                .filter(|d| *d != staging)
+                .and_then(|d| d.file_name())
                 .and_then(|n| n.to_str())
-                .filter(|_| root != staging)
                 .unwrap_or(id)
                 .to_string()
         });
         tracing::info!(
-            "scene {id} ({name}): {entries} entries, {bytes} bytes unpacked; {}",
+            "scene {id} ({name}): {entries} entries, {bytes} bytes unpacked; {}; {}",
+            source
+                .layout
+                .summary()
+                .replace(&staging.display().to_string(), "<upload>"),
             source.report.summary()
         );
-        self.register(id, &root, name, params, false)
+        self.register(id, staging, name, params, false)
     }
 
     /// A scene from a directory on this machine (the demo): moved into the store and queued.
@@ -373,7 +497,7 @@ impl Service {
         name: String,
         params: DistillParams,
     ) -> Result<SceneRecord, ApiError> {
-        SceneSource::open(dir).map_err(ApiError::unusable_scene)?;
+        open_scene(dir).map_err(|e| scene_error(dir, e))?;
         self.register(id, dir, name, params, true)
     }
 
@@ -496,15 +620,41 @@ impl Service {
         Ok(self.store.field_dir(id).join("field.safetensors"))
     }
 
-    /// The query embedding for a scene of dimension `dim`.
-    pub fn embedding(&self, input: &QueryInput, dim: usize) -> Result<Vec<f32>, ApiError> {
+    /// The query embedding for `resident`, and for text the encoder that made it.
+    fn embedding(
+        &self,
+        resident: &Resident,
+        input: &QueryInput,
+        text: &TextOptions,
+    ) -> Result<(Vec<f32>, Option<&NamedEncoder>), ApiError> {
         match input {
-            QueryInput::Embedding(e) => Ok(e.clone()),
+            QueryInput::Embedding(e) => Ok((e.clone(), None)),
             QueryInput::Text(t) => {
-                let encoder = self.encoder()?;
-                encoder.check_dim(dim)?;
-                Ok(encoder.encode(t)?)
+                let named = self.encoder_for(resident, text.model.as_deref())?;
+                named.encoder.check_dim(resident.field.dim)?;
+                Ok((named.encoder.encode(t)?, Some(named)))
             }
+        }
+    }
+
+    /// The warning a text query's answer carries, or under `strict` the refusal.
+    fn check_text(
+        resident: &Resident,
+        encoder: Option<&NamedEncoder>,
+        best: f32,
+        text: &TextOptions,
+    ) -> Result<Option<String>, ApiError> {
+        let Some(encoder) = encoder else {
+            return Ok(None);
+        };
+        let warning = query::encoder_warning(
+            best,
+            resident.meta.feature_encoder.as_ref(),
+            &encoder.identity,
+        );
+        match warning {
+            Some(w) if text.strict => Err(ApiError::EncoderMismatch(w)),
+            w => Ok(w),
         }
     }
 
@@ -513,11 +663,22 @@ impl Service {
         id: &str,
         input: &QueryInput,
         mode: SelectMode,
-    ) -> Result<(Arc<Resident>, Selection), ApiError> {
+        text: &TextOptions,
+    ) -> Result<Answer<Selection>, ApiError> {
         let resident = self.resident(id)?;
-        let q = self.embedding(input, resident.field.dim)?;
+        let (q, encoder) = self.embedding(&resident, input, text)?;
         let selection = query::select(&resident.field, &q, mode)?;
-        Ok((resident, selection))
+        let best = selection
+            .clusters
+            .first()
+            .map_or(f32::NEG_INFINITY, |c| c.score);
+        let warning = Self::check_text(&resident, encoder, best, text)?;
+        Ok(Answer {
+            encoder: encoder.map(|e| e.identity.clone()),
+            resident,
+            value: selection,
+            warning,
+        })
     }
 
     /// Labels per Gaussian for `classes` (each a text or an embedding).
@@ -525,25 +686,40 @@ impl Service {
         &self,
         id: &str,
         classes: &[QueryInput],
-    ) -> Result<(Arc<Resident>, Vec<i32>), ApiError> {
+        text: &TextOptions,
+    ) -> Result<Answer<Vec<i32>>, ApiError> {
         let resident = self.resident(id)?;
         if classes.is_empty() {
             return Err(ApiError::BadRequest("the class list is empty".into()));
         }
         let dim = resident.field.dim;
         let mut rows = Vec::with_capacity(classes.len() * dim);
+        let mut text_encoder = None;
         for (i, c) in classes.iter().enumerate() {
-            let e = self.embedding(c, dim)?;
+            let (e, encoder) = self.embedding(&resident, c, text)?;
             if e.len() != dim {
                 return Err(ApiError::DimensionMismatch(format!(
                     "class {i} has dimension {}, the scene's features have dimension {dim}",
                     e.len()
                 )));
             }
+            text_encoder = text_encoder.or(encoder);
             rows.extend(e);
         }
         let labels = query::segment(&resident.field, &rows, classes.len())?;
-        Ok((resident, labels))
+        let warning = match text_encoder {
+            Some(_) => {
+                let best = query::best_score(&resident.field, &rows)?;
+                Self::check_text(&resident, text_encoder, best, text)?
+            }
+            None => None,
+        };
+        Ok(Answer {
+            encoder: text_encoder.map(|e| e.identity.clone()),
+            resident,
+            value: labels,
+            warning,
+        })
     }
 
     /// Geometry and cameras for rendering, loaded on first use; a failure is reported and
@@ -555,7 +731,7 @@ impl Service {
         }
         let input = self.store.input_dir(id);
         let load = || -> Result<RenderData, String> {
-            let source = SceneSource::open(&input).map_err(|e| e.to_string())?;
+            let source = open_scene(&input).map_err(|e| e.to_string())?;
             // Geometry only: the alpha mask needs no colour (the overlay loads SH per request).
             let gaussians = source.load_gaussians(false).map_err(|e| e.to_string())?;
             resident
@@ -601,7 +777,7 @@ impl Service {
         let alpha =
             query::render_selection(self.backend.as_ref(), &data.gaussians, cam, selection)?;
         let png = if overlay {
-            let coloured = SceneSource::open(&self.store.input_dir(id))
+            let coloured = open_scene(&self.store.input_dir(id))
                 .and_then(|s| s.load_gaussians(true))
                 .map_err(|e| internal("loading the scene's colours", e))?;
             let rgb = CpuBackend
@@ -680,10 +856,11 @@ impl Service {
         let scene_failure = |e: &dyn std::fmt::Display| {
             JobError::Failed(JobFailure::new(JobErrorCode::InvalidScene, e.to_string()))
         };
-        let source = SceneSource::open(&self.store.input_dir(id)).map_err(|e| scene_failure(&e))?;
+        let input = self.store.input_dir(id);
+        let source = open_scene(&input).map_err(|e| scene_failure(&client_message(&input, &e)))?;
         let gaussians = source
             .load_gaussians(false)
-            .map_err(|e| scene_failure(&e))?;
+            .map_err(|e| scene_failure(&client_message(&input, &e)))?;
         progress.live.lock().views_total = source.views.len();
         let (field, report) =
             distill::distill(&source, &gaussians, self.backend.as_ref(), params, progress)?;

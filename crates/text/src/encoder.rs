@@ -61,6 +61,8 @@ pub enum TextError {
         path.display()
     )]
     ModelMissing { path: PathBuf },
+    #[error("text encoder {}: {message}", path.display())]
+    ModelRead { path: PathBuf, message: String },
     #[error(
         "text encoder {}: expected exactly one int64 input of rank 2 (token ids [batch, seq]), \
          found {found}",
@@ -117,31 +119,67 @@ impl Default for TextEncoderOptions {
     }
 }
 
-/// The test encoder shipped in the repository unless `LIGHTSPLAT_MODEL` names another model.
-/// The bundled test encoder (`models/test-encoder/model.onnx` of the source tree).
+/// The bundled test encoder (`models/test-encoder/model.onnx` of the source tree): random
+/// weights, no semantics; for tests, the demo and the synthetic benchmark.
 pub const BUNDLED_TEST_ENCODER: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/../../models/test-encoder/model.onnx"
 );
 
-pub fn default_model_path() -> PathBuf {
-    match std::env::var_os("LIGHTSPLAT_MODEL") {
-        Some(p) if !p.is_empty() => PathBuf::from(p),
-        _ => PathBuf::from(BUNDLED_TEST_ENCODER),
-    }
-}
+/// The CLIP that LangSplat's features speak, under the name `scripts/fetch-clip.sh` installs it.
+pub const DEFAULT_CLIP: &str = "ViT-B-16-laion2b_s34b_b88k";
 
-/// `${LIGHTSPLAT_CACHE:-$HOME/.cache/lightsplat}/onnxruntime`, where the fetch script puts
-/// `<version>/libonnxruntime.so.<version>`.
-pub fn runtime_cache_dir() -> PathBuf {
-    let root = match std::env::var_os("LIGHTSPLAT_CACHE") {
+/// `${LIGHTSPLAT_CACHE:-$HOME/.cache/lightsplat}`.
+pub fn cache_root() -> PathBuf {
+    match std::env::var_os("LIGHTSPLAT_CACHE") {
         Some(p) if !p.is_empty() => PathBuf::from(p),
         _ => match std::env::var_os("HOME") {
             Some(h) if !h.is_empty() => PathBuf::from(h).join(".cache").join("lightsplat"),
             _ => PathBuf::from(".cache").join("lightsplat"),
         },
-    };
-    root.join("onnxruntime")
+    }
+}
+
+/// Where `scripts/fetch-clip.sh` installs text towers: `<cache>/models/<name>/model.onnx`.
+pub fn installed_models_dir() -> PathBuf {
+    cache_root().join("models")
+}
+
+/// Which model a command uses when none is named, and why.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DefaultModel {
+    /// `LIGHTSPLAT_MODEL` names it.
+    Environment,
+    /// The real CLIP `scripts/fetch-clip.sh` installed.
+    InstalledClip,
+    /// The bundled test encoder: nothing better is installed.
+    TestEncoder,
+}
+
+/// The default model and why: `LIGHTSPLAT_MODEL`, else the installed [`DEFAULT_CLIP`], else
+/// the bundled test encoder.
+pub fn default_model() -> (PathBuf, DefaultModel) {
+    if let Some(p) = std::env::var_os("LIGHTSPLAT_MODEL").filter(|p| !p.is_empty()) {
+        return (PathBuf::from(p), DefaultModel::Environment);
+    }
+    let installed = installed_models_dir().join(DEFAULT_CLIP).join("model.onnx");
+    if installed.is_file() {
+        return (installed, DefaultModel::InstalledClip);
+    }
+    (
+        PathBuf::from(BUNDLED_TEST_ENCODER),
+        DefaultModel::TestEncoder,
+    )
+}
+
+/// The path of [`default_model`].
+pub fn default_model_path() -> PathBuf {
+    default_model().0
+}
+
+/// `<cache>/onnxruntime`, where the fetch script puts `<version>/libonnxruntime.so.<version>`.
+pub fn runtime_cache_dir() -> PathBuf {
+    cache_root().join("onnxruntime")
 }
 
 /// The ONNX Runtime library that would be loaded: `ORT_DYLIB_PATH` if set, else the newest
@@ -334,7 +372,60 @@ impl LruCache {
 /// A CLIP text tower. Open once; `encode` takes `&self` and may be called from many threads
 /// (`ort` sessions need `&mut` to run, so runs are serialised on a mutex; tokenizing and the
 /// cache are outside it).
+/// Which text tower an encoder is, to record with features made in its space and to check
+/// queries against: a name (from `encoder.json` beside the model, else the model's folder or
+/// file name), the output dimension, and the xxh3-64 of the ONNX file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct EncoderIdentity {
+    pub name: String,
+    pub dim: usize,
+    /// xxh3-64 of the model file, 16 hex digits.
+    pub xxh3: String,
+}
+
+/// `encoder.json` beside a model: `{"name": "ViT-B-16/laion2b_s34b_b88k", ...}`.
+fn sidecar_name(model: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(model.with_file_name("encoder.json")).ok()?;
+    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    v.get("name")?.as_str().map(str::to_string)
+}
+
+fn model_name(model: &Path) -> String {
+    if let Some(n) = sidecar_name(model) {
+        return n;
+    }
+    // models/<name>/model.onnx names the folder; a lone file names itself.
+    let stem = model
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("model");
+    match model
+        .parent()
+        .and_then(|p| p.file_name())
+        .and_then(|n| n.to_str())
+    {
+        Some(dir) if stem == "model" => dir.to_string(),
+        _ => stem.to_string(),
+    }
+}
+
+fn file_xxh3(path: &Path) -> std::io::Result<String> {
+    use std::io::Read;
+    let mut f = std::fs::File::open(path)?;
+    let mut hasher = xxhash_rust::xxh3::Xxh3::new();
+    let mut buf = vec![0u8; 1 << 20];
+    loop {
+        let n = f.read(&mut buf)?;
+        if n == 0 {
+            break;
+        }
+        hasher.update(&buf[..n]);
+    }
+    Ok(format!("{:016x}", hasher.digest()))
+}
+
 pub struct TextEncoder {
+    identity: EncoderIdentity,
     session: Mutex<Session>,
     input_name: String,
     output_name: String,
@@ -372,9 +463,25 @@ fn describe_outlets(outlets: &[ort::value::Outlet]) -> String {
 }
 
 impl TextEncoder {
-    /// [`default_model_path`] with default options.
+    /// [`default_model`] with default options; says in the log which one and why.
     pub fn open_default() -> Result<Self, TextError> {
-        Self::open(default_model_path())
+        let (path, why) = default_model();
+        let encoder = Self::open(&path)?;
+        match why {
+            DefaultModel::Environment => {
+                tracing::info!("text encoder {} (LIGHTSPLAT_MODEL)", encoder.identity.name)
+            }
+            DefaultModel::InstalledClip => tracing::info!(
+                "text encoder {} (installed by scripts/fetch-clip.sh at {})",
+                encoder.identity.name,
+                path.display()
+            ),
+            DefaultModel::TestEncoder => tracing::info!(
+                "text encoder: the bundled test encoder (random weights: it speaks only the \
+                 synthetic scenes' space; for real scenes run scripts/fetch-clip.sh or pass --model)"
+            ),
+        }
+        Ok(encoder)
     }
 
     /// Opens `model` with default options (2 intra-op threads, 4096 cached texts).
@@ -455,7 +562,16 @@ impl TextEncoder {
             SequenceLength::Fixed(l) => l.clamp(2, CONTEXT_LENGTH),
             SequenceLength::Variable => CONTEXT_LENGTH,
         };
+        let identity = EncoderIdentity {
+            name: model_name(&model_path),
+            dim: 0,
+            xxh3: file_xxh3(&model_path).map_err(|e| TextError::ModelRead {
+                path: model_path.clone(),
+                message: e.to_string(),
+            })?,
+        };
         let mut encoder = Self {
+            identity,
             session: Mutex::new(session),
             input_name,
             output_name,
@@ -474,7 +590,13 @@ impl TextEncoder {
             let probe = encoder.run_rows(&[ids])?;
             encoder.dim = probe[0].len();
         }
+        encoder.identity.dim = encoder.dim;
         Ok(encoder)
+    }
+
+    /// Which tower this is (name, dimension, content hash).
+    pub fn identity(&self) -> &EncoderIdentity {
+        &self.identity
     }
 
     /// Embedding dimension (the model's output feature axis).

@@ -20,8 +20,9 @@ mod html_entities;
 pub mod tokenizer;
 
 pub use encoder::{
-    default_model_path, find_runtime_library, loaded_runtime_library, runtime_cache_dir,
-    SequenceLength, TextEncoder, TextEncoderOptions, TextError, BUNDLED_TEST_ENCODER,
+    cache_root, default_model, default_model_path, find_runtime_library, installed_models_dir,
+    loaded_runtime_library, runtime_cache_dir, DefaultModel, EncoderIdentity, SequenceLength,
+    TextEncoder, TextEncoderOptions, TextError, BUNDLED_TEST_ENCODER, DEFAULT_CLIP,
     PINNED_ORT_VERSION, REQUIRED_ORT_MINOR,
 };
 pub use tokenizer::{

@@ -31,6 +31,10 @@ pub trait TextSpace {
     fn embed_all(&self, texts: &[String]) -> Result<Vec<Vec<f32>>, String>;
     /// What produced the embeddings (recorded in gt/synth.json).
     fn describe(&self) -> String;
+    /// The encoder as the scene records it (`language_features/encoder.json`), when known.
+    fn identity(&self) -> Option<lightsplat_core::scene::FeatureEncoder> {
+        None
+    }
 }
 
 impl TextSpace for lightsplat_text::TextEncoder {
@@ -39,6 +43,14 @@ impl TextSpace for lightsplat_text::TextEncoder {
     }
     fn describe(&self) -> String {
         self.model_path().display().to_string()
+    }
+    fn identity(&self) -> Option<lightsplat_core::scene::FeatureEncoder> {
+        let id = lightsplat_text::TextEncoder::identity(self);
+        Some(lightsplat_core::scene::FeatureEncoder {
+            name: id.name.clone(),
+            dim: id.dim,
+            xxh3: Some(id.xxh3.clone()),
+        })
     }
 }
 

@@ -365,6 +365,10 @@ pub fn generate(
         let p = out.join(d);
         std::fs::create_dir_all(&p).map_err(io(&p))?;
     }
+    // Which text encoder's space the features speak, for the field and its queries.
+    if let Some(identity) = text.identity() {
+        language::write_feature_encoder(&out.join("language_features"), &identity)?;
+    }
 
     progress("gaussians", 0, 1);
     let (raw, gaussian_object) = gaussians(&layout, spec, &mut rng);

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use super::{io_err, Field, FieldError, FORMAT_VERSION};
 use crate::fs::file_xxh3;
 use crate::params::DistillParams;
-use crate::scene::SceneSource;
+use crate::scene::{FeatureEncoder, SceneSource};
 
 /// Wall times per stage, seconds.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -59,8 +59,20 @@ pub struct DistillReport {
 /// Identity of the scene a field was distilled from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SceneIdentity {
-    /// PLY path relative to the scene root.
+    /// PLY path relative to the data or model folder holding it.
     pub ply: String,
+    /// The `iteration_N` of the PLY, when it came from `point_cloud/iteration_N/`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ply_iteration: Option<u64>,
+    /// Every iteration that had a PLY (the highest was taken).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub ply_iterations: Vec<u64>,
+    /// Where the cameras came from (`cameras.json`, `sparse/0 (COLMAP binary)`, ...).
+    #[serde(default)]
+    pub camera_source: String,
+    /// Cameras that had no language features (skipped).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub views_skipped: Vec<String>,
     pub ply_bytes: u64,
     /// xxh3-64 of the PLY file, hex.
     pub ply_xxh3: String,
@@ -83,6 +95,10 @@ pub struct FieldMeta {
     pub feature_dim: usize,
     pub clusters: usize,
     pub scene: SceneIdentity,
+    /// The text encoder whose space the features speak, when the scene records it
+    /// (`language_features/encoder.json`).
+    #[serde(default)]
+    pub feature_encoder: Option<FeatureEncoder>,
     pub inputs: Vec<InputFile>,
     pub distill: DistillReport,
 }
@@ -106,16 +122,17 @@ impl FieldMeta {
             feature_dim: field.dim,
             clusters: field.n_clusters(),
             scene: SceneIdentity {
-                ply: ply
-                    .strip_prefix(&source.root)
-                    .unwrap_or(ply)
-                    .display()
-                    .to_string(),
+                ply: source.layout.relative(ply),
+                ply_iteration: source.layout.ply_iteration,
+                ply_iterations: source.layout.iterations.clone(),
+                camera_source: source.layout.cameras.label(),
+                views_skipped: source.report.skipped_without_features.clone(),
                 ply_bytes: std::fs::metadata(ply).map_err(io_err(ply))?.len(),
                 ply_xxh3: file_xxh3(ply).map_err(io_err(ply))?,
                 gaussians: n_gaussians,
                 views: source.views.iter().map(|v| v.name.clone()).collect(),
             },
+            feature_encoder: source.feature_encoder.clone(),
             inputs: source
                 .input_files()
                 .into_iter()

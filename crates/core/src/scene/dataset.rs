@@ -9,9 +9,11 @@ mod tests;
 
 use std::path::{Path, PathBuf};
 
-use super::colmap::{find_colmap_files, ColmapFiles};
-use super::language::{read_view_features, LEVELS};
-use super::ply::{find_point_cloud, read_gaussians};
+use super::inputs::{CameraSource, SceneInputs, SceneLayout};
+use super::language::{
+    read_feature_encoder, read_view_features, FeatureEncoder, ENCODER_FILE, LEVELS,
+};
+use super::ply::read_gaussians;
 use super::{Camera, Gaussians, SceneError};
 
 /// A joined view, not yet loaded.
@@ -92,78 +94,60 @@ impl JoinReport {
     }
 }
 
-/// A scene directory, joined and header-checked.
+/// A scene, joined and header-checked.
 #[derive(Debug, Clone)]
 pub struct SceneSource {
-    pub root: PathBuf,
+    /// Which files were found where.
+    pub layout: SceneLayout,
     pub ply_path: PathBuf,
     /// Sorted by name.
     pub views: Vec<ViewSource>,
     pub feature_dim: usize,
+    /// What `language_features/encoder.json` says the features speak, when present.
+    pub feature_encoder: Option<FeatureEncoder>,
     pub report: JoinReport,
 }
 
-/// Where the cameras come from.
-#[derive(Debug, Clone)]
-enum CameraFiles {
-    Json(PathBuf),
-    Colmap(ColmapFiles),
-}
-
-impl CameraFiles {
-    /// `cameras.json` wins over `sparse/0`: it is what the 3DGS trainer actually used.
-    fn locate(root: &Path) -> Result<CameraFiles, SceneError> {
-        let json = root.join("cameras.json");
-        if json.is_file() {
-            return Ok(CameraFiles::Json(json));
-        }
-        let sparse = root.join("sparse/0");
-        if sparse.is_dir() {
-            return find_colmap_files(&sparse).map(CameraFiles::Colmap);
-        }
-        Err(SceneError::Missing(format!(
-            "no cameras: neither {} nor {} exists",
-            json.display(),
-            sparse.display()
-        )))
-    }
-
-    fn label(&self) -> String {
-        match self {
-            CameraFiles::Json(_) => "cameras.json".into(),
-            CameraFiles::Colmap(c) => {
-                format!(
-                    "sparse/0 (COLMAP {})",
-                    if c.binary { "binary" } else { "text" }
-                )
-            }
-        }
-    }
-
-    fn paths(&self) -> Vec<PathBuf> {
-        match self {
-            CameraFiles::Json(p) => vec![p.clone()],
-            CameraFiles::Colmap(c) => vec![c.cameras.clone(), c.images.clone()],
-        }
-    }
-}
-
 impl SceneSource {
+    /// One merged scene folder (point cloud, cameras and `language_features/` in it).
+    pub fn open(root: &Path) -> Result<SceneSource, SceneError> {
+        SceneSource::open_inputs(&SceneInputs::folder(root))
+    }
+
     /// Finds the point cloud and cameras, pairs the language feature files, header-checks every
     /// pair and joins them with the cameras by name.
-    pub fn open(root: &Path) -> Result<SceneSource, SceneError> {
-        let ply_path = find_point_cloud(root)?;
-        let cam_files = CameraFiles::locate(root)?;
-        let (cameras, warnings) = match &cam_files {
-            CameraFiles::Json(p) => (super::cameras::read_cameras_json(p)?, Vec::new()),
-            CameraFiles::Colmap(_) => super::colmap::read_colmap(&root.join("sparse/0"))?,
+    pub fn open_inputs(inputs: &SceneInputs) -> Result<SceneSource, SceneError> {
+        let layout = inputs.resolve()?;
+        let (cameras, warnings) = match &layout.cameras {
+            CameraSource::CamerasJson { file } => {
+                (super::cameras::read_cameras_json(file)?, Vec::new())
+            }
+            CameraSource::Colmap { dir, .. } => super::colmap::read_colmap(dir)?,
         };
-        let joined = join::join(root, cameras, cam_files.label(), warnings)?;
+        let joined = join::join(
+            &layout.language_features,
+            cameras,
+            layout.cameras.label(),
+            warnings,
+        )?;
+        let feature_encoder = read_feature_encoder(&layout.language_features)?;
+        if let Some(e) = &feature_encoder {
+            if e.dim != joined.feature_dim {
+                return Err(SceneError::Inconsistent(format!(
+                    "{}: says the features are {}-dimensional ({}), they are {}-dimensional",
+                    layout.language_features.join(ENCODER_FILE).display(),
+                    e.dim,
+                    e.name,
+                    joined.feature_dim
+                )));
+            }
+        }
         Ok(SceneSource {
-            root: root.to_path_buf(),
-            ply_path,
+            ply_path: layout.ply.clone(),
+            layout,
             views: joined.views,
             feature_dim: joined.feature_dim,
+            feature_encoder,
             report: joined.report,
         })
     }
@@ -172,13 +156,12 @@ impl SceneSource {
         read_gaussians(&self.ply_path, with_sh)
     }
 
-    /// Input files with sizes, for provenance (ply, camera file(s), every npy):
-    /// (path relative to root, bytes). A file that vanished since `open` reports 0 bytes.
+    /// Input files with sizes, for provenance (ply, camera file(s), every npy): (path relative
+    /// to the data or model folder holding it, bytes). A file that vanished since `open`
+    /// reports 0 bytes.
     pub fn input_files(&self) -> Vec<(String, u64)> {
         let mut paths = vec![self.ply_path.clone()];
-        if let Ok(c) = CameraFiles::locate(&self.root) {
-            paths.extend(c.paths());
-        }
+        paths.extend(self.layout.cameras.files());
         for v in &self.views {
             paths.push(v.segmentation.clone());
             paths.push(v.features.clone());
@@ -187,8 +170,7 @@ impl SceneSource {
             .into_iter()
             .map(|p| {
                 let bytes = std::fs::metadata(&p).map(|m| m.len()).unwrap_or(0);
-                let rel = p.strip_prefix(&self.root).unwrap_or(&p);
-                (rel.to_string_lossy().replace('\\', "/"), bytes)
+                (self.layout.relative(&p), bytes)
             })
             .collect()
     }

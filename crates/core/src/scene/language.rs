@@ -13,6 +13,47 @@ pub use crate::npy::{NpyInfo, Scalar};
 /// Number of SAM levels LangSplat stores: default, s, m, l.
 pub const LEVELS: usize = 4;
 
+/// The file in `language_features/` that says which text encoder's embedding space the
+/// features speak (LangSplat does not write one; `lightsplat synth` does, and a user may).
+pub const ENCODER_FILE: &str = "encoder.json";
+
+/// The CLIP (text tower) whose embedding space a scene's features speak: a name, the
+/// dimension, and where known the xxh3-64 of the ONNX text tower (`lightsplat embed` and the
+/// server compare it with the encoder they query with).
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct FeatureEncoder {
+    pub name: String,
+    pub dim: usize,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub xxh3: Option<String>,
+}
+
+/// `language_features/encoder.json`, when present.
+pub fn read_feature_encoder(dir: &Path) -> Result<Option<FeatureEncoder>, SceneError> {
+    let path = dir.join(ENCODER_FILE);
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let bytes = std::fs::read(&path).map_err(|e| SceneError::io(&path, e))?;
+    if bytes.len() > 64 << 10 {
+        return Err(SceneError::malformed(&path, "larger than 64 KiB"));
+    }
+    serde_json::from_slice(&bytes).map(Some).map_err(|e| {
+        SceneError::malformed(
+            &path,
+            format!("expected {{\"name\", \"dim\"[, \"xxh3\"]}}: {e}"),
+        )
+    })
+}
+
+/// Writes `language_features/encoder.json`.
+pub fn write_feature_encoder(dir: &Path, encoder: &FeatureEncoder) -> Result<(), SceneError> {
+    let path = dir.join(ENCODER_FILE);
+    let json = serde_json::to_vec_pretty(encoder)
+        .map_err(|e| SceneError::malformed(&path, e.to_string()))?;
+    crate::fs::write_atomic(&path, &json).map_err(|e| SceneError::io(&path, e))
+}
+
 /// Header-only check (shape, dtype, order, file length); cheap enough to run on every view
 /// before a long job.
 pub fn read_header_info(path: &Path) -> Result<NpyInfo, SceneError> {

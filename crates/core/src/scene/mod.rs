@@ -7,6 +7,7 @@ mod camera_check;
 pub mod cameras;
 pub mod colmap;
 pub mod dataset;
+pub mod inputs;
 pub mod language;
 pub mod ply;
 #[cfg(test)]
@@ -15,6 +16,8 @@ mod test_util;
 use std::path::PathBuf;
 
 pub use dataset::{JoinReport, LoadedView, SceneSource, ViewSource};
+pub use inputs::{CameraSource, SceneInputs, SceneLayout};
+pub use language::FeatureEncoder;
 
 /// Activated 3DGS parameters, structure-of-arrays (one entry per Gaussian).
 #[derive(Debug, Clone, Default)]

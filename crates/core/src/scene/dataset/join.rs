@@ -28,7 +28,7 @@ struct Pair {
 }
 
 pub(super) fn join(
-    root: &Path,
+    lang_dir: &Path,
     cameras: Vec<Camera>,
     camera_source: String,
     mut warnings: Vec<String>,
@@ -36,8 +36,7 @@ pub(super) fn join(
     for w in &warnings {
         tracing::warn!("{w}");
     }
-    let lang_dir = root.join("language_features");
-    let pairs = find_pairs(&lang_dir)?;
+    let pairs = find_pairs(lang_dir)?;
     let mut checked = BTreeMap::new();
     for (name, (seg, feat)) in pairs {
         checked.insert(name, check_pair(seg, feat)?);

@@ -22,6 +22,7 @@ them); `--pretrained none` exports randomly initialised weights, which is enough
 export and the Rust side's plumbing but gives meaningless embeddings.
 """
 import argparse
+import json
 import os
 import sys
 
@@ -125,6 +126,21 @@ def main():
             torch.onnx.export(tower, (sample,), out, **export_kwargs)
     size = os.path.getsize(out)
     print("wrote %s (%.1f MB, %s sequence axis)" % (out, size / 1e6, "dynamic" if variable else "fixed 77"))
+    # What lightsplat calls this encoder (and records with scenes whose features it speaks).
+    sidecar = os.path.join(os.path.dirname(os.path.abspath(out)), "encoder.json")
+    with open(sidecar, "w") as f:
+        json.dump(
+            {
+                "name": "%s/%s" % (args.model, pretrained or ("random-tiny" if args.tiny else "random")),
+                "model": args.model,
+                "pretrained": pretrained,
+                "sequence": "dynamic" if variable else "fixed-77",
+                "exported_by": "models/export_openclip.py",
+            },
+            f,
+            indent=2,
+        )
+    print("wrote %s" % sidecar)
 
     if not args.no_check:
         check(out, model, tokenizer, variable, torch)

@@ -13,13 +13,14 @@ use lightsplat_core::render::{Backend, BackendChoice, CpuBackend};
 use lightsplat_core::scene::Camera;
 use lightsplat_core::stats::{median, median_p99, peak_rss_bytes};
 
-use super::{open_encoder, BarProgress, SceneArgs};
+use super::{open_encoder, Meter, SceneArgs};
 
 #[derive(Args)]
 pub struct BenchArgs {
     /// The scene to measure (default: a synthetic `tiny` scene written to a temp dir).
     #[command(flatten)]
     pub scene: SceneArgs,
+    /// Distillations per backend (the figures are medians).
     #[arg(long, default_value_t = 3)]
     pub runs: usize,
     /// ONNX text tower for the text-query latency lines (default: LIGHTSPLAT_MODEL or the
@@ -167,10 +168,10 @@ pub fn run(a: BenchArgs, quiet: bool) -> Result<()> {
         let (mut total, mut render_inject, mut filter, mut cluster, mut plain_a, mut plain_rgb) =
             (vec![], vec![], vec![], vec![], vec![], vec![]);
         for run in 0..a.runs.max(1) {
-            let progress = BarProgress::new(source.views.len(), quiet);
+            let progress = Meter::new(source.views.len(), "views", quiet);
             let (field, report) =
                 distill::distill(&source, &gaussians, backend.as_ref(), &params, &progress)?;
-            progress.bar.finish_and_clear();
+            progress.finish();
             // Plain renders of every view: the alpha of all Gaussians on this backend, and (CPU
             // only; the GPU backend renders colour on the CPU) the RGB image.
             let t = std::time::Instant::now();

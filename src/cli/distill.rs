@@ -10,7 +10,7 @@ use lightsplat_core::field::FieldMeta;
 use lightsplat_core::render::BackendOption;
 use lightsplat_core::stats::peak_rss_text;
 
-use super::{BarProgress, SceneArgs};
+use super::{Meter, SceneArgs};
 
 #[derive(Args)]
 pub struct DistillArgs {
@@ -57,10 +57,10 @@ pub fn run(a: DistillArgs, quiet: bool) -> Result<()> {
     if !quiet {
         eprintln!("rendering on {}", backend.name());
     }
-    let progress = BarProgress::new(source.views.len(), quiet);
+    let progress = Meter::new(source.views.len(), "views", quiet);
     let (field, report) =
         distill::distill(&source, &gaussians, backend.as_ref(), &params, &progress)?;
-    progress.bar.finish_and_clear();
+    progress.finish();
 
     let meta = FieldMeta::describe(&source, gaussians.len(), &field, report.clone())?;
     field.save(&a.out, &meta)?;

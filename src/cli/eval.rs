@@ -13,7 +13,7 @@ use lightsplat_core::query::{SelectMode, DEFAULT_MULTI_DELTA};
 use lightsplat_core::render::BackendOption;
 use lightsplat_core::scene::cameras;
 
-use super::{BarProgress, QueryArgs, SceneArgs};
+use super::{Meter, QueryArgs, SceneArgs};
 
 #[derive(Args)]
 pub struct EvalArgs {
@@ -117,14 +117,18 @@ pub fn run(a: EvalArgs, quiet: bool) -> Result<()> {
         },
         None => Frames::SceneTest,
     };
-    let report = eval::evaluate(
+    let meter = Meter::new(0, "frames", quiet);
+    meter.stage("evaluate");
+    let report = eval::evaluate_with_progress(
         &truth,
         &field,
         &gaussians,
         &queries,
         &frames,
         a.query.mode(),
+        &|done, total| meter.set(done, total),
     )?;
+    meter.finish();
     let mut out = table_out(a.json);
     if !quiet {
         writeln!(
@@ -177,22 +181,27 @@ pub fn ablate(a: AblateArgs, quiet: bool) -> Result<()> {
     let backend = lightsplat_gpu::open_backend(a.backend.choice)?;
     for (name, ablation) in variants {
         let params = DistillParams { ablation, ..base };
-        let progress = BarProgress::new(source.views.len(), quiet);
+        let progress = Meter::new(source.views.len(), "views", quiet);
         let (field, report) =
             distill::distill(&source, &gaussians, backend.as_ref(), &params, &progress)?;
-        progress.bar.finish_and_clear();
+        progress.finish();
         let meta = FieldMeta::describe(&source, gaussians.len(), &field, report.clone())?;
         field.save(&a.out.join(name), &meta)?;
         // Both selection rules: top1 (OpenGaussian protocol) and multi (within δ of the best).
         let scene_eval = |mode| {
-            eval::evaluate(
+            let meter = Meter::new(0, "frames", quiet);
+            meter.stage(&format!("eval {name}"));
+            let r = eval::evaluate_with_progress(
                 &truth,
                 &field,
                 &gaussians,
                 &queries,
                 &Frames::SceneTest,
                 mode,
-            )
+                &|done, total| meter.set(done, total),
+            );
+            meter.finish();
+            r
         };
         let top1 = scene_eval(SelectMode::Top1)?;
         let multi = scene_eval(SelectMode::Multi { delta: a.delta })?;

@@ -157,7 +157,7 @@ pub fn feature_encoder(e: &TextEncoder) -> FeatureEncoder {
 pub fn check_text_query(
     encoder: Option<&FeatureEncoder>,
     scene: Option<&FeatureEncoder>,
-    best: f32,
+    scores: impl FnOnce() -> Result<lightsplat_core::query::ScoreSummary>,
     strict: bool,
     quiet: bool,
 ) -> Result<()> {
@@ -167,7 +167,7 @@ pub fn check_text_query(
     if !quiet {
         eprintln!("query encoded by {} (dim {})", encoder.name, encoder.dim);
     }
-    if let Some(w) = lightsplat_core::query::encoder_warning(best, scene, encoder) {
+    if let Some(w) = lightsplat_core::query::encoder_warning(scores()?, scene, encoder) {
         if strict {
             bail!("{w} (--strict)");
         }
@@ -210,38 +210,107 @@ impl QueryArgs {
     }
 }
 
-/// A progress bar on a terminal, nothing otherwise.
-pub struct BarProgress {
+/// Progress of a long step: a bar with its unit, rate and ETA on a terminal; otherwise one
+/// line on stderr every few seconds (and at the end), so logs of CI or `nohup` runs show it
+/// too. Quiet shows nothing.
+pub struct Meter {
     pub bar: ProgressBar,
+    unit: &'static str,
+    tty: bool,
+    quiet: bool,
+    started: std::time::Instant,
+    last_line: parking_lot::Mutex<std::time::Instant>,
 }
 
-impl BarProgress {
-    pub fn new(total: usize, quiet: bool) -> Self {
+/// Seconds between progress lines when stderr is not a terminal.
+const LOG_EVERY_S: f64 = 5.0;
+
+impl Meter {
+    pub fn new(total: usize, unit: &'static str, quiet: bool) -> Self {
+        let tty = std::io::stderr().is_terminal();
         let bar = ProgressBar::new(total as u64);
-        if quiet || !std::io::stderr().is_terminal() {
+        if quiet || !tty {
             bar.set_draw_target(ProgressDrawTarget::hidden());
         }
         bar.set_style(
-            ProgressStyle::with_template(
-                "{prefix:>8} [{bar:30}] {pos}/{len} views {msg} ({elapsed})",
-            )
+            ProgressStyle::with_template(&format!(
+                "{{prefix:>10}} [{{bar:30}}] {{pos}}/{{len}} {unit} {{msg}} ({{elapsed}}, ETA {{eta}})"
+            ))
             .unwrap_or_else(|_| ProgressStyle::default_bar())
             .progress_chars("=> "),
         );
-        BarProgress { bar }
+        let now = std::time::Instant::now();
+        Meter {
+            bar,
+            unit,
+            tty,
+            quiet,
+            started: now,
+            last_line: parking_lot::Mutex::new(now),
+        }
+    }
+
+    pub fn stage(&self, stage: &str) {
+        self.bar.set_prefix(stage.to_string());
+    }
+
+    /// `done` of `total` units.
+    pub fn set(&self, done: usize, total: usize) {
+        self.bar.set_length(total as u64);
+        self.bar.set_position(done as u64);
+        if self.quiet || self.tty {
+            return;
+        }
+        let mut last = self.last_line.lock();
+        let finished = done >= total;
+        if !finished && last.elapsed().as_secs_f64() < LOG_EVERY_S {
+            return;
+        }
+        *last = std::time::Instant::now();
+        let elapsed = self.started.elapsed().as_secs_f64();
+        let eta = if done > 0 && !finished {
+            format!(
+                ", ETA {:.0} s",
+                elapsed / done as f64 * (total - done) as f64
+            )
+        } else {
+            String::new()
+        };
+        eprintln!(
+            "{}: {done}/{total} {} ({elapsed:.1} s{eta})",
+            self.bar.prefix(),
+            self.unit
+        );
+    }
+
+    pub fn finish(&self) {
+        self.bar.finish_and_clear();
     }
 }
 
-impl Progress for BarProgress {
+impl Progress for Meter {
     fn stage(&self, stage: Stage) {
-        self.bar.set_prefix(match stage {
-            Stage::Inject => "inject",
-            Stage::Cluster => "cluster",
-        });
+        Meter::stage(
+            self,
+            match stage {
+                Stage::Inject => "inject",
+                Stage::Cluster => "cluster",
+            },
+        );
     }
-    fn view_done(&self, done: usize, _total: usize, name: &str) {
-        self.bar.set_position(done as u64);
+    fn view_done(&self, done: usize, total: usize, name: &str) {
         self.bar.set_message(name.to_string());
+        self.set(done, total);
+    }
+}
+
+/// Writes bytes on stdout; a closed pipe is not an error.
+pub fn emit_bytes(bytes: &[u8]) -> Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(bytes).and_then(|_| out.flush()) {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        other => Ok(other?),
     }
 }
 

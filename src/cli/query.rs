@@ -3,20 +3,16 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
-use clap::{Args, ValueEnum};
+use clap::Args;
 
 use lightsplat_core::field::Field;
-use lightsplat_core::query;
+use lightsplat_core::query::{self, SelectionFormat};
 use lightsplat_core::render::{Backend, CpuBackend};
 use lightsplat_core::scene::{cameras, Camera, SceneSource};
 
-use super::{check_text_query, emit, feature_encoder, open_encoder, QueryArgs, QuerySource};
-
-#[derive(Clone, Copy, ValueEnum)]
-pub enum SelectFormat {
-    Json,
-    Indices,
-}
+use super::{
+    check_text_query, emit, emit_bytes, feature_encoder, open_encoder, QueryArgs, QuerySource,
+};
 
 #[derive(Args)]
 pub struct SelectArgs {
@@ -26,38 +22,66 @@ pub struct SelectArgs {
     pub source: QuerySource,
     #[command(flatten)]
     pub query: QueryArgs,
-    /// json: {clusters, count, indices}; indices: whitespace-separated Gaussian indices.
-    #[arg(long, value_enum, default_value = "json")]
-    pub format: SelectFormat,
+    /// json: {clusters, count, indices}; indices: whitespace-separated Gaussian indices; u32:
+    /// little-endian u32 per index; bitmask: one bit per Gaussian (bit i%8 of byte i/8). The
+    /// HTTP API's formats, with png (the rendered mask) under `lightsplat render`.
+    #[arg(long, value_enum, default_value_t = SelectionFormat::Json)]
+    pub format: SelectionFormat,
+    /// Write the answer here instead of stdout (binary formats need a file or a pipe).
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
 }
 
 pub fn select(a: SelectArgs, quiet: bool) -> Result<()> {
     let (field, meta) = Field::load(&a.field)?;
     let q = a.source.query(field.dim)?;
     let selection = query::select(&field, &q.embedding, a.query.mode())?;
-    let best = selection
-        .clusters
-        .first()
-        .map_or(f32::NEG_INFINITY, |c| c.score);
     check_text_query(
         q.encoder.as_ref(),
         meta.feature_encoder.as_ref(),
-        best,
+        || Ok(query::score_summary(&field, &q.embedding)?),
         a.source.strict,
         quiet,
     )?;
-    match a.format {
-        SelectFormat::Json => {
-            let out = serde_json::json!({
+    let bytes = match a.format {
+        SelectionFormat::Json => {
+            let mut text = serde_json::json!({
                 "clusters": selection.clusters,
                 "count": selection.indices.len(),
+                "gaussians": field.n_gaussians(),
                 "indices": selection.indices,
-            });
-            emit(&out.to_string())?;
+                "encoder": q.encoder.as_ref().map(|e| serde_json::json!({"name": e.name, "dim": e.dim})),
+            })
+            .to_string();
+            text.push('\n');
+            text.into_bytes()
         }
-        SelectFormat::Indices => {
-            let text: Vec<String> = selection.indices.iter().map(|i| i.to_string()).collect();
-            emit(&text.join(" "))?;
+        SelectionFormat::Indices => {
+            let mut text = selection.indices_text();
+            text.push('\n');
+            text.into_bytes()
+        }
+        SelectionFormat::U32 => selection.u32_le(),
+        SelectionFormat::Bitmask => selection.bitmask(field.n_gaussians()),
+        SelectionFormat::Png => bail!(
+            "the png format renders from a camera: use `lightsplat render FIELD --scene SCENE \
+             --camera NAME ...` (the same selection options)"
+        ),
+    };
+    match &a.out {
+        Some(path) => {
+            std::fs::write(path, &bytes).with_context(|| format!("writing {}", path.display()))?
+        }
+        None => {
+            if matches!(a.format, SelectionFormat::U32 | SelectionFormat::Bitmask)
+                && std::io::IsTerminal::is_terminal(&std::io::stdout())
+            {
+                bail!(
+                    "--format {:?} is binary: give --out FILE or pipe stdout",
+                    a.format
+                );
+            }
+            emit_bytes(&bytes)?
         }
     }
     Ok(())
@@ -81,7 +105,8 @@ pub struct SegmentArgs {
     /// plausibly (see select --strict).
     #[arg(long)]
     pub strict: bool,
-    /// Output .npy (int32 per Gaussian, class index or -1).
+    /// Output .npy: one uint16 label per Gaussian, the class index, 65535 for none (the
+    /// server's format=u16 type).
     #[arg(long)]
     pub out: PathBuf,
 }
@@ -104,13 +129,12 @@ pub fn segment(a: SegmentArgs, quiet: bool) -> Result<()> {
         }
         (None, None) => bail!("give --embeddings FILE or --classes a,b,c"),
     };
-    let labels = query::segment(&field, &classes, k)?;
+    let labels = query::labels_u16(&query::segment(&field, &classes, k)?);
     if encoder.is_some() {
-        let best = query::best_score(&field, &classes)?;
         check_text_query(
             encoder.as_ref(),
             meta.feature_encoder.as_ref(),
-            best,
+            || Ok(query::score_summary(&field, &classes)?),
             a.strict,
             quiet,
         )?;
@@ -119,8 +143,8 @@ pub fn segment(a: SegmentArgs, quiet: bool) -> Result<()> {
     if !quiet {
         let mut counts = vec![0usize; k];
         for &l in &labels {
-            if l >= 0 {
-                counts[l as usize] += 1;
+            if let Some(c) = counts.get_mut(l as usize) {
+                *c += 1;
             }
         }
         eprintln!(
@@ -183,14 +207,10 @@ pub fn render(a: RenderArgs, quiet: bool) -> Result<()> {
     let camera = find_camera(&a, &source)?;
     let q = a.source.query(field.dim)?;
     let selection = query::select(&field, &q.embedding, a.query.mode())?;
-    let best = selection
-        .clusters
-        .first()
-        .map_or(f32::NEG_INFINITY, |c| c.score);
     check_text_query(
         q.encoder.as_ref(),
         meta.feature_encoder.as_ref(),
-        best,
+        || Ok(query::score_summary(&field, &q.embedding)?),
         a.source.strict,
         quiet,
     )?;

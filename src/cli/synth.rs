@@ -14,16 +14,17 @@ use lightsplat_core::query::{self, SelectMode, DEFAULT_MULTI_DELTA};
 use lightsplat_core::render::CpuBackend;
 use lightsplat_core::scene::SceneSource;
 
-use super::{open_encoder, BarProgress};
+use super::{open_encoder, Meter};
 
 #[derive(Args)]
 pub struct SynthArgs {
     /// Output scene directory.
     pub out: PathBuf,
+    /// Seed of everything random (the same seed writes the same bytes).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// tiny (seconds), lerf (~1M Gaussians, 150 views at 986x730), scannet, large (5M).
-    #[arg(long, default_value = "tiny", value_parser = |s: &str| s.parse::<SynthPreset>())]
+    #[arg(long, value_enum, default_value_t = SynthPreset::Tiny)]
     pub preset: SynthPreset,
     /// Override the preset's Gaussian count.
     #[arg(long)]
@@ -37,8 +38,8 @@ pub struct SynthArgs {
     /// Skip rendering images/ (faster; nothing else needs them).
     #[arg(long)]
     pub no_images: bool,
-    /// ONNX text tower whose embedding space the features speak (default: LIGHTSPLAT_MODEL or
-    /// the bundled test encoder); query the scene with the same one.
+    /// ONNX text tower whose embedding space the features speak (default: LIGHTSPLAT_MODEL, an
+    /// installed CLIP, or the bundled test encoder); recorded in language_features/encoder.json.
     #[arg(long)]
     pub model: Option<PathBuf>,
 }
@@ -60,6 +61,7 @@ pub struct DemoArgs {
     /// Where to write the scene and its field (default: a fresh temporary directory).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Seed of the synthetic room.
     #[arg(long, default_value_t = DEMO_SEED)]
     pub seed: u64,
     /// ONNX text tower for the scene's features and the queries (default: LIGHTSPLAT_MODEL or
@@ -86,14 +88,14 @@ pub fn run(a: SynthArgs, quiet: bool) -> Result<()> {
     spec.images = !a.no_images;
     let encoder = open_encoder(a.model.as_deref())?;
     spec.dim = encoder.dim();
-    let bar = BarProgress::new(spec.views, quiet);
+    // The long stages go view by view (masks, then images); the short ones count as one step.
+    let bar = Meter::new(spec.views, "views", quiet);
     let progress = |stage: &str, done: usize, total: usize| {
-        bar.bar.set_prefix(stage.to_string());
-        bar.bar.set_length(total as u64);
-        bar.bar.set_position(done as u64);
+        bar.stage(stage);
+        bar.set(done, total);
     };
     let summary = synth::generate(&a.out, &spec, &encoder, &progress)?;
-    bar.bar.finish_and_clear();
+    bar.finish();
     if !quiet {
         eprintln!(
             "{} Gaussians, {} objects of {} classes, {} views at {}x{} ({} level-3 masks), {} test views; written to {} in {:.1}s",

@@ -147,3 +147,217 @@ fn synth_distill_select_text_picks_the_right_objects() {
         queries.len()
     );
 }
+
+/// A toy scene whose features are random prototypes in 512 dimensions: the test encoder's
+/// dimension, another space.
+fn foreign_512_field(dir: &std::path::Path) -> std::path::PathBuf {
+    let spec = ToySpec {
+        gaussians_per_object: 500,
+        views: 8,
+        dim: 512,
+        ..ToySpec::default()
+    };
+    write_toy_scene(&dir.join("foreign"), &spec).unwrap();
+    let out = dir.join("foreign-field");
+    let o = lightsplat(&[
+        "-q",
+        "distill",
+        dir.join("foreign").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--noise",
+        "20",
+        "--backend",
+        "cpu",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    out
+}
+
+/// The wrong encoder says so on stderr (and `--strict` refuses); the right one does not.
+#[test]
+fn a_text_query_in_the_wrong_space_warns_and_strict_refuses() {
+    let dir = tempfile::tempdir().unwrap();
+    let probe = lightsplat(&["embed", "x"]);
+    if !probe.status.success() && runtime_missing(&String::from_utf8_lossy(&probe.stderr)) {
+        return;
+    }
+    let foreign = foreign_512_field(dir.path());
+    let f = foreign.to_str().unwrap();
+    let o = lightsplat(&["select", f, "--text", "chair"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("query encoded by test-encoder"), "{err}");
+    assert!(
+        err.contains("warning:") && err.contains("probably not the CLIP"),
+        "{err}"
+    );
+    let o = lightsplat(&["select", f, "--text", "chair", "--strict"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("--strict"), "{err}");
+    // An embedding carries no encoder: nothing to warn about.
+    let e = dir.path().join("e.json");
+    std::fs::write(&e, serde_json::to_string(&vec![0.1f32; 512]).unwrap()).unwrap();
+    let o = lightsplat(&["select", f, "--embedding", e.to_str().unwrap()]);
+    assert!(!String::from_utf8_lossy(&o.stderr).contains("warning"));
+
+    // The scene's own encoder: no warning, and the encoder is named.
+    let scene = dir.path().join("room");
+    let field = dir.path().join("room-field");
+    let o = lightsplat(&[
+        "-q",
+        "synth",
+        scene.to_str().unwrap(),
+        "--seed",
+        "2",
+        "--no-images",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = lightsplat(&[
+        "-q",
+        "distill",
+        scene.to_str().unwrap(),
+        "--out",
+        field.to_str().unwrap(),
+        "--noise",
+        "50",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(field.join("meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["feature_encoder"]["name"], "test-encoder", "{meta}");
+    for text in ["sofa", "lamp", "table"] {
+        let o = lightsplat(&[
+            "select",
+            field.to_str().unwrap(),
+            "--text",
+            text,
+            "--strict",
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            o.status.success() && !err.contains("warning"),
+            "{text}: {err}"
+        );
+    }
+    // The scene records another encoder (its hash changed): the mismatch is named.
+    let mut m = meta.clone();
+    m["feature_encoder"]["xxh3"] = serde_json::json!("0000000000000000");
+    m["feature_encoder"]["name"] = serde_json::json!("ViT-B-16/laion2b_s34b_b88k");
+    std::fs::write(field.join("meta.json"), serde_json::to_vec(&m).unwrap()).unwrap();
+    let o = lightsplat(&["select", field.to_str().unwrap(), "--text", "sofa"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("speak ViT-B-16/laion2b_s34b_b88k"), "{err}");
+}
+
+/// Embeddings as numpy writes them: float64, and (1, D) rows.
+#[test]
+fn embeddings_in_float64_and_one_row_matrices_are_accepted() {
+    let dir = tempfile::tempdir().unwrap();
+    let field = foreign_512_field(dir.path());
+    let v: Vec<f64> = (0..512)
+        .map(|i| ((i * 37 % 11) as f64 - 5.0) / 7.0)
+        .collect();
+    let f64_path = dir.path().join("q64.npy");
+    lightsplat_core::npy::write(&f64_path, &[512], &v).unwrap();
+    let row = dir.path().join("row.npy");
+    let v32: Vec<f32> = v.iter().map(|&x| x as f32).collect();
+    lightsplat_core::npy::write(&row, &[1, 512], &v32).unwrap();
+    let flat = dir.path().join("flat.npy");
+    lightsplat_core::npy::write(&flat, &[512], &v32).unwrap();
+    let answer = |p: &std::path::Path| {
+        let o = lightsplat(&[
+            "select",
+            field.to_str().unwrap(),
+            "--embedding",
+            p.to_str().unwrap(),
+            "--format",
+            "indices",
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        o.stdout
+    };
+    let want = answer(&flat);
+    assert!(!want.is_empty());
+    assert_eq!(answer(&f64_path), want, "float64");
+    assert_eq!(answer(&row), want, "(1, D)");
+}
+
+/// A write that fails names the path it could not write.
+#[test]
+fn write_errors_name_their_path() {
+    let dir = tempfile::tempdir().unwrap();
+    let field = foreign_512_field(dir.path());
+    let blocker = dir.path().join("a-file");
+    std::fs::write(&blocker, b"x").unwrap();
+    let e = dir.path().join("e.json");
+    std::fs::write(&e, serde_json::to_string(&vec![0.1f32; 512]).unwrap()).unwrap();
+    let under_file = blocker.join("out");
+    let cases: Vec<Vec<String>> = vec![
+        vec![
+            "distill".into(),
+            dir.path().join("foreign").display().to_string(),
+            "--noise".into(),
+            "20".into(),
+            "--out".into(),
+            under_file.join("field").display().to_string(),
+        ],
+        vec![
+            "segment".into(),
+            field.display().to_string(),
+            "--embeddings".into(),
+            e.display().to_string(),
+            "--out".into(),
+            under_file.join("labels.npy").display().to_string(),
+        ],
+        vec![
+            "select".into(),
+            field.display().to_string(),
+            "--embedding".into(),
+            e.display().to_string(),
+            "--format".into(),
+            "u32".into(),
+            "--out".into(),
+            under_file.join("ids.u32").display().to_string(),
+        ],
+    ];
+    for args in cases {
+        let a: Vec<&str> = args.iter().map(String::as_str).collect();
+        let o = lightsplat(&a);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{a:?} succeeded");
+        assert!(
+            err.contains(&under_file.display().to_string()),
+            "{a:?}: {err}"
+        );
+    }
+}
+
+/// Swapped arguments get a hint: a scene where a field is expected, and the reverse.
+#[test]
+fn swapped_field_and_scene_arguments_get_a_hint() {
+    let dir = tempfile::tempdir().unwrap();
+    let field = foreign_512_field(dir.path());
+    let scene = dir.path().join("foreign");
+    let e = dir.path().join("e.json");
+    std::fs::write(&e, serde_json::to_string(&vec![0.1f32; 512]).unwrap()).unwrap();
+    let o = lightsplat(&[
+        "select",
+        scene.to_str().unwrap(),
+        "--embedding",
+        e.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("scene folder, not a field"), "{err}");
+    let o = lightsplat(&[
+        "distill",
+        field.to_str().unwrap(),
+        "--out",
+        dir.path().join("x").to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("is a field written by distill"), "{err}");
+    let o = lightsplat(&["distill", "/nonexistent/room", "--out", "/tmp/x"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("/nonexistent/room does not exist"), "{err}");
+}

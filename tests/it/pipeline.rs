@@ -223,6 +223,25 @@ fn meta_for(
     FieldMeta::describe(source, g.len(), field, report).unwrap()
 }
 
+/// The same inputs give the same field.safetensors, byte for byte (no run-dependent order).
+#[test]
+fn the_same_inputs_give_the_same_field_bytes() {
+    let (_d, source, g, _) = toy(&tiny_spec());
+    let bytes = |_: u32| {
+        let (field, report) =
+            distill::distill(&source, &g, &CpuBackend, &params(), &Silent).unwrap();
+        let out = tempfile::tempdir().unwrap();
+        field
+            .save(out.path(), &meta_for(&source, &g, &field, report))
+            .unwrap();
+        std::fs::read(out.path().join("field.safetensors")).unwrap()
+    };
+    let first = bytes(0);
+    for run in 1..4 {
+        assert!(bytes(run) == first, "run {run} wrote different bytes");
+    }
+}
+
 #[test]
 fn field_round_trips_and_refuses_mismatches() {
     let spec = tiny_spec();

@@ -796,3 +796,252 @@ fn api_key_unknown_scene_dimension_mismatch_and_every_documented_route() {
     assert!(checked >= 10, "{checked} operations checked");
     s.stop();
 }
+
+/// LangSplat's two folders, as the upstream tools write them (a data folder with sparse/0 and
+/// language_features/, a model folder with cameras.json and point_cloud/iteration_N/ for two
+/// iterations): distilled with `-s/-m` on the command line and uploaded as an archive of the
+/// two folders, they give the same field, byte for byte; the highest iteration is taken.
+#[test]
+fn two_folder_layout_gives_the_same_field_from_the_cli_and_an_upload() {
+    let tmp = tempfile::tempdir().unwrap();
+    let synth_dir = tmp.path().join("synth");
+    let encoder = match lightsplat_text::test_encoder_or_skip("two-folder layout") {
+        Some(e) => e,
+        None => return,
+    };
+    let spec = SynthSpec {
+        images: false,
+        dim: encoder.dim(),
+        ..SynthSpec::preset(SynthPreset::Tiny, 6)
+    };
+    synth::generate(&synth_dir, &spec, &encoder, &|_, _, _| {}).unwrap();
+    let room = tmp.path().join("room");
+    let (data, model) = (room.join("room"), room.join("room-output"));
+    let mv = |from: &str, to: &Path| {
+        std::fs::create_dir_all(to.parent().unwrap()).unwrap();
+        std::fs::rename(synth_dir.join(from), to).unwrap();
+    };
+    mv("sparse", &data.join("sparse"));
+    mv("language_features", &data.join("language_features"));
+    mv("gt", &data.join("gt"));
+    mv("cameras.json", &model.join("cameras.json"));
+    mv(
+        "point_cloud.ply",
+        &model.join("point_cloud/iteration_30000/point_cloud.ply"),
+    );
+    // An earlier iteration with other Gaussians: must not be the one taken.
+    let early = tmp.path().join("early");
+    small_toy(&early);
+    std::fs::create_dir_all(model.join("point_cloud/iteration_7000")).unwrap();
+    std::fs::rename(
+        early.join("point_cloud.ply"),
+        model.join("point_cloud/iteration_7000/point_cloud.ply"),
+    )
+    .unwrap();
+
+    let field = tmp.path().join("field");
+    let o = Command::new(env!("CARGO_BIN_EXE_lightsplat"))
+        .args(["distill", "-s"])
+        .arg(&data)
+        .arg("-m")
+        .arg(&model)
+        .args(["--noise", "50", "--backend", "cpu", "--out"])
+        .arg(&field)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("iteration 30000, the highest of 7000, 30000") && err.contains("cameras.json"),
+        "{err}"
+    );
+    let meta: Value =
+        serde_json::from_slice(&std::fs::read(field.join("meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["scene"]["ply_iteration"], 30000, "{meta}");
+    assert_eq!(
+        meta["scene"]["ply"],
+        "point_cloud/iteration_30000/point_cloud.ply"
+    );
+    assert_eq!(meta["scene"]["camera_source"], "cameras.json");
+
+    // Either folder alone: told which one is missing.
+    for (dir, want) in [(&data, "-m MODEL"), (&model, "-s DATA")] {
+        let o = Command::new(env!("CARGO_BIN_EXE_lightsplat"))
+            .arg("distill")
+            .arg(dir)
+            .args(["--out"])
+            .arg(tmp.path().join("nope"))
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success() && err.contains(want),
+            "{}: {err}",
+            dir.display()
+        );
+    }
+
+    // The same two folders uploaded as one archive.
+    let data_dir = tmp.path().join("data");
+    let c = client();
+    let s = Server::start(&data_dir, &["--backend", "cpu"], &[]);
+    let gz = {
+        let gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+        let mut b = tar::Builder::new(gz);
+        b.append_dir_all("upload", &room).unwrap();
+        b.into_inner().unwrap().finish().unwrap()
+    };
+    let r = upload(&c, &s, gz, "?noise=50");
+    assert_eq!(r.status().as_u16(), 202);
+    let id = r.json::<Value>().unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    wait_status(&c, &s, &id, "ready");
+    let served = c
+        .get(s.url(&format!("/scenes/{id}/field")))
+        .send()
+        .unwrap()
+        .bytes()
+        .unwrap();
+    let local = std::fs::read(field.join("field.safetensors")).unwrap();
+    assert!(served.as_ref() == local.as_slice(), "the fields differ");
+    s.stop();
+}
+
+/// Text answers name their encoder; the wrong space warns in JSON and a header, and
+/// `strict=true` refuses with 422. Form uploads work, a POST with a query string is refused,
+/// and `format=indices` is the CLI's text format.
+#[test]
+fn text_answers_carry_their_encoder_and_warnings_and_uploads_take_forms() {
+    let tmp = tempfile::tempdir().unwrap();
+    let foreign = tmp.path().join("foreign");
+    write_toy_scene(
+        &foreign,
+        &ToySpec {
+            gaussians_per_object: 500,
+            views: 8,
+            width: 96,
+            height: 72,
+            dim: 512,
+            ..ToySpec::default()
+        },
+    )
+    .unwrap();
+    let c = client();
+    let s = Server::start(&tmp.path().join("data"), &["--backend", "cpu"], &[]);
+    // A form upload, as curl -F scene=@foreign.tgz sends it.
+    let form = reqwest::blocking::multipart::Form::new().part(
+        "scene",
+        reqwest::blocking::multipart::Part::bytes(tar_gz(&foreign)).file_name("foreign.tgz"),
+    );
+    let r = c
+        .post(s.url("/scenes?noise=20"))
+        .multipart(form)
+        .send()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 202, "{:?}", r.text());
+    let id = r.json::<Value>().unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    wait_status(&c, &s, &id, "ready");
+    let ready: Value = c.get(s.url("/readyz")).send().unwrap().json().unwrap();
+    if ready["text_encoder"]["available"] != true {
+        assert!(
+            std::env::var_os("REQUIRE_ORT").is_none(),
+            "REQUIRE_ORT is set but the server has no text encoder: {ready}"
+        );
+        eprintln!("SKIP: text encoder unavailable: {ready}");
+        return;
+    }
+    let r = c
+        .get(s.url(&format!("/scenes/{id}/select?q=chair")))
+        .send()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    let header = r
+        .headers()
+        .get("x-lightsplat-warning")
+        .map(|v| v.to_str().unwrap().to_string());
+    assert_eq!(
+        r.headers().get("x-lightsplat-encoder").unwrap(),
+        "test-encoder"
+    );
+    let v: Value = r.json().unwrap();
+    let warning = v["warning"].as_str().unwrap_or_default().to_string();
+    assert!(warning.contains("probably not the CLIP"), "{v}");
+    assert_eq!(header.as_deref(), Some(warning.as_str()));
+    assert_eq!(v["encoder"]["name"], "test-encoder");
+    let (status, code, _) = error_code(
+        c.get(s.url(&format!("/scenes/{id}/select?q=chair&strict=true")))
+            .send()
+            .unwrap(),
+    );
+    assert_eq!((status, code.as_str()), (422, "encoder_mismatch"));
+    let (status, code, _) = error_code(
+        c.post(s.url(&format!("/scenes/{id}/segment")))
+            .json(&json!({"classes": ["chair", "floor"], "strict": true}))
+            .send()
+            .unwrap(),
+    );
+    assert_eq!((status, code.as_str()), (422, "encoder_mismatch"));
+    // An unknown model name is a 400 naming the ones there are.
+    let (status, _, message) = error_code(
+        c.get(s.url(&format!("/scenes/{id}/select?q=chair&model=nope")))
+            .send()
+            .unwrap(),
+    );
+    assert!(
+        status == 400 && message.contains("test-encoder"),
+        "{message}"
+    );
+    // POST routes refuse a query string instead of ignoring it.
+    let (status, _, message) = error_code(
+        c.post(s.url(&format!("/scenes/{id}/select?mode=multi")))
+            .json(&json!({"text": "chair"}))
+            .send()
+            .unwrap(),
+    );
+    assert!(status == 400 && message.contains("JSON body"), "{message}");
+    // format=indices: the CLI's whitespace-separated text.
+    let r = c
+        .get(s.url(&format!("/scenes/{id}/select?q=chair&format=indices")))
+        .send()
+        .unwrap();
+    assert!(r.headers()["content-type"]
+        .to_str()
+        .unwrap()
+        .starts_with("text/plain"));
+    let count: usize = r.headers()["x-lightsplat-count"]
+        .to_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert_eq!(r.text().unwrap().split_whitespace().count(), count);
+
+    // A scene in the encoder's own space: no warning anywhere.
+    let room = tmp.path().join("room");
+    let o = Command::new(env!("CARGO_BIN_EXE_lightsplat"))
+        .args(["-q", "synth"])
+        .arg(&room)
+        .args(["--seed", "3", "--no-images"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r = upload(&c, &s, tar_gz(&room), "?noise=50");
+    let id = r.json::<Value>().unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    wait_status(&c, &s, &id, "ready");
+    let r = c
+        .get(s.url(&format!("/scenes/{id}/select?q=sofa&strict=true")))
+        .send()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    assert!(r.headers().get("x-lightsplat-warning").is_none());
+    let v: Value = r.json().unwrap();
+    assert!(v["warning"].is_null(), "{v}");
+    s.stop();
+}

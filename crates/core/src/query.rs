@@ -40,7 +40,51 @@ pub struct Selection {
     pub indices: Vec<u32>,
 }
 
+/// The selection formats, the same on the command line (`select --format`) and over HTTP
+/// (`format=`): `json` ({clusters, count, indices}), `indices` (whitespace-separated text),
+/// `u32` (little-endian u32 per index), `bitmask` (bit i%8 of byte i/8 set for Gaussian i),
+/// `png` (the selection's alpha rendered from a camera).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
+pub enum SelectionFormat {
+    #[default]
+    Json,
+    Indices,
+    U32,
+    Bitmask,
+    Png,
+}
+
 impl Selection {
+    /// The indices as whitespace-separated text.
+    pub fn indices_text(&self) -> String {
+        let mut out = String::with_capacity(self.indices.len() * 7);
+        for (k, i) in self.indices.iter().enumerate() {
+            if k > 0 {
+                out.push(' ');
+            }
+            out.push_str(&i.to_string());
+        }
+        out
+    }
+
+    /// The indices as little-endian u32.
+    pub fn u32_le(&self) -> Vec<u8> {
+        self.indices.iter().flat_map(|i| i.to_le_bytes()).collect()
+    }
+
+    /// One bit per Gaussian: bit i%8 of byte i/8.
+    pub fn bitmask(&self, n_gaussians: usize) -> Vec<u8> {
+        let mut bits = vec![0u8; n_gaussians.div_ceil(8)];
+        for &i in &self.indices {
+            if let Some(b) = bits.get_mut(i as usize / 8) {
+                *b |= 1 << (i % 8);
+            }
+        }
+        bits
+    }
+
     /// One flag per Gaussian.
     pub fn mask(&self, n_gaussians: usize) -> Vec<bool> {
         let mut m = vec![false; n_gaussians];
@@ -155,19 +199,64 @@ pub fn select(field: &Field, query: &[f32], mode: SelectMode) -> Result<Selectio
     Ok(Selection { clusters, indices })
 }
 
-/// Below this best cluster cosine, a text query was almost certainly not encoded by the CLIP
-/// the scene's features come from. Measured (README "Text encoders and their scenes"): with
-/// the right encoder the best cluster of every class query scored at least 0.26 on the
-/// synthetic scenes; the bundled test encoder's queries on `scene_tiny` (whose features are in
-/// another space) scored at most 0.07. Real CLIP text–image cosines sit around 0.2–0.35 even
-/// for weak matches, so 0.12 stays clear of both.
-pub const IMPLAUSIBLE_BEST_COSINE: f32 = 0.12;
+/// A text query is implausible for the scene's feature space when its best cluster scores
+/// below this **and** stands out from the scene's median cluster by less than
+/// [`IMPLAUSIBLE_MARGIN`]. Measured (README "Text encoders and their scenes"; 60 class queries
+/// of four synthetic scenes in the test encoder's space, 17 queries of `scene_tiny`, whose
+/// features are in another space): same-space queries scored 0.085–0.31 best and 0.18–0.22
+/// above the median cluster; other-space queries 0.04–0.15 best and at most 0.079 above the
+/// median. CLIP's own text–image cosines for real matches sit around 0.2–0.35, above 0.15.
+pub const IMPLAUSIBLE_BEST_COSINE: f32 = 0.15;
+/// See [`IMPLAUSIBLE_BEST_COSINE`].
+pub const IMPLAUSIBLE_MARGIN: f32 = 0.12;
+
+/// How a query scores against a field: its best cluster and the median cluster (clusters that
+/// own Gaussians only).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScoreSummary {
+    pub best: f32,
+    pub median: f32,
+}
+
+impl ScoreSummary {
+    pub fn margin(&self) -> f32 {
+        self.best - self.median
+    }
+    /// Implausibly low for a query in the features' own space (see [`IMPLAUSIBLE_BEST_COSINE`]).
+    pub fn implausible(&self) -> bool {
+        self.best < IMPLAUSIBLE_BEST_COSINE && self.margin() < IMPLAUSIBLE_MARGIN
+    }
+}
+
+/// The [`ScoreSummary`] of the most confident of `queries` (K × dim).
+pub fn score_summary(field: &Field, queries: &[f32]) -> Result<ScoreSummary, QueryError> {
+    let mut out: Option<ScoreSummary> = None;
+    for q in queries.chunks(field.dim.max(1)) {
+        let mut scores: Vec<f32> = cluster_scores(field, q)?
+            .into_iter()
+            .enumerate()
+            .filter(|&(c, _)| field.cluster_sizes[c] > 0)
+            .map(|(_, s)| s)
+            .collect();
+        if scores.is_empty() {
+            return Err(QueryError::EmptyField);
+        }
+        scores.sort_by(|a, b| b.total_cmp(a));
+        let summary = ScoreSummary {
+            best: scores[0],
+            median: scores[scores.len() / 2],
+        };
+        if out.is_none_or(|o| summary.best > o.best) {
+            out = Some(summary);
+        }
+    }
+    out.ok_or(QueryError::BadEmbedding("list is empty".into()))
+}
 
 /// Why a text query's answer deserves a warning: the scene records another encoder than the
-/// query's, or the best cluster scores implausibly low for a query in the features' own space.
-/// `None` when neither.
+/// query's, or the query scores implausibly for the features' own space. `None` when neither.
 pub fn encoder_warning(
-    best_score: f32,
+    scores: ScoreSummary,
     scene: Option<&FeatureEncoder>,
     query: &FeatureEncoder,
 ) -> Option<String> {
@@ -184,33 +273,33 @@ pub fn encoder_warning(
             ));
         }
     }
-    if best_score < IMPLAUSIBLE_BEST_COSINE {
+    if scores.implausible() {
         return Some(format!(
-            "the best cluster scores only {best_score:.3} (queries in the features' own space \
-             score above {IMPLAUSIBLE_BEST_COSINE}): {} is probably not the CLIP these \
-             features were made with",
+            "the best cluster scores only {:.3}, {:.3} above the median cluster (queries in the \
+             features' own space score above {IMPLAUSIBLE_BEST_COSINE} or stand out by \
+             {IMPLAUSIBLE_MARGIN}): {} is probably not the CLIP these features were made with",
+            scores.best,
+            scores.margin(),
             query.name
         ));
     }
     None
 }
 
-/// The best cosine of any cluster that owns Gaussians against any of `queries` (K × dim).
-pub fn best_score(field: &Field, queries: &[f32]) -> Result<f32, QueryError> {
-    let mut best = f32::NEG_INFINITY;
-    for q in queries.chunks(field.dim.max(1)) {
-        let scores = cluster_scores(field, q)?;
-        for (c, s) in scores.into_iter().enumerate() {
-            if field.cluster_sizes[c] > 0 && s > best {
-                best = s;
-            }
-        }
-    }
-    Ok(best)
-}
-
 /// Label of a Gaussian that belongs to no cluster in [`segment`].
 pub const NO_LABEL: i32 = -1;
+
+/// The label type of every output (the CLI's `.npy` and the server's `format=u16`): one u16
+/// per Gaussian, the class index, [`NO_LABEL_U16`] for none.
+pub const NO_LABEL_U16: u16 = u16::MAX;
+
+/// [`segment`]'s labels as the u16 label type.
+pub fn labels_u16(labels: &[i32]) -> Vec<u16> {
+    labels
+        .iter()
+        .map(|&l| u16::try_from(l).unwrap_or(NO_LABEL_U16))
+        .collect()
+}
 
 /// 3D semantic segmentation: each cluster takes the class whose embedding is most similar to its
 /// feature; each Gaussian takes its cluster's class ([`NO_LABEL`] for none).
@@ -356,21 +445,30 @@ mod tests {
         }
     }
 
+    fn scores(best: f32, median: f32) -> ScoreSummary {
+        ScoreSummary { best, median }
+    }
+
     #[test]
     fn warnings_for_another_encoder_or_an_implausible_score_only() {
         let a = enc("clip-a", Some("0001"));
+        let good = scores(0.3, 0.1);
         // Same encoder, plausible score: nothing to say.
-        assert_eq!(encoder_warning(0.3, Some(&a), &a), None);
+        assert_eq!(encoder_warning(good, Some(&a), &a), None);
         // The scene records another encoder (by hash, then by name when a hash is missing).
-        let w = encoder_warning(0.3, Some(&a), &enc("clip-a", Some("0002"))).unwrap();
+        let w = encoder_warning(good, Some(&a), &enc("clip-a", Some("0002"))).unwrap();
         assert!(w.contains("speak clip-a"), "{w}");
         assert!(
-            encoder_warning(0.3, Some(&enc("clip-a", None)), &enc("clip-b", Some("1"))).is_some()
+            encoder_warning(good, Some(&enc("clip-a", None)), &enc("clip-b", Some("1"))).is_some()
         );
-        assert_eq!(encoder_warning(0.3, Some(&enc("clip-a", None)), &a), None);
-        // Unknown scene encoder: only the score speaks.
-        assert_eq!(encoder_warning(0.3, None, &a), None);
-        let w = encoder_warning(0.041, None, &a).unwrap();
+        assert_eq!(encoder_warning(good, Some(&enc("clip-a", None)), &a), None);
+        // Unknown scene encoder: only the scores speak.
+        assert_eq!(encoder_warning(good, None, &a), None);
+        let w = encoder_warning(scores(0.041, 0.01), None, &a).unwrap();
         assert!(w.contains("0.041") && w.contains("clip-a"), "{w}");
+        // Low but standing out (a same-space query on a sparse scene): no warning.
+        assert_eq!(encoder_warning(scores(0.085, -0.097), None, &a), None);
+        // High enough on its own: no warning.
+        assert_eq!(encoder_warning(scores(0.2, 0.15), None, &a), None);
     }
 }

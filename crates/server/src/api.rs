@@ -19,7 +19,7 @@ use subtle::ConstantTimeEq;
 use tokio::io::AsyncWriteExt;
 
 use lightsplat_core::distill::{DistillOverrides, DistillParams};
-use lightsplat_core::query::{SelectMode, DEFAULT_MULTI_DELTA, NO_LABEL};
+use lightsplat_core::query::{labels_u16, SelectMode, SelectionFormat, DEFAULT_MULTI_DELTA};
 use lightsplat_core::scene::FeatureEncoder;
 
 use crate::error::ApiError;
@@ -201,7 +201,9 @@ async fn scene_status(
 async fn cancel_scene(
     State(st): St,
     Path(id): Path<String>,
+    RawQuery(raw): RawQuery,
 ) -> Result<Json<serde_json::Value>, ApiError> {
+    no_query_string(&raw, "/scenes/{id}/cancel")?;
     let id = scene_id(&id)?.to_string();
     let service = st.service.clone();
     let record = blocking(move || service.cancel(&id)).await?;
@@ -298,18 +300,27 @@ async fn receive_upload(
 ) -> Result<Response, ApiError> {
     let q = parse_upload_query(raw)?;
     let params = q.params;
+    // A form upload (curl -F scene=@room.tgz, Python requests files=): the archive is its file
+    // part. Otherwise the body is the archive.
+    let mut boundary = None;
     if let Some(ct) = headers.get(header::CONTENT_TYPE) {
-        let ct = ct
-            .to_str()
-            .unwrap_or("")
+        let raw_ct = ct.to_str().unwrap_or("");
+        let ct = raw_ct
             .split(';')
             .next()
             .unwrap_or("")
             .trim()
             .to_ascii_lowercase();
-        if !ARCHIVE_TYPES.contains(&ct.as_str()) {
+        if ct == "multipart/form-data" {
+            boundary = Some(multer::parse_boundary(raw_ct).map_err(|e| {
+                ApiError::BadRequest(format!(
+                    "multipart/form-data without a usable boundary: {e}"
+                ))
+            })?);
+        } else if !ARCHIVE_TYPES.contains(&ct.as_str()) {
             return Err(ApiError::UnsupportedMediaType(format!(
-                "content type {ct:?}; send the scene as a tar, tar.gz or zip archive ({})",
+                "content type {ct:?}; send the scene as a tar, tar.gz or zip archive ({}), or \
+                 as the file of a multipart/form-data form",
                 ARCHIVE_TYPES.join(", ")
             )));
         }
@@ -337,16 +348,57 @@ async fn receive_upload(
             .await
             .map_err(|e| ApiError::Internal(format!("staging the upload: {e}")))?;
         let mut total = 0u64;
-        while let Some(chunk) = stream.next().await {
-            let chunk =
-                chunk.map_err(|e| ApiError::BadRequest(format!("reading the upload: {e}")))?;
+        let mut write = |chunk: Bytes| {
             total += chunk.len() as u64;
-            if total > st.max_upload {
-                return Err(too_large());
+            let over = total > st.max_upload;
+            async move {
+                if over {
+                    return Err(too_large());
+                }
+                Ok(chunk)
             }
-            file.write_all(&chunk)
-                .await
-                .map_err(|e| ApiError::Internal(format!("staging the upload: {e}")))?;
+        };
+        match &boundary {
+            None => {
+                while let Some(chunk) = stream.next().await {
+                    let chunk = chunk
+                        .map_err(|e| ApiError::BadRequest(format!("reading the upload: {e}")))?;
+                    let chunk = write(chunk).await?;
+                    file.write_all(&chunk)
+                        .await
+                        .map_err(|e| ApiError::Internal(format!("staging the upload: {e}")))?;
+                }
+            }
+            Some(boundary) => {
+                let mut form = multer::Multipart::new(stream.by_ref(), boundary.clone());
+                let bad = |e: multer::Error| {
+                    ApiError::BadRequest(format!("reading the multipart/form-data upload: {e}"))
+                };
+                let mut found = false;
+                while let Some(mut part) = form.next_field().await.map_err(bad)? {
+                    if part.file_name().is_none() {
+                        continue; // a text field: parameters go in the query string
+                    }
+                    if found {
+                        return Err(ApiError::BadRequest(
+                            "the form has more than one file; send one scene archive".into(),
+                        ));
+                    }
+                    found = true;
+                    while let Some(chunk) = part.chunk().await.map_err(bad)? {
+                        let chunk = write(chunk).await?;
+                        file.write_all(&chunk)
+                            .await
+                            .map_err(|e| ApiError::Internal(format!("staging the upload: {e}")))?;
+                    }
+                }
+                if !found {
+                    return Err(ApiError::BadRequest(
+                        "the multipart/form-data upload has no file part (curl -F scene=@room.tgz)"
+                            .into(),
+                    ));
+                }
+            }
         }
         file.sync_all()
             .await
@@ -377,16 +429,6 @@ async fn receive_upload(
 
 #[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq, Default)]
 #[serde(rename_all = "lowercase")]
-enum SelectFormat {
-    #[default]
-    Json,
-    U32,
-    Bitmask,
-    Png,
-}
-
-#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq, Default)]
-#[serde(rename_all = "lowercase")]
 enum ModeName {
     #[default]
     Top1,
@@ -399,7 +441,7 @@ struct SelectGet {
     q: Option<String>,
     mode: Option<ModeName>,
     delta: Option<f32>,
-    format: Option<SelectFormat>,
+    format: Option<SelectionFormat>,
     camera: Option<String>,
     overlay: Option<bool>,
     model: Option<String>,
@@ -413,7 +455,7 @@ struct SelectPost {
     embedding: Option<Vec<f32>>,
     mode: Option<ModeName>,
     delta: Option<f32>,
-    format: Option<SelectFormat>,
+    format: Option<SelectionFormat>,
     camera: Option<String>,
     overlay: Option<bool>,
     model: Option<String>,
@@ -423,7 +465,7 @@ struct SelectPost {
 struct SelectRequest {
     input: QueryInput,
     mode: SelectMode,
-    format: SelectFormat,
+    format: SelectionFormat,
     camera: Option<String>,
     overlay: bool,
     text: TextOptions,
@@ -475,11 +517,25 @@ async fn select_get(
     run_select(st, id, req).await
 }
 
+/// POST routes take their parameters in the JSON body; a query string is refused rather than
+/// silently ignored.
+fn no_query_string(raw: &Option<String>, route: &str) -> Result<(), ApiError> {
+    match raw.as_deref() {
+        Some(q) if !q.is_empty() => Err(ApiError::BadRequest(format!(
+            "POST {route} takes its parameters in the JSON body, not the query string ({q:?}); \
+             move them into the body"
+        ))),
+        _ => Ok(()),
+    }
+}
+
 async fn select_post(
     State(st): St,
     Path(id): Path<String>,
+    RawQuery(raw): RawQuery,
     body: Bytes,
 ) -> Result<Response, ApiError> {
+    no_query_string(&raw, "/scenes/{id}/select")?;
     let b: SelectPost = parse_json(&body)?;
     let input = match (b.text, b.embedding) {
         (Some(t), None) => text_input(t)?,
@@ -547,7 +603,7 @@ async fn run_select(
     req: SelectRequest,
 ) -> Result<Response, ApiError> {
     let id = scene_id(&id)?.to_string();
-    if req.format == SelectFormat::Png && req.camera.is_none() {
+    if req.format == SelectionFormat::Png && req.camera.is_none() {
         return Err(ApiError::BadRequest(
             "format=png needs camera=NAME (a training camera of the scene)".into(),
         ));
@@ -564,7 +620,7 @@ async fn run_select(
             ("x-lightsplat-gaussians", n.to_string()),
         ];
         let mut response = match req.format {
-            SelectFormat::Json => Json(json!({
+            SelectionFormat::Json => Json(json!({
                 "scene": id,
                 "mode": req.mode,
                 "clusters": sel.clusters,
@@ -575,18 +631,22 @@ async fn run_select(
                 "warning": answer.warning,
             }))
             .into_response(),
-            SelectFormat::U32 => binary(
-                bytemuck::cast_slice::<u32, u8>(&sel.indices).to_vec(),
-                &meta,
-            ),
-            SelectFormat::Bitmask => {
-                let mut bits = vec![0u8; n.div_ceil(8)];
-                for &i in &sel.indices {
-                    bits[i as usize / 8] |= 1 << (i % 8);
+            SelectionFormat::Indices => {
+                let mut r = (
+                    [(header::CONTENT_TYPE, "text/plain; charset=utf-8")],
+                    sel.indices_text(),
+                )
+                    .into_response();
+                for (k, v) in &meta {
+                    if let Ok(v) = HeaderValue::from_str(v) {
+                        r.headers_mut().insert(*k, v);
+                    }
                 }
-                binary(bits, &meta)
+                r
             }
-            SelectFormat::Png => {
+            SelectionFormat::U32 => binary(sel.u32_le(), &meta),
+            SelectionFormat::Bitmask => binary(sel.bitmask(n), &meta),
+            SelectionFormat::Png => {
                 let camera = req.camera.as_deref().unwrap_or_default();
                 let png = service.render_png(&id, resident, sel, camera, req.overlay)?;
                 ([(header::CONTENT_TYPE, "image/png")], png).into_response()
@@ -625,7 +685,13 @@ enum SegmentFormat {
     U16,
 }
 
-async fn segment(State(st): St, Path(id): Path<String>, body: Bytes) -> Result<Response, ApiError> {
+async fn segment(
+    State(st): St,
+    Path(id): Path<String>,
+    RawQuery(raw): RawQuery,
+    body: Bytes,
+) -> Result<Response, ApiError> {
+    no_query_string(&raw, "/scenes/{id}/segment")?;
     let id = scene_id(&id)?.to_string();
     let b: SegmentBody = parse_json(&body)?;
     let (names, inputs): (Vec<Option<String>>, Vec<QueryInput>) = match (b.classes, b.embeddings) {
@@ -661,9 +727,9 @@ async fn segment(State(st): St, Path(id): Path<String>, body: Bytes) -> Result<R
         let (resident, labels) = (&answer.resident, &answer.value);
         let mut response = match format {
             SegmentFormat::U16 => {
-                let bytes: Vec<u8> = labels
-                    .iter()
-                    .flat_map(|&l| (if l == NO_LABEL { u16::MAX } else { l as u16 }).to_le_bytes())
+                let bytes: Vec<u8> = labels_u16(labels)
+                    .into_iter()
+                    .flat_map(u16::to_le_bytes)
                     .collect();
                 binary(
                     bytes,

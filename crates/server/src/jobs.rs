@@ -112,14 +112,50 @@ pub struct LiveProgress {
 /// The [`Progress`] a worker hands to `distill`: publishes views done and answers "stop?" when
 /// the scene was canceled or deleted, or the server is shutting down.
 pub struct JobProgress {
+    /// The scene, for the log.
+    pub id: String,
     pub live: Arc<Mutex<LiveProgress>>,
     pub cancel: Arc<AtomicBool>,
     pub shutdown: Arc<AtomicBool>,
+    /// When the last progress line was logged.
+    pub last_log: Mutex<std::time::Instant>,
 }
 
+/// Seconds between a running job's progress lines in the log.
+const LOG_EVERY_S: f64 = 5.0;
+
 impl JobProgress {
+    pub fn new(
+        id: &str,
+        live: Arc<Mutex<LiveProgress>>,
+        cancel: Arc<AtomicBool>,
+        shutdown: Arc<AtomicBool>,
+    ) -> Self {
+        JobProgress {
+            id: id.to_string(),
+            live,
+            cancel,
+            shutdown,
+            last_log: Mutex::new(std::time::Instant::now()),
+        }
+    }
+
     pub fn set_stage(&self, stage: JobStage) {
-        self.live.lock().stage = stage;
+        let views = {
+            let mut live = self.live.lock();
+            live.stage = stage;
+            (live.views_done, live.views_total)
+        };
+        tracing::info!(
+            "scene {}: {} ({}/{} views)",
+            self.id,
+            serde_json::to_value(stage)
+                .ok()
+                .and_then(|v| v.as_str().map(str::to_string))
+                .unwrap_or_default(),
+            views.0,
+            views.1
+        );
     }
 }
 
@@ -131,9 +167,16 @@ impl Progress for JobProgress {
         });
     }
     fn view_done(&self, done: usize, total: usize, _name: &str) {
-        let mut p = self.live.lock();
-        p.views_done = done;
-        p.views_total = total;
+        {
+            let mut p = self.live.lock();
+            p.views_done = done;
+            p.views_total = total;
+        }
+        let mut last = self.last_log.lock();
+        if done == total || last.elapsed().as_secs_f64() >= LOG_EVERY_S {
+            *last = std::time::Instant::now();
+            tracing::info!("scene {}: inject {done}/{total} views", self.id);
+        }
     }
     fn canceled(&self) -> bool {
         self.cancel.load(Ordering::SeqCst) || self.shutdown.load(Ordering::SeqCst)

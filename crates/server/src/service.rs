@@ -641,14 +641,14 @@ impl Service {
     fn check_text(
         resident: &Resident,
         encoder: Option<&NamedEncoder>,
-        best: f32,
+        queries: &[f32],
         text: &TextOptions,
     ) -> Result<Option<String>, ApiError> {
         let Some(encoder) = encoder else {
             return Ok(None);
         };
         let warning = query::encoder_warning(
-            best,
+            query::score_summary(&resident.field, queries)?,
             resident.meta.feature_encoder.as_ref(),
             &encoder.identity,
         );
@@ -668,11 +668,7 @@ impl Service {
         let resident = self.resident(id)?;
         let (q, encoder) = self.embedding(&resident, input, text)?;
         let selection = query::select(&resident.field, &q, mode)?;
-        let best = selection
-            .clusters
-            .first()
-            .map_or(f32::NEG_INFINITY, |c| c.score);
-        let warning = Self::check_text(&resident, encoder, best, text)?;
+        let warning = Self::check_text(&resident, encoder, &q, text)?;
         Ok(Answer {
             encoder: encoder.map(|e| e.identity.clone()),
             resident,
@@ -708,10 +704,7 @@ impl Service {
         }
         let labels = query::segment(&resident.field, &rows, classes.len())?;
         let warning = match text_encoder {
-            Some(_) => {
-                let best = query::best_score(&resident.field, &rows)?;
-                Self::check_text(&resident, text_encoder, best, text)?
-            }
+            Some(_) => Self::check_text(&resident, text_encoder, &rows, text)?,
             None => None,
         };
         Ok(Answer {
@@ -741,7 +734,12 @@ impl Service {
             let cameras = source.views.iter().map(|v| v.mask_camera()).collect();
             Ok(RenderData { gaussians, cameras })
         };
-        let data = Arc::new(load().map_err(|e| internal("loading the scene for rendering", e))?);
+        let data = Arc::new(load().map_err(|e| {
+            internal(
+                "loading the scene for rendering",
+                client_message(&input, &e),
+            )
+        })?);
         *slot = Some(data.clone());
         Ok(data)
     }
@@ -779,7 +777,12 @@ impl Service {
         let png = if overlay {
             let coloured = open_scene(&self.store.input_dir(id))
                 .and_then(|s| s.load_gaussians(true))
-                .map_err(|e| internal("loading the scene's colours", e))?;
+                .map_err(|e| {
+                    internal(
+                        "loading the scene's colours",
+                        client_message(&self.store.input_dir(id), &e),
+                    )
+                })?;
             let rgb = CpuBackend
                 .rgb(&coloured, cam, [0.0; 3])
                 .map_err(|e| internal("rendering", e))?;
@@ -900,11 +903,7 @@ impl JobRunner for Service {
         while Instant::now() < delay_end && !stop() {
             std::thread::sleep(Duration::from_millis(20));
         }
-        let progress = JobProgress {
-            live,
-            cancel: cancel.clone(),
-            shutdown: self.shutdown.clone(),
-        };
+        let progress = JobProgress::new(id, live, cancel.clone(), self.shutdown.clone());
         let outcome = if stop() {
             Err(JobError::Stopped)
         } else {

@@ -185,6 +185,19 @@ pub fn evaluate(
     frames: &Frames,
     mode: SelectMode,
 ) -> Result<EvalReport, EvalError> {
+    evaluate_with_progress(scene, field, gaussians, queries, frames, mode, &|_, _| {})
+}
+
+/// [`evaluate`], telling `progress(frames done, frames in all)` after each evaluation frame.
+pub fn evaluate_with_progress(
+    scene: &Path,
+    field: &Field,
+    gaussians: &Gaussians,
+    queries: &[EvalQuery],
+    frames: &Frames,
+    mode: SelectMode,
+    progress: &dyn Fn(usize, usize),
+) -> Result<EvalReport, EvalError> {
     let truth = read_truth(scene)?;
     if let Some(t) = &truth {
         if t.gaussian_object.len() != gaussians.len() {
@@ -221,7 +234,8 @@ pub fn evaluate(
             let cams_path = scene.join("gt/test_cameras.json");
             if cams_path.is_file() {
                 let cams = cameras::read_cameras_json(&cams_path)?;
-                for cam in &cams {
+                for (done, cam) in cams.iter().enumerate() {
+                    progress(done, cams.len());
                     for (qi, ious) in per_query_ious.iter_mut().enumerate() {
                         let path = scene.join(format!("gt/test_masks/{}/{qi:03}.png", cam.name));
                         let Some(gt) = gt_mask_png(&path, cam)? else {
@@ -233,10 +247,14 @@ pub fn evaluate(
                         ious.push(score(qi, cam, &gt)?);
                     }
                 }
+                progress(cams.len(), cams.len());
             }
         }
         Frames::Labelme { dir, cameras } => {
-            for frame in labelme::read_label_dir(dir)? {
+            let label_frames = labelme::read_label_dir(dir)?;
+            let total = label_frames.len();
+            for (done, frame) in label_frames.into_iter().enumerate() {
+                progress(done, total);
                 let Some(cam) = cameras.iter().find(|c| c.name == frame.name) else {
                     return Err(input(
                         dir,

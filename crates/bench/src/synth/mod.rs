@@ -25,6 +25,7 @@ use lightsplat_core::scene::{cameras, colmap, language, ply, Camera, SceneError}
 use masks::{level_masks, truth_map, Corruption, NO_TRUTH};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum SynthPreset {
     /// Seconds: for tests and the demo.

@@ -153,13 +153,10 @@ impl Field {
                 view(Dtype::I32, vec![m], le_bytes(&self.masks.cluster))?,
             ),
         ];
-        let info = HashMap::from([
-            ("format_version".to_string(), FORMAT_VERSION.to_string()),
-            (
-                "producer".to_string(),
-                format!("lightsplat {}", env!("CARGO_PKG_VERSION")),
-            ),
-        ]);
+        // One metadata entry: safetensors keeps metadata in a HashMap, whose order differs from
+        // run to run, so two entries would make the same field two different files. The producer
+        // and everything else are in meta.json.
+        let info = HashMap::from([("format_version".to_string(), FORMAT_VERSION.to_string())]);
         let bytes = safetensors::serialize(tensors, Some(info))
             .map_err(|e| malformed(&path, format!("serializing: {e}")))?;
         write_atomic(&path, &bytes).map_err(io_err(&path))?;
@@ -173,6 +170,27 @@ impl Field {
     /// Reads a field directory, checking version, dtypes, shapes and internal consistency.
     pub fn load(dir: &Path) -> Result<(Field, FieldMeta), FieldError> {
         let meta_path = dir.join(META_FILE);
+        if !dir.is_dir() {
+            return Err(malformed(
+                dir,
+                "no such field folder (distill writes one with --out)",
+            ));
+        }
+        if !meta_path.is_file() && !dir.join(FIELD_FILE).is_file() {
+            let scene_like = dir.join("language_features").is_dir()
+                || dir.join("point_cloud").is_dir()
+                || dir.join("point_cloud.ply").is_file();
+            return Err(malformed(
+                dir,
+                if scene_like {
+                    "this is a scene folder, not a field: distill it first \
+                     (`lightsplat distill SCENE --out FIELD`), then pass FIELD here and the scene \
+                     where a command asks for --scene"
+                } else {
+                    "not a field folder: no meta.json or field.safetensors (distill writes them)"
+                },
+            ));
+        }
         let meta_bytes = std::fs::read(&meta_path).map_err(io_err(&meta_path))?;
         let version: serde_json::Value = serde_json::from_slice(&meta_bytes)
             .map_err(|e| malformed(&meta_path, format!("not JSON: {e}")))?;

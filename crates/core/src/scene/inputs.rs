@@ -356,6 +356,11 @@ impl SceneInputs {
             .collect::<Vec<_>>()
             .join(" or ");
         let hint = match (&self.source, &self.model) {
+            (Some(s), _) if s.join("field.safetensors").is_file() => format!(
+                "; {} is a field written by distill, not a scene folder (commands that read \
+                 a field take it first, and the scene after --scene)",
+                s.display()
+            ),
             (Some(s), Some(m)) if s == m && looks_like_data(s) => format!(
                 "; {} looks like a LangSplat/COLMAP data folder — the point cloud is in the 3DGS \
                  model folder: pass -s {} -m MODEL (or --ply FILE)",
@@ -446,4 +451,126 @@ fn list_dir(dir: &Path) -> Result<Vec<PathBuf>, SceneError> {
     }
     out.sort();
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn touch(p: &Path) {
+        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+        std::fs::write(p, b"").unwrap();
+    }
+
+    /// A data folder (sparse/0 text model, language_features/) and a model folder
+    /// (cameras.json, two iterations) under `root`.
+    fn two_folders(root: &Path) -> (PathBuf, PathBuf) {
+        let (data, model) = (root.join("data"), root.join("output"));
+        touch(&data.join("sparse/0/cameras.txt"));
+        touch(&data.join("sparse/0/images.txt"));
+        touch(&data.join("language_features/frame_1_s.npy"));
+        touch(&model.join("cameras.json"));
+        for n in [7000, 30000, 500] {
+            touch(&model.join(format!("point_cloud/iteration_{n}/point_cloud.ply")));
+        }
+        (data, model)
+    }
+
+    #[test]
+    fn two_folders_resolve_to_the_highest_iteration_and_the_trainers_cameras() {
+        let tmp = tempfile::tempdir().unwrap();
+        let (data, model) = two_folders(tmp.path());
+        let inputs = SceneInputs {
+            source: Some(data.clone()),
+            model: Some(model.clone()),
+            ..Default::default()
+        };
+        let l = inputs.resolve().unwrap();
+        assert_eq!(l.ply_iteration, Some(30000));
+        assert_eq!(l.iterations, vec![500, 7000, 30000]);
+        assert_eq!(
+            l.cameras,
+            CameraSource::CamerasJson {
+                file: model.join("cameras.json")
+            }
+        );
+        assert_eq!(l.language_features, data.join("language_features"));
+        assert_eq!(
+            l.relative(&l.ply),
+            "point_cloud/iteration_30000/point_cloud.ply"
+        );
+        assert!(l
+            .summary()
+            .contains("iteration 30000, the highest of 500, 7000, 30000"));
+
+        // Explicit files win; a COLMAP folder works as --cameras (directly or holding sparse/0).
+        let explicit = SceneInputs {
+            ply: Some(model.join("point_cloud/iteration_7000/point_cloud.ply")),
+            cameras: Some(data.clone()),
+            ..inputs.clone()
+        };
+        let l = explicit.resolve().unwrap();
+        assert_eq!(l.ply_iteration, Some(7000));
+        assert!(matches!(
+            l.cameras,
+            CameraSource::Colmap { binary: false, .. }
+        ));
+        assert_eq!(l.cameras.label(), "sparse/0 (COLMAP text)");
+    }
+
+    #[test]
+    fn a_missing_piece_names_what_was_looked_for_and_the_folder_probably_forgotten() {
+        let tmp = tempfile::tempdir().unwrap();
+        let (data, model) = two_folders(tmp.path());
+        let e = SceneInputs::folder(&data)
+            .resolve()
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("no point cloud") && e.contains("-m MODEL"),
+            "{e}"
+        );
+        let e = SceneInputs::folder(&model)
+            .resolve()
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("no language features") && e.contains("-s DATA"),
+            "{e}"
+        );
+        let e = SceneInputs::folder(tmp.path().join("nowhere"))
+            .resolve()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("nowhere does not exist"), "{e}");
+        let e = SceneInputs {
+            source: Some(data.clone()),
+            model: Some(model.clone()),
+            ply: Some(tmp.path().join("x.ply")),
+            ..Default::default()
+        }
+        .resolve()
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("x.ply does not exist"), "{e}");
+        assert!(SceneInputs::default().resolve().is_err());
+    }
+
+    #[test]
+    fn uploads_are_discovered_in_either_layout() {
+        let tmp = tempfile::tempdir().unwrap();
+        // Two folders inside one wrapping folder, with an archiver's metadata beside them.
+        let wrap = tmp.path().join("up/room");
+        let (data, model) = two_folders(&wrap);
+        std::fs::create_dir_all(tmp.path().join("up/__MACOSX")).unwrap();
+        let found = SceneInputs::discover(&tmp.path().join("up")).unwrap();
+        assert_eq!(found.source, Some(data));
+        assert_eq!(found.model, Some(model));
+        // One merged folder, wrapped twice.
+        let merged = tmp.path().join("m/a/scene");
+        touch(&merged.join("point_cloud.ply"));
+        touch(&merged.join("language_features/v_s.npy"));
+        let found = SceneInputs::discover(&tmp.path().join("m")).unwrap();
+        assert_eq!(found, SceneInputs::folder(&merged));
+    }
 }

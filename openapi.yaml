@@ -44,7 +44,14 @@ paths:
                     type: object
                     properties:
                       available: {type: boolean}
-                      model: {type: string}
+                      models:
+                        type: array
+                        description: The encoders queries can name with model=NAME; the first is the default.
+                        items:
+                          type: object
+                          properties:
+                            name: {type: string}
+                            dim: {type: integer}
                       error: {type: string}
                   queue:
                     type: object
@@ -95,13 +102,18 @@ paths:
     post:
       summary: Upload a scene and queue its distillation
       description: |
-        The body is a tar, tar.gz or zip archive of a scene directory (FORMATS.md:
-        point_cloud.ply or point_cloud/iteration_*/point_cloud.ply, cameras.json or sparse/0,
-        language_features/<image>_s.npy + _f.npy), optionally wrapped in one top folder. Entries
-        must be plain files or directories with relative paths inside the archive (no `..`, no
-        absolute paths, no links or devices); the entry count and unpacked size are bounded. The
-        scene is checked (headers of every file, camera/feature join) and staged on disk before
-        the 202 is sent.
+        The body is a tar, tar.gz or zip archive (or the file part of a multipart/form-data
+        form, as `curl -F scene=@room.tgz` sends it) holding the scene in either layout:
+        one merged folder (point_cloud.ply or point_cloud/iteration_N/point_cloud.ply,
+        cameras.json or sparse/0, language_features/<image>_s.npy + _f.npy), or the two folders
+        LangSplat and 3DGS write side by side — a data folder (sparse/0/, language_features/)
+        and a model folder (point_cloud/iteration_N/point_cloud.ply, the highest N is taken;
+        cameras.json) — each found by what it holds, under any wrapping folders.
+        `scripts/pack-scene.sh DATA MODEL OUT.tar.gz` packs only what is needed. Entries must
+        be plain files or directories with relative paths inside the archive (no `..`, no
+        absolute paths, no links or devices); the entry count and unpacked size are bounded.
+        The scene is checked (headers of every file, camera/feature join) and staged on disk
+        before the 202 is sent. Error messages name files relative to the upload.
       parameters:
         - {name: name, in: query, schema: {type: string}, description: Display name (default the archive's top folder).}
         - {name: preset, in: query, schema: {type: string, enum: [lerf, scannet, dl3dv]}, description: Distillation preset (default lerf).}
@@ -117,6 +129,12 @@ paths:
           application/gzip: {schema: {type: string, format: binary}}
           application/zip: {schema: {type: string, format: binary}}
           application/octet-stream: {schema: {type: string, format: binary}}
+          multipart/form-data:
+            schema:
+              type: object
+              description: One file part (any field name) holding the archive; text parts are ignored (parameters go in the query string).
+              properties:
+                scene: {type: string, format: binary}
       responses:
         "202":
           description: Staged and queued.
@@ -193,6 +211,8 @@ paths:
         - {$ref: "#/components/parameters/Format"}
         - {name: camera, in: query, schema: {type: string}, description: Training camera name (format=png).}
         - {name: overlay, in: query, schema: {type: boolean}, description: "png: the RGB render with the selection tinted red instead of the alpha mask."}
+        - {$ref: "#/components/parameters/Model"}
+        - {$ref: "#/components/parameters/Strict"}
       responses:
         "200": {$ref: "#/components/responses/Selection"}
         "400": {$ref: "#/components/responses/Error"}
@@ -203,6 +223,7 @@ paths:
         "503": {$ref: "#/components/responses/Error"}
     post:
       summary: Select Gaussians by text or embedding
+      description: The parameters are in the JSON body; a query string is refused (400), never ignored.
       requestBody:
         required: true
         content:
@@ -214,9 +235,11 @@ paths:
                 embedding: {type: array, items: {type: number}, description: "Length D (the scene's feature dimension)."}
                 mode: {type: string, enum: [top1, multi]}
                 delta: {type: number}
-                format: {type: string, enum: [json, u32, bitmask, png]}
+                format: {type: string, enum: [json, indices, u32, bitmask, png]}
                 camera: {type: string}
                 overlay: {type: boolean}
+                model: {type: string, description: "The text encoder by name (see /readyz); default: the one the scene's features record, else the first."}
+                strict: {type: boolean, description: "Refuse (422 encoder_mismatch) instead of warning."}
       responses:
         "200": {$ref: "#/components/responses/Selection"}
         "400": {$ref: "#/components/responses/Error"}
@@ -230,7 +253,7 @@ paths:
       - {$ref: "#/components/parameters/SceneId"}
     post:
       summary: 3D semantic segmentation into a list of classes
-      description: Each cluster takes its most similar class; each Gaussian its cluster's class.
+      description: Each cluster takes its most similar class; each Gaussian its cluster's class. The parameters are in the JSON body; a query string is refused (400).
       requestBody:
         required: true
         content:
@@ -240,7 +263,9 @@ paths:
               properties:
                 classes: {type: array, items: {type: string}, description: Class names (encoded as text).}
                 embeddings: {type: array, items: {type: array, items: {type: number}}}
-                format: {type: string, enum: [json, u16], description: "json: counts per class; u16: one little-endian label per Gaussian, 65535 = none."}
+                format: {type: string, enum: [json, u16], description: "json: counts per class; u16: one little-endian label per Gaussian, 65535 = none (the label type of `lightsplat segment` too)."}
+                model: {type: string, description: "The text encoder by name (classes)."}
+                strict: {type: boolean, description: "Refuse (422 encoder_mismatch) instead of warning."}
       responses:
         "200":
           description: Labels.
@@ -252,6 +277,8 @@ paths:
                   scene: {type: string}
                   gaussians: {type: integer}
                   unlabeled: {type: integer}
+                  encoder: {$ref: "#/components/schemas/Encoder"}
+                  warning: {type: [string, "null"], description: "Why the answer may be noise (see select)."}
                   classes:
                     type: array
                     items:
@@ -306,10 +333,21 @@ components:
     Format:
       name: format
       in: query
-      schema: {type: string, enum: [json, u32, bitmask, png], default: json}
+      schema: {type: string, enum: [json, indices, u32, bitmask, png], default: json}
       description: |
-        json: clusters, count and indices; u32: little-endian Gaussian indices; bitmask: one bit
-        per Gaussian (bit i%8 of byte i/8); png: the selection's alpha from `camera`.
+        The formats of `lightsplat select --format` too. json: clusters, count and indices;
+        indices: whitespace-separated text; u32: little-endian Gaussian indices; bitmask: one
+        bit per Gaussian (bit i%8 of byte i/8); png: the selection's alpha from `camera`.
+    Model:
+      name: model
+      in: query
+      schema: {type: string}
+      description: "The text encoder by name (see /readyz); default: the one the scene's features record, else the first."
+    Strict:
+      name: strict
+      in: query
+      schema: {type: boolean, default: false}
+      description: "Refuse with 422 encoder_mismatch instead of answering with a warning."
   responses:
     Error:
       description: An error.
@@ -318,7 +356,15 @@ components:
           schema: {$ref: "#/components/schemas/Error"}
     Selection:
       description: |
-        The selection. Binary formats carry X-Lightsplat-Count and X-Lightsplat-Gaussians.
+        The selection. Binary and text formats carry X-Lightsplat-Count and
+        X-Lightsplat-Gaussians. A text query's answer names its encoder
+        (X-LightSplat-Encoder, and `encoder` in JSON) and, when the scene records another
+        encoder or the best cluster scores implausibly for the features' own space (best
+        cosine < 0.15 and < 0.12 above the median cluster), says so in X-LightSplat-Warning
+        and `warning`.
+      headers:
+        X-LightSplat-Encoder: {schema: {type: string}, description: The encoder of a text query.}
+        X-LightSplat-Warning: {schema: {type: string}, description: Why the answer may be noise.}
       content:
         application/json:
           schema:
@@ -337,6 +383,10 @@ components:
               count: {type: integer}
               gaussians: {type: integer}
               indices: {type: array, items: {type: integer}}
+              encoder: {$ref: "#/components/schemas/Encoder"}
+              warning: {type: [string, "null"]}
+        text/plain:
+          schema: {type: string, description: "format=indices"}
         application/octet-stream:
           schema: {type: string, format: binary}
         image/png:
@@ -352,8 +402,14 @@ components:
           properties:
             code:
               type: string
-              enum: [bad_request, bad_archive, unauthorized, not_found, no_route, method_not_allowed, not_ready, conflict, empty_field, too_large, unsupported_media_type, dimension_mismatch, queue_full, encoder_unavailable, shutting_down, internal]
+              enum: [bad_request, bad_archive, unauthorized, not_found, no_route, method_not_allowed, not_ready, conflict, empty_field, too_large, unsupported_media_type, dimension_mismatch, encoder_mismatch, queue_full, encoder_unavailable, shutting_down, internal]
             message: {type: string}
+    Encoder:
+      type: [object, "null"]
+      description: The text encoder that encoded the query (null for an embedding).
+      properties:
+        name: {type: string}
+        dim: {type: integer}
     Links:
       type: object
       properties:

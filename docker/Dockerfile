@@ -1,13 +1,22 @@
 # LightSplat query server image. Build from the repository root:
-#   docker build -f docker/Dockerfile -t lightsplat .
+#   docker build -f docker/Dockerfile -t lightsplat .                      # with the real CLIP
+#   docker build -f docker/Dockerfile --build-arg ENCODER=test -t lightsplat .   # offline: test encoder only
 #   docker run -p 7878:7878 -v lightsplat-data:/data lightsplat serve --demo
-# Both stages install through the scripts CI runs (scripts/setup.sh,
-# scripts/install-system-packages.sh), so CI exercises the image's install steps.
+# Every stage installs through the scripts CI runs (scripts/setup.sh,
+# scripts/install-system-packages.sh, scripts/fetch-clip.sh).
+#
+# ENCODER=clip (default) runs scripts/fetch-clip.sh at build time: OpenCLIP ViT-B-16 /
+# laion2b_s34b_b88k (what LangSplat's features speak) is exported to ONNX, checked against
+# open_clip, and installed where lightsplat looks first, so it is the image's default encoder.
+# That needs the internet (PyPI and the Hugging Face hub) during the build. ENCODER=test skips
+# it: the bundled test encoder (random weights; the demo's synthetic scenes) is then the default.
 #
 # NVIDIA GPUs: the GPU backend (wgpu on Vulkan) needs the host's NVIDIA Vulkan driver inside the
 # container: run with the NVIDIA Container Toolkit, `--gpus all` and
 # `-e NVIDIA_DRIVER_CAPABILITIES=compute,graphics,utility` (graphics mounts the Vulkan ICD).
 # Without a GPU the server runs on the CPU rasterizer.
+
+ARG ENCODER=clip
 
 FROM rust:1.95-bookworm AS build
 WORKDIR /src
@@ -17,14 +26,24 @@ COPY . .
 ENV LIGHTSPLAT_CACHE=/opt/lightsplat/cache
 RUN bash scripts/setup.sh && cargo build --release --locked
 
+# The real CLIP text tower, exported and verified.
+FROM build AS encoder-clip
+RUN bash scripts/fetch-clip.sh && rm -rf /opt/lightsplat/cache/clip-venv
+
+# No download: only the bundled test encoder.
+FROM build AS encoder-test
+RUN mkdir -p /opt/lightsplat/cache/models
+
+FROM encoder-${ENCODER} AS encoder
+
 FROM debian:bookworm-slim AS runtime
 COPY scripts/install-system-packages.sh /tmp/
 RUN bash /tmp/install-system-packages.sh runtime && rm -rf /var/lib/apt/lists/* /tmp/install-system-packages.sh
 COPY --from=build /src/target/release/lightsplat /usr/local/bin/lightsplat
-COPY --from=build /opt/lightsplat/cache /opt/lightsplat/cache
-COPY --from=build /src/models /opt/lightsplat/models
+COPY --from=encoder /opt/lightsplat/cache /opt/lightsplat/cache
+# The binary looks for the bundled test encoder where it was built (/src/models).
+COPY --from=build /src/models /src/models
 ENV LIGHTSPLAT_CACHE=/opt/lightsplat/cache \
-    LIGHTSPLAT_MODEL=/opt/lightsplat/models/test-encoder/model.onnx \
     LIGHTSPLAT_ADDR=0.0.0.0:7878 \
     LIGHTSPLAT_DATA=/data
 VOLUME /data

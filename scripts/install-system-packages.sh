@@ -2,7 +2,7 @@
 # Debian packages LightSplat needs, installed only when missing (idempotent). The same script
 # runs in CI (through scripts/setup.sh) and in both stages of docker/Dockerfile, so the image
 # is built by the steps CI exercises.
-#   scripts/install-system-packages.sh build     # building and testing: python3 + pip (fetching ONNX Runtime),
+#   scripts/install-system-packages.sh build     # building and testing: python3 + pip + venv (fetching ONNX Runtime, CLIP),
 #                                                # ca-certificates, Mesa >= 25 lavapipe (software Vulkan)
 #   scripts/install-system-packages.sh runtime   # running the server image: ca-certificates, curl (health
 #                                                # check), Mesa >= 25 lavapipe for hosts without a GPU
@@ -16,6 +16,8 @@ case "$role" in
   build)
     have_cmd python3 || need+=(python3)
     python3 -m pip --version >/dev/null 2>&1 || need+=(python3-pip)
+    # scripts/fetch-clip.sh makes a venv (Debian's python3 needs python3-venv for that).
+    python3 -c "import ensurepip, venv" >/dev/null 2>&1 || need+=(python3-venv)
     [ -e /etc/ssl/certs/ca-certificates.crt ] || need+=(ca-certificates)
     ;;
   runtime)

@@ -906,6 +906,35 @@ fn two_folder_layout_gives_the_same_field_from_the_cli_and_an_upload() {
         .unwrap();
     let local = std::fs::read(field.join("field.safetensors")).unwrap();
     assert!(served.as_ref() == local.as_slice(), "the fields differ");
+
+    // scripts/pack-scene.sh packs only what is needed of the two folders; the same field again.
+    let packed = tmp.path().join("packed.tar.gz");
+    let script = lightsplat_testkit::workspace_root().join("scripts/pack-scene.sh");
+    let o = Command::new("bash")
+        .arg(&script)
+        .arg(&data)
+        .arg(&model)
+        .arg(&packed)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r = upload(&c, &s, std::fs::read(&packed).unwrap(), "?noise=50");
+    assert_eq!(r.status().as_u16(), 202);
+    let id = r.json::<Value>().unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    wait_status(&c, &s, &id, "ready");
+    let served = c
+        .get(s.url(&format!("/scenes/{id}/field")))
+        .send()
+        .unwrap()
+        .bytes()
+        .unwrap();
+    assert!(
+        served.as_ref() == local.as_slice(),
+        "the packed upload's field differs"
+    );
     s.stop();
 }
 

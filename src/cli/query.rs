@@ -8,7 +8,7 @@ use clap::Args;
 use lightsplat_core::field::Field;
 use lightsplat_core::query::{self, SelectionFormat};
 use lightsplat_core::render::{Backend, CpuBackend};
-use lightsplat_core::scene::{cameras, Camera, SceneSource};
+use lightsplat_core::scene::{cameras, Camera, SceneInputs, SceneSource};
 
 use super::{
     check_text_query, emit, emit_bytes, feature_encoder, open_encoder, QueryArgs, QuerySource,
@@ -160,11 +160,27 @@ pub fn segment(a: SegmentArgs, quiet: bool) -> Result<()> {
 pub struct RenderArgs {
     /// Field directory written by `distill`.
     pub field: PathBuf,
-    /// The scene the field was distilled from (its PLY and cameras).
-    #[arg(long)]
-    pub scene: PathBuf,
+    /// The scene the field was distilled from (its PLY and cameras), as one folder.
+    #[arg(long, required_unless_present_any = ["source", "model_path"], conflicts_with_all = ["source", "model_path"])]
+    pub scene: Option<PathBuf>,
+    /// The scene's data folder (LangSplat -s), with --model-path.
+    #[arg(
+        short = 's',
+        long = "source",
+        value_name = "DATA",
+        requires = "model_path"
+    )]
+    pub source: Option<PathBuf>,
+    /// The scene's 3DGS model folder (LangSplat -m), with --source.
+    #[arg(
+        short = 'm',
+        long = "model-path",
+        value_name = "MODEL",
+        requires = "source"
+    )]
+    pub model_path: Option<PathBuf>,
     #[command(flatten)]
-    pub source: QuerySource,
+    pub query_source: QuerySource,
     /// Camera name (image name without extension).
     #[arg(long)]
     pub camera: String,
@@ -201,17 +217,25 @@ fn find_camera(a: &RenderArgs, source: &SceneSource) -> Result<Camera> {
 
 pub fn render(a: RenderArgs, quiet: bool) -> Result<()> {
     let (field, meta) = Field::load(&a.field)?;
-    let source = SceneSource::open(&a.scene)?;
+    let inputs = match &a.scene {
+        Some(dir) => SceneInputs::folder(dir),
+        None => SceneInputs {
+            source: a.source.clone(),
+            model: a.model_path.clone(),
+            ..Default::default()
+        },
+    };
+    let source = SceneSource::open_inputs(&inputs)?;
     let gaussians = source.load_gaussians(false)?;
     meta.check_scene(&source.ply_path, gaussians.len())?;
     let camera = find_camera(&a, &source)?;
-    let q = a.source.query(field.dim)?;
+    let q = a.query_source.query(field.dim)?;
     let selection = query::select(&field, &q.embedding, a.query.mode())?;
     check_text_query(
         q.encoder.as_ref(),
         meta.feature_encoder.as_ref(),
         || Ok(query::score_summary(&field, &q.embedding)?),
-        a.source.strict,
+        a.query_source.strict,
         quiet,
     )?;
     let alpha = query::render_selection(&CpuBackend, &gaussians, &camera, &selection)?;

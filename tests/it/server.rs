@@ -569,6 +569,12 @@ fn bad_uploads_get_4xx_and_the_server_stays_healthy() {
             "{what}: {msg}"
         );
         assert!(!msg.is_empty(), "{what}");
+        // Messages name the upload's files, never the server's own directories.
+        let data_dir = tmp.path().display().to_string();
+        assert!(
+            !msg.contains(&data_dir) && !msg.contains("staging"),
+            "{what}: {msg}"
+        );
         let h = c.get(s.url("/healthz")).send().unwrap();
         assert_eq!(h.status().as_u16(), 200, "after {what}");
     }

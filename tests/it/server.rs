@@ -125,6 +125,23 @@ fn upload(c: &Client, s: &Server, body: Vec<u8>, query: &str) -> reqwest::blocki
         .unwrap()
 }
 
+/// Uploads `archive`, waits until its scene is ready, and downloads its field.
+fn distilled_field(c: &Client, s: &Server, archive: Vec<u8>, query: &str) -> Vec<u8> {
+    let r = upload(c, s, archive, query);
+    assert_eq!(r.status().as_u16(), 202);
+    let id = r.json::<Value>().unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    wait_status(c, s, &id, "ready");
+    c.get(s.url(&format!("/scenes/{id}/field")))
+        .send()
+        .unwrap()
+        .bytes()
+        .unwrap()
+        .to_vec()
+}
+
 fn wait_status(c: &Client, s: &Server, id: &str, want: &str) -> Value {
     let deadline = Instant::now() + Duration::from_secs(300);
     loop {
@@ -897,21 +914,9 @@ fn two_folder_layout_gives_the_same_field_from_the_cli_and_an_upload() {
         b.append_dir_all("upload", &room).unwrap();
         b.into_inner().unwrap().finish().unwrap()
     };
-    let r = upload(&c, &s, gz, "?noise=50");
-    assert_eq!(r.status().as_u16(), 202);
-    let id = r.json::<Value>().unwrap()["id"]
-        .as_str()
-        .unwrap()
-        .to_string();
-    wait_status(&c, &s, &id, "ready");
-    let served = c
-        .get(s.url(&format!("/scenes/{id}/field")))
-        .send()
-        .unwrap()
-        .bytes()
-        .unwrap();
+    let served = distilled_field(&c, &s, gz, "?noise=50");
     let local = std::fs::read(field.join("field.safetensors")).unwrap();
-    assert!(served.as_ref() == local.as_slice(), "the fields differ");
+    assert!(served == local, "the fields differ");
 
     // scripts/pack-scene.sh packs only what is needed of the two folders; the same field again.
     let packed = tmp.path().join("packed.tar.gz");
@@ -924,23 +929,8 @@ fn two_folder_layout_gives_the_same_field_from_the_cli_and_an_upload() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let r = upload(&c, &s, std::fs::read(&packed).unwrap(), "?noise=50");
-    assert_eq!(r.status().as_u16(), 202);
-    let id = r.json::<Value>().unwrap()["id"]
-        .as_str()
-        .unwrap()
-        .to_string();
-    wait_status(&c, &s, &id, "ready");
-    let served = c
-        .get(s.url(&format!("/scenes/{id}/field")))
-        .send()
-        .unwrap()
-        .bytes()
-        .unwrap();
-    assert!(
-        served.as_ref() == local.as_slice(),
-        "the packed upload's field differs"
-    );
+    let served = distilled_field(&c, &s, std::fs::read(&packed).unwrap(), "?noise=50");
+    assert!(served == local, "the packed upload's field differs");
     s.stop();
 }
 

@@ -561,6 +561,14 @@ async fn select_post(
     run_select(st, id, req).await
 }
 
+/// The `encoder` of a JSON answer: `{name, dim}`, null for an embedding query.
+fn encoder_json(encoder: Option<&FeatureEncoder>) -> serde_json::Value {
+    encoder.map_or(
+        serde_json::Value::Null,
+        |e| json!({"name": e.name, "dim": e.dim}),
+    )
+}
+
 /// `X-LightSplat-Encoder` (the encoder of a text query) and `X-LightSplat-Warning`, on every
 /// format. Header values are visible ASCII: anything else is replaced.
 fn query_headers(r: &mut Response, encoder: Option<&FeatureEncoder>, warning: Option<&str>) {
@@ -627,7 +635,7 @@ async fn run_select(
                 "count": count,
                 "gaussians": n,
                 "indices": sel.indices,
-                "encoder": answer.encoder.as_ref().map(|e| json!({"name": e.name, "dim": e.dim})),
+                "encoder": encoder_json(answer.encoder.as_ref()),
                 "warning": answer.warning,
             }))
             .into_response(),
@@ -756,13 +764,17 @@ async fn segment(
                     "gaussians": resident.field.n_gaussians(),
                     "classes": classes,
                     "unlabeled": unlabeled,
-                    "encoder": answer.encoder.as_ref().map(|e| json!({"name": e.name, "dim": e.dim})),
+                    "encoder": encoder_json(answer.encoder.as_ref()),
                     "warning": answer.warning,
                 }))
                 .into_response()
             }
         };
-        query_headers(&mut response, answer.encoder.as_ref(), answer.warning.as_deref());
+        query_headers(
+            &mut response,
+            answer.encoder.as_ref(),
+            answer.warning.as_deref(),
+        );
         Ok(response)
     })
     .await;

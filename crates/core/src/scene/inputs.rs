@@ -149,7 +149,7 @@ fn check_folder(p: &Path, what: &str) -> Result<(), SceneError> {
 
 /// A PLY and its iteration, in `dir` (`point_cloud.ply`, or the highest
 /// `point_cloud/iteration_<N>/point_cloud.ply`).
-fn find_ply(dir: &Path) -> Option<(PathBuf, Option<u64>, Vec<u64>)> {
+pub(crate) fn find_ply(dir: &Path) -> Option<(PathBuf, Option<u64>, Vec<u64>)> {
     let direct = dir.join("point_cloud.ply");
     if direct.is_file() {
         return Some((direct, None, Vec::new()));

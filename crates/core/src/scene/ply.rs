@@ -22,37 +22,15 @@ pub use write::{write_ply, RawGaussians};
 /// `point_cloud.ply` at the scene root, else the highest-numbered
 /// `point_cloud/iteration_<N>/point_cloud.ply` (the 3DGS trainer's output layout).
 pub fn find_point_cloud(scene_root: &Path) -> Result<PathBuf, SceneError> {
-    let direct = scene_root.join("point_cloud.ply");
-    if direct.is_file() {
-        return Ok(direct);
-    }
-    let iter_dir = scene_root.join("point_cloud");
-    let mut best: Option<(u64, PathBuf)> = None;
-    // A missing or unreadable directory simply means "no iterations"; the error below names it.
-    if let Ok(entries) = std::fs::read_dir(&iter_dir) {
-        for entry in entries.flatten() {
-            let name = entry.file_name();
-            let Some(n) = name
-                .to_str()
-                .and_then(|s| s.strip_prefix("iteration_"))
-                .and_then(|s| s.parse::<u64>().ok())
-            else {
-                continue;
-            };
-            let candidate = entry.path().join("point_cloud.ply");
-            // Compare numerically: "iteration_7000" < "iteration_30000" although not as strings.
-            if candidate.is_file() && best.as_ref().is_none_or(|(b, _)| n > *b) {
-                best = Some((n, candidate));
-            }
-        }
-    }
-    best.map(|(_, p)| p).ok_or_else(|| {
-        SceneError::Missing(format!(
-            "no point cloud: neither {} nor {}/iteration_<N>/point_cloud.ply exists",
-            direct.display(),
-            iter_dir.display()
-        ))
-    })
+    super::inputs::find_ply(scene_root)
+        .map(|(path, _, _)| path)
+        .ok_or_else(|| {
+            SceneError::Missing(format!(
+                "no point cloud: neither {} nor {}/iteration_<N>/point_cloud.ply exists",
+                scene_root.join("point_cloud.ply").display(),
+                scene_root.join("point_cloud").display()
+            ))
+        })
 }
 
 /// Records decoded per read call; bounds the chunk buffer to a few MiB whatever the file size.

@@ -142,6 +142,22 @@ impl FieldMeta {
         })
     }
 
+    /// The metadata of this field's subset for an edited PLY at `ply` with `n_gaussians`: the
+    /// scene identity names the new PLY (its size and hash), everything else is kept.
+    pub fn for_edited_ply(&self, ply: &Path, n_gaussians: usize) -> Result<FieldMeta, FieldError> {
+        let mut meta = self.clone();
+        meta.scene.ply = ply
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        meta.scene.ply_iteration = None;
+        meta.scene.ply_iterations = Vec::new();
+        meta.scene.ply_bytes = std::fs::metadata(ply).map_err(io_err(ply))?.len();
+        meta.scene.ply_xxh3 = file_xxh3(ply).map_err(io_err(ply))?;
+        meta.scene.gaussians = n_gaussians;
+        Ok(meta)
+    }
+
     /// Refuses a scene whose PLY is not the one the field was distilled from.
     pub fn check_scene(&self, ply_path: &Path, n_gaussians: usize) -> Result<(), FieldError> {
         if n_gaussians != self.scene.gaussians {

@@ -58,6 +58,29 @@ impl Field {
     pub fn cluster_feature(&self, c: usize) -> &[f32] {
         &self.cluster_features[c * self.dim..(c + 1) * self.dim]
     }
+    /// The field of the Gaussians where `keep` is true (an edited scene that dropped some):
+    /// their ids in order, the cluster table and provenance as they were, sizes recounted.
+    pub fn subset(&self, keep: &[bool]) -> Field {
+        let cluster_ids: Vec<u16> = self
+            .cluster_ids
+            .iter()
+            .zip(keep)
+            .filter(|(_, &k)| k)
+            .map(|(&id, _)| id)
+            .collect();
+        let mut cluster_sizes = vec![0u32; self.n_clusters()];
+        for &id in &cluster_ids {
+            if let Some(s) = cluster_sizes.get_mut(id as usize) {
+                *s += 1;
+            }
+        }
+        Field {
+            cluster_ids,
+            cluster_sizes,
+            ..self.clone()
+        }
+    }
+
     /// Bytes the field keeps in memory for queries (ids + cluster table).
     pub fn resident_bytes(&self) -> usize {
         self.cluster_ids.len() * 2 + self.cluster_features.len() * 4 + self.cluster_sizes.len() * 4

@@ -5,6 +5,7 @@
 //! reader allocates a map per vertex, which is far too slow and large for millions of Gaussians.
 
 mod header;
+mod stream;
 mod write;
 
 #[cfg(test)]
@@ -17,6 +18,7 @@ use std::path::{Path, PathBuf};
 use super::{Gaussians, SceneError};
 use header::{Field, VertexLayout};
 
+pub use stream::{get_f32, set_f32, GaussianOffsets, PlyStream, Record};
 pub use write::{write_ply, RawGaussians};
 
 /// `point_cloud.ply` at the scene root, else the highest-numbered

@@ -21,6 +21,11 @@ pub(super) struct Field {
 }
 
 impl Field {
+    /// Whether the property is a little-endian f32 (what 3DGS writes; edits need it).
+    pub fn is_f32(&self) -> bool {
+        matches!(self.ty, ScalarType::Float)
+    }
+
     /// Little-endian decode, converted to f32. `None` only if the record is too short, which the
     /// layout computation rules out.
     pub fn decode(&self, rec: &[u8]) -> Option<f32> {
@@ -54,6 +59,10 @@ pub(super) struct VertexLayout {
     pub opacity: Field,
     /// In `Gaussians::sh` order: `[coeff j][channel c]`, j = 0 being `f_dc_c`.
     pub sh_fields: Vec<Field>,
+    /// The header as it is in the file, up to and including `end_header\n`.
+    pub header: Vec<u8>,
+    /// Whether other elements follow the vertices.
+    pub after_vertex: bool,
 }
 
 pub(super) fn scalar_size(t: &ScalarType) -> usize {
@@ -120,7 +129,8 @@ pub(super) fn read_layout(
     let vertex =
         vertex.ok_or_else(|| SceneError::malformed(path, "no `vertex` element in header"))?;
     let record_size = record_size(path, vertex)?;
-    let layout = locate_fields(path, vertex, record_size, body_skip)?;
+    let mut layout = locate_fields(path, vertex, record_size, body_skip)?;
+    layout.after_vertex = after_vertex;
 
     let have = file_len.saturating_sub(bytes.len() as u64);
     let need = (vertex.count as u64)
@@ -148,6 +158,7 @@ pub(super) fn read_layout(
             ),
         ));
     }
+    layout.header = bytes;
     Ok(layout)
 }
 
@@ -290,5 +301,7 @@ fn locate_fields(
         rotation: [get("rot_0")?, get("rot_1")?, get("rot_2")?, get("rot_3")?],
         opacity: get("opacity")?,
         sh_fields,
+        header: Vec::new(),
+        after_vertex: false,
     })
 }

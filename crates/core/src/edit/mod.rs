@@ -1,0 +1,664 @@
+//! Text-driven editing and export (knows no HTTP): a list of operations applied to a selection
+//! of Gaussians, written as an INRIA PLY that keeps every property of the input, in its order,
+//! bit for bit for every Gaussian the edit does not touch.
+//!
+//! A selection is a cluster query (an embedding with a mode), cluster ids or explicit Gaussian
+//! indices, optionally dilated to every Gaussian within a radius of a selected one
+//! ([`Selector`]). The operations ([`Op`]) chain in order: `remove` and `extract` change which
+//! Gaussians are written, the others change the selected ones. Geometry is edited in the PLY's
+//! own (pre-activation) terms: positions, log-scales, quaternions, opacity logits, SH
+//! coefficients. Rotations and scalings are about the selection's centroid (where earlier
+//! translations moved it); a rotation turns positions, orientations and the SH bands 1–3
+//! together, so the colour keeps facing the same way relative to the object.
+//!
+//! [`write`] streams the input PLY record by record: memory is a flag per Gaussian and one
+//! chunk of records, whatever the scene's size.
+
+mod sh_rotation;
+pub mod write;
+
+use serde::{Deserialize, Serialize};
+
+use crate::field::{Field, NO_CLUSTER};
+use crate::query::{self, SelectMode};
+
+pub use write::{write_edited, write_labelled, write_segmentation_colours, EditSummary};
+
+/// `0.5 + C0 · f_dc` is the colour the SH DC term gives.
+pub const SH_C0: f32 = 0.282_094_79;
+
+#[derive(Debug, thiserror::Error)]
+pub enum EditError {
+    #[error("{0}")]
+    BadOp(String),
+    #[error("{0}")]
+    BadSelection(String),
+    #[error("the selection is empty: nothing to edit ({0})")]
+    EmptySelection(String),
+    #[error(transparent)]
+    Query(#[from] query::QueryError),
+    #[error(transparent)]
+    Scene(#[from] crate::scene::SceneError),
+}
+
+/// One editing operation on the selected Gaussians.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "op", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Op {
+    /// Drop the selection.
+    Remove,
+    /// Keep only the selection.
+    Extract,
+    /// Multiply the opacity by `factor` (≥ 0; the result is clamped below 1).
+    Opacity { factor: f32 },
+    /// Set the colour to `color` (sRGB `#rrggbb`): the SH DC term, with the higher bands
+    /// multiplied by `bands` (default 0: the colour is the same from every view).
+    Recolor {
+        color: String,
+        #[serde(default)]
+        bands: f32,
+    },
+    /// Blend the colour towards `color` by `amount` in [0, 1] (the higher bands fade by the
+    /// same amount).
+    Tint { color: String, amount: f32 },
+    /// Move by `offset` (world units).
+    Translate { offset: [f32; 3] },
+    /// Rotate about the selection's centroid by a unit quaternion (w, x, y, z), or by
+    /// `degrees` about `axis`.
+    Rotate {
+        #[serde(default)]
+        quaternion: Option<[f64; 4]>,
+        #[serde(default)]
+        axis: Option<[f64; 3]>,
+        #[serde(default)]
+        degrees: Option<f64>,
+    },
+    /// Scale about the selection's centroid by `factor` (> 0): positions and Gaussian sizes.
+    /// `enlarge` is the same operation.
+    #[serde(alias = "enlarge")]
+    Scale { factor: f32 },
+}
+
+/// `#rrggbb` (or `rrggbb`) → linear values in [0, 1] (3DGS colours are the images' sRGB values,
+/// so no gamma is applied).
+pub fn parse_color(s: &str) -> Result<[f32; 3], EditError> {
+    let hex = s.trim().trim_start_matches('#');
+    let bad = || EditError::BadOp(format!("colour {s:?}: expected #rrggbb"));
+    if hex.len() != 6 || !hex.chars().all(|c| c.is_ascii_hexdigit()) {
+        return Err(bad());
+    }
+    let byte = |i: usize| u8::from_str_radix(&hex[i..i + 2], 16).map_err(|_| bad());
+    Ok([byte(0)?, byte(2)?, byte(4)?].map(|b| b as f32 / 255.0))
+}
+
+fn numbers<const N: usize>(what: &str, s: &str) -> Result<[f64; N], EditError> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    if parts.len() != N {
+        return Err(EditError::BadOp(format!(
+            "{what}: expected {N} comma-separated numbers, got {s:?}"
+        )));
+    }
+    let mut out = [0.0; N];
+    for (o, p) in out.iter_mut().zip(parts) {
+        *o = p
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| EditError::BadOp(format!("{what}: {p:?} is not a finite number")))?;
+    }
+    Ok(out)
+}
+
+impl std::str::FromStr for Op {
+    type Err = EditError;
+
+    /// The command line's form: `remove`, `extract`, `opacity=0.5`, `recolor=#ff3030[,BANDS]`,
+    /// `tint=#00ff00,0.5`, `translate=x,y,z`, `rotate=x,y,z,DEGREES` (axis-angle) or
+    /// `rotate=q:w,x,y,z`, `scale=1.5` (or `enlarge=1.5`).
+    fn from_str(s: &str) -> Result<Op, EditError> {
+        let (name, arg) = match s.split_once('=') {
+            Some((n, a)) => (n.trim(), Some(a.trim())),
+            None => (s.trim(), None),
+        };
+        let need = |what: &str| {
+            arg.ok_or_else(|| EditError::BadOp(format!("{name} needs a value: {name}={what}")))
+        };
+        let op = match name {
+            "remove" => Op::Remove,
+            "extract" => Op::Extract,
+            "opacity" => Op::Opacity {
+                factor: numbers::<1>("opacity", need("FACTOR")?)?[0] as f32,
+            },
+            "recolor" | "recolour" => {
+                let v = need("#rrggbb[,BANDS]")?;
+                let (color, bands) = match v.split_once(',') {
+                    Some((c, b)) => (c, numbers::<1>("recolor bands", b)?[0] as f32),
+                    None => (v, 0.0),
+                };
+                Op::Recolor {
+                    color: color.to_string(),
+                    bands,
+                }
+            }
+            "tint" => {
+                let v = need("#rrggbb,AMOUNT")?;
+                let (color, amount) = v.split_once(',').ok_or_else(|| {
+                    EditError::BadOp(format!("tint={v}: expected #rrggbb,AMOUNT"))
+                })?;
+                Op::Tint {
+                    color: color.to_string(),
+                    amount: numbers::<1>("tint amount", amount)?[0] as f32,
+                }
+            }
+            "translate" | "move" => Op::Translate {
+                offset: numbers::<3>("translate", need("X,Y,Z")?)?.map(|v| v as f32),
+            },
+            "rotate" => {
+                let v = need("X,Y,Z,DEGREES or q:W,X,Y,Z")?;
+                match v.strip_prefix("q:") {
+                    Some(q) => Op::Rotate {
+                        quaternion: Some(numbers::<4>("rotate quaternion", q)?),
+                        axis: None,
+                        degrees: None,
+                    },
+                    None => {
+                        let a = numbers::<4>("rotate axis and degrees", v)?;
+                        Op::Rotate {
+                            quaternion: None,
+                            axis: Some([a[0], a[1], a[2]]),
+                            degrees: Some(a[3]),
+                        }
+                    }
+                }
+            }
+            "scale" | "enlarge" => Op::Scale {
+                factor: numbers::<1>("scale", need("FACTOR")?)?[0] as f32,
+            },
+            other => {
+                return Err(EditError::BadOp(format!(
+                    "unknown operation {other:?} (remove, extract, opacity, recolor, tint, \
+                     translate, rotate, scale/enlarge)"
+                )))
+            }
+        };
+        op.check()?;
+        Ok(op)
+    }
+}
+
+impl Op {
+    /// Refuses values that cannot mean anything.
+    pub fn check(&self) -> Result<(), EditError> {
+        let bad = |m: String| Err(EditError::BadOp(m));
+        match self {
+            Op::Opacity { factor } if !(factor.is_finite() && *factor >= 0.0) => bad(format!(
+                "opacity factor must be a finite number ≥ 0, got {factor}"
+            )),
+            Op::Recolor { color, bands } => {
+                parse_color(color)?;
+                if !bands.is_finite() {
+                    return bad(format!("recolor bands must be finite, got {bands}"));
+                }
+                Ok(())
+            }
+            Op::Tint { color, amount } => {
+                parse_color(color)?;
+                if !(0.0..=1.0).contains(amount) {
+                    return bad(format!("tint amount must be in [0, 1], got {amount}"));
+                }
+                Ok(())
+            }
+            Op::Translate { offset } if offset.iter().any(|v| !v.is_finite()) => {
+                bad(format!("translate offset must be finite, got {offset:?}"))
+            }
+            Op::Rotate { .. } => self.rotation().map(|_| ()),
+            Op::Scale { factor } if !(factor.is_finite() && *factor > 0.0) => bad(format!(
+                "scale factor must be a finite number > 0, got {factor}"
+            )),
+            _ => Ok(()),
+        }
+    }
+
+    /// The unit quaternion (w, x, y, z) of a rotation.
+    fn rotation(&self) -> Result<[f64; 4], EditError> {
+        let Op::Rotate {
+            quaternion,
+            axis,
+            degrees,
+        } = self
+        else {
+            return Err(EditError::BadOp("not a rotation".into()));
+        };
+        let q = match (quaternion, axis, degrees) {
+            (Some(q), None, None) => *q,
+            (None, Some(a), Some(d)) => {
+                let n = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+                if !(n > 0.0 && n.is_finite() && d.is_finite()) {
+                    return Err(EditError::BadOp(format!(
+                        "rotate needs a non-zero finite axis and finite degrees, got {a:?}, {d}"
+                    )));
+                }
+                let (s, c) = (d.to_radians() / 2.0).sin_cos();
+                [c, s * a[0] / n, s * a[1] / n, s * a[2] / n]
+            }
+            _ => {
+                return Err(EditError::BadOp(
+                    "rotate takes either a quaternion or an axis with degrees".into(),
+                ))
+            }
+        };
+        let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if !(n > 0.0 && n.is_finite()) {
+            return Err(EditError::BadOp(format!(
+                "rotate quaternion must be non-zero and finite, got {q:?}"
+            )));
+        }
+        Ok(q.map(|v| v / n))
+    }
+}
+
+/// What to select.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Selector {
+    /// The clusters a query embedding selects under `mode`.
+    Query {
+        embedding: Vec<f32>,
+        mode: SelectMode,
+    },
+    /// These clusters.
+    Clusters(Vec<u16>),
+    /// These Gaussians.
+    Indices(Vec<u32>),
+}
+
+/// One flag per Gaussian: the Gaussians `selector` names, then every Gaussian within `dilate`
+/// (world units) of a selected one, when given.
+pub fn select(
+    field: &Field,
+    selector: &Selector,
+    dilate: Option<(f32, &[[f32; 3]])>,
+) -> Result<Vec<bool>, EditError> {
+    let n = field.n_gaussians();
+    let mut mask = vec![false; n];
+    match selector {
+        Selector::Query { embedding, mode } => {
+            for i in query::select(field, embedding, *mode)?.indices {
+                mask[i as usize] = true;
+            }
+        }
+        Selector::Clusters(ids) => {
+            if let Some(bad) = ids.iter().find(|&&c| c as usize >= field.n_clusters()) {
+                return Err(EditError::BadSelection(format!(
+                    "cluster {bad} does not exist (the field has {})",
+                    field.n_clusters()
+                )));
+            }
+            let mut wanted = vec![false; field.n_clusters()];
+            for &c in ids {
+                wanted[c as usize] = true;
+            }
+            for (m, &id) in mask.iter_mut().zip(&field.cluster_ids) {
+                *m = id != NO_CLUSTER && wanted[id as usize];
+            }
+        }
+        Selector::Indices(ids) => {
+            for &i in ids {
+                let slot = mask.get_mut(i as usize).ok_or_else(|| {
+                    EditError::BadSelection(format!(
+                        "Gaussian index {i} out of range (the scene has {n})"
+                    ))
+                })?;
+                *slot = true;
+            }
+        }
+    }
+    if let Some((radius, positions)) = dilate {
+        if positions.len() != n {
+            return Err(EditError::BadSelection(format!(
+                "{} positions for {n} Gaussians",
+                positions.len()
+            )));
+        }
+        if !(radius.is_finite() && radius > 0.0) {
+            return Err(EditError::BadSelection(format!(
+                "dilation radius must be > 0, got {radius}"
+            )));
+        }
+        mask = dilated(&mask, positions, radius);
+    }
+    Ok(mask)
+}
+
+/// Every Gaussian within `radius` of a selected one, through a uniform grid of cell `radius`.
+fn dilated(mask: &[bool], positions: &[[f32; 3]], radius: f32) -> Vec<bool> {
+    use std::collections::HashMap;
+    let cell = |p: &[f32; 3]| p.map(|v| (v / radius).floor() as i64);
+    let mut grid: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
+    for (i, p) in positions.iter().enumerate() {
+        if mask[i] {
+            grid.entry(cell(p)).or_default().push(i as u32);
+        }
+    }
+    let r2 = radius * radius;
+    positions
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            if mask[i] {
+                return true;
+            }
+            let c = cell(p);
+            for dx in -1..=1 {
+                for dy in -1..=1 {
+                    for dz in -1..=1 {
+                        if let Some(list) = grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
+                            for &j in list {
+                                let q = positions[j as usize];
+                                let d2 = (p[0] - q[0]).powi(2)
+                                    + (p[1] - q[1]).powi(2)
+                                    + (p[2] - q[2]).powi(2);
+                                if d2 <= r2 {
+                                    return true;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            false
+        })
+        .collect()
+}
+
+/// One operation with everything per-Gaussian application needs, precomputed.
+#[derive(Debug, Clone)]
+enum Step {
+    Opacity(f32),
+    /// New DC term, factor on the higher bands.
+    Recolor([f32; 3], f32),
+    /// Target DC, amount.
+    Tint([f32; 3], f32),
+    Translate([f32; 3]),
+    /// Centre, rotation matrix, quaternion (w, x, y, z), SH band matrices for l = 1..3.
+    Rotate([f64; 3], [[f64; 3]; 3], [f64; 4], Box<[Vec<f64>; 3]>),
+    /// Centre, factor.
+    Scale([f64; 3], f64),
+}
+
+/// The operations, resolved against the selection: which Gaussians are written, and what
+/// happens to the selected ones.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// Per Gaussian: written at all.
+    pub keep: Vec<bool>,
+    /// Per Gaussian: changed by the steps (a kept, selected Gaussian).
+    pub edit: Vec<bool>,
+    steps: Vec<Step>,
+}
+
+fn dc_of(color: [f32; 3]) -> [f32; 3] {
+    color.map(|c| (c - 0.5) / SH_C0)
+}
+
+fn quat_matrix(q: [f64; 4]) -> [[f64; 3]; 3] {
+    crate::math::unit_quaternion_matrix(q)
+}
+
+impl Plan {
+    /// Resolves `ops` for the selection `mask`; `positions` are the scene's, for centroids.
+    pub fn new(mask: &[bool], ops: &[Op], positions: &[[f32; 3]]) -> Result<Plan, EditError> {
+        if ops.is_empty() {
+            return Err(EditError::BadOp("no operation given".into()));
+        }
+        let n = mask.len();
+        if positions.len() != n {
+            return Err(EditError::BadSelection(format!(
+                "{} positions for {n} Gaussians",
+                positions.len()
+            )));
+        }
+        let count = mask.iter().filter(|&&m| m).count();
+        if count == 0 {
+            return Err(EditError::EmptySelection(
+                "no Gaussian matched; try --mode multi, a larger δ or other clusters".into(),
+            ));
+        }
+        let mut centroid = [0.0f64; 3];
+        for (p, _) in positions.iter().zip(mask).filter(|(_, &m)| m) {
+            for k in 0..3 {
+                centroid[k] += p[k] as f64;
+            }
+        }
+        centroid = centroid.map(|c| c / count as f64);
+        let mut keep = vec![true; n];
+        let mut selected_alive = true;
+        let mut steps = Vec::new();
+        for op in ops {
+            op.check()?;
+            match op {
+                Op::Remove => {
+                    for (k, &m) in keep.iter_mut().zip(mask) {
+                        if m {
+                            *k = false;
+                        }
+                    }
+                    selected_alive = false;
+                }
+                Op::Extract => {
+                    for (k, &m) in keep.iter_mut().zip(mask) {
+                        if !m {
+                            *k = false;
+                        }
+                    }
+                }
+                Op::Opacity { factor } => steps.push(Step::Opacity(*factor)),
+                Op::Recolor { color, bands } => {
+                    steps.push(Step::Recolor(dc_of(parse_color(color)?), *bands))
+                }
+                Op::Tint { color, amount } => {
+                    steps.push(Step::Tint(dc_of(parse_color(color)?), *amount))
+                }
+                Op::Translate { offset } => {
+                    for k in 0..3 {
+                        centroid[k] += offset[k] as f64;
+                    }
+                    steps.push(Step::Translate(*offset));
+                }
+                Op::Rotate { .. } => {
+                    let q = op.rotation()?;
+                    let r = quat_matrix(q);
+                    steps.push(Step::Rotate(
+                        centroid,
+                        r,
+                        q,
+                        Box::new(sh_rotation::band_rotations(r)),
+                    ));
+                }
+                Op::Scale { factor } => steps.push(Step::Scale(centroid, *factor as f64)),
+            }
+        }
+        let edit: Vec<bool> = mask
+            .iter()
+            .zip(&keep)
+            .map(|(&m, &k)| m && k && selected_alive && !steps.is_empty())
+            .collect();
+        Ok(Plan { keep, edit, steps })
+    }
+
+    pub fn kept(&self) -> usize {
+        self.keep.iter().filter(|&&k| k).count()
+    }
+
+    /// Applies the steps to one Gaussian in PLY terms: position, log-scale, quaternion
+    /// (w, x, y, z), opacity logit, SH `[coeff j][channel c]` (j = 0 the DC term).
+    pub fn apply(
+        &self,
+        position: &mut [f32; 3],
+        log_scale: &mut [f32; 3],
+        rotation: &mut [f32; 4],
+        opacity_logit: &mut f32,
+        sh: &mut [f32],
+    ) {
+        for step in &self.steps {
+            match step {
+                Step::Opacity(f) => {
+                    let a = 1.0 / (1.0 + (-*opacity_logit as f64).exp());
+                    let a = (a * *f as f64).clamp(1e-7, 1.0 - 1e-7);
+                    *opacity_logit = (a / (1.0 - a)).ln() as f32;
+                }
+                Step::Recolor(dc, bands) => {
+                    sh[..3].copy_from_slice(dc);
+                    for v in &mut sh[3..] {
+                        *v *= bands;
+                    }
+                }
+                Step::Tint(dc, t) => {
+                    for c in 0..3 {
+                        sh[c] = (1.0 - t) * sh[c] + t * dc[c];
+                    }
+                    for v in &mut sh[3..] {
+                        *v *= 1.0 - t;
+                    }
+                }
+                Step::Translate(o) => {
+                    for k in 0..3 {
+                        position[k] += o[k];
+                    }
+                }
+                Step::Rotate(c, r, q, bands) => {
+                    let d = [0, 1, 2].map(|k| position[k] as f64 - c[k]);
+                    for k in 0..3 {
+                        position[k] =
+                            (c[k] + r[k][0] * d[0] + r[k][1] * d[1] + r[k][2] * d[2]) as f32;
+                    }
+                    // q_new = q ⊗ q_old (rotate the Gaussian's frame in world space).
+                    let p = rotation.map(|v| v as f64);
+                    let prod = [
+                        q[0] * p[0] - q[1] * p[1] - q[2] * p[2] - q[3] * p[3],
+                        q[0] * p[1] + q[1] * p[0] + q[2] * p[3] - q[3] * p[2],
+                        q[0] * p[2] - q[1] * p[3] + q[2] * p[0] + q[3] * p[1],
+                        q[0] * p[3] + q[1] * p[2] - q[2] * p[1] + q[3] * p[0],
+                    ];
+                    *rotation = prod.map(|v| v as f32);
+                    rotate_sh(sh, bands);
+                }
+                Step::Scale(c, f) => {
+                    for k in 0..3 {
+                        position[k] = (c[k] + f * (position[k] as f64 - c[k])) as f32;
+                    }
+                    let ln = f.ln() as f32;
+                    for s in log_scale.iter_mut() {
+                        *s += ln;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Rotates the SH bands present in `sh` (`[coeff][channel]`) by the band matrices.
+fn rotate_sh(sh: &mut [f32], bands: &[Vec<f64>; 3]) {
+    let coeffs = sh.len() / 3;
+    let mut start = 1;
+    for (b, l) in [1usize, 2, 3].into_iter().enumerate() {
+        let m = 2 * l + 1;
+        if start + m > coeffs {
+            break;
+        }
+        for ch in 0..3 {
+            let old: Vec<f64> = (0..m).map(|i| sh[(start + i) * 3 + ch] as f64).collect();
+            for i in 0..m {
+                let v: f64 = (0..m).map(|k| bands[b][i * m + k] * old[k]).sum();
+                sh[(start + i) * 3 + ch] = v as f32;
+            }
+        }
+        start += m;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn operations_parse_from_the_command_line_and_refuse_nonsense() {
+        assert_eq!("remove".parse::<Op>().unwrap(), Op::Remove);
+        assert_eq!(
+            "recolor=#ff3030".parse::<Op>().unwrap(),
+            Op::Recolor {
+                color: "#ff3030".into(),
+                bands: 0.0
+            }
+        );
+        assert_eq!(
+            "enlarge=1.5".parse::<Op>().unwrap(),
+            Op::Scale { factor: 1.5 }
+        );
+        assert!(matches!(
+            "rotate=0,0,1,90".parse::<Op>().unwrap(),
+            Op::Rotate { degrees: Some(d), .. } if d == 90.0
+        ));
+        for bad in [
+            "explode",
+            "recolor=red",
+            "tint=#00ff00,2",
+            "scale=0",
+            "scale=-1",
+            "translate=1,2",
+            "rotate=0,0,0,90",
+            "opacity=nan",
+            "opacity",
+        ] {
+            assert!(bad.parse::<Op>().is_err(), "{bad} parsed");
+        }
+        let json: Vec<Op> = serde_json::from_str(
+            r##"[{"op":"recolor","color":"#102030"},{"op":"enlarge","factor":2},{"op":"rotate","axis":[0,0,1],"degrees":45}]"##,
+        )
+        .unwrap();
+        assert_eq!(json.len(), 3);
+        assert!(serde_json::from_str::<Op>(r#"{"op":"melt"}"#).is_err());
+    }
+
+    #[test]
+    fn dilation_adds_exactly_the_gaussians_within_the_radius() {
+        let positions: Vec<[f32; 3]> = (0..50).map(|i| [i as f32 * 0.1, 0.0, 0.0]).collect();
+        let mut mask = vec![false; 50];
+        mask[10] = true;
+        let out = dilated(&mask, &positions, 0.25);
+        let picked: Vec<usize> = (0..50).filter(|&i| out[i]).collect();
+        assert_eq!(picked, vec![8, 9, 10, 11, 12]);
+    }
+
+    #[test]
+    fn chained_operations_follow_the_moved_centroid() {
+        // Two selected points at x = 0 and x = 2 (centroid 1), translated by +1, scaled by 2
+        // about the moved centroid (2): they end at x = 0 and x = 4.
+        let positions = [[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [9.0, 0.0, 0.0]];
+        let mask = [true, true, false];
+        let ops = [
+            Op::Translate {
+                offset: [1.0, 0.0, 0.0],
+            },
+            Op::Scale { factor: 2.0 },
+        ];
+        let plan = Plan::new(&mask, &ops, &positions).unwrap();
+        assert_eq!(plan.edit, vec![true, true, false]);
+        let mut got = Vec::new();
+        for p in &positions[..2] {
+            let (mut pos, mut s, mut r, mut o, mut sh) =
+                (*p, [0.0; 3], [1.0, 0.0, 0.0, 0.0], 0.0, vec![0.0; 3]);
+            plan.apply(&mut pos, &mut s, &mut r, &mut o, &mut sh);
+            got.push(pos[0]);
+            assert!((s[0] - 2f32.ln()).abs() < 1e-6);
+        }
+        assert_eq!(got, vec![0.0, 4.0]);
+        // Remove then anything: nothing is edited, the selection is gone.
+        let plan = Plan::new(&mask, &[Op::Remove, Op::Scale { factor: 2.0 }], &positions).unwrap();
+        assert_eq!(plan.keep, vec![false, false, true]);
+        assert!(plan.edit.iter().all(|e| !e));
+        assert!(matches!(
+            Plan::new(&[false; 3], &[Op::Remove], &positions),
+            Err(EditError::EmptySelection(_))
+        ));
+    }
+}

@@ -6,6 +6,7 @@
 
 mod cli_text;
 mod common;
+mod edit;
 mod gpu;
 mod pipeline;
 mod raster;

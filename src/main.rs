@@ -29,6 +29,10 @@ enum Command {
     Segment(cli::query::SegmentArgs),
     /// Render a selection's mask (accumulated alpha) from a camera to PNG.
     Render(cli::query::RenderArgs),
+    /// Edit a selection (remove, extract, recolor, tint, move, rotate, scale) → a PLY.
+    Edit(cli::edit::EditArgs),
+    /// Write the scene with labels, in segmentation colours, or the selection alone, as PLY.
+    Export(cli::edit::ExportArgs),
     /// Build a small synthetic scene, distill it, and answer a query per object.
     Demo(cli::synth::DemoArgs),
     /// Write a synthetic benchmark scene with ground truth (upstream formats + gt/).
@@ -70,6 +74,8 @@ fn main() {
         Command::Select(a) => cli::query::select(a, quiet),
         Command::Segment(a) => cli::query::segment(a, quiet),
         Command::Render(a) => cli::query::render(a, quiet),
+        Command::Edit(a) => cli::edit::edit_scene(a, quiet),
+        Command::Export(a) => cli::edit::export(a, quiet),
         Command::Demo(a) => cli::synth::demo(a),
         Command::Synth(a) => cli::synth::run(a, quiet),
         Command::Eval(a) => cli::eval::run(a, quiet),

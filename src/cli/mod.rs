@@ -4,6 +4,7 @@
 
 pub mod bench;
 pub mod distill;
+pub mod edit;
 pub mod eval;
 pub mod query;
 pub mod serve;
@@ -184,14 +185,14 @@ fn load_query(path: &Path) -> Result<Vec<f32>> {
     Ok(rows)
 }
 
-#[derive(Clone, Copy, ValueEnum)]
+#[derive(Clone, Copy, Debug, ValueEnum)]
 pub enum ModeArg {
     Top1,
     Multi,
 }
 
 /// The selection rule.
-#[derive(Args)]
+#[derive(Args, Clone, Debug)]
 pub struct QueryArgs {
     /// Selection rule: the best cluster (top1) or every cluster within --delta of it (multi).
     #[arg(long, value_enum, default_value = "top1")]

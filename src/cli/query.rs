@@ -179,8 +179,22 @@ pub struct RenderArgs {
         requires = "source"
     )]
     pub model_path: Option<PathBuf>,
-    #[command(flatten)]
-    pub query_source: QuerySource,
+    /// Query embedding: .npy float32/float64 (D,) or (1, D), or .json list of numbers.
+    #[arg(long, required_unless_present_any = ["text", "rgb"], conflicts_with_all = ["text", "rgb"])]
+    pub embedding: Option<PathBuf>,
+    /// Query text, encoded with the ONNX text encoder (--model).
+    #[arg(long, conflicts_with = "rgb")]
+    pub text: Option<String>,
+    /// ONNX text tower for --text (default: LIGHTSPLAT_MODEL, an installed CLIP, or the
+    /// bundled test encoder).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Refuse instead of warning when the query's encoder is not the scene's (see select).
+    #[arg(long)]
+    pub strict: bool,
+    /// Write the plain RGB render of the scene (no selection).
+    #[arg(long, conflicts_with_all = ["overlay", "threshold"])]
+    pub rgb: bool,
     /// Camera name (image name without extension).
     #[arg(long)]
     pub camera: String,
@@ -190,8 +204,15 @@ pub struct RenderArgs {
     #[command(flatten)]
     pub query: QueryArgs,
     /// Write a binary mask (alpha > threshold) instead of the alpha itself.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "overlay")]
     pub threshold: Option<f32>,
+    /// Write the RGB render with the selection tinted red instead of the mask.
+    #[arg(long)]
+    pub overlay: bool,
+    /// Render this PLY (e.g. `edit`'s output, with the field `edit` wrote beside it) with the
+    /// scene's cameras.
+    #[arg(long, value_name = "FILE")]
+    pub ply: Option<PathBuf>,
     /// Output PNG.
     #[arg(long)]
     pub out: PathBuf,
@@ -217,7 +238,7 @@ fn find_camera(a: &RenderArgs, source: &SceneSource) -> Result<Camera> {
 
 pub fn render(a: RenderArgs, quiet: bool) -> Result<()> {
     let (field, meta) = Field::load(&a.field)?;
-    let inputs = match &a.scene {
+    let mut inputs = match &a.scene {
         Some(dir) => SceneInputs::folder(dir),
         None => SceneInputs {
             source: a.source.clone(),
@@ -225,29 +246,65 @@ pub fn render(a: RenderArgs, quiet: bool) -> Result<()> {
             ..Default::default()
         },
     };
+    inputs.ply = a.ply.clone();
     let source = SceneSource::open_inputs(&inputs)?;
     let gaussians = source.load_gaussians(false)?;
     meta.check_scene(&source.ply_path, gaussians.len())?;
     let camera = find_camera(&a, &source)?;
-    let q = a.query_source.query(field.dim)?;
+    if a.rgb {
+        let coloured = source.load_gaussians(true)?;
+        let rgb = CpuBackend.rgb(&coloured, &camera, [0.0; 3])?;
+        lightsplat_core::image::write_rgb_png(&a.out, camera.width, camera.height, &rgb)
+            .with_context(|| format!("writing {}", a.out.display()))?;
+        if !quiet {
+            eprintln!(
+                "{} Gaussians rendered from {} ({}x{}); written to {}",
+                coloured.len(),
+                camera.name,
+                camera.width,
+                camera.height,
+                a.out.display()
+            );
+        }
+        return Ok(());
+    }
+    let query_source = QuerySource {
+        embedding: a.embedding.clone(),
+        text: a.text.clone(),
+        model: a.model.clone(),
+        strict: a.strict,
+    };
+    let q = query_source.query(field.dim)?;
     let selection = query::select(&field, &q.embedding, a.query.mode())?;
     check_text_query(
         q.encoder.as_ref(),
         meta.feature_encoder.as_ref(),
         || Ok(query::score_summary(&field, &q.embedding)?),
-        a.query_source.strict,
+        a.strict,
         quiet,
     )?;
     let alpha = query::render_selection(&CpuBackend, &gaussians, &camera, &selection)?;
-    let image: Vec<f32> = match a.threshold {
-        Some(t) => alpha
-            .iter()
-            .map(|&v| if v > t { 1.0 } else { 0.0 })
-            .collect(),
-        None => alpha,
-    };
-    lightsplat_core::image::write_gray_png(&a.out, camera.width, camera.height, &image)
+    if a.overlay {
+        let coloured = source.load_gaussians(true)?;
+        let rgb = CpuBackend.rgb(&coloured, &camera, [0.0; 3])?;
+        lightsplat_core::image::write_rgb_png(
+            &a.out,
+            camera.width,
+            camera.height,
+            &query::overlay(&rgb, &alpha),
+        )
         .with_context(|| format!("writing {}", a.out.display()))?;
+    } else {
+        let image: Vec<f32> = match a.threshold {
+            Some(t) => alpha
+                .iter()
+                .map(|&v| if v > t { 1.0 } else { 0.0 })
+                .collect(),
+            None => alpha,
+        };
+        lightsplat_core::image::write_gray_png(&a.out, camera.width, camera.height, &image)
+            .with_context(|| format!("writing {}", a.out.display()))?;
+    }
     if !quiet {
         eprintln!(
             "{} Gaussians in {} clusters rendered from {} ({}x{}) with {}; written to {}",

@@ -111,7 +111,10 @@ fn untouched_gaussians_are_byte_identical_and_remove_drops_exactly_the_selection
     let out = dir.path().join("recolored.ply");
     let p = plan(
         &mask,
-        &["recolor=#ff3030".parse().unwrap(), "scale=1.2".parse().unwrap()],
+        &[
+            "recolor=#ff3030".parse().unwrap(),
+            "scale=1.2".parse().unwrap(),
+        ],
         &g,
     );
     let summary = edit::write_edited(&ply, &p, &out).unwrap();
@@ -148,8 +151,12 @@ fn recolor_changes_pixels_only_where_the_selection_shows() {
     let g = read_gaussians(&ply, true).unwrap();
     let mask: Vec<bool> = (0..g.len()).map(|i| i < 300).collect();
     let out = dir.path().join("red.ply");
-    edit::write_edited(&ply, &plan(&mask, &["recolor=#ff0000".parse().unwrap()], &g), &out)
-        .unwrap();
+    edit::write_edited(
+        &ply,
+        &plan(&mask, &["recolor=#ff0000".parse().unwrap()], &g),
+        &out,
+    )
+    .unwrap();
     let e = read_gaussians(&out, true).unwrap();
     let mut changed_total = 0;
     for cam in cameras() {
@@ -169,7 +176,10 @@ fn recolor_changes_pixels_only_where_the_selection_shows() {
             }
         }
     }
-    assert!(changed_total > 500, "the recolour shows ({changed_total} pixels)");
+    assert!(
+        changed_total > 500,
+        "the recolour shows ({changed_total} pixels)"
+    );
 }
 
 #[test]
@@ -179,7 +189,12 @@ fn scale_multiplies_the_selections_extent_and_sizes_about_its_centroid() {
     let g = read_gaussians(&ply, true).unwrap();
     let mask: Vec<bool> = (0..g.len()).map(|i| i < 300).collect();
     let out = dir.path().join("big.ply");
-    edit::write_edited(&ply, &plan(&mask, &["enlarge=1.5".parse().unwrap()], &g), &out).unwrap();
+    edit::write_edited(
+        &ply,
+        &plan(&mask, &["enlarge=1.5".parse().unwrap()], &g),
+        &out,
+    )
+    .unwrap();
     let e = read_gaussians(&out, true).unwrap();
     let bbox = |g: &Gaussians| {
         let mut lo = [f32::MAX; 3];
@@ -198,7 +213,10 @@ fn scale_multiplies_the_selections_extent_and_sizes_about_its_centroid() {
         .collect();
     for k in 0..3 {
         let size = |lo: [f32; 3], hi: [f32; 3]| (hi[k] - lo[k]) as f64;
-        assert!((size(lo1, hi1) / size(lo0, hi0) - 1.5).abs() < 1e-4, "axis {k}");
+        assert!(
+            (size(lo1, hi1) / size(lo0, hi0) - 1.5).abs() < 1e-4,
+            "axis {k}"
+        );
         // About the centroid: each corner moves away from it by 1.5x.
         assert!(((lo1[k] as f64 - centroid[k]) / (lo0[k] as f64 - centroid[k]) - 1.5).abs() < 1e-3);
     }
@@ -270,7 +288,9 @@ fn edited_and_labelled_plys_read_back() {
     let dir = tempfile::tempdir().unwrap();
     let (ply, _) = scene(dir.path(), 100, 100);
     let g = read_gaussians(&ply, true).unwrap();
-    let ids: Vec<u16> = (0..200).map(|i| if i < 100 { 3 } else { u16::MAX }).collect();
+    let ids: Vec<u16> = (0..200)
+        .map(|i| if i < 100 { 3 } else { u16::MAX })
+        .collect();
     let labels: Vec<u16> = (0..200).map(|i| (i % 2) as u16).collect();
     let labelled = dir.path().join("labelled.ply");
     edit::write_labelled(&ply, &ids, &labels, &labelled).unwrap();

@@ -350,6 +350,18 @@ pub fn segment(field: &Field, classes: &[f32], k: usize) -> Result<Vec<i32>, Que
         .collect())
 }
 
+/// An RGB render with a selection's alpha tinted red over it (60 % at full alpha): the
+/// overlay picture of the CLI's `render --overlay` and the server's `overlay=true`.
+pub fn overlay(rgb: &[[f32; 3]], alpha: &[f32]) -> Vec<[f32; 3]> {
+    rgb.iter()
+        .zip(alpha)
+        .map(|(c, &a)| {
+            let a = 0.6 * a.clamp(0.0, 1.0);
+            [c[0] * (1.0 - a) + a, c[1] * (1.0 - a), c[2] * (1.0 - a)]
+        })
+        .collect()
+}
+
 /// Accumulated alpha of the selected Gaussians seen from `camera` (row-major, 0..1).
 pub fn render_selection(
     backend: &dyn Backend,

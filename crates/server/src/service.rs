@@ -786,14 +786,7 @@ impl Service {
             let rgb = CpuBackend
                 .rgb(&coloured, cam, [0.0; 3])
                 .map_err(|e| internal("rendering", e))?;
-            let tinted: Vec<[f32; 3]> = rgb
-                .iter()
-                .zip(&alpha)
-                .map(|(c, &a)| {
-                    let a = 0.6 * a.clamp(0.0, 1.0);
-                    [c[0] * (1.0 - a) + a, c[1] * (1.0 - a), c[2] * (1.0 - a)]
-                })
-                .collect();
+            let tinted = query::overlay(&rgb, &alpha);
             lightsplat_core::image::rgb_png_bytes(cam.width, cam.height, &tinted)
         } else {
             lightsplat_core::image::gray_png_bytes(cam.width, cam.height, &alpha)

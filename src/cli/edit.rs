@@ -1,0 +1,334 @@
+//! `edit` (operations on a selection → an edited PLY and its field) and `export` (the scene
+//! with labels, in segmentation colours, or the selection alone).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+
+use lightsplat_core::edit::{self, Op, Plan, Selector};
+use lightsplat_core::field::{Field, FieldMeta};
+use lightsplat_core::query::{self, labels_u16};
+use lightsplat_core::scene::ply::read_gaussians;
+use lightsplat_core::scene::SceneInputs;
+use lightsplat_core::stats::peak_rss_text;
+
+use super::{check_text_query, feature_encoder, open_encoder, QueryArgs};
+
+/// Where the scene's PLY is: a folder, LangSplat's two, or the file.
+#[derive(Args, Clone, Debug)]
+pub struct PlyArgs {
+    /// The scene folder the field was distilled from.
+    #[arg(long, conflicts_with_all = ["source", "model_path", "ply"])]
+    pub scene: Option<PathBuf>,
+    /// The scene's data folder (LangSplat -s), with --model-path.
+    #[arg(
+        short = 's',
+        long = "source",
+        value_name = "DATA",
+        requires = "model_path"
+    )]
+    pub source: Option<PathBuf>,
+    /// The scene's 3DGS model folder (LangSplat -m).
+    #[arg(short = 'm', long = "model-path", value_name = "MODEL")]
+    pub model_path: Option<PathBuf>,
+    /// The PLY itself (e.g. an earlier edit's output, with that edit's field).
+    #[arg(long, value_name = "FILE")]
+    pub ply: Option<PathBuf>,
+}
+
+impl PlyArgs {
+    fn ply(&self) -> Result<PathBuf> {
+        if let Some(p) = &self.ply {
+            return Ok(p.clone());
+        }
+        let inputs = match (&self.scene, &self.model_path) {
+            (Some(dir), _) => SceneInputs::folder(dir),
+            (None, Some(_)) => SceneInputs {
+                source: self.source.clone(),
+                model: self.model_path.clone(),
+                ..Default::default()
+            },
+            (None, None) => bail!("give the scene: --scene DIR, -s DATA -m MODEL, or --ply FILE"),
+        };
+        // Only the PLY is needed: find it the way distill does, without joining the views.
+        let folders: Vec<&PathBuf> = [&inputs.model, &inputs.source]
+            .into_iter()
+            .flatten()
+            .collect();
+        for d in folders {
+            if let Ok(p) = lightsplat_core::scene::ply::find_point_cloud(d) {
+                return Ok(p);
+            }
+        }
+        Ok(inputs.resolve()?.ply)
+    }
+}
+
+/// What to select: a text or an embedding (through the field's clusters), cluster ids, or
+/// Gaussian indices; optionally dilated.
+#[derive(Args, Clone, Debug)]
+pub struct SelectionArgs {
+    /// Select by text (encoded with --model).
+    #[arg(long, conflicts_with_all = ["embedding", "clusters", "indices"])]
+    pub text: Option<String>,
+    /// Select by an embedding: .npy (D,) / (1, D) or .json list.
+    #[arg(long, conflicts_with_all = ["clusters", "indices"])]
+    pub embedding: Option<PathBuf>,
+    /// Select these cluster ids (comma-separated).
+    #[arg(long, value_delimiter = ',', conflicts_with = "indices")]
+    pub clusters: Option<Vec<u16>>,
+    /// Select the Gaussian indices in this file: whitespace-separated text (select --format
+    /// indices) or little-endian u32 (.u32).
+    #[arg(long, value_name = "FILE")]
+    pub indices: Option<PathBuf>,
+    /// ONNX text tower for --text.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    #[command(flatten)]
+    pub query: QueryArgs,
+    /// Add every Gaussian within this distance (world units) of a selected one.
+    #[arg(long, value_name = "RADIUS")]
+    pub dilate: Option<f32>,
+    /// Refuse instead of warning when a text query's encoder is not the scene's.
+    #[arg(long)]
+    pub strict: bool,
+}
+
+fn read_indices(path: &Path) -> Result<Vec<u32>> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    if path.extension().and_then(|e| e.to_str()) == Some("u32") {
+        if bytes.len() % 4 != 0 {
+            bail!(
+                "{}: {} bytes is not a whole number of u32",
+                path.display(),
+                bytes.len()
+            );
+        }
+        return Ok(bytes
+            .chunks_exact(4)
+            .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect());
+    }
+    String::from_utf8_lossy(&bytes)
+        .split_whitespace()
+        .map(|t| {
+            t.parse::<u32>()
+                .with_context(|| format!("{}: {t:?} is not an index", path.display()))
+        })
+        .collect()
+}
+
+impl SelectionArgs {
+    fn given(&self) -> bool {
+        self.text.is_some()
+            || self.embedding.is_some()
+            || self.clusters.is_some()
+            || self.indices.is_some()
+    }
+
+    /// The selection as a flag per Gaussian.
+    fn mask(
+        &self,
+        field: &Field,
+        meta: &FieldMeta,
+        positions: &[[f32; 3]],
+        quiet: bool,
+    ) -> Result<Vec<bool>> {
+        let selector = match (&self.text, &self.embedding, &self.clusters, &self.indices) {
+            (Some(text), _, _, _) => {
+                let encoder = open_encoder(self.model.as_deref())?;
+                encoder.check_dim(field.dim)?;
+                let embedding = encoder.encode(text)?;
+                check_text_query(
+                    Some(&feature_encoder(&encoder)),
+                    meta.feature_encoder.as_ref(),
+                    || Ok(query::score_summary(field, &embedding)?),
+                    self.strict,
+                    quiet,
+                )?;
+                Selector::Query {
+                    embedding,
+                    mode: self.query.mode(),
+                }
+            }
+            (None, Some(path), _, _) => {
+                let (rows, k) = query::read_embeddings(path)?;
+                if k != 1 {
+                    bail!("{}: expected one embedding, found {k}", path.display());
+                }
+                Selector::Query {
+                    embedding: rows,
+                    mode: self.query.mode(),
+                }
+            }
+            (None, None, Some(ids), _) => Selector::Clusters(ids.clone()),
+            (None, None, None, Some(path)) => Selector::Indices(read_indices(path)?),
+            _ => bail!("give a selection: --text, --embedding, --clusters or --indices"),
+        };
+        Ok(edit::select(
+            field,
+            &selector,
+            self.dilate.map(|r| (r, positions)),
+        )?)
+    }
+}
+
+#[derive(Args)]
+pub struct EditArgs {
+    /// Field directory written by `distill` (or an earlier `edit`'s --field-out).
+    pub field: PathBuf,
+    #[command(flatten)]
+    pub scene: PlyArgs,
+    #[command(flatten)]
+    pub selection: SelectionArgs,
+    /// An operation, in order (repeat): remove, extract, opacity=F, recolor=#rrggbb[,BANDS],
+    /// tint=#rrggbb,AMOUNT, translate=X,Y,Z, rotate=X,Y,Z,DEGREES or rotate=q:W,X,Y,Z,
+    /// scale=F (enlarge=F).
+    #[arg(long = "op", value_name = "OP", required = true)]
+    pub ops: Vec<String>,
+    /// The edited PLY (the input's properties and order, untouched Gaussians bit for bit).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Where the edited scene's field goes (ids follow the surviving Gaussians), for render
+    /// and select on the edit (default: OUT with .field instead of .ply).
+    #[arg(long, value_name = "DIR")]
+    pub field_out: Option<PathBuf>,
+}
+
+fn field_dir_for(out: &Path) -> PathBuf {
+    out.with_extension("field")
+}
+
+pub fn edit_scene(a: EditArgs, quiet: bool) -> Result<()> {
+    let started = Instant::now();
+    let ops: Vec<Op> = a
+        .ops
+        .iter()
+        .map(|s| s.parse::<Op>())
+        .collect::<Result<_, _>>()?;
+    let (field, meta) = Field::load(&a.field)?;
+    let ply = a.scene.ply()?;
+    // Positions only: for centroids and dilation (the PLY itself is streamed when written).
+    let g = read_gaussians(&ply, false)?;
+    meta.check_scene(&ply, g.len())?;
+    let mask = a.selection.mask(&field, &meta, &g.positions, quiet)?;
+    let selected = mask.iter().filter(|&&m| m).count();
+    let plan = Plan::new(&mask, &ops, &g.positions)?;
+    drop(g);
+    let summary = edit::write_edited(&ply, &plan, &a.out)?;
+    let field_out = a.field_out.clone().unwrap_or_else(|| field_dir_for(&a.out));
+    let edited_field = field.subset(&plan.keep);
+    let edited_meta = meta.for_edited_ply(&a.out, edited_field.n_gaussians())?;
+    edited_field.save(&field_out, &edited_meta)?;
+    if !quiet {
+        eprintln!(
+            "{selected} of {} Gaussians selected; {} written ({} edited), {:.1} MB to {} in {:.2}s (peak RSS {}); its field: {}",
+            summary.input,
+            summary.written,
+            summary.edited,
+            summary.bytes as f64 / 1e6,
+            a.out.display(),
+            started.elapsed().as_secs_f64(),
+            peak_rss_text(),
+            field_out.display()
+        );
+    }
+    Ok(())
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
+pub enum ExportKind {
+    /// The scene with `cluster_id` and `label` vertex properties (ushort, 65535 = none).
+    Labels,
+    /// The scene painted one colour per class (with --classes/--embeddings) or per cluster.
+    Colours,
+    /// The selected Gaussians alone.
+    Selection,
+}
+
+#[derive(Args)]
+pub struct ExportArgs {
+    /// Field directory written by `distill`.
+    pub field: PathBuf,
+    #[command(flatten)]
+    pub scene: PlyArgs,
+    /// What to write.
+    #[arg(long = "as", value_enum)]
+    pub kind: ExportKind,
+    /// Class names for labels/colours (comma-separated; encoded with --selection's --model).
+    #[arg(long, value_delimiter = ',', conflicts_with = "class_embeddings")]
+    pub classes: Option<Vec<String>>,
+    /// Class embeddings for labels/colours: .npy (K, D) or .json list of lists.
+    #[arg(long, value_name = "FILE")]
+    pub class_embeddings: Option<PathBuf>,
+    #[command(flatten)]
+    pub selection: SelectionArgs,
+    /// The PLY to write.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+pub fn export(a: ExportArgs, quiet: bool) -> Result<()> {
+    let started = Instant::now();
+    let (field, meta) = Field::load(&a.field)?;
+    let ply = a.scene.ply()?;
+    let labels: Option<Vec<u16>> = match (&a.classes, &a.class_embeddings) {
+        (Some(names), _) => {
+            let encoder = open_encoder(a.selection.model.as_deref())?;
+            encoder.check_dim(field.dim)?;
+            let mut rows = Vec::new();
+            for n in names {
+                rows.extend(encoder.encode(n.trim())?);
+            }
+            check_text_query(
+                Some(&feature_encoder(&encoder)),
+                meta.feature_encoder.as_ref(),
+                || Ok(query::score_summary(&field, &rows)?),
+                a.selection.strict,
+                quiet,
+            )?;
+            Some(labels_u16(&query::segment(&field, &rows, names.len())?))
+        }
+        (None, Some(p)) => {
+            let (rows, k) = query::read_embeddings(p)?;
+            Some(labels_u16(&query::segment(&field, &rows, k)?))
+        }
+        (None, None) => None,
+    };
+    let summary = match a.kind {
+        ExportKind::Labels => {
+            let n = field.n_gaussians();
+            meta.check_scene(&ply, n)?;
+            let labels = labels.unwrap_or_else(|| vec![u16::MAX; n]);
+            edit::write_labelled(&ply, &field.cluster_ids, &labels, &a.out)?
+        }
+        ExportKind::Colours => {
+            meta.check_scene(&ply, field.n_gaussians())?;
+            let groups = labels.unwrap_or_else(|| field.cluster_ids.clone());
+            edit::write_segmentation_colours(&ply, &groups, &a.out)?
+        }
+        ExportKind::Selection => {
+            if !a.selection.given() {
+                bail!("--as selection needs a selection: --text, --embedding, --clusters or --indices");
+            }
+            let g = read_gaussians(&ply, false)?;
+            meta.check_scene(&ply, g.len())?;
+            let mask = a.selection.mask(&field, &meta, &g.positions, quiet)?;
+            let plan = Plan::new(&mask, &[Op::Extract], &g.positions)?;
+            edit::write_edited(&ply, &plan, &a.out)?
+        }
+    };
+    if !quiet {
+        eprintln!(
+            "{} of {} Gaussians, {:.1} MB written to {} in {:.2}s",
+            summary.written,
+            summary.input,
+            summary.bytes as f64 / 1e6,
+            a.out.display(),
+            started.elapsed().as_secs_f64()
+        );
+    }
+    Ok(())
+}

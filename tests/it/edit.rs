@@ -249,8 +249,8 @@ fn rotating_a_degree_3_object_renders_as_the_object_seen_from_the_inverse_camera
     let c: Vec<f64> = (0..3)
         .map(|k| g.positions.iter().map(|p| p[k] as f64).sum::<f64>() / g.len() as f64)
         .collect();
-    let n = (axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2] as f64).sqrt();
-    let (s, co) = (deg as f64 / 2.0).to_radians().sin_cos();
+    let n = (axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2]).sqrt();
+    let (s, co) = (deg / 2.0_f64).to_radians().sin_cos();
     let q = [co, s * axis[0] / n, s * axis[1] / n, s * axis[2] / n];
     let r = lightsplat_core::math::unit_quaternion_matrix(q);
     let mut worst = 0.0f32;

@@ -236,8 +236,8 @@ fn rotating_a_degree_3_object_renders_as_the_object_seen_from_the_inverse_camera
     let g = read_gaussians(&ply, true).unwrap();
     assert_eq!(g.sh_degree, 3);
     let mask = vec![true; g.len()];
-    let axis = [0.3, 1.0, -0.2];
-    let deg = 35.0;
+    let axis: [f64; 3] = [0.3, 1.0, -0.2];
+    let deg: f64 = 35.0;
     let out = dir.path().join("turned.ply");
     let op: Op = format!("rotate={},{},{},{deg}", axis[0], axis[1], axis[2])
         .parse()
@@ -250,7 +250,7 @@ fn rotating_a_degree_3_object_renders_as_the_object_seen_from_the_inverse_camera
         .map(|k| g.positions.iter().map(|p| p[k] as f64).sum::<f64>() / g.len() as f64)
         .collect();
     let n = (axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2]).sqrt();
-    let (s, co) = (deg / 2.0_f64).to_radians().sin_cos();
+    let (s, co) = (deg / 2.0).to_radians().sin_cos();
     let q = [co, s * axis[0] / n, s * axis[1] / n, s * axis[2] / n];
     let r = lightsplat_core::math::unit_quaternion_matrix(q);
     let mut worst = 0.0f32;

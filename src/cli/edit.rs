@@ -10,7 +10,7 @@ use clap::{Args, ValueEnum};
 use lightsplat_core::edit::{self, Op, Plan, Selector};
 use lightsplat_core::field::{Field, FieldMeta};
 use lightsplat_core::query::{self, labels_u16};
-use lightsplat_core::scene::ply::read_gaussians;
+use lightsplat_core::scene::ply::PlyStream;
 use lightsplat_core::scene::SceneInputs;
 use lightsplat_core::stats::peak_rss_text;
 
@@ -133,7 +133,7 @@ impl SelectionArgs {
         &self,
         field: &Field,
         meta: &FieldMeta,
-        positions: &[[f32; 3]],
+        positions: Option<&[[f32; 3]]>,
         quiet: bool,
     ) -> Result<Vec<bool>> {
         let selector = match (&self.text, &self.embedding, &self.clusters, &self.indices) {
@@ -167,11 +167,12 @@ impl SelectionArgs {
             (None, None, None, Some(path)) => Selector::Indices(read_indices(path)?),
             _ => bail!("give a selection: --text, --embedding, --clusters or --indices"),
         };
-        Ok(edit::select(
-            field,
-            &selector,
-            self.dilate.map(|r| (r, positions)),
-        )?)
+        let dilate = match (self.dilate, positions) {
+            (Some(r), Some(p)) => Some((r, p)),
+            (Some(_), None) => bail!("--dilate needs the scene's positions"),
+            (None, _) => None,
+        };
+        Ok(edit::select(field, &selector, dilate)?)
     }
 }
 
@@ -210,13 +211,20 @@ pub fn edit_scene(a: EditArgs, quiet: bool) -> Result<()> {
         .collect::<Result<_, _>>()?;
     let (field, meta) = Field::load(&a.field)?;
     let ply = a.scene.ply()?;
-    // Positions only: for centroids and dilation (the PLY itself is streamed when written).
-    let g = read_gaussians(&ply, false)?;
-    meta.check_scene(&ply, g.len())?;
-    let mask = a.selection.mask(&field, &meta, &g.positions, quiet)?;
+    let stream = PlyStream::open(&ply)?;
+    meta.check_scene(&ply, stream.count())?;
+    // Positions only where needed (a centroid, a dilation); the PLY is streamed when written.
+    let positions = if Plan::needs_positions(&ops) || a.selection.dilate.is_some() {
+        Some(stream.positions()?)
+    } else {
+        None
+    };
+    let mask = a
+        .selection
+        .mask(&field, &meta, positions.as_deref(), quiet)?;
     let selected = mask.iter().filter(|&&m| m).count();
-    let plan = Plan::new(&mask, &ops, &g.positions)?;
-    drop(g);
+    let plan = Plan::new(&mask, &ops, positions.as_deref())?;
+    drop(positions);
     let summary = edit::write_edited(&ply, &plan, &a.out)?;
     let field_out = a.field_out.clone().unwrap_or_else(|| field_dir_for(&a.out));
     let edited_field = field.subset(&plan.keep);
@@ -313,10 +321,16 @@ pub fn export(a: ExportArgs, quiet: bool) -> Result<()> {
             if !a.selection.given() {
                 bail!("--as selection needs a selection: --text, --embedding, --clusters or --indices");
             }
-            let g = read_gaussians(&ply, false)?;
-            meta.check_scene(&ply, g.len())?;
-            let mask = a.selection.mask(&field, &meta, &g.positions, quiet)?;
-            let plan = Plan::new(&mask, &[Op::Extract], &g.positions)?;
+            let stream = PlyStream::open(&ply)?;
+            meta.check_scene(&ply, stream.count())?;
+            let positions = match a.selection.dilate {
+                Some(_) => Some(stream.positions()?),
+                None => None,
+            };
+            let mask = a
+                .selection
+                .mask(&field, &meta, positions.as_deref(), quiet)?;
+            let plan = Plan::new(&mask, &[Op::Extract], None)?;
             edit::write_edited(&ply, &plan, &a.out)?
         }
     };

@@ -99,7 +99,7 @@ fn records(path: &Path, n: usize) -> Vec<Vec<u8>> {
 }
 
 fn plan(mask: &[bool], ops: &[Op], g: &Gaussians) -> Plan {
-    Plan::new(mask, ops, &g.positions).unwrap()
+    Plan::new(mask, ops, Some(&g.positions)).unwrap()
 }
 
 #[test]

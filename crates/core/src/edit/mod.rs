@@ -405,18 +405,24 @@ fn quat_matrix(q: [f64; 4]) -> [[f64; 3]; 3] {
 }
 
 impl Plan {
-    /// Resolves `ops` for the selection `mask`; `positions` are the scene's, for centroids.
-    pub fn new(mask: &[bool], ops: &[Op], positions: &[[f32; 3]]) -> Result<Plan, EditError> {
+    /// Whether `ops` need the Gaussians' positions (a rotation or scaling is about the
+    /// selection's centroid).
+    pub fn needs_positions(ops: &[Op]) -> bool {
+        ops.iter()
+            .any(|o| matches!(o, Op::Rotate { .. } | Op::Scale { .. }))
+    }
+
+    /// Resolves `ops` for the selection `mask`; `positions` are the scene's, for centroids
+    /// (needed only when [`Plan::needs_positions`]).
+    pub fn new(
+        mask: &[bool],
+        ops: &[Op],
+        positions: Option<&[[f32; 3]]>,
+    ) -> Result<Plan, EditError> {
         if ops.is_empty() {
             return Err(EditError::BadOp("no operation given".into()));
         }
         let n = mask.len();
-        if positions.len() != n {
-            return Err(EditError::BadSelection(format!(
-                "{} positions for {n} Gaussians",
-                positions.len()
-            )));
-        }
         let count = mask.iter().filter(|&&m| m).count();
         if count == 0 {
             return Err(EditError::EmptySelection(
@@ -424,12 +430,28 @@ impl Plan {
             ));
         }
         let mut centroid = [0.0f64; 3];
-        for (p, _) in positions.iter().zip(mask).filter(|(_, &m)| m) {
-            for k in 0..3 {
-                centroid[k] += p[k] as f64;
+        match positions {
+            Some(positions) if positions.len() == n => {
+                for (p, _) in positions.iter().zip(mask).filter(|(_, &m)| m) {
+                    for k in 0..3 {
+                        centroid[k] += p[k] as f64;
+                    }
+                }
+                centroid = centroid.map(|c| c / count as f64);
             }
+            Some(positions) => {
+                return Err(EditError::BadSelection(format!(
+                    "{} positions for {n} Gaussians",
+                    positions.len()
+                )))
+            }
+            None if Self::needs_positions(ops) => {
+                return Err(EditError::BadSelection(
+                    "rotate and scale need the Gaussians' positions".into(),
+                ))
+            }
+            None => {}
         }
-        centroid = centroid.map(|c| c / count as f64);
         let mut keep = vec![true; n];
         let mut selected_alive = true;
         let mut steps = Vec::new();
@@ -641,7 +663,7 @@ mod tests {
             },
             Op::Scale { factor: 2.0 },
         ];
-        let plan = Plan::new(&mask, &ops, &positions).unwrap();
+        let plan = Plan::new(&mask, &ops, Some(&positions)).unwrap();
         assert_eq!(plan.edit, vec![true, true, false]);
         let mut got = Vec::new();
         for p in &positions[..2] {
@@ -653,11 +675,16 @@ mod tests {
         }
         assert_eq!(got, vec![0.0, 4.0]);
         // Remove then anything: nothing is edited, the selection is gone.
-        let plan = Plan::new(&mask, &[Op::Remove, Op::Scale { factor: 2.0 }], &positions).unwrap();
+        let plan = Plan::new(
+            &mask,
+            &[Op::Remove, Op::Scale { factor: 2.0 }],
+            Some(&positions),
+        )
+        .unwrap();
         assert_eq!(plan.keep, vec![false, false, true]);
         assert!(plan.edit.iter().all(|e| !e));
         assert!(matches!(
-            Plan::new(&[false; 3], &[Op::Remove], &positions),
+            Plan::new(&[false; 3], &[Op::Remove], Some(&positions)),
             Err(EditError::EmptySelection(_))
         ));
     }

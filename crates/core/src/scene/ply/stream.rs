@@ -180,6 +180,28 @@ impl PlyStream {
     }
 }
 
+impl PlyStream {
+    /// Every Gaussian's position, read straight from the records (no other property decoded).
+    pub fn positions(&self) -> Result<Vec<[f32; 3]>, SceneError> {
+        let mut out = Vec::with_capacity(self.count());
+        let o = self.offsets.position;
+        self.for_each(|r| {
+            if let Record::Vertex(i, rec) = r {
+                let p = o.map(|k| get_f32(rec, k));
+                if p.iter().any(|v| !v.is_finite()) {
+                    return Err(SceneError::malformed(
+                        &self.path,
+                        format!("non-finite position of vertex {i}"),
+                    ));
+                }
+                out.push(p);
+            }
+            Ok(())
+        })?;
+        Ok(out)
+    }
+}
+
 /// Reads the little-endian f32 at `offset` of a record.
 #[inline]
 pub fn get_f32(rec: &[u8], offset: usize) -> f32 {

@@ -224,22 +224,7 @@ paths:
     post:
       summary: Select Gaussians by text or embedding
       description: The parameters are in the JSON body; a query string is refused (400), never ignored.
-      requestBody:
-        required: true
-        content:
-          application/json:
-            schema:
-              type: object
-              properties:
-                text: {type: string}
-                embedding: {type: array, items: {type: number}, description: "Length D (the scene's feature dimension)."}
-                mode: {type: string, enum: [top1, multi]}
-                delta: {type: number}
-                format: {type: string, enum: [json, indices, u32, bitmask, png]}
-                camera: {type: string}
-                overlay: {type: boolean}
-                model: {type: string, description: "The text encoder by name (see /readyz); default: the one the scene's features record, else the first."}
-                strict: {type: boolean, description: "Refuse (422 encoder_mismatch) instead of warning."}
+      requestBody: {$ref: "#/components/requestBodies/Select"}
       responses:
         "200": {$ref: "#/components/responses/Selection"}
         "400": {$ref: "#/components/responses/Error"}
@@ -254,41 +239,9 @@ paths:
     post:
       summary: 3D semantic segmentation into a list of classes
       description: Each cluster takes its most similar class; each Gaussian its cluster's class. The parameters are in the JSON body; a query string is refused (400).
-      requestBody:
-        required: true
-        content:
-          application/json:
-            schema:
-              type: object
-              properties:
-                classes: {type: array, items: {type: string}, description: Class names (encoded as text).}
-                embeddings: {type: array, items: {type: array, items: {type: number}}}
-                format: {type: string, enum: [json, u16], description: "json: counts per class; u16: one little-endian label per Gaussian, 65535 = none (the label type of `lightsplat segment` too)."}
-                model: {type: string, description: "The text encoder by name (classes)."}
-                strict: {type: boolean, description: "Refuse (422 encoder_mismatch) instead of warning."}
+      requestBody: {$ref: "#/components/requestBodies/Segment"}
       responses:
-        "200":
-          description: Labels.
-          content:
-            application/json:
-              schema:
-                type: object
-                properties:
-                  scene: {type: string}
-                  gaussians: {type: integer}
-                  unlabeled: {type: integer}
-                  encoder: {$ref: "#/components/schemas/Encoder"}
-                  warning: {type: [string, "null"], description: "Why the answer may be noise (see select)."}
-                  classes:
-                    type: array
-                    items:
-                      type: object
-                      properties:
-                        index: {type: integer}
-                        name: {type: [string, "null"]}
-                        gaussians: {type: integer}
-            application/octet-stream:
-              schema: {type: string, format: binary}
+        "200": {$ref: "#/components/responses/Segment"}
         "400": {$ref: "#/components/responses/Error"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
@@ -309,6 +262,202 @@ paths:
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
+  /scenes/{id}/ply:
+    parameters:
+      - {$ref: "#/components/parameters/SceneId"}
+    get:
+      summary: Download the scene's 3DGS PLY (as uploaded)
+      responses:
+        "200": {$ref: "#/components/responses/Ply"}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+  /scenes/{id}/render:
+    parameters:
+      - {$ref: "#/components/parameters/SceneId"}
+    get:
+      summary: The RGB render from a training camera, as PNG (CPU; seconds on a large scene)
+      parameters:
+        - {$ref: "#/components/parameters/Camera"}
+      responses:
+        "200": {$ref: "#/components/responses/Png"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+  /scenes/{id}/export:
+    parameters:
+      - {$ref: "#/components/parameters/SceneId"}
+    post:
+      summary: Export the scene as a PLY with its labels, in segmentation colours, or the selection alone
+      description: The parameters are in the JSON body; a query string is refused (400).
+      requestBody: {$ref: "#/components/requestBodies/Export"}
+      responses:
+        "200": {$ref: "#/components/responses/Ply"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
+  /scenes/{id}/edits:
+    parameters:
+      - {$ref: "#/components/parameters/SceneId"}
+    get:
+      summary: The scene's kept edits
+      responses:
+        "200":
+          description: The edits, oldest id first.
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  edits: {type: array, items: {$ref: "#/components/schemas/Edit"}}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+    post:
+      summary: Edit the Gaussians a selection picks (remove, extract, recolor, tint, opacity, translate, rotate, scale)
+      description: |
+        The operations apply in order to the selected Gaussians; every other record is copied
+        byte for byte. A rotation also rotates the Gaussians' orientations and their
+        spherical harmonics (degrees 1-3), so the object looks the same from the rotated
+        view. `store: false` (default) answers the edited PLY; `store: true` keeps it as an
+        edit of the scene (201): a derived scene with its own PLY and field that renders with
+        the scene's cameras and answers select, segment and export. The parameters are in the
+        JSON body; a query string is refused (400).
+      requestBody: {$ref: "#/components/requestBodies/Edit"}
+      responses:
+        "200":
+          description: The edited PLY (store false).
+          headers:
+            X-LightSplat-Selected: {schema: {type: integer}, description: Gaussians the selection picked.}
+            X-LightSplat-Gaussians: {schema: {type: integer}, description: Gaussians in the edited PLY.}
+            X-LightSplat-Edited: {schema: {type: integer}, description: Gaussians whose values changed.}
+            X-LightSplat-Warning: {schema: {type: string}, description: Why a text selection may be noise.}
+          content:
+            application/x-ply:
+              schema: {type: string, format: binary}
+        "201":
+          description: The kept edit (store true); Location names it.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Edit"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
+  /scenes/{id}/edits/{eid}:
+    parameters:
+      - {$ref: "#/components/parameters/SceneId"}
+      - {$ref: "#/components/parameters/EditId"}
+    get:
+      summary: A kept edit
+      responses:
+        "200":
+          description: The edit.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Edit"}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+    delete:
+      summary: Delete a kept edit
+      responses:
+        "204": {description: Deleted.}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+  /scenes/{id}/edits/{eid}/select:
+    parameters:
+      - {$ref: "#/components/parameters/SceneId"}
+      - {$ref: "#/components/parameters/EditId"}
+    get:
+      summary: Select Gaussians of an edit by a text query (as /scenes/{id}/select)
+      parameters:
+        - {name: q, in: query, required: true, schema: {type: string}, description: Query text.}
+        - {$ref: "#/components/parameters/Mode"}
+        - {$ref: "#/components/parameters/Delta"}
+        - {$ref: "#/components/parameters/Format"}
+        - {name: camera, in: query, schema: {type: string}, description: Training camera name (format=png).}
+        - {name: overlay, in: query, schema: {type: boolean}, description: "png: the RGB render with the selection tinted red instead of the alpha mask."}
+        - {$ref: "#/components/parameters/Model"}
+        - {$ref: "#/components/parameters/Strict"}
+      responses:
+        "200": {$ref: "#/components/responses/Selection"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
+    post:
+      summary: Select Gaussians of an edit by text or embedding (as /scenes/{id}/select)
+      requestBody: {$ref: "#/components/requestBodies/Select"}
+      responses:
+        "200": {$ref: "#/components/responses/Selection"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
+  /scenes/{id}/edits/{eid}/segment:
+    parameters:
+      - {$ref: "#/components/parameters/SceneId"}
+      - {$ref: "#/components/parameters/EditId"}
+    post:
+      summary: Segment an edit into classes (as /scenes/{id}/segment)
+      requestBody: {$ref: "#/components/requestBodies/Segment"}
+      responses:
+        "200": {$ref: "#/components/responses/Segment"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
+  /scenes/{id}/edits/{eid}/ply:
+    parameters:
+      - {$ref: "#/components/parameters/SceneId"}
+      - {$ref: "#/components/parameters/EditId"}
+    get:
+      summary: Download an edit's PLY
+      responses:
+        "200": {$ref: "#/components/responses/Ply"}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+  /scenes/{id}/edits/{eid}/render:
+    parameters:
+      - {$ref: "#/components/parameters/SceneId"}
+      - {$ref: "#/components/parameters/EditId"}
+    get:
+      summary: An edit's RGB render from a training camera of its scene, as PNG
+      parameters:
+        - {$ref: "#/components/parameters/Camera"}
+      responses:
+        "200": {$ref: "#/components/responses/Png"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+  /scenes/{id}/edits/{eid}/export:
+    parameters:
+      - {$ref: "#/components/parameters/SceneId"}
+      - {$ref: "#/components/parameters/EditId"}
+    post:
+      summary: Export an edit (as /scenes/{id}/export)
+      requestBody: {$ref: "#/components/requestBodies/Export"}
+      responses:
+        "200": {$ref: "#/components/responses/Ply"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
 components:
   securitySchemes:
     bearer:
@@ -320,6 +469,17 @@ components:
       in: path
       required: true
       schema: {type: string}
+    EditId:
+      name: eid
+      in: path
+      required: true
+      schema: {type: string}
+    Camera:
+      name: camera
+      in: query
+      required: true
+      schema: {type: string}
+      description: A training camera of the scene (by name).
     Mode:
       name: mode
       in: query
@@ -333,11 +493,13 @@ components:
     Format:
       name: format
       in: query
-      schema: {type: string, enum: [json, indices, u32, bitmask, png], default: json}
+      schema: {type: string, enum: [json, indices, u32, bitmask, png, ply], default: json}
       description: |
         The formats of `lightsplat select --format` too. json: clusters, count and indices;
         indices: whitespace-separated text; u32: little-endian Gaussian indices; bitmask: one
-        bit per Gaussian (bit i%8 of byte i/8); png: the selection's alpha from `camera`.
+        bit per Gaussian (bit i%8 of byte i/8); png: the selection's alpha from `camera`;
+        ply: the selected Gaussians alone, every property kept (`lightsplat export --as
+        selection`).
     Model:
       name: model
       in: query
@@ -348,6 +510,71 @@ components:
       in: query
       schema: {type: boolean, default: false}
       description: "Refuse with 422 encoder_mismatch instead of answering with a warning."
+  requestBodies:
+    Select:
+      required: true
+      content:
+        application/json:
+          schema:
+            type: object
+            properties:
+              text: {type: string}
+              embedding: {type: array, items: {type: number}, description: "Length D (the scene's feature dimension)."}
+              mode: {type: string, enum: [top1, multi]}
+              delta: {type: number}
+              format: {type: string, enum: [json, indices, u32, bitmask, png, ply]}
+              camera: {type: string}
+              overlay: {type: boolean}
+              model: {type: string, description: "The text encoder by name (see /readyz); default: the one the scene's features record, else the first."}
+              strict: {type: boolean, description: "Refuse (422 encoder_mismatch) instead of warning."}
+    Segment:
+      required: true
+      content:
+        application/json:
+          schema:
+            type: object
+            properties:
+              classes: {type: array, items: {type: string}, description: Class names (encoded as text).}
+              embeddings: {type: array, items: {type: array, items: {type: number}}}
+              format: {type: string, enum: [json, u16], description: "json: counts per class; u16: one little-endian label per Gaussian, 65535 = none (the label type of `lightsplat segment` too)."}
+              model: {type: string, description: "The text encoder by name (classes)."}
+              strict: {type: boolean, description: "Refuse (422 encoder_mismatch) instead of warning."}
+    Edit:
+      required: true
+      content:
+        application/json:
+          schema:
+            type: object
+            required: [selection, ops]
+            properties:
+              selection: {$ref: "#/components/schemas/EditSelection"}
+              ops: {type: array, maxItems: 64, minItems: 1, items: {$ref: "#/components/schemas/Op"}}
+              store: {type: boolean, default: false, description: "Keep the result as an edit of the scene instead of answering the PLY."}
+              model: {type: string, description: The text encoder by name (a text selection).}
+              strict: {type: boolean, description: "Refuse (422 encoder_mismatch) instead of warning."}
+          example: {selection: {text: sofa, mode: multi}, ops: [{op: recolor, color: "#3366ff"}]}
+    Export:
+      required: true
+      content:
+        application/json:
+          schema:
+            type: object
+            required: [as]
+            properties:
+              as:
+                type: string
+                enum: [labels, colours, colors, selection]
+                description: |
+                  labels: every Gaussian with two more ushort properties, cluster_id and label
+                  (the class index, 65535 = none; all 65535 without classes); colours: the SH
+                  DC term set to a palette colour per class (with classes) or per cluster, the
+                  higher bands zeroed, for any 3DGS viewer; selection: the selected Gaussians
+                  alone.
+              classes: {type: array, items: {type: string}, description: Class names (labels, colours).}
+              embeddings: {type: array, items: {type: array, items: {type: number}}, description: Class embeddings (labels, colours).}
+              selection: {$ref: "#/components/schemas/EditSelection"}
+              model: {type: string}
+              strict: {type: boolean}
   responses:
     Error:
       description: An error.
@@ -391,7 +618,89 @@ components:
           schema: {type: string, format: binary}
         image/png:
           schema: {type: string, format: binary}
+    Segment:
+      description: Labels.
+      content:
+        application/json:
+          schema:
+            type: object
+            properties:
+              scene: {type: string}
+              gaussians: {type: integer}
+              unlabeled: {type: integer}
+              encoder: {$ref: "#/components/schemas/Encoder"}
+              warning: {type: [string, "null"], description: "Why the answer may be noise (see select)."}
+              classes:
+                type: array
+                items:
+                  type: object
+                  properties:
+                    index: {type: integer}
+                    name: {type: [string, "null"]}
+                    gaussians: {type: integer}
+        application/octet-stream:
+          schema: {type: string, format: binary}
+    Ply:
+      description: A binary little-endian 3DGS PLY (an attachment), streamed.
+      headers:
+        X-LightSplat-Gaussians: {schema: {type: integer}, description: Gaussians in the file (exports).}
+      content:
+        application/x-ply:
+          schema: {type: string, format: binary}
+    Png:
+      description: A PNG image.
+      content:
+        image/png:
+          schema: {type: string, format: binary}
   schemas:
+    EditSelection:
+      type: object
+      description: |
+        Exactly one of text, embedding, clusters, indices. mode and delta apply to text and
+        embedding (as select); dilate adds every Gaussian within that radius (world units)
+        of a selected one, for the Gaussians a cluster misses at an object's edge.
+      properties:
+        text: {type: string}
+        embedding: {type: array, items: {type: number}}
+        clusters: {type: array, items: {type: integer}}
+        indices: {type: array, items: {type: integer}}
+        mode: {type: string, enum: [top1, multi]}
+        delta: {type: number}
+        dilate: {type: number, exclusiveMinimum: 0}
+    Op:
+      type: object
+      required: [op]
+      description: |
+        remove: drop the selection; extract: keep only it; opacity {factor ≥ 0}; recolor
+        {color "#rrggbb", bands (the higher SH bands' factor, default 0)}; tint {color,
+        amount in [0, 1]}; translate {offset [x, y, z]}; rotate {quaternion [w, x, y, z]
+        or axis [x, y, z] and degrees} about the selection's centroid; scale (alias
+        enlarge) {factor > 0} about the centroid. A bad value is a 422 invalid_edit; an
+        unknown op or field a 400.
+      properties:
+        op: {type: string, enum: [remove, extract, opacity, recolor, tint, translate, rotate, scale, enlarge]}
+        factor: {type: number}
+        color: {type: string, pattern: "^#?[0-9a-fA-F]{6}$"}
+        bands: {type: number}
+        amount: {type: number}
+        offset: {type: array, items: {type: number}, minItems: 3, maxItems: 3}
+        quaternion: {type: array, items: {type: number}, minItems: 4, maxItems: 4}
+        axis: {type: array, items: {type: number}, minItems: 3, maxItems: 3}
+        degrees: {type: number}
+    Edit:
+      type: object
+      properties:
+        id: {type: string}
+        scene: {type: string}
+        created: {type: integer, description: Unix seconds.}
+        ops: {type: array, items: {$ref: "#/components/schemas/Op"}}
+        selection: {$ref: "#/components/schemas/EditSelection"}
+        selected: {type: integer, description: Gaussians the selection picked.}
+        gaussians: {type: integer, description: Gaussians in the edit.}
+        edited: {type: integer, description: Gaussians whose values changed.}
+        bytes: {type: integer, description: Size of the edit's PLY.}
+        warning: {type: [string, "null"], description: "On creation: why a text selection may be noise."}
+        links: {type: object}
     Error:
       type: object
       required: [error]
@@ -402,7 +711,7 @@ components:
           properties:
             code:
               type: string
-              enum: [bad_request, bad_archive, unauthorized, not_found, no_route, method_not_allowed, not_ready, conflict, empty_field, too_large, unsupported_media_type, dimension_mismatch, encoder_mismatch, queue_full, encoder_unavailable, shutting_down, internal]
+              enum: [bad_request, bad_archive, unauthorized, not_found, no_route, method_not_allowed, not_ready, conflict, empty_field, too_large, unsupported_media_type, dimension_mismatch, encoder_mismatch, invalid_edit, queue_full, encoder_unavailable, shutting_down, internal]
             message: {type: string}
     Encoder:
       type: [object, "null"]
@@ -418,6 +727,10 @@ components:
         select: {type: string}
         segment: {type: string}
         field: {type: string}
+        ply: {type: string}
+        render: {type: string}
+        export: {type: string}
+        edits: {type: string}
     Scene:
       type: object
       required: [id, name, status]

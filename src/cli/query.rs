@@ -63,6 +63,10 @@ pub fn select(a: SelectArgs, quiet: bool) -> Result<()> {
         }
         SelectionFormat::U32 => selection.u32_le(),
         SelectionFormat::Bitmask => selection.bitmask(field.n_gaussians()),
+        SelectionFormat::Ply => bail!(
+            "the selection as PLY: use `lightsplat export FIELD --scene SCENE --as selection \
+             ...` (the same selection options)"
+        ),
         SelectionFormat::Png => bail!(
             "the png format renders from a camera: use `lightsplat render FIELD --scene SCENE \
              --camera NAME ...` (the same selection options)"

@@ -43,7 +43,8 @@ pub struct Selection {
 /// The selection formats, the same on the command line (`select --format`) and over HTTP
 /// (`format=`): `json` ({clusters, count, indices}), `indices` (whitespace-separated text),
 /// `u32` (little-endian u32 per index), `bitmask` (bit i%8 of byte i/8 set for Gaussian i),
-/// `png` (the selection's alpha rendered from a camera).
+/// `png` (the selection's alpha rendered from a camera), `ply` (the selected Gaussians alone,
+/// every property kept; over HTTP; the CLI's `export --as selection`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
@@ -54,6 +55,7 @@ pub enum SelectionFormat {
     U32,
     Bitmask,
     Png,
+    Ply,
 }
 
 impl Selection {

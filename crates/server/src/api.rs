@@ -2,6 +2,8 @@
 //! is an [`ApiError`]; axum's own rejections are avoided by parsing query strings and bodies
 //! here, so even a malformed request gets the JSON error body.
 
+use std::collections::HashMap;
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -17,11 +19,14 @@ use serde::Deserialize;
 use serde_json::json;
 use subtle::ConstantTimeEq;
 use tokio::io::AsyncWriteExt;
+use tokio::sync::Semaphore;
 
 use lightsplat_core::distill::{DistillOverrides, DistillParams};
+use lightsplat_core::edit::Op;
 use lightsplat_core::query::{labels_u16, SelectMode, SelectionFormat, DEFAULT_MULTI_DELTA};
 use lightsplat_core::scene::FeatureEncoder;
 
+use crate::edits::{EditSelection, ExportKind, ExportRequest, SelectionInput};
 use crate::error::ApiError;
 use crate::metrics::Snapshot;
 use crate::service::{QueryInput, Service, TextOptions};
@@ -35,7 +40,13 @@ pub struct AppState {
     /// Bearer token required on every route but /healthz and /readyz.
     pub api_key: Option<Vec<u8>>,
     pub max_upload: u64,
+    /// Requests that write or render a whole scene (edits, exports, RGB renders) run this many
+    /// at once; the others wait their turn.
+    pub heavy: Arc<Semaphore>,
 }
+
+/// How many whole-scene requests (edits, exports, renders) run at once.
+pub const HEAVY_AT_ONCE: usize = 2;
 
 type St = State<Arc<AppState>>;
 
@@ -51,6 +62,22 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/scenes/{id}/select", get(select_get).post(select_post))
         .route("/scenes/{id}/segment", post(segment))
         .route("/scenes/{id}/field", get(download_field))
+        .route("/scenes/{id}/ply", get(download_ply))
+        .route("/scenes/{id}/render", get(render_rgb))
+        .route("/scenes/{id}/export", post(export))
+        .route("/scenes/{id}/edits", get(list_edits).post(create_edit))
+        .route(
+            "/scenes/{id}/edits/{eid}",
+            get(edit_status).delete(delete_edit),
+        )
+        .route(
+            "/scenes/{id}/edits/{eid}/select",
+            get(select_get).post(select_post),
+        )
+        .route("/scenes/{id}/edits/{eid}/segment", post(segment))
+        .route("/scenes/{id}/edits/{eid}/ply", get(download_ply))
+        .route("/scenes/{id}/edits/{eid}/render", get(render_rgb))
+        .route("/scenes/{id}/edits/{eid}/export", post(export))
         .route_layer(middleware::from_fn_with_state(state.clone(), require_key));
     Router::new()
         .route("/healthz", get(healthz))
@@ -145,6 +172,38 @@ fn scene_id(id: &str) -> Result<&str, ApiError> {
     }
 }
 
+/// A scene, or one of its kept edits: what the query, render and export routes work on.
+struct Target {
+    id: String,
+    eid: Option<String>,
+}
+
+impl Target {
+    /// From the path parameters `{id}` and, on `/scenes/{id}/edits/{eid}/...`, `{eid}`.
+    fn from_path(params: HashMap<String, String>) -> Result<Target, ApiError> {
+        let id = params.get("id").map(String::as_str).unwrap_or_default();
+        let id = scene_id(id)?.to_string();
+        let eid = match params.get("eid") {
+            None => None,
+            Some(e) if store::valid_id(e) => Some(e.clone()),
+            Some(e) => {
+                return Err(ApiError::NotFound(format!(
+                    "scene {id:?} has no edit {e:?}"
+                )))
+            }
+        };
+        Ok(Target { id, eid })
+    }
+
+    /// The download name of its files: `<id>` or `<id>-<eid>`.
+    fn stem(&self) -> String {
+        match &self.eid {
+            None => self.id.clone(),
+            Some(e) => format!("{}-{e}", self.id),
+        }
+    }
+}
+
 fn links(id: &str) -> serde_json::Value {
     json!({
         "self": format!("/scenes/{id}"),
@@ -152,6 +211,23 @@ fn links(id: &str) -> serde_json::Value {
         "select": format!("/scenes/{id}/select"),
         "segment": format!("/scenes/{id}/segment"),
         "field": format!("/scenes/{id}/field"),
+        "ply": format!("/scenes/{id}/ply"),
+        "render": format!("/scenes/{id}/render"),
+        "export": format!("/scenes/{id}/export"),
+        "edits": format!("/scenes/{id}/edits"),
+    })
+}
+
+fn edit_links(id: &str, eid: &str) -> serde_json::Value {
+    let base = format!("/scenes/{id}/edits/{eid}");
+    json!({
+        "self": base,
+        "scene": format!("/scenes/{id}"),
+        "select": format!("{base}/select"),
+        "segment": format!("{base}/segment"),
+        "ply": format!("{base}/ply"),
+        "render": format!("{base}/render"),
+        "export": format!("{base}/export"),
     })
 }
 
@@ -497,9 +573,10 @@ fn text_input(text: String) -> Result<QueryInput, ApiError> {
 
 async fn select_get(
     State(st): St,
-    Path(id): Path<String>,
+    Path(params): Path<HashMap<String, String>>,
     RawQuery(raw): RawQuery,
 ) -> Result<Response, ApiError> {
+    let target = Target::from_path(params)?;
     let q: SelectGet = parse_query(raw)?;
     let text =
         q.q.ok_or_else(|| ApiError::BadRequest("missing q (the query text)".into()))?;
@@ -514,7 +591,7 @@ async fn select_get(
             strict: q.strict.unwrap_or(false),
         },
     };
-    run_select(st, id, req).await
+    run_select(st, target, req).await
 }
 
 /// POST routes take their parameters in the JSON body; a query string is refused rather than
@@ -531,11 +608,12 @@ fn no_query_string(raw: &Option<String>, route: &str) -> Result<(), ApiError> {
 
 async fn select_post(
     State(st): St,
-    Path(id): Path<String>,
+    Path(params): Path<HashMap<String, String>>,
     RawQuery(raw): RawQuery,
     body: Bytes,
 ) -> Result<Response, ApiError> {
     no_query_string(&raw, "/scenes/{id}/select")?;
+    let target = Target::from_path(params)?;
     let b: SelectPost = parse_json(&body)?;
     let input = match (b.text, b.embedding) {
         (Some(t), None) => text_input(t)?,
@@ -558,7 +636,7 @@ async fn select_post(
             strict: b.strict.unwrap_or(false),
         },
     };
-    run_select(st, id, req).await
+    run_select(st, target, req).await
 }
 
 /// The `encoder` of a JSON answer: `{name, dim}`, null for an embedding query.
@@ -569,11 +647,11 @@ fn encoder_json(encoder: Option<&FeatureEncoder>) -> serde_json::Value {
     )
 }
 
-/// `X-LightSplat-Encoder` (the encoder of a text query) and `X-LightSplat-Warning`, on every
-/// format. Header values are visible ASCII: anything else is replaced.
-fn query_headers(r: &mut Response, encoder: Option<&FeatureEncoder>, warning: Option<&str>) {
-    let ascii = |s: &str| -> String {
-        s.chars()
+/// Sets `headers` on `r`. Header values are visible ASCII: anything else is replaced.
+fn set_headers(r: &mut Response, headers: &[(&'static str, String)]) {
+    for (k, v) in headers {
+        let ascii: String = v
+            .chars()
             .map(|c| {
                 if c.is_ascii_graphic() || c == ' ' {
                     c
@@ -581,45 +659,116 @@ fn query_headers(r: &mut Response, encoder: Option<&FeatureEncoder>, warning: Op
                     '?'
                 }
             })
-            .collect()
-    };
-    if let Some(e) = encoder {
-        if let Ok(v) = HeaderValue::from_str(&ascii(&e.name)) {
-            r.headers_mut().insert("x-lightsplat-encoder", v);
+            .collect();
+        if let Ok(v) = HeaderValue::from_str(&ascii) {
+            r.headers_mut().insert(*k, v);
         }
+    }
+}
+
+/// `X-LightSplat-Encoder` (the encoder of a text query) and `X-LightSplat-Warning`.
+fn query_header_list(
+    encoder: Option<&FeatureEncoder>,
+    warning: Option<&str>,
+) -> Vec<(&'static str, String)> {
+    let mut out = Vec::new();
+    if let Some(e) = encoder {
+        out.push(("x-lightsplat-encoder", e.name.clone()));
     }
     if let Some(w) = warning {
-        if let Ok(v) = HeaderValue::from_str(&ascii(w)) {
-            r.headers_mut().insert("x-lightsplat-warning", v);
-        }
+        out.push(("x-lightsplat-warning", w.to_string()));
     }
+    out
+}
+
+/// [`query_header_list`], on every format.
+fn query_headers(r: &mut Response, encoder: Option<&FeatureEncoder>, warning: Option<&str>) {
+    set_headers(r, &query_header_list(encoder, warning));
 }
 
 fn binary(bytes: Vec<u8>, headers: &[(&'static str, String)]) -> Response {
     let mut r = ([(header::CONTENT_TYPE, "application/octet-stream")], bytes).into_response();
-    for (k, v) in headers {
-        if let Ok(v) = HeaderValue::from_str(v) {
-            r.headers_mut().insert(*k, v);
-        }
-    }
+    set_headers(&mut r, headers);
     r
+}
+
+/// Streams the file at `path` as an attachment named `filename`.
+async fn file_response(
+    path: &std::path::Path,
+    content_type: &'static str,
+    filename: &str,
+    headers: &[(&'static str, String)],
+) -> Result<Response, ApiError> {
+    let file = tokio::fs::File::open(path)
+        .await
+        .map_err(|e| ApiError::Internal(format!("opening {}: {e}", path.display())))?;
+    let len = file.metadata().await.map(|m| m.len()).ok();
+    let mut r = Response::new(Body::from_stream(tokio_util::io::ReaderStream::new(file)));
+    let h = r.headers_mut();
+    h.insert(header::CONTENT_TYPE, HeaderValue::from_static(content_type));
+    if let Ok(v) = HeaderValue::from_str(&format!("attachment; filename=\"{filename}\"")) {
+        h.insert(header::CONTENT_DISPOSITION, v);
+    }
+    if let Some(len) = len {
+        h.insert(header::CONTENT_LENGTH, HeaderValue::from(len));
+    }
+    set_headers(&mut r, headers);
+    Ok(r)
+}
+
+/// PLY has no registered media type; this is the one viewers and tools use.
+const PLY_TYPE: &str = "application/x-ply";
+
+/// Runs `write` (a blocking job that writes a file to the path it is given and returns the
+/// answer's headers) under a [`HEAVY_AT_ONCE`] permit, then streams the file. The file is
+/// unlinked once open, so a finished or abandoned download leaves nothing behind.
+async fn staged_file(
+    st: &AppState,
+    filename: String,
+    write: impl FnOnce(&std::path::Path) -> Result<Vec<(&'static str, String)>, ApiError>
+        + Send
+        + 'static,
+) -> Result<Response, ApiError> {
+    let _permit = st
+        .heavy
+        .clone()
+        .acquire_owned()
+        .await
+        .map_err(|_| ApiError::ShuttingDown)?;
+    let path: PathBuf = st
+        .service
+        .store
+        .staging_dir()
+        .join(format!("{}.out.ply", store::new_id()));
+    let job_path = path.clone();
+    let written = blocking(move || write(&job_path)).await;
+    let response = match written {
+        Ok(headers) => file_response(&path, PLY_TYPE, &filename, &headers).await,
+        Err(e) => Err(e),
+    };
+    let _ = tokio::fs::remove_file(&path).await;
+    response
 }
 
 async fn run_select(
     st: Arc<AppState>,
-    id: String,
+    target: Target,
     req: SelectRequest,
 ) -> Result<Response, ApiError> {
-    let id = scene_id(&id)?.to_string();
     if req.format == SelectionFormat::Png && req.camera.is_none() {
         return Err(ApiError::BadRequest(
             "format=png needs camera=NAME (a training camera of the scene)".into(),
         ));
     }
+    if req.format == SelectionFormat::Ply {
+        return select_ply(&st, target, req).await;
+    }
     let service = st.service.clone();
     let started = Instant::now();
     let response = blocking(move || {
-        let answer = service.select(&id, &req.input, req.mode, &req.text)?;
+        let id = target.id;
+        let resident = service.target(&id, target.eid.as_deref())?;
+        let answer = service.select_in(resident, &req.input, req.mode, &req.text)?;
         let (resident, sel) = (&answer.resident, &answer.value);
         let n = resident.field.n_gaussians();
         let count = sel.indices.len();
@@ -659,6 +808,11 @@ async fn run_select(
                 let png = service.render_png(&id, resident, sel, camera, req.overlay)?;
                 ([(header::CONTENT_TYPE, "image/png")], png).into_response()
             }
+            SelectionFormat::Ply => {
+                return Err(ApiError::Internal(
+                    "format=ply is answered by select_ply".into(),
+                ))
+            }
         };
         query_headers(
             &mut response,
@@ -695,12 +849,13 @@ enum SegmentFormat {
 
 async fn segment(
     State(st): St,
-    Path(id): Path<String>,
+    Path(params): Path<HashMap<String, String>>,
     RawQuery(raw): RawQuery,
     body: Bytes,
 ) -> Result<Response, ApiError> {
     no_query_string(&raw, "/scenes/{id}/segment")?;
-    let id = scene_id(&id)?.to_string();
+    let target = Target::from_path(params)?;
+    let id = target.id.clone();
     let b: SegmentBody = parse_json(&body)?;
     let (names, inputs): (Vec<Option<String>>, Vec<QueryInput>) = match (b.classes, b.embeddings) {
         (Some(c), None) => {
@@ -731,7 +886,8 @@ async fn segment(
     let service = st.service.clone();
     let started = Instant::now();
     let response = blocking(move || {
-        let answer = service.segment(&id, &inputs, &text)?;
+        let resident = service.target(&id, target.eid.as_deref())?;
+        let answer = service.segment_in(resident, &inputs, &text)?;
         let (resident, labels) = (&answer.resident, &answer.value);
         let mut response = match format {
             SegmentFormat::U16 => {
@@ -806,6 +962,362 @@ async fn download_field(State(st): St, Path(id): Path<String>) -> Result<Respons
         h.insert(header::CONTENT_LENGTH, HeaderValue::from(len));
     }
     Ok(r)
+}
+
+/// `format=ply`: the selected Gaussians alone, every property kept.
+async fn select_ply(
+    st: &AppState,
+    target: Target,
+    req: SelectRequest,
+) -> Result<Response, ApiError> {
+    let service = st.service.clone();
+    let filename = format!("{}-selection.ply", target.stem());
+    let started = Instant::now();
+    let response = staged_file(st, filename, move |out| {
+        let resident = service.target(&target.id, target.eid.as_deref())?;
+        let answer = service.select_in(resident.clone(), &req.input, req.mode, &req.text)?;
+        let selection = EditSelection {
+            what: SelectionInput::Indices(answer.value.indices.clone()),
+            dilate: None,
+        };
+        let outcome = service.edit_to_file(
+            &target.id,
+            &resident,
+            &selection,
+            &[Op::Extract],
+            &req.text,
+            out,
+        )?;
+        let mut headers = vec![
+            ("x-lightsplat-count", outcome.selected.to_string()),
+            (
+                "x-lightsplat-gaussians",
+                resident.field.n_gaussians().to_string(),
+            ),
+        ];
+        headers.extend(query_header_list(
+            answer.encoder.as_ref(),
+            answer.warning.as_deref(),
+        ));
+        Ok(headers)
+    })
+    .await;
+    st.service
+        .metrics
+        .select
+        .observe(started.elapsed().as_secs_f64());
+    response
+}
+
+/// A selection in a JSON body: exactly one of `text`, `embedding`, `clusters`, `indices`;
+/// `mode`/`delta` for a text or an embedding; `dilate` grows any of them by a radius.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SelectionBody {
+    text: Option<String>,
+    embedding: Option<Vec<f32>>,
+    clusters: Option<Vec<u16>>,
+    indices: Option<Vec<u32>>,
+    mode: Option<ModeName>,
+    delta: Option<f32>,
+    dilate: Option<f32>,
+}
+
+impl SelectionBody {
+    fn resolve(self) -> Result<EditSelection, ApiError> {
+        let given = [
+            self.text.is_some(),
+            self.embedding.is_some(),
+            self.clusters.is_some(),
+            self.indices.is_some(),
+        ];
+        if given.iter().filter(|&&g| g).count() != 1 {
+            return Err(ApiError::BadRequest(
+                "the selection needs exactly one of text, embedding, clusters or indices".into(),
+            ));
+        }
+        let query = |input| -> Result<SelectionInput, ApiError> {
+            Ok(SelectionInput::Query {
+                input,
+                mode: mode_of(self.mode, self.delta)?,
+            })
+        };
+        let what = if let Some(t) = self.text {
+            query(text_input(t)?)?
+        } else if let Some(e) = self.embedding {
+            query(QueryInput::Embedding(e))?
+        } else {
+            if self.mode.is_some() || self.delta.is_some() {
+                return Err(ApiError::BadRequest(
+                    "mode and delta apply to a text or embedding selection".into(),
+                ));
+            }
+            match (self.clusters, self.indices) {
+                (Some(c), _) => SelectionInput::Clusters(c),
+                (_, Some(i)) => SelectionInput::Indices(i),
+                _ => return Err(ApiError::Internal("selection kind".into())),
+            }
+        };
+        Ok(EditSelection {
+            what,
+            dilate: self.dilate,
+        })
+    }
+}
+
+/// Most operations one edit takes.
+const MAX_OPS: usize = 64;
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct EditBody {
+    selection: serde_json::Value,
+    ops: Vec<Op>,
+    /// Keep the result as an edit of the scene (201, its record) instead of answering the PLY.
+    store: Option<bool>,
+    model: Option<String>,
+    strict: Option<bool>,
+}
+
+fn parse_selection(v: &serde_json::Value) -> Result<EditSelection, ApiError> {
+    let body: SelectionBody = serde_json::from_value(v.clone())
+        .map_err(|e| ApiError::BadRequest(format!("selection: {e}")))?;
+    body.resolve()
+}
+
+fn edit_json(record: &crate::edits::EditRecord) -> Result<serde_json::Value, ApiError> {
+    let mut v = serde_json::to_value(record)
+        .map_err(|e| ApiError::Internal(format!("serializing edit {}: {e}", record.id)))?;
+    v["links"] = edit_links(&record.scene, &record.id);
+    Ok(v)
+}
+
+async fn create_edit(
+    State(st): St,
+    Path(id): Path<String>,
+    RawQuery(raw): RawQuery,
+    body: Bytes,
+) -> Result<Response, ApiError> {
+    no_query_string(&raw, "/scenes/{id}/edits")?;
+    let id = scene_id(&id)?.to_string();
+    let b: EditBody = parse_json(&body)?;
+    if b.ops.is_empty() {
+        return Err(ApiError::BadRequest(
+            "ops is empty: give at least one operation".into(),
+        ));
+    }
+    if b.ops.len() > MAX_OPS {
+        return Err(ApiError::BadRequest(format!(
+            "{} operations; at most {MAX_OPS} per edit",
+            b.ops.len()
+        )));
+    }
+    for op in &b.ops {
+        op.check()?;
+    }
+    let selection = parse_selection(&b.selection)?;
+    let text = TextOptions {
+        model: b.model,
+        strict: b.strict.unwrap_or(false),
+    };
+    // The scene must be ready before a permit is spent on it.
+    st.service.resident(&id)?;
+    let service = st.service.clone();
+    if b.store.unwrap_or(false) {
+        let _permit = st
+            .heavy
+            .clone()
+            .acquire_owned()
+            .await
+            .map_err(|_| ApiError::ShuttingDown)?;
+        let (record, warning) =
+            blocking(move || service.store_edit(&id, &selection, b.selection, &b.ops, &text))
+                .await?;
+        let mut v = edit_json(&record)?;
+        v["warning"] = json!(warning);
+        let location = format!("/scenes/{}/edits/{}", record.scene, record.id);
+        let mut r = (StatusCode::CREATED, Json(v)).into_response();
+        if let Ok(v) = HeaderValue::from_str(&location) {
+            r.headers_mut().insert(header::LOCATION, v);
+        }
+        set_headers(&mut r, &query_header_list(None, warning.as_deref()));
+        return Ok(r);
+    }
+    let filename = format!("{id}-edited.ply");
+    staged_file(&st, filename, move |out| {
+        let resident = service.resident(&id)?;
+        let o = service.edit_to_file(&id, &resident, &selection, &b.ops, &text, out)?;
+        let mut headers = vec![
+            ("x-lightsplat-selected", o.selected.to_string()),
+            ("x-lightsplat-gaussians", o.summary.written.to_string()),
+            ("x-lightsplat-edited", o.summary.edited.to_string()),
+        ];
+        headers.extend(query_header_list(None, o.warning.as_deref()));
+        Ok(headers)
+    })
+    .await
+}
+
+async fn list_edits(
+    State(st): St,
+    Path(id): Path<String>,
+) -> Result<Json<serde_json::Value>, ApiError> {
+    let id = scene_id(&id)?;
+    st.service.get(id)?;
+    let edits = st
+        .service
+        .edits
+        .list(id)
+        .iter()
+        .map(edit_json)
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(Json(json!({ "edits": edits })))
+}
+
+async fn edit_status(
+    State(st): St,
+    Path(params): Path<HashMap<String, String>>,
+) -> Result<Json<serde_json::Value>, ApiError> {
+    let t = Target::from_path(params)?;
+    let eid = t.eid.unwrap_or_default();
+    st.service.get(&t.id)?;
+    Ok(Json(edit_json(&st.service.edits.get(&t.id, &eid)?.record)?))
+}
+
+async fn delete_edit(
+    State(st): St,
+    Path(params): Path<HashMap<String, String>>,
+) -> Result<StatusCode, ApiError> {
+    let t = Target::from_path(params)?;
+    let eid = t.eid.unwrap_or_default();
+    let service = st.service.clone();
+    blocking(move || service.delete_edit(&t.id, &eid)).await?;
+    Ok(StatusCode::NO_CONTENT)
+}
+
+/// The PLY a scene (its upload's) or an edit renders.
+async fn download_ply(
+    State(st): St,
+    Path(params): Path<HashMap<String, String>>,
+) -> Result<Response, ApiError> {
+    let t = Target::from_path(params)?;
+    let resident = st.service.target(&t.id, t.eid.as_deref())?;
+    let path = st.service.ply_path(&t.id, &resident)?;
+    file_response(&path, PLY_TYPE, &format!("{}.ply", t.stem()), &[]).await
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RenderQuery {
+    camera: Option<String>,
+}
+
+/// The plain RGB render from a training camera (CPU; seconds on a large scene).
+async fn render_rgb(
+    State(st): St,
+    Path(params): Path<HashMap<String, String>>,
+    RawQuery(raw): RawQuery,
+) -> Result<Response, ApiError> {
+    let t = Target::from_path(params)?;
+    let q: RenderQuery = parse_query(raw)?;
+    let camera = q.camera.ok_or_else(|| {
+        ApiError::BadRequest("missing camera=NAME (a training camera of the scene)".into())
+    })?;
+    st.service.target(&t.id, t.eid.as_deref())?;
+    let _permit = st
+        .heavy
+        .clone()
+        .acquire_owned()
+        .await
+        .map_err(|_| ApiError::ShuttingDown)?;
+    let service = st.service.clone();
+    let png = blocking(move || {
+        let resident = service.target(&t.id, t.eid.as_deref())?;
+        service.render_rgb_png(&t.id, &resident, &camera)
+    })
+    .await?;
+    Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ExportBody {
+    #[serde(rename = "as")]
+    kind: ExportKind,
+    classes: Option<Vec<String>>,
+    embeddings: Option<Vec<Vec<f32>>>,
+    selection: Option<serde_json::Value>,
+    model: Option<String>,
+    strict: Option<bool>,
+}
+
+async fn export(
+    State(st): St,
+    Path(params): Path<HashMap<String, String>>,
+    RawQuery(raw): RawQuery,
+    body: Bytes,
+) -> Result<Response, ApiError> {
+    no_query_string(&raw, "/scenes/{id}/export")?;
+    let t = Target::from_path(params)?;
+    let b: ExportBody = parse_json(&body)?;
+    let classes: Vec<QueryInput> = match (b.classes, b.embeddings) {
+        (None, None) => Vec::new(),
+        (Some(c), None) => c.into_iter().map(text_input).collect::<Result<_, _>>()?,
+        (None, Some(e)) => e.into_iter().map(QueryInput::Embedding).collect(),
+        (Some(_), Some(_)) => {
+            return Err(ApiError::BadRequest(
+                "give classes (texts) or embeddings, not both".into(),
+            ))
+        }
+    };
+    if classes.len() > 65534 {
+        return Err(ApiError::BadRequest("more than 65534 classes".into()));
+    }
+    let selection = match (&b.selection, b.kind) {
+        (Some(v), ExportKind::Selection) => Some(parse_selection(v)?),
+        (None, ExportKind::Selection) => {
+            return Err(ApiError::BadRequest(
+                "as=selection needs a selection ({\"text\": ...}, {\"clusters\": [...]} or \
+                 {\"indices\": [...]})"
+                    .into(),
+            ))
+        }
+        (Some(_), _) => {
+            return Err(ApiError::BadRequest(
+                "a selection applies to as=selection only".into(),
+            ))
+        }
+        (None, _) => None,
+    };
+    if b.kind == ExportKind::Selection && !classes.is_empty() {
+        return Err(ApiError::BadRequest(
+            "classes apply to as=labels and as=colours".into(),
+        ));
+    }
+    let request = ExportRequest {
+        kind: b.kind,
+        classes,
+        selection,
+        text: TextOptions {
+            model: b.model,
+            strict: b.strict.unwrap_or(false),
+        },
+    };
+    st.service.target(&t.id, t.eid.as_deref())?;
+    let kind_name = match b.kind {
+        ExportKind::Labels => "labels",
+        ExportKind::Colours => "colours",
+        ExportKind::Selection => "selection",
+    };
+    let filename = format!("{}-{kind_name}.ply", t.stem());
+    let service = st.service.clone();
+    staged_file(&st, filename, move |out| {
+        let (summary, warning) = service.export_to_file(&t.id, t.eid.as_deref(), &request, out)?;
+        let mut headers = vec![("x-lightsplat-gaussians", summary.written.to_string())];
+        headers.extend(query_header_list(None, warning.as_deref()));
+        Ok(headers)
+    })
+    .await
 }
 
 #[cfg(test)]

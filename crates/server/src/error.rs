@@ -7,6 +7,7 @@ use axum::response::{IntoResponse, Response};
 use serde::Serialize;
 
 use lightsplat_core::distill::DistillError;
+use lightsplat_core::edit::EditError;
 
 use crate::archive::ArchiveError;
 use crate::store::{JobErrorCode, JobFailure};
@@ -47,6 +48,9 @@ pub enum ApiError {
     /// `strict`: the text query's encoder is not the scene's, or its best score is implausible.
     #[error("{0}")]
     EncoderMismatch(String),
+    /// An edit that cannot be done as asked (a bad colour or value, an empty selection).
+    #[error("{0}")]
+    InvalidEdit(String),
     #[error("the job queue is full ({capacity} jobs waiting); retry in {retry_after_s} s")]
     QueueFull { capacity: usize, retry_after_s: u64 },
     /// Text queries need the ONNX text encoder, which did not load.
@@ -82,9 +86,9 @@ impl ApiError {
             }
             ApiError::TooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
-            ApiError::DimensionMismatch(_) | ApiError::EncoderMismatch(_) => {
-                StatusCode::UNPROCESSABLE_ENTITY
-            }
+            ApiError::DimensionMismatch(_)
+            | ApiError::EncoderMismatch(_)
+            | ApiError::InvalidEdit(_) => StatusCode::UNPROCESSABLE_ENTITY,
             ApiError::QueueFull { .. } => StatusCode::TOO_MANY_REQUESTS,
             ApiError::EncoderUnavailable(_) | ApiError::ShuttingDown => {
                 StatusCode::SERVICE_UNAVAILABLE
@@ -109,6 +113,7 @@ impl ApiError {
             ApiError::UnsupportedMediaType(_) => "unsupported_media_type",
             ApiError::DimensionMismatch(_) => "dimension_mismatch",
             ApiError::EncoderMismatch(_) => "encoder_mismatch",
+            ApiError::InvalidEdit(_) => "invalid_edit",
             ApiError::QueueFull { .. } => "queue_full",
             ApiError::EncoderUnavailable(_) => "encoder_unavailable",
             ApiError::ShuttingDown => "shutting_down",
@@ -185,6 +190,19 @@ impl From<&DistillError> for JobFailure {
             DistillError::Canceled => JobErrorCode::Internal,
         };
         JobFailure::new(code, e.to_string())
+    }
+}
+
+impl From<EditError> for ApiError {
+    fn from(e: EditError) -> Self {
+        match e {
+            EditError::BadOp(_) | EditError::BadSelection(_) | EditError::EmptySelection(_) => {
+                ApiError::InvalidEdit(e.to_string())
+            }
+            EditError::Query(q) => q.into(),
+            // The scene's own files: not the request's fault.
+            EditError::Scene(s) => ApiError::Internal(format!("writing the PLY: {s}")),
+        }
     }
 }
 

@@ -9,6 +9,7 @@
 
 pub mod api;
 pub mod archive;
+pub mod edits;
 pub mod error;
 pub mod jobs;
 pub mod metrics;
@@ -287,6 +288,7 @@ impl Server {
             service: service.clone(),
             api_key,
             max_upload: config.max_upload,
+            heavy: Arc::new(tokio::sync::Semaphore::new(api::HEAVY_AT_ONCE)),
         });
         let served = runtime.block_on(async {
             let listener = tokio::net::TcpListener::bind(&config.addr)

@@ -42,6 +42,8 @@ pub struct ServiceConfig {
 pub struct Resident {
     pub field: Field,
     pub meta: FieldMeta,
+    /// An edit's own PLY (with the scene's cameras); `None`: the scene's.
+    pub ply: Option<PathBuf>,
     /// Loaded on first use. A failed load is not kept: the next request tries again.
     render: Mutex<Option<Arc<RenderData>>>,
 }
@@ -63,11 +65,20 @@ impl RenderData {
 }
 
 impl Resident {
-    fn new(field: Field, meta: FieldMeta) -> Self {
+    pub fn new(field: Field, meta: FieldMeta) -> Self {
         Resident {
             field,
             meta,
+            ply: None,
             render: Mutex::new(None),
+        }
+    }
+
+    /// An edit: its field, and its PLY rendered with the scene's cameras.
+    pub fn edited(field: Field, meta: FieldMeta, ply: PathBuf) -> Self {
+        Resident {
+            ply: Some(ply),
+            ..Resident::new(field, meta)
         }
     }
 
@@ -136,6 +147,8 @@ pub enum QueryInput {
 
 pub struct Service {
     pub store: Store,
+    /// Kept edits (derived scenes) of the ready scenes.
+    pub edits: crate::edits::EditStore,
     pub queue: JobQueue,
     pub metrics: Metrics,
     scenes: RwLock<HashMap<String, Entry>>,
@@ -195,6 +208,7 @@ impl Service {
     ) -> std::io::Result<Arc<Service>> {
         let store = Store::open(&config.data)?;
         let service = Arc::new(Service {
+            edits: crate::edits::EditStore::default(),
             queue: JobQueue::new(config.queue_capacity),
             metrics: Metrics::default(),
             scenes: RwLock::new(HashMap::new()),
@@ -215,7 +229,10 @@ impl Service {
             let mut resident = None;
             match &record.state {
                 JobState::Ready { .. } => match Field::load(&service.store.field_dir(&record.id)) {
-                    Ok((field, meta)) => resident = Some(Arc::new(Resident::new(field, meta))),
+                    Ok((field, meta)) => {
+                        resident = Some(Arc::new(Resident::new(field, meta)));
+                        service.edits.load(&service.store, &record.id);
+                    }
                     Err(e) => {
                         tracing::error!("scene {}: its field does not load: {e}", record.id);
                         record.state = JobState::Failed {
@@ -556,6 +573,7 @@ impl Service {
             .remove(id)
             .ok_or_else(|| ApiError::NotFound(format!("no scene {id:?}")))?;
         entry.cancel.store(true, Ordering::SeqCst);
+        self.edits.remove_scene(id);
         if self.queue.remove(id) {
             self.metrics.job_finished("canceled", None);
         }
@@ -621,7 +639,7 @@ impl Service {
     }
 
     /// The query embedding for `resident`, and for text the encoder that made it.
-    fn embedding(
+    pub(crate) fn embedding(
         &self,
         resident: &Resident,
         input: &QueryInput,
@@ -638,7 +656,7 @@ impl Service {
     }
 
     /// The warning a text query's answer carries, or under `strict` the refusal.
-    fn check_text(
+    pub(crate) fn check_text(
         resident: &Resident,
         encoder: Option<&NamedEncoder>,
         queries: &[f32],
@@ -665,7 +683,17 @@ impl Service {
         mode: SelectMode,
         text: &TextOptions,
     ) -> Result<Answer<Selection>, ApiError> {
-        let resident = self.resident(id)?;
+        self.select_in(self.resident(id)?, input, mode, text)
+    }
+
+    /// [`Service::select`] on a resident scene or edit.
+    pub fn select_in(
+        &self,
+        resident: Arc<Resident>,
+        input: &QueryInput,
+        mode: SelectMode,
+        text: &TextOptions,
+    ) -> Result<Answer<Selection>, ApiError> {
         let (q, encoder) = self.embedding(&resident, input, text)?;
         let selection = query::select(&resident.field, &q, mode)?;
         let warning = Self::check_text(&resident, encoder, &q, text)?;
@@ -684,7 +712,16 @@ impl Service {
         classes: &[QueryInput],
         text: &TextOptions,
     ) -> Result<Answer<Vec<i32>>, ApiError> {
-        let resident = self.resident(id)?;
+        self.segment_in(self.resident(id)?, classes, text)
+    }
+
+    /// [`Service::segment`] on a resident scene or edit.
+    pub fn segment_in(
+        &self,
+        resident: Arc<Resident>,
+        classes: &[QueryInput],
+        text: &TextOptions,
+    ) -> Result<Answer<Vec<i32>>, ApiError> {
         if classes.is_empty() {
             return Err(ApiError::BadRequest("the class list is empty".into()));
         }
@@ -724,7 +761,7 @@ impl Service {
         }
         let input = self.store.input_dir(id);
         let load = || -> Result<RenderData, String> {
-            let source = open_scene(&input).map_err(|e| e.to_string())?;
+            let source = self.scene_source(id, resident).map_err(|e| e.to_string())?;
             // Geometry only: the alpha mask needs no colour (the overlay loads SH per request).
             let gaussians = source.load_gaussians(false).map_err(|e| e.to_string())?;
             resident
@@ -744,6 +781,74 @@ impl Service {
         Ok(data)
     }
 
+    /// The scene `resident` renders: the stored input, with an edit's PLY in place of its own.
+    pub fn scene_source(&self, id: &str, resident: &Resident) -> Result<SceneSource, SceneError> {
+        let mut inputs = SceneInputs::discover(&self.store.input_dir(id))?;
+        inputs.ply = resident.ply.clone();
+        SceneSource::open_inputs(&inputs)
+    }
+
+    /// The training camera `name` of a resident scene.
+    pub fn camera(&self, id: &str, resident: &Resident, name: &str) -> Result<Camera, ApiError> {
+        let data = self.render_data(id, resident)?;
+        data.cameras
+            .iter()
+            .find(|c| c.name == name)
+            .cloned()
+            .ok_or_else(|| {
+                let some: Vec<&str> = data
+                    .cameras
+                    .iter()
+                    .take(5)
+                    .map(|c| c.name.as_str())
+                    .collect();
+                ApiError::BadRequest(format!(
+                    "no training camera {name:?} in this scene ({} cameras, e.g. {})",
+                    data.cameras.len(),
+                    some.join(", ")
+                ))
+            })
+    }
+
+    /// The plain RGB render of a resident scene (or edit) from a training camera, as PNG.
+    pub fn render_rgb_png(
+        &self,
+        id: &str,
+        resident: &Resident,
+        camera: &str,
+    ) -> Result<Vec<u8>, ApiError> {
+        let cam = self.camera(id, resident, camera)?;
+        let coloured = self
+            .scene_source(id, resident)
+            .and_then(|s| s.load_gaussians(true))
+            .map_err(|e| {
+                internal(
+                    "loading the scene's colours",
+                    client_message(&self.store.input_dir(id), &e),
+                )
+            })?;
+        let rgb = CpuBackend
+            .rgb(&coloured, &cam, [0.0; 3])
+            .map_err(|e| internal("rendering", e))?;
+        lightsplat_core::image::rgb_png_bytes(cam.width, cam.height, &rgb)
+            .map_err(|e| internal("encoding the PNG", e))
+    }
+
+    /// The PLY a resident scene (or edit) renders.
+    pub fn ply_path(&self, id: &str, resident: &Resident) -> Result<PathBuf, ApiError> {
+        match &resident.ply {
+            Some(p) => Ok(p.clone()),
+            None => open_scene(&self.store.input_dir(id))
+                .map(|s| s.ply_path)
+                .map_err(|e| {
+                    internal(
+                        "finding the scene's PLY",
+                        client_message(&self.store.input_dir(id), &e),
+                    )
+                }),
+        }
+    }
+
     /// The selection's accumulated alpha from a training camera, as a grayscale PNG; with
     /// `overlay`, the RGB render with the selection tinted red.
     pub fn render_png(
@@ -755,27 +860,12 @@ impl Service {
         overlay: bool,
     ) -> Result<Vec<u8>, ApiError> {
         let data = self.render_data(id, resident)?;
-        let cam = data
-            .cameras
-            .iter()
-            .find(|c| c.name == camera)
-            .ok_or_else(|| {
-                let some: Vec<&str> = data
-                    .cameras
-                    .iter()
-                    .take(5)
-                    .map(|c| c.name.as_str())
-                    .collect();
-                ApiError::BadRequest(format!(
-                    "no training camera {camera:?} in this scene ({} cameras, e.g. {})",
-                    data.cameras.len(),
-                    some.join(", ")
-                ))
-            })?;
+        let cam = &self.camera(id, resident, camera)?;
         let alpha =
             query::render_selection(self.backend.as_ref(), &data.gaussians, cam, selection)?;
         let png = if overlay {
-            let coloured = open_scene(&self.store.input_dir(id))
+            let coloured = self
+                .scene_source(id, resident)
                 .and_then(|s| s.load_gaussians(true))
                 .map_err(|e| {
                     internal(

@@ -220,6 +220,7 @@ paths:
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+        "429": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
     post:
       summary: Select Gaussians by text or embedding
@@ -232,6 +233,7 @@ paths:
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+        "429": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/segment:
     parameters:
@@ -285,9 +287,32 @@ paths:
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
+        "429": {$ref: "#/components/responses/Error"}
   /scenes/{id}/export:
     parameters:
       - {$ref: "#/components/parameters/SceneId"}
+    get:
+      summary: Export, with the parameters in the query string
+      description: "The POST's export; lists are comma-separated. Class names with commas, embeddings and indices: POST."
+      parameters:
+        - {$ref: "#/components/parameters/ExportAs"}
+        - {name: classes, in: query, schema: {type: string}, description: "Class names, comma-separated (labels, colours).", example: "chair,table,sofa"}
+        - {name: q, in: query, schema: {type: string}, description: "as=selection: select by this text."}
+        - {name: clusters, in: query, schema: {type: string}, description: "as=selection: these cluster ids, comma-separated.", example: "3,7"}
+        - {$ref: "#/components/parameters/Mode"}
+        - {$ref: "#/components/parameters/Delta"}
+        - {name: dilate, in: query, schema: {type: number}, description: "as=selection: add every Gaussian within this radius of a selected one."}
+        - {$ref: "#/components/parameters/Model"}
+        - {$ref: "#/components/parameters/Strict"}
+      responses:
+        "200": {$ref: "#/components/responses/Ply"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+        "429": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
     post:
       summary: Export the scene as a PLY with its labels, in segmentation colours, or the selection alone
       description: The parameters are in the JSON body; a query string is refused (400).
@@ -299,6 +324,7 @@ paths:
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+        "429": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/edits:
     parameters:
@@ -336,7 +362,7 @@ paths:
             X-LightSplat-Edited: {schema: {type: integer}, description: Gaussians whose values changed.}
             X-LightSplat-Warning: {schema: {type: string}, description: Why a text selection may be noise.}
           content:
-            application/x-ply:
+            application/octet-stream:
               schema: {type: string, format: binary}
         "201":
           description: The kept edit (store true); Location names it.
@@ -348,6 +374,7 @@ paths:
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+        "429": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/edits/{eid}:
     parameters:
@@ -391,6 +418,7 @@ paths:
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+        "429": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
     post:
       summary: Select Gaussians of an edit by text or embedding (as /scenes/{id}/select)
@@ -402,6 +430,7 @@ paths:
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+        "429": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/edits/{eid}/segment:
     parameters:
@@ -443,10 +472,32 @@ paths:
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
+        "429": {$ref: "#/components/responses/Error"}
   /scenes/{id}/edits/{eid}/export:
     parameters:
       - {$ref: "#/components/parameters/SceneId"}
       - {$ref: "#/components/parameters/EditId"}
+    get:
+      summary: Export an edit, with the parameters in the query string (as GET /scenes/{id}/export)
+      parameters:
+        - {$ref: "#/components/parameters/ExportAs"}
+        - {name: classes, in: query, schema: {type: string}}
+        - {name: q, in: query, schema: {type: string}}
+        - {name: clusters, in: query, schema: {type: string}}
+        - {$ref: "#/components/parameters/Mode"}
+        - {$ref: "#/components/parameters/Delta"}
+        - {name: dilate, in: query, schema: {type: number}}
+        - {$ref: "#/components/parameters/Model"}
+        - {$ref: "#/components/parameters/Strict"}
+      responses:
+        "200": {$ref: "#/components/responses/Ply"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+        "429": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
     post:
       summary: Export an edit (as /scenes/{id}/export)
       requestBody: {$ref: "#/components/requestBodies/Export"}
@@ -457,6 +508,7 @@ paths:
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+        "429": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
 components:
   securitySchemes:
@@ -474,6 +526,12 @@ components:
       in: path
       required: true
       schema: {type: string}
+    ExportAs:
+      name: as
+      in: query
+      required: true
+      schema: {type: string, enum: [labels, colours, colors, selection]}
+      description: "labels: cluster_id and label properties; colours: a palette colour per class or cluster; selection: the selected Gaussians alone."
     Camera:
       name: camera
       in: query
@@ -552,7 +610,22 @@ components:
               store: {type: boolean, default: false, description: "Keep the result as an edit of the scene instead of answering the PLY."}
               model: {type: string, description: The text encoder by name (a text selection).}
               strict: {type: boolean, description: "Refuse (422 encoder_mismatch) instead of warning."}
-          example: {selection: {text: sofa, mode: multi}, ops: [{op: recolor, color: "#3366ff"}]}
+          examples:
+            recolor:
+              summary: Paint every cup yellow, answer the PLY
+              value: {selection: {text: cup, mode: multi}, ops: [{op: recolor, color: "#ffd000"}]}
+            remove:
+              summary: Remove the cups with the Gaussians within 1 cm of them
+              value: {selection: {text: cup, mode: multi, dilate: 0.01}, ops: [{op: remove}]}
+            move:
+              summary: Lift cluster 12 by 10 cm, turn it 90° about z and enlarge it 1.5x; keep the edit
+              value:
+                selection: {clusters: [12]}
+                ops:
+                  - {op: translate, offset: [0, 0, 0.1]}
+                  - {op: rotate, axis: [0, 0, 1], degrees: 90}
+                  - {op: enlarge, factor: 1.5}
+                store: true
     Export:
       required: true
       content:
@@ -575,6 +648,16 @@ components:
               selection: {$ref: "#/components/schemas/EditSelection"}
               model: {type: string}
               strict: {type: boolean}
+          examples:
+            labels:
+              summary: Every Gaussian with its cluster and class (cluster_id, label)
+              value: {as: labels, classes: [chair, table, sofa, floor]}
+            colours:
+              summary: One colour per cluster, for any splat viewer
+              value: {as: colours}
+            selection:
+              summary: The sofa alone
+              value: {as: selection, selection: {text: sofa, mode: multi}}
   responses:
     Error:
       description: An error.
@@ -645,7 +728,7 @@ components:
       headers:
         X-LightSplat-Gaussians: {schema: {type: integer}, description: Gaussians in the file (exports).}
       content:
-        application/x-ply:
+        application/octet-stream:
           schema: {type: string, format: binary}
     Png:
       description: A PNG image.
@@ -711,7 +794,7 @@ components:
           properties:
             code:
               type: string
-              enum: [bad_request, bad_archive, unauthorized, not_found, no_route, method_not_allowed, not_ready, conflict, empty_field, too_large, unsupported_media_type, dimension_mismatch, encoder_mismatch, invalid_edit, queue_full, encoder_unavailable, shutting_down, internal]
+              enum: [bad_request, bad_archive, unauthorized, not_found, no_route, method_not_allowed, not_ready, conflict, empty_field, too_large, unsupported_media_type, dimension_mismatch, encoder_mismatch, invalid_edit, queue_full, busy, encoder_unavailable, shutting_down, internal]
             message: {type: string}
     Encoder:
       type: [object, "null"]

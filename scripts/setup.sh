@@ -2,7 +2,8 @@
 # Installs what LightSplat needs on a fresh Debian 12 machine. Idempotent; prints what it does.
 # - the Rust toolchain must already be there (rustup);
 # - the ONNX Runtime shared library for text queries comes from the PyPI onnxruntime wheel
-#   (scripts/fetch-onnxruntime.sh caches it under ~/.cache/lightsplat, where lightsplat finds it).
+#   (scripts/fetch-onnxruntime.sh caches it under ~/.cache/lightsplat, where lightsplat finds it);
+# - a small venv with plyfile for the tests (scripts/fetch-plyfile.sh, same cache).
 # Later capabilities (Mesa's software Vulkan for the GPU backend) add their installs here, so CI
 # and the Dockerfile get them through this one script.
 set -euo pipefail
@@ -16,3 +17,6 @@ echo "setup: $(cargo --version)"
 bash scripts/install-system-packages.sh build
 lib=$(bash scripts/fetch-onnxruntime.sh)
 echo "setup: ONNX Runtime library at $lib"
+# Python's plyfile, for the tests that read the exported PLYs the way 3DGS tools do.
+py=$(bash scripts/fetch-plyfile.sh)
+echo "setup: plyfile in $py"

@@ -276,6 +276,10 @@ pub struct ExportArgs {
     /// The PLY to write.
     #[arg(long)]
     pub out: PathBuf,
+    /// Where the exported PLY's field goes, so `render --ply OUT` and `select` work on it
+    /// (default: OUT with .field instead of .ply).
+    #[arg(long, value_name = "DIR")]
+    pub field_out: Option<PathBuf>,
 }
 
 pub fn export(a: ExportArgs, quiet: bool) -> Result<()> {
@@ -305,6 +309,8 @@ pub fn export(a: ExportArgs, quiet: bool) -> Result<()> {
         }
         (None, None) => None,
     };
+    // The exported PLY's field: the same clusters (labels, colours), or those of the selection.
+    let mut kept: Option<Vec<bool>> = None;
     let summary = match a.kind {
         ExportKind::Labels => {
             let n = field.n_gaussians();
@@ -331,17 +337,28 @@ pub fn export(a: ExportArgs, quiet: bool) -> Result<()> {
                 .selection
                 .mask(&field, &meta, positions.as_deref(), quiet)?;
             let plan = Plan::new(&mask, &[Op::Extract], None)?;
-            edit::write_edited(&ply, &plan, &a.out)?
+            let summary = edit::write_edited(&ply, &plan, &a.out)?;
+            kept = Some(plan.keep);
+            summary
         }
     };
+    let field_out = a.field_out.clone().unwrap_or_else(|| field_dir_for(&a.out));
+    let out_field = match &kept {
+        Some(keep) => field.subset(keep),
+        None => field,
+    };
+    let out_meta = meta.for_edited_ply(&a.out, out_field.n_gaussians())?;
+    out_field.save(&field_out, &out_meta)?;
     if !quiet {
         eprintln!(
-            "{} of {} Gaussians, {:.1} MB written to {} in {:.2}s",
+            "{} of {} Gaussians, {:.1} MB written to {} in {:.2}s (peak RSS {}); its field: {}",
             summary.written,
             summary.input,
             summary.bytes as f64 / 1e6,
             a.out.display(),
-            started.elapsed().as_secs_f64()
+            started.elapsed().as_secs_f64(),
+            peak_rss_text(),
+            field_out.display()
         );
     }
     Ok(())

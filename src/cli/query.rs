@@ -205,6 +205,9 @@ pub struct RenderArgs {
     /// Take the camera from this cameras.json instead of the scene's (e.g. held-out test views).
     #[arg(long)]
     pub cameras: Option<PathBuf>,
+    /// Render at this fraction of the camera's resolution (e.g. 0.25 for a preview).
+    #[arg(long, default_value_t = 1.0)]
+    pub scale: f64,
     #[command(flatten)]
     pub query: QueryArgs,
     /// Write a binary mask (alpha > threshold) instead of the alpha itself.
@@ -227,8 +230,15 @@ fn find_camera(a: &RenderArgs, source: &SceneSource) -> Result<Camera> {
         Some(p) => cameras::read_cameras_json(p)?,
         None => source.views.iter().map(|v| v.camera.clone()).collect(),
     };
+    if !(a.scale.is_finite() && a.scale > 0.0 && a.scale <= 4.0) {
+        bail!("--scale must be in (0, 4], got {}", a.scale);
+    }
     match list.iter().find(|c| c.name == a.camera) {
-        Some(c) => Ok(c.clone()),
+        Some(c) if a.scale == 1.0 => Ok(c.clone()),
+        Some(c) => {
+            let size = |v: u32| ((v as f64 * a.scale).round() as u32).max(1);
+            Ok(c.resized(size(c.width), size(c.height)))
+        }
         None => {
             let names: Vec<&str> = list.iter().map(|c| c.name.as_str()).take(10).collect();
             bail!(

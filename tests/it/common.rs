@@ -139,3 +139,34 @@ pub fn random_camera(rng: &mut ChaCha8Rng) -> Camera {
     ];
     camera_c2w("r", 77, 53, 60.0, 55.0, rot, pos)
 }
+
+/// A Python that imports plyfile: `LIGHTSPLAT_TEST_PYTHON`, the venv `scripts/fetch-plyfile.sh`
+/// makes (under `LIGHTSPLAT_CACHE`, default ~/.cache/lightsplat), or `python3`. None (after a
+/// SKIP line) when there is none; with `REQUIRE_PLYFILE` set that is a failure.
+pub fn python_with_plyfile() -> Option<PathBuf> {
+    let cache = std::env::var_os("LIGHTSPLAT_CACHE")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache/lightsplat")));
+    let candidates: Vec<PathBuf> = std::env::var_os("LIGHTSPLAT_TEST_PYTHON")
+        .map(PathBuf::from)
+        .into_iter()
+        .chain(cache.map(|c| c.join("plyfile-venv/bin/python")))
+        .chain([PathBuf::from("python3")])
+        .collect();
+    for p in &candidates {
+        let ok = std::process::Command::new(p)
+            .args(["-c", "import plyfile"])
+            .output()
+            .map(|o| o.status.success())
+            .unwrap_or(false);
+        if ok {
+            return Some(p.clone());
+        }
+    }
+    assert!(
+        std::env::var_os("REQUIRE_PLYFILE").is_none(),
+        "REQUIRE_PLYFILE is set but no Python with plyfile was found (tried {candidates:?}); run scripts/fetch-plyfile.sh"
+    );
+    println!("SKIP: no Python with plyfile (scripts/fetch-plyfile.sh makes one); checked with the project's reader only");
+    None
+}

@@ -5,9 +5,11 @@
 
 use std::path::Path;
 
+use crate::common;
+
 use lightsplat_core::edit::{self, Op, Plan};
 use lightsplat_core::render::{Backend, CpuBackend};
-use lightsplat_core::scene::ply::{read_gaussians, write_ply, RawGaussians};
+use lightsplat_core::scene::ply::{read_gaussians, write_ply, PlyStream, RawGaussians};
 use lightsplat_core::scene::{Camera, Gaussians};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -308,23 +310,67 @@ fn edited_and_labelled_plys_read_back() {
     assert!((b[0] - edit::write::UNGROUPED[0]).abs() < 1e-5);
     assert!(c.sh[3..48].iter().all(|&v| v == 0.0));
 
-    let probe = std::process::Command::new("python3")
-        .args(["-c", "import plyfile"])
-        .output();
-    if !probe.map(|o| o.status.success()).unwrap_or(false) {
-        println!("SKIP: python3 plyfile not installed; checked with the project's reader only");
+    // The edited, labelled, colour and selection PLYs through Python's plyfile (what 3DGS
+    // tools read with): the same count and properties, in order, as the project's header.
+    let removed = dir.path().join("removed.ply");
+    let mask: Vec<bool> = (0..200).map(|i| i % 4 == 0).collect();
+    edit::write_edited(&ply, &plan(&mask, &[Op::Remove], &g), &removed).unwrap();
+    let alone = dir.path().join("alone.ply");
+    edit::write_edited(&ply, &plan(&mask, &[Op::Extract], &g), &alone).unwrap();
+    let Some(python) = common::python_with_plyfile() else {
         return;
+    };
+    for (p, n) in [
+        (&labelled, 200),
+        (&colours, 200),
+        (&removed, 150),
+        (&alone, 50),
+    ] {
+        let script = format!(
+            "import plyfile\nv=plyfile.PlyData.read('{}')['vertex']\nprint(v.count)\nprint(' '.join(p.name for p in v.properties))\nprint(float(v['x'][0]), float(v['f_dc_0'][0]))",
+            p.display()
+        );
+        let o = std::process::Command::new(&python)
+            .args(["-c", &script])
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{}: {}",
+            p.display(),
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let text = String::from_utf8_lossy(&o.stdout).into_owned();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[0], n.to_string(), "{}", p.display());
+        let ours = PlyStream::open(p).unwrap();
+        assert_eq!(ours.count(), n);
+        let bytes = std::fs::read(p).unwrap();
+        let end = bytes.windows(10).position(|w| w == b"end_header").unwrap();
+        let ours_props: Vec<String> = String::from_utf8_lossy(&bytes[..end])
+            .lines()
+            .filter_map(|l| l.strip_prefix("property "))
+            .map(|l| l.split_whitespace().last().unwrap_or("").to_string())
+            .collect();
+        assert_eq!(lines[1], ours_props.join(" "), "{}", p.display());
+        let back = read_gaussians(p, true).unwrap();
+        let vals: Vec<f32> = lines[2].split(' ').map(|v| v.parse().unwrap()).collect();
+        assert_eq!(vals[0], back.positions[0][0], "{}", p.display());
+        assert_eq!(vals[1], back.sh[0], "{}", p.display());
     }
     let script = format!(
-        "import plyfile,sys\nv=plyfile.PlyData.read('{}')['vertex']\nprint(v.count, ' '.join(p.name for p in v.properties), int(v['cluster_id'][0]), int(v['label'][1]))",
+        "import plyfile\nv=plyfile.PlyData.read('{}')['vertex']\nprint(int(v['cluster_id'][0]), int(v['label'][1]), int(v['cluster_id'][150]))",
         labelled.display()
     );
-    let o = std::process::Command::new("python3")
+    let o = std::process::Command::new(&python)
         .args(["-c", &script])
         .output()
         .unwrap();
     let text = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(text.starts_with("200 x y z"), "{text}");
-    assert!(text.contains("cluster_id label 3 1"), "{text}");
+    assert_eq!(
+        text.trim(),
+        "3 1 65535",
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }

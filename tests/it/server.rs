@@ -1129,7 +1129,7 @@ fn edits_and_exports_over_http_match_the_cli_and_kept_edits_persist() {
     // The scene's PLY, as uploaded.
     let r = c.get(s.url(&format!("/scenes/{id}/ply"))).send().unwrap();
     assert_eq!(r.status().as_u16(), 200);
-    assert_eq!(r.headers()["content-type"], "application/x-ply");
+    assert_eq!(r.headers()["content-type"], "application/octet-stream");
     assert_eq!(r.bytes().unwrap().to_vec(), original);
     assert_eq!(ply_vertex_count(&original), n);
 
@@ -1149,7 +1149,7 @@ fn edits_and_exports_over_http_match_the_cli_and_kept_edits_persist() {
             .send()
             .unwrap();
         assert_eq!(r.status().as_u16(), 200, "{ops}");
-        assert_eq!(r.headers()["content-type"], "application/x-ply");
+        assert_eq!(r.headers()["content-type"], "application/octet-stream");
         let selected = header_usize(&r, "x-lightsplat-selected");
         let written = header_usize(&r, "x-lightsplat-gaussians");
         assert!(selected > 0 && selected < n, "{selected} of {n}");
@@ -1395,6 +1395,29 @@ fn edits_and_exports_over_http_match_the_cli_and_kept_edits_persist() {
         &format!("/scenes/{id}/export"),
         json!({"as": "selection", "selection": {"clusters": [0]}}),
     );
+    // GET takes the same export in the query string.
+    let r = c
+        .get(s.url(&format!("/scenes/{id}/export?as=selection&clusters=0")))
+        .send()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    assert!(r.headers()["content-disposition"]
+        .to_str()
+        .unwrap()
+        .contains("-selection.ply"));
+    assert_eq!(r.bytes().unwrap().to_vec(), alone);
+    let r = c
+        .get(s.url(&format!("{location}/export?as=colours")))
+        .send()
+        .unwrap();
+    assert_eq!(r.bytes().unwrap().to_vec(), colours);
+    let (status, _, msg) = error_code(
+        c.get(s.url(&format!("/scenes/{id}/export?as=selection&clusters=x")))
+            .send()
+            .unwrap(),
+    );
+    assert_eq!(status, 400, "{msg}");
+    assert!(msg.contains("\"x\""), "{msg}");
     let (status, _, msg) = error_code(
         c.post(s.url(&format!("/scenes/{id}/export")))
             .json(&json!({"as": "selection"}))

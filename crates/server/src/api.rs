@@ -15,7 +15,7 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
 use futures_util::StreamExt;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use serde_json::json;
 use subtle::ConstantTimeEq;
 use tokio::io::AsyncWriteExt;
@@ -40,13 +40,73 @@ pub struct AppState {
     /// Bearer token required on every route but /healthz and /readyz.
     pub api_key: Option<Vec<u8>>,
     pub max_upload: u64,
-    /// Requests that write or render a whole scene (edits, exports, RGB renders) run this many
-    /// at once; the others wait their turn.
-    pub heavy: Arc<Semaphore>,
+    /// Requests that write or render a whole scene (edits, exports, RGB renders).
+    pub heavy: HeavyGate,
 }
 
 /// How many whole-scene requests (edits, exports, renders) run at once.
 pub const HEAVY_AT_ONCE: usize = 2;
+/// How many may run or wait; beyond, a 429 `busy`.
+pub const HEAVY_PENDING_MAX: usize = 16;
+
+/// Bounds the whole-scene requests: `at_once` run, up to `max_pending` run or wait, the rest
+/// are refused at once (429 `busy`, Retry-After).
+pub struct HeavyGate {
+    running: Arc<Semaphore>,
+    pending: Arc<std::sync::atomic::AtomicUsize>,
+    max_pending: usize,
+}
+
+/// A place among the whole-scene requests, given back on drop.
+pub struct HeavyPermit {
+    _permit: tokio::sync::OwnedSemaphorePermit,
+    _pending: PendingSlot,
+}
+
+struct PendingSlot(Arc<std::sync::atomic::AtomicUsize>);
+
+impl Drop for PendingSlot {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, std::sync::atomic::Ordering::SeqCst);
+    }
+}
+
+impl HeavyGate {
+    pub fn new(at_once: usize, max_pending: usize) -> HeavyGate {
+        HeavyGate {
+            running: Arc::new(Semaphore::new(at_once)),
+            pending: Default::default(),
+            max_pending,
+        }
+    }
+
+    /// Waits for a turn, or refuses at once when `max_pending` requests already run or wait.
+    pub async fn enter(&self) -> Result<HeavyPermit, ApiError> {
+        use std::sync::atomic::Ordering::SeqCst;
+        let before = self.pending.fetch_add(1, SeqCst);
+        let slot = PendingSlot(self.pending.clone());
+        if before >= self.max_pending {
+            return Err(ApiError::Busy {
+                waiting: before,
+                retry_after_s: 5,
+            });
+        }
+        let permit = self
+            .running
+            .clone()
+            .acquire_owned()
+            .await
+            .map_err(|_| ApiError::ShuttingDown)?;
+        Ok(HeavyPermit {
+            _permit: permit,
+            _pending: slot,
+        })
+    }
+}
+
+async fn heavy_permit(st: &AppState) -> Result<HeavyPermit, ApiError> {
+    st.heavy.enter().await
+}
 
 type St = State<Arc<AppState>>;
 
@@ -64,7 +124,7 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/scenes/{id}/field", get(download_field))
         .route("/scenes/{id}/ply", get(download_ply))
         .route("/scenes/{id}/render", get(render_rgb))
-        .route("/scenes/{id}/export", post(export))
+        .route("/scenes/{id}/export", get(export_get).post(export))
         .route("/scenes/{id}/edits", get(list_edits).post(create_edit))
         .route(
             "/scenes/{id}/edits/{eid}",
@@ -77,7 +137,10 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/scenes/{id}/edits/{eid}/segment", post(segment))
         .route("/scenes/{id}/edits/{eid}/ply", get(download_ply))
         .route("/scenes/{id}/edits/{eid}/render", get(render_rgb))
-        .route("/scenes/{id}/edits/{eid}/export", post(export))
+        .route(
+            "/scenes/{id}/edits/{eid}/export",
+            get(export_get).post(export),
+        )
         .route_layer(middleware::from_fn_with_state(state.clone(), require_key));
     Router::new()
         .route("/healthz", get(healthz))
@@ -503,7 +566,7 @@ async fn receive_upload(
     Ok(response)
 }
 
-#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq, Default)]
 #[serde(rename_all = "lowercase")]
 enum ModeName {
     #[default]
@@ -716,8 +779,8 @@ async fn file_response(
     Ok(r)
 }
 
-/// PLY has no registered media type; this is the one viewers and tools use.
-const PLY_TYPE: &str = "application/x-ply";
+/// PLY has no registered media type: answered as bytes, with an attachment name.
+const PLY_TYPE: &str = "application/octet-stream";
 
 /// Runs `write` (a blocking job that writes a file to the path it is given and returns the
 /// answer's headers) under a [`HEAVY_AT_ONCE`] permit, then streams the file. The file is
@@ -729,12 +792,7 @@ async fn staged_file(
         + Send
         + 'static,
 ) -> Result<Response, ApiError> {
-    let _permit = st
-        .heavy
-        .clone()
-        .acquire_owned()
-        .await
-        .map_err(|_| ApiError::ShuttingDown)?;
+    let _permit = heavy_permit(st).await?;
     let path: PathBuf = st
         .service
         .store
@@ -1124,12 +1182,7 @@ async fn create_edit(
     st.service.resident(&id)?;
     let service = st.service.clone();
     if b.store.unwrap_or(false) {
-        let _permit = st
-            .heavy
-            .clone()
-            .acquire_owned()
-            .await
-            .map_err(|_| ApiError::ShuttingDown)?;
+        let _permit = heavy_permit(&st).await?;
         let (record, warning) =
             blocking(move || service.store_edit(&id, &selection, b.selection, &b.ops, &text))
                 .await?;
@@ -1224,12 +1277,7 @@ async fn render_rgb(
         ApiError::BadRequest("missing camera=NAME (a training camera of the scene)".into())
     })?;
     st.service.target(&t.id, t.eid.as_deref())?;
-    let _permit = st
-        .heavy
-        .clone()
-        .acquire_owned()
-        .await
-        .map_err(|_| ApiError::ShuttingDown)?;
+    let _permit = heavy_permit(&st).await?;
     let service = st.service.clone();
     let png = blocking(move || {
         let resident = service.target(&t.id, t.eid.as_deref())?;
@@ -1251,6 +1299,91 @@ struct ExportBody {
     strict: Option<bool>,
 }
 
+/// `GET .../export?as=...`: the same export with its parameters in the query string; lists
+/// are comma-separated (`classes=chair,table`, `clusters=3,7`), `q` selects by text.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ExportQuery {
+    #[serde(rename = "as")]
+    kind: Option<ExportKind>,
+    classes: Option<String>,
+    q: Option<String>,
+    clusters: Option<String>,
+    mode: Option<ModeName>,
+    delta: Option<f32>,
+    dilate: Option<f32>,
+    model: Option<String>,
+    strict: Option<bool>,
+}
+
+fn comma_list(s: &str) -> Vec<String> {
+    s.split(',')
+        .map(str::trim)
+        .filter(|t| !t.is_empty())
+        .map(str::to_string)
+        .collect()
+}
+
+async fn export_get(
+    State(st): St,
+    Path(params): Path<HashMap<String, String>>,
+    RawQuery(raw): RawQuery,
+) -> Result<Response, ApiError> {
+    let t = Target::from_path(params)?;
+    let q: ExportQuery = parse_query(raw)?;
+    let kind = q
+        .kind
+        .ok_or_else(|| ApiError::BadRequest("missing as=labels|colours|selection".into()))?;
+    let clusters = match &q.clusters {
+        None => None,
+        Some(c) => Some(
+            comma_list(c)
+                .iter()
+                .map(|v| {
+                    v.parse::<u16>().map_err(|_| {
+                        ApiError::BadRequest(format!("clusters: {v:?} is not a cluster id"))
+                    })
+                })
+                .collect::<Result<Vec<u16>, _>>()?,
+        ),
+    };
+    let selection = if q.q.is_some() || clusters.is_some() || q.dilate.is_some() {
+        let mut v = json!({});
+        if let Some(text) = &q.q {
+            v["text"] = json!(text);
+        }
+        if let Some(c) = clusters {
+            v["clusters"] = json!(c);
+        }
+        if let Some(m) = q.mode {
+            v["mode"] = json!(m);
+        }
+        if let Some(d) = q.delta {
+            v["delta"] = json!(d);
+        }
+        if let Some(d) = q.dilate {
+            v["dilate"] = json!(d);
+        }
+        Some(v)
+    } else {
+        if q.mode.is_some() || q.delta.is_some() {
+            return Err(ApiError::BadRequest(
+                "mode and delta apply to a selection (q=TEXT)".into(),
+            ));
+        }
+        None
+    };
+    let body = ExportBody {
+        kind,
+        classes: q.classes.as_deref().map(comma_list),
+        embeddings: None,
+        selection,
+        model: q.model,
+        strict: q.strict,
+    };
+    run_export(st, t, body).await
+}
+
 async fn export(
     State(st): St,
     Path(params): Path<HashMap<String, String>>,
@@ -1260,6 +1393,10 @@ async fn export(
     no_query_string(&raw, "/scenes/{id}/export")?;
     let t = Target::from_path(params)?;
     let b: ExportBody = parse_json(&body)?;
+    run_export(st, t, b).await
+}
+
+async fn run_export(st: Arc<AppState>, t: Target, b: ExportBody) -> Result<Response, ApiError> {
     let classes: Vec<QueryInput> = match (b.classes, b.embeddings) {
         (None, None) => Vec::new(),
         (Some(c), None) => c.into_iter().map(text_input).collect::<Result<_, _>>()?,
@@ -1327,16 +1464,24 @@ mod tests {
     /// `(METHOD, path)` of every route the router declares, read from this file's source.
     pub fn declared_routes() -> Vec<(String, String)> {
         let src = include_str!("api.rs");
+        // The router's body, with rustfmt's line breaks inside a `.route(...)` joined.
+        let start = src.find("pub fn router(").expect("router()");
+        let body = &src[start..];
+        let body = &body[..body.find("\n}\n").expect("end of router()")];
+        let flat: String = body.split_whitespace().collect::<Vec<_>>().join(" ");
         let mut out = Vec::new();
-        for line in src.lines().map(str::trim) {
-            let Some(rest) = line.strip_prefix(".route(\"") else {
+        for call in flat.split(".route(").skip(1) {
+            let call = call.trim_start();
+            let Some(rest) = call.strip_prefix('"') else {
                 continue;
             };
             let Some((path, handlers)) = rest.split_once('"') else {
                 continue;
             };
+            // The handlers up to the next builder call on the router.
+            let handlers = handlers.split(".route_layer(").next().unwrap_or(handlers);
             for m in ["get", "post", "delete", "put", "patch"] {
-                if handlers.contains(&format!("{m}(")) {
+                if handlers.contains(&format!(" {m}(")) || handlers.contains(&format!(".{m}(")) {
                     out.push((m.to_uppercase(), path.to_string()));
                 }
             }
@@ -1372,6 +1517,44 @@ mod tests {
         }
         out.sort();
         out
+    }
+
+    #[test]
+    fn the_heavy_gate_runs_a_few_queues_some_and_refuses_the_rest() {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .build()
+            .expect("runtime");
+        rt.block_on(async {
+            let gate = Arc::new(HeavyGate::new(2, 4));
+            let a = gate.enter().await.expect("first runs");
+            let _b = gate.enter().await.expect("second runs");
+            // Two more wait (pending 3 and 4 of 4) ...
+            let waiting: Vec<_> = (0..2)
+                .map(|_| {
+                    let g = gate.clone();
+                    tokio::spawn(async move { g.enter().await.map(|_| ()) })
+                })
+                .collect();
+            tokio::task::yield_now().await;
+            // ... and the fifth is refused at once, with a Retry-After.
+            match gate.enter().await {
+                Err(ApiError::Busy {
+                    waiting,
+                    retry_after_s,
+                }) => {
+                    assert_eq!(waiting, 4);
+                    assert!(retry_after_s > 0);
+                }
+                Err(e) => panic!("expected busy, got {e}"),
+                Ok(_) => panic!("expected busy, got a permit"),
+            }
+            // A finished request lets a waiting one run; the waiters complete.
+            drop(a);
+            for w in waiting {
+                w.await.expect("task").expect("a waiting request runs");
+            }
+            assert!(gate.enter().await.is_ok(), "room again once they are done");
+        });
     }
 
     #[test]

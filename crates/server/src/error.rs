@@ -53,6 +53,11 @@ pub enum ApiError {
     InvalidEdit(String),
     #[error("the job queue is full ({capacity} jobs waiting); retry in {retry_after_s} s")]
     QueueFull { capacity: usize, retry_after_s: u64 },
+    /// Too many whole-scene requests (edits, exports, renders) running or waiting.
+    #[error(
+        "{waiting} whole-scene requests (edits, exports, renders) are running or waiting; retry in {retry_after_s} s"
+    )]
+    Busy { waiting: usize, retry_after_s: u64 },
     /// Text queries need the ONNX text encoder, which did not load.
     #[error("text queries are unavailable: {0}")]
     EncoderUnavailable(String),
@@ -89,7 +94,7 @@ impl ApiError {
             ApiError::DimensionMismatch(_)
             | ApiError::EncoderMismatch(_)
             | ApiError::InvalidEdit(_) => StatusCode::UNPROCESSABLE_ENTITY,
-            ApiError::QueueFull { .. } => StatusCode::TOO_MANY_REQUESTS,
+            ApiError::QueueFull { .. } | ApiError::Busy { .. } => StatusCode::TOO_MANY_REQUESTS,
             ApiError::EncoderUnavailable(_) | ApiError::ShuttingDown => {
                 StatusCode::SERVICE_UNAVAILABLE
             }
@@ -115,6 +120,7 @@ impl ApiError {
             ApiError::EncoderMismatch(_) => "encoder_mismatch",
             ApiError::InvalidEdit(_) => "invalid_edit",
             ApiError::QueueFull { .. } => "queue_full",
+            ApiError::Busy { .. } => "busy",
             ApiError::EncoderUnavailable(_) => "encoder_unavailable",
             ApiError::ShuttingDown => "shutting_down",
             ApiError::Internal(_) => "internal",
@@ -136,7 +142,7 @@ impl IntoResponse for ApiError {
         };
         let mut response = (status, axum::Json(body)).into_response();
         match &self {
-            ApiError::QueueFull { retry_after_s, .. } => {
+            ApiError::QueueFull { retry_after_s, .. } | ApiError::Busy { retry_after_s, .. } => {
                 if let Ok(v) = HeaderValue::from_str(&retry_after_s.to_string()) {
                     response.headers_mut().insert(header::RETRY_AFTER, v);
                 }

@@ -288,7 +288,7 @@ impl Server {
             service: service.clone(),
             api_key,
             max_upload: config.max_upload,
-            heavy: Arc::new(tokio::sync::Semaphore::new(api::HEAVY_AT_ONCE)),
+            heavy: api::HeavyGate::new(api::HEAVY_AT_ONCE, api::HEAVY_PENDING_MAX),
         });
         let served = runtime.block_on(async {
             let listener = tokio::net::TcpListener::bind(&config.addr)

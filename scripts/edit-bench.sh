@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Edit and export speed beside a plain copy of the same PLY, in one run: median of RUNS wall
-# times per command, its ratio to `cp`, and peak RSS against the PLY's size.
+# times per command, its ratio to `dd` (read and write every byte), and peak RSS against the
+# PLY's size.
 #   scripts/edit-bench.sh [SCENE FIELD] [RUNS]
 # Without SCENE/FIELD: the 1M-Gaussian, SH degree 3 `lerf` room (synth + distill, ~6 min once)
 # under /tmp/lightsplat-edit-bench. Outputs go beside the scene's PLY (the same disk).
@@ -20,7 +21,10 @@ else
   [ -f "$scene/gt/synth.json" ] || $bin -q synth "$scene" --preset lerf --seed 0 --no-images
   [ -f "$field/meta.json" ] || $bin -q distill "$scene" --out "$field"
 fi
-ply=$(ls "$scene"/point_cloud.ply "$scene"/point_cloud/iteration_*/point_cloud.ply 2>/dev/null | tail -1)
+ply=""
+for p in "$scene"/point_cloud.ply "$scene"/point_cloud/iteration_*/point_cloud.ply; do
+  [ -f "$p" ] && ply=$p
+done
 [ -n "$ply" ] || { echo "edit-bench: no point_cloud.ply under $scene" >&2; exit 1; }
 out=$(dirname "$ply")/edit-bench-out
 mkdir -p "$out"
@@ -47,25 +51,21 @@ run() {
   rss[$name]=${r:--}
 }
 sel=(--clusters 0,1,2,3,4,5,6,7)
+# dd: every byte read and written through user space, as the edit does (cp may use
+# copy_file_range and never touch the data).
+run "dd" dd if="$ply" of="$out/copy.ply" bs=1M status=none
 run "cp" cp "$ply" "$out/copy.ply"
 run "edit recolor" "$bin" edit "$field" --ply "$ply" "${sel[@]}" --op recolor=#ffd000 --out "$out/e.ply"
 run "edit remove" "$bin" edit "$field" --ply "$ply" "${sel[@]}" --op remove --out "$out/e.ply"
 run "edit rotate+scale" "$bin" edit "$field" --ply "$ply" "${sel[@]}" --op rotate=0,0,1,30 --op scale=1.5 --out "$out/e.ply"
 run "export labels" "$bin" export "$field" --ply "$ply" --as labels --out "$out/e.ply"
 run "export colours" "$bin" export "$field" --ply "$ply" --as colours --out "$out/e.ply"
-n=$("$bin" -q select "$field" --clusters 0 >/dev/null 2>&1; python3 - "$ply" <<'PY' 2>/dev/null || echo "?"
-import sys
-with open(sys.argv[1], 'rb') as f:
-    for line in f:
-        if line.startswith(b'element vertex'):
-            print(int(line.split()[2])); break
-PY
-)
+n=$(head -c 4096 "$ply" | tr -c '[:print:]\n' '\n' | sed -n 's/^element vertex //p' | head -1)
 printf 'edit-bench: %s (%s Gaussians, %.1f MB), median of %s runs, page cache warm\n' "$ply" "$n" "$(echo "$size / 1000000" | bc -l)" "$runs"
-printf '%-20s %8s %8s %10s %10s\n' command seconds "vs cp" "RSS MiB" "RSS/PLY"
-for name in "cp" "edit recolor" "edit remove" "edit rotate+scale" "export labels" "export colours"; do
+printf '%-20s %8s %8s %10s %10s\n' command seconds "vs dd" "RSS MiB" "RSS/PLY"
+for name in "dd" "cp" "edit recolor" "edit remove" "edit rotate+scale" "export labels" "export colours"; do
   s=${secs[$name]} r=${rss[$name]}
-  ratio=$(echo "$s / ${secs[cp]}" | bc -l)
+  ratio=$(echo "$s / ${secs[dd]}" | bc -l)
   if [ "$r" = "-" ]; then frac="-"; else frac=$(printf '%.2f' "$(echo "$r * 1048576 / $size" | bc -l)"); fi
   printf '%-20s %8.2f %8.2f %10s %10s\n' "$name" "$s" "$ratio" "$r" "$frac"
 done

@@ -7,7 +7,9 @@ info:
     features; the server distills it (LightSplat, training-free) through a job queue and answers
     text queries from memory. Every error is `{"error": {"code", "message"}}`. When the server
     runs with `--api-key-file`, every route but /healthz and /readyz needs
-    `Authorization: Bearer <key>`.
+    `Authorization: Bearer <key>`. Outside this document, the server also answers the web
+    viewer: `/` and `/scenes/{id}/view` (the page) and `/assets/...` (its files), without a
+    key (they hold no data; the page asks for the key and sends it to these routes).
 servers:
   - url: http://127.0.0.1:7878
 security:
@@ -209,6 +211,7 @@ paths:
         - {$ref: "#/components/parameters/Mode"}
         - {$ref: "#/components/parameters/Delta"}
         - {$ref: "#/components/parameters/Format"}
+        - {name: indices, in: query, schema: {type: boolean, default: true}, description: "json: false leaves out the indices (null), for a client with the cluster ids."}
         - {name: camera, in: query, schema: {type: string}, description: Training camera name (format=png).}
         - {name: overlay, in: query, schema: {type: boolean}, description: "png: the RGB render with the selection tinted red instead of the alpha mask."}
         - {$ref: "#/components/parameters/Model"}
@@ -269,8 +272,55 @@ paths:
       - {$ref: "#/components/parameters/SceneId"}
     get:
       summary: Download the scene's 3DGS PLY (as uploaded)
+      description: Supports HTTP range requests (Range, 206) and Last-Modified / If-Modified-Since.
       responses:
         "200": {$ref: "#/components/responses/Ply"}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+  /scenes/{id}/cameras:
+    parameters:
+      - {$ref: "#/components/parameters/SceneId"}
+    get:
+      summary: The scene's training cameras
+      description: |
+        OpenCV/COLMAP pinhole cameras: x right, y down, z forward; `u = fx·x/z + cx − 0.5` in
+        pixel index coordinates. `rotation` (row-major) and `translation` map world to camera
+        (`X_cam = R·X + t`); `position` is the camera centre in world coordinates.
+      responses:
+        "200":
+          description: The cameras, in the scene's order.
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  cameras:
+                    type: array
+                    items:
+                      type: object
+                      properties:
+                        name: {type: string}
+                        width: {type: integer}
+                        height: {type: integer}
+                        fx: {type: number}
+                        fy: {type: number}
+                        cx: {type: number}
+                        cy: {type: number}
+                        rotation: {type: array, items: {type: array, items: {type: number}}}
+                        translation: {type: array, items: {type: number}}
+                        position: {type: array, items: {type: number}}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+  /scenes/{id}/cluster-ids:
+    parameters:
+      - {$ref: "#/components/parameters/SceneId"}
+    get:
+      summary: Every Gaussian's cluster id (little-endian u16, 65535 = unassigned), in PLY order
+      description: What a viewer needs to highlight the clusters a query scores and to pick the cluster under the cursor.
+      responses:
+        "200": {$ref: "#/components/responses/ClusterIds"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
@@ -407,6 +457,7 @@ paths:
         - {$ref: "#/components/parameters/Mode"}
         - {$ref: "#/components/parameters/Delta"}
         - {$ref: "#/components/parameters/Format"}
+        - {name: indices, in: query, schema: {type: boolean, default: true}, description: "json: false leaves out the indices (null), for a client with the cluster ids."}
         - {name: camera, in: query, schema: {type: string}, description: Training camera name (format=png).}
         - {name: overlay, in: query, schema: {type: boolean}, description: "png: the RGB render with the selection tinted red instead of the alpha mask."}
         - {$ref: "#/components/parameters/Model"}
@@ -455,6 +506,17 @@ paths:
       summary: Download an edit's PLY
       responses:
         "200": {$ref: "#/components/responses/Ply"}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+  /scenes/{id}/edits/{eid}/cluster-ids:
+    parameters:
+      - {$ref: "#/components/parameters/SceneId"}
+      - {$ref: "#/components/parameters/EditId"}
+    get:
+      summary: An edit's cluster ids (as /scenes/{id}/cluster-ids)
+      responses:
+        "200": {$ref: "#/components/responses/ClusterIds"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
@@ -581,6 +643,7 @@ components:
               mode: {type: string, enum: [top1, multi]}
               delta: {type: number}
               format: {type: string, enum: [json, indices, u32, bitmask, png, ply]}
+              indices: {type: boolean, default: true, description: "json: false leaves out the indices."}
               camera: {type: string}
               overlay: {type: boolean}
               model: {type: string, description: "The text encoder by name (see /readyz); default: the one the scene's features record, else the first."}
@@ -730,6 +793,14 @@ components:
       content:
         application/octet-stream:
           schema: {type: string, format: binary}
+    ClusterIds:
+      description: One little-endian u16 per Gaussian.
+      headers:
+        X-LightSplat-Gaussians: {schema: {type: integer}}
+        X-LightSplat-Clusters: {schema: {type: integer}}
+      content:
+        application/octet-stream:
+          schema: {type: string, format: binary}
     Png:
       description: A PNG image.
       content:
@@ -810,6 +881,9 @@ components:
         select: {type: string}
         segment: {type: string}
         field: {type: string}
+        cameras: {type: string}
+        cluster_ids: {type: string}
+        view: {type: string, description: The scene in the web viewer.}
         ply: {type: string}
         render: {type: string}
         export: {type: string}

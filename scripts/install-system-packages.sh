@@ -3,7 +3,8 @@
 # runs in CI (through scripts/setup.sh) and in both stages of docker/Dockerfile, so the image
 # is built by the steps CI exercises.
 #   scripts/install-system-packages.sh build     # building and testing: python3 + pip + venv (fetching ONNX Runtime, CLIP),
-#                                                # ca-certificates, Mesa >= 25 lavapipe (software Vulkan)
+#                                                # ca-certificates, Mesa >= 25 lavapipe (software Vulkan),
+#                                                # Node + npm (the web viewer), Chromium + chromedriver (its tests)
 #   scripts/install-system-packages.sh runtime   # running the server image: ca-certificates, curl (health
 #                                                # check), Mesa >= 25 lavapipe for hosts without a GPU
 # Mesa comes from bookworm-backports: bookworm's Mesa 22.3 silently truncates shader loops after
@@ -19,6 +20,11 @@ case "$role" in
     # scripts/fetch-clip.sh makes a venv (Debian's python3 needs python3-venv for that).
     python3 -c "import ensurepip, venv" >/dev/null 2>&1 || need+=(python3-venv)
     [ -e /etc/ssl/certs/ca-certificates.crt ] || need+=(ca-certificates)
+    # The web viewer: built with Node and npm (web/), tested in headless Chromium.
+    have_cmd node || need+=(nodejs)
+    have_cmd npm || need+=(npm)
+    have_cmd chromium || need+=(chromium)
+    have_cmd chromedriver || need+=(chromium-driver)
     ;;
   runtime)
     [ -e /etc/ssl/certs/ca-certificates.crt ] || need+=(ca-certificates)

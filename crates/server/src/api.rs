@@ -123,6 +123,8 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/scenes/{id}/segment", post(segment))
         .route("/scenes/{id}/field", get(download_field))
         .route("/scenes/{id}/ply", get(download_ply))
+        .route("/scenes/{id}/cameras", get(list_cameras))
+        .route("/scenes/{id}/cluster-ids", get(cluster_ids))
         .route("/scenes/{id}/render", get(render_rgb))
         .route("/scenes/{id}/export", get(export_get).post(export))
         .route("/scenes/{id}/edits", get(list_edits).post(create_edit))
@@ -136,6 +138,7 @@ pub fn router(state: Arc<AppState>) -> Router {
         )
         .route("/scenes/{id}/edits/{eid}/segment", post(segment))
         .route("/scenes/{id}/edits/{eid}/ply", get(download_ply))
+        .route("/scenes/{id}/edits/{eid}/cluster-ids", get(cluster_ids))
         .route("/scenes/{id}/edits/{eid}/render", get(render_rgb))
         .route(
             "/scenes/{id}/edits/{eid}/export",
@@ -145,6 +148,8 @@ pub fn router(state: Arc<AppState>) -> Router {
     Router::new()
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
+        // The viewer's pages and files: no data in them, so no key (the page sends it).
+        .merge(crate::web::routes())
         .merge(protected)
         .fallback(no_route)
         .method_not_allowed_fallback(method_not_allowed)
@@ -275,7 +280,10 @@ fn links(id: &str) -> serde_json::Value {
         "segment": format!("/scenes/{id}/segment"),
         "field": format!("/scenes/{id}/field"),
         "ply": format!("/scenes/{id}/ply"),
+        "cameras": format!("/scenes/{id}/cameras"),
+        "cluster_ids": format!("/scenes/{id}/cluster-ids"),
         "render": format!("/scenes/{id}/render"),
+        "view": format!("/scenes/{id}/view"),
         "export": format!("/scenes/{id}/export"),
         "edits": format!("/scenes/{id}/edits"),
     })
@@ -289,6 +297,7 @@ fn edit_links(id: &str, eid: &str) -> serde_json::Value {
         "select": format!("{base}/select"),
         "segment": format!("{base}/segment"),
         "ply": format!("{base}/ply"),
+        "cluster_ids": format!("{base}/cluster-ids"),
         "render": format!("{base}/render"),
         "export": format!("{base}/export"),
     })
@@ -581,6 +590,7 @@ struct SelectGet {
     mode: Option<ModeName>,
     delta: Option<f32>,
     format: Option<SelectionFormat>,
+    indices: Option<bool>,
     camera: Option<String>,
     overlay: Option<bool>,
     model: Option<String>,
@@ -595,6 +605,7 @@ struct SelectPost {
     mode: Option<ModeName>,
     delta: Option<f32>,
     format: Option<SelectionFormat>,
+    indices: Option<bool>,
     camera: Option<String>,
     overlay: Option<bool>,
     model: Option<String>,
@@ -605,6 +616,8 @@ struct SelectRequest {
     input: QueryInput,
     mode: SelectMode,
     format: SelectionFormat,
+    /// JSON: list the indices (default) or only the clusters (a viewer that has the cluster ids).
+    with_indices: bool,
     camera: Option<String>,
     overlay: bool,
     text: TextOptions,
@@ -647,6 +660,7 @@ async fn select_get(
         input: text_input(text)?,
         mode: mode_of(q.mode, q.delta)?,
         format: q.format.unwrap_or_default(),
+        with_indices: q.indices.unwrap_or(true),
         camera: q.camera,
         overlay: q.overlay.unwrap_or(false),
         text: TextOptions {
@@ -692,6 +706,7 @@ async fn select_post(
         input,
         mode: mode_of(b.mode, b.delta)?,
         format: b.format.unwrap_or_default(),
+        with_indices: b.indices.unwrap_or(true),
         camera: b.camera,
         overlay: b.overlay.unwrap_or(false),
         text: TextOptions {
@@ -841,7 +856,7 @@ async fn run_select(
                 "clusters": sel.clusters,
                 "count": count,
                 "gaussians": n,
-                "indices": sel.indices,
+                "indices": if req.with_indices { json!(sel.indices) } else { serde_json::Value::Null },
                 "encoder": encoder_json(answer.encoder.as_ref()),
                 "warning": answer.warning,
             }))
@@ -1248,15 +1263,86 @@ async fn delete_edit(
     Ok(StatusCode::NO_CONTENT)
 }
 
-/// The PLY a scene (its upload's) or an edit renders.
+/// The PLY a scene (its upload's) or an edit renders, with HTTP range requests and
+/// `Last-Modified` (a viewer or a download manager resumes a large scene).
 async fn download_ply(
+    State(st): St,
+    Path(params): Path<HashMap<String, String>>,
+    req: Request,
+) -> Result<Response, ApiError> {
+    use tower::ServiceExt;
+    let t = Target::from_path(params)?;
+    let resident = st.service.target(&t.id, t.eid.as_deref())?;
+    let path = st.service.ply_path(&t.id, &resident)?;
+    let served = tower_http::services::ServeFile::new(&path)
+        .oneshot(req)
+        .await
+        .map_err(|e| ApiError::Internal(format!("serving {}: {e}", path.display())))?;
+    let mut r = served.map(Body::new);
+    if r.status() == StatusCode::NOT_FOUND {
+        return Err(ApiError::Internal(format!("{} is missing", path.display())));
+    }
+    let h = r.headers_mut();
+    h.insert(header::CONTENT_TYPE, HeaderValue::from_static(PLY_TYPE));
+    if let Ok(v) = HeaderValue::from_str(&format!("attachment; filename=\"{}.ply\"", t.stem())) {
+        h.insert(header::CONTENT_DISPOSITION, v);
+    }
+    Ok(r)
+}
+
+/// The scene's training cameras: OpenCV pinhole intrinsics (COLMAP's principal point), the
+/// world-to-camera rotation (row-major) and translation, and the camera centre.
+async fn list_cameras(
+    State(st): St,
+    Path(id): Path<String>,
+) -> Result<Json<serde_json::Value>, ApiError> {
+    let id = scene_id(&id)?.to_string();
+    let service = st.service.clone();
+    let cameras = blocking(move || {
+        let resident = service.resident(&id)?;
+        Ok(service.render_data(&id, &resident)?.cameras.clone())
+    })
+    .await?;
+    let list: Vec<serde_json::Value> = cameras
+        .iter()
+        .map(|c| {
+            json!({
+                "name": c.name,
+                "width": c.width,
+                "height": c.height,
+                "fx": c.fx,
+                "fy": c.fy,
+                "cx": c.cx,
+                "cy": c.cy,
+                "rotation": c.rotation,
+                "translation": c.translation,
+                "position": c.centre(),
+            })
+        })
+        .collect();
+    Ok(Json(json!({ "cameras": list })))
+}
+
+/// Every Gaussian's cluster id, little-endian u16 (65535 = unassigned), in PLY order: what a
+/// viewer needs to highlight clusters and to pick one under the cursor.
+async fn cluster_ids(
     State(st): St,
     Path(params): Path<HashMap<String, String>>,
 ) -> Result<Response, ApiError> {
     let t = Target::from_path(params)?;
     let resident = st.service.target(&t.id, t.eid.as_deref())?;
-    let path = st.service.ply_path(&t.id, &resident)?;
-    file_response(&path, PLY_TYPE, &format!("{}.ply", t.stem()), &[]).await
+    let ids = &resident.field.cluster_ids;
+    let bytes: Vec<u8> = ids.iter().flat_map(|v| v.to_le_bytes()).collect();
+    Ok(binary(
+        bytes,
+        &[
+            ("x-lightsplat-gaussians", ids.len().to_string()),
+            (
+                "x-lightsplat-clusters",
+                resident.field.n_clusters().to_string(),
+            ),
+        ],
+    ))
 }
 
 #[derive(Deserialize)]

@@ -15,6 +15,7 @@ pub mod jobs;
 pub mod metrics;
 pub mod service;
 pub mod store;
+pub mod web;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;

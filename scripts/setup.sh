@@ -3,7 +3,8 @@
 # - the Rust toolchain must already be there (rustup);
 # - the ONNX Runtime shared library for text queries comes from the PyPI onnxruntime wheel
 #   (scripts/fetch-onnxruntime.sh caches it under ~/.cache/lightsplat, where lightsplat finds it);
-# - a small venv with plyfile for the tests (scripts/fetch-plyfile.sh, same cache).
+# - a small venv with plyfile for the tests (scripts/fetch-plyfile.sh, same cache);
+# - the web viewer, built from web/ with npm (scripts/build-web.sh) before cargo embeds it.
 # Later capabilities (Mesa's software Vulkan for the GPU backend) add their installs here, so CI
 # and the Dockerfile get them through this one script.
 set -euo pipefail
@@ -20,3 +21,5 @@ echo "setup: ONNX Runtime library at $lib"
 # Python's plyfile, for the tests that read the exported PLYs the way 3DGS tools do.
 py=$(bash scripts/fetch-plyfile.sh)
 echo "setup: plyfile in $py"
+# The web viewer (npm ci from the lockfile, esbuild): cargo embeds web/dist into the server.
+bash scripts/build-web.sh

@@ -4,7 +4,8 @@
 # with a message when it is absent (REQUIRE_TESTDATA=1 makes that a failure: .ci/run sets it);
 # the text-encoder tests require the ONNX Runtime library setup.sh fetched, and the GPU tests a
 # Vulkan adapter (setup.sh installs Mesa 25's lavapipe where there is no GPU), and the PLY
-# readability tests Python's plyfile (setup.sh makes a venv with it).
+# readability tests Python's plyfile (setup.sh makes a venv with it), and the browser test
+# headless Chromium, node and web/node_modules (setup.sh installs them and builds the viewer).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -12,6 +13,7 @@ bash scripts/lint.sh
 export REQUIRE_ORT="${REQUIRE_ORT:-1}"
 export REQUIRE_GPU="${REQUIRE_GPU:-1}"
 export REQUIRE_PLYFILE="${REQUIRE_PLYFILE:-1}"
+export REQUIRE_BROWSER="${REQUIRE_BROWSER:-1}"
 export WGPU_BACKEND="${WGPU_BACKEND:-vulkan}"
 log=$(mktemp)
 trap 'rm -f "$log"' EXIT

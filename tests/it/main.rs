@@ -2,8 +2,10 @@
 //! so one binary instead of seven saves most of the link time): the rasterizer against the
 //! independent conformance vectors, the pipeline on constructed scenes, the synthetic
 //! generator, `scene_tiny` end to end, text queries through the CLI, the GPU backend against the
-//! CPU reference, and the server over HTTP (the real binary).
+//! CPU reference, the server over HTTP (the real binary), and the web viewer in headless
+//! Chromium against that server.
 
+mod browser;
 mod cli_text;
 mod common;
 mod edit;

@@ -14,13 +14,13 @@ use serde_json::{json, Value};
 use lightsplat_bench::synth::{self, SynthPreset, SynthSpec};
 use lightsplat_bench::toy::{write_toy_scene, ToySpec};
 
-struct Server {
+pub(crate) struct Server {
     child: Child,
-    base: String,
+    pub(crate) base: String,
 }
 
 impl Server {
-    fn start(data: &Path, args: &[&str], env: &[(&str, &str)]) -> Server {
+    pub(crate) fn start(data: &Path, args: &[&str], env: &[(&str, &str)]) -> Server {
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_lightsplat"));
         cmd.args(["serve", "--addr", "127.0.0.1:0", "--data"])
             .arg(data)
@@ -47,12 +47,12 @@ impl Server {
         Server { child, base }
     }
 
-    fn url(&self, path: &str) -> String {
+    pub(crate) fn url(&self, path: &str) -> String {
         format!("{}{path}", self.base)
     }
 
     /// SIGTERM, then wait (graceful shutdown).
-    fn stop(mut self) {
+    pub(crate) fn stop(mut self) {
         let _ = Command::new("kill")
             .args(["-TERM", &self.child.id().to_string()])
             .status();
@@ -80,7 +80,7 @@ impl Drop for Server {
     }
 }
 
-fn client() -> Client {
+pub(crate) fn client() -> Client {
     Client::builder()
         .timeout(Duration::from_secs(120))
         .build()
@@ -88,7 +88,7 @@ fn client() -> Client {
 }
 
 /// tar.gz of `dir` with its files under a top folder `scene/`.
-fn tar_gz(dir: &Path) -> Vec<u8> {
+pub(crate) fn tar_gz(dir: &Path) -> Vec<u8> {
     let gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
     let mut b = tar::Builder::new(gz);
     b.append_dir_all("scene", dir).unwrap();
@@ -106,7 +106,7 @@ fn zip_of(dir: &Path) -> Vec<u8> {
     w.finish().unwrap().into_inner()
 }
 
-fn small_toy(dir: &Path) {
+pub(crate) fn small_toy(dir: &Path) {
     let spec = ToySpec {
         gaussians_per_object: 600,
         views: 8,
@@ -115,6 +115,27 @@ fn small_toy(dir: &Path) {
         ..ToySpec::default()
     };
     write_toy_scene(dir, &spec).unwrap();
+}
+
+/// A toy scene whose upload is accepted but whose distillation fails: one view's mask ids
+/// break the LangSplat level ranges (level 0's first pixel takes an id far above the rest).
+pub(crate) fn broken_toy(dir: &Path) {
+    small_toy(dir);
+    let mut seg: Vec<PathBuf> = std::fs::read_dir(dir.join("language_features"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.to_string_lossy().ends_with("_s.npy"))
+        .collect();
+    seg.sort();
+    let path = &seg[0];
+    let mut bytes = std::fs::read(path).unwrap();
+    // .npy v1: magic (6), version (2), header length (u16 LE), header; then the f32 data.
+    assert_eq!(&bytes[..6], b"\x93NUMPY");
+    let header = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
+    let data = 10 + header;
+    bytes[data..data + 4].copy_from_slice(&5000.0f32.to_le_bytes());
+    std::fs::write(path, bytes).unwrap();
 }
 
 fn upload(c: &Client, s: &Server, body: Vec<u8>, query: &str) -> reqwest::blocking::Response {
@@ -1486,5 +1507,172 @@ fn edits_and_exports_over_http_match_the_cli_and_kept_edits_persist() {
     );
     let (status, _, _) = error_code(c.get(s.url(&second)).send().unwrap());
     assert_eq!(status, 404);
+    s.stop();
+}
+
+#[test]
+fn a_scene_that_fails_to_distill_says_why_in_the_uploads_own_paths() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    let s = Server::start(&data, &[], &[]);
+    let c = client();
+    broken_toy(&tmp.path().join("toy"));
+    let r = upload(&c, &s, tar_gz(&tmp.path().join("toy")), "?name=broken");
+    assert_eq!(r.status().as_u16(), 202);
+    let id = r.json::<Value>().unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let v = wait_status(&c, &s, &id, "failed");
+    let message = v["error"]["message"].as_str().unwrap();
+    assert_eq!(v["error"]["code"], "invalid_scene", "{v}");
+    assert!(
+        message.starts_with("scene/language_features/frame_00001_s.npy: level 3 has mask id"),
+        "{message}"
+    );
+    let root = data.display().to_string();
+    assert!(
+        !message.contains(&root),
+        "the server's data path leaks: {message}"
+    );
+    s.stop();
+}
+
+#[test]
+fn viewer_pages_cameras_cluster_ids_and_ranged_ply() {
+    let tmp = tempfile::tempdir().unwrap();
+    let s = Server::start(&tmp.path().join("data"), &["--demo"], &[]);
+    let c = client();
+    wait_status(&c, &s, "demo", "ready");
+
+    // The pages: the app when it was built into the binary, else how to build it.
+    for path in ["/", "/scenes/demo/view"] {
+        let r = c.get(s.url(path)).send().unwrap();
+        assert_eq!(r.status().as_u16(), 200, "{path}");
+        assert_eq!(r.headers()["content-type"], "text/html; charset=utf-8");
+        assert_eq!(r.headers()["cache-control"], "no-cache");
+        let page = r.text().unwrap();
+        if let Some(at) = page.find("src=\"/assets/app-").map(|at| at + 5) {
+            let end = page[at..].find(".js").expect("the script's name") + at + 3;
+            let r = c.get(s.url(&page[at..end])).send().unwrap();
+            assert_eq!(r.status().as_u16(), 200);
+            assert_eq!(
+                r.headers()["content-type"],
+                "text/javascript; charset=utf-8"
+            );
+            assert_eq!(
+                r.headers()["cache-control"],
+                "public, max-age=31536000, immutable"
+            );
+            assert!(r.bytes().unwrap().len() > 100_000);
+        } else {
+            assert!(page.contains("npm run build"), "{page}");
+        }
+    }
+    let r = c.get(s.url("/assets/app-missing.js")).send().unwrap();
+    assert_eq!(r.status().as_u16(), 404);
+
+    // Cameras: intrinsics, world-to-camera pose, and the centre −Rᵀt.
+    let v: Value = c
+        .get(s.url("/scenes/demo/cameras"))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    let cams = v["cameras"].as_array().unwrap();
+    assert_eq!(cams.len(), 24);
+    for cam in cams {
+        assert_eq!(
+            (cam["width"].as_u64(), cam["height"].as_u64()),
+            (Some(200), Some(150))
+        );
+        assert!(cam["fx"].as_f64().unwrap() > 0.0);
+        let r: Vec<Vec<f64>> = serde_json::from_value(cam["rotation"].clone()).unwrap();
+        let t: Vec<f64> = serde_json::from_value(cam["translation"].clone()).unwrap();
+        let p: Vec<f64> = serde_json::from_value(cam["position"].clone()).unwrap();
+        for i in 0..3 {
+            let centre = -(r[0][i] * t[0] + r[1][i] * t[1] + r[2][i] * t[2]);
+            assert!((centre - p[i]).abs() < 1e-9, "{cam}");
+        }
+    }
+    let (status, code, _) = error_code(
+        c.get(s.url("/scenes/0123456789abcdef/cameras"))
+            .send()
+            .unwrap(),
+    );
+    assert_eq!((status, code.as_str()), (404, "not_found"));
+
+    // Cluster ids: one u16 per Gaussian; a query's selection is exactly its clusters' members.
+    let r = c.get(s.url("/scenes/demo/cluster-ids")).send().unwrap();
+    assert_eq!(r.headers()["content-type"], "application/octet-stream");
+    assert_eq!(r.headers()["x-lightsplat-gaussians"], "60000");
+    let clusters: usize = r.headers()["x-lightsplat-clusters"]
+        .to_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    let bytes = r.bytes().unwrap();
+    assert_eq!(bytes.len(), 2 * 60000);
+    let ids: Vec<u16> = bytes
+        .chunks(2)
+        .map(|b| u16::from_le_bytes([b[0], b[1]]))
+        .collect();
+    assert!(ids
+        .iter()
+        .all(|&i| i == u16::MAX || (i as usize) < clusters));
+    let full: Value = c
+        .get(s.url("/scenes/demo/select?q=sofa&mode=multi"))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    let chosen: Vec<u16> = full["clusters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|k| k["id"].as_u64().unwrap() as u16)
+        .collect();
+    let members: Vec<u64> = (0..ids.len() as u64)
+        .filter(|&i| chosen.contains(&ids[i as usize]))
+        .collect();
+    let indices: Vec<u64> = serde_json::from_value(full["indices"].clone()).unwrap();
+    assert_eq!(indices, members);
+    let lean: Value = c
+        .get(s.url("/scenes/demo/select?q=sofa&mode=multi&indices=false"))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    assert_eq!(lean["indices"], Value::Null);
+    assert_eq!(lean["count"], full["count"]);
+    assert_eq!(lean["clusters"], full["clusters"]);
+
+    // The PLY, whole and by range.
+    let whole = c.get(s.url("/scenes/demo/ply")).send().unwrap();
+    assert_eq!(whole.headers()["accept-ranges"], "bytes");
+    let len: usize = whole.headers()["content-length"]
+        .to_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    let body = whole.bytes().unwrap();
+    assert_eq!(body.len(), len);
+    let part = c
+        .get(s.url("/scenes/demo/ply"))
+        .header("range", "bytes=0-3")
+        .send()
+        .unwrap();
+    assert_eq!(part.status().as_u16(), 206);
+    assert_eq!(
+        part.headers()["content-range"].to_str().unwrap(),
+        format!("bytes 0-3/{len}")
+    );
+    assert_eq!(&part.bytes().unwrap()[..], b"ply\n");
+    let tail = c
+        .get(s.url("/scenes/demo/ply"))
+        .header("range", format!("bytes={}-", len - 10))
+        .send()
+        .unwrap();
+    assert_eq!(&tail.bytes().unwrap()[..], &body[len - 10..]);
     s.stop();
 }

@@ -351,6 +351,7 @@ if (args.bad) {
     const added = await uploadAndWait(args.bad, "failed");
     const error = await page.$eval(`#scenes li[data-id="${added[0].id}"] .error`, (e) => e.textContent);
     if (!error || error.length < 10) throw new Error(`the failed scene shows no error (${error})`);
+    if (/\/input\/|\/tmp\//.test(error)) throw new Error(`the error shows the server's own paths: ${error}`);
     await shot("11-failed-scene");
     ok("failed-scene", { error });
   });

@@ -903,7 +903,9 @@ impl Service {
         );
     }
 
-    fn fail_job(&self, id: &str, error: JobFailure) {
+    fn fail_job(&self, id: &str, mut error: JobFailure) {
+        // The client sees paths inside its upload, not where this server keeps it.
+        error.message = client_message(&self.store.input_dir(id), &error.message);
         self.finish(id, JobState::Failed { error }, None);
         self.metrics.job_finished("failed", None);
     }

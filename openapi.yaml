@@ -278,6 +278,23 @@ paths:
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
+  /scenes/{id}/splat:
+    parameters:
+      - {$ref: "#/components/parameters/SceneId"}
+    get:
+      summary: Download the scene as a compact .splat (32 bytes per Gaussian)
+      description: |
+        A compact `.splat` of the scene (the antimatter15 layout web viewers read): per Gaussian,
+        in PLY order, position and scale (6 × f32 LE), RGBA (4 × u8: `0.5 + C0·f_dc`,
+        `sigmoid(opacity)`), unit rotation (w, x, y, z) as 4 × u8 `q·128 + 128`: 32 bytes
+        instead of the PLY's 248 for SH degree 3, without the view-dependent colour. Written
+        on the first request (a whole-scene job: 429 `busy` applies), then served with ranges.
+      responses:
+        "200": {$ref: "#/components/responses/Splat"}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+        "429": {$ref: "#/components/responses/Error"}
   /scenes/{id}/cameras:
     parameters:
       - {$ref: "#/components/parameters/SceneId"}
@@ -509,6 +526,18 @@ paths:
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
+  /scenes/{id}/edits/{eid}/splat:
+    parameters:
+      - {$ref: "#/components/parameters/SceneId"}
+      - {$ref: "#/components/parameters/EditId"}
+    get:
+      summary: Download an edit as a compact .splat
+      responses:
+        "200": {$ref: "#/components/responses/Splat"}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+        "429": {$ref: "#/components/responses/Error"}
   /scenes/{id}/edits/{eid}/cluster-ids:
     parameters:
       - {$ref: "#/components/parameters/SceneId"}
@@ -793,6 +822,11 @@ components:
       content:
         application/octet-stream:
           schema: {type: string, format: binary}
+    Splat:
+      description: 32 bytes per Gaussian (see GET /scenes/{id}/splat), an attachment; HTTP ranges.
+      content:
+        application/octet-stream:
+          schema: {type: string, format: binary}
     ClusterIds:
       description: One little-endian u16 per Gaussian.
       headers:
@@ -885,6 +919,7 @@ components:
         cluster_ids: {type: string}
         view: {type: string, description: The scene in the web viewer.}
         ply: {type: string}
+        splat: {type: string}
         render: {type: string}
         export: {type: string}
         edits: {type: string}

@@ -1564,7 +1564,16 @@ fn viewer_pages_cameras_cluster_ids_and_ranged_ply() {
                 r.headers()["cache-control"],
                 "public, max-age=31536000, immutable"
             );
-            assert!(r.bytes().unwrap().len() > 100_000);
+            let plain = r.bytes().unwrap().len();
+            assert!(plain > 100_000);
+            let gz = c
+                .get(s.url(&page[at..end]))
+                .header("accept-encoding", "gzip")
+                .send()
+                .unwrap();
+            assert_eq!(gz.headers()["content-encoding"], "gzip");
+            let packed = gz.bytes().unwrap().len();
+            assert!(packed < plain / 2, "gzip {packed} of {plain} bytes");
         } else {
             assert!(page.contains("npm run build"), "{page}");
         }
@@ -1674,5 +1683,55 @@ fn viewer_pages_cameras_cluster_ids_and_ranged_ply() {
         .send()
         .unwrap();
     assert_eq!(&tail.bytes().unwrap()[..], &body[len - 10..]);
+
+    // The compact .splat: 32 bytes per Gaussian in PLY order, the PLY's values quantized.
+    let ply_path = tmp.path().join("demo.ply");
+    std::fs::write(&ply_path, &body).unwrap();
+    let g = lightsplat_core::scene::ply::read_gaussians(&ply_path, true).unwrap();
+    let r = c.get(s.url("/scenes/demo/splat")).send().unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    let modified = r.headers()["last-modified"].clone();
+    let splat = r.bytes().unwrap();
+    assert_eq!(splat.len(), 32 * g.len());
+    let f = |b: &[u8], k: usize| {
+        f32::from_le_bytes([b[4 * k], b[4 * k + 1], b[4 * k + 2], b[4 * k + 3]])
+    };
+    let nc = g.sh_coeffs();
+    for (i, rec) in splat.chunks(32).enumerate() {
+        assert_eq!(
+            [f(rec, 0), f(rec, 1), f(rec, 2)],
+            g.positions[i],
+            "position {i}"
+        );
+        for k in 0..3 {
+            let want = g.scales[i][k];
+            assert!((f(rec, 3 + k) - want).abs() <= want * 1e-6, "scale {i}");
+            let colour = (0.5 + 0.282_094_8 * g.sh[i * nc * 3 + k]).clamp(0.0, 1.0) * 255.0;
+            assert!(
+                (rec[24 + k] as f32 - colour).abs() <= 0.51,
+                "colour {i}: {} vs {colour}",
+                rec[24 + k]
+            );
+        }
+        assert!(
+            (rec[27] as f32 - g.opacities[i] * 255.0).abs() <= 0.51,
+            "alpha {i}"
+        );
+        let q = g.rotations[i];
+        for k in 0..4 {
+            let want = (q[k] * 128.0 + 128.0).clamp(0.0, 255.0);
+            assert!((rec[28 + k] as f32 - want).abs() <= 0.51, "rotation {i}");
+        }
+    }
+    // Kept after the first request (the same file again), and served by range.
+    let again = c.get(s.url("/scenes/demo/splat")).send().unwrap();
+    assert_eq!(again.headers()["last-modified"], modified);
+    let part = c
+        .get(s.url("/scenes/demo/splat"))
+        .header("range", "bytes=32-63")
+        .send()
+        .unwrap();
+    assert_eq!(part.status().as_u16(), 206);
+    assert_eq!(&part.bytes().unwrap()[..], &splat[32..64]);
     s.stop();
 }

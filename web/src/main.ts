@@ -101,6 +101,8 @@ const state = {
   openedAt: 0,
   firstFrameAt: 0,
   plyBytes: 0,
+  /** What was downloaded: the PLY or the compact .splat. */
+  format: "ply" as "ply" | "splat",
   webgl2: hasWebGl2(),
 };
 
@@ -340,15 +342,18 @@ async function openScene(id: string, push: boolean): Promise<void> {
     const bar = progress.querySelector("progress") as HTMLProgressElement;
     const label = progress.querySelector("span") as HTMLSpanElement;
     progress.hidden = false;
-    const bytes = await download(`${base}/ply`, (loaded, total) => {
+    const compact = await useCompact(base);
+    state.format = compact ? "splat" : "ply";
+    label.textContent = compact ? "writing the compact scene on the server…" : "";
+    const bytes = await download(`${base}/${state.format}`, (loaded, total) => {
       bar.max = total || 1;
       bar.value = loaded;
-      label.textContent = `scene ${mib(loaded)} / ${mib(total)} MiB`;
+      label.textContent = `scene (${state.format}) ${mib(loaded)} / ${mib(total)} MiB`;
     });
     state.plyBytes = bytes.length;
     label.textContent = "parsing the Gaussians…";
     view ??= new SceneView($<HTMLCanvasElement>("canvas"));
-    await view.load(bytes, `${id}.ply`);
+    await view.load(bytes, `${id}.${state.format}`, compact);
     progress.hidden = true;
     if (view.count !== state.clusterIds.length) {
       say(`the PLY has ${view.count} Gaussians but the field ${state.clusterIds.length}: highlighting is off`);
@@ -370,6 +375,22 @@ async function openScene(id: string, push: boolean): Promise<void> {
   }
 }
 
+/** Above this PLY size "auto" downloads the compact .splat (32 B per Gaussian, no SH). */
+const COMPACT_ABOVE = 64 << 20;
+
+/** Whether to download the compact .splat: `?data=ply|splat`, else the panel's choice. */
+async function useCompact(base: string): Promise<boolean> {
+  const asked = new URLSearchParams(location.search).get("data") ?? $<HTMLSelectElement>("scene-data").value;
+  if (asked === "splat") return true;
+  if (asked === "ply") return false;
+  const head = await request(`${base}/ply`, { method: "HEAD" });
+  return Number(head.headers.get("content-length") ?? 0) > COMPACT_ABOVE;
+}
+
+$<HTMLSelectElement>("scene-data").addEventListener("change", () => {
+  if (state.open) void openScene(state.open.id, false);
+});
+
 function fillCameraList(): void {
   const sel = $<HTMLSelectElement>("cameras");
   sel.replaceChildren(new Option("training cameras…", ""));
@@ -389,7 +410,7 @@ function hud(extra = ""): void {
   const parts: string[] = [];
   if (view && state.open) {
     parts.push(`${view.count.toLocaleString()} Gaussians`);
-    if (state.plyBytes) parts.push(`${mib(state.plyBytes)} MiB`);
+    if (state.plyBytes) parts.push(`${mib(state.plyBytes)} MiB ${state.format === "splat" ? ".splat (no SH)" : "PLY"}`);
     if (view.trainingCamera) parts.push(`camera ${view.trainingCamera.name}`);
     parts.push("drag: orbit · right-drag: pan · wheel: zoom · WASD/QE: fly · click: select");
   }
@@ -816,6 +837,12 @@ window.lightsplat = {
       }
     }
     return maxFrames;
+  },
+  /** Back to the free view filling the stage, fitted to the scene. */
+  freeView(): void {
+    if (!view) return;
+    view.fixedSize = null;
+    view.fit(state.cameras);
   },
   /** Resolves after `n` more frames are drawn. */
   frames(n: number): Promise<void> {

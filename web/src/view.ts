@@ -74,9 +74,10 @@ export class SceneView {
   }
 
   /** Parses the PLY bytes and shows them; resolves once Spark has the splats. */
-  async load(bytes: Uint8Array, name: string): Promise<void> {
+  async load(bytes: Uint8Array, name: string, compact = false): Promise<void> {
     this.clear();
-    const mesh = new SplatMesh({ fileBytes: bytes, fileType: SplatFileType.PLY, fileName: name });
+    const fileType = compact ? SplatFileType.SPLAT : SplatFileType.PLY;
+    const mesh = new SplatMesh({ fileBytes: bytes, fileType, fileName: name });
     await mesh.initialized;
     this.mesh = mesh;
     let n = 0;

@@ -320,6 +320,42 @@ await step("edit", async () => {
   await setRange("dim", 0.25);
 });
 
+// ------------------------------------------------------------------ the compact .splat: same Gaussians, same order
+await step("compact", async () => {
+  const main = page;
+  page = await browser.newPage();
+  try {
+    await page.goto(`${base}/scenes/demo/view?data=splat`, { waitUntil: "load" });
+    await page.waitForFunction(() => window.lightsplat?.view?.count > 0, { timeout: 120000 });
+    const info = await page.evaluate(() => ({ format: window.lightsplat.state.format, bytes: window.lightsplat.state.plyBytes, count: window.lightsplat.view.count }));
+    if (info.format !== "splat" || info.bytes !== 32 * info.count) throw new Error(`not the .splat: ${JSON.stringify(info)}`);
+    await page.evaluate((c, s) => window.lightsplat.jumpToCamera(c, s), CAMERA, SCALE);
+    await query(QUERY, "multi");
+    await setRange("dim", 0);
+    const m = await compareWithMask(QUERY, "table", 100);
+    await canvasShot("14-compact-selection-only");
+    if (!(m.iou >= MIN_IOU)) throw new Error(`IoU ${m.iou.toFixed(3)} < ${MIN_IOU}: ${JSON.stringify(m)}`);
+    ok("compact", { ...info, iou: m.iou, other_iou: m.other_iou });
+  } finally {
+    await page.close();
+    page = main;
+  }
+});
+
+// ------------------------------------------------------------------ the picture for the README
+await step("readme-shot", async () => {
+  // The free view fitted to the scene, then the training camera at 3.5× its size (the room's
+  // walls hide the sofa from outside).
+  await page.evaluate(() => window.lightsplat.freeView());
+  await page.evaluate(() => window.lightsplat.settle());
+  await canvasShot("00-viewer-fit");
+  await page.evaluate((c) => window.lightsplat.jumpToCamera(c, 3.5), CAMERA);
+  await query(QUERY, "multi");
+  await setRange("dim", 0.25);
+  await shot("00-viewer-query");
+  ok("readme-shot", { file: "00-viewer-query.png" });
+});
+
 // ------------------------------------------------------------------ uploads through the page
 async function uploadAndWait(path, want) {
   const before = await page.$$eval("#scenes li", (l) => l.map((e) => e.dataset.id));

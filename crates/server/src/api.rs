@@ -123,6 +123,7 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/scenes/{id}/segment", post(segment))
         .route("/scenes/{id}/field", get(download_field))
         .route("/scenes/{id}/ply", get(download_ply))
+        .route("/scenes/{id}/splat", get(download_splat))
         .route("/scenes/{id}/cameras", get(list_cameras))
         .route("/scenes/{id}/cluster-ids", get(cluster_ids))
         .route("/scenes/{id}/render", get(render_rgb))
@@ -138,6 +139,7 @@ pub fn router(state: Arc<AppState>) -> Router {
         )
         .route("/scenes/{id}/edits/{eid}/segment", post(segment))
         .route("/scenes/{id}/edits/{eid}/ply", get(download_ply))
+        .route("/scenes/{id}/edits/{eid}/splat", get(download_splat))
         .route("/scenes/{id}/edits/{eid}/cluster-ids", get(cluster_ids))
         .route("/scenes/{id}/edits/{eid}/render", get(render_rgb))
         .route(
@@ -280,6 +282,7 @@ fn links(id: &str) -> serde_json::Value {
         "segment": format!("/scenes/{id}/segment"),
         "field": format!("/scenes/{id}/field"),
         "ply": format!("/scenes/{id}/ply"),
+        "splat": format!("/scenes/{id}/splat"),
         "cameras": format!("/scenes/{id}/cameras"),
         "cluster_ids": format!("/scenes/{id}/cluster-ids"),
         "render": format!("/scenes/{id}/render"),
@@ -297,6 +300,7 @@ fn edit_links(id: &str, eid: &str) -> serde_json::Value {
         "select": format!("{base}/select"),
         "segment": format!("{base}/segment"),
         "ply": format!("{base}/ply"),
+        "splat": format!("{base}/splat"),
         "cluster_ids": format!("{base}/cluster-ids"),
         "render": format!("{base}/render"),
         "export": format!("{base}/export"),
@@ -1270,11 +1274,20 @@ async fn download_ply(
     Path(params): Path<HashMap<String, String>>,
     req: Request,
 ) -> Result<Response, ApiError> {
-    use tower::ServiceExt;
     let t = Target::from_path(params)?;
     let resident = st.service.target(&t.id, t.eid.as_deref())?;
     let path = st.service.ply_path(&t.id, &resident)?;
-    let served = tower_http::services::ServeFile::new(&path)
+    serve_file(&path, &format!("{}.ply", t.stem()), req).await
+}
+
+/// Serves `path` (ranges, `Last-Modified`) as bytes named `filename`.
+async fn serve_file(
+    path: &std::path::Path,
+    filename: &str,
+    req: Request,
+) -> Result<Response, ApiError> {
+    use tower::ServiceExt;
+    let served = tower_http::services::ServeFile::new(path)
         .oneshot(req)
         .await
         .map_err(|e| ApiError::Internal(format!("serving {}: {e}", path.display())))?;
@@ -1284,10 +1297,46 @@ async fn download_ply(
     }
     let h = r.headers_mut();
     h.insert(header::CONTENT_TYPE, HeaderValue::from_static(PLY_TYPE));
-    if let Ok(v) = HeaderValue::from_str(&format!("attachment; filename=\"{}.ply\"", t.stem())) {
+    if let Ok(v) = HeaderValue::from_str(&format!("attachment; filename=\"{filename}\"")) {
         h.insert(header::CONTENT_DISPOSITION, v);
     }
     Ok(r)
+}
+
+/// The scene (or edit) as a compact `.splat` (32 B per Gaussian, PLY order, no SH beyond the
+/// DC colour): what the viewer downloads for large scenes. Written once beside the PLY (under a
+/// whole-scene permit, into a temporary file renamed into place), then served like the PLY.
+async fn download_splat(
+    State(st): St,
+    Path(params): Path<HashMap<String, String>>,
+    req: Request,
+) -> Result<Response, ApiError> {
+    let t = Target::from_path(params)?;
+    let resident = st.service.target(&t.id, t.eid.as_deref())?;
+    let ply = st.service.ply_path(&t.id, &resident)?;
+    let cache = ply.with_extension("view.splat");
+    if !cache.is_file() {
+        let _permit = heavy_permit(&st).await?;
+        // Another request may have written it while this one waited.
+        if !cache.is_file() {
+            let target = cache.clone();
+            blocking(move || {
+                let tmp = target.with_extension(format!("tmp-{}", store::new_id()));
+                let written = lightsplat_core::edit::write_splat(&ply, &tmp);
+                let renamed = written.map_err(ApiError::from).and_then(|_| {
+                    std::fs::rename(&tmp, &target).map_err(|e| {
+                        ApiError::Internal(format!("keeping {}: {e}", target.display()))
+                    })
+                });
+                if renamed.is_err() {
+                    let _ = std::fs::remove_file(&tmp);
+                }
+                renamed
+            })
+            .await?;
+        }
+    }
+    serve_file(&cache, &format!("{}.splat", t.stem()), req).await
 }
 
 /// The scene's training cameras: OpenCV pinhole intrinsics (COLMAP's principal point), the

@@ -15,11 +15,13 @@ use axum::Router;
 include!(concat!(env!("OUT_DIR"), "/web_assets.rs"));
 
 /// `/`, `/scenes/{id}/view` and `/assets/{*path}` (outside openapi.yaml: pages, not API).
+/// Gzipped for clients that accept it (the bundle: 3.3 MB, about a quarter of that gzipped).
 pub fn routes<S: Clone + Send + Sync + 'static>() -> Router<S> {
     Router::new()
         .route("/", get(index))
         .route("/scenes/{id}/view", get(view))
         .route("/assets/{*path}", get(assets))
+        .layer(tower_http::compression::CompressionLayer::new())
 }
 
 /// Whether the viewer was built into this binary.

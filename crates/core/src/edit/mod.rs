@@ -22,7 +22,10 @@ use serde::{Deserialize, Serialize};
 use crate::field::{Field, NO_CLUSTER};
 use crate::query::{self, SelectMode};
 
-pub use write::{write_edited, write_labelled, write_segmentation_colours, EditSummary};
+pub use write::{
+    write_edited, write_labelled, write_segmentation_colours, write_splat, EditSummary,
+    SPLAT_RECORD,
+};
 
 /// `0.5 + C0 · f_dc` is the colour the SH DC term gives.
 pub const SH_C0: f32 = 0.282_094_79;

@@ -228,3 +228,62 @@ pub fn write_segmentation_colours(
         bytes,
     })
 }
+
+/// Bytes per Gaussian of the compact `.splat` format.
+pub const SPLAT_RECORD: usize = 32;
+
+/// Writes `input` as a `.splat` file (the antimatter15 layout web viewers read, Spark among
+/// them): per Gaussian, in PLY order, position (3 × f32), activated scale (3 × f32), RGBA
+/// (4 × u8: the SH DC colour `0.5 + C0·f_dc` and `sigmoid(opacity)`), and the unit rotation
+/// (w, x, y, z) as 4 × u8 `q·128 + 128`. 32 bytes instead of 62 floats: no view-dependent
+/// colour (SH degree > 0), a viewer's compact download. A non-finite value is an error.
+pub fn write_splat(input: &Path, out: &Path) -> Result<EditSummary, EditError> {
+    let ply = PlyStream::open(input)?;
+    let o = ply.offsets.clone();
+    let mut w = Out::create(out)?;
+    let unit = |v: f32| (v * 255.0).round().clamp(0.0, 255.0) as u8;
+    let mut rec_out = [0u8; SPLAT_RECORD];
+    ply.for_each(|r| {
+        let Record::Vertex(i, rec) = r else {
+            return Ok(());
+        };
+        let bad =
+            |what: &str| SceneError::malformed(input, format!("non-finite {what} of vertex {i}"));
+        let p = o.position.map(|k| get_f32(rec, k));
+        let s = o.scale.map(|k| get_f32(rec, k).exp());
+        let q = o.rotation.map(|k| get_f32(rec, k));
+        let opacity = get_f32(rec, o.opacity);
+        let dc = [0, 1, 2].map(|c| get_f32(rec, o.sh[c]));
+        if p.iter().any(|v| !v.is_finite()) {
+            return Err(bad("position"));
+        }
+        if s.iter().any(|v| !v.is_finite()) {
+            return Err(bad("scale"));
+        }
+        if !opacity.is_finite() || dc.iter().any(|v| !v.is_finite()) {
+            return Err(bad("colour or opacity"));
+        }
+        let norm = q.iter().map(|v| v * v).sum::<f32>().sqrt();
+        if !norm.is_finite() || norm == 0.0 {
+            return Err(bad("rotation"));
+        }
+        for (k, v) in p.iter().chain(&s).enumerate() {
+            rec_out[4 * k..4 * k + 4].copy_from_slice(&v.to_le_bytes());
+        }
+        for c in 0..3 {
+            rec_out[24 + c] = unit(0.5 + SH_C0 * dc[c]);
+        }
+        rec_out[27] = unit(1.0 / (1.0 + (-opacity).exp()));
+        for (k, v) in q.iter().enumerate() {
+            rec_out[28 + k] = (v / norm * 128.0 + 128.0).round().clamp(0.0, 255.0) as u8;
+        }
+        w.write(&rec_out)
+    })?;
+    let bytes = w.finish()?;
+    Ok(EditSummary {
+        input: ply.count(),
+        written: ply.count(),
+        edited: 0,
+        bytes,
+    })
+}

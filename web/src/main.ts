@@ -401,8 +401,10 @@ $<HTMLSelectElement>("cameras").addEventListener("change", (e) => {
   const name = (e.target as HTMLSelectElement).value;
   const c = state.cameras.find((k) => k.name === name);
   if (!c) return;
-  if (view && state.webgl2) view.jumpTo(c);
-  else showFallback();
+  if (view && state.webgl2) {
+    view.jumpTo(c);
+    hud();
+  } else void showFallback();
 });
 $("fit").addEventListener("click", () => view?.fit(state.cameras));
 
@@ -606,6 +608,7 @@ async function runQuery(): Promise<void> {
     if (answer.encoder) status += ` · ${answer.encoder.name}`;
     $("query-status").textContent = status;
     if (answer.warning) say(answer.warning, "info");
+    hud();
     restyle();
   } catch (e) {
     $("query-status").textContent = "";
@@ -820,6 +823,8 @@ window.lightsplat = {
     if (!c || !view) return false;
     view.fixedSize = { width: Math.round(c.width * scale), height: Math.round(c.height * scale) };
     view.jumpTo(c);
+    $<HTMLSelectElement>("cameras").value = c.name;
+    hud();
     return true;
   },
   /**

@@ -942,6 +942,10 @@ components:
         counts: {type: object, description: "ready: masks, clusters, Gaussians assigned."}
         timings: {type: object, description: "ready: seconds per stage."}
         resident_bytes: {type: integer, description: "ready: bytes held in memory for this scene."}
+        warnings:
+          type: array
+          items: {type: string}
+          description: "ready: what the counts say about the thresholds (e.g. most masks below τ_noise, with a value to try); absent when healthy. A distillation with no clusters is a failed job (invalid_parameters), never ready."
         error:
           type: object
           description: "failed: what went wrong."

@@ -61,6 +61,11 @@ pub fn run(a: DistillArgs, quiet: bool) -> Result<()> {
     let (field, report) =
         distill::distill(&source, &gaussians, backend.as_ref(), &params, &progress)?;
     progress.finish();
+    for w in &report.warnings {
+        eprintln!("warning: {w}");
+    }
+    // A field without clusters would answer no query: an error, and nothing written.
+    distill::diagnose::require_clusters(&report)?;
 
     let meta = FieldMeta::describe(&source, gaussians.len(), &field, report.clone())?;
     field.save(&a.out, &meta)?;

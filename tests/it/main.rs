@@ -8,6 +8,7 @@
 mod browser;
 mod cli_text;
 mod common;
+mod diagnose;
 mod edit;
 mod gpu;
 mod pipeline;

@@ -187,7 +187,9 @@ impl From<&DistillError> for JobFailure {
             DistillError::Scene(_)
             | DistillError::FeatureDim { .. }
             | DistillError::MaskTable { .. } => JobErrorCode::InvalidScene,
-            DistillError::Params(_) => JobErrorCode::InvalidParameters,
+            DistillError::Params(_) | DistillError::NoClusters(_) => {
+                JobErrorCode::InvalidParameters
+            }
             DistillError::TooManyClusters { .. } | DistillError::TooManyGaussians(_) => {
                 JobErrorCode::TooLarge
             }

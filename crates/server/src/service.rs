@@ -955,6 +955,11 @@ impl Service {
         if distill::Progress::canceled(progress) {
             return Err(JobError::Stopped);
         }
+        // An empty field would be "ready" and fail every query: a failed job that says why.
+        distill::diagnose::require_clusters(&report)?;
+        for w in &report.warnings {
+            tracing::warn!("scene {id}: {w}");
+        }
         progress.set_stage(JobStage::Saving);
         let storage = |e: &dyn std::fmt::Display| {
             JobError::Failed(JobFailure::new(
@@ -1002,6 +1007,7 @@ impl JobRunner for Service {
                     counts: resident.meta.distill.counts.clone(),
                     timings: resident.meta.distill.timings.clone(),
                     resident_bytes: resident.bytes(),
+                    warnings: resident.meta.distill.warnings.clone(),
                 };
                 self.finish(id, state, Some(resident));
                 let s = started.elapsed().as_secs_f64();

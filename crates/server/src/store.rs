@@ -101,6 +101,9 @@ pub enum JobState {
         timings: Timings,
         /// Bytes this scene keeps in memory for queries (field, cluster table).
         resident_bytes: usize,
+        /// What the counts say about the thresholds (few masks kept, ...); absent when healthy.
+        #[serde(default, skip_serializing_if = "Vec::is_empty")]
+        warnings: Vec<String>,
     },
     Failed {
         error: JobFailure,

@@ -2,6 +2,7 @@
 //! single-step clustering, cluster features, and the u16 cluster-id field.
 
 pub mod cluster;
+pub mod diagnose;
 pub mod filter;
 pub mod inject;
 
@@ -45,6 +46,8 @@ pub enum DistillError {
         #[source]
         source: inject::MaskOutOfRange,
     },
+    #[error("the distillation produced no clusters, so no query could be answered: {0}")]
+    NoClusters(String),
     #[error("canceled")]
     Canceled,
 }
@@ -212,11 +215,13 @@ pub fn distill(
         cluster_sizes,
         masks: provenance,
     };
-    let report = DistillReport {
+    let mut report = DistillReport {
         params: *params,
         backend: backend.name(),
         counts,
         timings,
+        warnings: Vec::new(),
     };
+    report.warnings = diagnose::warnings(&report, &field.masks.size);
     Ok((field, report))
 }

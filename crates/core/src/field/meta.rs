@@ -54,6 +54,9 @@ pub struct DistillReport {
     pub backend: String,
     pub counts: Counts,
     pub timings: Timings,
+    /// What the counts say about the thresholds (`distill::diagnose`); empty when healthy.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub warnings: Vec<String>,
 }
 
 /// Identity of the scene a field was distilled from.

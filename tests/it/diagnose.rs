@@ -1,0 +1,119 @@
+//! Distillations whose thresholds do not fit the scene: a constructed scene whose masks are all
+//! below τ_noise warns with the cause, and its zero-cluster result is an error through the CLI
+//! (nothing written) and a failed job on the server (never "ready").
+
+use std::process::Command;
+
+use serde_json::Value;
+
+use crate::server::{client, small_toy, tar_gz, Server};
+
+/// Far above any mask of the small toy (its masks reach a few hundred Gaussians at most).
+const NOISE_ABOVE_EVERY_MASK: &str = "100000";
+
+#[test]
+fn cli_refuses_a_field_without_clusters_and_says_why() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = tmp.path().join("toy");
+    small_toy(&scene);
+    let out = tmp.path().join("field");
+    let o = Command::new(env!("CARGO_BIN_EXE_lightsplat"))
+        .args([
+            "distill",
+            "--backend",
+            "cpu",
+            "-q",
+            "--noise",
+            NOISE_ABOVE_EVERY_MASK,
+            "--out",
+        ])
+        .arg(&out)
+        .arg(&scene)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("warning: ") && stderr.contains("masks had fewer than τ_noise = 100000"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("the distillation produced no clusters"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("try --noise "), "{stderr}");
+    assert!(
+        !out.join("field.safetensors").exists(),
+        "a field was written"
+    );
+
+    // The same scene at the default τ_noise distills with clusters and no warning.
+    let o = Command::new(env!("CARGO_BIN_EXE_lightsplat"))
+        .args([
+            "distill",
+            "--backend",
+            "cpu",
+            "-q",
+            "--noise",
+            "20",
+            "--out",
+        ])
+        .arg(&out)
+        .arg(&scene)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert!(!stderr.contains("warning"), "{stderr}");
+    let meta: Value =
+        serde_json::from_slice(&std::fs::read(out.join("meta.json")).unwrap()).unwrap();
+    assert!(
+        meta["distill"].get("warnings").is_none(),
+        "{}",
+        meta["distill"]
+    );
+}
+
+#[test]
+fn server_fails_the_job_of_a_field_without_clusters_with_the_cause() {
+    let tmp = tempfile::tempdir().unwrap();
+    small_toy(&tmp.path().join("toy"));
+    let s = Server::start(&tmp.path().join("data"), &[], &[]);
+    let c = client();
+    let r = c
+        .post(s.url(&format!(
+            "/scenes?name=sparse&noise={NOISE_ABOVE_EVERY_MASK}"
+        )))
+        .header("content-type", "application/gzip")
+        .body(tar_gz(&tmp.path().join("toy")))
+        .send()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 202);
+    let id = r.json::<Value>().unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    let v = loop {
+        let v: Value = c
+            .get(s.url(&format!("/scenes/{id}")))
+            .send()
+            .unwrap()
+            .json()
+            .unwrap();
+        assert_ne!(v["status"], "ready", "an empty field became ready: {v}");
+        if v["status"] == "failed" {
+            break v;
+        }
+        assert!(std::time::Instant::now() < deadline, "{v}");
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    assert_eq!(v["error"]["code"], "invalid_parameters", "{v}");
+    let message = v["error"]["message"].as_str().unwrap();
+    assert!(message.contains("produced no clusters"), "{message}");
+    assert!(
+        message.contains("masks had fewer than τ_noise = 100000"),
+        "{message}"
+    );
+    s.stop();
+}

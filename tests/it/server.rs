@@ -1735,3 +1735,46 @@ fn viewer_pages_cameras_cluster_ids_and_ranged_ply() {
     assert_eq!(&part.bytes().unwrap()[..], &splat[32..64]);
     s.stop();
 }
+
+#[test]
+fn archive_metadata_bombs_are_refused_without_allocating_them() {
+    let tmp = tempfile::tempdir().unwrap();
+    let s = Server::start(&tmp.path().join("data"), &["--max-entries", "1000"], &[]);
+    let c = client();
+    // A GNU long-name entry declaring 1 GiB, 1 KiB of it present, gzipped to ~1 KB.
+    let mut h = tar::Header::new_gnu();
+    h.as_old_mut().name[..13].copy_from_slice(b"././@LongLink");
+    h.set_entry_type(tar::EntryType::GNULongName);
+    h.set_size(1 << 30);
+    h.set_cksum();
+    let mut t = h.as_bytes().to_vec();
+    t.extend_from_slice(&[b'a'; 1024]);
+    let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+    gz.write_all(&t).unwrap();
+    let r = upload(&c, &s, gz.finish().unwrap(), "");
+    let (status, code, message) = error_code(r);
+    assert_eq!((status, code.as_str()), (400, "bad_archive"), "{message}");
+    assert!(message.contains("declares 1073741824 bytes"), "{message}");
+
+    // A zip whose directory record claims 60 000 entries: refused before it is parsed.
+    let mut w = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
+    w.start_file("scene/a.txt", zip::write::SimpleFileOptions::default())
+        .unwrap();
+    w.write_all(b"hello").unwrap();
+    let mut z = w.finish().unwrap().into_inner();
+    let at = z.len() - 22;
+    z[at + 8..at + 10].copy_from_slice(&60000u16.to_le_bytes());
+    z[at + 10..at + 12].copy_from_slice(&60000u16.to_le_bytes());
+    let r = c
+        .post(s.url("/scenes"))
+        .header("content-type", "application/zip")
+        .body(z)
+        .send()
+        .unwrap();
+    let (status, code, message) = error_code(r);
+    assert_eq!((status, code.as_str()), (400, "bad_archive"), "{message}");
+    assert!(message.contains("more than 1000 entries"), "{message}");
+    // Nothing was left in staging.
+    assert!(entries(&tmp.path().join("data/staging")).is_empty());
+    s.stop();
+}

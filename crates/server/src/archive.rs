@@ -191,20 +191,88 @@ pub fn unpack(
     Ok((budget.entries, budget.bytes))
 }
 
+/// Longest GNU long name accepted (PATH_MAX): the tar crate would read any declared size into
+/// memory, so a 1 MB archive declaring a 1 GiB name could take the server down.
+pub const MAX_LONG_NAME: u64 = 4096;
+/// Largest pax extended header accepted (its records are a few hundred bytes in practice).
+pub const MAX_PAX_HEADER: u64 = 64 << 10;
+
+/// Reads an extension entry's data after checking its declared size against `cap`.
+fn read_extension<R: Read>(
+    entry: &mut tar::Entry<'_, R>,
+    what: &str,
+    cap: u64,
+) -> Result<Vec<u8>, ArchiveError> {
+    let size = entry
+        .header()
+        .entry_size()
+        .map_err(|e| ArchiveError::Corrupt(format!("{what}: {e}")))?;
+    if size > cap {
+        return Err(unsafe_entry(
+            what,
+            format!("declares {size} bytes; at most {cap} are accepted"),
+        ));
+    }
+    let mut data = Vec::with_capacity(size as usize);
+    entry
+        .take(cap)
+        .read_to_end(&mut data)
+        .map_err(|e| ArchiveError::Corrupt(format!("{what}: {e}")))?;
+    Ok(data)
+}
+
+/// Unpacks a tar. Entries are read raw, so extension headers (GNU long names, pax) are applied
+/// here, each after a size check: the crate's own handling reads them whole, unbounded.
 fn unpack_tar<R: Read>(reader: R, dest: &Path, budget: &mut Budget) -> Result<(), ArchiveError> {
     use tar::EntryType;
     let mut archive = tar::Archive::new(reader);
     let entries = archive
         .entries()
-        .map_err(|e| ArchiveError::Corrupt(e.to_string()))?;
+        .map_err(|e| ArchiveError::Corrupt(e.to_string()))?
+        .raw(true);
+    // The long name or pax path that applies to the next entry.
+    let mut next_name: Option<Vec<u8>> = None;
     for entry in entries {
         let mut entry = entry.map_err(|e| ArchiveError::Corrupt(e.to_string()))?;
-        let raw = String::from_utf8_lossy(&entry.path_bytes()).into_owned();
         let kind = entry.header().entry_type();
         match kind {
-            // Extension headers (pax, GNU long names) describe the next entry; the tar crate
-            // applies them, and a global pax header carries no file.
-            EntryType::XGlobalHeader | EntryType::XHeader | EntryType::GNULongName => continue,
+            EntryType::GNULongName => {
+                budget.entry()?;
+                let mut name = read_extension(&mut entry, "GNU long name", MAX_LONG_NAME)?;
+                while name.last() == Some(&0) {
+                    name.pop();
+                }
+                next_name = Some(name);
+                continue;
+            }
+            EntryType::XHeader | EntryType::XGlobalHeader => {
+                budget.entry()?;
+                let data = read_extension(&mut entry, "pax header", MAX_PAX_HEADER)?;
+                if kind == EntryType::XGlobalHeader {
+                    continue;
+                }
+                for ext in tar::PaxExtensions::new(&data) {
+                    let ext = ext.map_err(|e| ArchiveError::Corrupt(format!("pax header: {e}")))?;
+                    match ext.key() {
+                        Ok("path") => next_name = Some(ext.value_bytes().to_vec()),
+                        Ok("size") => {
+                            return Err(unsafe_entry(
+                                "pax header",
+                                "pax size records (files over 8 GiB) are not supported",
+                            ))
+                        }
+                        _ => {}
+                    }
+                }
+                continue;
+            }
+            _ => {}
+        }
+        let raw = match next_name.take() {
+            Some(name) => String::from_utf8_lossy(&name).into_owned(),
+            None => String::from_utf8_lossy(&entry.path_bytes()).into_owned(),
+        };
+        match kind {
             EntryType::Regular | EntryType::Continuous | EntryType::Directory => {}
             EntryType::Symlink | EntryType::Link | EntryType::GNULongLink => {
                 return Err(unsafe_entry(&raw, "links are not accepted"));
@@ -230,10 +298,64 @@ fn unpack_tar<R: Read>(reader: R, dest: &Path, budget: &mut Budget) -> Result<()
             budget.write_file(&mut entry, &target, &raw)?;
         }
     }
+    if next_name.is_some() {
+        return Err(ArchiveError::Corrupt(
+            "a long name or pax header describes no entry (truncated?)".into(),
+        ));
+    }
     Ok(())
 }
 
-fn unpack_zip(file: std::fs::File, dest: &Path, budget: &mut Budget) -> Result<(), ArchiveError> {
+/// The entry count a zip's end-of-central-directory record declares (zip64's when the classic
+/// field is saturated), read from the file's tail without parsing the directory: the zip crate
+/// reads the whole central directory into memory first (570 MB for 1M entries).
+fn zip_declared_entries(file: &mut std::fs::File) -> Result<u64, ArchiveError> {
+    use std::io::{Seek, SeekFrom};
+    let len = file.metadata().map_err(|e| io("archive", e))?.len();
+    // The record is 22 bytes plus a comment of at most 65 535.
+    let tail = len.min(22 + 65_535);
+    file.seek(SeekFrom::Start(len - tail))
+        .map_err(|e| io("archive", e))?;
+    let mut buf = vec![0u8; tail as usize];
+    file.read_exact(&mut buf).map_err(|e| io("archive", e))?;
+    let at = (0..buf.len().saturating_sub(21))
+        .rev()
+        .find(|&i| buf[i..i + 4] == [0x50, 0x4b, 0x05, 0x06])
+        .ok_or_else(|| {
+            ArchiveError::Corrupt("zip without an end-of-central-directory record".into())
+        })?;
+    let classic = u16::from_le_bytes([buf[at + 10], buf[at + 11]]) as u64;
+    if classic != 0xffff {
+        return Ok(classic);
+    }
+    // Zip64: the locator (20 bytes) just before the record points at the zip64 record, whose
+    // total entry count is at offset 32.
+    let locator = at
+        .checked_sub(20)
+        .filter(|&l| buf[l..l + 4] == [0x50, 0x4b, 0x06, 0x07]);
+    let Some(l) = locator else {
+        return Ok(classic);
+    };
+    let mut off = [0u8; 8];
+    off.copy_from_slice(&buf[l + 8..l + 16]);
+    let record = u64::from_le_bytes(off);
+    file.seek(SeekFrom::Start(record + 32))
+        .map_err(|e| io("archive", e))?;
+    let mut count = [0u8; 8];
+    file.read_exact(&mut count)
+        .map_err(|e| ArchiveError::Corrupt(format!("zip64 record: {e}")))?;
+    Ok(u64::from_le_bytes(count))
+}
+
+fn unpack_zip(
+    mut file: std::fs::File,
+    dest: &Path,
+    budget: &mut Budget,
+) -> Result<(), ArchiveError> {
+    let declared = zip_declared_entries(&mut file)?;
+    if declared > budget.limits.max_entries as u64 {
+        return Err(ArchiveError::TooManyEntries(budget.limits.max_entries));
+    }
     let mut archive = zip::ZipArchive::new(std::io::BufReader::new(file))
         .map_err(|e| ArchiveError::Corrupt(e.to_string()))?;
     for i in 0..archive.len() {
@@ -301,6 +423,105 @@ mod tests {
         let dest = dir.path().join("out");
         std::fs::create_dir(&dest).unwrap();
         unpack(&path, &dest, limits)
+    }
+
+    /// A raw 512-byte header block: `name`, type flag, declared `size` (octal), checksum.
+    fn raw_header(name: &str, flag: u8, size: u64) -> [u8; 512] {
+        let mut h = tar::Header::new_gnu();
+        let bytes = name.as_bytes();
+        h.as_old_mut().name[..bytes.len()].copy_from_slice(bytes);
+        h.set_entry_type(tar::EntryType::new(flag));
+        h.set_size(size);
+        h.set_mode(0o644);
+        h.set_cksum();
+        *h.as_bytes()
+    }
+
+    fn gz(bytes: &[u8]) -> Vec<u8> {
+        use std::io::Write;
+        let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+        e.write_all(bytes).unwrap();
+        e.finish().unwrap()
+    }
+
+    #[test]
+    fn an_extension_header_declaring_a_gigabyte_is_refused_before_it_is_read() {
+        for (flag, what) in [
+            (b'L', "GNU long name"),
+            (b'x', "pax header"),
+            (b'g', "pax header"),
+        ] {
+            // 1 GiB declared, 1 KiB present: the crate's own handling would allocate the gigabyte.
+            let mut t = raw_header("././@LongLink", flag, 1 << 30).to_vec();
+            t.extend_from_slice(&[b'a'; 1024]);
+            let started = std::time::Instant::now();
+            let e = unpack_bytes(&gz(&t), LIMITS).unwrap_err();
+            let text = e.to_string();
+            assert!(matches!(e, ArchiveError::UnsafeEntry { .. }), "{text}");
+            assert!(
+                text.contains(what) && text.contains("declares 1073741824 bytes"),
+                "{text}"
+            );
+            assert!(started.elapsed() < std::time::Duration::from_secs(5));
+        }
+    }
+
+    #[test]
+    fn long_names_and_pax_paths_still_unpack() {
+        let long = format!("scene/{}/a.txt", "d".repeat(150));
+        let mut b = tar::Builder::new(Vec::new());
+        let mut h = tar::Header::new_gnu();
+        h.set_size(5);
+        h.set_mode(0o644);
+        // The builder writes a GNU long-name entry for a path over 100 bytes.
+        b.append_data(&mut h, &long, &b"hello"[..]).unwrap();
+        let mut t = b.into_inner().unwrap();
+        t.truncate(t.len() - 1024); // drop the end-of-archive blocks, then append a pax entry
+        let record = {
+            let body = " path=scene/pax-named.txt\n";
+            let n = body.len() + 2; // a two-digit length, counting itself
+            format!("{n}{body}")
+        };
+        let mut pax = raw_header("PaxHeader/x", b'x', record.len() as u64).to_vec();
+        pax.extend_from_slice(record.as_bytes());
+        pax.resize(pax.len().div_ceil(512) * 512, 0);
+        t.extend_from_slice(&pax);
+        let mut file = raw_header("short-name.txt", b'0', 3).to_vec();
+        file.extend_from_slice(b"abc");
+        file.resize(1024, 0);
+        t.extend_from_slice(&file);
+        t.extend_from_slice(&[0u8; 1024]);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.tar");
+        std::fs::write(&path, &t).unwrap();
+        let dest = dir.path().join("out");
+        std::fs::create_dir(&dest).unwrap();
+        unpack(&path, &dest, LIMITS).unwrap();
+        assert_eq!(std::fs::read(dest.join(&long)).unwrap(), b"hello");
+        assert_eq!(
+            std::fs::read(dest.join("scene/pax-named.txt")).unwrap(),
+            b"abc"
+        );
+        assert!(!dest.join("short-name.txt").exists());
+    }
+
+    #[test]
+    fn a_zip_declaring_too_many_entries_is_refused_before_its_directory_is_read() {
+        use std::io::Write;
+        let mut w = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
+        w.start_file("scene/a.txt", zip::write::SimpleFileOptions::default())
+            .unwrap();
+        w.write_all(b"hello").unwrap();
+        let mut z = w.finish().unwrap().into_inner();
+        assert_eq!(unpack_bytes(&z, LIMITS).unwrap(), (1, 5));
+        // The end-of-central-directory record now claims 60 000 entries (the directory holds
+        // one): the claim alone is refused, before any parsing.
+        let at = z.len() - 22;
+        assert_eq!(&z[at..at + 4], &[0x50, 0x4b, 0x05, 0x06]);
+        z[at + 8..at + 10].copy_from_slice(&60000u16.to_le_bytes());
+        z[at + 10..at + 12].copy_from_slice(&60000u16.to_le_bytes());
+        let e = unpack_bytes(&z, LIMITS).unwrap_err();
+        assert!(matches!(e, ArchiveError::TooManyEntries(100)), "{e}");
     }
 
     #[test]

@@ -1778,3 +1778,48 @@ fn archive_metadata_bombs_are_refused_without_allocating_them() {
     assert!(entries(&tmp.path().join("data/staging")).is_empty());
     s.stop();
 }
+
+#[test]
+fn an_upload_stopped_by_the_request_timeout_leaves_nothing_in_staging() {
+    use std::io::Read;
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    let s = Server::start(&data, &["--request-timeout", "2"], &[]);
+    let addr = s.base.trim_start_matches("http://").to_string();
+    let mut sock = std::net::TcpStream::connect(&addr).unwrap();
+    // Promise 10 MB, send 1 MB of a gzip stream, then stall.
+    write!(
+        sock,
+        "POST /scenes HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/gzip\r\nContent-Length: 10000000\r\n\r\n"
+    )
+    .unwrap();
+    let mut body = vec![0u8; 1 << 20];
+    body[0] = 0x1f;
+    body[1] = 0x8b;
+    sock.write_all(&body).unwrap();
+    sock.flush().unwrap();
+    let staging = data.join("staging");
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while entries(&staging).is_empty() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(!entries(&staging).is_empty(), "the upload was never staged");
+    // The timeout answers (408) and the partial file goes with it.
+    sock.set_read_timeout(Some(Duration::from_secs(10)))
+        .unwrap();
+    let mut answer = [0u8; 64];
+    let n = sock.read(&mut answer).unwrap_or(0);
+    let head = String::from_utf8_lossy(&answer[..n]).to_string();
+    assert!(head.starts_with("HTTP/1.1 408"), "{head:?}");
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while !entries(&staging).is_empty() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(
+        entries(&staging).is_empty(),
+        "left behind: {:?}",
+        entries(&staging)
+    );
+    drop(sock);
+    s.stop();
+}

@@ -444,6 +444,23 @@ async fn upload_scene(
     }
 }
 
+/// A partial upload on disk, removed when dropped unless released.
+struct StagedUpload(Option<PathBuf>);
+
+impl StagedUpload {
+    fn release(mut self) {
+        self.0 = None;
+    }
+}
+
+impl Drop for StagedUpload {
+    fn drop(&mut self) {
+        if let Some(p) = self.0.take() {
+            let _ = std::fs::remove_file(p);
+        }
+    }
+}
+
 async fn receive_upload(
     st: &AppState,
     headers: &HeaderMap,
@@ -493,8 +510,11 @@ async fn receive_upload(
         }
     }
     st.service.check_accepting()?;
-    // Stream the body to disk: scenes are gigabytes, memory is not.
+    // Stream the body to disk: scenes are gigabytes, memory is not. The guard removes the
+    // partial file on every way out, a timeout or a vanished client dropping this future
+    // included.
     let path = st.service.upload_path();
+    let staged = StagedUpload(Some(path.clone()));
     let written = async {
         let mut file = tokio::fs::File::create(&path)
             .await
@@ -558,10 +578,10 @@ async fn receive_upload(
         Ok(total)
     }
     .await;
-    if let Err(e) = written {
-        let _ = tokio::fs::remove_file(&path).await;
-        return Err(e);
-    }
+    written?;
+    // From here the blocking job owns the file (it removes it whatever happens, even when this
+    // future is dropped while it runs).
+    staged.release();
     let service = st.service.clone();
     let name = q.name.clone();
     let record = blocking(move || service.submit_archive(&path, name, params)).await?;

@@ -80,9 +80,74 @@ struct Budget {
     limits: ArchiveLimits,
     entries: usize,
     bytes: u64,
+    /// Every path unpacked so far and whether it is a directory: a file and a directory of the
+    /// same name, or the same file twice, is the client's mistake (400), not an I/O error.
+    kinds: std::collections::HashMap<PathBuf, bool>,
 }
 
+/// Longest relative path accepted (Linux PATH_MAX, less room for the staging directory).
+pub const MAX_PATH_BYTES: usize = 3072;
+/// Longest file or directory name accepted (NAME_MAX).
+pub const MAX_NAME_BYTES: usize = 255;
+
 impl Budget {
+    /// Records `rel` as a file or directory; refuses names the file system would refuse and
+    /// clashes with what is already there.
+    fn claim(&mut self, rel: &Path, is_dir: bool, entry: &str) -> Result<(), ArchiveError> {
+        if rel.as_os_str().len() > MAX_PATH_BYTES {
+            return Err(unsafe_entry(
+                entry,
+                format!("the path is longer than {MAX_PATH_BYTES} bytes"),
+            ));
+        }
+        if rel
+            .components()
+            .any(|c| c.as_os_str().len() > MAX_NAME_BYTES)
+        {
+            return Err(unsafe_entry(
+                entry,
+                format!("a name in the path is longer than {MAX_NAME_BYTES} bytes"),
+            ));
+        }
+        for ancestor in rel
+            .ancestors()
+            .skip(1)
+            .filter(|a| !a.as_os_str().is_empty())
+        {
+            match self.kinds.get(ancestor) {
+                Some(false) => {
+                    return Err(unsafe_entry(
+                        entry,
+                        format!(
+                            "{} is a file in this archive, not a directory",
+                            ancestor.display()
+                        ),
+                    ))
+                }
+                Some(true) => break,
+                None => {
+                    self.kinds.insert(ancestor.to_path_buf(), true);
+                }
+            }
+        }
+        match (self.kinds.get(rel), is_dir) {
+            (Some(true), true) => Ok(()),
+            (Some(true), false) => Err(unsafe_entry(
+                entry,
+                "a directory of this name is in the archive too",
+            )),
+            (Some(false), true) => Err(unsafe_entry(
+                entry,
+                "a file of this name is in the archive too",
+            )),
+            (Some(false), false) => Err(unsafe_entry(entry, "duplicate entry")),
+            (None, _) => {
+                self.kinds.insert(rel.to_path_buf(), is_dir);
+                Ok(())
+            }
+        }
+    }
+
     fn entry(&mut self) -> Result<(), ArchiveError> {
         self.entries += 1;
         if self.entries > self.limits.max_entries {
@@ -174,6 +239,7 @@ pub fn unpack(
         limits,
         entries: 0,
         bytes: 0,
+        kinds: Default::default(),
     };
     let file = std::fs::File::open(archive).map_err(|e| io("archive", e))?;
     match kind {
@@ -291,6 +357,7 @@ fn unpack_tar<R: Read>(reader: R, dest: &Path, budget: &mut Budget) -> Result<()
         let Some(rel) = safe_relative(&raw).map_err(|r| unsafe_entry(&raw, r))? else {
             continue;
         };
+        budget.claim(&rel, kind == EntryType::Directory, &raw)?;
         let target = dest.join(&rel);
         if kind == EntryType::Directory {
             std::fs::create_dir_all(&target).map_err(|e| io(&raw, e))?;
@@ -358,6 +425,18 @@ fn unpack_zip(
     }
     let mut archive = zip::ZipArchive::new(std::io::BufReader::new(file))
         .map_err(|e| ArchiveError::Corrupt(e.to_string()))?;
+    // The zip crate keeps one entry per name: fewer entries than declared means duplicates,
+    // which tar refuses too.
+    if (archive.len() as u64) < declared {
+        return Err(unsafe_entry(
+            "zip directory",
+            format!(
+                "{} entries declared but only {} distinct names: duplicate entries are not accepted",
+                declared,
+                archive.len()
+            ),
+        ));
+    }
     for i in 0..archive.len() {
         let mut entry = archive
             .by_index(i)
@@ -381,6 +460,7 @@ fn unpack_zip(
         let Some(rel) = safe_relative(&raw).map_err(|r| unsafe_entry(&raw, r))? else {
             continue;
         };
+        budget.claim(&rel, entry.is_dir(), &raw)?;
         let target = dest.join(&rel);
         if entry.is_dir() {
             std::fs::create_dir_all(&target).map_err(|e| io(&raw, e))?;
@@ -522,6 +602,86 @@ mod tests {
         z[at + 10..at + 12].copy_from_slice(&60000u16.to_le_bytes());
         let e = unpack_bytes(&z, LIMITS).unwrap_err();
         assert!(matches!(e, ArchiveError::TooManyEntries(100)), "{e}");
+    }
+
+    fn zip_of(entries: &[(&str, &[u8])]) -> Vec<u8> {
+        use std::io::Write;
+        let mut w = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
+        for (name, data) in entries {
+            if name.ends_with('/') {
+                w.add_directory(*name, zip::write::SimpleFileOptions::default())
+                    .unwrap();
+            } else {
+                w.start_file(*name, zip::write::SimpleFileOptions::default())
+                    .unwrap();
+                w.write_all(data).unwrap();
+            }
+        }
+        w.finish().unwrap().into_inner()
+    }
+
+    fn refused_with(result: Result<(usize, u64), ArchiveError>, words: &str) {
+        match result {
+            Err(e @ ArchiveError::UnsafeEntry { .. }) => {
+                assert!(e.to_string().contains(words), "{e}")
+            }
+            other => panic!("expected a refusal naming {words:?}, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn name_clashes_and_overlong_names_are_the_clients_error() {
+        use tar::EntryType::{Directory, Regular};
+        // A file, then a file "inside" it; a directory over a file; a file over a directory.
+        let t = tar_with(&[("scene/a", b"x", Regular), ("scene/a/b", b"y", Regular)]);
+        refused_with(
+            unpack_bytes(&t, LIMITS),
+            "scene/a is a file in this archive",
+        );
+        let t = tar_with(&[("scene/a", b"x", Regular), ("scene/a/", b"", Directory)]);
+        refused_with(unpack_bytes(&t, LIMITS), "a file of this name");
+        let t = tar_with(&[("scene/a/b", b"x", Regular), ("scene/a", b"y", Regular)]);
+        refused_with(unpack_bytes(&t, LIMITS), "a directory of this name");
+        let z = zip_of(&[("scene/a", b"x"), ("scene/a/b", b"y")]);
+        refused_with(
+            unpack_bytes(&z, LIMITS),
+            "scene/a is a file in this archive",
+        );
+        // Names longer than NAME_MAX and paths longer than the limit.
+        let long_name = format!("scene/{}", "n".repeat(300));
+        let z = zip_of(&[(&long_name, b"x")]);
+        refused_with(unpack_bytes(&z, LIMITS), "longer than 255 bytes");
+        let long_path = format!("scene/{}a", "d/".repeat(1600));
+        let z = zip_of(&[(&long_path, b"x")]);
+        refused_with(unpack_bytes(&z, LIMITS), "longer than 3072 bytes");
+        // The same directory twice is fine.
+        let t = tar_with(&[
+            ("scene/", b"", Directory),
+            ("scene/", b"", Directory),
+            ("scene/f", b"z", Regular),
+        ]);
+        assert_eq!(unpack_bytes(&t, LIMITS).unwrap(), (3, 1));
+    }
+
+    #[test]
+    fn zip_duplicate_names_are_refused_as_tar_refuses_them() {
+        let t = tar_with(&[
+            ("scene/a.txt", b"one", tar::EntryType::Regular),
+            ("scene/a.txt", b"two", tar::EntryType::Regular),
+        ]);
+        refused_with(unpack_bytes(&t, LIMITS), "duplicate entry");
+        // The zip writer refuses duplicates, so rename the second entry to the first's name in
+        // its local header and in the central directory.
+        let mut z = zip_of(&[("scene/a.txt", b"one"), ("scene/b.txt", b"two")]);
+        let (from, to) = (b"scene/b.txt", b"scene/a.txt");
+        let mut i = 0;
+        while i + from.len() <= z.len() {
+            if &z[i..i + from.len()] == from {
+                z[i..i + from.len()].copy_from_slice(to);
+            }
+            i += 1;
+        }
+        refused_with(unpack_bytes(&z, LIMITS), "duplicate entries");
     }
 
     #[test]

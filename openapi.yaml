@@ -117,7 +117,7 @@ paths:
         The scene is checked (headers of every file, camera/feature join) and staged on disk
         before the 202 is sent. Error messages name files relative to the upload.
       parameters:
-        - {name: name, in: query, schema: {type: string}, description: Display name (default the archive's top folder).}
+        - {name: name, in: query, schema: {type: string, maxLength: 256}, description: "Display name (default the archive's top folder); at most 256 characters, no control characters (else 400)."}
         - {name: preset, in: query, schema: {type: string, enum: [lerf, scannet, dl3dv]}, description: Distillation preset (default lerf).}
         - {name: contrib, in: query, schema: {type: number}, description: τ_contrib override.}
         - {name: noise, in: query, schema: {type: integer}, description: τ_noise override.}

@@ -1823,3 +1823,64 @@ fn an_upload_stopped_by_the_request_timeout_leaves_nothing_in_staging() {
     drop(sock);
     s.stop();
 }
+
+#[test]
+fn bearer_scheme_is_case_insensitive_and_scene_names_are_bounded_printable_text() {
+    let tmp = tempfile::tempdir().unwrap();
+    let key_file = tmp.path().join("key");
+    std::fs::write(&key_file, "k3y-for-the-scheme-test\n").unwrap();
+    let s = Server::start(
+        &tmp.path().join("data"),
+        &["--api-key-file", key_file.to_str().unwrap()],
+        &[],
+    );
+    let c = client();
+    for scheme in ["Bearer", "bearer", "BEARER", "BeArEr"] {
+        let r = c
+            .get(s.url("/scenes"))
+            .header("authorization", format!("{scheme} k3y-for-the-scheme-test"))
+            .send()
+            .unwrap();
+        assert_eq!(r.status().as_u16(), 200, "{scheme}");
+    }
+    for wrong in [
+        "Basic k3y-for-the-scheme-test",
+        "Bearerk3y-for-the-scheme-test",
+        "k3y-for-the-scheme-test",
+    ] {
+        let r = c
+            .get(s.url("/scenes"))
+            .header("authorization", wrong)
+            .send()
+            .unwrap();
+        assert_eq!(r.status().as_u16(), 401, "{wrong}");
+    }
+    let auth = "bearer k3y-for-the-scheme-test";
+    small_toy(&tmp.path().join("toy"));
+    let body = tar_gz(&tmp.path().join("toy"));
+    for (name, why) in [
+        ("room%0Aforged%20log%20line", "control character"),
+        (&"n".repeat(300)[..], "longer than 256"),
+    ] {
+        let r = c
+            .post(s.url(&format!("/scenes?name={name}")))
+            .header("authorization", auth)
+            .header("content-type", "application/gzip")
+            .body(body.clone())
+            .send()
+            .unwrap();
+        let (status, code, message) = error_code(r);
+        assert_eq!((status, code.as_str()), (400, "bad_request"), "{message}");
+        assert!(message.contains(why), "{message}");
+    }
+    let r = c
+        .post(s.url("/scenes?name=a%20room%20%C3%A9t%C3%A9"))
+        .header("authorization", auth)
+        .header("content-type", "application/gzip")
+        .body(body)
+        .send()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 202);
+    assert_eq!(r.json::<Value>().unwrap()["name"], "a room été");
+    s.stop();
+}

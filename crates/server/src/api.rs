@@ -161,12 +161,14 @@ pub fn router(state: Arc<AppState>) -> Router {
 
 async fn require_key(State(st): St, req: Request, next: Next) -> Response {
     if let Some(key) = &st.api_key {
+        // RFC 7235: the scheme is case-insensitive ("bearer", "BEARER").
         let given = req
             .headers()
             .get(header::AUTHORIZATION)
             .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.strip_prefix("Bearer "))
-            .map(str::trim)
+            .and_then(|v| v.trim_start().split_once(' '))
+            .filter(|(scheme, _)| scheme.eq_ignore_ascii_case("bearer"))
+            .map(|(_, token)| token.trim())
             .unwrap_or("");
         if !bool::from(given.as_bytes().ct_eq(key)) {
             return ApiError::Unauthorized.into_response();
@@ -392,7 +394,29 @@ fn parse_upload_query(raw: Option<String>) -> Result<UploadQuery, ApiError> {
         .map_err(|e| ApiError::BadRequest(format!("query string: {e}")))?;
     let overrides: DistillOverrides = parse_query(Some(rest))?;
     let params = overrides.resolve().map_err(ApiError::BadRequest)?;
+    if let Some(n) = &name {
+        check_scene_name(n)?;
+    }
     Ok(UploadQuery { name, params })
+}
+
+/// Longest scene name accepted, in characters.
+pub const MAX_NAME_CHARS: usize = 256;
+
+/// A scene name is shown in lists and written to logs: bounded, and no control characters
+/// (a newline in a name would forge log lines).
+fn check_scene_name(name: &str) -> Result<(), ApiError> {
+    if name.chars().count() > MAX_NAME_CHARS {
+        return Err(ApiError::BadRequest(format!(
+            "name is longer than {MAX_NAME_CHARS} characters"
+        )));
+    }
+    if let Some(c) = name.chars().find(|c| c.is_control()) {
+        return Err(ApiError::BadRequest(format!(
+            "name holds the control character {c:?}; use printable text"
+        )));
+    }
+    Ok(())
 }
 
 const ARCHIVE_TYPES: &[&str] = &[

@@ -485,6 +485,8 @@ impl Service {
         // One merged scene folder, or a data folder and a model folder side by side.
         let inputs = SceneInputs::discover(staging).map_err(|e| scene_error(staging, e))?;
         let source = SceneSource::open_inputs(&inputs).map_err(|e| scene_error(staging, e))?;
+        // A name from the archive's folder: control characters replaced, length bounded (the
+        // query's `name` was checked by the API).
         let name = name.unwrap_or_else(|| {
             inputs
                 .source
@@ -493,7 +495,10 @@ impl Service {
                 .and_then(|d| d.file_name())
                 .and_then(|n| n.to_str())
                 .unwrap_or(id)
-                .to_string()
+                .chars()
+                .take(256)
+                .map(|c| if c.is_control() { '?' } else { c })
+                .collect()
         });
         tracing::info!(
             "scene {id} ({name}): {entries} entries, {bytes} bytes unpacked; {}; {}",

@@ -1884,3 +1884,63 @@ fn bearer_scheme_is_case_insensitive_and_scene_names_are_bounded_printable_text(
     assert_eq!(r.json::<Value>().unwrap()["name"], "a room été");
     s.stop();
 }
+
+#[test]
+fn a_broken_or_empty_ply_is_refused_at_upload_not_failed_later() {
+    let tmp = tempfile::tempdir().unwrap();
+    let s = Server::start(&tmp.path().join("data"), &[], &[]);
+    let c = client();
+    let good = tmp.path().join("good");
+    small_toy(&good);
+    let ply = std::fs::read(good.join("point_cloud.ply")).unwrap();
+    let header_end = ply.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
+    let header = String::from_utf8_lossy(&ply[..header_end]).to_string();
+    let count_line = header
+        .lines()
+        .find(|l| l.starts_with("element vertex"))
+        .unwrap()
+        .to_string();
+    let cases: Vec<(&str, Vec<u8>, &str)> = vec![
+        ("truncated", ply[..ply.len() - 100].to_vec(), "truncated"),
+        (
+            "ascii",
+            header.replace("binary_little_endian", "ascii").into_bytes(),
+            "only binary_little_endian",
+        ),
+        (
+            "empty",
+            header.replace(&count_line, "element vertex 0").into_bytes(),
+            "holds no Gaussians",
+        ),
+        (
+            "huge count",
+            [
+                header
+                    .replace(&count_line, "element vertex 4000000000")
+                    .as_bytes(),
+                &ply[header_end..],
+            ]
+            .concat(),
+            "truncated",
+        ),
+    ];
+    for (what, bytes, words) in cases {
+        let dir = tmp.path().join(what.replace(' ', "-"));
+        small_toy(&dir);
+        std::fs::write(dir.join("point_cloud.ply"), bytes).unwrap();
+        let (status, code, message) = error_code(upload(&c, &s, tar_gz(&dir), ""));
+        assert_eq!(
+            (status, code.as_str()),
+            (400, "bad_archive"),
+            "{what}: {message}"
+        );
+        assert!(message.contains(words), "{what}: {message}");
+        assert!(
+            !message.contains(&tmp.path().display().to_string()),
+            "{message}"
+        );
+    }
+    let v: Value = c.get(s.url("/scenes")).send().unwrap().json().unwrap();
+    assert_eq!(v["scenes"].as_array().unwrap().len(), 0, "{v}");
+    s.stop();
+}

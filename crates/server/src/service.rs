@@ -485,6 +485,16 @@ impl Service {
         // One merged scene folder, or a data folder and a model folder side by side.
         let inputs = SceneInputs::discover(staging).map_err(|e| scene_error(staging, e))?;
         let source = SceneSource::open_inputs(&inputs).map_err(|e| scene_error(staging, e))?;
+        // The PLY's header and size too, before the 202: a truncated or foreign PLY is the
+        // uploader's error now, not a failed job later; an empty one is no scene.
+        let gaussians = lightsplat_core::scene::ply::check_header(&source.ply_path)
+            .map_err(|e| scene_error(staging, e))?;
+        if gaussians == 0 {
+            return Err(ApiError::unusable_scene_message(format!(
+                "{} holds no Gaussians (element vertex 0)",
+                client_message(staging, &source.ply_path.display())
+            )));
+        }
         // A name from the archive's folder: control characters replaced, length bounded (the
         // query's `name` was checked by the API).
         let name = name.unwrap_or_else(|| {

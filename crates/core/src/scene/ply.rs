@@ -21,6 +21,16 @@ use header::{Field, VertexLayout};
 pub use stream::{get_f32, set_f32, GaussianOffsets, PlyStream, Record};
 pub use write::{write_ply, RawGaussians};
 
+/// Checks a PLY's header and size without reading its body: binary little-endian, the 3DGS
+/// properties present, no duplicate names, and as many bytes as the vertex count promises.
+/// Returns the vertex count (the caller decides whether 0 is acceptable).
+pub fn check_header(path: &Path) -> Result<usize, SceneError> {
+    let file = File::open(path).map_err(|e| SceneError::io(path, e))?;
+    let file_len = file.metadata().map_err(|e| SceneError::io(path, e))?.len();
+    let layout = header::read_layout(path, &mut BufReader::new(file), file_len)?;
+    Ok(layout.count)
+}
+
 /// `point_cloud.ply` at the scene root, else the highest-numbered
 /// `point_cloud/iteration_<N>/point_cloud.ply` (the 3DGS trainer's output layout).
 pub fn find_point_cloud(scene_root: &Path) -> Result<PathBuf, SceneError> {

@@ -6,7 +6,7 @@ use std::process::Command;
 
 use serde_json::Value;
 
-use crate::server::{client, small_toy, tar_gz, Server};
+use crate::server::{client, small_toy, tar_gz, wait_status, Server};
 
 /// Far above any mask of the small toy (its masks reach a few hundred Gaussians at most).
 const NOISE_ABOVE_EVERY_MASK: &str = "100000";
@@ -93,21 +93,8 @@ fn server_fails_the_job_of_a_field_without_clusters_with_the_cause() {
         .as_str()
         .unwrap()
         .to_string();
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
-    let v = loop {
-        let v: Value = c
-            .get(s.url(&format!("/scenes/{id}")))
-            .send()
-            .unwrap()
-            .json()
-            .unwrap();
-        assert_ne!(v["status"], "ready", "an empty field became ready: {v}");
-        if v["status"] == "failed" {
-            break v;
-        }
-        assert!(std::time::Instant::now() < deadline, "{v}");
-        std::thread::sleep(std::time::Duration::from_millis(100));
-    };
+    // Waits for "failed"; a "ready" scene never gets there and fails the wait.
+    let v = wait_status(&c, &s, &id, "failed");
     assert_eq!(v["error"]["code"], "invalid_parameters", "{v}");
     let message = v["error"]["message"].as_str().unwrap();
     assert!(message.contains("produced no clusters"), "{message}");

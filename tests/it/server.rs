@@ -163,7 +163,7 @@ fn distilled_field(c: &Client, s: &Server, archive: Vec<u8>, query: &str) -> Vec
         .to_vec()
 }
 
-fn wait_status(c: &Client, s: &Server, id: &str, want: &str) -> Value {
+pub(crate) fn wait_status(c: &Client, s: &Server, id: &str, want: &str) -> Value {
     let deadline = Instant::now() + Duration::from_secs(300);
     loop {
         let v: Value = c

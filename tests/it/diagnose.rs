@@ -2,6 +2,7 @@
 //! below τ_noise warns with the cause, and its zero-cluster result is an error through the CLI
 //! (nothing written) and a failed job on the server (never "ready").
 
+use std::path::Path;
 use std::process::Command;
 
 use serde_json::Value;
@@ -11,26 +12,31 @@ use crate::server::{client, small_toy, tar_gz, wait_status, Server};
 /// Far above any mask of the small toy (its masks reach a few hundred Gaussians at most).
 const NOISE_ABOVE_EVERY_MASK: &str = "100000";
 
-#[test]
-fn cli_refuses_a_field_without_clusters_and_says_why() {
-    let tmp = tempfile::tempdir().unwrap();
-    let scene = tmp.path().join("toy");
-    small_toy(&scene);
-    let out = tmp.path().join("field");
-    let o = Command::new(env!("CARGO_BIN_EXE_lightsplat"))
+/// `lightsplat distill --backend cpu -q --noise NOISE --out OUT SCENE`.
+fn distill(scene: &Path, out: &Path, noise: &str) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_lightsplat"))
         .args([
             "distill",
             "--backend",
             "cpu",
             "-q",
             "--noise",
-            NOISE_ABOVE_EVERY_MASK,
+            noise,
             "--out",
         ])
-        .arg(&out)
-        .arg(&scene)
+        .arg(out)
+        .arg(scene)
         .output()
-        .unwrap();
+        .unwrap()
+}
+
+#[test]
+fn cli_refuses_a_field_without_clusters_and_says_why() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = tmp.path().join("toy");
+    small_toy(&scene);
+    let out = tmp.path().join("field");
+    let o = distill(&scene, &out, NOISE_ABOVE_EVERY_MASK);
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "{stderr}");
     assert!(
@@ -47,21 +53,8 @@ fn cli_refuses_a_field_without_clusters_and_says_why() {
         "a field was written"
     );
 
-    // The same scene at the default τ_noise distills with clusters and no warning.
-    let o = Command::new(env!("CARGO_BIN_EXE_lightsplat"))
-        .args([
-            "distill",
-            "--backend",
-            "cpu",
-            "-q",
-            "--noise",
-            "20",
-            "--out",
-        ])
-        .arg(&out)
-        .arg(&scene)
-        .output()
-        .unwrap();
+    // The same scene at a τ_noise that fits it (20) distills with clusters and no warning.
+    let o = distill(&scene, &out, "20");
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{stderr}");
     assert!(!stderr.contains("warning"), "{stderr}");

@@ -833,15 +833,7 @@ impl Service {
         camera: &str,
     ) -> Result<Vec<u8>, ApiError> {
         let cam = self.camera(id, resident, camera)?;
-        let coloured = self
-            .scene_source(id, resident)
-            .and_then(|s| s.load_gaussians(true))
-            .map_err(|e| {
-                internal(
-                    "loading the scene's colours",
-                    client_message(&self.store.input_dir(id), &e),
-                )
-            })?;
+        let coloured = self.coloured_gaussians(id, resident)?;
         let rgb = CpuBackend
             .rgb(&coloured, &cam, [0.0; 3])
             .map_err(|e| internal("rendering", e))?;
@@ -864,6 +856,19 @@ impl Service {
         }
     }
 
+    /// The scene's (or edit's) Gaussians with their SH colours, read from its PLY: what the RGB
+    /// renders need beyond the geometry kept for masks.
+    fn coloured_gaussians(&self, id: &str, resident: &Resident) -> Result<Gaussians, ApiError> {
+        self.scene_source(id, resident)
+            .and_then(|s| s.load_gaussians(true))
+            .map_err(|e| {
+                internal(
+                    "loading the scene's colours",
+                    client_message(&self.store.input_dir(id), &e),
+                )
+            })
+    }
+
     /// The selection's accumulated alpha from a training camera, as a grayscale PNG; with
     /// `overlay`, the RGB render with the selection tinted red.
     pub fn render_png(
@@ -879,15 +884,7 @@ impl Service {
         let alpha =
             query::render_selection(self.backend.as_ref(), &data.gaussians, cam, selection)?;
         let png = if overlay {
-            let coloured = self
-                .scene_source(id, resident)
-                .and_then(|s| s.load_gaussians(true))
-                .map_err(|e| {
-                    internal(
-                        "loading the scene's colours",
-                        client_message(&self.store.input_dir(id), &e),
-                    )
-                })?;
+            let coloured = self.coloured_gaussians(id, resident)?;
             let rgb = CpuBackend
                 .rgb(&coloured, cam, [0.0; 3])
                 .map_err(|e| internal("rendering", e))?;

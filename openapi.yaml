@@ -124,6 +124,7 @@ paths:
         - {name: iou, in: query, schema: {type: number}, description: τ_IoU override.}
         - {name: feat, in: query, schema: {type: number}, description: τ_feat override.}
         - {name: level, in: query, schema: {type: integer, minimum: 0, maximum: 3}, description: LangSplat mask level (default 3).}
+        - {name: thresholds, in: query, schema: {type: string, enum: [preset, auto]}, description: "preset (default): the preset's contrib and noise as they are; auto: both derived from the scene's density by a probe of three views (see docs/thresholds.md). auto with contrib or noise is a 400."}
       requestBody:
         required: true
         content:
@@ -930,13 +931,13 @@ components:
         id: {type: string}
         name: {type: string}
         status: {type: string, enum: [queued, running, ready, failed, canceled]}
-        params: {type: object, description: Distillation parameters (contrib, noise, iou, feat, level, ablation).}
+        params: {type: object, description: "Distillation parameters as requested (contrib, noise, iou, feat, level, ablation, thresholds); with thresholds=auto the values used are in calibration."}
         created: {type: integer, description: "Unix seconds: when the upload was acknowledged (the job enqueued)."}
         updated: {type: integer, description: Unix seconds of the record's last change.}
         started: {type: integer, description: Unix seconds when a worker last started the job (absent before).}
         finished: {type: integer, description: "Unix seconds when the job became ready, failed or canceled (absent before)."}
         attempts: {type: integer, description: Times a worker started the job.}
-        stage: {type: string, enum: [loading, inject, cluster, saving], description: "running: what the job is doing."}
+        stage: {type: string, enum: [loading, calibrate, inject, cluster, saving], description: "running: what the job is doing."}
         views_done: {type: integer}
         views_total: {type: integer}
         counts: {type: object, description: "ready: masks, clusters, Gaussians assigned."}
@@ -946,6 +947,15 @@ components:
           type: array
           items: {type: string}
           description: "ready: what the counts say about the thresholds (e.g. most masks below τ_noise, with a value to try); absent when healthy. A distillation with no clusters is a failed job (invalid_parameters), never ready."
+        calibration:
+          type: object
+          description: "ready, uploaded with thresholds=auto: the derived contrib and noise beside the preset's (preset_contrib, preset_noise), and what the probe measured: views, pixels, weight_share_at_preset, weight_share, members_per_view, reference_weight_share, reference_members_per_view, seconds. See docs/thresholds.md."
+          properties:
+            contrib: {type: number}
+            noise: {type: integer}
+            preset_contrib: {type: number}
+            preset_noise: {type: integer}
+            views: {type: array, items: {type: string}}
         error:
           type: object
           description: "failed: what went wrong."

@@ -294,6 +294,7 @@ impl Progress for Meter {
         Meter::stage(
             self,
             match stage {
+                Stage::Calibrate => "calibrate",
                 Stage::Inject => "inject",
                 Stage::Cluster => "cluster",
             },

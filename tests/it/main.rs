@@ -16,3 +16,4 @@ mod raster;
 mod scene_tiny;
 mod server;
 mod synth;
+mod thresholds;

@@ -47,6 +47,32 @@ pub enum Ablation {
     NoGeometric,
 }
 
+/// Where τ_contrib and τ_noise come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
+pub enum Thresholds {
+    /// The preset's absolute values (the paper's, exactly).
+    #[default]
+    Preset,
+    /// Derived from the scene by a probe of a few views (`distill::calibrate`): the preset's
+    /// values scaled by how many Gaussians share a pixel, so they hold at any density.
+    Auto,
+}
+
+impl std::str::FromStr for Thresholds {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.to_ascii_lowercase().as_str() {
+            "preset" => Ok(Thresholds::Preset),
+            "auto" => Ok(Thresholds::Auto),
+            other => Err(format!(
+                "unknown thresholds {other:?} (expected preset or auto)"
+            )),
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct DistillParams {
     /// τ_contrib: minimum w = α·T for a Gaussian to join a mask's set.
@@ -60,6 +86,10 @@ pub struct DistillParams {
     /// LangSplat mask level (0 default, 1 small, 2 medium, 3 large).
     pub level: usize,
     pub ablation: Ablation,
+    /// `auto`: τ_contrib and τ_noise above are the preset's and are replaced by values derived
+    /// from the scene when the distillation starts (the report then holds the derived ones).
+    #[serde(default)]
+    pub thresholds: Thresholds,
 }
 
 impl DistillParams {
@@ -76,6 +106,7 @@ impl DistillParams {
             feat,
             level: 3,
             ablation: Ablation::None,
+            thresholds: Thresholds::Preset,
         }
     }
 
@@ -142,12 +173,31 @@ pub struct DistillOverrides {
     /// LangSplat mask level: 0 default, 1 small, 2 medium, 3 large (default 3).
     #[cfg_attr(feature = "clap", arg(long))]
     pub level: Option<usize>,
+    /// preset: the preset's τ_contrib and τ_noise as they are; auto: derived from the scene's
+    /// density by a probe of a few views (scaled from the preset's; see docs/thresholds.md).
+    #[cfg_attr(feature = "clap", arg(long, value_enum, default_value_t = Thresholds::Preset))]
+    #[serde(default)]
+    pub thresholds: Thresholds,
 }
 
 impl DistillOverrides {
     /// The preset with every given value in its place, validated.
     pub fn resolve(&self) -> Result<DistillParams, String> {
+        if self.thresholds == Thresholds::Auto {
+            let given: Vec<&str> = [self.contrib.map(|_| "contrib"), self.noise.map(|_| "noise")]
+                .into_iter()
+                .flatten()
+                .collect();
+            if !given.is_empty() {
+                return Err(format!(
+                    "thresholds=auto derives τ_contrib and τ_noise from the scene, so {} cannot \
+                     be given with it; drop it or use thresholds=preset",
+                    given.join(" and ")
+                ));
+            }
+        }
         let mut p = DistillParams::preset(self.preset);
+        p.thresholds = self.thresholds;
         p.contrib = self.contrib.unwrap_or(p.contrib);
         p.noise = self.noise.unwrap_or(p.noise);
         p.iou = self.iou.unwrap_or(p.iou);

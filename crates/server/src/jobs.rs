@@ -162,6 +162,7 @@ impl JobProgress {
 impl Progress for JobProgress {
     fn stage(&self, stage: Stage) {
         self.set_stage(match stage {
+            Stage::Calibrate => JobStage::Calibrate,
             Stage::Inject => JobStage::Inject,
             Stage::Cluster => JobStage::Cluster,
         });

@@ -1020,6 +1020,7 @@ impl JobRunner for Service {
                     timings: resident.meta.distill.timings.clone(),
                     resident_bytes: resident.bytes(),
                     warnings: resident.meta.distill.warnings.clone(),
+                    calibration: resident.meta.distill.calibration.clone().map(Box::new),
                 };
                 self.finish(id, state, Some(resident));
                 let s = started.elapsed().as_secs_f64();

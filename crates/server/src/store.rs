@@ -25,6 +25,8 @@ pub enum JobStage {
     /// Opening the scene and reading the Gaussians.
     #[default]
     Loading,
+    /// Probing a few views for `thresholds=auto`.
+    Calibrate,
     /// Rendering the views with fused feature injection.
     Inject,
     /// 3D-aware filtering, the mask graph and its components.
@@ -104,6 +106,9 @@ pub enum JobState {
         /// What the counts say about the thresholds (few masks kept, ...); absent when healthy.
         #[serde(default, skip_serializing_if = "Vec::is_empty")]
         warnings: Vec<String>,
+        /// With `thresholds=auto`: the τ_contrib and τ_noise derived and what the probe measured.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        calibration: Option<Box<lightsplat_core::distill::calibrate::Calibration>>,
     },
     Failed {
         error: JobFailure,

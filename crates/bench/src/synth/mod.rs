@@ -69,6 +69,13 @@ pub struct SynthSpec {
     pub room: [f64; 2],
     /// Share of Gaussians that are low-opacity floaters belonging to no object.
     pub floaters: f64,
+    /// The Gaussian count at which floaters have their base size (0.01–0.06 m): the preset's
+    /// own count. At another count (`--gaussians`) their size scales by
+    /// √(floaters_sized_for / gaussians), as a re-densified capture's would, so that the haze
+    /// they form is the same at every density. With a fixed size their number alone grew with
+    /// the count and at 10M Gaussians they hid the whole room behind fog.
+    #[serde(default)]
+    pub floaters_sized_for: usize,
     /// Whether to render images/ (RGB of the Gaussians at every training view).
     pub images: bool,
 }
@@ -89,12 +96,14 @@ impl SynthSpec {
             small_objects: 6,
             room: [3.2, 2.8],
             floaters: 0.02,
+            floaters_sized_for: 60_000,
             images: true,
         };
         match preset {
             SynthPreset::Tiny => base,
             SynthPreset::Lerf => SynthSpec {
                 gaussians: 1_000_000,
+                floaters_sized_for: 1_000_000,
                 views: 150,
                 test_views: 5,
                 width: 986,
@@ -107,6 +116,7 @@ impl SynthSpec {
             },
             SynthPreset::Scannet => SynthSpec {
                 gaussians: 800_000,
+                floaters_sized_for: 800_000,
                 views: 120,
                 test_views: 5,
                 width: 640,
@@ -119,6 +129,7 @@ impl SynthSpec {
             },
             SynthPreset::Large => SynthSpec {
                 gaussians: 5_000_000,
+                floaters_sized_for: 5_000_000,
                 views: 200,
                 test_views: 5,
                 width: 1280,
@@ -271,6 +282,13 @@ fn gaussians(layout: &Layout, spec: &SynthSpec, rng: &mut ChaCha8Rng) -> (RawGau
         }
     }
     let floaters = spec.gaussians.saturating_sub(object.len());
+    // Exactly 1 at the preset's own count, so that scene is unchanged bit for bit.
+    let floater_size = if spec.floaters_sized_for == 0 || spec.floaters_sized_for == spec.gaussians
+    {
+        1.0
+    } else {
+        (spec.floaters_sized_for as f64 / spec.gaussians.max(1) as f64).sqrt() as f32
+    };
     let [hx, hy] = layout.half;
     for _ in 0..floaters {
         let p = [
@@ -278,7 +296,7 @@ fn gaussians(layout: &Layout, spec: &SynthSpec, rng: &mut ChaCha8Rng) -> (RawGau
             rng.random_range(-hy..hy),
             rng.random_range(0.1..layout.height),
         ];
-        let s = rng.random_range(0.01f32..0.06);
+        let s = rng.random_range(0.01f32..0.06) * floater_size;
         let q = quat_z_to(geometry::unit(rng), 0.0);
         let logit = (-2.5 + features::normal(rng)).clamp(-6.0, 0.5);
         push(&mut raw, p, [s, s, s], q, logit, [0.5; 3], rng);

@@ -1,13 +1,14 @@
 //! What a distillation's counts say about its thresholds: warnings that name the cause and a
 //! value to try, and the one outcome that is an error (no clusters: every query would fail).
 //!
-//! The rules come from the density sweep of issue 17 (`synth --preset lerf --gaussians G
-//! --views 12 --size 640x480`, default preset): the 60k demo keeps 80 % of the masks that reach
-//! Gaussians and 1M keeps 76 %, both healthy; 4M keeps 17 % (37 clusters, 1 % of the Gaussians
-//! assigned) and 10M none. Half is the line between them.
+//! The rules come from measurements (`synth --preset lerf --gaussians G --views 12 --size
+//! 640x480`, default preset): the 60k demo keeps 80 % of the masks that reach Gaussians and 1M
+//! keeps 76 %, both healthy. Before the generator's floaters shrank with density, its 4M room
+//! (surfaces behind a haze, every w small) kept 17 % (37 clusters) and its 10M room none: the
+//! scenes the rule must catch. Half is the line between them.
 
 use super::{DistillError, DistillReport};
-use crate::params::Ablation;
+use crate::params::{Ablation, Thresholds};
 
 /// Below this fraction of the masks that reached Gaussians kept, τ_noise is too high for the
 /// scene's density.
@@ -31,11 +32,16 @@ pub fn warnings(report: &DistillReport, sizes: &[u32]) -> Vec<String> {
     let c = &report.counts;
     let p = &report.params;
     let mut out = Vec::new();
+    // With the preset's absolute values, the scale-aware ones are the other thing to try.
+    let or_auto = match p.thresholds {
+        Thresholds::Preset => " or --thresholds auto",
+        Thresholds::Auto => "",
+    };
     if c.masks_visible > 0
         && (c.masks_with_gaussians as f64) < MIN_REACHED_FRACTION * c.masks_visible as f64
     {
         out.push(format!(
-            "{} of {} visible masks reached no Gaussian with α·T ≥ τ_contrib = {}: try a lower --contrib (e.g. {})",
+            "{} of {} visible masks reached no Gaussian with α·T ≥ τ_contrib = {}: try a lower --contrib (e.g. {}){or_auto}",
             c.masks_visible - c.masks_with_gaussians,
             c.masks_visible,
             p.contrib,
@@ -53,7 +59,7 @@ pub fn warnings(report: &DistillReport, sizes: &[u32]) -> Vec<String> {
         // A τ_noise that would keep three masks in four.
         let suggest = quantile(&mut s, 0.25).max(1);
         out.push(format!(
-            "{below} of {} masks had fewer than τ_noise = {noise} contributing Gaussians (median {median}); {} kept, {} clusters — try --noise {suggest}",
+            "{below} of {} masks had fewer than τ_noise = {noise} contributing Gaussians (median {median}); {} kept, {} clusters — try --noise {suggest}{or_auto}",
             c.masks_with_gaussians, c.masks_kept, c.clusters_nonempty
         ));
     }
@@ -95,6 +101,7 @@ mod tests {
                 ..Counts::default()
             },
             timings: Timings::default(),
+            calibration: None,
             warnings: Vec::new(),
         }
     }

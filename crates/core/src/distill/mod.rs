@@ -1,6 +1,7 @@
 //! The LightSplat distillation pipeline: fused render + injection per view, 3D-aware filtering,
 //! single-step clustering, cluster features, and the u16 cluster-id field.
 
+pub mod calibrate;
 pub mod cluster;
 pub mod diagnose;
 pub mod filter;
@@ -11,7 +12,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 pub use crate::field::meta::{Counts, DistillReport, Timings};
-pub use crate::params::{Ablation, DistillOverrides, DistillParams, Preset};
+pub use crate::params::{Ablation, DistillOverrides, DistillParams, Preset, Thresholds};
 
 use crate::field::{Field, MaskProvenance, NO_CLUSTER};
 use crate::render::{Backend, RenderError};
@@ -56,6 +57,8 @@ pub enum DistillError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Stage {
+    /// Probing a few views for `thresholds=auto`.
+    Calibrate,
     Inject,
     Cluster,
 }
@@ -86,8 +89,20 @@ pub fn distill(
         return Err(DistillError::TooManyGaussians(gaussians.len()));
     }
     let started = Instant::now();
+    let (calibrated, calibration) = match params.thresholds {
+        Thresholds::Preset => (*params, None),
+        Thresholds::Auto => {
+            progress.stage(Stage::Calibrate);
+            let (p, c) = calibrate::calibrate(source, gaussians, params, progress)?;
+            (p, Some(c))
+        }
+    };
+    let params = &calibrated;
     let dim = source.feature_dim;
-    let mut timings = Timings::default();
+    let mut timings = Timings {
+        calibrate: calibration.as_ref().map_or(0.0, |c| c.seconds),
+        ..Default::default()
+    };
     let mut counts = Counts {
         gaussians: gaussians.len(),
         views: source.views.len(),
@@ -220,6 +235,7 @@ pub fn distill(
         backend: backend.name(),
         counts,
         timings,
+        calibration,
         warnings: Vec::new(),
     };
     report.warnings = diagnose::warnings(&report, &field.masks.size);

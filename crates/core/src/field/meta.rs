@@ -17,6 +17,9 @@ pub struct Timings {
     /// Reading mask maps and feature tables (overlapped with rendering by a prefetch thread;
     /// this is the time the pipeline waited for it).
     pub load_wait: f64,
+    /// The `thresholds=auto` probe (0 for preset thresholds).
+    #[serde(default)]
+    pub calibrate: f64,
     /// Rasterization with fused injection, all views.
     pub render_inject: f64,
     /// 3D-aware filtering and per-Gaussian assignment.
@@ -54,6 +57,9 @@ pub struct DistillReport {
     pub backend: String,
     pub counts: Counts,
     pub timings: Timings,
+    /// How `thresholds=auto` derived τ_contrib and τ_noise (absent for preset thresholds).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<crate::distill::calibrate::Calibration>,
     /// What the counts say about the thresholds (`distill::diagnose`); empty when healthy.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub warnings: Vec<String>,

@@ -54,6 +54,7 @@ paths:
                           properties:
                             name: {type: string}
                             dim: {type: integer}
+                      error: {type: string, description: "When not available: why. On a server with an API key, the cause (which names the model file) is given only with the key; without it, a sentence pointing to the log."}
                       error: {type: string}
                   queue:
                     type: object

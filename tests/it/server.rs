@@ -1944,3 +1944,182 @@ fn a_broken_or_empty_ply_is_refused_at_upload_not_failed_later() {
     assert_eq!(v["scenes"].as_array().unwrap().len(), 0, "{v}");
     s.stop();
 }
+
+/// A socket that opens a request head and never finishes it (slowloris).
+fn unfinished_head(addr: &str) -> std::net::TcpStream {
+    let mut sock = std::net::TcpStream::connect(addr).unwrap();
+    write!(sock, "GET /healthz HTTP/1.1\r\nHost: {addr}\r\nX-Slow: ").unwrap();
+    sock.flush().unwrap();
+    sock
+}
+
+#[test]
+fn slow_headers_are_closed_and_cannot_starve_the_health_check() {
+    use std::io::Read;
+    let tmp = tempfile::tempdir().unwrap();
+    let s = Server::start(
+        &tmp.path().join("data"),
+        &["--header-timeout", "1", "--max-connections", "8"],
+        &[],
+    );
+    let addr = s.base.trim_start_matches("http://").to_string();
+    // Twice the connection cap of unfinished heads.
+    let mut slow: Vec<_> = (0..16).map(|_| unfinished_head(&addr)).collect();
+    // The health check still answers: the heads time out after 1 s and free their slots.
+    let started = Instant::now();
+    let r = client().get(s.url("/healthz")).send().unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    assert!(
+        started.elapsed() < Duration::from_secs(10),
+        "/healthz took {:?}",
+        started.elapsed()
+    );
+    // Every slow socket was closed by the server (end of stream or a reset), none answered 200.
+    for sock in &mut slow {
+        sock.set_read_timeout(Some(Duration::from_secs(10)))
+            .unwrap();
+        let mut buf = [0u8; 256];
+        let n = sock.read(&mut buf).unwrap_or(0);
+        let head = String::from_utf8_lossy(&buf[..n]).to_string();
+        assert!(!head.contains(" 200 "), "a slow head was served: {head:?}");
+        if n > 0 {
+            // hyper may say 408 before closing; after it the stream must end.
+            let rest = sock.read(&mut buf).unwrap_or(0);
+            assert_eq!(rest, 0, "the connection stayed open after {head:?}");
+        }
+    }
+    // An idle keep-alive connection is closed too, 1 s after its response.
+    let mut idle = std::net::TcpStream::connect(&addr).unwrap();
+    write!(idle, "GET /healthz HTTP/1.1\r\nHost: {addr}\r\n\r\n").unwrap();
+    idle.set_read_timeout(Some(Duration::from_secs(10)))
+        .unwrap();
+    let mut buf = [0u8; 1024];
+    let n = idle.read(&mut buf).unwrap();
+    assert!(String::from_utf8_lossy(&buf[..n]).starts_with("HTTP/1.1 200"));
+    let started = Instant::now();
+    let rest = idle.read(&mut buf).unwrap_or(0);
+    assert_eq!(rest, 0);
+    assert!(
+        started.elapsed() < Duration::from_secs(5),
+        "idle connection held {:?}",
+        started.elapsed()
+    );
+    s.stop();
+}
+
+#[test]
+fn sigterm_with_a_slow_client_exits_within_the_shutdown_grace() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut s = Server::start(
+        &tmp.path().join("data"),
+        &["--shutdown-grace", "1", "--header-timeout", "60"],
+        &[],
+    );
+    let addr = s.base.trim_start_matches("http://").to_string();
+    // An upload whose body trickles in: a request in flight that would never end by itself.
+    let mut sock = std::net::TcpStream::connect(&addr).unwrap();
+    write!(
+        sock,
+        "POST /scenes HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/gzip\r\nContent-Length: 10000000\r\n\r\n"
+    )
+    .unwrap();
+    sock.write_all(&[0x1f, 0x8b]).unwrap();
+    sock.flush().unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let started = Instant::now();
+    let _ = Command::new("kill")
+        .args(["-TERM", &s.child.id().to_string()])
+        .status();
+    let deadline = Instant::now() + Duration::from_secs(15);
+    let mut exited = false;
+    while Instant::now() < deadline {
+        if let Ok(Some(_)) = s.child.try_wait() {
+            exited = true;
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+        // Keep the client alive and slow.
+        let _ = sock.write_all(&[0]);
+    }
+    assert!(
+        exited,
+        "still running 15 s after SIGTERM with a slow client"
+    );
+    assert!(
+        started.elapsed() < Duration::from_secs(6),
+        "exited {:?} after SIGTERM (grace 1 s)",
+        started.elapsed()
+    );
+    // Nothing of the unfinished upload is left in staging.
+    assert!(entries(&tmp.path().join("data/staging")).is_empty());
+}
+
+#[test]
+fn readyz_hides_the_model_path_without_the_key_and_a_refused_upload_gets_a_json_401_and_close() {
+    use std::io::Read;
+    let tmp = tempfile::tempdir().unwrap();
+    let key_file = tmp.path().join("key");
+    std::fs::write(&key_file, "k3y-for-the-readyz-test\n").unwrap();
+    let model = tmp.path().join("secret-models/missing.onnx");
+    let s = Server::start(
+        &tmp.path().join("data"),
+        &[
+            "--api-key-file",
+            key_file.to_str().unwrap(),
+            "--model",
+            model.to_str().unwrap(),
+        ],
+        &[],
+    );
+    let c = client();
+    let open: Value = c.get(s.url("/readyz")).send().unwrap().json().unwrap();
+    assert_eq!(open["text_encoder"]["available"], false, "{open}");
+    let shown = open["text_encoder"]["error"].as_str().unwrap();
+    assert!(
+        !shown.contains("secret-models") && !shown.contains(".onnx"),
+        "{open}"
+    );
+    let keyed: Value = c
+        .get(s.url("/readyz"))
+        .bearer_auth("k3y-for-the-readyz-test")
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    let detail = keyed["text_encoder"]["error"].as_str().unwrap();
+    assert!(detail.contains("missing.onnx"), "{keyed}");
+
+    // An upload without the key: a JSON 401, and the connection is closed after it (its body
+    // was not read, so the connection cannot carry another request).
+    let addr = s.base.trim_start_matches("http://").to_string();
+    let mut sock = std::net::TcpStream::connect(&addr).unwrap();
+    write!(
+        sock,
+        "POST /scenes HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/gzip\r\nContent-Length: 4096\r\n\r\n"
+    )
+    .unwrap();
+    sock.write_all(&[0u8; 4096]).unwrap();
+    sock.flush().unwrap();
+    sock.set_read_timeout(Some(Duration::from_secs(10)))
+        .unwrap();
+    let mut answer = Vec::new();
+    let mut buf = [0u8; 4096];
+    loop {
+        match sock.read(&mut buf) {
+            Ok(0) => break,
+            Ok(n) => answer.extend_from_slice(&buf[..n]),
+            Err(e) => panic!(
+                "reading the answer: {e} after {:?}",
+                String::from_utf8_lossy(&answer)
+            ),
+        }
+    }
+    let text = String::from_utf8_lossy(&answer).to_string();
+    assert!(text.starts_with("HTTP/1.1 401"), "{text:?}");
+    assert!(text.contains("\"unauthorized\""), "{text:?}");
+    assert!(
+        text.to_ascii_lowercase().contains("connection: close"),
+        "{text:?}"
+    );
+    s.stop();
+}

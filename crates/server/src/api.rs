@@ -159,22 +159,32 @@ pub fn router(state: Arc<AppState>) -> Router {
         .with_state(state)
 }
 
+/// Whether `headers` carry the server's key (always true on a server without one).
+fn has_key(st: &AppState, headers: &HeaderMap) -> bool {
+    let Some(key) = &st.api_key else {
+        return true;
+    };
+    // RFC 7235: the scheme is case-insensitive ("bearer", "BEARER").
+    let given = headers
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.trim_start().split_once(' '))
+        .filter(|(scheme, _)| scheme.eq_ignore_ascii_case("bearer"))
+        .map(|(_, token)| token.trim())
+        .unwrap_or("");
+    bool::from(given.as_bytes().ct_eq(key))
+}
+
 async fn require_key(State(st): St, req: Request, next: Next) -> Response {
-    if let Some(key) = &st.api_key {
-        // RFC 7235: the scheme is case-insensitive ("bearer", "BEARER").
-        let given = req
-            .headers()
-            .get(header::AUTHORIZATION)
-            .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.trim_start().split_once(' '))
-            .filter(|(scheme, _)| scheme.eq_ignore_ascii_case("bearer"))
-            .map(|(_, token)| token.trim())
-            .unwrap_or("");
-        if !bool::from(given.as_bytes().ct_eq(key)) {
-            return ApiError::Unauthorized.into_response();
-        }
+    if has_key(&st, req.headers()) {
+        return next.run(req).await;
     }
-    next.run(req).await
+    // The body is not read: the connection is closed after the answer, so a refused client's
+    // unread body cannot be taken for its next request.
+    let mut r = ApiError::Unauthorized.into_response();
+    r.headers_mut()
+        .insert(header::CONNECTION, HeaderValue::from_static("close"));
+    r
 }
 
 async fn no_route(uri: Uri) -> ApiError {
@@ -192,8 +202,10 @@ async fn healthz() -> Json<serde_json::Value> {
     Json(json!({"status": "ok"}))
 }
 
-async fn readyz(State(st): St) -> Result<Json<serde_json::Value>, ApiError> {
+async fn readyz(State(st): St, headers: HeaderMap) -> Result<Json<serde_json::Value>, ApiError> {
     let s = &st.service;
+    // The encoder's error names its model file; that is for the key holder (and the log).
+    let details = has_key(&st, &headers);
     if s.shutdown.load(std::sync::atomic::Ordering::SeqCst) {
         return Err(ApiError::ShuttingDown);
     }
@@ -205,7 +217,11 @@ async fn readyz(State(st): St) -> Result<Json<serde_json::Value>, ApiError> {
                 "available": true,
                 "models": list.iter().map(|(name, dim)| json!({"name": name, "dim": dim})).collect::<Vec<_>>(),
             }),
-            Err(e) => json!({"available": false, "error": e}),
+            Err(e) if details => json!({"available": false, "error": e}),
+            Err(_) => json!({
+                "available": false,
+                "error": "the text encoder did not open; the cause is in the server log and in /readyz with the API key",
+            }),
         },
         "queue": {"waiting": s.queue.len(), "capacity": s.queue.capacity()},
     })))

@@ -12,6 +12,7 @@ pub mod archive;
 pub mod edits;
 pub mod error;
 pub mod jobs;
+pub mod listen;
 pub mod metrics;
 pub mod service;
 pub mod store;
@@ -103,6 +104,37 @@ pub struct ServeConfig {
         )
     )]
     pub request_timeout_s: u64,
+    /// Seconds a connection may take to send a complete request head, from its opening or from
+    /// its previous response (slow or idle clients are closed).
+    #[cfg_attr(
+        feature = "clap",
+        arg(
+            long = "header-timeout",
+            env = "LIGHTSPLAT_HEADER_TIMEOUT",
+            default_value_t = 30
+        )
+    )]
+    pub header_timeout_s: u64,
+    /// Most connections served at once; more wait in the accept backlog.
+    #[cfg_attr(
+        feature = "clap",
+        arg(
+            long = "max-connections",
+            env = "LIGHTSPLAT_MAX_CONNECTIONS",
+            default_value_t = 512
+        )
+    )]
+    pub max_connections: usize,
+    /// Seconds in-flight requests may still run after SIGTERM before their connections are dropped.
+    #[cfg_attr(
+        feature = "clap",
+        arg(
+            long = "shutdown-grace",
+            env = "LIGHTSPLAT_SHUTDOWN_GRACE",
+            default_value_t = 10
+        )
+    )]
+    pub shutdown_grace_s: u64,
     #[cfg_attr(feature = "clap", command(flatten))]
     pub backend: BackendOption,
     /// Testing knob: milliseconds each job waits before it starts.
@@ -132,6 +164,9 @@ impl Default for ServeConfig {
             api_key_file: None,
             cors_origins: Vec::new(),
             request_timeout_s: 3600,
+            header_timeout_s: 30,
+            max_connections: 512,
+            shutdown_grace_s: 10,
             backend: BackendOption::default(),
             job_delay_ms: 0,
         }
@@ -319,18 +354,25 @@ impl Server {
                 service.backend_name()
             );
             let shutdown_service = service.clone();
-            axum::serve(listener, app)
-                .with_graceful_shutdown(async move {
-                    shutdown_signal().await;
-                    tracing::info!(
-                        "shutting down: running jobs stop at their next view and stay queued"
-                    );
-                    shutdown_service.shutdown.store(true, Ordering::SeqCst);
-                    shutdown_service.queue.close();
-                })
-                .await
-                .context("serving")
+            let limits = listen::Limits {
+                header_timeout: Duration::from_secs(config.header_timeout_s.max(1)),
+                max_connections: config.max_connections.max(1),
+                shutdown_grace: Duration::from_secs(config.shutdown_grace_s),
+            };
+            listen::serve(listener, app, limits, async move {
+                shutdown_signal().await;
+                tracing::info!(
+                    "shutting down: running jobs stop at their next view and stay queued"
+                );
+                shutdown_service.shutdown.store(true, Ordering::SeqCst);
+                shutdown_service.queue.close();
+            })
+            .await;
+            anyhow::Ok(())
         });
+        // Requests still running on blocking threads (an upload being unpacked) get the same
+        // grace; the runtime is not waited on beyond it.
+        runtime.shutdown_timeout(Duration::from_secs(config.shutdown_grace_s));
         service.shutdown.store(true, Ordering::SeqCst);
         service.queue.close();
         for w in workers {

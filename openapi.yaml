@@ -158,7 +158,7 @@ paths:
         "413": {$ref: "#/components/responses/Error"}
         "415": {$ref: "#/components/responses/Error"}
         "429":
-          description: The job queue is full.
+          description: "The job queue is full (queue_full), or the uploads in flight hold the whole staging budget (staging_full, --max-staging)."
           headers:
             Retry-After: {schema: {type: integer}}
           content:
@@ -901,7 +901,7 @@ components:
           properties:
             code:
               type: string
-              enum: [bad_request, bad_archive, unauthorized, not_found, no_route, method_not_allowed, not_ready, conflict, empty_field, too_large, unsupported_media_type, dimension_mismatch, encoder_mismatch, invalid_edit, queue_full, busy, encoder_unavailable, shutting_down, internal]
+              enum: [bad_request, bad_archive, unauthorized, not_found, no_route, method_not_allowed, not_ready, conflict, empty_field, too_large, unsupported_media_type, dimension_mismatch, encoder_mismatch, invalid_edit, queue_full, busy, staging_full, encoder_unavailable, shutting_down, internal]
             message: {type: string}
     Encoder:
       type: [object, "null"]

@@ -2123,3 +2123,85 @@ fn readyz_hides_the_model_path_without_the_key_and_a_refused_upload_gets_a_json_
     );
     s.stop();
 }
+
+/// Bytes of every file under `dir`.
+fn tree_bytes(dir: &Path) -> u64 {
+    std::fs::read_dir(dir)
+        .map(|d| {
+            d.flatten()
+                .map(|e| match e.file_type() {
+                    Ok(t) if t.is_dir() => tree_bytes(&e.path()),
+                    _ => e.metadata().map(|m| m.len()).unwrap_or(0),
+                })
+                .sum()
+        })
+        .unwrap_or(0)
+}
+
+#[test]
+fn concurrent_uploads_share_one_staging_budget() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = tmp.path().join("toy");
+    small_toy(&scene);
+    let body = tar_gz(&scene);
+    // Room for the toy alone (its body and what it unpacks to) and 256 KiB more.
+    let limit = body.len() as u64 + tree_bytes(&scene) + (256 << 10);
+    let data = tmp.path().join("data");
+    let s = Server::start(&data, &["--max-staging", &limit.to_string()], &[]);
+    let addr = s.base.trim_start_matches("http://").to_string();
+    // Upload A stalls holding 1 MiB of body.
+    let mut stalled = std::net::TcpStream::connect(&addr).unwrap();
+    write!(
+        stalled,
+        "POST /scenes HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/gzip\r\nContent-Length: 10000000\r\n\r\n"
+    )
+    .unwrap();
+    let mut held = vec![0u8; 1 << 20];
+    held[0] = 0x1f;
+    held[1] = 0x8b;
+    stalled.write_all(&held).unwrap();
+    stalled.flush().unwrap();
+    let staging = data.join("staging");
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while tree_bytes(&staging) < (1 << 20) && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(tree_bytes(&staging) >= 1 << 20, "upload A was never staged");
+    // Upload B fits alone but not beside A: 429 staging_full with Retry-After, nothing recorded.
+    let c = client();
+    let send = || {
+        c.post(s.url("/scenes?name=b&noise=20"))
+            .header("content-type", "application/gzip")
+            .body(body.clone())
+            .send()
+            .unwrap()
+    };
+    let r = send();
+    assert_eq!(r.status().as_u16(), 429);
+    assert!(r.headers().get("retry-after").is_some());
+    let v: Value = r.json().unwrap();
+    assert_eq!(v["error"]["code"], "staging_full", "{v}");
+    assert!(
+        v["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("--max-staging"),
+        "{v}"
+    );
+    let list: Value = c.get(s.url("/scenes")).send().unwrap().json().unwrap();
+    assert_eq!(list["scenes"].as_array().map(Vec::len), Some(0), "{list}");
+    // A goes away; its bytes are given back and B is accepted.
+    drop(stalled);
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut last = 0;
+    while Instant::now() < deadline {
+        let r = send();
+        last = r.status().as_u16();
+        if last == 202 {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert_eq!(last, 202, "B was not accepted once A was gone");
+    s.stop();
+}

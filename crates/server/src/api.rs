@@ -555,6 +555,8 @@ async fn receive_upload(
     // included.
     let path = st.service.upload_path();
     let staged = StagedUpload(Some(path.clone()));
+    // The body's bytes count against the server-wide staging budget until this returns.
+    let mut reservation = crate::archive::Reservation::new(&st.service.staging);
     let written = async {
         let mut file = tokio::fs::File::create(&path)
             .await
@@ -563,10 +565,12 @@ async fn receive_upload(
         let mut write = |chunk: Bytes| {
             total += chunk.len() as u64;
             let over = total > st.max_upload;
+            let staged = reservation.add(chunk.len() as u64);
             async move {
                 if over {
                     return Err(too_large());
                 }
+                staged?;
                 Ok(chunk)
             }
         };

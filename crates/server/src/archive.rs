@@ -13,6 +13,72 @@ pub struct ArchiveLimits {
     pub max_unpacked_bytes: u64,
 }
 
+/// Bytes staged by all uploads in flight together (received bodies and what they unpack to),
+/// against one limit: per-upload limits alone let concurrent uploads stage many times them.
+#[derive(Debug)]
+pub struct StagingBudget {
+    limit: u64,
+    used: std::sync::atomic::AtomicU64,
+}
+
+impl StagingBudget {
+    pub fn new(limit: u64) -> Self {
+        StagingBudget {
+            limit,
+            used: std::sync::atomic::AtomicU64::new(0),
+        }
+    }
+
+    pub fn limit(&self) -> u64 {
+        self.limit
+    }
+
+    /// Bytes reserved now.
+    pub fn used(&self) -> u64 {
+        self.used.load(std::sync::atomic::Ordering::SeqCst)
+    }
+
+    /// Takes `n` bytes, or none and an error when that would pass the limit.
+    pub fn reserve(&self, n: u64) -> Result<(), ArchiveError> {
+        use std::sync::atomic::Ordering::SeqCst;
+        let before = self.used.fetch_add(n, SeqCst);
+        if before.saturating_add(n) > self.limit {
+            self.used.fetch_sub(n, SeqCst);
+            return Err(ArchiveError::StagingFull(self.limit));
+        }
+        Ok(())
+    }
+
+    pub fn release(&self, n: u64) {
+        self.used.fetch_sub(n, std::sync::atomic::Ordering::SeqCst);
+    }
+}
+
+/// Bytes one upload holds of a [`StagingBudget`], given back when it is dropped.
+#[derive(Debug)]
+pub struct Reservation<'a> {
+    budget: &'a StagingBudget,
+    held: u64,
+}
+
+impl<'a> Reservation<'a> {
+    pub fn new(budget: &'a StagingBudget) -> Self {
+        Reservation { budget, held: 0 }
+    }
+
+    pub fn add(&mut self, n: u64) -> Result<(), ArchiveError> {
+        self.budget.reserve(n)?;
+        self.held += n;
+        Ok(())
+    }
+}
+
+impl Drop for Reservation<'_> {
+    fn drop(&mut self) {
+        self.budget.release(self.held);
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ArchiveKind {
     Tar,
@@ -28,6 +94,8 @@ pub enum ArchiveError {
     UnsafeEntry { entry: String, reason: String },
     #[error("archive has more than {0} entries")]
     TooManyEntries(usize),
+    #[error("the uploads being staged now would pass the server's staging budget of {0} bytes (--max-staging); retry when they are done")]
+    StagingFull(u64),
     #[error("archive unpacks to more than {0} bytes")]
     TooLarge(u64),
     #[error("archive is corrupt or truncated: {0}")]
@@ -76,8 +144,10 @@ pub fn safe_relative(raw: &str) -> Result<Option<PathBuf>, String> {
     })
 }
 
-struct Budget {
+struct Budget<'a> {
     limits: ArchiveLimits,
+    /// This upload's share of the server-wide staging budget, when there is one.
+    staging: Option<Reservation<'a>>,
     entries: usize,
     bytes: u64,
     /// Every path unpacked so far and whether it is a directory: a file and a directory of the
@@ -90,7 +160,7 @@ pub const MAX_PATH_BYTES: usize = 3072;
 /// Longest file or directory name accepted (NAME_MAX).
 pub const MAX_NAME_BYTES: usize = 255;
 
-impl Budget {
+impl Budget<'_> {
     /// Records `rel` as a file or directory; refuses names the file system would refuse and
     /// clashes with what is already there.
     fn claim(&mut self, rel: &Path, is_dir: bool, entry: &str) -> Result<(), ArchiveError> {
@@ -192,6 +262,9 @@ impl Budget {
             if self.bytes > self.limits.max_unpacked_bytes {
                 return Err(ArchiveError::TooLarge(self.limits.max_unpacked_bytes));
             }
+            if let Some(r) = &mut self.staging {
+                r.add(n as u64)?;
+            }
             file.write_all(&buf[..n]).map_err(|e| io(entry, e))?;
         }
         file.sync_all().map_err(|e| io(entry, e))
@@ -215,6 +288,16 @@ pub fn unpack(
     dest: &Path,
     limits: ArchiveLimits,
 ) -> Result<(usize, u64), ArchiveError> {
+    unpack_within(archive, dest, limits, None)
+}
+
+/// [`unpack`], its written bytes also counted against `staging` while it runs.
+pub fn unpack_within(
+    archive: &Path,
+    dest: &Path,
+    limits: ArchiveLimits,
+    staging: Option<&StagingBudget>,
+) -> Result<(usize, u64), ArchiveError> {
     let mut head = [0u8; 512];
     let n = {
         let mut f = std::fs::File::open(archive).map_err(|e| io("archive", e))?;
@@ -237,6 +320,7 @@ pub fn unpack(
     })?;
     let mut budget = Budget {
         limits,
+        staging: staging.map(Reservation::new),
         entries: 0,
         bytes: 0,
         kinds: Default::default(),

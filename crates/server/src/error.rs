@@ -51,6 +51,9 @@ pub enum ApiError {
     /// An edit that cannot be done as asked (a bad colour or value, an empty selection).
     #[error("{0}")]
     InvalidEdit(String),
+    /// The uploads in flight together hold the server's whole staging budget.
+    #[error("{message}")]
+    StagingFull { message: String, retry_after_s: u64 },
     #[error("the job queue is full ({capacity} jobs waiting); retry in {retry_after_s} s")]
     QueueFull { capacity: usize, retry_after_s: u64 },
     /// Too many whole-scene requests (edits, exports, renders) running or waiting.
@@ -94,7 +97,9 @@ impl ApiError {
             ApiError::DimensionMismatch(_)
             | ApiError::EncoderMismatch(_)
             | ApiError::InvalidEdit(_) => StatusCode::UNPROCESSABLE_ENTITY,
-            ApiError::QueueFull { .. } | ApiError::Busy { .. } => StatusCode::TOO_MANY_REQUESTS,
+            ApiError::QueueFull { .. } | ApiError::Busy { .. } | ApiError::StagingFull { .. } => {
+                StatusCode::TOO_MANY_REQUESTS
+            }
             ApiError::EncoderUnavailable(_) | ApiError::ShuttingDown => {
                 StatusCode::SERVICE_UNAVAILABLE
             }
@@ -121,6 +126,7 @@ impl ApiError {
             ApiError::InvalidEdit(_) => "invalid_edit",
             ApiError::QueueFull { .. } => "queue_full",
             ApiError::Busy { .. } => "busy",
+            ApiError::StagingFull { .. } => "staging_full",
             ApiError::EncoderUnavailable(_) => "encoder_unavailable",
             ApiError::ShuttingDown => "shutting_down",
             ApiError::Internal(_) => "internal",
@@ -142,7 +148,9 @@ impl IntoResponse for ApiError {
         };
         let mut response = (status, axum::Json(body)).into_response();
         match &self {
-            ApiError::QueueFull { retry_after_s, .. } | ApiError::Busy { retry_after_s, .. } => {
+            ApiError::QueueFull { retry_after_s, .. }
+            | ApiError::Busy { retry_after_s, .. }
+            | ApiError::StagingFull { retry_after_s, .. } => {
                 if let Ok(v) = HeaderValue::from_str(&retry_after_s.to_string()) {
                     response.headers_mut().insert(header::RETRY_AFTER, v);
                 }
@@ -158,6 +166,9 @@ impl IntoResponse for ApiError {
     }
 }
 
+/// Retry-After of a `staging_full` answer: uploads in flight finish in about this long.
+pub const STAGING_RETRY_AFTER_S: u64 = 30;
+
 // ---- Every domain error → its API error, in one place.
 
 impl ApiError {
@@ -172,6 +183,10 @@ impl From<ArchiveError> for ApiError {
     fn from(e: ArchiveError) -> Self {
         match e {
             ArchiveError::TooLarge(_) => ApiError::TooLarge(e.to_string()),
+            ArchiveError::StagingFull(_) => ApiError::StagingFull {
+                message: e.to_string(),
+                retry_after_s: STAGING_RETRY_AFTER_S,
+            },
             ArchiveError::Io(_) => ApiError::Internal(format!("unpacking: {e}")),
             ArchiveError::UnknownFormat(_)
             | ArchiveError::UnsafeEntry { .. }

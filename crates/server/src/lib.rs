@@ -79,6 +79,10 @@ pub struct ServeConfig {
         arg(long, env = "LIGHTSPLAT_MAX_UNPACKED", default_value_t = 32 << 30)
     )]
     pub max_unpacked: u64,
+    /// Most bytes all uploads in flight may stage together, received and unpacked (default:
+    /// --max-upload + --max-unpacked, room for one upload of the largest kind).
+    #[cfg_attr(feature = "clap", arg(long, env = "LIGHTSPLAT_MAX_STAGING"))]
+    pub max_staging: Option<u64>,
     /// Most entries an archive may hold.
     #[cfg_attr(
         feature = "clap",
@@ -160,6 +164,7 @@ impl Default for ServeConfig {
             queue: 16,
             max_upload: 8 << 30,
             max_unpacked: 32 << 30,
+            max_staging: None,
             max_entries: 200_000,
             api_key_file: None,
             cors_origins: Vec::new(),
@@ -281,6 +286,9 @@ impl Server {
                     max_entries: config.max_entries,
                     max_unpacked_bytes: config.max_unpacked,
                 },
+                max_staging: config
+                    .max_staging
+                    .unwrap_or(config.max_upload.saturating_add(config.max_unpacked)),
                 job_delay: Duration::from_millis(config.job_delay_ms),
             },
             encoders,

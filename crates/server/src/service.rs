@@ -33,6 +33,8 @@ pub struct ServiceConfig {
     pub data: PathBuf,
     pub queue_capacity: usize,
     pub archive_limits: ArchiveLimits,
+    /// Bytes all uploads in flight may stage together (bodies and what they unpack to).
+    pub max_staging: u64,
     /// Sleep before each job starts (testing the queue and crash recovery; 0 in production).
     pub job_delay: Duration,
 }
@@ -155,6 +157,8 @@ pub struct Service {
     /// The text encoders, the first the default; or why there are none.
     encoders: Result<Vec<NamedEncoder>, String>,
     pub shutdown: Arc<AtomicBool>,
+    /// What the uploads in flight hold of `config.max_staging`.
+    pub staging: crate::archive::StagingBudget,
     config: ServiceConfig,
     /// The rasterizer the workers distill with and PNGs are rendered by.
     backend: Arc<dyn Backend>,
@@ -220,6 +224,7 @@ impl Service {
                 }
             }),
             shutdown: Arc::new(AtomicBool::new(false)),
+            staging: crate::archive::StagingBudget::new(config.max_staging),
             store,
             config,
             backend,
@@ -481,7 +486,12 @@ impl Service {
         name: Option<String>,
         params: DistillParams,
     ) -> Result<SceneRecord, ApiError> {
-        let (entries, bytes) = archive::unpack(archive_path, staging, self.config.archive_limits)?;
+        let (entries, bytes) = archive::unpack_within(
+            archive_path,
+            staging,
+            self.config.archive_limits,
+            Some(&self.staging),
+        )?;
         // One merged scene folder, or a data folder and a model folder side by side.
         let inputs = SceneInputs::discover(staging).map_err(|e| scene_error(staging, e))?;
         let source = SceneSource::open_inputs(&inputs).map_err(|e| scene_error(staging, e))?;
@@ -1094,6 +1104,7 @@ mod tests {
                     max_entries: 1000,
                     max_unpacked_bytes: 1 << 30,
                 },
+                max_staging: 4 << 30,
                 job_delay: delay,
             },
             Err("no encoder in this test".into()),

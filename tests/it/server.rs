@@ -138,7 +138,29 @@ pub(crate) fn broken_toy(dir: &Path) {
     std::fs::write(path, bytes).unwrap();
 }
 
-fn upload(c: &Client, s: &Server, body: Vec<u8>, query: &str) -> reqwest::blocking::Response {
+/// A raw upload that promises `length` bytes of gzip, sends `sent` of them (a gzip magic and
+/// zeros), and leaves the socket open: an upload stalled mid-body.
+fn stalled_upload(addr: &str, length: usize, sent: usize) -> std::net::TcpStream {
+    let mut sock = std::net::TcpStream::connect(addr).unwrap();
+    write!(
+        sock,
+        "POST /scenes HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/gzip\r\nContent-Length: {length}\r\n\r\n"
+    )
+    .unwrap();
+    let mut body = vec![0u8; sent.max(2)];
+    body[0] = 0x1f;
+    body[1] = 0x8b;
+    sock.write_all(&body).unwrap();
+    sock.flush().unwrap();
+    sock
+}
+
+pub(crate) fn upload(
+    c: &Client,
+    s: &Server,
+    body: Vec<u8>,
+    query: &str,
+) -> reqwest::blocking::Response {
     c.post(s.url(&format!("/scenes{query}")))
         .header("content-type", "application/gzip")
         .body(body)
@@ -1786,18 +1808,8 @@ fn an_upload_stopped_by_the_request_timeout_leaves_nothing_in_staging() {
     let data = tmp.path().join("data");
     let s = Server::start(&data, &["--request-timeout", "2"], &[]);
     let addr = s.base.trim_start_matches("http://").to_string();
-    let mut sock = std::net::TcpStream::connect(&addr).unwrap();
     // Promise 10 MB, send 1 MB of a gzip stream, then stall.
-    write!(
-        sock,
-        "POST /scenes HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/gzip\r\nContent-Length: 10000000\r\n\r\n"
-    )
-    .unwrap();
-    let mut body = vec![0u8; 1 << 20];
-    body[0] = 0x1f;
-    body[1] = 0x8b;
-    sock.write_all(&body).unwrap();
-    sock.flush().unwrap();
+    let mut sock = stalled_upload(&addr, 10_000_000, 1 << 20);
     let staging = data.join("staging");
     let deadline = Instant::now() + Duration::from_secs(10);
     while entries(&staging).is_empty() && Instant::now() < deadline {
@@ -2017,14 +2029,7 @@ fn sigterm_with_a_slow_client_exits_within_the_shutdown_grace() {
     );
     let addr = s.base.trim_start_matches("http://").to_string();
     // An upload whose body trickles in: a request in flight that would never end by itself.
-    let mut sock = std::net::TcpStream::connect(&addr).unwrap();
-    write!(
-        sock,
-        "POST /scenes HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/gzip\r\nContent-Length: 10000000\r\n\r\n"
-    )
-    .unwrap();
-    sock.write_all(&[0x1f, 0x8b]).unwrap();
-    sock.flush().unwrap();
+    let mut sock = stalled_upload(&addr, 10_000_000, 2);
     std::thread::sleep(Duration::from_millis(300));
     let started = Instant::now();
     let _ = Command::new("kill")
@@ -2150,17 +2155,7 @@ fn concurrent_uploads_share_one_staging_budget() {
     let s = Server::start(&data, &["--max-staging", &limit.to_string()], &[]);
     let addr = s.base.trim_start_matches("http://").to_string();
     // Upload A stalls holding 1 MiB of body.
-    let mut stalled = std::net::TcpStream::connect(&addr).unwrap();
-    write!(
-        stalled,
-        "POST /scenes HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/gzip\r\nContent-Length: 10000000\r\n\r\n"
-    )
-    .unwrap();
-    let mut held = vec![0u8; 1 << 20];
-    held[0] = 0x1f;
-    held[1] = 0x8b;
-    stalled.write_all(&held).unwrap();
-    stalled.flush().unwrap();
+    let stalled = stalled_upload(&addr, 10_000_000, 1 << 20);
     let staging = data.join("staging");
     let deadline = Instant::now() + Duration::from_secs(10);
     while tree_bytes(&staging) < (1 << 20) && Instant::now() < deadline {
@@ -2169,13 +2164,7 @@ fn concurrent_uploads_share_one_staging_budget() {
     assert!(tree_bytes(&staging) >= 1 << 20, "upload A was never staged");
     // Upload B fits alone but not beside A: 429 staging_full with Retry-After, nothing recorded.
     let c = client();
-    let send = || {
-        c.post(s.url("/scenes?name=b&noise=20"))
-            .header("content-type", "application/gzip")
-            .body(body.clone())
-            .send()
-            .unwrap()
-    };
+    let send = || upload(&c, &s, body.clone(), "?name=b&noise=20");
     let r = send();
     assert_eq!(r.status().as_u16(), 429);
     assert!(r.headers().get("retry-after").is_some());

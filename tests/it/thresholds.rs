@@ -10,7 +10,7 @@ use lightsplat_core::render::CpuBackend;
 use lightsplat_core::scene::SceneSource;
 use serde_json::Value;
 
-use crate::server::{client, small_toy, tar_gz, wait_status, Server};
+use crate::server::{client, small_toy, tar_gz, upload, wait_status, Server};
 
 /// The tiny room re-densified to `gaussians`, distilled with `thresholds`.
 fn distill_room(
@@ -113,12 +113,7 @@ fn auto_with_an_explicit_threshold_is_refused_by_the_cli_and_the_server() {
     let s = Server::start(&tmp.path().join("data"), &[], &[]);
     let c = client();
     let body = tar_gz(&scene);
-    let r = c
-        .post(s.url("/scenes?thresholds=auto&contrib=0.02"))
-        .header("content-type", "application/gzip")
-        .body(body.clone())
-        .send()
-        .unwrap();
+    let r = upload(&c, &s, body.clone(), "?thresholds=auto&contrib=0.02");
     assert_eq!(r.status().as_u16(), 400);
     let v: Value = r.json().unwrap();
     assert!(
@@ -128,21 +123,11 @@ fn auto_with_an_explicit_threshold_is_refused_by_the_cli_and_the_server() {
             .contains("contrib cannot be given with it"),
         "{v}"
     );
-    let r = c
-        .post(s.url("/scenes?thresholds=bogus"))
-        .header("content-type", "application/gzip")
-        .body(body.clone())
-        .send()
-        .unwrap();
+    let r = upload(&c, &s, body.clone(), "?thresholds=bogus");
     assert_eq!(r.status().as_u16(), 400);
 
     // auto alone: the scene becomes ready and says what was derived.
-    let r = c
-        .post(s.url("/scenes?thresholds=auto"))
-        .header("content-type", "application/gzip")
-        .body(body)
-        .send()
-        .unwrap();
+    let r = upload(&c, &s, body, "?thresholds=auto");
     assert_eq!(r.status().as_u16(), 202);
     let id = r.json::<Value>().unwrap()["id"]
         .as_str()

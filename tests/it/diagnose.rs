@@ -7,7 +7,7 @@ use std::process::Command;
 
 use serde_json::Value;
 
-use crate::server::{client, small_toy, tar_gz, wait_status, Server};
+use crate::server::{accepted_id, client, small_toy, tar_gz, upload, wait_status, Server};
 
 /// Far above any mask of the small toy (its masks reach a few hundred Gaussians at most).
 const NOISE_ABOVE_EVERY_MASK: &str = "100000";
@@ -73,19 +73,13 @@ fn server_fails_the_job_of_a_field_without_clusters_with_the_cause() {
     small_toy(&tmp.path().join("toy"));
     let s = Server::start(&tmp.path().join("data"), &[], &[]);
     let c = client();
-    let r = c
-        .post(s.url(&format!(
-            "/scenes?name=sparse&noise={NOISE_ABOVE_EVERY_MASK}"
-        )))
-        .header("content-type", "application/gzip")
-        .body(tar_gz(&tmp.path().join("toy")))
-        .send()
-        .unwrap();
-    assert_eq!(r.status().as_u16(), 202);
-    let id = r.json::<Value>().unwrap()["id"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let r = upload(
+        &c,
+        &s,
+        tar_gz(&tmp.path().join("toy")),
+        &format!("?name=sparse&noise={NOISE_ABOVE_EVERY_MASK}"),
+    );
+    let id = accepted_id(r);
     // Waits for "failed"; a "ready" scene never gets there and fails the wait.
     let v = wait_status(&c, &s, &id, "failed");
     assert_eq!(v["error"]["code"], "invalid_parameters", "{v}");

@@ -168,14 +168,20 @@ pub(crate) fn upload(
         .unwrap()
 }
 
+/// The id of an upload answered 202 (any other status fails the test with the answer).
+pub(crate) fn accepted_id(r: reqwest::blocking::Response) -> String {
+    let status = r.status().as_u16();
+    assert_eq!(status, 202, "upload not accepted: {:?}", r.text());
+    r.json::<Value>().unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_string()
+}
+
 /// Uploads `archive`, waits until its scene is ready, and downloads its field.
 fn distilled_field(c: &Client, s: &Server, archive: Vec<u8>, query: &str) -> Vec<u8> {
     let r = upload(c, s, archive, query);
-    assert_eq!(r.status().as_u16(), 202);
-    let id = r.json::<Value>().unwrap()["id"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let id = accepted_id(r);
     wait_status(c, s, &id, "ready");
     c.get(s.url(&format!("/scenes/{id}/field")))
         .send()
@@ -425,11 +431,7 @@ fn upload_poll_select_every_format_and_survive_a_restart() {
         .body(zip_of(&scene))
         .send()
         .unwrap();
-    assert_eq!(r.status().as_u16(), 202);
-    let zip_id = r.json::<Value>().unwrap()["id"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let zip_id = accepted_id(r);
     let list: Value = c.get(s.url("/scenes")).send().unwrap().json().unwrap();
     assert_eq!(list["scenes"].as_array().unwrap().len(), 2);
     assert_eq!(
@@ -483,11 +485,7 @@ fn a_job_killed_or_stopped_mid_run_completes_after_restart() {
     // Each job waits 60 s before it starts: long enough to be killed while "running".
     let s = Server::start(&data, &[], &[("LIGHTSPLAT_JOB_DELAY_MS", "60000")]);
     let r = upload(&c, &s, tar_gz(&tmp.path().join("toy")), "?noise=20");
-    assert_eq!(r.status().as_u16(), 202);
-    let id = r.json::<Value>().unwrap()["id"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let id = accepted_id(r);
     let running = wait_status(&c, &s, &id, "running");
     assert_eq!(running["attempts"], 1);
     s.kill();
@@ -677,11 +675,7 @@ fn a_full_queue_answers_429_with_retry_after() {
         &[("LIGHTSPLAT_JOB_DELAY_MS", "60000")],
     );
     let first = upload(&c, &s, body.clone(), "?noise=20");
-    assert_eq!(first.status().as_u16(), 202);
-    let first = first.json::<Value>().unwrap()["id"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let first = accepted_id(first);
     wait_status(&c, &s, &first, "running");
     let second = upload(&c, &s, body.clone(), "?noise=20");
     assert_eq!(second.status().as_u16(), 202, "one job may wait");
@@ -763,11 +757,7 @@ fn api_key_unknown_scene_dimension_mismatch_and_every_documented_route() {
         .body(tar_gz(&tmp.path().join("toy")))
         .send()
         .unwrap();
-    assert_eq!(r.status().as_u16(), 202);
-    let id = r.json::<Value>().unwrap()["id"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let id = accepted_id(r);
     let deadline = Instant::now() + Duration::from_secs(120);
     loop {
         let v: Value = c
@@ -1024,11 +1014,7 @@ fn text_answers_carry_their_encoder_and_warnings_and_uploads_take_forms() {
         .multipart(form)
         .send()
         .unwrap();
-    assert_eq!(r.status().as_u16(), 202, "{:?}", r.text());
-    let id = r.json::<Value>().unwrap()["id"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let id = accepted_id(r);
     wait_status(&c, &s, &id, "ready");
     let ready: Value = c.get(s.url("/readyz")).send().unwrap().json().unwrap();
     if ready["text_encoder"]["available"] != true {
@@ -1160,11 +1146,7 @@ fn edits_and_exports_over_http_match_the_cli_and_kept_edits_persist() {
     let c = client();
     let s = Server::start(&data, &[], &[]);
     let r = upload(&c, &s, tar_gz(&toy), "?noise=20");
-    assert_eq!(r.status().as_u16(), 202);
-    let id = r.json::<Value>().unwrap()["id"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let id = accepted_id(r);
     let status = wait_status(&c, &s, &id, "ready");
     let n = status["counts"]["gaussians"].as_u64().unwrap() as usize;
     let original = std::fs::read(toy.join("point_cloud.ply")).unwrap();
@@ -1540,11 +1522,7 @@ fn a_scene_that_fails_to_distill_says_why_in_the_uploads_own_paths() {
     let c = client();
     broken_toy(&tmp.path().join("toy"));
     let r = upload(&c, &s, tar_gz(&tmp.path().join("toy")), "?name=broken");
-    assert_eq!(r.status().as_u16(), 202);
-    let id = r.json::<Value>().unwrap()["id"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let id = accepted_id(r);
     let v = wait_status(&c, &s, &id, "failed");
     let message = v["error"]["message"].as_str().unwrap();
     assert_eq!(v["error"]["code"], "invalid_scene", "{v}");

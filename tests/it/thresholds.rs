@@ -10,7 +10,7 @@ use lightsplat_core::render::CpuBackend;
 use lightsplat_core::scene::SceneSource;
 use serde_json::Value;
 
-use crate::server::{client, small_toy, tar_gz, upload, wait_status, Server};
+use crate::server::{accepted_id, client, small_toy, tar_gz, upload, wait_status, Server};
 
 /// The tiny room re-densified to `gaussians`, distilled with `thresholds`.
 fn distill_room(
@@ -128,11 +128,7 @@ fn auto_with_an_explicit_threshold_is_refused_by_the_cli_and_the_server() {
 
     // auto alone: the scene becomes ready and says what was derived.
     let r = upload(&c, &s, body, "?thresholds=auto");
-    assert_eq!(r.status().as_u16(), 202);
-    let id = r.json::<Value>().unwrap()["id"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let id = accepted_id(r);
     let v = wait_status(&c, &s, &id, "ready");
     assert_eq!(v["params"]["thresholds"], "auto", "{v}");
     let cal = &v["calibration"];

@@ -55,22 +55,10 @@ pub enum Thresholds {
     /// The preset's absolute values (the paper's, exactly).
     #[default]
     Preset,
-    /// Derived from the scene by a probe of a few views (`distill::calibrate`): the preset's
-    /// values scaled by how many Gaussians share a pixel, so they hold at any density.
+    /// Derived from the scene by a probe of a few views (`distill::calibrate`): τ_contrib
+    /// keeps the reference scene's share of blended weight above it, τ_noise scales with the
+    /// memberships a view gathers, so they hold at any density.
     Auto,
-}
-
-impl std::str::FromStr for Thresholds {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s.to_ascii_lowercase().as_str() {
-            "preset" => Ok(Thresholds::Preset),
-            "auto" => Ok(Thresholds::Auto),
-            other => Err(format!(
-                "unknown thresholds {other:?} (expected preset or auto)"
-            )),
-        }
-    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

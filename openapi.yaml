@@ -5,7 +5,11 @@ info:
   description: |
     Upload a 3D Gaussian Splatting scene with its cameras and LangSplat-style SAM masks + CLIP
     features; the server distills it (LightSplat, training-free) through a job queue and answers
-    text queries from memory. Every error is `{"error": {"code", "message"}}`. When the server
+    text queries from memory. Every error is `{"error": {"code", "message"}}`, the frameworks'
+    own included: a request target over 16 KiB is a 414 `uri_too_long`, more than 100 header
+    fields or 64 KiB of them a 431 `headers_too_large`, a request past `--request-timeout` a 408
+    `timeout` (only heads past hyper's own buffers, ~400 KiB, or that are not HTTP at all get
+    hyper's bodiless 400/414/431 before the server sees them). When the server
     runs with `--api-key-file`, every route but /healthz and /readyz needs
     `Authorization: Bearer <key>`. Outside this document, the server also answers the web
     viewer: `/` and `/scenes/{id}/view` (the page) and `/assets/...` (its files), without a
@@ -901,7 +905,7 @@ components:
           properties:
             code:
               type: string
-              enum: [bad_request, bad_archive, unauthorized, not_found, no_route, method_not_allowed, not_ready, conflict, empty_field, too_large, unsupported_media_type, dimension_mismatch, encoder_mismatch, invalid_edit, queue_full, busy, staging_full, encoder_unavailable, shutting_down, internal]
+              enum: [bad_request, bad_archive, unauthorized, not_found, no_route, method_not_allowed, not_ready, conflict, empty_field, too_large, uri_too_long, headers_too_large, timeout, unsupported_media_type, dimension_mismatch, encoder_mismatch, invalid_edit, queue_full, busy, staging_full, encoder_unavailable, shutting_down, internal, http_error]
             message: {type: string}
     Encoder:
       type: [object, "null"]

@@ -2172,3 +2172,101 @@ fn concurrent_uploads_share_one_staging_budget() {
     assert_eq!(last, 202, "B was not accepted once A was gone");
     s.stop();
 }
+
+/// Sends `head` (a whole request without a body) on a fresh connection and returns the status
+/// and the JSON body of the answer.
+fn raw_request(addr: &str, head: &[u8]) -> (u16, Value) {
+    use std::io::Read;
+    let mut sock = std::net::TcpStream::connect(addr).unwrap();
+    sock.write_all(head).unwrap();
+    sock.set_read_timeout(Some(Duration::from_secs(30)))
+        .unwrap();
+    let mut answer = Vec::new();
+    let _ = sock.read_to_end(&mut answer);
+    let text = String::from_utf8_lossy(&answer).to_string();
+    let status = text
+        .split(' ')
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    let body = text.split("\r\n\r\n").nth(1).unwrap_or("");
+    (
+        status,
+        serde_json::from_str(body).unwrap_or_else(|_| json!({"not json": body})),
+    )
+}
+
+/// The answers the frameworks give themselves (an id that is not UTF-8, a body past the JSON
+/// limit, a long URI, many or large headers, the request timeout) are JSON errors too.
+#[test]
+fn framework_errors_are_json_with_their_status() {
+    let tmp = tempfile::tempdir().unwrap();
+    let s = Server::start(&tmp.path().join("data"), &["--request-timeout", "1"], &[]);
+    let addr = s.base.trim_start_matches("http://").to_string();
+    let c = client();
+
+    let r = c.get(s.url("/scenes/%FF/select?q=a")).send().unwrap();
+    let (status, code, message) = error_code(r);
+    assert_eq!((status, code.as_str()), (400, "bad_request"), "{message}");
+    assert!(message.contains("UTF-8"), "{message}");
+
+    // Past the JSON body limit: 413 in JSON, not axum's text.
+    let body = vec![b' '; lightsplat_server::api::MAX_JSON_BODY + 1];
+    let r = c
+        .post(s.url("/scenes/abc/select"))
+        .header("content-type", "application/json")
+        .body(body)
+        .send()
+        .unwrap();
+    let (status, code, _) = error_code(r);
+    assert_eq!((status, code.as_str()), (413, "too_large"));
+
+    let long = format!(
+        "GET /scenes?{} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n",
+        "a".repeat(lightsplat_server::envelope::MAX_URI_BYTES + 1)
+    );
+    let (status, v) = raw_request(&addr, long.as_bytes());
+    assert_eq!(
+        (status, &v["error"]["code"]),
+        (414, &json!("uri_too_long")),
+        "{v}"
+    );
+
+    let many: String = (0..150).map(|i| format!("X-H{i}: 1\r\n")).collect();
+    let head = format!("GET /healthz HTTP/1.1\r\nHost: x\r\n{many}Connection: close\r\n\r\n");
+    let (status, v) = raw_request(&addr, head.as_bytes());
+    assert_eq!(
+        (status, &v["error"]["code"]),
+        (431, &json!("headers_too_large")),
+        "{v}"
+    );
+
+    let big = "b".repeat(lightsplat_server::envelope::MAX_HEADER_BYTES + 1);
+    let head =
+        format!("GET /healthz HTTP/1.1\r\nHost: x\r\nX-Big: {big}\r\nConnection: close\r\n\r\n");
+    let (status, v) = raw_request(&addr, head.as_bytes());
+    assert_eq!(
+        (status, &v["error"]["code"]),
+        (431, &json!("headers_too_large")),
+        "{v}"
+    );
+
+    // A body that stops arriving runs into --request-timeout: 408 in JSON.
+    let mut sock = stalled_upload(&addr, 1 << 20, 1000);
+    sock.set_read_timeout(Some(Duration::from_secs(30)))
+        .unwrap();
+    let mut answer = String::new();
+    {
+        use std::io::Read;
+        let _ = sock.read_to_string(&mut answer);
+    }
+    assert!(answer.starts_with("HTTP/1.1 408"), "{answer}");
+    assert!(answer.contains("\"code\":\"timeout\""), "{answer}");
+
+    // Still healthy.
+    assert_eq!(
+        c.get(s.url("/healthz")).send().unwrap().status().as_u16(),
+        200
+    );
+    s.stop();
+}

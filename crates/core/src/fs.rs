@@ -59,6 +59,33 @@ pub fn rename_durable(from: &Path, to: &Path) -> std::io::Result<()> {
     }
 }
 
+/// Makes everything written under `dir` durable: on Linux one `syncfs` of its file system
+/// (one call, where an fsync per file of an archive with 100 000 small files took minutes on a
+/// virtual disk); elsewhere an fsync of every file and directory under it.
+pub fn sync_tree(dir: &Path) -> std::io::Result<()> {
+    #[cfg(target_os = "linux")]
+    {
+        let d = std::fs::File::open(dir)?;
+        rustix::fs::syncfs(&d).map_err(std::io::Error::from)
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        fn walk(dir: &Path) -> std::io::Result<()> {
+            for entry in std::fs::read_dir(dir)? {
+                let entry = entry?;
+                let kind = entry.file_type()?;
+                if kind.is_dir() {
+                    walk(&entry.path())?;
+                } else if kind.is_file() {
+                    std::fs::File::open(entry.path())?.sync_all()?;
+                }
+            }
+            sync_dir(dir)
+        }
+        walk(dir)
+    }
+}
+
 /// xxh3-64 of a file, streamed, as 16 hex digits.
 pub fn file_xxh3(path: &Path) -> std::io::Result<String> {
     use std::io::Read;

@@ -186,6 +186,28 @@ pub fn read_data<T: npyz::Deserialize>(path: &Path, info: &NpyInfo) -> Result<Ve
         .map_err(|e| SceneError::malformed(path, format!("reading {} data: {e}", info.descr)))
 }
 
+/// Calls `visit` with every element's index and value, in file order, without holding the
+/// array: a `(4, 3000, 4000)` float64 mask map is 384 MB whole, a read buffer this way.
+pub fn for_each<T: npyz::Deserialize>(
+    path: &Path,
+    info: &NpyInfo,
+    mut visit: impl FnMut(u64, T) -> Result<(), SceneError>,
+) -> Result<(), SceneError> {
+    let mut f = File::open(path).map_err(|e| SceneError::io(path, e))?;
+    f.seek(SeekFrom::Start(info.data_offset))
+        .map_err(|e| SceneError::io(path, e))?;
+    let reading = |e: &dyn std::fmt::Display| {
+        SceneError::malformed(path, format!("reading {} data: {e}", info.descr))
+    };
+    let data = NpyFile::with_header(info.header.clone(), BufReader::with_capacity(1 << 16, f))
+        .data::<T>()
+        .map_err(|e| reading(&e))?;
+    for (i, v) in (0u64..).zip(data) {
+        visit(i, v.map_err(|e| reading(&e))?)?;
+    }
+    Ok(())
+}
+
 /// Reads a whole array of any float dtype (`<f4`, `<f8`) as `f32`, with its shape.
 pub fn read_f32(path: &Path) -> Result<(Vec<u64>, Vec<f32>), SceneError> {
     let info = read_info(path)?;

@@ -42,7 +42,13 @@ pub struct AppState {
     pub max_upload: u64,
     /// Requests that write or render a whole scene (edits, exports, RGB renders).
     pub heavy: HeavyGate,
+    /// Uploads being unpacked now ([`UNPACK_AT_ONCE`]); the others wait with their body staged.
+    pub unpacking: Arc<Semaphore>,
 }
+
+/// How many uploads unpack at once: unpacking is disk and inflate work, and many at once only
+/// share the disk while each holds its staged bytes longer.
+pub const UNPACK_AT_ONCE: usize = 2;
 
 /// How many whole-scene requests (edits, exports, renders) run at once.
 pub const HEAVY_AT_ONCE: usize = 2;
@@ -623,12 +629,24 @@ async fn receive_upload(
     }
     .await;
     written?;
+    // A turn to unpack; while waiting, the body stays staged (and counted), and a dropped
+    // request still removes it (`staged` is armed until the blocking job takes over).
+    let turn = st
+        .unpacking
+        .clone()
+        .acquire_owned()
+        .await
+        .map_err(|_| ApiError::ShuttingDown)?;
     // From here the blocking job owns the file (it removes it whatever happens, even when this
     // future is dropped while it runs).
     staged.release();
     let service = st.service.clone();
     let name = q.name.clone();
-    let record = blocking(move || service.submit_archive(&path, name, params)).await?;
+    let record = blocking(move || {
+        let _turn = turn;
+        service.submit_archive(&path, name, params)
+    })
+    .await?;
     let location = format!("/scenes/{}", record.id);
     let body = json!({
         "id": record.id,

@@ -2,7 +2,9 @@
 //! path must stay inside the destination (no absolute paths, no `..`), only regular files and
 //! directories are accepted (no links, devices or FIFOs), and the entry count and the bytes
 //! actually written are bounded (a compression bomb stops at the limit, whatever its headers
-//! claim).
+//! claim). Each entry costs little disk work: directory entries are only recorded (a directory
+//! is made when a file goes in it, so empty ones are not made), and the files are flushed to
+//! disk together at the end instead of one fsync each.
 
 use std::io::{Read, Write};
 use std::path::{Component, Path, PathBuf};
@@ -153,6 +155,10 @@ struct Budget<'a> {
     /// Every path unpacked so far and whether it is a directory: a file and a directory of the
     /// same name, or the same file twice, is the client's mistake (400), not an I/O error.
     kinds: std::collections::HashMap<PathBuf, bool>,
+    /// Directories created on disk so far. Directory entries are only recorded in `kinds`; a
+    /// directory is made when a file goes in it, once: a mkdir per entry made an archive of
+    /// 200 000 empty directories cost minutes of metadata writes (and as many to remove).
+    made: std::collections::HashSet<PathBuf>,
 }
 
 /// Longest relative path accepted (Linux PATH_MAX, less room for the staging directory).
@@ -234,7 +240,10 @@ impl Budget<'_> {
         entry: &str,
     ) -> Result<(), ArchiveError> {
         if let Some(parent) = path.parent() {
-            std::fs::create_dir_all(parent).map_err(|e| io(entry, e))?;
+            if !self.made.contains(parent) {
+                std::fs::create_dir_all(parent).map_err(|e| io(entry, e))?;
+                self.made.insert(parent.to_path_buf());
+            }
         }
         let mut file = std::fs::OpenOptions::new()
             .write(true)
@@ -267,7 +276,8 @@ impl Budget<'_> {
             }
             file.write_all(&buf[..n]).map_err(|e| io(entry, e))?;
         }
-        file.sync_all().map_err(|e| io(entry, e))
+        // Made durable all at once when the archive is done (see `unpack_within`).
+        Ok(())
     }
 }
 
@@ -324,6 +334,7 @@ pub fn unpack_within(
         entries: 0,
         bytes: 0,
         kinds: Default::default(),
+        made: Default::default(),
     };
     let file = std::fs::File::open(archive).map_err(|e| io("archive", e))?;
     match kind {
@@ -338,6 +349,9 @@ pub fn unpack_within(
     if budget.entries == 0 {
         return Err(ArchiveError::Corrupt("the archive holds no entries".into()));
     }
+    // One flush for every file and directory written, before the caller acknowledges the
+    // upload (an fsync per file cost ~1 ms each on a virtual disk).
+    lightsplat_core::fs::sync_tree(dest).map_err(|e| io("archive", e))?;
     Ok((budget.entries, budget.bytes))
 }
 
@@ -442,11 +456,8 @@ fn unpack_tar<R: Read>(reader: R, dest: &Path, budget: &mut Budget) -> Result<()
             continue;
         };
         budget.claim(&rel, kind == EntryType::Directory, &raw)?;
-        let target = dest.join(&rel);
-        if kind == EntryType::Directory {
-            std::fs::create_dir_all(&target).map_err(|e| io(&raw, e))?;
-        } else {
-            budget.write_file(&mut entry, &target, &raw)?;
+        if kind != EntryType::Directory {
+            budget.write_file(&mut entry, &dest.join(&rel), &raw)?;
         }
     }
     if next_name.is_some() {
@@ -545,11 +556,8 @@ fn unpack_zip(
             continue;
         };
         budget.claim(&rel, entry.is_dir(), &raw)?;
-        let target = dest.join(&rel);
-        if entry.is_dir() {
-            std::fs::create_dir_all(&target).map_err(|e| io(&raw, e))?;
-        } else {
-            budget.write_file(&mut entry, &target, &raw)?;
+        if !entry.is_dir() {
+            budget.write_file(&mut entry, &dest.join(&rel), &raw)?;
         }
     }
     Ok(())
@@ -775,6 +783,48 @@ mod tests {
             ("scene/a.txt", b"hello", tar::EntryType::Regular),
         ]);
         assert_eq!(unpack_bytes(&t, LIMITS).unwrap(), (2, 5));
+    }
+
+    /// The 200 001-directory upload that kept the server busy for minutes: directory entries
+    /// cost no disk work now (only the directories files go into are made), so an archive of
+    /// empty directories leaves nothing on disk, and clashes with them are still found.
+    #[test]
+    fn directory_entries_make_no_directories_until_a_file_goes_in() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.tar");
+        let mut b = tar::Builder::new(Vec::new());
+        for i in 0..20_000 {
+            let mut h = tar::Header::new_gnu();
+            h.set_entry_type(tar::EntryType::Directory);
+            h.set_size(0);
+            h.set_mode(0o755);
+            b.append_data(&mut h, format!("d{i}/"), &[][..]).unwrap();
+        }
+        let mut h = tar::Header::new_gnu();
+        h.set_size(2);
+        h.set_mode(0o644);
+        b.append_data(&mut h, "d7/deep/f.txt", &b"hi"[..]).unwrap();
+        std::fs::write(&path, b.into_inner().unwrap()).unwrap();
+        let dest = dir.path().join("out");
+        std::fs::create_dir(&dest).unwrap();
+        let limits = ArchiveLimits {
+            max_entries: 30_000,
+            max_unpacked_bytes: 1 << 20,
+        };
+        assert_eq!(unpack(&path, &dest, limits).unwrap(), (20_001, 2));
+        let made: Vec<_> = std::fs::read_dir(&dest)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(made, vec![std::ffi::OsString::from("d7")]);
+        assert_eq!(std::fs::read(dest.join("d7/deep/f.txt")).unwrap(), b"hi");
+
+        // A file under a name an earlier directory entry took is still refused.
+        let t = tar_with(&[
+            ("x/", b"", tar::EntryType::Directory),
+            ("x", b"1", tar::EntryType::Regular),
+        ]);
+        refused_with(unpack_bytes(&t, LIMITS), "directory of this name");
     }
 
     #[test]

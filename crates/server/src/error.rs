@@ -41,6 +41,13 @@ pub enum ApiError {
     #[error("{0}")]
     TooLarge(String),
     #[error("{0}")]
+    UriTooLong(String),
+    #[error("{0}")]
+    HeadersTooLarge(String),
+    /// The request ran past `--request-timeout`.
+    #[error("{0}")]
+    Timeout(String),
+    #[error("{0}")]
     UnsupportedMediaType(String),
     /// Query and scene disagree on the embedding dimension.
     #[error("{0}")]
@@ -69,6 +76,9 @@ pub enum ApiError {
     /// A bug or an unexpected I/O failure on the server's side.
     #[error("internal error: {0}")]
     Internal(String),
+    /// Any other status a framework layer answered with (see `envelope`).
+    #[error("{message}")]
+    Http { status: StatusCode, message: String },
 }
 
 #[derive(Serialize)]
@@ -93,6 +103,9 @@ impl ApiError {
                 StatusCode::CONFLICT
             }
             ApiError::TooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
+            ApiError::UriTooLong(_) => StatusCode::URI_TOO_LONG,
+            ApiError::HeadersTooLarge(_) => StatusCode::REQUEST_HEADER_FIELDS_TOO_LARGE,
+            ApiError::Timeout(_) => StatusCode::REQUEST_TIMEOUT,
             ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             ApiError::DimensionMismatch(_)
             | ApiError::EncoderMismatch(_)
@@ -104,6 +117,7 @@ impl ApiError {
                 StatusCode::SERVICE_UNAVAILABLE
             }
             ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
+            ApiError::Http { status, .. } => *status,
         }
     }
 
@@ -120,6 +134,9 @@ impl ApiError {
             ApiError::Conflict(_) => "conflict",
             ApiError::EmptyField(_) => "empty_field",
             ApiError::TooLarge(_) => "too_large",
+            ApiError::UriTooLong(_) => "uri_too_long",
+            ApiError::HeadersTooLarge(_) => "headers_too_large",
+            ApiError::Timeout(_) => "timeout",
             ApiError::UnsupportedMediaType(_) => "unsupported_media_type",
             ApiError::DimensionMismatch(_) => "dimension_mismatch",
             ApiError::EncoderMismatch(_) => "encoder_mismatch",
@@ -130,6 +147,7 @@ impl ApiError {
             ApiError::EncoderUnavailable(_) => "encoder_unavailable",
             ApiError::ShuttingDown => "shutting_down",
             ApiError::Internal(_) => "internal",
+            ApiError::Http { .. } => "http_error",
         }
     }
 }

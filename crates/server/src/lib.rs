@@ -10,6 +10,7 @@
 pub mod api;
 pub mod archive;
 pub mod edits;
+pub mod envelope;
 pub mod error;
 pub mod jobs;
 pub mod listen;
@@ -333,6 +334,7 @@ impl Server {
             api_key,
             max_upload: config.max_upload,
             heavy: api::HeavyGate::new(api::HEAVY_AT_ONCE, api::HEAVY_PENDING_MAX),
+            unpacking: Arc::new(tokio::sync::Semaphore::new(api::UNPACK_AT_ONCE)),
         });
         let served = runtime.block_on(async {
             let listener = tokio::net::TcpListener::bind(&config.addr)
@@ -348,6 +350,8 @@ impl Server {
             if !config.cors_origins.is_empty() {
                 app = app.layer(cors_layer(&config.cors_origins)?);
             }
+            // Outermost: the head limits and the JSON shape cover every layer's answers.
+            let app = app.layer(axum::middleware::from_fn(envelope::json_errors));
             {
                 use std::io::Write;
                 let mut out = std::io::stdout().lock();

@@ -41,7 +41,8 @@ pub async fn serve(
     builder
         .http1()
         .timer(TokioTimer::new())
-        .header_read_timeout(limits.header_timeout);
+        .header_read_timeout(limits.header_timeout)
+        .max_headers(crate::envelope::HYPER_MAX_HEADERS);
     builder
         .http2()
         .timer(TokioTimer::new())

@@ -99,26 +99,29 @@ pub fn read_segmentation(path: &Path, level: usize) -> Result<LevelMap, SceneErr
         &[4, h, w] => (to_usize(path, h)?, to_usize(path, w)?),
         s => return Err(bad(format!("expected shape (4, H, W), found {s:?}"))),
     };
-    let all = read_ids(path, &info)?;
     let plane = h * w; // fits: 4·h·w elements are in the file
+                       // One pass over the file keeps only the level asked for (4 bytes a pixel): holding all four
+                       // levels as read, then as ids, cost ~50 bytes a pixel (1.4 GB for 4000×3000 views).
+    let mut ids = Vec::with_capacity(plane);
     let mut level_max = [-1i64; LEVELS];
-    for (l, m) in level_max.iter_mut().enumerate() {
-        let ids = all.get(l * plane..(l + 1) * plane).unwrap_or_default();
-        *m = ids.iter().copied().max().map_or(-1, i64::from);
-    }
+    visit_ids(path, &info, |i, id| {
+        let l = i.checked_div(plane).unwrap_or(LEVELS);
+        if let Some(m) = level_max.get_mut(l) {
+            *m = (*m).max(i64::from(id));
+        }
+        if l == level {
+            ids.push(id);
+        }
+    })?;
     let below = |l: usize| {
         level_max
             .get(..l)
             .and_then(|s| s.iter().copied().max())
             .unwrap_or(-1)
     };
-    // Ids fit in i32 (checked in read_ids), so these do in u32.
+    // Ids fit in i32 (checked in visit_ids), so these do in u32.
     let start = (below(level) + 1) as u32;
     let end = (level + 1 < LEVELS).then(|| (below(level + 1) + 1) as u32);
-    let ids = all
-        .get(level * plane..(level + 1) * plane)
-        .unwrap_or_default()
-        .to_vec();
     if let Some(&low) = ids.iter().filter(|&&v| v >= 0).min() {
         if (low as u32) < start {
             return Err(bad(format!(
@@ -138,27 +141,25 @@ pub fn read_segmentation(path: &Path, level: usize) -> Result<LevelMap, SceneErr
     })
 }
 
-/// All values converted to i32 ids, rejecting non-integers, NaN and negatives other than -1.
-fn read_ids(path: &Path, info: &NpyInfo) -> Result<Vec<i32>, SceneError> {
-    fn conv<T: Copy + Into<f64>>(path: &Path, v: Vec<T>) -> Result<Vec<i32>, SceneError> {
-        v.into_iter()
-            .enumerate()
-            .map(|(i, x)| id_of(path, i, x.into()))
-            .collect()
-    }
+/// Every value as an i32 id with its element index, rejecting non-integers, NaN and negatives
+/// other than -1.
+fn visit_ids(
+    path: &Path,
+    info: &NpyInfo,
+    mut visit: impl FnMut(usize, i32),
+) -> Result<(), SceneError> {
+    // Element indices fit in usize: the file holds every element.
+    let mut take = |i: u64, v: f64| {
+        visit(i as usize, id_of(path, i as usize, v)?);
+        Ok(())
+    };
     match info.scalar {
-        Scalar::F32 => conv(path, npy::read_data::<f32>(path, info)?),
-        Scalar::F64 => conv(path, npy::read_data::<f64>(path, info)?),
-        Scalar::I16 => conv(path, npy::read_data::<i16>(path, info)?),
-        Scalar::I32 => conv(path, npy::read_data::<i32>(path, info)?),
+        Scalar::F32 => npy::for_each::<f32>(path, info, |i, x| take(i, x.into())),
+        Scalar::F64 => npy::for_each::<f64>(path, info, &mut take),
+        Scalar::I16 => npy::for_each::<i16>(path, info, |i, x| take(i, x.into())),
+        Scalar::I32 => npy::for_each::<i32>(path, info, |i, x| take(i, x.into())),
         // i64 → f64 is exact for every valid id (< 2^31); larger values fail the range check.
-        Scalar::I64 => conv(
-            path,
-            npy::read_data::<i64>(path, info)?
-                .into_iter()
-                .map(|x| x as f64)
-                .collect(),
-        ),
+        Scalar::I64 => npy::for_each::<i64>(path, info, |i, x| take(i, x as f64)),
     }
 }
 

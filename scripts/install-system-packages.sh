@@ -4,7 +4,8 @@
 # is built by the steps CI exercises.
 #   scripts/install-system-packages.sh build     # building and testing: python3 + pip + venv (fetching ONNX Runtime, CLIP),
 #                                                # ca-certificates, Mesa >= 25 lavapipe (software Vulkan),
-#                                                # Node + npm (the web viewer), Chromium + chromedriver (its tests)
+#                                                # Node + npm (the web viewer), Chromium + chromedriver (its tests),
+#                                                # strace (the durability test)
 #   scripts/install-system-packages.sh runtime   # running the server image: ca-certificates, curl (health
 #                                                # check), Mesa >= 25 lavapipe for hosts without a GPU
 # Mesa comes from bookworm-backports: bookworm's Mesa 22.3 silently truncates shader loops after
@@ -25,6 +26,8 @@ case "$role" in
     have_cmd npm || need+=(npm)
     have_cmd chromium || need+=(chromium)
     have_cmd chromedriver || need+=(chromium-driver)
+    # The durability test traces the server's fsyncs and renames.
+    have_cmd strace || need+=(strace)
     ;;
   runtime)
     [ -e /etc/ssl/certs/ca-certificates.crt ] || need+=(ca-certificates)

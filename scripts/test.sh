@@ -5,7 +5,8 @@
 # the text-encoder tests require the ONNX Runtime library setup.sh fetched, and the GPU tests a
 # Vulkan adapter (setup.sh installs Mesa 25's lavapipe where there is no GPU), and the PLY
 # readability tests Python's plyfile (setup.sh makes a venv with it), and the browser test
-# headless Chromium, node and web/node_modules (setup.sh installs them and builds the viewer).
+# headless Chromium, node and web/node_modules (setup.sh installs them and builds the viewer),
+# and the durability test strace (setup.sh installs it).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -14,6 +15,7 @@ export REQUIRE_ORT="${REQUIRE_ORT:-1}"
 export REQUIRE_GPU="${REQUIRE_GPU:-1}"
 export REQUIRE_PLYFILE="${REQUIRE_PLYFILE:-1}"
 export REQUIRE_BROWSER="${REQUIRE_BROWSER:-1}"
+export REQUIRE_STRACE="${REQUIRE_STRACE:-1}"
 export WGPU_BACKEND="${WGPU_BACKEND:-vulkan}"
 log=$(mktemp)
 trap 'rm -f "$log"' EXIT

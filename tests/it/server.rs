@@ -2270,3 +2270,182 @@ fn framework_errors_are_json_with_their_status() {
     );
     s.stop();
 }
+
+/// The lines of an `strace -f -y` log, with helpers to find a call's first line.
+struct Trace(Vec<String>);
+
+impl Trace {
+    /// The first line at or after `from` that contains every one of `needles`.
+    fn find(&self, from: usize, needles: &[&str]) -> Option<usize> {
+        (from..self.0.len()).find(|&i| needles.iter().all(|n| self.0[i].contains(n)))
+    }
+
+    fn must(&self, from: usize, needles: &[&str], what: &str) -> usize {
+        self.find(from, needles).unwrap_or_else(|| {
+            panic!(
+                "{what}: no {needles:?} after line {from} in the trace:\n{}",
+                self.0
+                    .iter()
+                    .filter(|l| !l.contains("<socket:") && !l.contains("<pipe:"))
+                    .take(200)
+                    .cloned()
+                    .collect::<Vec<_>>()
+                    .join("\n")
+            )
+        })
+    }
+}
+
+/// README's claim that an acknowledged scene survives a power cut, checked on the system calls
+/// the server makes (`strace`): before the 202 the unpacked files are flushed (syncfs), the
+/// staged folder renamed into the scene and both directories fsynced, the new scene directory
+/// fsynced into `scenes/`, and scene.json fsynced before its rename; after the job, the field's
+/// files are fsynced before they are renamed, its folder fsynced into the scene, and only then
+/// is the record marked ready.
+#[test]
+fn an_acknowledged_scene_reaches_the_disk_before_its_202() {
+    let strace = Command::new("strace").arg("-V").output();
+    if !strace.is_ok_and(|o| o.status.success()) {
+        lightsplat_testkit::skip_or_fail::<()>(
+            "REQUIRE_STRACE",
+            "durability trace",
+            "strace is not installed (scripts/setup.sh installs it)",
+        );
+        return;
+    }
+    let Some(encoder) = lightsplat_text::test_encoder_or_skip("durability trace") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = tmp.path().join("room");
+    let spec = SynthSpec {
+        gaussians: 5_000,
+        views: 4,
+        width: 64,
+        height: 48,
+        images: false,
+        ..SynthSpec::preset(SynthPreset::Tiny, 5)
+    };
+    synth::generate(&scene, &spec, &encoder, &|_, _, _| {}).unwrap();
+    let data = tmp.path().join("data");
+    let log = tmp.path().join("strace.log");
+    let mut child = Command::new("strace")
+        .args(["-f", "-y", "-s", "40", "-o"])
+        .arg(&log)
+        .args([
+            "-e",
+            "trace=fsync,fdatasync,syncfs,rename,renameat,renameat2,mkdir,mkdirat,write,writev,sendto,sendmsg",
+            env!("CARGO_BIN_EXE_lightsplat"),
+            "serve",
+            "--addr",
+            "127.0.0.1:0",
+            "--data",
+        ])
+        .arg(&data)
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("start strace");
+    let stdout = child.stdout.take().expect("stdout");
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if let Some(addr) = line.strip_prefix("listening on ") {
+                let _ = tx.send(addr.to_string());
+            }
+        }
+    });
+    let base = rx
+        .recv_timeout(Duration::from_secs(120))
+        .expect("the traced server printed its address");
+    let s = Server { child, base };
+    let c = client();
+    let id = accepted_id(upload(&c, &s, tar_gz(&scene), "?noise=5"));
+    wait_status(&c, &s, &id, "ready");
+    // strace's own SIGKILL does not reach the traced server: stop it by its data directory.
+    let _ = Command::new("pkill")
+        .arg("-f")
+        .arg(data.to_str().unwrap())
+        .status();
+    drop(s);
+
+    let text = std::fs::read_to_string(&log).unwrap();
+    let t = Trace(text.lines().map(str::to_string).collect());
+    let d = data.to_str().unwrap();
+    let staging = format!("{d}/staging/{id}");
+    let scene_dir = format!("{d}/scenes/{id}");
+    let scenes_fd = format!("<{d}/scenes>");
+    let scene_fd = format!("<{scene_dir}>");
+    let accepted = t.must(0, &["HTTP/1.1 202"], "the 202");
+
+    let flushed = t.must(
+        0,
+        &["syncfs(", &format!("<{staging}>")],
+        "unpacked files flushed",
+    );
+    let moved = t.must(
+        flushed,
+        &[
+            "rename",
+            &format!("\"{staging}\""),
+            &format!("\"{scene_dir}/input\""),
+        ],
+        "staged folder moved into the scene",
+    );
+    let input_synced = t.must(moved, &["fsync(", &scene_fd], "scene directory fsynced");
+    let made_synced = t.must(
+        0,
+        &["fsync(", &scenes_fd],
+        "scene directory fsynced into scenes/",
+    );
+    let record_tmp = t.must(
+        moved,
+        &["fsync(", &format!("{scene_dir}/.scene.json.tmp")],
+        "record fsynced",
+    );
+    let record = t.must(
+        record_tmp,
+        &["rename", &format!("\"{scene_dir}/scene.json\"")],
+        "record renamed",
+    );
+    let record_synced = t.must(record, &["fsync(", &scene_fd], "record's directory fsynced");
+    for (line, what) in [
+        (flushed, "syncfs"),
+        (moved, "rename of the staged folder"),
+        (input_synced, "fsync of the scene directory"),
+        (made_synced, "fsync of scenes/"),
+        (record_synced, "fsync after scene.json"),
+    ] {
+        assert!(
+            line < accepted,
+            "{what} (line {line}) after the 202 (line {accepted})"
+        );
+    }
+
+    // The field: each file fsynced before its rename, the folder fsynced into the scene, and
+    // the ready record written after both files.
+    let field = format!("{scene_dir}/field");
+    let made = t.must(
+        accepted,
+        &["mkdir", &format!("\"{field}\"")],
+        "field folder made",
+    );
+    t.must(
+        made,
+        &["fsync(", &scene_fd],
+        "field folder fsynced into the scene",
+    );
+    let mut last = made;
+    for file in ["field.safetensors", "meta.json"] {
+        let synced = t.must(made, &["fsync(", &format!("{field}/.{file}.tmp")], file);
+        let renamed = t.must(synced, &["rename", &format!("\"{field}/{file}\"")], file);
+        t.must(renamed, &["fsync(", &format!("<{field}>")], file);
+        last = last.max(renamed);
+    }
+    t.must(
+        last,
+        &["rename", &format!("\"{scene_dir}/scene.json\"")],
+        "ready record after the field",
+    );
+}

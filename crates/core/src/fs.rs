@@ -47,6 +47,23 @@ pub fn sync_dir(dir: &Path) -> std::io::Result<()> {
     }
 }
 
+/// Creates `dir` (and its missing parents) and fsyncs the parent of each directory it made, so
+/// the new directories survive a power cut together with what is later written in them.
+pub fn create_dir_durable(dir: &Path) -> std::io::Result<()> {
+    let missing: Vec<&Path> = dir
+        .ancestors()
+        .take_while(|a| !a.as_os_str().is_empty() && !a.exists())
+        .collect();
+    std::fs::create_dir_all(dir)?;
+    for made in missing.iter().rev() {
+        match made.parent() {
+            Some(p) if !p.as_os_str().is_empty() => sync_dir(p)?,
+            _ => sync_dir(Path::new("."))?,
+        }
+    }
+    Ok(())
+}
+
 /// Renames `from` to `to` and fsyncs both parents, so the move is durable once this returns.
 pub fn rename_durable(from: &Path, to: &Path) -> std::io::Result<()> {
     std::fs::rename(from, to)?;

@@ -1406,7 +1406,9 @@ async fn download_splat(
                 let tmp = target.with_extension(format!("tmp-{}", store::new_id()));
                 let written = lightsplat_core::edit::write_splat(&ply, &tmp);
                 let renamed = written.map_err(ApiError::from).and_then(|_| {
-                    std::fs::rename(&tmp, &target).map_err(|e| {
+                    // A cache, but one a client trusts once it exists: its bytes were
+                    // fsynced by write_splat, and the name is made durable with them.
+                    lightsplat_core::fs::rename_durable(&tmp, &target).map_err(|e| {
                         ApiError::Internal(format!("keeping {}: {e}", target.display()))
                     })
                 });

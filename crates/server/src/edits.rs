@@ -315,7 +315,7 @@ impl Service {
                 .map_err(|e| ApiError::Internal(e.to_string()))?;
             lightsplat_core::fs::write_atomic(&tmp.join("edit.json"), &json)
                 .map_err(|e| ApiError::Internal(format!("writing edit.json: {e}")))?;
-            std::fs::create_dir_all(dir.parent().unwrap_or(&dir))
+            lightsplat_core::fs::create_dir_durable(dir.parent().unwrap_or(&dir))
                 .map_err(|e| ApiError::Internal(format!("storing the edit: {e}")))?;
             lightsplat_core::fs::rename_durable(&tmp, &dir)
                 .map_err(|e| ApiError::Internal(format!("storing the edit: {e}")))?;

@@ -446,7 +446,9 @@ impl Service {
         acknowledged: bool,
     ) -> Result<SceneRecord, ApiError> {
         let dir = self.store.scene_dir(id);
-        std::fs::create_dir_all(&dir).map_err(|e| internal("creating the scene directory", e))?;
+        // Durable before the 202: the new scene directory is fsynced into `scenes/` too.
+        lightsplat_core::fs::create_dir_durable(&dir)
+            .map_err(|e| internal("creating the scene directory", e))?;
         lightsplat_core::fs::rename_durable(input, &self.store.input_dir(id))
             .map_err(|e| internal("moving the staged scene", e))?;
         let now = store::now();

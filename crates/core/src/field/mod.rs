@@ -128,9 +128,11 @@ fn le_bytes<T: bytemuck::Pod>(v: &[T]) -> &[u8] {
 }
 
 impl Field {
-    /// Writes `field.safetensors` and `meta.json` into `dir` (created if needed).
+    /// Writes `field.safetensors` and `meta.json` into `dir` (created if needed), durably: the
+    /// files are fsynced and renamed into place, and a directory made here is fsynced into its
+    /// parent.
     pub fn save(&self, dir: &Path, meta: &FieldMeta) -> Result<(), FieldError> {
-        std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+        crate::fs::create_dir_durable(dir).map_err(io_err(dir))?;
         let path = dir.join(FIELD_FILE);
         let c = self.n_clusters();
         let m = self.masks.view.len();

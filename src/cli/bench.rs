@@ -225,16 +225,26 @@ pub fn run(a: BenchArgs, quiet: bool) -> Result<()> {
         rng_state ^= rng_state << 17;
         (rng_state >> 40) as f32 / (1u64 << 24) as f32 - 0.5
     };
+    // Both ways, on the same queries: the scan (`lightsplat select`, one query) and the
+    // cluster index the server builds once per scene (its build time printed apart).
     let mut times = Vec::new();
+    let mut indexed_times = Vec::new();
+    let started = std::time::Instant::now();
+    let index = query::ClusterIndex::build(&field);
+    let index_ms = started.elapsed().as_secs_f64() * 1e3;
     if field.cluster_sizes.iter().any(|&s| s > 0) {
         for _ in 0..2000 {
             let q: Vec<f32> = (0..field.dim).map(|_| next()).collect();
             let t = std::time::Instant::now();
             std::hint::black_box(query::select(&field, &q, SelectMode::Top1)?);
             times.push(t.elapsed().as_secs_f64() * 1e3);
+            let t = std::time::Instant::now();
+            std::hint::black_box(query::select_indexed(&field, &index, &q, SelectMode::Top1)?);
+            indexed_times.push(t.elapsed().as_secs_f64() * 1e3);
         }
     }
     let (select_median, select_p99) = median_p99(&times);
+    let (indexed_median, indexed_p99) = median_p99(&indexed_times);
     let c = &report.counts;
     println!(
         "scene: {} ({} Gaussians, {} views at {}x{}); medians over {} runs",
@@ -284,6 +294,13 @@ pub fn run(a: BenchArgs, quiet: bool) -> Result<()> {
         select_median,
         select_p99,
         times.len()
+    );
+    println!(
+        "  select, cluster index  median {:.4} ms, p99 {:.4} ms (the server's way; index built in {:.2} ms, {} bytes)",
+        indexed_median,
+        indexed_p99,
+        index_ms,
+        index.bytes()
     );
     bench_text(a.model.as_deref(), &a.query, a.text_runs)
 }

@@ -152,8 +152,82 @@ pub fn cluster_scores(field: &Field, query: &[f32]) -> Result<Vec<f32>, QueryErr
         .collect())
 }
 
-/// Selects Gaussians for a query embedding.
+/// Each cluster's Gaussians, ascending, in one array (compressed rows): a selection copies its
+/// clusters' rows instead of scanning every Gaussian's id. 4 bytes per assigned Gaussian plus 4
+/// per cluster; built once per resident scene, on its first selection.
+#[derive(Debug, Clone, Default)]
+pub struct ClusterIndex {
+    /// `offsets[c]..offsets[c + 1]` is cluster c's range of `members`.
+    offsets: Vec<u32>,
+    members: Vec<u32>,
+}
+
+impl ClusterIndex {
+    /// A counting sort of the Gaussians by cluster id: O(N), one pass to count, one to place.
+    pub fn build(field: &Field) -> Self {
+        let clusters = field.n_clusters();
+        let mut offsets = vec![0u32; clusters + 1];
+        for &id in &field.cluster_ids {
+            if let Some(slot) = offsets
+                .get_mut(id as usize + 1)
+                .filter(|_| id != NO_CLUSTER)
+            {
+                *slot += 1;
+            }
+        }
+        for c in 0..clusters {
+            offsets[c + 1] += offsets[c];
+        }
+        let mut next = offsets.clone();
+        let mut members = vec![0u32; offsets[clusters] as usize];
+        for (i, &id) in field.cluster_ids.iter().enumerate() {
+            if id == NO_CLUSTER {
+                continue;
+            }
+            if let Some(at) = next.get_mut(id as usize) {
+                members[*at as usize] = i as u32;
+                *at += 1;
+            }
+        }
+        ClusterIndex { offsets, members }
+    }
+
+    /// Cluster `c`'s Gaussians, ascending (empty for an unknown cluster).
+    pub fn members(&self, c: usize) -> &[u32] {
+        match (self.offsets.get(c), self.offsets.get(c + 1)) {
+            (Some(&a), Some(&b)) => &self.members[a as usize..b as usize],
+            _ => &[],
+        }
+    }
+
+    pub fn bytes(&self) -> usize {
+        (self.offsets.len() + self.members.len()) * 4
+    }
+}
+
+/// Selects Gaussians for a query embedding (a scan of every Gaussian's cluster id; for one
+/// query that is as cheap as building a [`ClusterIndex`]).
 pub fn select(field: &Field, query: &[f32], mode: SelectMode) -> Result<Selection, QueryError> {
+    select_with(field, None, query, mode)
+}
+
+/// [`select`] answered from `index` (built from the same field): the same selection, in time
+/// proportional to the clusters' sizes instead of the scene's.
+pub fn select_indexed(
+    field: &Field,
+    index: &ClusterIndex,
+    query: &[f32],
+    mode: SelectMode,
+) -> Result<Selection, QueryError> {
+    select_with(field, Some(index), query, mode)
+}
+
+fn select_with(
+    field: &Field,
+    index: Option<&ClusterIndex>,
+    query: &[f32],
+    mode: SelectMode,
+) -> Result<Selection, QueryError> {
     if let SelectMode::Multi { delta } = mode {
         if !(delta.is_finite() && delta >= 0.0) {
             return Err(QueryError::BadDelta(delta));
@@ -179,17 +253,22 @@ pub fn select(field: &Field, query: &[f32], mode: SelectMode) -> Result<Selectio
             .take_while(|&(_, s)| s >= best - delta)
             .collect(),
     };
-    let mut wanted = vec![false; field.n_clusters()];
-    for &(c, _) in &chosen {
-        wanted[c] = true;
-    }
-    let indices = field
-        .cluster_ids
-        .iter()
-        .enumerate()
-        .filter(|&(_, &id)| id != NO_CLUSTER && wanted[id as usize])
-        .map(|(i, _)| i as u32)
-        .collect();
+    let indices = match index {
+        Some(index) => gather(index, &chosen, field.n_gaussians()),
+        None => {
+            let mut wanted = vec![false; field.n_clusters()];
+            for &(c, _) in &chosen {
+                wanted[c] = true;
+            }
+            field
+                .cluster_ids
+                .iter()
+                .enumerate()
+                .filter(|&(_, &id)| id != NO_CLUSTER && wanted[id as usize])
+                .map(|(i, _)| i as u32)
+                .collect()
+        }
+    };
     let clusters = chosen
         .into_iter()
         .map(|(c, score)| ScoredCluster {
@@ -199,6 +278,33 @@ pub fn select(field: &Field, query: &[f32], mode: SelectMode) -> Result<Selectio
         })
         .collect();
     Ok(Selection { clusters, indices })
+}
+
+/// The chosen clusters' Gaussians, ascending. One cluster is its row as it is; several are
+/// disjoint rows, put in order through a bitmap of the scene (N/64 words and one pass over
+/// them, rather than sorting).
+fn gather(index: &ClusterIndex, chosen: &[(usize, f32)], n_gaussians: usize) -> Vec<u32> {
+    if let [(c, _)] = chosen {
+        return index.members(*c).to_vec();
+    }
+    let total: usize = chosen.iter().map(|&(c, _)| index.members(c).len()).sum();
+    let mut words = vec![0u64; n_gaussians.div_ceil(64)];
+    for &(c, _) in chosen {
+        for &i in index.members(c) {
+            if let Some(w) = words.get_mut(i as usize / 64) {
+                *w |= 1 << (i % 64);
+            }
+        }
+    }
+    let mut out = Vec::with_capacity(total);
+    for (w, &bits) in words.iter().enumerate() {
+        let mut rest = bits;
+        while rest != 0 {
+            out.push((w * 64) as u32 + rest.trailing_zeros());
+            rest &= rest - 1;
+        }
+    }
+    out
 }
 
 /// A text query is implausible for the scene's feature space when its best cluster scores
@@ -461,6 +567,74 @@ mod tests {
 
     fn scores(best: f32, median: f32) -> ScoreSummary {
         ScoreSummary { best, median }
+    }
+
+    /// A field of `n` Gaussians over `clusters` random unit features, about a fifth unassigned.
+    fn random_field(n: usize, clusters: usize, dim: usize, seed: u64) -> Field {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let cluster_ids: Vec<u16> = (0..n)
+            .map(|_| {
+                if rng.random_bool(0.2) {
+                    NO_CLUSTER
+                } else {
+                    rng.random_range(0..clusters as u16)
+                }
+            })
+            .collect();
+        let mut cluster_sizes = vec![0u32; clusters];
+        for &id in &cluster_ids {
+            if id != NO_CLUSTER {
+                cluster_sizes[id as usize] += 1;
+            }
+        }
+        let mut cluster_features = Vec::with_capacity(clusters * dim);
+        for _ in 0..clusters {
+            let row: Vec<f32> = (0..dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let norm = row.iter().map(|v| v * v).sum::<f32>().sqrt();
+            cluster_features.extend(row.iter().map(|v| v / norm));
+        }
+        Field {
+            cluster_ids,
+            cluster_features,
+            dim,
+            cluster_sizes,
+            masks: Default::default(),
+        }
+    }
+
+    #[test]
+    fn indexed_selection_equals_the_scan_in_every_mode() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        for (n, clusters) in [(1, 1), (1000, 3), (50_000, 40), (70_001, 300)] {
+            let field = random_field(n, clusters, 16, n as u64);
+            let index = ClusterIndex::build(&field);
+            assert_eq!(
+                index.members.len(),
+                field
+                    .cluster_ids
+                    .iter()
+                    .filter(|&&c| c != NO_CLUSTER)
+                    .count()
+            );
+            for _ in 0..20 {
+                let q: Vec<f32> = (0..16).map(|_| rng.random_range(-1.0..1.0)).collect();
+                for mode in [
+                    SelectMode::Top1,
+                    SelectMode::Multi { delta: 0.05 },
+                    SelectMode::Multi { delta: 0.3 },
+                    SelectMode::Multi { delta: 2.0 },
+                ] {
+                    let scanned = select(&field, &q, mode).unwrap();
+                    let indexed = select_indexed(&field, &index, &q, mode).unwrap();
+                    assert_eq!(scanned, indexed, "n {n}, {clusters} clusters, {mode:?}");
+                }
+            }
+        }
+        // An unknown cluster has no members rather than a panic.
+        let field = random_field(10, 2, 4, 1);
+        assert!(ClusterIndex::build(&field).members(7).is_empty());
     }
 
     #[test]

@@ -48,6 +48,9 @@ pub struct Resident {
     pub ply: Option<PathBuf>,
     /// Loaded on first use. A failed load is not kept: the next request tries again.
     render: Mutex<Option<Arc<RenderData>>>,
+    /// Each cluster's Gaussians, built on the first selection (4 bytes per assigned Gaussian):
+    /// a selection then copies its clusters' rows instead of scanning every id.
+    cluster_index: std::sync::OnceLock<query::ClusterIndex>,
 }
 
 pub struct RenderData {
@@ -73,7 +76,14 @@ impl Resident {
             meta,
             ply: None,
             render: Mutex::new(None),
+            cluster_index: std::sync::OnceLock::new(),
         }
+    }
+
+    /// The cluster index, built now if this is the first selection.
+    pub fn cluster_index(&self) -> &query::ClusterIndex {
+        self.cluster_index
+            .get_or_init(|| query::ClusterIndex::build(&self.field))
     }
 
     /// An edit: its field, and its PLY rendered with the scene's cameras.
@@ -85,7 +95,9 @@ impl Resident {
     }
 
     pub fn bytes(&self) -> usize {
-        self.field.resident_bytes() + self.render.lock().as_ref().map_or(0, |r| r.bytes())
+        self.field.resident_bytes()
+            + self.render.lock().as_ref().map_or(0, |r| r.bytes())
+            + self.cluster_index.get().map_or(0, |i| i.bytes())
     }
 }
 
@@ -722,7 +734,7 @@ impl Service {
         text: &TextOptions,
     ) -> Result<Answer<Selection>, ApiError> {
         let (q, encoder) = self.embedding(&resident, input, text)?;
-        let selection = query::select(&resident.field, &q, mode)?;
+        let selection = query::select_indexed(&resident.field, resident.cluster_index(), &q, mode)?;
         let warning = Self::check_text(&resident, encoder, &q, text)?;
         Ok(Answer {
             encoder: encoder.map(|e| e.identity.clone()),

@@ -63,6 +63,16 @@ impl std::fmt::Debug for NpyInfo {
 pub fn read_info(path: &Path) -> Result<NpyInfo, SceneError> {
     let mut f = File::open(path).map_err(|e| SceneError::io(path, e))?;
     let file_len = f.metadata().map_err(|e| SceneError::io(path, e))?.len();
+    read_info_from_reader(path, &mut f, file_len)
+}
+
+/// [`read_info`] on an open reader at the start of an array whose total length is `file_len`;
+/// leaves it at the first data byte. `path` only names the input in errors.
+pub fn read_info_from_reader(
+    path: &Path,
+    f: &mut impl Read,
+    file_len: u64,
+) -> Result<NpyInfo, SceneError> {
     let bad = |m: String| SceneError::malformed(path, m);
 
     let mut pre = [0u8; 8];
@@ -181,17 +191,44 @@ pub fn read_data<T: npyz::Deserialize>(path: &Path, info: &NpyInfo) -> Result<Ve
     let mut f = File::open(path).map_err(|e| SceneError::io(path, e))?;
     f.seek(SeekFrom::Start(info.data_offset))
         .map_err(|e| SceneError::io(path, e))?;
-    NpyFile::with_header(info.header.clone(), BufReader::new(f))
+    read_data_from_reader(path, BufReader::new(f), info)
+}
+
+/// [`read_data`] from a reader at the first data byte (where [`read_info_from_reader`] left it).
+pub fn read_data_from_reader<T: npyz::Deserialize>(
+    path: &Path,
+    reader: impl Read,
+    info: &NpyInfo,
+) -> Result<Vec<T>, SceneError> {
+    NpyFile::with_header(info.header.clone(), reader)
         .into_vec::<T>()
         .map_err(|e| SceneError::malformed(path, format!("reading {} data: {e}", info.descr)))
 }
 
+/// Opens `path` for one of the `*_from_reader` readers: the file and its length.
+fn open(path: &Path) -> Result<(BufReader<File>, u64), SceneError> {
+    let f = File::open(path).map_err(|e| SceneError::io(path, e))?;
+    let len = f.metadata().map_err(|e| SceneError::io(path, e))?.len();
+    Ok((BufReader::new(f), len))
+}
+
 /// Reads a whole array of any float dtype (`<f4`, `<f8`) as `f32`, with its shape.
 pub fn read_f32(path: &Path) -> Result<(Vec<u64>, Vec<f32>), SceneError> {
-    let info = read_info(path)?;
+    let (mut f, len) = open(path)?;
+    read_f32_from_reader(path, &mut f, len)
+}
+
+/// [`read_f32`] from an open reader at the start of an array whose total length is `len`;
+/// `path` only names the input in errors.
+pub fn read_f32_from_reader(
+    path: &Path,
+    reader: &mut impl Read,
+    len: u64,
+) -> Result<(Vec<u64>, Vec<f32>), SceneError> {
+    let info = read_info_from_reader(path, reader, len)?;
     let data = match info.scalar {
-        Scalar::F32 => read_data::<f32>(path, &info)?,
-        Scalar::F64 => read_data::<f64>(path, &info)?
+        Scalar::F32 => read_data_from_reader::<f32>(path, reader, &info)?,
+        Scalar::F64 => read_data_from_reader::<f64>(path, reader, &info)?
             .into_iter()
             .map(|v| v as f32)
             .collect(),
@@ -207,14 +244,25 @@ pub fn read_f32(path: &Path) -> Result<(Vec<u64>, Vec<f32>), SceneError> {
 
 /// Reads a whole array of any integer dtype (`<i2`, `<i4`, `<i8`) as `i32`, with its shape.
 pub fn read_i32(path: &Path) -> Result<(Vec<u64>, Vec<i32>), SceneError> {
-    let info = read_info(path)?;
+    let (mut f, len) = open(path)?;
+    read_i32_from_reader(path, &mut f, len)
+}
+
+/// [`read_i32`] from an open reader at the start of an array whose total length is `len`;
+/// `path` only names the input in errors.
+pub fn read_i32_from_reader(
+    path: &Path,
+    reader: &mut impl Read,
+    len: u64,
+) -> Result<(Vec<u64>, Vec<i32>), SceneError> {
+    let info = read_info_from_reader(path, reader, len)?;
     let data = match info.scalar {
-        Scalar::I16 => read_data::<i16>(path, &info)?
+        Scalar::I16 => read_data_from_reader::<i16>(path, reader, &info)?
             .into_iter()
             .map(i32::from)
             .collect(),
-        Scalar::I32 => read_data::<i32>(path, &info)?,
-        Scalar::I64 => read_data::<i64>(path, &info)?
+        Scalar::I32 => read_data_from_reader::<i32>(path, reader, &info)?,
+        Scalar::I64 => read_data_from_reader::<i64>(path, reader, &info)?
             .into_iter()
             .map(|v| {
                 i32::try_from(v).map_err(|_| {

@@ -1764,3 +1764,41 @@ mod tests {
         assert!(OPENAPI_YAML.starts_with("openapi: 3.1"), "OpenAPI 3.1");
     }
 }
+
+/// The request parsers of the routes above, for the fuzz targets in `fuzz/` (not an API: no
+/// stability, no semantics beyond "bad input is an error, never a panic").
+#[doc(hidden)]
+pub mod fuzzing {
+    use super::*;
+
+    /// Parses `raw` as each route's query string (upload, select, render, export).
+    pub fn parse_query_strings(raw: &str) {
+        let raw = || Some(raw.to_string());
+        let _ = parse_upload_query(raw());
+        if let Ok(q) = parse_query::<SelectGet>(raw()) {
+            let _ = q.q.map(text_input);
+            let _ = mode_of(q.mode, q.delta);
+        }
+        let _ = parse_query::<RenderQuery>(raw());
+        if let Ok(q) = parse_query::<ExportQuery>(raw()) {
+            let _ = q.clusters.as_deref().map(comma_list);
+            let _ = q.classes.as_deref().map(comma_list);
+        }
+    }
+
+    /// Parses `body` as each route's JSON body (select, segment, edit, export).
+    pub fn parse_json_bodies(body: &[u8]) {
+        let body = Bytes::copy_from_slice(body);
+        let _ = parse_json::<SelectPost>(&body);
+        let _ = parse_json::<SegmentBody>(&body);
+        if let Ok(e) = parse_json::<EditBody>(&body) {
+            for op in &e.ops {
+                let _ = op.check();
+            }
+            let _ = parse_selection(&e.selection);
+        }
+        if let Ok(e) = parse_json::<ExportBody>(&body) {
+            let _ = e.selection.as_ref().map(parse_selection);
+        }
+    }
+}

@@ -5,7 +5,7 @@
 mod tests;
 
 use std::fs::File;
-use std::io::{BufReader, BufWriter, Write};
+use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -36,7 +36,15 @@ struct JsonCamera {
 /// `R_w2c = rotationᵀ`, `t = −R_w2c · position`, `cx = width/2`, `cy = height/2`.
 pub fn read_cameras_json(path: &Path) -> Result<Vec<Camera>, SceneError> {
     let file = File::open(path).map_err(|e| SceneError::io(path, e))?;
-    let raw: Vec<JsonCamera> = serde_json::from_reader(BufReader::new(file)).map_err(|e| {
+    read_cameras_json_from_reader(path, BufReader::new(file))
+}
+
+/// [`read_cameras_json`] from an open reader; `path` only names the input in errors.
+pub fn read_cameras_json_from_reader(
+    path: &Path,
+    reader: impl Read,
+) -> Result<Vec<Camera>, SceneError> {
+    let raw: Vec<JsonCamera> = serde_json::from_reader(reader).map_err(|e| {
         SceneError::malformed(path, format!("not a 3DGS cameras.json camera list: {e}"))
     })?;
     let mut cams = Vec::with_capacity(raw.len());

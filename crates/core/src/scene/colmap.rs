@@ -10,6 +10,8 @@ mod text;
 mod tests;
 
 use std::collections::HashMap;
+use std::fs::File;
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 
 use super::camera_check::{check_camera, check_unique_names};
@@ -48,15 +50,30 @@ pub fn find_colmap_files(sparse_dir: &Path) -> Result<ColmapFiles, SceneError> {
 /// Reads the model and returns one camera per image (name = image file stem) plus warnings.
 pub fn read_colmap(sparse_dir: &Path) -> Result<(Vec<Camera>, Vec<String>), SceneError> {
     let files = find_colmap_files(sparse_dir)?;
+    let open = |path: &Path| -> Result<(BufReader<File>, u64), SceneError> {
+        let f = File::open(path).map_err(|e| SceneError::io(path, e))?;
+        let len = f.metadata().map_err(|e| SceneError::io(path, e))?.len();
+        Ok((BufReader::new(f), len))
+    };
+    read_colmap_from_readers(&files, open(&files.cameras)?, open(&files.images)?)
+}
+
+/// [`read_colmap`] from open readers of the two files and their lengths, `(reader, len)`;
+/// `files` says whether they are binary and names them in errors.
+pub fn read_colmap_from_readers(
+    files: &ColmapFiles,
+    cameras: (impl BufRead, u64),
+    images: (impl BufRead, u64),
+) -> Result<(Vec<Camera>, Vec<String>), SceneError> {
     let (intrinsics, images) = if files.binary {
         (
-            binary::read_cameras(&files.cameras)?,
-            binary::read_images(&files.images)?,
+            binary::read_cameras(&files.cameras, cameras.0, cameras.1)?,
+            binary::read_images(&files.images, images.0, images.1)?,
         )
     } else {
         (
-            text::read_cameras(&files.cameras)?,
-            text::read_images(&files.images)?,
+            text::read_cameras(&files.cameras, cameras.0)?,
+            text::read_images(&files.images, images.0)?,
         )
     };
 

@@ -12,7 +12,7 @@ mod write;
 mod tests;
 
 use std::fs::File;
-use std::io::{BufReader, Read};
+use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 
 use super::{Gaussians, SceneError};
@@ -27,8 +27,17 @@ pub use write::{write_ply, RawGaussians};
 pub fn check_header(path: &Path) -> Result<usize, SceneError> {
     let file = File::open(path).map_err(|e| SceneError::io(path, e))?;
     let file_len = file.metadata().map_err(|e| SceneError::io(path, e))?.len();
-    let layout = header::read_layout(path, &mut BufReader::new(file), file_len)?;
-    Ok(layout.count)
+    check_header_from_reader(path, &mut BufReader::new(file), file_len)
+}
+
+/// [`check_header`] on an open reader whose total length (header and body) is `len`; `path`
+/// only names the input in errors.
+pub fn check_header_from_reader(
+    path: &Path,
+    reader: &mut impl BufRead,
+    len: u64,
+) -> Result<usize, SceneError> {
+    Ok(header::read_layout(path, reader, len)?.count)
 }
 
 /// `point_cloud.ply` at the scene root, else the highest-numbered
@@ -54,8 +63,19 @@ const CHUNK_BYTES: usize = 4 << 20;
 pub fn read_gaussians(path: &Path, with_sh: bool) -> Result<Gaussians, SceneError> {
     let file = File::open(path).map_err(|e| SceneError::io(path, e))?;
     let file_len = file.metadata().map_err(|e| SceneError::io(path, e))?.len();
-    let mut reader = BufReader::new(file);
-    let layout = header::read_layout(path, &mut reader, file_len)?;
+    read_gaussians_from_reader(path, &mut BufReader::new(file), file_len, with_sh)
+}
+
+/// [`read_gaussians`] from an open reader whose total length (header and body) is `len`: the
+/// vertex count is checked against `len` before anything is allocated. `path` only names the
+/// input in errors.
+pub fn read_gaussians_from_reader(
+    path: &Path,
+    reader: &mut impl BufRead,
+    len: u64,
+    with_sh: bool,
+) -> Result<Gaussians, SceneError> {
+    let layout = header::read_layout(path, reader, len)?;
 
     let n = layout.count;
     let deg = layout.sh_degree;
@@ -71,7 +91,7 @@ pub fn read_gaussians(path: &Path, with_sh: bool) -> Result<Gaussians, SceneErro
     };
 
     // Skip elements stored before `vertex` (rare, but legal PLY).
-    skip_bytes(path, &mut reader, layout.body_skip)?;
+    skip_bytes(path, reader, layout.body_skip)?;
 
     let rs = layout.record_size;
     let per_chunk = (CHUNK_BYTES / rs).max(1);

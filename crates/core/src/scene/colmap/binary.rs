@@ -3,7 +3,7 @@
 //! allocation failure.
 
 use std::fs::File;
-use std::io::{BufRead, BufReader, BufWriter, Read, Write};
+use std::io::{BufRead, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
 use super::{intrinsics_from_model, model_name, quaternion_from_rotation, Image, Intrinsics};
@@ -19,23 +19,22 @@ const POINT2D_BYTES: u64 = 24;
 const MAX_NAME_BYTES: usize = 4096;
 
 /// A bounds-checked little-endian cursor over a file.
-struct Bin {
+struct Bin<R> {
     path: PathBuf,
-    r: BufReader<File>,
+    r: R,
     pos: u64,
     len: u64,
 }
 
-impl Bin {
-    fn open(path: &Path) -> Result<Bin, SceneError> {
-        let f = File::open(path).map_err(|e| SceneError::io(path, e))?;
-        let len = f.metadata().map_err(|e| SceneError::io(path, e))?.len();
-        Ok(Bin {
+impl<R: BufRead> Bin<R> {
+    /// `len` is the reader's total length, against which every count is checked.
+    fn new(path: &Path, r: R, len: u64) -> Bin<R> {
+        Bin {
             path: path.to_path_buf(),
-            r: BufReader::new(f),
+            r,
             pos: 0,
             len,
-        })
+        }
     }
 
     fn left(&self) -> u64 {
@@ -151,8 +150,12 @@ fn param_count(model: i32) -> Option<usize> {
     }
 }
 
-pub(super) fn read_cameras(path: &Path) -> Result<Vec<Intrinsics>, SceneError> {
-    let mut b = Bin::open(path)?;
+pub(super) fn read_cameras(
+    path: &Path,
+    reader: impl BufRead,
+    len: u64,
+) -> Result<Vec<Intrinsics>, SceneError> {
+    let mut b = Bin::new(path, reader, len);
     let n = b.count("camera count", MIN_CAMERA_BYTES)?;
     let mut out = Vec::new();
     for i in 0..n {
@@ -186,8 +189,12 @@ pub(super) fn read_cameras(path: &Path) -> Result<Vec<Intrinsics>, SceneError> {
     Ok(out)
 }
 
-pub(super) fn read_images(path: &Path) -> Result<Vec<Image>, SceneError> {
-    let mut b = Bin::open(path)?;
+pub(super) fn read_images(
+    path: &Path,
+    reader: impl BufRead,
+    len: u64,
+) -> Result<Vec<Image>, SceneError> {
+    let mut b = Bin::new(path, reader, len);
     let n = b.count("image count", MIN_IMAGE_BYTES)?;
     let mut out = Vec::new();
     for i in 0..n {

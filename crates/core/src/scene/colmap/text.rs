@@ -2,8 +2,7 @@
 //! second, the 2D points, may be empty and is skipped).
 
 use std::fmt::Write as _;
-use std::fs::File;
-use std::io::{BufRead, BufReader};
+use std::io::BufRead;
 use std::path::Path;
 
 use super::{intrinsics_from_model, quaternion_from_rotation, Image, Intrinsics};
@@ -11,14 +10,14 @@ use crate::scene::{Camera, SceneError};
 
 /// Lines of a text model, streamed: `images.txt` of a large reconstruction is mostly 2D points
 /// we skip, so it is never held in memory whole.
-fn lines(
-    path: &Path,
-) -> Result<impl Iterator<Item = (usize, Result<String, SceneError>)> + '_, SceneError> {
-    let f = File::open(path).map_err(|e| SceneError::io(path, e))?;
-    Ok(BufReader::new(f).lines().enumerate().map(move |(i, l)| {
+fn lines<'a>(
+    path: &'a Path,
+    reader: impl BufRead + 'a,
+) -> impl Iterator<Item = (usize, Result<String, SceneError>)> + 'a {
+    reader.lines().enumerate().map(move |(i, l)| {
         let l = l.map_err(|e| SceneError::malformed(path, format!("line {}: {e}", i + 1)));
         (i + 1, l)
-    }))
+    })
 }
 
 fn is_comment(line: &str) -> bool {
@@ -35,9 +34,12 @@ fn parse<T: std::str::FromStr>(
         .map_err(|_| SceneError::malformed(path, format!("line {line_no}: invalid {what} {s:?}")))
 }
 
-pub(super) fn read_cameras(path: &Path) -> Result<Vec<Intrinsics>, SceneError> {
+pub(super) fn read_cameras(
+    path: &Path,
+    reader: impl BufRead,
+) -> Result<Vec<Intrinsics>, SceneError> {
     let mut out = Vec::new();
-    for (line_no, line) in lines(path)? {
+    for (line_no, line) in lines(path, reader) {
         let line = line?;
         let line = line.as_str();
         if is_comment(line) || line.trim().is_empty() {
@@ -64,11 +66,11 @@ pub(super) fn read_cameras(path: &Path) -> Result<Vec<Intrinsics>, SceneError> {
     Ok(out)
 }
 
-pub(super) fn read_images(path: &Path) -> Result<Vec<Image>, SceneError> {
+pub(super) fn read_images(path: &Path, reader: impl BufRead) -> Result<Vec<Image>, SceneError> {
     let mut out = Vec::new();
     // After an image line, the next non-comment line is its 2D points (possibly blank).
     let mut expect_points = false;
-    for (line_no, line) in lines(path)? {
+    for (line_no, line) in lines(path, reader) {
         let line = line?;
         let line = line.as_str();
         if is_comment(line) {

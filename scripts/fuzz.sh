@@ -48,7 +48,7 @@ fi
 
 echo "fuzz: building the targets ($(cargo +nightly --version))" >&2
 build_start=$SECONDS
-(cd fuzz && cargo +nightly fuzz build --locked) >&2
+(cd fuzz && cargo +nightly fuzz build) >&2
 echo "fuzz: built in $((SECONDS - build_start)) s" >&2
 bin_dir="fuzz/target/x86_64-unknown-linux-gnu/release"
 
@@ -86,8 +86,8 @@ for t in $targets; do
     "$bin" "${limits[@]}" -max_total_time="$secs" -print_final_stats=1 \
       "$work" "$seeds" > "$log" 2>&1 || status=$?
   fi
-  execs=$(awk -F: '/^stat::number_of_executed_units/ { gsub(/ /, "", $2); print $2 }' "$log" | tail -1)
-  rate=$(awk -F: '/^stat::average_exec_per_sec/ { gsub(/ /, "", $2); print $2 }' "$log" | tail -1)
+  execs=$(awk '/^stat::number_of_executed_units/ { print $NF }' "$log" | tail -1)
+  rate=$(awk '/^stat::average_exec_per_sec/ { print $NF }' "$log" | tail -1)
   corpus=$(find "$work" "$seeds" -type f | wc -l)
   found=$(find "$art" -type f -newer "$marker" | sort | tr '\n' ' ')
   crashes=$(find "$art" -type f -newer "$marker" | wc -l)

@@ -21,6 +21,11 @@ set +e
 cargo test --workspace --release --locked 2>&1 | tee "$log"
 status=${PIPESTATUS[0]}
 set -e
+# Opt-in fuzz smoke run (docs/fuzzing.md): its cold cost (cargo-fuzz install, the instrumented
+# build) is far over the few minutes CI can give it, so it is not on by default.
+if [ "${FUZZ_SMOKE:-0}" = 1 ] && [ "$status" = 0 ]; then
+  bash scripts/fuzz.sh --smoke || status=$?
+fi
 # One line over every test binary (cargo prints a result line per binary).
 awk '/^test result:/ { bins++; for (i = 1; i <= NF; i++) { if ($(i+1) ~ /^passed/) p += $i; if ($(i+1) ~ /^failed/) f += $i; if ($(i+1) ~ /^ignored/) g += $i } }
      END { printf "test summary: %d passed, %d failed, %d ignored, in %d test binaries\n", p, f, g, bins }' "$log"

@@ -490,7 +490,15 @@ fn zip_declared_entries(file: &mut std::fs::File) -> Result<u64, ArchiveError> {
     let mut off = [0u8; 8];
     off.copy_from_slice(&buf[l + 8..l + 16]);
     let record = u64::from_le_bytes(off);
-    file.seek(SeekFrom::Start(record + 32))
+    let at = record
+        .checked_add(32)
+        .filter(|&a| a < len)
+        .ok_or_else(|| {
+            ArchiveError::Corrupt(format!(
+                "zip64 locator points at offset {record}, past the end of the {len}-byte file"
+            ))
+        })?;
+    file.seek(SeekFrom::Start(at))
         .map_err(|e| io("archive", e))?;
     let mut count = [0u8; 8];
     file.read_exact(&mut count)
@@ -866,5 +874,26 @@ mod tests {
         );
         assert_eq!(safe_relative("./").unwrap(), None);
         assert!(safe_relative("a\\..\\b").is_err());
+    }
+
+    /// Found reading the code for the archive fuzz target and reproduced with it (kept as
+    /// fuzz/corpus/archive/crash-zip64-locator-offset-overflow): a zip64 locator pointing at
+    /// offset u64::MAX overflowed `offset + 32`, a panic wherever overflow checks are on.
+    #[test]
+    fn zip64_locator_past_the_end_is_corrupt_not_an_overflow() {
+        let mut zip = b"PK\x03\x04".to_vec();
+        zip.extend(b"PK\x06\x07");
+        zip.extend(0u32.to_le_bytes());
+        zip.extend(u64::MAX.to_le_bytes());
+        zip.extend(1u32.to_le_bytes());
+        zip.extend(b"PK\x05\x06");
+        zip.extend([0u8; 4]);
+        zip.extend([0xff; 4]); // entries on this disk, and in all: 0xffff, so zip64
+        zip.extend([0u8; 10]);
+        let err = unpack_bytes(&zip, LIMITS).unwrap_err();
+        assert!(
+            matches!(&err, ArchiveError::Corrupt(m) if m.contains("zip64 locator")),
+            "{err}"
+        );
     }
 }

@@ -17,7 +17,11 @@ fuzz_target!(|data: &[u8]| {
             let n = g.positions.len();
             assert!(g.scales.len() == n && g.rotations.len() == n && g.opacities.len() == n);
             assert!(g.positions.iter().flatten().all(|v| v.is_finite()));
-            assert!(g.scales.iter().flatten().all(|v| v.is_finite() && *v >= 0.0));
+            assert!(g
+                .scales
+                .iter()
+                .flatten()
+                .all(|v| v.is_finite() && *v >= 0.0));
             assert!(g.rotations.iter().flatten().all(|v| v.is_finite()));
             if with_sh {
                 assert_eq!(g.sh.len(), n * g.sh_coeffs() * 3);

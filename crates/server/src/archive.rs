@@ -490,14 +490,11 @@ fn zip_declared_entries(file: &mut std::fs::File) -> Result<u64, ArchiveError> {
     let mut off = [0u8; 8];
     off.copy_from_slice(&buf[l + 8..l + 16]);
     let record = u64::from_le_bytes(off);
-    let at = record
-        .checked_add(32)
-        .filter(|&a| a < len)
-        .ok_or_else(|| {
-            ArchiveError::Corrupt(format!(
-                "zip64 locator points at offset {record}, past the end of the {len}-byte file"
-            ))
-        })?;
+    let at = record.checked_add(32).filter(|&a| a < len).ok_or_else(|| {
+        ArchiveError::Corrupt(format!(
+            "zip64 locator points at offset {record}, past the end of the {len}-byte file"
+        ))
+    })?;
     file.seek(SeekFrom::Start(at))
         .map_err(|e| io("archive", e))?;
     let mut count = [0u8; 8];

@@ -51,7 +51,14 @@ pub struct Resident {
     /// Each cluster's Gaussians, built on the first selection (4 bytes per assigned Gaussian):
     /// a selection then copies its clusters' rows instead of scanning every id.
     cluster_index: std::sync::OnceLock<query::ClusterIndex>,
+    /// The RGB renders from training cameras, most recent last: an overlay is the render tinted
+    /// by the selection's alpha, so only the first overlay from a camera reads the PLY's colours
+    /// and renders them (at most [`RGB_CACHE_BYTES`] kept per scene).
+    rgb_renders: Mutex<Vec<(String, Arc<Vec<[f32; 3]>>)>>,
 }
+
+/// The most bytes of RGB renders a resident scene keeps (a 986×730 render is 8.6 MB).
+pub const RGB_CACHE_BYTES: usize = 64 << 20;
 
 pub struct RenderData {
     pub gaussians: Gaussians,
@@ -77,6 +84,29 @@ impl Resident {
             ply: None,
             render: Mutex::new(None),
             cluster_index: std::sync::OnceLock::new(),
+            rgb_renders: Mutex::new(Vec::new()),
+        }
+    }
+
+    /// The kept RGB render from camera `name`, made the most recent.
+    fn cached_rgb(&self, name: &str) -> Option<Arc<Vec<[f32; 3]>>> {
+        let mut kept = self.rgb_renders.lock();
+        let at = kept.iter().position(|(n, _)| n == name)?;
+        let entry = kept.remove(at);
+        let rgb = entry.1.clone();
+        kept.push(entry);
+        Some(rgb)
+    }
+
+    /// Keeps `rgb` as camera `name`'s render, dropping the least recent past the budget.
+    fn keep_rgb(&self, name: &str, rgb: Arc<Vec<[f32; 3]>>) {
+        let mut kept = self.rgb_renders.lock();
+        kept.retain(|(n, _)| n != name);
+        kept.push((name.to_string(), rgb));
+        let bytes =
+            |k: &[(String, Arc<Vec<[f32; 3]>>)]| k.iter().map(|(_, r)| r.len() * 12).sum::<usize>();
+        while kept.len() > 1 && bytes(&kept) > RGB_CACHE_BYTES {
+            kept.remove(0);
         }
     }
 
@@ -98,6 +128,12 @@ impl Resident {
         self.field.resident_bytes()
             + self.render.lock().as_ref().map_or(0, |r| r.bytes())
             + self.cluster_index.get().map_or(0, |i| i.bytes())
+            + self
+                .rgb_renders
+                .lock()
+                .iter()
+                .map(|(_, r)| r.len() * 12)
+                .sum::<usize>()
     }
 }
 
@@ -857,12 +893,30 @@ impl Service {
         camera: &str,
     ) -> Result<Vec<u8>, ApiError> {
         let cam = self.camera(id, resident, camera)?;
-        let coloured = self.coloured_gaussians(id, resident)?;
-        let rgb = CpuBackend
-            .rgb(&coloured, &cam, [0.0; 3])
-            .map_err(|e| internal("rendering", e))?;
+        let rgb = self.rgb_render(id, resident, &cam)?;
         lightsplat_core::image::rgb_png_bytes(cam.width, cam.height, &rgb)
             .map_err(|e| internal("encoding the PNG", e))
+    }
+
+    /// The RGB render from a training camera: kept from an earlier request, or rendered from
+    /// the PLY's colours now (and kept).
+    fn rgb_render(
+        &self,
+        id: &str,
+        resident: &Resident,
+        cam: &Camera,
+    ) -> Result<Arc<Vec<[f32; 3]>>, ApiError> {
+        if let Some(rgb) = resident.cached_rgb(&cam.name) {
+            return Ok(rgb);
+        }
+        let coloured = self.coloured_gaussians(id, resident)?;
+        let rgb = Arc::new(
+            CpuBackend
+                .rgb(&coloured, cam, [0.0; 3])
+                .map_err(|e| internal("rendering", e))?,
+        );
+        resident.keep_rgb(&cam.name, rgb.clone());
+        Ok(rgb)
     }
 
     /// The PLY a resident scene (or edit) renders.
@@ -908,10 +962,7 @@ impl Service {
         let alpha =
             query::render_selection(self.backend.as_ref(), &data.gaussians, cam, selection)?;
         let png = if overlay {
-            let coloured = self.coloured_gaussians(id, resident)?;
-            let rgb = CpuBackend
-                .rgb(&coloured, cam, [0.0; 3])
-                .map_err(|e| internal("rendering", e))?;
+            let rgb = self.rgb_render(id, resident, cam)?;
             let tinted = query::overlay(&rgb, &alpha);
             lightsplat_core::image::rgb_png_bytes(cam.width, cam.height, &tinted)
         } else {
@@ -1232,6 +1283,55 @@ mod tests {
         std::fs::rename(&aside, &ply).unwrap();
         let data = f.service.render_data("r", &resident).unwrap();
         assert_eq!(data.gaussians.len(), resident.field.n_gaussians());
+    }
+
+    /// Overlays from a camera seen before reuse its RGB render: with the PLY moved away, the
+    /// second overlay (another selection) is still answered, and matches one rendered afresh.
+    #[test]
+    fn overlays_reuse_the_cameras_rgb_render_instead_of_reading_the_ply() {
+        let f = fixture(Duration::ZERO, true);
+        submit_toy(&f, "o");
+        wait_for("ready", || status(&f, "o") == "ready");
+        let resident = f.service.resident("o").unwrap();
+        let camera = f.service.render_data("o", &resident).unwrap().cameras[0]
+            .name
+            .clone();
+        let field = &resident.field;
+        let pick = |c: usize| Selection {
+            clusters: Vec::new(),
+            indices: (0..field.n_gaussians() as u32)
+                .filter(|&i| field.cluster_ids[i as usize] as usize == c)
+                .collect(),
+        };
+        let first = f
+            .service
+            .render_png("o", &resident, &pick(0), &camera, true)
+            .unwrap();
+        let ply = f.service.store.input_dir("o").join("point_cloud.ply");
+        let aside = ply.with_extension("aside");
+        std::fs::rename(&ply, &aside).unwrap();
+        let second = f
+            .service
+            .render_png("o", &resident, &pick(1), &camera, true)
+            .unwrap();
+        std::fs::rename(&aside, &ply).unwrap();
+        assert_ne!(first, second, "two selections, two overlays");
+        // The same as from a scene that never rendered: nothing stale in the kept render.
+        let fresh = Resident::new(resident.field.clone(), resident.meta.clone());
+        let again = f
+            .service
+            .render_png("o", &fresh, &pick(1), &camera, true)
+            .unwrap();
+        assert_eq!(second, again);
+        // Counted in the scene's resident bytes.
+        let kept: usize = resident
+            .rgb_renders
+            .lock()
+            .iter()
+            .map(|(_, r)| r.len() * 12)
+            .sum();
+        assert!(kept > 0);
+        assert!(resident.bytes() >= resident.field.resident_bytes() + kept);
     }
 
     #[test]

@@ -54,8 +54,11 @@ pub struct Resident {
     /// The RGB renders from training cameras, most recent last: an overlay is the render tinted
     /// by the selection's alpha, so only the first overlay from a camera reads the PLY's colours
     /// and renders them (at most [`RGB_CACHE_BYTES`] kept per scene).
-    rgb_renders: Mutex<Vec<(String, Arc<Vec<[f32; 3]>>)>>,
+    rgb_renders: Mutex<Vec<(String, RgbImage)>>,
 }
+
+/// An RGB render, shared between the cache and the requests using it.
+type RgbImage = Arc<Vec<[f32; 3]>>;
 
 /// The most bytes of RGB renders a resident scene keeps (a 986×730 render is 8.6 MB).
 pub const RGB_CACHE_BYTES: usize = 64 << 20;
@@ -89,7 +92,7 @@ impl Resident {
     }
 
     /// The kept RGB render from camera `name`, made the most recent.
-    fn cached_rgb(&self, name: &str) -> Option<Arc<Vec<[f32; 3]>>> {
+    fn cached_rgb(&self, name: &str) -> Option<RgbImage> {
         let mut kept = self.rgb_renders.lock();
         let at = kept.iter().position(|(n, _)| n == name)?;
         let entry = kept.remove(at);
@@ -99,7 +102,7 @@ impl Resident {
     }
 
     /// Keeps `rgb` as camera `name`'s render, dropping the least recent past the budget.
-    fn keep_rgb(&self, name: &str, rgb: Arc<Vec<[f32; 3]>>) {
+    fn keep_rgb(&self, name: &str, rgb: RgbImage) {
         let mut kept = self.rgb_renders.lock();
         kept.retain(|(n, _)| n != name);
         kept.push((name.to_string(), rgb));
@@ -905,7 +908,7 @@ impl Service {
         id: &str,
         resident: &Resident,
         cam: &Camera,
-    ) -> Result<Arc<Vec<[f32; 3]>>, ApiError> {
+    ) -> Result<RgbImage, ApiError> {
         if let Some(rgb) = resident.cached_rgb(&cam.name) {
             return Ok(rgb);
         }

@@ -4,7 +4,7 @@
 
 use rayon::prelude::*;
 
-use super::cpu::{rasterize, PreparedView, TileVisitor};
+use super::cpu::{blend_tile_unordered, for_each_tile, PreparedView};
 use super::project::TILE;
 
 /// The Gaussians one mask of one view gathered: `G_k` and each member's influence `Σ w`.
@@ -59,36 +59,6 @@ impl ViewContributions {
     }
 }
 
-/// Per-tile accumulator of the fused injection.
-struct InjectTile<'a> {
-    mask_ids: &'a [i32],
-    threshold: f32,
-    pairs: Vec<(u64, f32)>,
-}
-
-impl TileVisitor for InjectTile<'_> {
-    #[inline(always)]
-    fn wants_pixel(&self, pixel: usize) -> bool {
-        // Background pixels inject nothing, so they are not blended at all.
-        self.mask_ids.get(pixel).is_some_and(|&m| m >= 0)
-    }
-    #[inline(always)]
-    fn blend(&mut self, pixel: usize, gaussian: u32, _alpha: f32, weight: f32) {
-        if weight >= self.threshold {
-            if let Some(&m) = self.mask_ids.get(pixel) {
-                self.pairs
-                    .push(((m as u64) << 32 | gaussian as u64, weight));
-            }
-        }
-    }
-}
-
-impl InjectTile<'_> {
-    fn compact(self) -> Vec<(u64, f32)> {
-        compact_tile(self.pairs)
-    }
-}
-
 /// Sums duplicate pairs within one tile (given in the visitor's order: pixels row-major, front
 /// to back) so the merge handles each (mask, Gaussian) once per tile. Shared by the backends so
 /// both sum in the same order.
@@ -111,12 +81,27 @@ pub fn contributions(
     mask_ids: &[i32],
     threshold: f32,
 ) -> ViewContributions {
-    let tiles = rasterize(prepared, |_| InjectTile {
-        mask_ids,
-        threshold,
-        pairs: Vec::with_capacity((TILE * TILE * 8) as usize),
+    let per_tile: Vec<Vec<(u64, f32)>> = for_each_tile(prepared.grid, |tile, scratch| {
+        let mut pairs: Vec<(u64, f32)> = Vec::with_capacity((TILE * TILE * 8) as usize);
+        // Background pixels inject nothing, so they are not blended at all. Blends arrive splat
+        // by splat rather than pixel by pixel: `compact_tile`'s stable sort still sums each
+        // (mask, Gaussian) key in row-major pixel order, as pixel-major blending pushes it (one
+        // Gaussian is one splat of the tile), so the sums are the same bit for bit.
+        blend_tile_unordered(
+            prepared,
+            tile,
+            scratch,
+            |p| mask_ids.get(p).is_some_and(|&m| m >= 0),
+            |pixel, gaussian, _alpha, weight| {
+                if weight >= threshold {
+                    if let Some(&m) = mask_ids.get(pixel) {
+                        pairs.push(((m as u64) << 32 | gaussian as u64, weight));
+                    }
+                }
+            },
+        );
+        compact_tile(pairs)
     });
-    let per_tile: Vec<Vec<(u64, f32)>> = tiles.into_par_iter().map(InjectTile::compact).collect();
     let pairs: Vec<(u64, f32)> = per_tile.concat();
     ViewContributions::from_pairs(pairs)
 }

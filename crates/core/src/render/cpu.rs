@@ -4,7 +4,7 @@
 
 use rayon::prelude::*;
 
-use super::project::{project, Kernel, Splat, TileGrid, ViewTransform, TILE, T_MIN};
+use super::project::{project, Splat, TileGrid, ViewTransform, TILE, T_MIN};
 use crate::scene::{Camera, Gaussians};
 
 /// A view ready to rasterize: the visible splats sorted front to back and their tile lists.
@@ -16,6 +16,17 @@ pub struct PreparedView {
     pub tile_offsets: Vec<u32>,
     /// Indices into `splats`, each tile's run in front-to-back order.
     pub tile_entries: Vec<u32>,
+    /// Per splat, the pixels it can blend at: see [`reach`].
+    pub reach: Vec<PixelRect>,
+}
+
+/// A half-open pixel rectangle: x in [x0, x1), y in [y0, y1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PixelRect {
+    pub x0: u32,
+    pub y0: u32,
+    pub x1: u32,
+    pub y1: u32,
 }
 
 impl PreparedView {
@@ -26,22 +37,29 @@ impl PreparedView {
         keep: Option<&(dyn Fn(usize) -> bool + Sync)>,
     ) -> Self {
         let view = ViewTransform::new(camera);
-        let mut splats: Vec<Splat> = (0..gaussians.len())
+        // In index order (rayon's collect keeps it): the depth sort below relies on it.
+        let visible: Vec<Splat> = (0..gaussians.len())
             .into_par_iter()
+            .with_min_len(4096)
             .filter(|&i| keep.is_none_or(|k| k(i)))
             .filter_map(|i| project(gaussians, i, &view).filter(|s| s.tile_count() > 0))
             .collect();
-        // Ties in depth keep index order, as INRIA's stable radix sort does.
-        splats.par_sort_unstable_by(|a, b| {
-            a.depth.total_cmp(&b.depth).then(a.index().cmp(&b.index()))
-        });
+        let order = depth_order(&visible);
+        let splats: Vec<Splat> = order.iter().map(|&k| visible[k as usize]).collect();
+        drop(visible);
+        let reach: Vec<PixelRect> = splats
+            .par_iter()
+            .with_min_len(4096)
+            .map(|s| reach(s, &view.grid))
+            .collect();
 
         let grid = view.grid;
         let mut counts = vec![0u32; grid.tile_count() + 1];
         for s in &splats {
             for ty in s.tile_min[1]..s.tile_max[1] {
-                for tx in s.tile_min[0]..s.tile_max[0] {
-                    counts[(ty * grid.tiles_x + tx) as usize + 1] += 1;
+                let row = (ty * grid.tiles_x) as usize + 1;
+                for c in &mut counts[row + s.tile_min[0] as usize..row + s.tile_max[0] as usize] {
+                    *c += 1;
                 }
             }
         }
@@ -54,8 +72,8 @@ impl PreparedView {
         let mut tile_entries = vec![0u32; total];
         for (k, s) in splats.iter().enumerate() {
             for ty in s.tile_min[1]..s.tile_max[1] {
-                for tx in s.tile_min[0]..s.tile_max[0] {
-                    let t = (ty * grid.tiles_x + tx) as usize;
+                let row = (ty * grid.tiles_x) as usize;
+                for t in row + s.tile_min[0] as usize..row + s.tile_max[0] as usize {
                     tile_entries[cursor[t] as usize] = k as u32;
                     cursor[t] += 1;
                 }
@@ -66,12 +84,104 @@ impl PreparedView {
             splats,
             tile_offsets,
             tile_entries,
+            reach,
         }
     }
 
     /// Number of (tile, splat) pairs: the work the blending stage does at most.
     pub fn pair_count(&self) -> usize {
         self.tile_entries.len()
+    }
+}
+
+/// Positions in `splats` (given in Gaussian index order) sorted by (depth, Gaussian index):
+/// INRIA's stable radix sort on depth. The depths are positive (beyond the near plane), so their
+/// bit patterns order like their values (`total_cmp`, +inf last); a stable LSD radix sort on
+/// those bits over the index-ordered input breaks ties by index.
+fn depth_order(splats: &[Splat]) -> Vec<u32> {
+    let mut keys: Vec<u64> = splats
+        .iter()
+        .enumerate()
+        .map(|(k, s)| (u64::from(s.depth.to_bits()) << 32) | k as u64)
+        .collect();
+    let mut scratch = vec![0u64; keys.len()];
+    for shift in [32u32, 40, 48, 56] {
+        let mut counts = [0usize; 256];
+        for &k in &keys {
+            counts[((k >> shift) & 0xff) as usize] += 1;
+        }
+        // One digit value for all: this pass would not move anything.
+        if counts.contains(&keys.len()) {
+            continue;
+        }
+        let mut offset = 0usize;
+        for c in counts.iter_mut() {
+            let n = *c;
+            *c = offset;
+            offset += n;
+        }
+        for &k in &keys {
+            let d = ((k >> shift) & 0xff) as usize;
+            scratch[counts[d]] = k;
+            counts[d] += 1;
+        }
+        std::mem::swap(&mut keys, &mut scratch);
+    }
+    keys.into_iter().map(|k| k as u32).collect()
+}
+
+/// The pixels where `splat` can pass [`Kernel::alpha_at`](super::project::Kernel::alpha_at)'s power cut-off, within its tiles.
+/// Everywhere outside, the exact f32 test rejects it, so skipping those pixels changes nothing.
+///
+/// The power is −q/2 with q = dᵀQd, Q = (a b; b c) the f32 conic taken as exact reals. Where
+/// q > L the f32 evaluation (rounded offsets, products and sums: a few ulp of
+/// S = ½(a·dx² + c·dy²) + |b·dx·dy| ≤ κ·q/2, κ = (1 + r)/(1 − r), r = |b|/√(ac)) is still below
+/// the cut-off −K once L = 2K·(1 + 64·ε·κ). The set q ≤ L lies within |dx| ≤ √(L·(Q⁻¹)ₓₓ),
+/// |dy| ≤ √(L·(Q⁻¹)ᵧᵧ), padded here by 1e-6 relative and 1e-3 pixel. Where the bound would be
+/// loose (κ > 10⁴: nearly degenerate conic) or meaningless (no negative cut-off, non-finite
+/// values), the splat keeps all the pixels of its tiles, as the tile rectangle always gave.
+pub fn reach(splat: &Splat, grid: &TileGrid) -> PixelRect {
+    let full = PixelRect {
+        x0: splat.tile_min[0] * TILE,
+        y0: splat.tile_min[1] * TILE,
+        x1: (splat.tile_max[0] * TILE).min(grid.width),
+        y1: (splat.tile_max[1] * TILE).min(grid.height),
+    };
+    let k = &splat.kernel;
+    let [a, b, c] = k.conic.map(f64::from);
+    let cutoff = f64::from(k.power_cutoff);
+    if !(cutoff < 0.0) || !(a > 0.0) || !(c > 0.0) {
+        return full;
+    }
+    // Exact in f64: products of two f32 values.
+    let det = a * c - b * b;
+    if !(det > 0.0) {
+        return full;
+    }
+    let r = b.abs() / (a * c).sqrt();
+    let kappa = (1.0 + r) / (1.0 - r);
+    if !(kappa <= 1e4) {
+        return full;
+    }
+    let level = -2.0 * cutoff * (1.0 + 64.0 * f64::from(f32::EPSILON) * kappa);
+    let hx = (level * c / det).sqrt() * (1.0 + 1e-6) + 1e-3;
+    let hy = (level * a / det).sqrt() * (1.0 + 1e-6) + 1e-3;
+    let (mx, my) = (f64::from(k.mean[0]), f64::from(k.mean[1]));
+    let span = |lo: f64, hi: f64, full_lo: u32, full_hi: u32| -> Option<(u32, u32)> {
+        if !(lo.is_finite() && hi.is_finite()) {
+            return None;
+        }
+        // Pixel centres p with lo ≤ p ≤ hi; clamped to the tiles' pixels.
+        let first = lo.ceil().max(full_lo as f64).min(full_hi as f64) as u32;
+        let end = (hi.floor() + 1.0).max(full_lo as f64).min(full_hi as f64) as u32;
+        Some((first, end.max(first)))
+    };
+    match (
+        span(mx - hx, mx + hx, full.x0, full.x1),
+        span(my - hy, my + hy, full.y0, full.y1),
+    ) {
+        (Some((x0, x1)), Some((y0, y1))) => PixelRect { x0, y0, x1, y1 },
+        _ => full,
     }
 }
 
@@ -98,87 +208,258 @@ pub struct TileId {
     pub index: usize,
 }
 
+/// Per-tile working state of the blending loop, reused from tile to tile on a thread.
+pub(crate) struct TileScratch {
+    /// Per tile pixel (row-major in the tile): still blending (wanted and T not exhausted).
+    live: [bool; TILE_PIXELS],
+    /// Whether the pixel is in the image and the visitor wanted it.
+    wanted: [bool; TILE_PIXELS],
+    /// Transmittance per tile pixel.
+    transmittance: [f32; TILE_PIXELS],
+    /// Blends of the tile in splat order: (tile pixel, Gaussian, alpha, w).
+    records: Vec<(u32, u32, f32, f32)>,
+    /// Blends regrouped per pixel.
+    by_pixel: Vec<(u32, f32, f32)>,
+}
+
+const TILE_PIXELS: usize = (TILE * TILE) as usize;
+
+impl TileScratch {
+    pub(crate) fn new() -> Self {
+        TileScratch {
+            live: [false; TILE_PIXELS],
+            wanted: [false; TILE_PIXELS],
+            transmittance: [1.0; TILE_PIXELS],
+            records: Vec::new(),
+            by_pixel: Vec::new(),
+        }
+    }
+}
+
+/// Pixel bounds of a tile, half-open, clipped to the image.
+#[inline]
+fn tile_bounds(grid: &TileGrid, tile: TileId) -> PixelRect {
+    let x0 = tile.x * TILE;
+    let y0 = tile.y * TILE;
+    PixelRect {
+        x0,
+        y0,
+        x1: (x0 + TILE).min(grid.width),
+        y1: (y0 + TILE).min(grid.height),
+    }
+}
+
+/// Front-to-back blending of one tile, splat by splat: each splat visits only the pixels of its
+/// [`reach`] in this tile, row-major, skipping pixels that are done. Per pixel this makes the
+/// same decisions in the same order as walking the tile's list pixel by pixel (the skipped
+/// pixels are those the exact test rejects), so `on_blend(tile pixel, Gaussian, alpha, w)` sees,
+/// for every pixel, exactly the pixel-major sequence; only the interleaving across pixels
+/// differs. `scratch.wanted` must be set by the caller; on return `scratch.transmittance` holds
+/// every wanted pixel's final T.
+#[inline(always)]
+fn blend_tile_splats(
+    prepared: &PreparedView,
+    tile: TileId,
+    scratch: &mut TileScratch,
+    mut on_blend: impl FnMut(usize, u32, f32, f32),
+) {
+    let b = tile_bounds(&prepared.grid, tile);
+    let mut live_count = 0usize;
+    for l in 0..TILE_PIXELS {
+        scratch.live[l] = scratch.wanted[l];
+        scratch.transmittance[l] = 1.0;
+        live_count += scratch.wanted[l] as usize;
+    }
+    let start = prepared.tile_offsets[tile.index] as usize;
+    let end = prepared.tile_offsets[tile.index + 1] as usize;
+    for &k in &prepared.tile_entries[start..end] {
+        // Every pixel of the tile is done: no later splat can blend.
+        if live_count == 0 {
+            break;
+        }
+        let r = prepared.reach[k as usize];
+        let (x0, x1) = (r.x0.max(b.x0), r.x1.min(b.x1));
+        let (y0, y1) = (r.y0.max(b.y0), r.y1.min(b.y1));
+        if x0 >= x1 || y0 >= y1 {
+            continue;
+        }
+        let s = &prepared.splats[k as usize].kernel;
+        for py in y0..y1 {
+            let row = ((py - b.y0) * TILE) as usize;
+            let fy = py as f32;
+            for px in x0..x1 {
+                let l = row + (px - b.x0) as usize;
+                if !scratch.live[l] {
+                    continue;
+                }
+                let Some(alpha) = s.alpha_at(px as f32, fy) else {
+                    continue;
+                };
+                let transmittance = scratch.transmittance[l];
+                let next = transmittance * (1.0 - alpha);
+                if next < T_MIN {
+                    scratch.live[l] = false;
+                    live_count -= 1;
+                    continue;
+                }
+                on_blend(l, s.index, alpha, alpha * transmittance);
+                scratch.transmittance[l] = next;
+            }
+        }
+    }
+}
+
+/// Image pixel index of tile pixel `l`.
+#[inline(always)]
+fn image_pixel(grid: &TileGrid, b: &PixelRect, l: usize) -> usize {
+    let (lx, ly) = ((l as u32) % TILE, (l as u32) / TILE);
+    (b.y0 + ly) as usize * grid.width as usize + (b.x0 + lx) as usize
+}
+
+/// Marks the tile's pixels that are in the image and that `wants` accepts.
+#[inline(always)]
+fn set_wanted(
+    grid: &TileGrid,
+    tile: TileId,
+    scratch: &mut TileScratch,
+    wants: impl Fn(usize) -> bool,
+) {
+    let b = tile_bounds(grid, tile);
+    scratch.wanted = [false; TILE_PIXELS];
+    for py in b.y0..b.y1 {
+        for px in b.x0..b.x1 {
+            let l = ((py - b.y0) * TILE + (px - b.x0)) as usize;
+            scratch.wanted[l] = wants(py as usize * grid.width as usize + px as usize);
+        }
+    }
+}
+
+/// Runs `per_tile` on every tile in parallel with a thread's reused [`TileScratch`], returning
+/// the results in tile order.
+pub(crate) fn for_each_tile<R: Send>(
+    grid: TileGrid,
+    per_tile: impl Fn(TileId, &mut TileScratch) -> R + Sync,
+) -> Vec<R> {
+    (0..grid.tile_count())
+        .into_par_iter()
+        .map_init(TileScratch::new, |scratch, t| {
+            let tile = TileId {
+                x: t as u32 % grid.tiles_x,
+                y: t as u32 / grid.tiles_x,
+                index: t,
+            };
+            per_tile(tile, scratch)
+        })
+        .collect()
+}
+
+/// Blends one tile and hands its pixels' blends to `on_blend(image pixel, Gaussian, alpha, w)`
+/// in splat-major order (see [`blend_tile_splats`]); returns the tile's bounds. For visitors
+/// whose result depends only on each pixel's front-to-back sequence and each Gaussian's
+/// row-major pixel sequence.
+#[inline(always)]
+pub(crate) fn blend_tile_unordered(
+    prepared: &PreparedView,
+    tile: TileId,
+    scratch: &mut TileScratch,
+    wants: impl Fn(usize) -> bool,
+    mut on_blend: impl FnMut(usize, u32, f32, f32),
+) -> PixelRect {
+    let grid = prepared.grid;
+    set_wanted(&grid, tile, scratch, wants);
+    let b = tile_bounds(&grid, tile);
+    blend_tile_splats(prepared, tile, scratch, |l, g, a, w| {
+        on_blend(image_pixel(&grid, &b, l), g, a, w)
+    });
+    b
+}
+
 /// Rasterizes the prepared view, making one visitor per tile with `make`; returns the visitors
-/// in tile order for the caller to reduce.
+/// in tile order for the caller to reduce. Each visitor is called pixel by pixel (row-major
+/// within its tile), each pixel's blends front to back, then its `end_pixel`.
 pub fn rasterize<V, F>(prepared: &PreparedView, make: F) -> Vec<V>
 where
     V: TileVisitor,
     F: Fn(TileId) -> V + Sync,
 {
     let grid = prepared.grid;
-    (0..grid.tile_count())
-        .into_par_iter()
-        .map(|t| {
-            let tile = TileId {
-                x: t as u32 % grid.tiles_x,
-                y: t as u32 / grid.tiles_x,
-                index: t,
-            };
-            let mut visitor = make(tile);
-            blend_tile(prepared, tile, &mut visitor);
-            visitor
-        })
-        .collect()
+    for_each_tile(grid, |tile, scratch| {
+        let mut visitor = make(tile);
+        blend_tile(prepared, tile, scratch, &mut visitor);
+        visitor
+    })
 }
 
-fn blend_tile<V: TileVisitor>(prepared: &PreparedView, tile: TileId, visitor: &mut V) {
+fn blend_tile<V: TileVisitor>(
+    prepared: &PreparedView,
+    tile: TileId,
+    scratch: &mut TileScratch,
+    visitor: &mut V,
+) {
     let grid = prepared.grid;
-    let start = prepared.tile_offsets[tile.index] as usize;
-    let end = prepared.tile_offsets[tile.index + 1] as usize;
-    // Copy this tile's splats into a contiguous run: every pixel walks it.
-    let local: Vec<Kernel> = prepared.tile_entries[start..end]
-        .iter()
-        .map(|&k| prepared.splats[k as usize].kernel)
-        .collect();
-    let x0 = tile.x * TILE;
-    let y0 = tile.y * TILE;
-    let x1 = (x0 + TILE).min(grid.width);
-    let y1 = (y0 + TILE).min(grid.height);
-    for py in y0..y1 {
-        for px in x0..x1 {
-            let pixel = py as usize * grid.width as usize + px as usize;
-            if !visitor.wants_pixel(pixel) {
-                continue;
-            }
-            let (fx, fy) = (px as f32, py as f32);
-            let mut transmittance = 1.0f32;
-            for s in &local {
-                let Some(alpha) = s.alpha_at(fx, fy) else {
-                    continue;
-                };
-                let next = transmittance * (1.0 - alpha);
-                if next < T_MIN {
-                    break;
-                }
-                visitor.blend(pixel, s.index, alpha, alpha * transmittance);
-                transmittance = next;
-            }
-            visitor.end_pixel(pixel, transmittance);
-        }
+    let b = tile_bounds(&grid, tile);
+    set_wanted(&grid, tile, scratch, |p| visitor.wants_pixel(p));
+    let mut records = std::mem::take(&mut scratch.records);
+    records.clear();
+    blend_tile_splats(prepared, tile, scratch, |l, g, a, w| {
+        records.push((l as u32, g, a, w))
+    });
+    // Regroup the splat-major blends per pixel (a stable counting sort keeps each pixel's
+    // front-to-back order), then replay them pixel by pixel as the visitor expects.
+    let mut starts = [0u32; TILE_PIXELS + 1];
+    for r in &records {
+        starts[r.0 as usize + 1] += 1;
     }
+    for l in 0..TILE_PIXELS {
+        starts[l + 1] += starts[l];
+    }
+    let mut by_pixel = std::mem::take(&mut scratch.by_pixel);
+    by_pixel.clear();
+    by_pixel.resize(records.len(), (0, 0.0, 0.0));
+    let mut cursor = starts;
+    for &(l, g, a, w) in &records {
+        let c = &mut cursor[l as usize];
+        by_pixel[*c as usize] = (g, a, w);
+        *c += 1;
+    }
+    for l in 0..TILE_PIXELS {
+        if !scratch.wanted[l] {
+            continue;
+        }
+        let pixel = image_pixel(&grid, &b, l);
+        for &(g, a, w) in &by_pixel[starts[l] as usize..starts[l + 1] as usize] {
+            visitor.blend(pixel, g, a, w);
+        }
+        visitor.end_pixel(pixel, scratch.transmittance[l]);
+    }
+    scratch.records = records;
+    scratch.by_pixel = by_pixel;
 }
 
 /// Accumulated alpha (1 − T) per pixel of a prepared view.
 pub fn alpha_image(prepared: &PreparedView) -> Vec<f32> {
-    struct Alpha {
-        pixels: Vec<(usize, f32)>,
-    }
-    impl TileVisitor for Alpha {
-        fn blend(&mut self, _: usize, _: u32, _: f32, _: f32) {}
-        fn end_pixel(&mut self, pixel: usize, t: f32) {
-            self.pixels.push((pixel, 1.0 - t));
-        }
-    }
-    let n = prepared.grid.width as usize * prepared.grid.height as usize;
+    let grid = prepared.grid;
+    let n = grid.width as usize * grid.height as usize;
     let mut out = vec![0.0f32; n];
-    for tile in rasterize(prepared, |_| Alpha {
-        pixels: Vec::with_capacity((TILE * TILE) as usize),
-    }) {
-        for (p, a) in tile.pixels {
-            out[p] = a;
+    let tiles = for_each_tile(grid, |tile, scratch| {
+        let b = blend_tile_unordered(prepared, tile, scratch, |_| true, |_, _, _, _| {});
+        let alpha: Vec<f32> = scratch.transmittance.iter().map(|t| 1.0 - t).collect();
+        (b, alpha)
+    });
+    scatter_tiles(&grid, &mut out, tiles);
+    out
+}
+
+/// Writes per-tile pixel values (row-major in the tile) into the image.
+fn scatter_tiles<T: Copy>(grid: &TileGrid, out: &mut [T], tiles: Vec<(PixelRect, Vec<T>)>) {
+    for (b, values) in tiles {
+        for py in b.y0..b.y1 {
+            let row = ((py - b.y0) * TILE) as usize;
+            let dst = py as usize * grid.width as usize;
+            let w = (b.x1 - b.x0) as usize;
+            out[dst + b.x0 as usize..dst + b.x0 as usize + w].copy_from_slice(&values[row..row + w]);
         }
     }
-    out
 }
 
 /// RGB image from per-Gaussian colours (already evaluated for this view), over `background`.
@@ -187,41 +468,247 @@ pub fn rgb_image(
     colours: &[[f32; 3]],
     background: [f32; 3],
 ) -> Vec<[f32; 3]> {
-    struct Rgb<'a> {
-        colours: &'a [[f32; 3]],
-        current: [f32; 3],
-        background: [f32; 3],
-        pixels: Vec<(usize, [f32; 3])>,
+    let grid = prepared.grid;
+    let n = grid.width as usize * grid.height as usize;
+    let mut out = vec![background; n];
+    let tiles = for_each_tile(grid, |tile, scratch| {
+        // Per pixel, Σ w·colour front to back: the same sums in the same order as pixel-major.
+        let mut acc = vec![[0.0f32; 3]; TILE_PIXELS];
+        let b = tile_bounds(&grid, tile);
+        set_wanted(&grid, tile, scratch, |_| true);
+        blend_tile_splats(prepared, tile, scratch, |l, g, _, w| {
+            if let Some(c) = colours.get(g as usize) {
+                for (a, v) in acc[l].iter_mut().zip(c) {
+                    *a += w * v;
+                }
+            }
+        });
+        for (c, t) in acc.iter_mut().zip(&scratch.transmittance) {
+            for (v, bg) in c.iter_mut().zip(background) {
+                *v += t * bg;
+            }
+        }
+        (b, acc)
+    });
+    scatter_tiles(&grid, &mut out, tiles);
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    //! The splat-major blending against the pixel-major loop it replaced, bit for bit.
+    use super::*;
+    use crate::render::contrib::{compact_tile, contributions, ViewContributions};
+    use crate::render::project::Kernel;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Random Gaussians in front of `camera`, many of them elongated, large or faint.
+    fn scene(rng: &mut ChaCha8Rng, n: usize) -> Gaussians {
+        let mut g = Gaussians::default();
+        for _ in 0..n {
+            g.positions.push([
+                rng.random_range(-2.5..2.5),
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-1.0..6.0),
+            ]);
+            let base: f32 = rng.random_range(-5.0..-0.5);
+            let stretch: f32 = if rng.random_bool(0.4) {
+                rng.random_range(0.0..5.0)
+            } else {
+                0.0
+            };
+            g.scales.push(
+                [
+                    base + stretch,
+                    base + rng.random_range(-0.5..0.5),
+                    base - stretch,
+                ]
+                .map(f32::exp),
+            );
+            let q: [f32; 4] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+            let n = q.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-6);
+            g.rotations.push(q.map(|v| v / n));
+            let logit: f32 = rng.random_range(-7.0..7.0);
+            g.opacities.push(1.0 / (1.0 + (-logit).exp()));
+        }
+        g
     }
-    impl TileVisitor for Rgb<'_> {
-        fn blend(&mut self, _: usize, g: u32, _: f32, w: f32) {
-            if let Some(c) = self.colours.get(g as usize) {
-                for (acc, v) in self.current.iter_mut().zip(c) {
-                    *acc += w * v;
+
+    fn camera(rng: &mut ChaCha8Rng, w: u32, h: u32) -> Camera {
+        let eye = [
+            rng.random_range(-0.3..0.3),
+            rng.random_range(-0.3..0.3),
+            rng.random_range(-1.5..-0.5),
+        ];
+        let target = [rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5), 3.0];
+        Camera::look_at("r", eye, target, w, h, w as f64 * 0.8)
+    }
+
+    /// The pixel-major loop of the previous rasterizer: every pixel walks its tile's whole list.
+    fn reference(prepared: &PreparedView) -> Vec<(usize, Vec<(u32, f32, f32)>, f32)> {
+        let grid = prepared.grid;
+        let mut out = Vec::new();
+        for t in 0..grid.tile_count() {
+            let (tx, ty) = (t as u32 % grid.tiles_x, t as u32 / grid.tiles_x);
+            let list = &prepared.tile_entries
+                [prepared.tile_offsets[t] as usize..prepared.tile_offsets[t + 1] as usize];
+            let local: Vec<Kernel> = list
+                .iter()
+                .map(|&k| prepared.splats[k as usize].kernel)
+                .collect();
+            for py in ty * TILE..((ty + 1) * TILE).min(grid.height) {
+                for px in tx * TILE..((tx + 1) * TILE).min(grid.width) {
+                    let pixel = py as usize * grid.width as usize + px as usize;
+                    let mut blends = Vec::new();
+                    let mut transmittance = 1.0f32;
+                    for s in &local {
+                        let Some(alpha) = s.alpha_at(px as f32, py as f32) else {
+                            continue;
+                        };
+                        let next = transmittance * (1.0 - alpha);
+                        if next < T_MIN {
+                            break;
+                        }
+                        blends.push((s.index, alpha, alpha * transmittance));
+                        transmittance = next;
+                    }
+                    out.push((pixel, blends, transmittance));
                 }
             }
         }
-        fn end_pixel(&mut self, pixel: usize, t: f32) {
-            let mut c = self.current;
-            for (v, b) in c.iter_mut().zip(self.background) {
-                *v += t * b;
+        out
+    }
+
+    fn visited(prepared: &PreparedView) -> Vec<(usize, Vec<(u32, f32, f32)>, f32)> {
+        struct Collect {
+            out: Vec<(usize, Vec<(u32, f32, f32)>, f32)>,
+            current: Vec<(u32, f32, f32)>,
+        }
+        impl TileVisitor for Collect {
+            fn blend(&mut self, _: usize, g: u32, a: f32, w: f32) {
+                self.current.push((g, a, w));
             }
-            self.pixels.push((pixel, c));
-            self.current = [0.0; 3];
+            fn end_pixel(&mut self, pixel: usize, t: f32) {
+                let blends = std::mem::take(&mut self.current);
+                self.out.push((pixel, blends, t));
+            }
+        }
+        rasterize(prepared, |_| Collect {
+            out: Vec::new(),
+            current: Vec::new(),
+        })
+        .into_iter()
+        .flat_map(|c| c.out)
+        .collect()
+    }
+
+    #[test]
+    fn splat_major_blending_equals_the_pixel_major_loop_bit_for_bit() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for round in 0..6 {
+            let (w, h) = [(77, 53), (160, 120), (33, 200)][round % 3];
+            let g = scene(&mut rng, 4000);
+            let cam = camera(&mut rng, w, h);
+            let prepared = PreparedView::new(&g, &cam, None);
+            assert!(prepared.splats.len() > 500, "round {round}: a scene worth testing");
+            let want = reference(&prepared);
+            let blends: usize = want.iter().map(|p| p.1.len()).sum();
+            assert!(blends > 1000, "round {round}: {blends} blends");
+            // The visitor API: the same calls in the same order, the same bits.
+            let got = visited(&prepared);
+            assert!(got == want, "round {round}: visitor sequence differs");
+            // Alpha and colour images.
+            let alpha = alpha_image(&prepared);
+            let colours: Vec<[f32; 3]> = (0..g.len())
+                .map(|_| std::array::from_fn(|_| rng.random_range(0.0..1.0)))
+                .collect();
+            let bg = [0.2, 0.5, 0.9];
+            let rgb = rgb_image(&prepared, &colours, bg);
+            for (pixel, list, t) in &want {
+                assert_eq!(alpha[*pixel].to_bits(), (1.0 - t).to_bits(), "alpha at {pixel}");
+                let mut c = [0.0f32; 3];
+                for &(gi, _, wt) in list {
+                    for (acc, v) in c.iter_mut().zip(&colours[gi as usize]) {
+                        *acc += wt * v;
+                    }
+                }
+                for (v, b) in c.iter_mut().zip(bg) {
+                    *v += t * b;
+                }
+                assert_eq!(rgb[*pixel].map(f32::to_bits), c.map(f32::to_bits), "rgb at {pixel}");
+            }
+            // Fused injection, pixel-major as before: per tile, pixels row-major.
+            let mask_ids: Vec<i32> = (0..(w * h) as usize)
+                .map(|p| ((p % w as usize) / 13) as i32 - ((p / w as usize) % 7 == 0) as i32)
+                .collect();
+            let tau = 0.01;
+            let mut per_tile: Vec<Vec<(u64, f32)>> = vec![Vec::new(); prepared.grid.tile_count()];
+            for (pixel, list, _) in &want {
+                let (px, py) = (*pixel as u32 % w, *pixel as u32 / w);
+                let t = ((py / TILE) * prepared.grid.tiles_x + px / TILE) as usize;
+                let m = mask_ids[*pixel];
+                if m < 0 {
+                    continue;
+                }
+                for &(gi, _, wt) in list {
+                    if wt >= tau {
+                        per_tile[t].push(((m as u64) << 32 | gi as u64, wt));
+                    }
+                }
+            }
+            let pairs: Vec<(u64, f32)> = per_tile.into_iter().flat_map(compact_tile).collect();
+            let want_c = ViewContributions::from_pairs(pairs);
+            assert!(!want_c.masks.is_empty());
+            assert!(
+                contributions(&prepared, &mask_ids, tau) == want_c,
+                "round {round}: contributions differ"
+            );
         }
     }
-    let n = prepared.grid.width as usize * prepared.grid.height as usize;
-    let mut out = vec![background; n];
-    let tiles = rasterize(prepared, |_| Rgb {
-        colours,
-        current: [0.0; 3],
-        background,
-        pixels: Vec::with_capacity((TILE * TILE) as usize),
-    });
-    for tile in tiles {
-        for (p, c) in tile.pixels {
-            out[p] = c;
+
+    #[test]
+    fn pixels_outside_the_reach_fail_the_exact_test() {
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let (mut inside, mut skipped) = (0usize, 0usize);
+        for _ in 0..4 {
+            let g = scene(&mut rng, 3000);
+            let cam = camera(&mut rng, 96, 80);
+            let prepared = PreparedView::new(&g, &cam, None);
+            for (s, r) in prepared.splats.iter().zip(&prepared.reach) {
+                for py in s.tile_min[1] * TILE..(s.tile_max[1] * TILE).min(cam.height) {
+                    for px in s.tile_min[0] * TILE..(s.tile_max[0] * TILE).min(cam.width) {
+                        let passes = s.kernel.alpha_at(px as f32, py as f32).is_some();
+                        let within = (r.x0..r.x1).contains(&px) && (r.y0..r.y1).contains(&py);
+                        assert!(within || !passes, "{s:?} passes at ({px}, {py}) outside {r:?}");
+                        inside += within as usize;
+                        skipped += !within as usize;
+                    }
+                }
+            }
         }
+        // The point of the reach: many of a splat's tile pixels are never evaluated (this scene
+        // has many splats larger than its small image).
+        assert!(skipped * 2 > inside, "skipped {skipped}, evaluated {inside}");
     }
-    out
+
+    #[test]
+    fn depth_order_is_depth_then_index() {
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        let g = scene(&mut rng, 5000);
+        let cam = camera(&mut rng, 64, 48);
+        let view = ViewTransform::new(&cam);
+        let mut splats: Vec<Splat> = (0..g.len()).filter_map(|i| project(&g, i, &view)).collect();
+        // Ties in depth: equal depths must keep index order.
+        for k in (0..splats.len()).step_by(7) {
+            splats[k].depth = 1.5;
+        }
+        let order = depth_order(&splats);
+        let mut want: Vec<u32> = (0..splats.len() as u32).collect();
+        want.sort_by(|&a, &b| {
+            let (sa, sb) = (&splats[a as usize], &splats[b as usize]);
+            sa.depth.total_cmp(&sb.depth).then(sa.index().cmp(&sb.index()))
+        });
+        assert_eq!(order, want);
+    }
 }

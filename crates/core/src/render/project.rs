@@ -183,6 +183,11 @@ pub fn project(g: &Gaussians, index: usize, view: &ViewTransform) -> Option<Spla
     if !(z > NEAR_PLANE) {
         return None;
     }
+    // Culled at the end anyway; tested first because it costs nothing.
+    let opacity = g.opacities[index];
+    if !(opacity > 0.0) {
+        return None;
+    }
     let mean_u = view.fx * t[0] / z + view.px;
     let mean_v = view.fy * t[1] / z + view.py;
 
@@ -201,6 +206,11 @@ pub fn project(g: &Gaussians, index: usize, view: &ViewTransform) -> Option<Spla
         for (c, out) in row.iter_mut().enumerate() {
             *out = jrow[0] * w[0][c] + jrow[1] * w[1][c] + jrow[2] * w[2][c];
         }
+    }
+    // Most Gaussians in front of the camera are off-screen: reject those whose radius cannot
+    // reach the image before the 3D covariance, the eigenvalues and the `ln` are computed.
+    if certainly_off_screen(&jw, g.scales[index], g.rotations[index], mean_u, mean_v, view) {
+        return None;
     }
     let s = covariance_3d(g.scales[index], g.rotations[index]);
     let sigma = [[s[0], s[1], s[2]], [s[1], s[3], s[4]], [s[2], s[4], s[5]]];
@@ -250,10 +260,6 @@ pub fn project(g: &Gaussians, index: usize, view: &ViewTransform) -> Option<Spla
         clamp((mean_u + r + tile - 1.0) / tile, grid.tiles_x),
         clamp((mean_v + r + tile - 1.0) / tile, grid.tiles_y),
     ];
-    let opacity = g.opacities[index];
-    if !(opacity > 0.0) {
-        return None;
-    }
     Some(Splat {
         kernel: Kernel {
             mean: [mean_u as f32, mean_v as f32],
@@ -267,4 +273,39 @@ pub fn project(g: &Gaussians, index: usize, view: &ViewTransform) -> Option<Spla
         tile_min,
         tile_max,
     })
+}
+
+/// Whether the exact test of [`project`] (`mean ± radius` outside the image) would cull this
+/// Gaussian, decided from an upper bound of its radius. Never true where that test keeps it:
+///
+/// λ₁ = mid + √max(mid² − det, 0.1) ≤ a + c + √0.1 for the 2D covariance (a, b; b, c) (a, c > 0), and
+/// a + c − 2·DILATION = ‖T R S‖²_F ≤ ‖T‖²_F · ‖R‖²₂ · max(s)², with ‖R(q)‖₂ ≤ |q|² + |1 − |q|²| for the
+/// matrix [`crate::math::unit_quaternion_matrix`] builds (R(q) = |q|²·rotation + (1 − |q|²)·I).
+/// The bound carries a relative slack of 1e-6 (f64 rounding of either side is ~1e-15) and one
+/// pixel for the `ceil`; as `x + r ≤ x + r'` for r ≤ r' in floating point too, the comparisons
+/// below imply the exact ones. A NaN or infinite bound compares false: the exact path decides.
+#[inline]
+fn certainly_off_screen(
+    jw: &[[f64; 3]; 2],
+    scale: [f32; 3],
+    rotation: [f32; 4],
+    mean_u: f64,
+    mean_v: f64,
+    view: &ViewTransform,
+) -> bool {
+    let t2: f64 = jw.iter().flatten().map(|v| v * v).sum();
+    let s_max = scale
+        .iter()
+        .map(|&v| (v as f64).abs())
+        .fold(0.0f64, f64::max);
+    let q2: f64 = rotation.iter().map(|&v| (v as f64) * (v as f64)).sum();
+    let r_norm = q2 + (1.0 - q2).abs();
+    let trace = t2 * (r_norm * r_norm) * (s_max * s_max) * (1.0 + 1e-6) + 2.0 * DILATION;
+    let lambda = trace + 0.1f64.sqrt() + 1e-6;
+    let r = 3.0 * lambda.sqrt() * (1.0 + 1e-6) + 1.0;
+    let grid = view.grid;
+    mean_u + r <= 0.0
+        || mean_u - r >= grid.width as f64
+        || mean_v + r <= 0.0
+        || mean_v - r >= grid.height as f64
 }

@@ -16,8 +16,9 @@ pub struct PreparedView {
     pub tile_offsets: Vec<u32>,
     /// Indices into `splats`, each tile's run in front-to-back order.
     pub tile_entries: Vec<u32>,
-    /// Per splat, the pixels it can blend at: see [`reach`].
-    pub reach: Vec<PixelRect>,
+    /// Per entry of `tile_entries`: the pixels of the tile the splat can blend at (its
+    /// [`reach`] in tile-local coordinates, half-open: x0, y0, x1, y1).
+    pub entry_rects: Vec<[u8; 4]>,
 }
 
 /// A half-open pixel rectangle: x in [x0, x1), y in [y0, y1).
@@ -54,11 +55,24 @@ impl PreparedView {
             .collect();
 
         let grid = view.grid;
+        // Binned by reach, not by the 3σ tile rectangle: a tile the reach misses would only
+        // ever reject the splat. Each entry carries the reach clipped to its tile, so the
+        // blending loop reads it in sequence instead of looking it up per splat.
+        let tiles_of = |r: &PixelRect| {
+            (
+                r.x0 / TILE..r.x1.div_ceil(TILE),
+                r.y0 / TILE..r.y1.div_ceil(TILE),
+            )
+        };
         let mut counts = vec![0u32; grid.tile_count() + 1];
-        for s in &splats {
-            for ty in s.tile_min[1]..s.tile_max[1] {
+        for r in &reach {
+            if r.x0 >= r.x1 || r.y0 >= r.y1 {
+                continue;
+            }
+            let (xs, ys) = tiles_of(r);
+            for ty in ys {
                 let row = (ty * grid.tiles_x) as usize + 1;
-                for c in &mut counts[row + s.tile_min[0] as usize..row + s.tile_max[0] as usize] {
+                for c in &mut counts[row + xs.start as usize..row + xs.end as usize] {
                     *c += 1;
                 }
             }
@@ -70,11 +84,27 @@ impl PreparedView {
         let total = tile_offsets.last().copied().unwrap_or(0) as usize;
         let mut cursor = tile_offsets.clone();
         let mut tile_entries = vec![0u32; total];
-        for (k, s) in splats.iter().enumerate() {
-            for ty in s.tile_min[1]..s.tile_max[1] {
-                let row = (ty * grid.tiles_x) as usize;
-                for t in row + s.tile_min[0] as usize..row + s.tile_max[0] as usize {
-                    tile_entries[cursor[t] as usize] = k as u32;
+        let mut entry_rects = vec![[0u8; 4]; total];
+        for (k, r) in reach.iter().enumerate() {
+            if r.x0 >= r.x1 || r.y0 >= r.y1 {
+                continue;
+            }
+            let (xs, ys) = tiles_of(r);
+            for ty in ys {
+                let (ty0, ty1) = (ty * TILE, ty * TILE + TILE);
+                let local_y = [r.y0.max(ty0) - ty0, r.y1.min(ty1) - ty0];
+                for tx in xs.clone() {
+                    let (tx0, tx1) = (tx * TILE, tx * TILE + TILE);
+                    let t = (ty * grid.tiles_x + tx) as usize;
+                    let c = cursor[t] as usize;
+                    tile_entries[c] = k as u32;
+                    // Tile-local, within 0..=16: fits a byte.
+                    entry_rects[c] = [
+                        (r.x0.max(tx0) - tx0) as u8,
+                        local_y[0] as u8,
+                        (r.x1.min(tx1) - tx0) as u8,
+                        local_y[1] as u8,
+                    ];
                     cursor[t] += 1;
                 }
             }
@@ -84,7 +114,7 @@ impl PreparedView {
             splats,
             tile_offsets,
             tile_entries,
-            reach,
+            entry_rects,
         }
     }
 
@@ -272,27 +302,25 @@ fn blend_tile_splats(
     }
     let start = prepared.tile_offsets[tile.index] as usize;
     let end = prepared.tile_offsets[tile.index + 1] as usize;
-    for &k in &prepared.tile_entries[start..end] {
+    let entries = prepared.tile_entries[start..end]
+        .iter()
+        .zip(&prepared.entry_rects[start..end]);
+    for (&k, rect) in entries {
         // Every pixel of the tile is done: no later splat can blend.
         if live_count == 0 {
             break;
         }
-        let r = prepared.reach[k as usize];
-        let (x0, x1) = (r.x0.max(b.x0), r.x1.min(b.x1));
-        let (y0, y1) = (r.y0.max(b.y0), r.y1.min(b.y1));
-        if x0 >= x1 || y0 >= y1 {
-            continue;
-        }
+        let [x0, y0, x1, y1] = (*rect).map(u32::from);
         let s = &prepared.splats[k as usize].kernel;
-        for py in y0..y1 {
-            let row = ((py - b.y0) * TILE) as usize;
-            let fy = py as f32;
-            for px in x0..x1 {
-                let l = row + (px - b.x0) as usize;
+        for ly in y0..y1 {
+            let row = (ly * TILE) as usize;
+            let fy = (b.y0 + ly) as f32;
+            for lx in x0..x1 {
+                let l = row + lx as usize;
                 if !scratch.live[l] {
                     continue;
                 }
-                let Some(alpha) = s.alpha_at(px as f32, fy) else {
+                let Some(alpha) = s.alpha_at((b.x0 + lx) as f32, fy) else {
                     continue;
                 };
                 let transmittance = scratch.transmittance[l];
@@ -675,7 +703,8 @@ mod tests {
             let g = scene(&mut rng, 3000);
             let cam = camera(&mut rng, 96, 80);
             let prepared = PreparedView::new(&g, &cam, None);
-            for (s, r) in prepared.splats.iter().zip(&prepared.reach) {
+            for s in &prepared.splats {
+                let r = reach(s, &prepared.grid);
                 for py in s.tile_min[1] * TILE..(s.tile_max[1] * TILE).min(cam.height) {
                     for px in s.tile_min[0] * TILE..(s.tile_max[0] * TILE).min(cam.width) {
                         let passes = s.kernel.alpha_at(px as f32, py as f32).is_some();

@@ -240,8 +240,6 @@ pub struct TileId {
 
 /// Per-tile working state of the blending loop, reused from tile to tile on a thread.
 pub(crate) struct TileScratch {
-    /// Per tile pixel (row-major in the tile): still blending (wanted and T not exhausted).
-    live: [bool; TILE_PIXELS],
     /// Whether the pixel is in the image and the visitor wanted it.
     wanted: [bool; TILE_PIXELS],
     /// Transmittance per tile pixel.
@@ -257,7 +255,6 @@ const TILE_PIXELS: usize = (TILE * TILE) as usize;
 impl TileScratch {
     pub(crate) fn new() -> Self {
         TileScratch {
-            live: [false; TILE_PIXELS],
             wanted: [false; TILE_PIXELS],
             transmittance: [1.0; TILE_PIXELS],
             records: Vec::new(),
@@ -280,12 +277,12 @@ fn tile_bounds(grid: &TileGrid, tile: TileId) -> PixelRect {
 }
 
 /// Front-to-back blending of one tile, splat by splat: each splat visits only the pixels of its
-/// [`reach`] in this tile, row-major, skipping pixels that are done. Per pixel this makes the
+/// [`reach`] in this tile, row by row, skipping pixels that are done. Per pixel this makes the
 /// same decisions in the same order as walking the tile's list pixel by pixel (the skipped
 /// pixels are those the exact test rejects), so `on_blend(tile pixel, Gaussian, alpha, w)` sees,
 /// for every pixel, exactly the pixel-major sequence; only the interleaving across pixels
-/// differs. `scratch.wanted` must be set by the caller; on return `scratch.transmittance` holds
-/// every wanted pixel's final T.
+/// differs, and each splat's pixels come row-major. `scratch.wanted` must be set by the caller;
+/// on return `scratch.transmittance` holds every wanted pixel's final T.
 #[inline(always)]
 fn blend_tile_splats(
     prepared: &PreparedView,
@@ -293,13 +290,18 @@ fn blend_tile_splats(
     scratch: &mut TileScratch,
     mut on_blend: impl FnMut(usize, u32, f32, f32),
 ) {
+    const W: usize = TILE as usize;
     let b = tile_bounds(&prepared.grid, tile);
-    let mut live_count = 0usize;
-    for l in 0..TILE_PIXELS {
-        scratch.live[l] = scratch.wanted[l];
-        scratch.transmittance[l] = 1.0;
-        live_count += scratch.wanted[l] as usize;
+    // One bit per pixel still blending (wanted, T not exhausted), a u16 per tile row.
+    let mut live = [0u16; W];
+    for (ly, row) in live.iter_mut().enumerate() {
+        for lx in 0..W {
+            *row |= (scratch.wanted[ly * W + lx] as u16) << lx;
+        }
     }
+    let mut live_count: u32 = live.iter().map(|r| r.count_ones()).sum();
+    scratch.transmittance = [1.0; TILE_PIXELS];
+    let xs: [f32; W] = std::array::from_fn(|i| (b.x0 + i as u32) as f32);
     let start = prepared.tile_offsets[tile.index] as usize;
     let end = prepared.tile_offsets[tile.index + 1] as usize;
     let entries = prepared.tile_entries[start..end]
@@ -311,22 +313,34 @@ fn blend_tile_splats(
             break;
         }
         let [x0, y0, x1, y1] = (*rect).map(u32::from);
+        let span = ((1u32 << x1) - (1u32 << x0)) as u16;
         let s = &prepared.splats[k as usize].kernel;
-        for ly in y0..y1 {
-            let row = (ly * TILE) as usize;
-            let fy = (b.y0 + ly) as f32;
-            for lx in x0..x1 {
-                let l = row + lx as usize;
-                if !scratch.live[l] {
-                    continue;
-                }
-                let Some(alpha) = s.alpha_at((b.x0 + lx) as f32, fy) else {
+        for ly in y0 as usize..y1 as usize {
+            let candidates = live[ly] & span;
+            if candidates == 0 {
+                continue;
+            }
+            let fy = (b.y0 + ly as u32) as f32;
+            // The whole row at once, branch-free (the per-pixel test is unpredictable): the same
+            // f32 expression per pixel as `Kernel::alpha_at`, so the same bits.
+            let mut power = [0.0f32; W];
+            let mut pass = 0u16;
+            for lx in 0..W {
+                power[lx] = s.power_at(xs[lx], fy);
+                pass |= (s.may_blend(power[lx]) as u16) << lx;
+            }
+            let mut bits = candidates & pass;
+            while bits != 0 {
+                let lx = bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                let Some(alpha) = s.alpha_of(power[lx]) else {
                     continue;
                 };
+                let l = ly * W + lx;
                 let transmittance = scratch.transmittance[l];
                 let next = transmittance * (1.0 - alpha);
                 if next < T_MIN {
-                    scratch.live[l] = false;
+                    live[ly] &= !(1u16 << lx);
                     live_count -= 1;
                     continue;
                 }

@@ -43,14 +43,33 @@ impl Kernel {
     /// alpha < 1/255). The exact expression every backend uses.
     #[inline(always)]
     pub fn alpha_at(&self, px: f32, py: f32) -> Option<f32> {
-        let dx = self.mean[0] - px;
-        let dy = self.mean[1] - py;
-        let power =
-            -0.5 * (self.conic[0] * dx * dx + self.conic[2] * dy * dy) - self.conic[1] * dx * dy;
+        let power = self.power_at(px, py);
         // Most splats of a tile are far from a given pixel: reject them without the exp().
-        if power > 0.0 || power < self.power_cutoff {
+        if !self.may_blend(power) {
             return None;
         }
+        self.alpha_of(power)
+    }
+
+    /// The Gaussian's exponent at a pixel centre: −½(a·dx² + c·dy²) − b·dx·dy, evaluated in this
+    /// order (the CPU rasterizer relies on every caller rounding alike).
+    #[inline(always)]
+    pub fn power_at(&self, px: f32, py: f32) -> f32 {
+        let dx = self.mean[0] - px;
+        let dy = self.mean[1] - py;
+        -0.5 * (self.conic[0] * dx * dx + self.conic[2] * dy * dy) - self.conic[1] * dx * dy
+    }
+
+    /// Whether `power` passes the cheap tests (not positive, not below the cut-off); a NaN
+    /// passes, as it always did, and the alpha decides.
+    #[inline(always)]
+    pub fn may_blend(&self, power: f32) -> bool {
+        !(power > 0.0 || power < self.power_cutoff)
+    }
+
+    /// Alpha for a `power` that passed [`Kernel::may_blend`], or `None` below 1/255.
+    #[inline(always)]
+    pub fn alpha_of(&self, power: f32) -> Option<f32> {
         let alpha = (self.opacity * power.exp()).min(ALPHA_MAX);
         if alpha < ALPHA_MIN {
             None

@@ -39,20 +39,22 @@ impl PreparedView {
     ) -> Self {
         let view = ViewTransform::new(camera);
         // In index order (rayon's collect keeps it): the depth sort below relies on it.
-        let visible: Vec<Splat> = (0..gaussians.len())
+        let visible: Vec<(Splat, PixelRect)> = (0..gaussians.len())
             .into_par_iter()
             .with_min_len(4096)
             .filter(|&i| keep.is_none_or(|k| k(i)))
-            .filter_map(|i| project(gaussians, i, &view).filter(|s| s.tile_count() > 0))
+            .filter_map(|i| {
+                let s = project(gaussians, i, &view).filter(|s| s.tile_count() > 0)?;
+                Some((s, reach(&s, &view.grid)))
+            })
             .collect();
         let order = depth_order(&visible);
-        let splats: Vec<Splat> = order.iter().map(|&k| visible[k as usize]).collect();
-        drop(visible);
-        let reach: Vec<PixelRect> = splats
+        let (splats, reach): (Vec<Splat>, Vec<PixelRect>) = order
             .par_iter()
             .with_min_len(4096)
-            .map(|s| reach(s, &view.grid))
-            .collect();
+            .map(|&k| visible[k as usize])
+            .unzip();
+        drop(visible);
 
         let grid = view.grid;
         // Binned by reach, not by the 3σ tile rectangle: a tile the reach misses would only
@@ -128,11 +130,11 @@ impl PreparedView {
 /// INRIA's stable radix sort on depth. The depths are positive (beyond the near plane), so their
 /// bit patterns order like their values (`total_cmp`, +inf last); a stable LSD radix sort on
 /// those bits over the index-ordered input breaks ties by index.
-fn depth_order(splats: &[Splat]) -> Vec<u32> {
+fn depth_order(splats: &[(Splat, PixelRect)]) -> Vec<u32> {
     let mut keys: Vec<u64> = splats
         .iter()
         .enumerate()
-        .map(|(k, s)| (u64::from(s.depth.to_bits()) << 32) | k as u64)
+        .map(|(k, (s, _))| (u64::from(s.depth.to_bits()) << 32) | k as u64)
         .collect();
     let mut scratch = vec![0u64; keys.len()];
     for shift in [32u32, 40, 48, 56] {
@@ -321,13 +323,16 @@ fn blend_tile_splats(
                 continue;
             }
             let fy = (b.y0 + ly as u32) as f32;
-            // The whole row at once, branch-free (the per-pixel test is unpredictable): the same
-            // f32 expression per pixel as `Kernel::alpha_at`, so the same bits.
+            // The row's span at once, branch-free (the per-pixel test is unpredictable), in
+            // chunks of four pixels: the same f32 expression per pixel as `Kernel::alpha_at`, so
+            // the same bits.
             let mut power = [0.0f32; W];
             let mut pass = 0u16;
-            for lx in 0..W {
-                power[lx] = s.power_at(xs[lx], fy);
-                pass |= (s.may_blend(power[lx]) as u16) << lx;
+            for c in (x0 as usize / 4)..(x1 as usize).div_ceil(4) {
+                for lx in 4 * c..4 * c + 4 {
+                    power[lx] = s.power_at(xs[lx], fy);
+                    pass |= (s.may_blend(power[lx]) as u16) << lx;
+                }
             }
             let mut bits = candidates & pass;
             while bits != 0 {
@@ -741,15 +746,18 @@ mod tests {
         let g = scene(&mut rng, 5000);
         let cam = camera(&mut rng, 64, 48);
         let view = ViewTransform::new(&cam);
-        let mut splats: Vec<Splat> = (0..g.len()).filter_map(|i| project(&g, i, &view)).collect();
+        let mut splats: Vec<(Splat, PixelRect)> = (0..g.len())
+            .filter_map(|i| project(&g, i, &view))
+            .map(|s| (s, reach(&s, &view.grid)))
+            .collect();
         // Ties in depth: equal depths must keep index order.
         for k in (0..splats.len()).step_by(7) {
-            splats[k].depth = 1.5;
+            splats[k].0.depth = 1.5;
         }
         let order = depth_order(&splats);
         let mut want: Vec<u32> = (0..splats.len() as u32).collect();
         want.sort_by(|&a, &b| {
-            let (sa, sb) = (&splats[a as usize], &splats[b as usize]);
+            let (sa, sb) = (&splats[a as usize].0, &splats[b as usize].0);
             sa.depth.total_cmp(&sb.depth).then(sa.index().cmp(&sb.index()))
         });
         assert_eq!(order, want);

@@ -138,21 +138,39 @@ pub struct ViewTransform {
     pub lim_x: f64,
     pub lim_y: f64,
     pub grid: TileGrid,
+    /// z² · ‖J W‖²₂ is at most this for every Gaussian (see [`certainly_off_screen`]).
+    pub jw_bound: f64,
 }
 
 impl ViewTransform {
     pub fn new(camera: &Camera) -> Self {
         let tan_fovx = camera.width as f64 / (2.0 * camera.fx);
         let tan_fovy = camera.height as f64 / (2.0 * camera.fy);
+        let (lim_x, lim_y) = (FRUSTUM_CLAMP * tan_fovx, FRUSTUM_CLAMP * tan_fovy);
+        // ‖J‖²_F ≤ (fx²(1 + lim_x²) + fy²(1 + lim_y²)) / z², since |tx/z| ≤ lim_x and
+        // |ty/z| ≤ lim_y; ‖W‖²₂ = λmax(WᵀW) ≤ the largest absolute row sum of WᵀW.
+        let w = &camera.rotation;
+        let w_norm2 = (0..3)
+            .map(|i| {
+                (0..3)
+                    .map(|j| (0..3).map(|k| w[k][i] * w[k][j]).sum::<f64>().abs())
+                    .sum::<f64>()
+            })
+            .fold(0.0f64, f64::max);
+        let fx2 = camera.fx * camera.fx;
+        let fy2 = camera.fy * camera.fy;
+        let jw_bound =
+            (fx2 * (1.0 + lim_x * lim_x) + fy2 * (1.0 + lim_y * lim_y)) * w_norm2 * (1.0 + 1e-9);
         ViewTransform {
+            jw_bound,
             rotation: camera.rotation,
             translation: camera.translation,
             fx: camera.fx,
             fy: camera.fy,
             px: camera.cx - 0.5,
             py: camera.cy - 0.5,
-            lim_x: FRUSTUM_CLAMP * tan_fovx,
-            lim_y: FRUSTUM_CLAMP * tan_fovy,
+            lim_x,
+            lim_y,
             grid: TileGrid::new(camera.width, camera.height),
         }
     }
@@ -210,6 +228,13 @@ pub fn project(g: &Gaussians, index: usize, view: &ViewTransform) -> Option<Spla
     let mean_u = view.fx * t[0] / z + view.px;
     let mean_v = view.fy * t[1] / z + view.py;
 
+    // Most Gaussians in front of the camera are off-screen: reject those whose radius cannot
+    // reach the image before the Jacobian, the 3D covariance, the eigenvalues and the `ln`.
+    let jw_norm2 = view.jw_bound / (z * z);
+    if certainly_off_screen(jw_norm2, g.scales[index], g.rotations[index], mean_u, mean_v, view) {
+        return None;
+    }
+
     // EWA: the Jacobian is evaluated at a point clamped to 1.3× the frustum so that far
     // off-screen Gaussians do not blow up.
     let tx = (t[0] / z).clamp(-view.lim_x, view.lim_x) * z;
@@ -225,11 +250,6 @@ pub fn project(g: &Gaussians, index: usize, view: &ViewTransform) -> Option<Spla
         for (c, out) in row.iter_mut().enumerate() {
             *out = jrow[0] * w[0][c] + jrow[1] * w[1][c] + jrow[2] * w[2][c];
         }
-    }
-    // Most Gaussians in front of the camera are off-screen: reject those whose radius cannot
-    // reach the image before the 3D covariance, the eigenvalues and the `ln` are computed.
-    if certainly_off_screen(&jw, g.scales[index], g.rotations[index], mean_u, mean_v, view) {
-        return None;
     }
     let s = covariance_3d(g.scales[index], g.rotations[index]);
     let sigma = [[s[0], s[1], s[2]], [s[1], s[3], s[4]], [s[2], s[4], s[5]]];
@@ -298,21 +318,23 @@ pub fn project(g: &Gaussians, index: usize, view: &ViewTransform) -> Option<Spla
 /// Gaussian, decided from an upper bound of its radius. Never true where that test keeps it:
 ///
 /// λ₁ = mid + √max(mid² − det, 0.1) ≤ a + c + √0.1 for the 2D covariance (a, b; b, c) (a, c > 0), and
-/// a + c − 2·DILATION = ‖T R S‖²_F ≤ ‖T‖²_F · ‖R‖²₂ · max(s)², with ‖R(q)‖₂ ≤ |q|² + |1 − |q|²| for the
-/// matrix [`crate::math::unit_quaternion_matrix`] builds (R(q) = |q|²·rotation + (1 − |q|²)·I).
+/// a + c − 2·DILATION = ‖T R S‖²_F ≤ ‖T‖²_F · ‖R‖²₂ · max(s)², T = J W, with
+/// ‖T‖²_F ≤ ‖J‖²_F · ‖W‖²₂ ≤ `jw_norm2` (from [`ViewTransform::jw_bound`]) and
+/// ‖R(q)‖₂ ≤ |q|² + |1 − |q|²| for the matrix [`crate::math::unit_quaternion_matrix`] builds
+/// (R(q) = |q|²·rotation + (1 − |q|²)·I).
 /// The bound carries a relative slack of 1e-6 (f64 rounding of either side is ~1e-15) and one
 /// pixel for the `ceil`; as `x + r ≤ x + r'` for r ≤ r' in floating point too, the comparisons
 /// below imply the exact ones. A NaN or infinite bound compares false: the exact path decides.
 #[inline]
 fn certainly_off_screen(
-    jw: &[[f64; 3]; 2],
+    jw_norm2: f64,
     scale: [f32; 3],
     rotation: [f32; 4],
     mean_u: f64,
     mean_v: f64,
     view: &ViewTransform,
 ) -> bool {
-    let t2: f64 = jw.iter().flatten().map(|v| v * v).sum();
+    let t2 = jw_norm2;
     let s_max = scale
         .iter()
         .map(|&v| (v as f64).abs())

@@ -504,7 +504,8 @@ fn scatter_tiles<T: Copy>(grid: &TileGrid, out: &mut [T], tiles: Vec<(PixelRect,
             let row = ((py - b.y0) * TILE) as usize;
             let dst = py as usize * grid.width as usize;
             let w = (b.x1 - b.x0) as usize;
-            out[dst + b.x0 as usize..dst + b.x0 as usize + w].copy_from_slice(&values[row..row + w]);
+            out[dst + b.x0 as usize..dst + b.x0 as usize + w]
+                .copy_from_slice(&values[row..row + w]);
         }
     }
 }
@@ -588,7 +589,11 @@ mod tests {
             rng.random_range(-0.3..0.3),
             rng.random_range(-1.5..-0.5),
         ];
-        let target = [rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5), 3.0];
+        let target = [
+            rng.random_range(-0.5..0.5),
+            rng.random_range(-0.5..0.5),
+            3.0,
+        ];
         Camera::look_at("r", eye, target, w, h, w as f64 * 0.8)
     }
 
@@ -658,7 +663,10 @@ mod tests {
             let g = scene(&mut rng, 4000);
             let cam = camera(&mut rng, w, h);
             let prepared = PreparedView::new(&g, &cam, None);
-            assert!(prepared.splats.len() > 500, "round {round}: a scene worth testing");
+            assert!(
+                prepared.splats.len() > 500,
+                "round {round}: a scene worth testing"
+            );
             let want = reference(&prepared);
             let blends: usize = want.iter().map(|p| p.1.len()).sum();
             assert!(blends > 1000, "round {round}: {blends} blends");
@@ -673,7 +681,11 @@ mod tests {
             let bg = [0.2, 0.5, 0.9];
             let rgb = rgb_image(&prepared, &colours, bg);
             for (pixel, list, t) in &want {
-                assert_eq!(alpha[*pixel].to_bits(), (1.0 - t).to_bits(), "alpha at {pixel}");
+                assert_eq!(
+                    alpha[*pixel].to_bits(),
+                    (1.0 - t).to_bits(),
+                    "alpha at {pixel}"
+                );
                 let mut c = [0.0f32; 3];
                 for &(gi, _, wt) in list {
                     for (acc, v) in c.iter_mut().zip(&colours[gi as usize]) {
@@ -683,7 +695,11 @@ mod tests {
                 for (v, b) in c.iter_mut().zip(bg) {
                     *v += t * b;
                 }
-                assert_eq!(rgb[*pixel].map(f32::to_bits), c.map(f32::to_bits), "rgb at {pixel}");
+                assert_eq!(
+                    rgb[*pixel].map(f32::to_bits),
+                    c.map(f32::to_bits),
+                    "rgb at {pixel}"
+                );
             }
             // Fused injection, pixel-major as before: per tile, pixels row-major.
             let mask_ids: Vec<i32> = (0..(w * h) as usize)
@@ -728,7 +744,10 @@ mod tests {
                     for px in s.tile_min[0] * TILE..(s.tile_max[0] * TILE).min(cam.width) {
                         let passes = s.kernel.alpha_at(px as f32, py as f32).is_some();
                         let within = (r.x0..r.x1).contains(&px) && (r.y0..r.y1).contains(&py);
-                        assert!(within || !passes, "{s:?} passes at ({px}, {py}) outside {r:?}");
+                        assert!(
+                            within || !passes,
+                            "{s:?} passes at ({px}, {py}) outside {r:?}"
+                        );
                         inside += within as usize;
                         skipped += !within as usize;
                     }
@@ -737,7 +756,10 @@ mod tests {
         }
         // The point of the reach: many of a splat's tile pixels are never evaluated (this scene
         // has many splats larger than its small image).
-        assert!(skipped * 2 > inside, "skipped {skipped}, evaluated {inside}");
+        assert!(
+            skipped * 2 > inside,
+            "skipped {skipped}, evaluated {inside}"
+        );
     }
 
     #[test]
@@ -758,7 +780,9 @@ mod tests {
         let mut want: Vec<u32> = (0..splats.len() as u32).collect();
         want.sort_by(|&a, &b| {
             let (sa, sb) = (&splats[a as usize].0, &splats[b as usize].0);
-            sa.depth.total_cmp(&sb.depth).then(sa.index().cmp(&sb.index()))
+            sa.depth
+                .total_cmp(&sb.depth)
+                .then(sa.index().cmp(&sb.index()))
         });
         assert_eq!(order, want);
     }

@@ -231,7 +231,14 @@ pub fn project(g: &Gaussians, index: usize, view: &ViewTransform) -> Option<Spla
     // Most Gaussians in front of the camera are off-screen: reject those whose radius cannot
     // reach the image before the Jacobian, the 3D covariance, the eigenvalues and the `ln`.
     let jw_norm2 = view.jw_bound / (z * z);
-    if certainly_off_screen(jw_norm2, g.scales[index], g.rotations[index], mean_u, mean_v, view) {
+    if certainly_off_screen(
+        jw_norm2,
+        g.scales[index],
+        g.rotations[index],
+        mean_u,
+        mean_v,
+        view,
+    ) {
         return None;
     }
 

@@ -74,6 +74,40 @@ pub fn compact_tile(mut pairs: Vec<(u64, f32)>) -> Vec<(u64, f32)> {
     out
 }
 
+/// Per-mask sums of the current splat's weights, in first-touch order.
+#[derive(Default)]
+struct SplatSums {
+    gaussian: u32,
+    /// Sum per mask id (grown on demand) and whether it was touched since the last flush, and
+    /// those ids in first-touch order.
+    sum: Vec<(f32, bool)>,
+    touched: Vec<u32>,
+}
+
+impl SplatSums {
+    #[inline(always)]
+    fn add(&mut self, mask: u32, weight: f32) {
+        let m = mask as usize;
+        if m >= self.sum.len() {
+            self.sum.resize(m + 1, (0.0, false));
+        }
+        let slot = &mut self.sum[m];
+        if !slot.1 {
+            *slot = (0.0, true);
+            self.touched.push(mask);
+        }
+        slot.0 += weight;
+    }
+
+    fn flush(&mut self, out: &mut Vec<(u64, f32)>) {
+        for &m in &self.touched {
+            let (w, _) = std::mem::replace(&mut self.sum[m as usize], (0.0, false));
+            out.push(((m as u64) << 32 | self.gaussian as u64, w));
+        }
+        self.touched.clear();
+    }
+}
+
 /// Rasterizes one view and returns its per-mask contributions. `mask_ids` is the view's mask map
 /// at the prepared resolution (local mask index, −1 background).
 pub fn contributions(
@@ -82,11 +116,14 @@ pub fn contributions(
     threshold: f32,
 ) -> ViewContributions {
     let per_tile: Vec<Vec<(u64, f32)>> = for_each_tile(prepared.grid, |tile, scratch| {
-        let mut pairs: Vec<(u64, f32)> = Vec::with_capacity((TILE * TILE * 8) as usize);
-        // Background pixels inject nothing, so they are not blended at all. Blends arrive splat
-        // by splat rather than pixel by pixel: `compact_tile`'s stable sort still sums each
-        // (mask, Gaussian) key in row-major pixel order, as pixel-major blending pushes it (one
-        // Gaussian is one splat of the tile), so the sums are the same bit for bit.
+        let mut pairs: Vec<(u64, f32)> = Vec::with_capacity((TILE * TILE) as usize);
+        // Blends arrive splat by splat (one Gaussian is one splat of the tile), each splat's
+        // pixels row-major: summing w per mask while a splat lasts adds each (mask, Gaussian)
+        // key's weights in the order `compact_tile` would (its stable sort keeps the pixel-major
+        // push order, which is row-major per key too), starting from 0 + first = first. So the
+        // sums are the same bits, with one pair per key to sort instead of one per pixel.
+        let mut sums = SplatSums::default();
+        // Background pixels inject nothing, so they are not blended at all.
         blend_tile_unordered(
             prepared,
             tile,
@@ -95,12 +132,19 @@ pub fn contributions(
             |pixel, gaussian, _alpha, weight| {
                 if weight >= threshold {
                     if let Some(&m) = mask_ids.get(pixel) {
-                        pairs.push(((m as u64) << 32 | gaussian as u64, weight));
+                        if gaussian != sums.gaussian {
+                            sums.flush(&mut pairs);
+                            sums.gaussian = gaussian;
+                        }
+                        sums.add(m as u32, weight);
                     }
                 }
             },
         );
-        compact_tile(pairs)
+        sums.flush(&mut pairs);
+        // Keys are unique within the tile: any sort gives the order `compact_tile` gives.
+        pairs.sort_unstable_by_key(|p| p.0);
+        pairs
     });
     let pairs: Vec<(u64, f32)> = per_tile.concat();
     ViewContributions::from_pairs(pairs)

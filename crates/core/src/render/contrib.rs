@@ -4,7 +4,7 @@
 
 use rayon::prelude::*;
 
-use super::cpu::{rasterize, PreparedView, TileVisitor};
+use super::cpu::{blend_tile_unordered, for_each_tile, PreparedView};
 use super::project::TILE;
 
 /// The Gaussians one mask of one view gathered: `G_k` and each member's influence `Σ w`.
@@ -59,36 +59,6 @@ impl ViewContributions {
     }
 }
 
-/// Per-tile accumulator of the fused injection.
-struct InjectTile<'a> {
-    mask_ids: &'a [i32],
-    threshold: f32,
-    pairs: Vec<(u64, f32)>,
-}
-
-impl TileVisitor for InjectTile<'_> {
-    #[inline(always)]
-    fn wants_pixel(&self, pixel: usize) -> bool {
-        // Background pixels inject nothing, so they are not blended at all.
-        self.mask_ids.get(pixel).is_some_and(|&m| m >= 0)
-    }
-    #[inline(always)]
-    fn blend(&mut self, pixel: usize, gaussian: u32, _alpha: f32, weight: f32) {
-        if weight >= self.threshold {
-            if let Some(&m) = self.mask_ids.get(pixel) {
-                self.pairs
-                    .push(((m as u64) << 32 | gaussian as u64, weight));
-            }
-        }
-    }
-}
-
-impl InjectTile<'_> {
-    fn compact(self) -> Vec<(u64, f32)> {
-        compact_tile(self.pairs)
-    }
-}
-
 /// Sums duplicate pairs within one tile (given in the visitor's order: pixels row-major, front
 /// to back) so the merge handles each (mask, Gaussian) once per tile. Shared by the backends so
 /// both sum in the same order.
@@ -104,6 +74,40 @@ pub fn compact_tile(mut pairs: Vec<(u64, f32)>) -> Vec<(u64, f32)> {
     out
 }
 
+/// Per-mask sums of the current splat's weights, in first-touch order.
+#[derive(Default)]
+struct SplatSums {
+    gaussian: u32,
+    /// Sum per mask id (grown on demand) and whether it was touched since the last flush, and
+    /// those ids in first-touch order.
+    sum: Vec<(f32, bool)>,
+    touched: Vec<u32>,
+}
+
+impl SplatSums {
+    #[inline(always)]
+    fn add(&mut self, mask: u32, weight: f32) {
+        let m = mask as usize;
+        if m >= self.sum.len() {
+            self.sum.resize(m + 1, (0.0, false));
+        }
+        let slot = &mut self.sum[m];
+        if !slot.1 {
+            *slot = (0.0, true);
+            self.touched.push(mask);
+        }
+        slot.0 += weight;
+    }
+
+    fn flush(&mut self, out: &mut Vec<(u64, f32)>) {
+        for &m in &self.touched {
+            let (w, _) = std::mem::replace(&mut self.sum[m as usize], (0.0, false));
+            out.push(((m as u64) << 32 | self.gaussian as u64, w));
+        }
+        self.touched.clear();
+    }
+}
+
 /// Rasterizes one view and returns its per-mask contributions. `mask_ids` is the view's mask map
 /// at the prepared resolution (local mask index, −1 background).
 pub fn contributions(
@@ -111,12 +115,37 @@ pub fn contributions(
     mask_ids: &[i32],
     threshold: f32,
 ) -> ViewContributions {
-    let tiles = rasterize(prepared, |_| InjectTile {
-        mask_ids,
-        threshold,
-        pairs: Vec::with_capacity((TILE * TILE * 8) as usize),
+    let per_tile: Vec<Vec<(u64, f32)>> = for_each_tile(prepared.grid, |tile, scratch| {
+        let mut pairs: Vec<(u64, f32)> = Vec::with_capacity((TILE * TILE) as usize);
+        // Blends arrive splat by splat (one Gaussian is one splat of the tile), each splat's
+        // pixels row-major: summing w per mask while a splat lasts adds each (mask, Gaussian)
+        // key's weights in the order `compact_tile` would (its stable sort keeps the pixel-major
+        // push order, which is row-major per key too), starting from 0 + first = first. So the
+        // sums are the same bits, with one pair per key to sort instead of one per pixel.
+        let mut sums = SplatSums::default();
+        // Background pixels inject nothing, so they are not blended at all.
+        blend_tile_unordered(
+            prepared,
+            tile,
+            scratch,
+            |p| mask_ids.get(p).is_some_and(|&m| m >= 0),
+            |pixel, gaussian, _alpha, weight| {
+                if weight >= threshold {
+                    if let Some(&m) = mask_ids.get(pixel) {
+                        if gaussian != sums.gaussian {
+                            sums.flush(&mut pairs);
+                            sums.gaussian = gaussian;
+                        }
+                        sums.add(m as u32, weight);
+                    }
+                }
+            },
+        );
+        sums.flush(&mut pairs);
+        // Keys are unique within the tile: any sort gives the order `compact_tile` gives.
+        pairs.sort_unstable_by_key(|p| p.0);
+        pairs
     });
-    let per_tile: Vec<Vec<(u64, f32)>> = tiles.into_par_iter().map(InjectTile::compact).collect();
     let pairs: Vec<(u64, f32)> = per_tile.concat();
     ViewContributions::from_pairs(pairs)
 }

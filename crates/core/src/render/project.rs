@@ -43,14 +43,33 @@ impl Kernel {
     /// alpha < 1/255). The exact expression every backend uses.
     #[inline(always)]
     pub fn alpha_at(&self, px: f32, py: f32) -> Option<f32> {
-        let dx = self.mean[0] - px;
-        let dy = self.mean[1] - py;
-        let power =
-            -0.5 * (self.conic[0] * dx * dx + self.conic[2] * dy * dy) - self.conic[1] * dx * dy;
+        let power = self.power_at(px, py);
         // Most splats of a tile are far from a given pixel: reject them without the exp().
-        if power > 0.0 || power < self.power_cutoff {
+        if !self.may_blend(power) {
             return None;
         }
+        self.alpha_of(power)
+    }
+
+    /// The Gaussian's exponent at a pixel centre: −½(a·dx² + c·dy²) − b·dx·dy, evaluated in this
+    /// order (the CPU rasterizer relies on every caller rounding alike).
+    #[inline(always)]
+    pub fn power_at(&self, px: f32, py: f32) -> f32 {
+        let dx = self.mean[0] - px;
+        let dy = self.mean[1] - py;
+        -0.5 * (self.conic[0] * dx * dx + self.conic[2] * dy * dy) - self.conic[1] * dx * dy
+    }
+
+    /// Whether `power` passes the cheap tests (not positive, not below the cut-off); a NaN
+    /// passes, as it always did, and the alpha decides.
+    #[inline(always)]
+    pub fn may_blend(&self, power: f32) -> bool {
+        !(power > 0.0 || power < self.power_cutoff)
+    }
+
+    /// Alpha for a `power` that passed [`Kernel::may_blend`], or `None` below 1/255.
+    #[inline(always)]
+    pub fn alpha_of(&self, power: f32) -> Option<f32> {
         let alpha = (self.opacity * power.exp()).min(ALPHA_MAX);
         if alpha < ALPHA_MIN {
             None
@@ -119,21 +138,39 @@ pub struct ViewTransform {
     pub lim_x: f64,
     pub lim_y: f64,
     pub grid: TileGrid,
+    /// z² · ‖J W‖²₂ is at most this for every Gaussian (see [`certainly_off_screen`]).
+    pub jw_bound: f64,
 }
 
 impl ViewTransform {
     pub fn new(camera: &Camera) -> Self {
         let tan_fovx = camera.width as f64 / (2.0 * camera.fx);
         let tan_fovy = camera.height as f64 / (2.0 * camera.fy);
+        let (lim_x, lim_y) = (FRUSTUM_CLAMP * tan_fovx, FRUSTUM_CLAMP * tan_fovy);
+        // ‖J‖²_F ≤ (fx²(1 + lim_x²) + fy²(1 + lim_y²)) / z², since |tx/z| ≤ lim_x and
+        // |ty/z| ≤ lim_y; ‖W‖²₂ = λmax(WᵀW) ≤ the largest absolute row sum of WᵀW.
+        let w = &camera.rotation;
+        let w_norm2 = (0..3)
+            .map(|i| {
+                (0..3)
+                    .map(|j| (0..3).map(|k| w[k][i] * w[k][j]).sum::<f64>().abs())
+                    .sum::<f64>()
+            })
+            .fold(0.0f64, f64::max);
+        let fx2 = camera.fx * camera.fx;
+        let fy2 = camera.fy * camera.fy;
+        let jw_bound =
+            (fx2 * (1.0 + lim_x * lim_x) + fy2 * (1.0 + lim_y * lim_y)) * w_norm2 * (1.0 + 1e-9);
         ViewTransform {
+            jw_bound,
             rotation: camera.rotation,
             translation: camera.translation,
             fx: camera.fx,
             fy: camera.fy,
             px: camera.cx - 0.5,
             py: camera.cy - 0.5,
-            lim_x: FRUSTUM_CLAMP * tan_fovx,
-            lim_y: FRUSTUM_CLAMP * tan_fovy,
+            lim_x,
+            lim_y,
             grid: TileGrid::new(camera.width, camera.height),
         }
     }
@@ -183,8 +220,27 @@ pub fn project(g: &Gaussians, index: usize, view: &ViewTransform) -> Option<Spla
     if !(z > NEAR_PLANE) {
         return None;
     }
+    // Culled at the end anyway; tested first because it costs nothing.
+    let opacity = g.opacities[index];
+    if !(opacity > 0.0) {
+        return None;
+    }
     let mean_u = view.fx * t[0] / z + view.px;
     let mean_v = view.fy * t[1] / z + view.py;
+
+    // Most Gaussians in front of the camera are off-screen: reject those whose radius cannot
+    // reach the image before the Jacobian, the 3D covariance, the eigenvalues and the `ln`.
+    let jw_norm2 = view.jw_bound / (z * z);
+    if certainly_off_screen(
+        jw_norm2,
+        g.scales[index],
+        g.rotations[index],
+        mean_u,
+        mean_v,
+        view,
+    ) {
+        return None;
+    }
 
     // EWA: the Jacobian is evaluated at a point clamped to 1.3× the frustum so that far
     // off-screen Gaussians do not blow up.
@@ -250,10 +306,6 @@ pub fn project(g: &Gaussians, index: usize, view: &ViewTransform) -> Option<Spla
         clamp((mean_u + r + tile - 1.0) / tile, grid.tiles_x),
         clamp((mean_v + r + tile - 1.0) / tile, grid.tiles_y),
     ];
-    let opacity = g.opacities[index];
-    if !(opacity > 0.0) {
-        return None;
-    }
     Some(Splat {
         kernel: Kernel {
             mean: [mean_u as f32, mean_v as f32],
@@ -267,4 +319,41 @@ pub fn project(g: &Gaussians, index: usize, view: &ViewTransform) -> Option<Spla
         tile_min,
         tile_max,
     })
+}
+
+/// Whether the exact test of [`project`] (`mean ± radius` outside the image) would cull this
+/// Gaussian, decided from an upper bound of its radius. Never true where that test keeps it:
+///
+/// λ₁ = mid + √max(mid² − det, 0.1) ≤ a + c + √0.1 for the 2D covariance (a, b; b, c) (a, c > 0), and
+/// a + c − 2·DILATION = ‖T R S‖²_F ≤ ‖T‖²_F · ‖R‖²₂ · max(s)², T = J W, with
+/// ‖T‖²_F ≤ ‖J‖²_F · ‖W‖²₂ ≤ `jw_norm2` (from [`ViewTransform::jw_bound`]) and
+/// ‖R(q)‖₂ ≤ |q|² + |1 − |q|²| for the matrix [`crate::math::unit_quaternion_matrix`] builds
+/// (R(q) = |q|²·rotation + (1 − |q|²)·I).
+/// The bound carries a relative slack of 1e-6 (f64 rounding of either side is ~1e-15) and one
+/// pixel for the `ceil`; as `x + r ≤ x + r'` for r ≤ r' in floating point too, the comparisons
+/// below imply the exact ones. A NaN or infinite bound compares false: the exact path decides.
+#[inline]
+fn certainly_off_screen(
+    jw_norm2: f64,
+    scale: [f32; 3],
+    rotation: [f32; 4],
+    mean_u: f64,
+    mean_v: f64,
+    view: &ViewTransform,
+) -> bool {
+    let t2 = jw_norm2;
+    let s_max = scale
+        .iter()
+        .map(|&v| (v as f64).abs())
+        .fold(0.0f64, f64::max);
+    let q2: f64 = rotation.iter().map(|&v| (v as f64) * (v as f64)).sum();
+    let r_norm = q2 + (1.0 - q2).abs();
+    let trace = t2 * (r_norm * r_norm) * (s_max * s_max) * (1.0 + 1e-6) + 2.0 * DILATION;
+    let lambda = trace + 0.1f64.sqrt() + 1e-6;
+    let r = 3.0 * lambda.sqrt() * (1.0 + 1e-6) + 1.0;
+    let grid = view.grid;
+    mean_u + r <= 0.0
+        || mean_u - r >= grid.width as f64
+        || mean_v + r <= 0.0
+        || mean_v - r >= grid.height as f64
 }

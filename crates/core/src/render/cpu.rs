@@ -597,8 +597,11 @@ mod tests {
         Camera::look_at("r", eye, target, w, h, w as f64 * 0.8)
     }
 
+    /// Per pixel: its index, its blends (Gaussian, α, w) in order, and its final transmittance.
+    type PixelTrace = Vec<(usize, Vec<(u32, f32, f32)>, f32)>;
+
     /// The pixel-major loop of the previous rasterizer: every pixel walks its tile's whole list.
-    fn reference(prepared: &PreparedView) -> Vec<(usize, Vec<(u32, f32, f32)>, f32)> {
+    fn reference(prepared: &PreparedView) -> PixelTrace {
         let grid = prepared.grid;
         let mut out = Vec::new();
         for t in 0..grid.tile_count() {
@@ -632,9 +635,9 @@ mod tests {
         out
     }
 
-    fn visited(prepared: &PreparedView) -> Vec<(usize, Vec<(u32, f32, f32)>, f32)> {
+    fn visited(prepared: &PreparedView) -> PixelTrace {
         struct Collect {
-            out: Vec<(usize, Vec<(u32, f32, f32)>, f32)>,
+            out: PixelTrace,
             current: Vec<(u32, f32, f32)>,
         }
         impl TileVisitor for Collect {

@@ -2449,3 +2449,46 @@ fn an_acknowledged_scene_reaches_the_disk_before_its_202() {
         "ready record after the field",
     );
 }
+
+/// A job's memory follows its views' mask pixels, not the upload's bytes (a few MB of constant
+/// 4000×3000 maps compress to nothing): views past --max-view-pixels are refused at upload.
+#[test]
+fn views_past_the_pixel_budget_are_refused_at_upload() {
+    let Some(encoder) = lightsplat_text::test_encoder_or_skip("view pixel budget") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = tmp.path().join("room");
+    let spec = SynthSpec {
+        gaussians: 2_000,
+        views: 2,
+        width: 64,
+        height: 48,
+        images: false,
+        ..SynthSpec::preset(SynthPreset::Tiny, 6)
+    };
+    synth::generate(&scene, &spec, &encoder, &|_, _, _| {}).unwrap();
+    let s = Server::start(
+        &tmp.path().join("data"),
+        &["--max-view-pixels", "3071"],
+        &[],
+    );
+    let c = client();
+    let (status, code, message) = error_code(upload(&c, &s, tar_gz(&scene), ""));
+    assert_eq!((status, code.as_str()), (413, "too_large"), "{message}");
+    assert!(
+        message.contains("64×48") && message.contains("--max-view-pixels"),
+        "{message}"
+    );
+    // Nothing staged or stored.
+    assert!(entries(&tmp.path().join("data/scenes")).is_empty());
+    s.stop();
+    // At the budget: accepted.
+    let s = Server::start(
+        &tmp.path().join("data"),
+        &["--max-view-pixels", "3072"],
+        &[],
+    );
+    accepted_id(upload(&c, &s, tar_gz(&scene), ""));
+    s.stop();
+}

@@ -90,6 +90,14 @@ pub struct ServeConfig {
         arg(long, env = "LIGHTSPLAT_MAX_ENTRIES", default_value_t = 200_000)
     )]
     pub max_entries: usize,
+    /// Largest mask map an uploaded scene's view may have, in pixels (width × height): a job
+    /// holds about 20 bytes per pixel of each view it renders at once (one per thread), so this
+    /// bounds a job's memory whatever the upload's size (4096×4096 by default).
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, env = "LIGHTSPLAT_MAX_VIEW_PIXELS", default_value_t = 1 << 24)
+    )]
+    pub max_view_pixels: u64,
     /// File holding the bearer token required on every route but /healthz and /readyz.
     #[cfg_attr(feature = "clap", arg(long, env = "LIGHTSPLAT_API_KEY_FILE"))]
     pub api_key_file: Option<PathBuf>,
@@ -167,6 +175,7 @@ impl Default for ServeConfig {
             max_unpacked: 32 << 30,
             max_staging: None,
             max_entries: 200_000,
+            max_view_pixels: 1 << 24,
             api_key_file: None,
             cors_origins: Vec::new(),
             request_timeout_s: 3600,
@@ -291,6 +300,7 @@ impl Server {
                     .max_staging
                     .unwrap_or(config.max_upload.saturating_add(config.max_unpacked)),
                 job_delay: Duration::from_millis(config.job_delay_ms),
+                max_view_pixels: config.max_view_pixels,
             },
             encoders,
             backend,

@@ -37,6 +37,8 @@ pub struct ServiceConfig {
     pub max_staging: u64,
     /// Sleep before each job starts (testing the queue and crash recovery; 0 in production).
     pub job_delay: Duration,
+    /// Largest mask map (width × height) an uploaded view may have.
+    pub max_view_pixels: u64,
 }
 
 /// What a ready scene keeps in memory: the u16 field and cluster table always; the Gaussians'
@@ -552,6 +554,22 @@ impl Service {
         // uploader's error now, not a failed job later; an empty one is no scene.
         let gaussians = lightsplat_core::scene::ply::check_header(&source.ply_path)
             .map_err(|e| scene_error(staging, e))?;
+        // A job's memory grows with the mask maps' pixels (renders and their buffers), not
+        // with the upload's bytes: a 3.6 MB archive of constant 4000×3000 maps would cost GBs.
+        if let Some(v) = source
+            .views
+            .iter()
+            .find(|v| (v.mask_width as u64) * (v.mask_height as u64) > self.config.max_view_pixels)
+        {
+            return Err(ApiError::TooLarge(format!(
+                "view {} has {}×{} mask maps ({} pixels); this server takes at most {} pixels a view (--max-view-pixels); downscale the masks (distillation renders at their resolution)",
+                v.name,
+                v.mask_width,
+                v.mask_height,
+                v.mask_width as u64 * v.mask_height as u64,
+                self.config.max_view_pixels
+            )));
+        }
         if gaussians == 0 {
             return Err(ApiError::unusable_scene_message(format!(
                 "{} holds no Gaussians (element vertex 0)",
@@ -1168,6 +1186,7 @@ mod tests {
             ServiceConfig {
                 data: tmp.path().join("data"),
                 queue_capacity: 4,
+                max_view_pixels: 1 << 24,
                 archive_limits: ArchiveLimits {
                     max_entries: 1000,
                     max_unpacked_bytes: 1 << 30,

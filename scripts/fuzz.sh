@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Bounded cargo-fuzz run of every reader of untrusted input (docs/fuzzing.md):
 #   bash scripts/fuzz.sh [SECONDS_PER_TARGET]   (default 60; FUZZ_SECONDS works too)
-#   bash scripts/fuzz.sh --smoke                (CI: 10 s per target)
+#   bash scripts/fuzz.sh --smoke                (10 s per target; FUZZ_SMOKE=1 scripts/test.sh)
 #   FUZZ_TARGETS="npy ply_body" bash scripts/fuzz.sh 30
+# CI itself does not fuzz: cargo test replays fuzz/corpus through fuzz/checks.rs (stable).
 # Each target first replays its committed corpus (fuzz/corpus/<target>: seeds and every past
 # crash, which must all pass), then fuzzes for the given time with -timeout=10 s per input and
 # -rss_limit_mb/-malloc_limit_mb=2048, so a hang or an unbounded allocation is a finding too.

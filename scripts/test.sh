@@ -23,8 +23,9 @@ set +e
 cargo test --workspace --release --locked 2>&1 | tee "$log"
 status=${PIPESTATUS[0]}
 set -e
-# Opt-in fuzz smoke run (docs/fuzzing.md): its cold cost (cargo-fuzz install, the instrumented
-# build) is far over the few minutes CI can give it, so it is not on by default.
+# The tests above replay the committed fuzz corpus (tests/it/corpus_replay.rs); that is not
+# fuzzing. Opt-in fuzz smoke run (docs/fuzzing.md): its cold cost (cargo-fuzz install, the
+# instrumented build) is far over the few minutes CI can give it, so it is not on by default.
 if [ "${FUZZ_SMOKE:-0}" = 1 ] && [ "$status" = 0 ]; then
   bash scripts/fuzz.sh --smoke || status=$?
 fi

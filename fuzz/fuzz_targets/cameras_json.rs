@@ -1,16 +1,13 @@
 //! The 3DGS trainer's `cameras.json`.
+//! The body is `checks::cameras_json` in `fuzz/checks.rs`, which the stable corpus replay
+//! (`tests/it/corpus_replay.rs`) runs too.
 #![no_main]
 
-use std::path::Path;
+// Every target includes all the checks and runs one of them.
+#[allow(dead_code)]
+#[path = "../checks.rs"]
+mod checks;
 
-use libfuzzer_sys::fuzz_target;
-use lightsplat_core::scene::cameras;
-
-fuzz_target!(|data: &[u8]| {
-    if let Ok(cams) = cameras::read_cameras_json_from_reader(Path::new("cameras.json"), data) {
-        for c in &cams {
-            assert!(c.width > 0 && c.height > 0 && c.fx > 0.0 && c.fy > 0.0);
-            assert!(c.translation.iter().all(|v| v.is_finite()));
-        }
-    }
+libfuzzer_sys::fuzz_target!(|data: &[u8]| {
+    checks::cameras_json(data);
 });

@@ -1,25 +1,13 @@
-//! COLMAP text model: `cameras.txt` and `images.txt`, split at the input's first NUL byte (none:
-//! the whole input is `cameras.txt` and `images.txt` is empty).
+//! COLMAP text model: `cameras.txt`, NUL, `images.txt`.
+//! The body is `checks::colmap_text` in `fuzz/checks.rs`, which the stable corpus replay
+//! (`tests/it/corpus_replay.rs`) runs too.
 #![no_main]
 
-use std::path::PathBuf;
+// Every target includes all the checks and runs one of them.
+#[allow(dead_code)]
+#[path = "../checks.rs"]
+mod checks;
 
-use libfuzzer_sys::fuzz_target;
-use lightsplat_core::scene::colmap::{read_colmap_from_readers, ColmapFiles};
-
-fuzz_target!(|data: &[u8]| {
-    let (cameras, images) = match data.iter().position(|&b| b == 0) {
-        Some(i) => (&data[..i], &data[i + 1..]),
-        None => (data, &[][..]),
-    };
-    let files = ColmapFiles {
-        cameras: PathBuf::from("cameras.txt"),
-        images: PathBuf::from("images.txt"),
-        binary: false,
-    };
-    let _ = read_colmap_from_readers(
-        &files,
-        (cameras, cameras.len() as u64),
-        (images, images.len() as u64),
-    );
+libfuzzer_sys::fuzz_target!(|data: &[u8]| {
+    checks::colmap_text(data);
 });

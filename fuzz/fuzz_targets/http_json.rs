@@ -1,9 +1,13 @@
-//! The HTTP routes' JSON bodies (select, segment, edit with its selection, export).
+//! The HTTP routes' JSON bodies (select, segment, edit, export).
+//! The body is `checks::http_json` in `fuzz/checks.rs`, which the stable corpus replay
+//! (`tests/it/corpus_replay.rs`) runs too.
 #![no_main]
 
-use libfuzzer_sys::fuzz_target;
-use lightsplat_server::api::fuzzing;
+// Every target includes all the checks and runs one of them.
+#[allow(dead_code)]
+#[path = "../checks.rs"]
+mod checks;
 
-fuzz_target!(|data: &[u8]| {
-    fuzzing::parse_json_bodies(data);
+libfuzzer_sys::fuzz_target!(|data: &[u8]| {
+    checks::http_json(data);
 });

@@ -1,12 +1,13 @@
-//! The HTTP routes' query strings (upload overrides and name, select, render, export).
+//! The HTTP routes' query strings (upload, select, render, export).
+//! The body is `checks::http_query` in `fuzz/checks.rs`, which the stable corpus replay
+//! (`tests/it/corpus_replay.rs`) runs too.
 #![no_main]
 
-use libfuzzer_sys::fuzz_target;
-use lightsplat_server::api::fuzzing;
+// Every target includes all the checks and runs one of them.
+#[allow(dead_code)]
+#[path = "../checks.rs"]
+mod checks;
 
-fuzz_target!(|data: &[u8]| {
-    // axum hands the handlers the raw query as a `String`.
-    if let Ok(raw) = std::str::from_utf8(data) {
-        fuzzing::parse_query_strings(raw);
-    }
+libfuzzer_sys::fuzz_target!(|data: &[u8]| {
+    checks::http_query(data);
 });

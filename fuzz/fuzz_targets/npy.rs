@@ -1,19 +1,13 @@
 //! `.npy`: header validation and the float and integer readers.
+//! The body is `checks::npy` in `fuzz/checks.rs`, which the stable corpus replay
+//! (`tests/it/corpus_replay.rs`) runs too.
 #![no_main]
 
-use std::io::Cursor;
-use std::path::Path;
+// Every target includes all the checks and runs one of them.
+#[allow(dead_code)]
+#[path = "../checks.rs"]
+mod checks;
 
-use libfuzzer_sys::fuzz_target;
-use lightsplat_core::npy;
-
-fuzz_target!(|data: &[u8]| {
-    let path = Path::new("fuzz.npy");
-    let len = data.len() as u64;
-    if let Ok((shape, v)) = npy::read_f32_from_reader(path, &mut Cursor::new(data), len) {
-        assert_eq!(shape.iter().product::<u64>(), v.len() as u64);
-    }
-    if let Ok((shape, v)) = npy::read_i32_from_reader(path, &mut Cursor::new(data), len) {
-        assert_eq!(shape.iter().product::<u64>(), v.len() as u64);
-    }
+libfuzzer_sys::fuzz_target!(|data: &[u8]| {
+    checks::npy(data);
 });

@@ -1,13 +1,13 @@
-//! PLY header: `ply::check_header` on arbitrary bytes (the whole input is the file).
+//! PLY header: `ply::check_header` on arbitrary bytes.
+//! The body is `checks::ply_header` in `fuzz/checks.rs`, which the stable corpus replay
+//! (`tests/it/corpus_replay.rs`) runs too.
 #![no_main]
 
-use std::io::Cursor;
-use std::path::Path;
+// Every target includes all the checks and runs one of them.
+#[allow(dead_code)]
+#[path = "../checks.rs"]
+mod checks;
 
-use libfuzzer_sys::fuzz_target;
-use lightsplat_core::scene::ply;
-
-fuzz_target!(|data: &[u8]| {
-    let len = data.len() as u64;
-    let _ = ply::check_header_from_reader(Path::new("fuzz.ply"), &mut Cursor::new(data), len);
+libfuzzer_sys::fuzz_target!(|data: &[u8]| {
+    checks::ply_header(data);
 });

@@ -3,13 +3,18 @@
 //! independent conformance vectors, the pipeline on constructed scenes, the synthetic
 //! generator, `scene_tiny` end to end, text queries through the CLI, the GPU backend against the
 //! CPU reference, the server over HTTP (the real binary), and the web viewer in headless
-//! Chromium against that server.
+//! Chromium against that server, and the replay of the committed fuzz corpus through the fuzz
+//! targets' checks.
 
 mod browser;
 mod cli_text;
 mod common;
+mod corpus_replay;
 mod diagnose;
 mod edit;
+// The bodies of the cargo-fuzz targets, shared with fuzz/fuzz_targets/*.rs (corpus_replay).
+#[path = "../../fuzz/checks.rs"]
+mod fuzz_checks;
 mod gpu;
 mod pipeline;
 mod raster;

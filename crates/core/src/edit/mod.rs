@@ -69,11 +69,12 @@ pub enum Op {
     /// Rotate about the selection's centroid by a unit quaternion (w, x, y, z), or by
     /// `degrees` about `axis`.
     Rotate {
-        #[serde(default)]
+        // Absent, not null, when unset: openapi.yaml's Op has these as arrays and a number.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
         quaternion: Option<[f64; 4]>,
-        #[serde(default)]
+        #[serde(default, skip_serializing_if = "Option::is_none")]
         axis: Option<[f64; 3]>,
-        #[serde(default)]
+        #[serde(default, skip_serializing_if = "Option::is_none")]
         degrees: Option<f64>,
     },
     /// Scale about the selection's centroid by `factor` (> 0): positions and Gaussian sizes.

@@ -683,6 +683,13 @@ components:
               overlay: {type: boolean}
               model: {type: string, description: "The text encoder by name (see /readyz); default: the one the scene's features record, else the first."}
               strict: {type: boolean, description: "Refuse (422 encoder_mismatch) instead of warning."}
+          examples:
+            text:
+              summary: Every cluster within 0.05 of the best for "sofa"
+              value: {text: sofa, mode: multi, delta: 0.05}
+            bitmask:
+              summary: The best cluster for "cup" as one bit per Gaussian
+              value: {text: cup, format: bitmask}
     Segment:
       required: true
       content:
@@ -695,6 +702,13 @@ components:
               format: {type: string, enum: [json, u16], description: "json: counts per class; u16: one little-endian label per Gaussian, 65535 = none (the label type of `lightsplat segment` too)."}
               model: {type: string, description: "The text encoder by name (classes)."}
               strict: {type: boolean, description: "Refuse (422 encoder_mismatch) instead of warning."}
+          examples:
+            classes:
+              summary: Counts per class
+              value: {classes: [chair, table, sofa, floor]}
+            labels:
+              summary: One u16 label per Gaussian
+              value: {classes: [cup, bowl], format: u16}
     Edit:
       required: true
       content:
@@ -790,7 +804,7 @@ components:
                     gaussians: {type: integer}
               count: {type: integer}
               gaussians: {type: integer}
-              indices: {type: array, items: {type: integer}}
+              indices: {type: [array, "null"], items: {type: integer}, description: "null with indices=false."}
               encoder: {$ref: "#/components/schemas/Encoder"}
               warning: {type: [string, "null"]}
         text/plain:

@@ -18,6 +18,7 @@
 # Environment:
 #   LIGHTSPLAT_CACHE       cache root (default: $HOME/.cache/lightsplat); the venv is
 #                          $LIGHTSPLAT_CACHE/schemathesis-venv
+#   SCHEMATHESIS_VENV      the venv's folder instead
 #   SCHEMATHESIS_VERSION   override the pinned version
 #   REQUIRE_SCHEMATHESIS   1: a schemathesis that cannot be installed is a failure, not a skip
 #   API_CONFORMANCE_EXAMPLES  max examples per operation of the open run (default 20; keyed: 1/4)
@@ -29,7 +30,7 @@ SCHEMATHESIS_VERSION="${SCHEMATHESIS_VERSION:-4.32.5}"
 CACHE_ROOT="${LIGHTSPLAT_CACHE:-$HOME/.cache/lightsplat}"
 EXAMPLES="${API_CONFORMANCE_EXAMPLES:-20}"
 BIN="${LIGHTSPLAT_BIN:-target/release/lightsplat}"
-venv="$CACHE_ROOT/schemathesis-venv"
+venv="${SCHEMATHESIS_VENV:-$CACHE_ROOT/schemathesis-venv}"
 st="$venv/bin/schemathesis"
 py="$venv/bin/python"
 say() { echo "api-conformance: $*" >&2; }
@@ -68,6 +69,10 @@ cleanup() {
     kill "$p" 2>/dev/null || true
     wait "$p" 2>/dev/null || true
   done
+  if [ -n "${API_CONFORMANCE_REPORT_DIR:-}" ]; then
+    mkdir -p "$API_CONFORMANCE_REPORT_DIR"
+    cp "$work"/*.har "$work"/*.xml "$work"/*-st.txt "$work"/*.log "$API_CONFORMANCE_REPORT_DIR"/ 2>/dev/null || true
+  fi
   rm -rf "$work"
 }
 trap cleanup EXIT
@@ -176,15 +181,23 @@ run_pass() {
   shift 4
   local t0 rc=0
   t0=$(date +%s)
+  # One worker: with two, Hypothesis's lambda descriptions parse source in threads at once,
+  # and CPython 3.11's ast.parse then fails now and then ("AST constructor recursion depth
+  # mismatch"), a runtime error of the tool, not of the API.
   say "schemathesis run ($name): $base/openapi.yaml, --max-examples $n, phases $phases"
   "$st" --config-file "$work/$name.toml" run "$base/openapi.yaml" \
     --checks "$pass_checks" --phases "$phases" --max-examples "$n" "${seed[@]}" \
-    --workers 2 --request-timeout 60 --no-color \
-    --report junit --report-junit-path "$work/$name-junit.xml" "$@" \
+    --workers 1 --request-timeout 60 --no-color \
+    --report junit,har --report-junit-path "$work/$name-junit.xml" \
+    --report-har-path "$work/$name.har" "$@" \
     >"$work/$name-st.txt" 2>&1 || rc=$?
   # The summary (and the failures above it, if any).
   if [ "$rc" = 0 ]; then
-    sed -n '/=== SUMMARY ===/,$p' "$work/$name-st.txt"
+    if grep -q "=== WARNINGS ===" "$work/$name-st.txt"; then
+      sed -n '/=== WARNINGS ===/,$p' "$work/$name-st.txt"
+    else
+      sed -n '/=== SUMMARY ===/,$p' "$work/$name-st.txt"
+    fi
   else
     sed -n '/=== FAILURES ===/,$p' "$work/$name-st.txt"
     [ -s "$work/$name-st.txt" ] && ! grep -q "=== SUMMARY ===" "$work/$name-st.txt" && tail -40 "$work/$name-st.txt"
@@ -193,6 +206,30 @@ run_pass() {
       grep -i "panicked\|internal error" "$work/$name.log" | head -20
     fi
   fi
+  # What the server answered, from the HAR: requests by status, and the operations that never
+  # got a 2xx (their success path went unchecked).
+  [ -f "$work/$name.har" ] && "$py" - "$work/$name.har" <<'EOF' || true
+import collections, json, sys, urllib.parse
+entries = json.load(open(sys.argv[1]))["log"]["entries"]
+by_status, ops, ok = collections.Counter(), set(), set()
+for e in entries:
+    parts = urllib.parse.urlsplit(e["request"]["url"]).path.split("/")
+    # /scenes/{id}[/edits/{eid}]/...: the template, to group by operation.
+    if len(parts) > 2 and parts[1] == "scenes":
+        parts[2] = "{id}"
+        if len(parts) > 4 and parts[3] == "edits":
+            parts[4] = "{eid}"
+    op = e["request"]["method"] + " " + "/".join(parts)
+    code = e["response"]["status"]
+    by_status[code] += 1
+    if code == 405:  # unsupported_method's probes of undocumented methods
+        continue
+    ops.add(op)
+    if 200 <= code < 300:
+        ok.add(op)
+print("api-conformance: %d requests; by status: %s" % (len(entries), ", ".join(f"{k}: {v}" for k, v in sorted(by_status.items()))))
+print("api-conformance: %d of %d operations (by path template) got a 2xx; none: %s" % (len(ok), len(ops), ", ".join(sorted(ops - ok)) or "-"))
+EOF
   say "$name: schemathesis exited $rc in $(($(date +%s) - t0)) s"
   [ "$rc" = 0 ] || status=1
 }

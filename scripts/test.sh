@@ -6,7 +6,10 @@
 # Vulkan adapter (setup.sh installs Mesa 25's lavapipe where there is no GPU), and the PLY
 # readability tests Python's plyfile (setup.sh makes a venv with it), and the browser test
 # headless Chromium, node and web/node_modules (setup.sh installs them and builds the viewer),
-# and the durability test strace (setup.sh installs it).
+# and the durability test strace (setup.sh installs it). After the cargo tests, the API
+# conformance run (scripts/api-conformance.sh: schemathesis against the release server's own
+# /openapi.yaml; its venv is made on first use, and where it cannot be it skips, or fails
+# under REQUIRE_SCHEMATHESIS=1).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -16,6 +19,7 @@ export REQUIRE_GPU="${REQUIRE_GPU:-1}"
 export REQUIRE_PLYFILE="${REQUIRE_PLYFILE:-1}"
 export REQUIRE_BROWSER="${REQUIRE_BROWSER:-1}"
 export REQUIRE_STRACE="${REQUIRE_STRACE:-1}"
+export REQUIRE_SCHEMATHESIS="${REQUIRE_SCHEMATHESIS:-1}"
 export WGPU_BACKEND="${WGPU_BACKEND:-vulkan}"
 log=$(mktemp)
 trap 'rm -f "$log"' EXIT
@@ -23,6 +27,10 @@ set +e
 cargo test --workspace --release --locked 2>&1 | tee "$log"
 status=${PIPESTATUS[0]}
 set -e
+# API conformance against the release binary the cargo tests just built (a few minutes).
+if [ "$status" = 0 ]; then
+  bash scripts/api-conformance.sh || status=$?
+fi
 # Opt-in fuzz smoke run (docs/fuzzing.md): its cold cost (cargo-fuzz install, the instrumented
 # build) is far over the few minutes CI can give it, so it is not on by default.
 if [ "${FUZZ_SMOKE:-0}" = 1 ] && [ "$status" = 0 ]; then

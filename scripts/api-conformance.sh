@@ -159,11 +159,11 @@ values = [${cams%, }]
 
 [[operations]]
 include-name = "DELETE /scenes/{id}"
-parameters = { "path.id" = { dictionary = "victim-scene", probability = 0.5 } }
+parameters = { "path.id" = { dictionary = "victim-scene", probability = 0.8 } }
 
 [[operations]]
 include-name = "DELETE /scenes/{id}/edits/{eid}"
-parameters = { "path.eid" = { dictionary = "victim-edit", probability = 0.5 } }
+parameters = { "path.eid" = { dictionary = "victim-edit", probability = 0.8 } }
 EOF
 }
 

@@ -185,12 +185,13 @@ run_pass() {
   # and CPython 3.11's ast.parse then fails now and then ("AST constructor recursion depth
   # mismatch"), a runtime error of the tool, not of the API.
   say "schemathesis run ($name): $base/openapi.yaml, --max-examples $n, phases $phases"
-  "$st" --config-file "$work/$name.toml" run "$base/openapi.yaml" \
+  # From the temporary folder: schemathesis keeps a .schemathesis/ cache in its working directory.
+  (cd "$work" && "$st" --config-file "$work/$name.toml" run "$base/openapi.yaml" \
     --checks "$pass_checks" --phases "$phases" --max-examples "$n" "${seed[@]}" \
-    --workers 1 --request-timeout 60 --no-color \
+    --workers 1 --request-timeout 60 --no-color --generation-database none \
     --report junit,har --report-junit-path "$work/$name-junit.xml" \
     --report-har-path "$work/$name.har" "$@" \
-    >"$work/$name-st.txt" 2>&1 || rc=$?
+    >"$work/$name-st.txt" 2>&1) || rc=$?
   # The summary (and the failures above it, if any).
   if [ "$rc" = 0 ]; then
     if grep -q "=== WARNINGS ===" "$work/$name-st.txt"; then

@@ -2271,6 +2271,27 @@ fn framework_errors_are_json_with_their_status() {
     s.stop();
 }
 
+/// A small synthetic scene at `dir` (views of 64×48, no images), for tests about the server
+/// rather than the distillation.
+fn small_scene(
+    dir: &Path,
+    encoder: &lightsplat_text::TextEncoder,
+    gaussians: usize,
+    views: usize,
+    seed: u64,
+) -> PathBuf {
+    let spec = SynthSpec {
+        gaussians,
+        views,
+        width: 64,
+        height: 48,
+        images: false,
+        ..SynthSpec::preset(SynthPreset::Tiny, seed)
+    };
+    synth::generate(dir, &spec, encoder, &|_, _, _| {}).unwrap();
+    dir.to_path_buf()
+}
+
 /// The lines of an `strace -f -y` log, with helpers to find a call's first line.
 struct Trace(Vec<String>);
 
@@ -2317,16 +2338,7 @@ fn an_acknowledged_scene_reaches_the_disk_before_its_202() {
         return;
     };
     let tmp = tempfile::tempdir().unwrap();
-    let scene = tmp.path().join("room");
-    let spec = SynthSpec {
-        gaussians: 5_000,
-        views: 4,
-        width: 64,
-        height: 48,
-        images: false,
-        ..SynthSpec::preset(SynthPreset::Tiny, 5)
-    };
-    synth::generate(&scene, &spec, &encoder, &|_, _, _| {}).unwrap();
+    let scene = small_scene(&tmp.path().join("room"), &encoder, 5_000, 4, 5);
     let data = tmp.path().join("data");
     let log = tmp.path().join("strace.log");
     let mut child = Command::new("strace")
@@ -2458,16 +2470,7 @@ fn views_past_the_pixel_budget_are_refused_at_upload() {
         return;
     };
     let tmp = tempfile::tempdir().unwrap();
-    let scene = tmp.path().join("room");
-    let spec = SynthSpec {
-        gaussians: 2_000,
-        views: 2,
-        width: 64,
-        height: 48,
-        images: false,
-        ..SynthSpec::preset(SynthPreset::Tiny, 6)
-    };
-    synth::generate(&scene, &spec, &encoder, &|_, _, _| {}).unwrap();
+    let scene = small_scene(&tmp.path().join("room"), &encoder, 2_000, 2, 6);
     let s = Server::start(
         &tmp.path().join("data"),
         &["--max-view-pixels", "3071"],

@@ -51,25 +51,24 @@ def request(method, path, body=None, headers=None):
     r = c.getresponse()
     return r.status, r.read()
 
+def failed(what):
+    # A failure while the server is being killed and restarted is the kill, not the server.
+    with lock:
+        if state["restarting"]:
+            counts["refused_while_restarting"] += 1
+        else:
+            counts["errors"] += 1; problems.append(what)
+
 def call(method, path, expect, body=None, headers=None, what=""):
     with lock:
         counts["requests"] += 1
     try:
         status, payload = request(method, path, body, headers)
     except OSError as e:
-        with lock:
-            if state["restarting"]:
-                counts["refused_while_restarting"] += 1
-            else:
-                counts["errors"] += 1; problems.append(f"{what}: {e!r}")
+        failed(f"{what}: {e!r}")
         return None, None
     if status >= 500 or status not in expect:
-        with lock:
-            # A 5xx while the server dies under us is the kill, not the server.
-            if state["restarting"]:
-                counts["refused_while_restarting"] += 1
-            else:
-                counts["errors"] += 1; problems.append(f"{what}: {status} {payload[:200]!r}")
+        failed(f"{what}: {status} {payload[:200]!r}")
     return status, payload
 
 small = open(os.path.join(work, "small.tgz"), "rb").read()

@@ -24,13 +24,19 @@ impl Server {
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_lightsplat"));
         cmd.args(["serve", "--addr", "127.0.0.1:0", "--data"])
             .arg(data)
-            .args(args)
-            .env("RUST_LOG", "warn")
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit());
+            .args(args);
         for (k, v) in env {
             cmd.env(k, v);
         }
+        Server::spawn(cmd)
+    }
+
+    /// Runs `cmd` (a `serve` command line, possibly under a wrapper such as strace) and waits
+    /// for the address it prints.
+    fn spawn(mut cmd: Command) -> Server {
+        cmd.env("RUST_LOG", "warn")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit());
         let mut child = cmd.spawn().expect("start lightsplat serve");
         let stdout = child.stdout.take().expect("stdout");
         let (tx, rx) = std::sync::mpsc::channel();
@@ -2341,7 +2347,8 @@ fn an_acknowledged_scene_reaches_the_disk_before_its_202() {
     let scene = small_scene(&tmp.path().join("room"), &encoder, 5_000, 4, 5);
     let data = tmp.path().join("data");
     let log = tmp.path().join("strace.log");
-    let mut child = Command::new("strace")
+    let mut traced = Command::new("strace");
+    traced
         .args(["-f", "-y", "-s", "40", "-o"])
         .arg(&log)
         .args([
@@ -2353,25 +2360,8 @@ fn an_acknowledged_scene_reaches_the_disk_before_its_202() {
             "127.0.0.1:0",
             "--data",
         ])
-        .arg(&data)
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("start strace");
-    let stdout = child.stdout.take().expect("stdout");
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-            if let Some(addr) = line.strip_prefix("listening on ") {
-                let _ = tx.send(addr.to_string());
-            }
-        }
-    });
-    let base = rx
-        .recv_timeout(Duration::from_secs(120))
-        .expect("the traced server printed its address");
-    let s = Server { child, base };
+        .arg(&data);
+    let s = Server::spawn(traced);
     let c = client();
     let id = accepted_id(upload(&c, &s, tar_gz(&scene), "?noise=5"));
     wait_status(&c, &s, &id, "ready");

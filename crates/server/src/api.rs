@@ -622,7 +622,10 @@ async fn receive_upload(
                 }
             }
         }
-        file.sync_all()
+        // Written out (tokio's file finishes its in-flight write) before unpacking reads it.
+        // Not fsynced: the body is deleted once unpacked, and what it unpacks to is flushed
+        // by one syncfs before the 202 (an fsync here flushed the whole body a second time).
+        file.flush()
             .await
             .map_err(|e| ApiError::Internal(format!("staging the upload: {e}")))?;
         Ok(total)

@@ -174,10 +174,13 @@ pub fn run(a: BenchArgs, quiet: bool) -> Result<()> {
             progress.finish();
             // Plain renders of every view: the alpha of all Gaussians on this backend, and (CPU
             // only; the GPU backend renders colour on the CPU) the RGB image.
+            // Bound once, as the distillation binds it (the binding's cost counted here too).
             let t = std::time::Instant::now();
+            let bound = backend.bind(&gaussians)?;
             for camera in &cameras {
-                std::hint::black_box(backend.alpha(&gaussians, camera, None)?);
+                std::hint::black_box(bound.alpha(camera, None)?);
             }
+            drop(bound);
             plain_a.push(t.elapsed().as_secs_f64());
             if choice == BackendChoice::Cpu {
                 let t = std::time::Instant::now();

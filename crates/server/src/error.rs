@@ -226,7 +226,7 @@ impl From<&DistillError> for JobFailure {
             DistillError::TooManyClusters { .. } | DistillError::TooManyGaussians(_) => {
                 JobErrorCode::TooLarge
             }
-            DistillError::Render { .. } => JobErrorCode::RenderFailed,
+            DistillError::Render { .. } | DistillError::Bind(_) => JobErrorCode::RenderFailed,
             // Cancellation is not a failure; it never reaches here (see service::JobError).
             DistillError::Canceled => JobErrorCode::Internal,
         };

@@ -29,6 +29,8 @@ pub enum DistillError {
         #[source]
         source: RenderError,
     },
+    #[error("preparing the scene for rendering: {0}")]
+    Bind(#[source] RenderError),
     #[error("invalid parameters: {0}")]
     Params(String),
     #[error("{clusters} clusters exceed the u16 field's limit of 65534; raise --noise or lower --iou/--feat")]
@@ -110,6 +112,9 @@ pub fn distill(
     };
     let mut injection = Injection::new(gaussians.len());
     progress.stage(Stage::Inject);
+    let bind_started = Instant::now();
+    let bound = backend.bind(gaussians).map_err(DistillError::Bind)?;
+    timings.render_inject += bind_started.elapsed().as_secs_f64();
 
     // Loading the next view's npy files overlaps with rasterizing the current one.
     let total_views = source.views.len();
@@ -144,8 +149,8 @@ pub fn distill(
             counts.masks_in_tables += loaded.feature_rows.len();
             counts.masks_visible += loaded.masks_visible;
             let render_started = Instant::now();
-            let contributions = backend
-                .contributions(gaussians, &loaded.camera, &loaded.mask_ids, params.contrib)
+            let contributions = bound
+                .contributions(&loaded.camera, &loaded.mask_ids, params.contrib)
                 .map_err(|source| DistillError::Render {
                     view: loaded.name.clone(),
                     source,

@@ -123,11 +123,13 @@ pub fn contributions(
         // push order, which is row-major per key too), starting from 0 + first = first. So the
         // sums are the same bits, with one pair per key to sort instead of one per pixel.
         let mut sums = SplatSums::default();
-        // Background pixels inject nothing, so they are not blended at all.
+        // Background pixels inject nothing, so they are not blended at all; nor is a pixel
+        // whose T fell below τ, where no later blend reaches w ≥ τ.
         blend_tile_unordered(
             prepared,
             tile,
             scratch,
+            threshold,
             |p| mask_ids.get(p).is_some_and(|&m| m >= 0),
             |pixel, gaussian, _alpha, weight| {
                 if weight >= threshold {

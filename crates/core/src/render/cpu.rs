@@ -4,6 +4,7 @@
 
 use rayon::prelude::*;
 
+use super::chunks::ChunkedScene;
 use super::project::{project, Splat, TileGrid, ViewTransform, TILE, T_MIN};
 use crate::scene::{Camera, Gaussians};
 
@@ -38,7 +39,6 @@ impl PreparedView {
         keep: Option<&(dyn Fn(usize) -> bool + Sync)>,
     ) -> Self {
         let view = ViewTransform::new(camera);
-        // In index order (rayon's collect keeps it): the depth sort below relies on it.
         let visible: Vec<(Splat, PixelRect)> = (0..gaussians.len())
             .into_par_iter()
             .with_min_len(4096)
@@ -48,6 +48,24 @@ impl PreparedView {
                 Some((s, reach(&s, &view.grid)))
             })
             .collect();
+        Self::from_visible(view.grid, visible)
+    }
+
+    /// [`PreparedView::new`] of the scene `scene` was built from: the same view, bit for bit,
+    /// with the chunks this camera cannot see skipped.
+    pub fn from_scene(
+        scene: &ChunkedScene,
+        camera: &Camera,
+        keep: Option<&(dyn Fn(usize) -> bool + Sync)>,
+    ) -> Self {
+        let view = ViewTransform::new(camera);
+        let grid = view.grid;
+        let visible = scene.visible(&view, keep, |s| reach(s, &grid));
+        Self::from_visible(grid, visible)
+    }
+
+    /// Sorts the visible splats (in any order) and bins them into tiles.
+    fn from_visible(grid: TileGrid, visible: Vec<(Splat, PixelRect)>) -> Self {
         let order = depth_order(&visible);
         let (splats, reach): (Vec<Splat>, Vec<PixelRect>) = order
             .par_iter()
@@ -56,7 +74,6 @@ impl PreparedView {
             .unzip();
         drop(visible);
 
-        let grid = view.grid;
         // Binned by reach, not by the 3σ tile rectangle: a tile the reach misses would only
         // ever reject the splat. Each entry carries the reach clipped to its tile, so the
         // blending loop reads it in sequence instead of looking it up per splat.
@@ -126,11 +143,31 @@ impl PreparedView {
     }
 }
 
-/// Positions in `splats` (given in Gaussian index order) sorted by (depth, Gaussian index):
-/// INRIA's stable radix sort on depth. The depths are positive (beyond the near plane), so their
-/// bit patterns order like their values (`total_cmp`, +inf last); a stable LSD radix sort on
-/// those bits over the index-ordered input breaks ties by index.
+/// Positions in `splats` (in any order) sorted by (depth, Gaussian index): INRIA's stable radix
+/// sort on depth over index-ordered input. The depths are positive (beyond the near plane), so
+/// their bit patterns order like their values (`total_cmp`, +inf last); a stable LSD radix sort
+/// on those bits, then each run of equal depths sorted by index, gives that order from any input
+/// order (runs are rare and short; index-ordered input has them sorted already).
 fn depth_order(splats: &[(Splat, PixelRect)]) -> Vec<u32> {
+    let mut order = depth_radix(splats);
+    let depth = |k: u32| splats[k as usize].0.depth.to_bits();
+    let mut start = 0;
+    while start < order.len() {
+        let d = depth(order[start]);
+        let mut end = start + 1;
+        while end < order.len() && depth(order[end]) == d {
+            end += 1;
+        }
+        if end - start > 1 {
+            order[start..end].sort_unstable_by_key(|&k| splats[k as usize].0.index());
+        }
+        start = end;
+    }
+    order
+}
+
+/// Positions in `splats` stably sorted by depth (LSD radix on the bits).
+fn depth_radix(splats: &[(Splat, PixelRect)]) -> Vec<u32> {
     let mut keys: Vec<u64> = splats
         .iter()
         .enumerate()
@@ -204,8 +241,12 @@ pub fn reach(splat: &Splat, grid: &TileGrid) -> PixelRect {
             return None;
         }
         // Pixel centres p with lo ≤ p ≤ hi; clamped to the tiles' pixels.
-        let first = lo.ceil().max(full_lo as f64).min(full_hi as f64) as u32;
-        let end = (hi.floor() + 1.0).max(full_lo as f64).min(full_hi as f64) as u32;
+        let first = crate::math::ceil(lo)
+            .max(full_lo as f64)
+            .min(full_hi as f64) as u32;
+        let end = (crate::math::floor(hi) + 1.0)
+            .max(full_lo as f64)
+            .min(full_hi as f64) as u32;
         Some((first, end.max(first)))
     };
     match (
@@ -285,11 +326,17 @@ fn tile_bounds(grid: &TileGrid, tile: TileId) -> PixelRect {
 /// for every pixel, exactly the pixel-major sequence; only the interleaving across pixels
 /// differs, and each splat's pixels come row-major. `scratch.wanted` must be set by the caller;
 /// on return `scratch.transmittance` holds every wanted pixel's final T.
+///
+/// A pixel also stops once its T falls below `stop_below` (0: never): for a caller that only
+/// wants blends with w = α·T ≥ `stop_below`, as every later blend there has w ≤ T (α < 1, and
+/// the f32 product of T and α ≤ 0.99 rounds to at most T), so none of them would count. Its
+/// final T is then not the full render's.
 #[inline(always)]
 fn blend_tile_splats(
     prepared: &PreparedView,
     tile: TileId,
     scratch: &mut TileScratch,
+    stop_below: f32,
     mut on_blend: impl FnMut(usize, u32, f32, f32),
 ) {
     const W: usize = TILE as usize;
@@ -351,6 +398,10 @@ fn blend_tile_splats(
                 }
                 on_blend(l, s.index, alpha, alpha * transmittance);
                 scratch.transmittance[l] = next;
+                if next < stop_below {
+                    live[ly] &= !(1u16 << lx);
+                    live_count -= 1;
+                }
             }
         }
     }
@@ -409,13 +460,14 @@ pub(crate) fn blend_tile_unordered(
     prepared: &PreparedView,
     tile: TileId,
     scratch: &mut TileScratch,
+    stop_below: f32,
     wants: impl Fn(usize) -> bool,
     mut on_blend: impl FnMut(usize, u32, f32, f32),
 ) -> PixelRect {
     let grid = prepared.grid;
     set_wanted(&grid, tile, scratch, wants);
     let b = tile_bounds(&grid, tile);
-    blend_tile_splats(prepared, tile, scratch, |l, g, a, w| {
+    blend_tile_splats(prepared, tile, scratch, stop_below, |l, g, a, w| {
         on_blend(image_pixel(&grid, &b, l), g, a, w)
     });
     b
@@ -448,7 +500,7 @@ fn blend_tile<V: TileVisitor>(
     set_wanted(&grid, tile, scratch, |p| visitor.wants_pixel(p));
     let mut records = std::mem::take(&mut scratch.records);
     records.clear();
-    blend_tile_splats(prepared, tile, scratch, |l, g, a, w| {
+    blend_tile_splats(prepared, tile, scratch, 0.0, |l, g, a, w| {
         records.push((l as u32, g, a, w))
     });
     // Regroup the splat-major blends per pixel (a stable counting sort keeps each pixel's
@@ -489,7 +541,7 @@ pub fn alpha_image(prepared: &PreparedView) -> Vec<f32> {
     let n = grid.width as usize * grid.height as usize;
     let mut out = vec![0.0f32; n];
     let tiles = for_each_tile(grid, |tile, scratch| {
-        let b = blend_tile_unordered(prepared, tile, scratch, |_| true, |_, _, _, _| {});
+        let b = blend_tile_unordered(prepared, tile, scratch, 0.0, |_| true, |_, _, _, _| {});
         let alpha: Vec<f32> = scratch.transmittance.iter().map(|t| 1.0 - t).collect();
         (b, alpha)
     });
@@ -524,7 +576,7 @@ pub fn rgb_image(
         let mut acc = vec![[0.0f32; 3]; TILE_PIXELS];
         let b = tile_bounds(&grid, tile);
         set_wanted(&grid, tile, scratch, |_| true);
-        blend_tile_splats(prepared, tile, scratch, |l, g, _, w| {
+        blend_tile_splats(prepared, tile, scratch, 0.0, |l, g, _, w| {
             if let Some(c) = colours.get(g as usize) {
                 for (a, v) in acc[l].iter_mut().zip(c) {
                     *a += w * v;

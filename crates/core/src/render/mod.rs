@@ -1,6 +1,7 @@
 //! Rendering: the shared projection math, the CPU tile rasterizer, and the [`Backend`] trait
 //! the GPU backend (crate `lightsplat-gpu`) implements too.
 
+pub mod chunks;
 pub mod contrib;
 pub mod cpu;
 pub mod project;
@@ -62,6 +63,103 @@ pub trait Backend: Send + Sync {
         camera: &Camera,
         background: [f32; 3],
     ) -> Result<Vec<[f32; 3]>, RenderError>;
+
+    /// Binds `gaussians` for many views: what the backend prepares once per scene (the CPU's
+    /// spatial chunks, the GPU's uploaded Gaussians) serves every view rendered through the
+    /// result, which answers exactly as [`Backend::contributions`] and [`Backend::alpha`] do.
+    /// The default prepares nothing and calls them.
+    fn bind<'a>(
+        &'a self,
+        gaussians: &'a Gaussians,
+    ) -> Result<Box<dyn BoundScene + 'a>, RenderError> {
+        Ok(Box::new(PerView {
+            backend: self,
+            gaussians,
+        }))
+    }
+}
+
+/// A scene bound to a backend by [`Backend::bind`].
+pub trait BoundScene: Send + Sync {
+    /// [`Backend::contributions`] of the bound scene.
+    fn contributions(
+        &self,
+        camera: &Camera,
+        mask_ids: &[i32],
+        threshold: f32,
+    ) -> Result<ViewContributions, RenderError>;
+
+    /// [`Backend::alpha`] of the bound scene.
+    fn alpha(&self, camera: &Camera, subset: Option<&[bool]>) -> Result<Vec<f32>, RenderError>;
+}
+
+/// The default binding: every view through the backend's own per-call methods.
+struct PerView<'a, B: ?Sized> {
+    backend: &'a B,
+    gaussians: &'a Gaussians,
+}
+
+impl<B: Backend + ?Sized> BoundScene for PerView<'_, B> {
+    fn contributions(
+        &self,
+        camera: &Camera,
+        mask_ids: &[i32],
+        threshold: f32,
+    ) -> Result<ViewContributions, RenderError> {
+        self.backend
+            .contributions(self.gaussians, camera, mask_ids, threshold)
+    }
+
+    fn alpha(&self, camera: &Camera, subset: Option<&[bool]>) -> Result<Vec<f32>, RenderError> {
+        self.backend.alpha(self.gaussians, camera, subset)
+    }
+}
+
+/// The CPU backend's binding: the scene split into spatial chunks once, so each view projects
+/// only the chunks that can reach it ([`chunks::ChunkedScene`]).
+pub struct CpuScene<'a> {
+    gaussians: &'a Gaussians,
+    chunks: chunks::ChunkedScene,
+}
+
+impl<'a> CpuScene<'a> {
+    pub fn new(gaussians: &'a Gaussians) -> Self {
+        CpuScene {
+            gaussians,
+            chunks: chunks::ChunkedScene::new(gaussians),
+        }
+    }
+
+    /// The view prepared from the chunks: [`cpu::PreparedView::new`]'s, bit for bit.
+    pub fn prepare(
+        &self,
+        camera: &Camera,
+        keep: Option<&(dyn Fn(usize) -> bool + Sync)>,
+    ) -> cpu::PreparedView {
+        cpu::PreparedView::from_scene(&self.chunks, camera, keep)
+    }
+}
+
+impl BoundScene for CpuScene<'_> {
+    fn contributions(
+        &self,
+        camera: &Camera,
+        mask_ids: &[i32],
+        threshold: f32,
+    ) -> Result<ViewContributions, RenderError> {
+        check_mask_input(camera, mask_ids)?;
+        let prepared = self.prepare(camera, None);
+        Ok(contrib::contributions(&prepared, mask_ids, threshold))
+    }
+
+    fn alpha(&self, camera: &Camera, subset: Option<&[bool]>) -> Result<Vec<f32>, RenderError> {
+        check_alpha_input(self.gaussians, camera, subset)?;
+        let prepared = match subset {
+            Some(s) => self.prepare(camera, Some(&|i: usize| s[i])),
+            None => self.prepare(camera, None),
+        };
+        Ok(cpu::alpha_image(&prepared))
+    }
 }
 
 /// Largest image the renderer accepts (per side); larger sizes are almost certainly bad input.
@@ -158,6 +256,13 @@ impl Backend for CpuBackend {
         let prepared = cpu::PreparedView::new(gaussians, camera, None);
         let colours = sh::colours(gaussians, camera.centre());
         Ok(cpu::rgb_image(&prepared, &colours, background))
+    }
+
+    fn bind<'a>(
+        &'a self,
+        gaussians: &'a Gaussians,
+    ) -> Result<Box<dyn BoundScene + 'a>, RenderError> {
+        Ok(Box::new(CpuScene::new(gaussians)))
     }
 }
 

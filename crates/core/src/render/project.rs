@@ -176,7 +176,7 @@ impl ViewTransform {
     }
 
     #[inline]
-    fn world_to_camera(&self, p: [f64; 3]) -> [f64; 3] {
+    pub fn world_to_camera(&self, p: [f64; 3]) -> [f64; 3] {
         let r = &self.rotation;
         let t = &self.translation;
         [
@@ -213,7 +213,62 @@ pub fn covariance_3d(scale: [f32; 3], rotation: [f32; 4]) -> [f64; 6] {
 /// degenerate covariance, zero opacity, or its 3σ square entirely outside the image). A splat may still touch no tile (`tile_count() == 0`,
 /// off-screen): the binning stage drops those.
 pub fn project(g: &Gaussians, index: usize, view: &ViewTransform) -> Option<Splat> {
-    let p = g.positions[index].map(f64::from);
+    project_gaussian(
+        GaussianRef {
+            position: g.positions[index],
+            scale: g.scales[index],
+            rotation: g.rotations[index],
+            opacity: g.opacities[index],
+        },
+        index as u32,
+        view,
+    )
+}
+
+/// What [`project`] reads of one Gaussian.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GaussianRef {
+    pub position: [f32; 3],
+    pub scale: [f32; 3],
+    pub rotation: [f32; 4],
+    pub opacity: f32,
+}
+
+/// [`project`] of a Gaussian given by value; `index` is its index in the scene (the splat's
+/// [`Kernel::index`]).
+#[inline]
+pub fn project_gaussian(g: GaussianRef, index: u32, view: &ViewTransform) -> Option<Splat> {
+    project_with(g, index, view, true, power_cutoff)
+}
+
+/// The power cut-off of a splat of this opacity (see [`Kernel::power_cutoff`]).
+#[inline]
+pub fn power_cutoff(opacity: f32) -> f32 {
+    ((ALPHA_MIN as f64 / opacity as f64).ln() - CUTOFF_MARGIN) as f32
+}
+
+/// [`project_gaussian`] for callers that have already rejected the Gaussians
+/// [`certainly_off_screen`] would (a conservative test: skipping it changes no result) and that
+/// keep each Gaussian's [`power_cutoff`] at hand.
+#[inline]
+pub fn project_prefiltered(
+    g: GaussianRef,
+    index: u32,
+    view: &ViewTransform,
+    cutoff: f32,
+) -> Option<Splat> {
+    project_with(g, index, view, false, |_| cutoff)
+}
+
+#[inline(always)]
+fn project_with(
+    g: GaussianRef,
+    index: u32,
+    view: &ViewTransform,
+    bound_test: bool,
+    cutoff: impl FnOnce(f32) -> f32,
+) -> Option<Splat> {
+    let p = g.position.map(f64::from);
     let t = view.world_to_camera(p);
     let z = t[2];
     // NaN-safe: a NaN depth is culled too.
@@ -221,7 +276,7 @@ pub fn project(g: &Gaussians, index: usize, view: &ViewTransform) -> Option<Spla
         return None;
     }
     // Culled at the end anyway; tested first because it costs nothing.
-    let opacity = g.opacities[index];
+    let opacity = g.opacity;
     if !(opacity > 0.0) {
         return None;
     }
@@ -230,16 +285,11 @@ pub fn project(g: &Gaussians, index: usize, view: &ViewTransform) -> Option<Spla
 
     // Most Gaussians in front of the camera are off-screen: reject those whose radius cannot
     // reach the image before the Jacobian, the 3D covariance, the eigenvalues and the `ln`.
-    let jw_norm2 = view.jw_bound / (z * z);
-    if certainly_off_screen(
-        jw_norm2,
-        g.scales[index],
-        g.rotations[index],
-        mean_u,
-        mean_v,
-        view,
-    ) {
-        return None;
+    if bound_test {
+        let jw_norm2 = view.jw_bound / (z * z);
+        if certainly_off_screen(jw_norm2, g.scale, g.rotation, mean_u, mean_v, view) {
+            return None;
+        }
     }
 
     // EWA: the Jacobian is evaluated at a point clamped to 1.3× the frustum so that far
@@ -258,7 +308,7 @@ pub fn project(g: &Gaussians, index: usize, view: &ViewTransform) -> Option<Spla
             *out = jrow[0] * w[0][c] + jrow[1] * w[1][c] + jrow[2] * w[2][c];
         }
     }
-    let s = covariance_3d(g.scales[index], g.rotations[index]);
+    let s = covariance_3d(g.scale, g.rotation);
     let sigma = [[s[0], s[1], s[2]], [s[1], s[3], s[4]], [s[2], s[4], s[5]]];
     // cov2d = T Σ Tᵀ.
     let mut ts = [[0.0f64; 3]; 2];
@@ -280,7 +330,7 @@ pub fn project(g: &Gaussians, index: usize, view: &ViewTransform) -> Option<Spla
     let mid = 0.5 * (a + c);
     let lambda1 = mid + (mid * mid - det).max(0.1).sqrt();
     let lambda2 = mid - (mid * mid - det).max(0.1).sqrt();
-    let radius = (3.0 * lambda1.max(lambda2).sqrt()).ceil();
+    let radius = crate::math::ceil(3.0 * lambda1.max(lambda2).sqrt());
     if !radius.is_finite() || !mean_u.is_finite() || !mean_v.is_finite() {
         return None;
     }
@@ -311,8 +361,8 @@ pub fn project(g: &Gaussians, index: usize, view: &ViewTransform) -> Option<Spla
             mean: [mean_u as f32, mean_v as f32],
             conic: conic.map(|x| x as f32),
             opacity,
-            power_cutoff: ((ALPHA_MIN as f64 / opacity as f64).ln() - CUTOFF_MARGIN) as f32,
-            index: index as u32,
+            power_cutoff: cutoff(opacity),
+            index,
         },
         depth: z as f32,
         radius: radius as u32,
@@ -341,19 +391,32 @@ fn certainly_off_screen(
     mean_v: f64,
     view: &ViewTransform,
 ) -> bool {
-    let t2 = jw_norm2;
-    let s_max = scale
-        .iter()
-        .map(|&v| (v as f64).abs())
-        .fold(0.0f64, f64::max);
-    let q2: f64 = rotation.iter().map(|&v| (v as f64) * (v as f64)).sum();
-    let r_norm = q2 + (1.0 - q2).abs();
-    let trace = t2 * (r_norm * r_norm) * (s_max * s_max) * (1.0 + 1e-6) + 2.0 * DILATION;
-    let lambda = trace + 0.1f64.sqrt() + 1e-6;
-    let r = 3.0 * lambda.sqrt() * (1.0 + 1e-6) + 1.0;
+    let rho = radius_factor(scale, rotation);
+    let r = radius_bound(jw_norm2 * (rho * rho));
     let grid = view.grid;
     mean_u + r <= 0.0
         || mean_u - r >= grid.width as f64
         || mean_v + r <= 0.0
         || mean_v - r >= grid.height as f64
+}
+
+/// ‖R(q)‖₂ · max|s| for a Gaussian's rotation and scale: its 3D covariance's largest axis is at
+/// most this (see [`certainly_off_screen`]). NaN or infinite where the inputs are.
+#[inline]
+pub fn radius_factor(scale: [f32; 3], rotation: [f32; 4]) -> f64 {
+    let s_max = scale
+        .iter()
+        .map(|&v| (v as f64).abs())
+        .fold(0.0f64, f64::max);
+    let q2: f64 = rotation.iter().map(|&v| (v as f64) * (v as f64)).sum();
+    (q2 + (1.0 - q2).abs()) * s_max
+}
+
+/// An upper bound of the pixel radius [`project`] gives a Gaussian, from `t2_rho2` ≥
+/// ‖J W‖²₂ · [`radius_factor`]² (slack as described at [`certainly_off_screen`]).
+#[inline]
+pub fn radius_bound(t2_rho2: f64) -> f64 {
+    let trace = t2_rho2 * (1.0 + 1e-6) + 2.0 * DILATION;
+    let lambda = trace + 0.1f64.sqrt() + 1e-6;
+    3.0 * lambda.sqrt() * (1.0 + 1e-6) + 1.0
 }

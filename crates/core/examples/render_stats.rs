@@ -3,13 +3,13 @@
 //!     cargo run --release -p lightsplat-core --example render_stats -- SCENE_DIR [TAU]
 //!
 //! For each view: visible splats, (tile, splat) pairs, chunks culled, the time to prepare the
-//! view per Gaussian and from the chunked scene (and whether both give the same view), the
+//! view per Gaussian and from the chunked scene (reusing the previous view's buffers) (and whether both give the same view), the
 //! alpha render and the fused injection at τ_contrib = TAU (default 0.04).
 use std::time::Instant;
 
 use lightsplat_core::render::chunks::ChunkedScene;
 use lightsplat_core::render::contrib::contributions;
-use lightsplat_core::render::cpu::{alpha_image, PreparedView};
+use lightsplat_core::render::cpu::{alpha_image, PreparedView, ViewScratch};
 use lightsplat_core::render::project::ViewTransform;
 use lightsplat_core::scene::SceneSource;
 
@@ -29,6 +29,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
     let mut totals = [0.0f64; 4];
+    let (mut p, mut scratch) = (PreparedView::empty(), ViewScratch::default());
     for v in &source.views {
         let loaded = v.load(0)?;
         let cam = &loaded.camera;
@@ -36,7 +37,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let per_gaussian = PreparedView::new(&g, cam, None);
         let t_per_gaussian = ms(t);
         let t = Instant::now();
-        let p = PreparedView::from_scene(&scene, cam, None);
+        p.prepare_from_scene(&scene, cam, None, &mut scratch);
         let t_chunked = ms(t);
         let same = per_gaussian.splats == p.splats
             && per_gaussian.tile_offsets == p.tile_offsets

@@ -167,42 +167,56 @@ impl ChunkedScene {
         keep: Option<&(dyn Fn(usize) -> bool + Sync)>,
         extra: impl Fn(&Splat) -> T + Sync,
     ) -> Vec<(Splat, T)> {
+        let mut parts = Vec::new();
+        parts.resize_with(64, Vec::new);
+        self.visible_into(view, keep, extra, &mut parts);
+        parts.into_iter().flatten().collect()
+    }
+
+    /// [`ChunkedScene::visible`] into `parts` (each cleared, its capacity kept): the chunks are
+    /// split into as many runs as there are parts, each run's splats in its part, in parallel.
+    pub fn visible_into<T: Send>(
+        &self,
+        view: &ViewTransform,
+        keep: Option<&(dyn Fn(usize) -> bool + Sync)>,
+        extra: impl Fn(&Splat) -> T + Sync,
+        parts: &mut [Vec<(Splat, T)>],
+    ) {
         let planes = Planes::new(view);
         let bound = Bound::new(view);
-        self.chunks
-            .par_iter()
-            .enumerate()
-            .with_min_len(64)
-            .filter(|(_, c)| !planes.culls(c))
-            .flat_map_iter(|(k, chunk)| {
-                let begin = k * CHUNK;
+        let per_part = self.chunks.len().div_ceil(parts.len().max(1)).max(1);
+        parts.par_iter_mut().enumerate().for_each(|(part, out)| {
+            out.clear();
+            let first = (part * per_part).min(self.chunks.len());
+            let last = ((part + 1) * per_part).min(self.chunks.len());
+            for (k, chunk) in self.chunks[first..last].iter().enumerate() {
+                if planes.culls(chunk) {
+                    continue;
+                }
+                let begin = (first + k) * CHUNK;
                 let end = (begin + CHUNK).min(self.gaussians.len());
-                let extra = &extra;
                 // Members whose centre is not finite are left to the projection's own tests.
                 let mut candidates = if chunk.radius.is_finite() {
                     bound.may_reach(&self.gaussians[begin..end], &self.rho[begin..end])
                 } else {
                     u64::MAX >> (64 - (end - begin))
                 };
-                std::iter::from_fn(move || {
-                    while candidates != 0 {
-                        let slot = begin + candidates.trailing_zeros() as usize;
-                        candidates &= candidates - 1;
-                        let i = self.index[slot];
-                        if keep.is_some_and(|keep| !keep(i as usize)) {
-                            continue;
-                        }
-                        let projected =
-                            project_prefiltered(self.gaussians[slot], i, view, self.cutoff[slot]);
-                        if let Some(s) = projected.filter(|s| s.tile_count() > 0) {
-                            let e = extra(&s);
-                            return Some((s, e));
-                        }
+                while candidates != 0 {
+                    let slot = begin + candidates.trailing_zeros() as usize;
+                    candidates &= candidates - 1;
+                    let i = self.index[slot];
+                    if keep.is_some_and(|keep| !keep(i as usize)) {
+                        continue;
                     }
-                    None
-                })
-            })
-            .collect()
+                    let projected =
+                        project_prefiltered(self.gaussians[slot], i, view, self.cutoff[slot]);
+                    if let Some(s) = projected.filter(|s| s.tile_count() > 0) {
+                        let e = extra(&s);
+                        out.push((s, e));
+                    }
+                }
+            }
+        });
     }
 
     /// How many chunks this view culls, of how many (for benchmarks and tests).

@@ -31,24 +31,74 @@ pub struct PixelRect {
     pub y1: u32,
 }
 
+/// Parts a view's visible splats are gathered in, in parallel (a multiple of any thread count
+/// worth having, so that the threads share the work evenly).
+const PARTS: usize = 64;
+
+/// Buffers that preparing a view reuses from one view to the next: per part, the visible splats
+/// with their reach, and all of them in one run; the depth keys and the radix sort's second
+/// buffer. Reusing them spares each view its page faults.
+#[derive(Default)]
+pub struct ViewScratch {
+    parts: Vec<Vec<(Splat, PixelRect)>>,
+    visible: Vec<(Splat, PixelRect)>,
+    keys: Vec<u64>,
+    keys_tmp: Vec<u64>,
+    sorted_reach: Vec<PixelRect>,
+}
+
 impl PreparedView {
+    /// A view with nothing in it, whose buffers [`PreparedView::prepare`] and
+    /// [`PreparedView::prepare_from_scene`] fill.
+    pub fn empty() -> Self {
+        PreparedView {
+            grid: TileGrid::new(0, 0),
+            splats: Vec::new(),
+            tile_offsets: vec![0],
+            tile_entries: Vec::new(),
+            entry_rects: Vec::new(),
+        }
+    }
+
     /// Projects every Gaussian (or those `keep` accepts) and bins them into tiles.
     pub fn new(
         gaussians: &Gaussians,
         camera: &Camera,
         keep: Option<&(dyn Fn(usize) -> bool + Sync)>,
     ) -> Self {
+        let mut view = Self::empty();
+        view.prepare(gaussians, camera, keep, &mut ViewScratch::default());
+        view
+    }
+
+    /// [`PreparedView::new`] into this view's buffers, reusing them and `scratch`'s.
+    pub fn prepare(
+        &mut self,
+        gaussians: &Gaussians,
+        camera: &Camera,
+        keep: Option<&(dyn Fn(usize) -> bool + Sync)>,
+        scratch: &mut ViewScratch,
+    ) {
         let view = ViewTransform::new(camera);
-        let visible: Vec<(Splat, PixelRect)> = (0..gaussians.len())
-            .into_par_iter()
-            .with_min_len(4096)
-            .filter(|&i| keep.is_none_or(|k| k(i)))
-            .filter_map(|i| {
-                let s = project(gaussians, i, &view).filter(|s| s.tile_count() > 0)?;
-                Some((s, reach(&s, &view.grid)))
-            })
-            .collect();
-        Self::from_visible(view.grid, visible)
+        let n = gaussians.len();
+        let per_part = n.div_ceil(PARTS).max(1);
+        scratch.parts.resize_with(PARTS, Vec::new);
+        scratch
+            .parts
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(part, out)| {
+                out.clear();
+                for i in (part * per_part).min(n)..((part + 1) * per_part).min(n) {
+                    if keep.is_some_and(|k| !k(i)) {
+                        continue;
+                    }
+                    if let Some(s) = project(gaussians, i, &view).filter(|s| s.tile_count() > 0) {
+                        out.push((s, reach(&s, &view.grid)));
+                    }
+                }
+            });
+        self.sort_and_bin(view.grid, scratch);
     }
 
     /// [`PreparedView::new`] of the scene `scene` was built from: the same view, bit for bit,
@@ -58,83 +108,180 @@ impl PreparedView {
         camera: &Camera,
         keep: Option<&(dyn Fn(usize) -> bool + Sync)>,
     ) -> Self {
-        let view = ViewTransform::new(camera);
-        let grid = view.grid;
-        let visible = scene.visible(&view, keep, |s| reach(s, &grid));
-        Self::from_visible(grid, visible)
+        let mut view = Self::empty();
+        view.prepare_from_scene(scene, camera, keep, &mut ViewScratch::default());
+        view
     }
 
-    /// Sorts the visible splats (in any order) and bins them into tiles.
-    fn from_visible(grid: TileGrid, visible: Vec<(Splat, PixelRect)>) -> Self {
-        let order = depth_order(&visible);
-        let (splats, reach): (Vec<Splat>, Vec<PixelRect>) = order
-            .par_iter()
-            .with_min_len(4096)
-            .map(|&k| visible[k as usize])
-            .unzip();
-        drop(visible);
+    /// [`PreparedView::from_scene`] into this view's buffers, reusing them and `scratch`'s.
+    pub fn prepare_from_scene(
+        &mut self,
+        scene: &ChunkedScene,
+        camera: &Camera,
+        keep: Option<&(dyn Fn(usize) -> bool + Sync)>,
+        scratch: &mut ViewScratch,
+    ) {
+        let view = ViewTransform::new(camera);
+        let grid = view.grid;
+        scratch.parts.resize_with(PARTS, Vec::new);
+        scene.visible_into(&view, keep, |s| reach(s, &grid), &mut scratch.parts);
+        self.sort_and_bin(grid, scratch);
+    }
 
+    /// Sorts the visible splats of `scratch.parts` (in any order) by depth and bins them into
+    /// tiles.
+    fn sort_and_bin(&mut self, grid: TileGrid, scratch: &mut ViewScratch) {
+        let ViewScratch {
+            parts,
+            visible,
+            keys,
+            keys_tmp,
+            sorted_reach,
+        } = scratch;
+        visible.clear();
+        for part in parts.iter() {
+            visible.extend_from_slice(part);
+        }
+        let visible = &*visible;
+        keys.clear();
+        keys.par_extend(
+            visible
+                .par_iter()
+                .with_min_len(4096)
+                .enumerate()
+                .map(|(k, (s, _))| (u64::from(s.depth.to_bits()) << 32) | k as u64),
+        );
+        depth_sort(keys, keys_tmp);
+        // Ties in depth: by Gaussian index, as a stable sort of index-ordered input gives.
+        let mut start = 0;
+        while start < keys.len() {
+            let depth = keys[start] >> 32;
+            let mut end = start + 1;
+            while end < keys.len() && keys[end] >> 32 == depth {
+                end += 1;
+            }
+            if end - start > 1 {
+                keys[start..end].sort_unstable_by_key(|&k| visible[k as u32 as usize].0.index());
+            }
+            start = end;
+        }
+        self.grid = grid;
+        self.splats.clear();
+        self.splats.par_extend(
+            keys.par_iter()
+                .with_min_len(4096)
+                .map(|&k| visible[k as u32 as usize].0),
+        );
+        sorted_reach.clear();
+        sorted_reach.par_extend(
+            keys.par_iter()
+                .with_min_len(4096)
+                .map(|&k| visible[k as u32 as usize].1),
+        );
+        self.bin(grid, sorted_reach);
+    }
+
+    /// Bins the sorted splats, of reach `reach[k]`, into tiles: in parallel over bands of tile
+    /// rows (each band's entries are one run of the entry list), each band walking the splats in
+    /// depth order.
+    fn bin(&mut self, grid: TileGrid, reach: &[PixelRect]) {
         // Binned by reach, not by the 3σ tile rectangle: a tile the reach misses would only
         // ever reject the splat. Each entry carries the reach clipped to its tile, so the
         // blending loop reads it in sequence instead of looking it up per splat.
-        let tiles_of = |r: &PixelRect| {
-            (
-                r.x0 / TILE..r.x1.div_ceil(TILE),
-                r.y0 / TILE..r.y1.div_ceil(TILE),
-            )
-        };
-        let mut counts = vec![0u32; grid.tile_count() + 1];
-        for r in &reach {
-            if r.x0 >= r.x1 || r.y0 >= r.y1 {
-                continue;
-            }
-            let (xs, ys) = tiles_of(r);
-            for ty in ys {
-                let row = (ty * grid.tiles_x) as usize + 1;
-                for c in &mut counts[row + xs.start as usize..row + xs.end as usize] {
-                    *c += 1;
+        let rows = |r: &PixelRect| r.y0 / TILE..r.y1.div_ceil(TILE);
+        let cols = |r: &PixelRect| r.x0 / TILE..r.x1.div_ceil(TILE);
+        let empty = |r: &PixelRect| r.x0 >= r.x1 || r.y0 >= r.y1;
+        let bands = rayon::current_num_threads().clamp(1, grid.tiles_y.max(1) as usize);
+        let band_rows = grid.tiles_y.div_ceil(bands as u32).max(1);
+        let tiles_x = grid.tiles_x as usize;
+        // Counts per tile, each band counting its own rows.
+        let counts = &mut self.tile_offsets;
+        counts.clear();
+        counts.resize(grid.tile_count() + 1, 0);
+        counts[1..]
+            .par_chunks_mut((band_rows as usize * tiles_x).max(1))
+            .enumerate()
+            .for_each(|(band, counts)| {
+                let first_row = band as u32 * band_rows;
+                let last_row = first_row + band_rows;
+                for r in reach {
+                    if empty(r) {
+                        continue;
+                    }
+                    let ys = rows(r);
+                    for ty in ys.start.max(first_row)..ys.end.min(last_row) {
+                        let row = (ty - first_row) as usize * tiles_x;
+                        let xs = cols(r);
+                        for c in &mut counts[row + xs.start as usize..row + xs.end as usize] {
+                            *c += 1;
+                        }
+                    }
                 }
-            }
-        }
+            });
         for t in 1..counts.len() {
             counts[t] += counts[t - 1];
         }
-        let tile_offsets = counts;
-        let total = tile_offsets.last().copied().unwrap_or(0) as usize;
-        let mut cursor = tile_offsets.clone();
-        let mut tile_entries = vec![0u32; total];
-        let mut entry_rects = vec![[0u8; 4]; total];
-        for (k, r) in reach.iter().enumerate() {
-            if r.x0 >= r.x1 || r.y0 >= r.y1 {
-                continue;
-            }
-            let (xs, ys) = tiles_of(r);
-            for ty in ys {
-                let (ty0, ty1) = (ty * TILE, ty * TILE + TILE);
-                let local_y = [r.y0.max(ty0) - ty0, r.y1.min(ty1) - ty0];
-                for tx in xs.clone() {
-                    let (tx0, tx1) = (tx * TILE, tx * TILE + TILE);
-                    let t = (ty * grid.tiles_x + tx) as usize;
-                    let c = cursor[t] as usize;
-                    tile_entries[c] = k as u32;
-                    // Tile-local, within 0..=16: fits a byte.
-                    entry_rects[c] = [
-                        (r.x0.max(tx0) - tx0) as u8,
-                        local_y[0] as u8,
-                        (r.x1.min(tx1) - tx0) as u8,
-                        local_y[1] as u8,
-                    ];
-                    cursor[t] += 1;
+        let total = counts.last().copied().unwrap_or(0) as usize;
+        self.tile_entries.clear();
+        self.tile_entries.resize(total, 0);
+        self.entry_rects.clear();
+        self.entry_rects.resize(total, [0; 4]);
+        // Each band's entries: from its first tile's offset to the next band's.
+        let offsets = &self.tile_offsets;
+        let mut band_slices = Vec::with_capacity(bands);
+        let (mut entries, mut rects) = (&mut self.tile_entries[..], &mut self.entry_rects[..]);
+        let mut done = 0usize;
+        for band in 0..bands as u32 {
+            let last_tile = (((band + 1) * band_rows).min(grid.tiles_y) as usize) * tiles_x;
+            let end = offsets[last_tile] as usize;
+            let (e, e_rest) = std::mem::take(&mut entries).split_at_mut(end - done);
+            let (r, r_rest) = std::mem::take(&mut rects).split_at_mut(end - done);
+            band_slices.push((band, e, r));
+            (entries, rects) = (e_rest, r_rest);
+            done = end;
+        }
+        band_slices
+            .into_par_iter()
+            .for_each(|(band, entries, rects)| {
+                let first_row = band * band_rows;
+                let last_row = (first_row + band_rows).min(grid.tiles_y);
+                let first_tile = first_row as usize * tiles_x;
+                let base = offsets[first_tile];
+                // Cursors of the band's tiles, relative to the band's first entry.
+                let mut cursor: Vec<u32> = offsets
+                    [first_tile..(last_row as usize * tiles_x).max(first_tile)]
+                    .iter()
+                    .map(|&o| o - base)
+                    .collect();
+                for (k, r) in reach.iter().enumerate() {
+                    if empty(r) {
+                        continue;
+                    }
+                    let ys = rows(r);
+                    let (y_from, y_to) = (ys.start.max(first_row), ys.end.min(last_row));
+                    if y_from >= y_to {
+                        continue;
+                    }
+                    for ty in y_from..y_to {
+                        let (ty0, ty1) = (ty * TILE, ty * TILE + TILE);
+                        let local_y = [r.y0.max(ty0) - ty0, r.y1.min(ty1) - ty0];
+                        for tx in cols(r) {
+                            let (tx0, tx1) = (tx * TILE, tx * TILE + TILE);
+                            let t = (ty - first_row) as usize * tiles_x + tx as usize;
+                            let c = cursor[t] as usize;
+                            entries[c] = k as u32;
+                            // Tile-local, within 0..=16: fits a byte.
+                            rects[c] = [
+                                (r.x0.max(tx0) - tx0) as u8,
+                                local_y[0] as u8,
+                                (r.x1.min(tx1) - tx0) as u8,
+                                local_y[1] as u8,
+                            ];
+                            cursor[t] += 1;
+                        }
+                    }
                 }
-            }
-        }
-        PreparedView {
-            grid,
-            splats,
-            tile_offsets,
-            tile_entries,
-            entry_rects,
-        }
+            });
     }
 
     /// Number of (tile, splat) pairs: the work the blending stage does at most.
@@ -143,60 +290,38 @@ impl PreparedView {
     }
 }
 
-/// Positions in `splats` (in any order) sorted by (depth, Gaussian index): INRIA's stable radix
-/// sort on depth over index-ordered input. The depths are positive (beyond the near plane), so
-/// their bit patterns order like their values (`total_cmp`, +inf last); a stable LSD radix sort
-/// on those bits, then each run of equal depths sorted by index, gives that order from any input
-/// order (runs are rare and short; index-ordered input has them sorted already).
-fn depth_order(splats: &[(Splat, PixelRect)]) -> Vec<u32> {
-    let mut order = depth_radix(splats);
-    let depth = |k: u32| splats[k as usize].0.depth.to_bits();
-    let mut start = 0;
-    while start < order.len() {
-        let d = depth(order[start]);
-        let mut end = start + 1;
-        while end < order.len() && depth(order[end]) == d {
-            end += 1;
+/// Sorts `keys` (depth bits above, anything below) by their upper 32 bits, stably: an LSD radix
+/// sort in three 11-bit passes, their histograms taken in one read. The depths are positive
+/// (beyond the near plane), so their bit patterns order like their values (`total_cmp`, +inf
+/// last). `tmp` is the second buffer.
+fn depth_sort(keys: &mut Vec<u64>, tmp: &mut Vec<u64>) {
+    const SHIFTS: [u32; 3] = [32, 43, 54];
+    let mut counts = vec![[0usize; 2048]; 3];
+    for &k in keys.iter() {
+        for (c, shift) in counts.iter_mut().zip(SHIFTS) {
+            c[((k >> shift) & 0x7ff) as usize] += 1;
         }
-        if end - start > 1 {
-            order[start..end].sort_unstable_by_key(|&k| splats[k as usize].0.index());
-        }
-        start = end;
     }
-    order
-}
-
-/// Positions in `splats` stably sorted by depth (LSD radix on the bits).
-fn depth_radix(splats: &[(Splat, PixelRect)]) -> Vec<u32> {
-    let mut keys: Vec<u64> = splats
-        .iter()
-        .enumerate()
-        .map(|(k, (s, _))| (u64::from(s.depth.to_bits()) << 32) | k as u64)
-        .collect();
-    let mut scratch = vec![0u64; keys.len()];
-    for shift in [32u32, 40, 48, 56] {
-        let mut counts = [0usize; 256];
-        for &k in &keys {
-            counts[((k >> shift) & 0xff) as usize] += 1;
-        }
+    tmp.clear();
+    tmp.resize(keys.len(), 0);
+    for (c, shift) in counts.iter_mut().zip(SHIFTS) {
         // One digit value for all: this pass would not move anything.
-        if counts.contains(&keys.len()) {
+        if c.contains(&keys.len()) {
             continue;
         }
         let mut offset = 0usize;
-        for c in counts.iter_mut() {
-            let n = *c;
-            *c = offset;
+        for v in c.iter_mut() {
+            let n = *v;
+            *v = offset;
             offset += n;
         }
-        for &k in &keys {
-            let d = ((k >> shift) & 0xff) as usize;
-            scratch[counts[d]] = k;
-            counts[d] += 1;
+        for &k in keys.iter() {
+            let d = ((k >> shift) & 0x7ff) as usize;
+            tmp[c[d]] = k;
+            c[d] += 1;
         }
-        std::mem::swap(&mut keys, &mut scratch);
+        std::mem::swap(keys, tmp);
     }
-    keys.into_iter().map(|k| k as u32).collect()
 }
 
 /// The pixels where `splat` can pass [`Kernel::alpha_at`](super::project::Kernel::alpha_at)'s power cut-off, within its tiles.
@@ -357,13 +482,13 @@ fn blend_tile_splats(
         .iter()
         .zip(&prepared.entry_rects[start..end]);
     for (&k, rect) in entries {
+        let s = &prepared.splats[k as usize].kernel;
         // Every pixel of the tile is done: no later splat can blend.
         if live_count == 0 {
             break;
         }
         let [x0, y0, x1, y1] = (*rect).map(u32::from);
         let span = ((1u32 << x1) - (1u32 << x0)) as u16;
-        let s = &prepared.splats[k as usize].kernel;
         for ly in y0 as usize..y1 as usize {
             let candidates = live[ly] & span;
             if candidates == 0 {
@@ -818,27 +943,55 @@ mod tests {
     }
 
     #[test]
-    fn depth_order_is_depth_then_index() {
+    fn views_are_sorted_by_depth_then_index() {
         let mut rng = ChaCha8Rng::seed_from_u64(13);
-        let g = scene(&mut rng, 5000);
-        let cam = camera(&mut rng, 64, 48);
-        let view = ViewTransform::new(&cam);
-        let mut splats: Vec<(Splat, PixelRect)> = (0..g.len())
-            .filter_map(|i| project(&g, i, &view))
-            .map(|s| (s, reach(&s, &view.grid)))
-            .collect();
-        // Ties in depth: equal depths must keep index order.
-        for k in (0..splats.len()).step_by(7) {
-            splats[k].0.depth = 1.5;
+        let mut g = scene(&mut rng, 5000);
+        // Ties in depth: every seventh Gaussian on one plane of the camera.
+        let cam = Camera::look_at("t", [0.0, -5.0, 0.0], [0.0, 5.0, 0.0], 64, 48, 50.0);
+        for k in (0..g.len()).step_by(7) {
+            g.positions[k][1] = 1.5;
         }
-        let order = depth_order(&splats);
-        let mut want: Vec<u32> = (0..splats.len() as u32).collect();
-        want.sort_by(|&a, &b| {
-            let (sa, sb) = (&splats[a as usize].0, &splats[b as usize].0);
-            sa.depth
-                .total_cmp(&sb.depth)
-                .then(sa.index().cmp(&sb.index()))
-        });
-        assert_eq!(order, want);
+        let prepared = PreparedView::new(&g, &cam, None);
+        assert!(prepared.splats.len() > 500);
+        let ties = prepared
+            .splats
+            .windows(2)
+            .filter(|w| w[0].depth == w[1].depth)
+            .count();
+        assert!(ties > 50, "{ties} ties");
+        for w in prepared.splats.windows(2) {
+            let order = w[0]
+                .depth
+                .total_cmp(&w[1].depth)
+                .then(w[0].index().cmp(&w[1].index()));
+            assert_eq!(
+                order,
+                std::cmp::Ordering::Less,
+                "{:?} then {:?}",
+                w[0],
+                w[1]
+            );
+        }
+    }
+
+    #[test]
+    fn depth_sort_is_a_stable_sort_on_the_upper_half() {
+        let mut rng = ChaCha8Rng::seed_from_u64(14);
+        for n in [0usize, 1, 2, 1000, 70_000] {
+            let mut keys: Vec<u64> = (0..n)
+                .map(|j| {
+                    let depth: f32 = if rng.random_bool(0.2) {
+                        2.0
+                    } else {
+                        rng.random_range(0.2..1e4)
+                    };
+                    (u64::from(depth.to_bits()) << 32) | j as u64
+                })
+                .collect();
+            let mut want = keys.clone();
+            want.sort_by_key(|k| k >> 32);
+            depth_sort(&mut keys, &mut Vec::new());
+            assert_eq!(keys, want, "n = {n}");
+        }
     }
 }

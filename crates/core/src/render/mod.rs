@@ -120,6 +120,8 @@ impl<B: Backend + ?Sized> BoundScene for PerView<'_, B> {
 pub struct CpuScene<'a> {
     gaussians: &'a Gaussians,
     chunks: chunks::ChunkedScene,
+    /// Views' buffers, handed back after each view so the next one reuses them.
+    buffers: std::sync::Mutex<Vec<(cpu::PreparedView, cpu::ViewScratch)>>,
 }
 
 impl<'a> CpuScene<'a> {
@@ -127,16 +129,32 @@ impl<'a> CpuScene<'a> {
         CpuScene {
             gaussians,
             chunks: chunks::ChunkedScene::new(gaussians),
+            buffers: std::sync::Mutex::new(Vec::new()),
         }
     }
 
-    /// The view prepared from the chunks: [`cpu::PreparedView::new`]'s, bit for bit.
-    pub fn prepare(
+    /// Runs `f` on the view prepared from the chunks ([`cpu::PreparedView::new`]'s, bit for
+    /// bit), in buffers reused from earlier views.
+    pub fn with_view<R>(
         &self,
         camera: &Camera,
         keep: Option<&(dyn Fn(usize) -> bool + Sync)>,
-    ) -> cpu::PreparedView {
-        cpu::PreparedView::from_scene(&self.chunks, camera, keep)
+        f: impl FnOnce(&cpu::PreparedView) -> R,
+    ) -> R {
+        // A panic elsewhere leaves the buffers as good as any: take them back from the poison.
+        let (mut view, mut scratch) = self
+            .buffers
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner())
+            .pop()
+            .unwrap_or_else(|| (cpu::PreparedView::empty(), cpu::ViewScratch::default()));
+        view.prepare_from_scene(&self.chunks, camera, keep, &mut scratch);
+        let result = f(&view);
+        self.buffers
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner())
+            .push((view, scratch));
+        result
     }
 }
 
@@ -148,17 +166,17 @@ impl BoundScene for CpuScene<'_> {
         threshold: f32,
     ) -> Result<ViewContributions, RenderError> {
         check_mask_input(camera, mask_ids)?;
-        let prepared = self.prepare(camera, None);
-        Ok(contrib::contributions(&prepared, mask_ids, threshold))
+        Ok(self.with_view(camera, None, |prepared| {
+            contrib::contributions(prepared, mask_ids, threshold)
+        }))
     }
 
     fn alpha(&self, camera: &Camera, subset: Option<&[bool]>) -> Result<Vec<f32>, RenderError> {
         check_alpha_input(self.gaussians, camera, subset)?;
-        let prepared = match subset {
-            Some(s) => self.prepare(camera, Some(&|i: usize| s[i])),
-            None => self.prepare(camera, None),
-        };
-        Ok(cpu::alpha_image(&prepared))
+        Ok(match subset {
+            Some(s) => self.with_view(camera, Some(&|i: usize| s[i]), cpu::alpha_image),
+            None => self.with_view(camera, None, cpu::alpha_image),
+        })
     }
 }
 

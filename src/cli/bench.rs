@@ -9,7 +9,7 @@ use clap::Args;
 use lightsplat_bench::synth::{self, SynthPreset, SynthSpec};
 use lightsplat_core::distill::{self, DistillOverrides};
 use lightsplat_core::query::{self, SelectMode};
-use lightsplat_core::render::{Backend, BackendChoice, CpuBackend};
+use lightsplat_core::render::{Backend, BackendChoice, CpuBackend, DeviceCounters};
 use lightsplat_core::scene::Camera;
 use lightsplat_core::stats::{median, median_p99, peak_rss_bytes};
 
@@ -160,6 +160,8 @@ pub fn run(a: BenchArgs, quiet: bool) -> Result<()> {
         plain_rgb: Option<f64>,
         peak_rss: f64,
         clusters: usize,
+        /// Device work per view of the last run (device backends): distillation, plain render.
+        device: Option<(DeviceCounters, DeviceCounters)>,
     }
     let mut rows: Vec<Row> = Vec::new();
     let mut last = None;
@@ -167,11 +169,14 @@ pub fn run(a: BenchArgs, quiet: bool) -> Result<()> {
         let backend = lightsplat_gpu::open_backend(choice)?;
         let (mut total, mut render_inject, mut filter, mut cluster, mut plain_a, mut plain_rgb) =
             (vec![], vec![], vec![], vec![], vec![], vec![]);
+        let mut device = None;
         for run in 0..a.runs.max(1) {
             let progress = Meter::new(source.views.len(), "views", quiet);
+            let before = backend.device_counters();
             let (field, report) =
                 distill::distill(&source, &gaussians, backend.as_ref(), &params, &progress)?;
             progress.finish();
+            let after_distill = backend.device_counters();
             // Plain renders of every view: the alpha of all Gaussians on this backend, and (CPU
             // only; the GPU backend renders colour on the CPU) the RGB image.
             // Bound once, as the distillation binds it (the binding's cost counted here too).
@@ -182,6 +187,10 @@ pub fn run(a: BenchArgs, quiet: bool) -> Result<()> {
             }
             drop(bound);
             plain_a.push(t.elapsed().as_secs_f64());
+            if let (Some(b), Some(d), Some(p)) = (before, after_distill, backend.device_counters())
+            {
+                device = Some((d.since(&b), p.since(&d)));
+            }
             if choice == BackendChoice::Cpu {
                 let t = std::time::Instant::now();
                 for camera in &cameras {
@@ -215,6 +224,7 @@ pub fn run(a: BenchArgs, quiet: bool) -> Result<()> {
             plain_rgb: (!plain_rgb.is_empty()).then(|| median_of(&plain_rgb)),
             peak_rss: peak_rss_bytes().unwrap_or(0) as f64 / 1048576.0,
             clusters,
+            device,
         });
     }
     let Some((field, report)) = last else {
@@ -285,6 +295,33 @@ pub fn run(a: BenchArgs, quiet: bool) -> Result<()> {
     for (label, cell) in table {
         let cells: String = rows.iter().map(|r| format!("{:>30}", cell(r))).collect();
         println!("  {label:<32}{cells}");
+    }
+    // What a device backend handed its device, per view (the last run; the binding's upload
+    // counted in the distillation's share).
+    if rows.iter().any(|r| r.device.is_some()) {
+        let views = cameras.len().max(1) as f64;
+        type DeviceCell = fn(&DeviceCounters) -> f64;
+        let device_rows: [(&str, DeviceCell); 4] = [
+            ("submissions", |c| c.submissions as f64),
+            ("dispatches", |c| c.dispatches as f64),
+            ("MiB uploaded", |c| c.bytes_up as f64 / 1048576.0),
+            ("MiB read back", |c| c.bytes_down as f64 / 1048576.0),
+        ];
+        for (which, pick) in [("distill", 0usize), ("plain alpha", 1)] {
+            for (what, value) in device_rows {
+                let cells: String = rows
+                    .iter()
+                    .map(|r| match r.device {
+                        Some(d) => {
+                            let c = if pick == 0 { d.0 } else { d.1 };
+                            format!("{:>30.3}", value(&c) / views)
+                        }
+                        None => format!("{:>30}", "-"),
+                    })
+                    .collect();
+                println!("  {:<32}{cells}", format!("{which}: {what}/view"));
+            }
+        }
     }
     println!(
         "  resident field         {:>9.3} bytes per Gaussian ({} bytes, {} clusters)",

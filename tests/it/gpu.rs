@@ -159,6 +159,79 @@ fn alpha_and_injection_match_the_cpu_on_random_scenes() {
     assert_eq!(gpu.device_prepared_views() - before, 6 * 5);
 }
 
+/// A bound scene's Gaussians go to the device once, at binding: its views upload only their
+/// camera, mask map and uniforms, hand the device one submission per read-back, and answer
+/// exactly as the per-call methods do. The host side (CPU adapters) agrees with the CPU too.
+#[test]
+fn a_bound_scene_uploads_its_gaussians_once() {
+    let Some(gpu) = gpu_or_skip("bound scene") else {
+        return;
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(31);
+    let g = random_scene(&mut rng, 3000);
+    let gaussian_bytes = g.len() as u64 * 48;
+    let cams: Vec<_> = (0..4).map(|_| random_camera(&mut rng)).collect();
+    let masks: Vec<Vec<i32>> = cams
+        .iter()
+        .map(|c| random_masks(&mut rng, c.width, c.height))
+        .collect();
+    let start = gpu.device_counters().unwrap();
+    let bound = gpu.bind(&g).unwrap();
+    let bound_at = gpu.device_counters().unwrap();
+    let bind = bound_at.since(&start);
+    assert!(
+        bind.bytes_up >= gaussian_bytes,
+        "binding uploaded {} bytes, the Gaussians are {gaussian_bytes}",
+        bind.bytes_up
+    );
+    let mut last = bound_at;
+    for (cam, masks) in cams.iter().zip(&masks) {
+        let got = bound.contributions(cam, masks, 0.04).unwrap();
+        let view = gpu.device_counters().unwrap().since(&last);
+        last = gpu.device_counters().unwrap();
+        // The mask map (4 bytes a pixel) and uniforms go up; the Gaussians do not.
+        let per_view_allowed = cam.width as u64 * cam.height as u64 * 4 + 64 * 1024;
+        assert!(
+            view.bytes_up < per_view_allowed.min(gaussian_bytes),
+            "a view uploaded {} bytes",
+            view.bytes_up
+        );
+        // One submission per read-back: the pair and record totals, the reduced count and
+        // the reduced list itself.
+        assert!(view.submissions <= 4, "{view:?}");
+        assert!(view.dispatches > view.submissions, "{view:?}");
+        let want = gpu.contributions(&g, cam, masks, 0.04).unwrap();
+        assert!(got == want, "bound and per-call contributions differ");
+        let cpu = CpuBackend.contributions(&g, cam, masks, 0.04).unwrap();
+        assert_contributions_close(&cpu, &got, "bound scene");
+        last = gpu.device_counters().unwrap();
+        let alpha = bound.alpha(cam, None).unwrap();
+        let view = gpu.device_counters().unwrap().since(&last);
+        assert!(view.submissions <= 2, "{view:?}");
+        assert!(alpha == gpu.alpha(&g, cam, None).unwrap());
+        last = gpu.device_counters().unwrap();
+    }
+    drop(bound);
+    // The host side: views prepared from the CPU's chunked scene.
+    gpu.set_device_side(false);
+    let bound = gpu.bind(&g).unwrap();
+    for (cam, masks) in cams.iter().zip(&masks) {
+        let cpu = CpuBackend.contributions(&g, cam, masks, 0.04).unwrap();
+        assert_contributions_close(
+            &cpu,
+            &bound.contributions(cam, masks, 0.04).unwrap(),
+            "host side",
+        );
+        let subset: Vec<bool> = (0..g.len()).map(|i| i % 4 != 0).collect();
+        assert_alpha_close(
+            &CpuBackend.alpha(&g, cam, Some(&subset)).unwrap(),
+            &bound.alpha(cam, Some(&subset)).unwrap(),
+            "host side subset",
+        );
+    }
+    gpu.set_device_side(true);
+}
+
 /// Where a view is prepared and its records reduced is decided once per call: another thread
 /// switching the mode while views render never mixes the two paths (each answer equals the
 /// CPU's).

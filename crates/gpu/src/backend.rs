@@ -9,7 +9,8 @@ use parking_lot::Mutex;
 use lightsplat_core::render::contrib::ViewContributions;
 use lightsplat_core::render::cpu::PreparedView;
 use lightsplat_core::render::{
-    check_alpha_input, check_mask_input, Backend, CpuBackend, RenderError,
+    check_alpha_input, check_mask_input, Backend, BoundScene, CpuBackend, CpuScene, DeviceCounters,
+    RenderError,
 };
 use lightsplat_core::scene::{Camera, Gaussians};
 
@@ -153,7 +154,100 @@ impl GpuBackend {
     }
 }
 
+/// A scene bound to the GPU backend: on the device side its Gaussians are uploaded once, at
+/// binding, and every view is projected, sorted and binned from that buffer; on the host side
+/// (CPU adapters, or scenes past one binding) views are prepared from the CPU's chunked scene,
+/// reusing its buffers from view to view, and only each view's kernels and entries go up.
+struct GpuScene<'a> {
+    backend: &'a GpuBackend,
+    gaussians: &'a Gaussians,
+    /// Where views are prepared and reduced, decided once at binding.
+    on_device: bool,
+    /// The packed Gaussians on the device (device side, when they fit one binding).
+    packed: Option<wgpu::Buffer>,
+    /// The host side's chunked scene, made on first use.
+    host: std::sync::OnceLock<CpuScene<'a>>,
+}
+
+impl GpuScene<'_> {
+    fn view(&self, camera: &Camera, subset: Option<&[bool]>) -> Result<ViewBuffers, RenderError> {
+        let b = self.backend;
+        if let Some(packed) = &self.packed {
+            let n = self.gaussians.len();
+            if let Some(v) = crate::prepare::device_view_of(b.gpu(), packed, n, camera, subset)? {
+                b.device_prepared.fetch_add(1, Ordering::Relaxed);
+                return Ok(v);
+            }
+        }
+        let host = self.host.get_or_init(|| CpuScene::new(self.gaussians));
+        let upload = |prepared: &PreparedView| view::upload(&b.ctx, prepared);
+        Ok(match subset {
+            Some(s) => host.with_view(camera, Some(&|i: usize| s[i]), upload),
+            None => host.with_view(camera, None, upload),
+        })
+    }
+}
+
+impl BoundScene for GpuScene<'_> {
+    fn contributions(
+        &self,
+        camera: &Camera,
+        mask_ids: &[i32],
+        threshold: f32,
+    ) -> Result<ViewContributions, RenderError> {
+        check_mask_input(camera, mask_ids)?;
+        let b = self.backend;
+        let _guard = b.serial.lock();
+        b.ctx.scoped("fused injection", || {
+            let view = self.view(camera, None)?;
+            raster::contributions(
+                b.gpu(),
+                &view,
+                mask_ids,
+                threshold,
+                GpuBackend::reduction(self.on_device),
+            )
+        })
+    }
+
+    fn alpha(&self, camera: &Camera, subset: Option<&[bool]>) -> Result<Vec<f32>, RenderError> {
+        check_alpha_input(self.gaussians, camera, subset)?;
+        let b = self.backend;
+        let _guard = b.serial.lock();
+        b.ctx.scoped("alpha render", || {
+            let view = self.view(camera, subset)?;
+            raster::alpha(b.gpu(), &view)
+        })
+    }
+}
+
 impl Backend for GpuBackend {
+    fn device_counters(&self) -> Option<DeviceCounters> {
+        Some(self.ctx.counters())
+    }
+
+    fn bind<'a>(
+        &'a self,
+        gaussians: &'a Gaussians,
+    ) -> Result<Box<dyn BoundScene + 'a>, RenderError> {
+        let on_device = self.device_side();
+        let packed = if on_device && crate::prepare::fits_device(self.gpu(), gaussians.len()) {
+            let _guard = self.serial.lock();
+            Some(self.ctx.scoped("uploading the Gaussians", || {
+                Ok(crate::prepare::upload_gaussians(self.gpu(), gaussians))
+            })?)
+        } else {
+            None
+        };
+        Ok(Box::new(GpuScene {
+            backend: self,
+            gaussians,
+            on_device,
+            packed,
+            host: std::sync::OnceLock::new(),
+        }))
+    }
+
     fn name(&self) -> String {
         // "llvmpipe (LLVM 15.0.6, 256 bits)" → "llvmpipe": the first word names the device.
         let a = &self.ctx.adapter;

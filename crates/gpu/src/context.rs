@@ -3,12 +3,12 @@
 //! workgroup grids, and error scopes that turn validation errors, out-of-memory and device loss
 //! into [`RenderError`]s.
 
-use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::Arc;
 
 use wgpu::util::DeviceExt;
 
-use lightsplat_core::render::RenderError;
+use lightsplat_core::render::{DeviceCounters, RenderError};
 
 /// What the adapter is, for logs and for `auto` (which skips CPU adapters such as lavapipe).
 #[derive(Debug, Clone)]
@@ -25,9 +25,21 @@ pub(crate) fn device_err(e: impl std::fmt::Display) -> RenderError {
     RenderError::Device(e.to_string())
 }
 
+#[derive(Default)]
+struct Counters {
+    submissions: AtomicU64,
+    dispatches: AtomicU64,
+    bytes_up: AtomicU64,
+    bytes_down: AtomicU64,
+}
+
 pub struct GpuContext {
     pub(crate) device: wgpu::Device,
     pub(crate) queue: wgpu::Queue,
+    /// Dispatches recorded since the last submission: they go to the device together, with the
+    /// next read-back or at the end of the stage ([`GpuContext::flush`]).
+    pending: parking_lot::Mutex<Option<wgpu::CommandEncoder>>,
+    counters: Counters,
     pub adapter: AdapterSummary,
     /// Largest storage binding we plan with (the device limit, capped by max buffer size, or
     /// lower for tests).
@@ -94,6 +106,8 @@ impl GpuContext {
         Ok(GpuContext {
             device,
             queue,
+            pending: parking_lot::Mutex::new(None),
+            counters: Counters::default(),
             adapter: summary,
             max_binding,
             lost,
@@ -103,6 +117,43 @@ impl GpuContext {
 
     pub fn max_binding(&self) -> u64 {
         self.max_binding
+    }
+
+    /// The counts so far (see [`DeviceCounters`]).
+    pub fn counters(&self) -> DeviceCounters {
+        let c = &self.counters;
+        DeviceCounters {
+            submissions: c.submissions.load(Ordering::Relaxed),
+            dispatches: c.dispatches.load(Ordering::Relaxed),
+            bytes_up: c.bytes_up.load(Ordering::Relaxed),
+            bytes_down: c.bytes_down.load(Ordering::Relaxed),
+        }
+    }
+
+    fn count_up(&self, bytes: usize) {
+        self.counters
+            .bytes_up
+            .fetch_add(bytes as u64, Ordering::Relaxed);
+    }
+
+    /// Submits `encoder`, after everything still pending (in one submission).
+    fn submit_with(&self, encoder: Option<wgpu::CommandEncoder>) {
+        let pending = self.pending.lock().take();
+        let buffers: Vec<wgpu::CommandBuffer> = pending
+            .into_iter()
+            .chain(encoder)
+            .map(|e| e.finish())
+            .collect();
+        if buffers.is_empty() {
+            return;
+        }
+        self.queue.submit(buffers);
+        self.counters.submissions.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Submits the dispatches recorded so far, if any.
+    pub fn flush(&self) {
+        self.submit_with(None);
     }
 
     /// Lowers the per-binding size we plan with (never above the adapter's limit).
@@ -143,6 +194,7 @@ impl GpuContext {
         } else {
             bytes
         };
+        self.count_up(contents.len());
         self.device
             .create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some(label),
@@ -167,6 +219,7 @@ impl GpuContext {
 
     /// A uniform buffer holding one host struct.
     pub fn uniform<T: bytemuck::Pod>(&self, value: &T) -> wgpu::Buffer {
+        self.count_up(std::mem::size_of::<T>());
         self.device
             .create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some(std::any::type_name::<T>()),
@@ -207,7 +260,11 @@ impl GpuContext {
         });
         let mut enc = self.device.create_command_encoder(&Default::default());
         enc.copy_buffer_to_buffer(buffer, offset, &staging, 0, bytes.next_multiple_of(4));
-        self.queue.submit([enc.finish()]);
+        // The dispatches that produce the buffer go in the same submission.
+        self.submit_with(Some(enc));
+        self.counters
+            .bytes_down
+            .fetch_add(bytes.next_multiple_of(4), Ordering::Relaxed);
         let slice = staging.slice(..);
         let (tx, rx) = std::sync::mpsc::channel();
         slice.map_async(wgpu::MapMode::Read, move |r| {
@@ -255,14 +312,18 @@ impl GpuContext {
             layout,
             entries: &entries,
         });
-        let mut enc = self.device.create_command_encoder(&Default::default());
+        // Recorded, not submitted: a view's dispatches reach the device together (wgpu orders
+        // the passes and their buffer accesses within the submission).
+        let mut pending = self.pending.lock();
+        let enc =
+            pending.get_or_insert_with(|| self.device.create_command_encoder(&Default::default()));
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
             pass.set_pipeline(pipeline);
             pass.set_bind_group(0, &bind, &[]);
             pass.dispatch_workgroups(groups.0, groups.1, 1);
         }
-        self.queue.submit([enc.finish()]);
+        self.counters.dispatches.fetch_add(1, Ordering::Relaxed);
     }
 
     /// Runs `f` inside out-of-memory and validation error scopes; their errors, and a lost
@@ -276,6 +337,8 @@ impl GpuContext {
         let oom = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
         let validation = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
         let result = f();
+        // Whatever the stage left recorded is submitted inside its error scopes.
+        self.flush();
         let v = pollster::block_on(validation.pop());
         let o = pollster::block_on(oom.pop());
         if let Some(e) = o {

@@ -87,6 +87,17 @@ fn subset_bits(n: usize, subset: Option<&[bool]>) -> Vec<u32> {
     }
 }
 
+/// Whether `n` Gaussians can be prepared on the device (they fit one binding).
+pub fn fits_device(gpu: Gpu, n: usize) -> bool {
+    n > 0 && n < u32::MAX as usize / 2 && n as u64 * GAUSSIAN_BYTES <= gpu.ctx.max_binding()
+}
+
+/// The Gaussians as `project.wgsl` reads them, on the device: uploaded once per scene.
+pub fn upload_gaussians(gpu: Gpu, gaussians: &Gaussians) -> wgpu::Buffer {
+    gpu.ctx
+        .storage("gaussians", bytemuck::cast_slice(&packed(gaussians)))
+}
+
 /// Prepares the view on the device, or `None` when it does not fit (then the host does).
 pub fn device_view(
     gpu: Gpu,
@@ -94,8 +105,23 @@ pub fn device_view(
     camera: &Camera,
     subset: Option<&[bool]>,
 ) -> Result<Option<ViewBuffers>, RenderError> {
+    if !fits_device(gpu, gaussians.len()) {
+        return Ok(None);
+    }
+    let g_buf = upload_gaussians(gpu, gaussians);
+    device_view_of(gpu, &g_buf, gaussians.len(), camera, subset)
+}
+
+/// [`device_view`] of the `n` Gaussians already on the device in `g_buf`
+/// ([`upload_gaussians`]).
+pub fn device_view_of(
+    gpu: Gpu,
+    g_buf: &wgpu::Buffer,
+    n: usize,
+    camera: &Camera,
+    subset: Option<&[bool]>,
+) -> Result<Option<ViewBuffers>, RenderError> {
     let (ctx, p) = (gpu.ctx, gpu.pipes);
-    let n = gaussians.len();
     let limit = ctx.max_binding();
     if n == 0 || n >= u32::MAX as usize / 2 || n as u64 * GAUSSIAN_BYTES > limit {
         return Ok(None);
@@ -105,7 +131,6 @@ pub fn device_view(
     let grid: TileGrid = view.grid;
     let tiles = grid.tile_count() as u32;
     let cam_u = ctx.uniform(&camera_uniform(&view, n32, subset.is_some()));
-    let g_buf = ctx.storage("gaussians", bytemuck::cast_slice(&packed(gaussians)));
     let subset_buf = ctx.storage("subset", bytemuck::cast_slice(&subset_bits(n, subset)));
     let kernels = ctx.zeroed("kernels", n as u64 * KERNEL_BYTES);
     let (d0, d1) = (
@@ -125,7 +150,7 @@ pub fn device_view(
         None,
         &[
             (0, &cam_u),
-            (1, &g_buf),
+            (1, g_buf),
             (2, &subset_buf),
             (3, &kernels),
             (4, depth[0]),

@@ -64,6 +64,11 @@ pub trait Backend: Send + Sync {
         background: [f32; 3],
     ) -> Result<Vec<[f32; 3]>, RenderError>;
 
+    /// What a device backend has asked of its device so far (`None` for the CPU).
+    fn device_counters(&self) -> Option<DeviceCounters> {
+        None
+    }
+
     /// Binds `gaussians` for many views: what the backend prepares once per scene (the CPU's
     /// spatial chunks, the GPU's uploaded Gaussians) serves every view rendered through the
     /// result, which answers exactly as [`Backend::contributions`] and [`Backend::alpha`] do.
@@ -76,6 +81,29 @@ pub trait Backend: Send + Sync {
             backend: self,
             gaussians,
         }))
+    }
+}
+
+/// Work a device backend has handed its device: command submissions, compute dispatches, bytes
+/// written to the device (buffer contents and uniforms) and bytes read back. Benchmarks print
+/// the difference over a run, per view.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DeviceCounters {
+    pub submissions: u64,
+    pub dispatches: u64,
+    pub bytes_up: u64,
+    pub bytes_down: u64,
+}
+
+impl DeviceCounters {
+    /// The counts between `earlier` and `self`.
+    pub fn since(&self, earlier: &DeviceCounters) -> DeviceCounters {
+        DeviceCounters {
+            submissions: self.submissions.saturating_sub(earlier.submissions),
+            dispatches: self.dispatches.saturating_sub(earlier.dispatches),
+            bytes_up: self.bytes_up.saturating_sub(earlier.bytes_up),
+            bytes_down: self.bytes_down.saturating_sub(earlier.bytes_down),
+        }
     }
 }
 

@@ -188,7 +188,6 @@ fn a_bound_scene_uploads_its_gaussians_once() {
     for (cam, masks) in cams.iter().zip(&masks) {
         let got = bound.contributions(cam, masks, 0.04).unwrap();
         let view = gpu.device_counters().unwrap().since(&last);
-        last = gpu.device_counters().unwrap();
         // The mask map (4 bytes a pixel) and uniforms go up; the Gaussians do not.
         let per_view_allowed = cam.width as u64 * cam.height as u64 * 4 + 64 * 1024;
         assert!(

@@ -36,6 +36,8 @@ pub const TARGETS: &[(&str, Check)] = &[
     ("archive", archive),
     ("http_query", http_query),
     ("http_json", http_json),
+    ("http_auth", http_auth),
+    ("path_ids", path_ids),
 ];
 
 /// PLY header: `ply::check_header` on arbitrary bytes (the whole input is the file).
@@ -199,4 +201,16 @@ pub fn http_query(data: &[u8]) {
 /// The HTTP routes' JSON bodies (select, segment, edit with its selection, export).
 pub fn http_json(data: &[u8]) {
     fuzzing::parse_json_bodies(data);
+}
+
+/// The `Authorization` header: the bearer-key check on arbitrary header bytes.
+pub fn http_auth(data: &[u8]) {
+    fuzzing::check_authorization(data);
+}
+
+/// The `{id}` and `{eid}` path parameters (axum hands them over percent-decoded, as text).
+pub fn path_ids(data: &[u8]) {
+    if let Ok(raw) = std::str::from_utf8(data) {
+        fuzzing::check_path_ids(raw);
+    }
 }

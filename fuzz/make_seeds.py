@@ -238,3 +238,16 @@ for i, b in enumerate([
     {"as": "selection", "selection": {"embedding": [1.0, 0.0], "mode": "multi", "delta": 0.2}},
 ]):
     put("http_json", f"{i:02}.json", json.dumps(b))
+
+# ---- Authorization header and path ids ------------------------------------------------------
+for i, h in enumerate([
+    "Bearer fuzz-key-0123", "bearer fuzz-key-0123", "BEARER   fuzz-key-0123  ", "  Bearer fuzz-key-0123",
+    "Bearer fuzz-key-012", "Bearer fuzz-key-01234", "Basic dXNlcjpwYXNz", "Bearer", "Bearer ",
+    "Bearer\tfuzz-key-0123", "Token fuzz-key-0123", "", "Bearer fuzz-key-0123\x7f", "Bearer f\xfcz",
+]):
+    put("http_auth", f"{i:02}.txt", h.encode("latin-1"))
+for i, p in enumerate([
+    "abc123", "abc123/e1", "a" * 64, "a" * 65, "..", "../etc", "abc/..", "abc/../x", "a.b", "a b",
+    "", "/", "abc/", "x-y-z/e-1", "\u00e9t\u00e9", "abc\x00def", "%2e%2e", "abc/e1/e2",
+]):
+    put("path_ids", f"{i:02}.txt", p)

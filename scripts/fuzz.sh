@@ -23,7 +23,7 @@ case "${1:-}" in
   *[!0-9]*) echo "usage: $0 [SECONDS_PER_TARGET | --smoke]" >&2; exit 2 ;;
   *) secs="$1" ;;
 esac
-all_targets="ply_header ply_body npy cameras_json colmap_text colmap_bin labelme archive http_query http_json"
+all_targets="ply_header ply_body npy cameras_json colmap_text colmap_bin labelme archive http_query http_json http_auth path_ids"
 targets="${FUZZ_TARGETS:-$all_targets}"
 
 skip() {

@@ -167,7 +167,12 @@ pub fn router(state: Arc<AppState>) -> Router {
 
 /// Whether `headers` carry the server's key (always true on a server without one).
 fn has_key(st: &AppState, headers: &HeaderMap) -> bool {
-    let Some(key) = &st.api_key else {
+    carries_key(st.api_key.as_deref(), headers)
+}
+
+/// Whether `headers` carry `key` as a bearer token (always true without a key).
+fn carries_key(key: Option<&[u8]>, headers: &HeaderMap) -> bool {
+    let Some(key) = key else {
         return true;
     };
     // RFC 7235: the scheme is case-insensitive ("bearer", "BEARER").
@@ -1806,6 +1811,64 @@ pub mod fuzzing {
         if let Ok(q) = parse_query::<ExportQuery>(raw()) {
             let _ = q.clusters.as_deref().map(comma_list);
             let _ = q.classes.as_deref().map(comma_list);
+        }
+    }
+
+    /// The key check on an arbitrary `Authorization` value, against a fixed key: what it
+    /// accepts must carry the bearer scheme and the key; a server without a key accepts all.
+    pub fn check_authorization(raw: &[u8]) {
+        const KEY: &[u8] = b"fuzz-key-0123";
+        let mut headers = HeaderMap::new();
+        // What hyper would refuse never reaches the check.
+        let Ok(value) = HeaderValue::from_bytes(raw) else {
+            return;
+        };
+        headers.insert(header::AUTHORIZATION, value);
+        assert!(carries_key(None, &headers));
+        if carries_key(Some(KEY), &headers) {
+            let text = std::str::from_utf8(raw).expect("an accepted value is text");
+            let (scheme, token) = text
+                .trim_start()
+                .split_once(' ')
+                .expect("an accepted value has a scheme");
+            assert!(scheme.eq_ignore_ascii_case("bearer"), "scheme {scheme:?}");
+            assert_eq!(token.trim().as_bytes(), KEY);
+        }
+        // Duplicated headers: the first one decides, and none of this panics.
+        if let Ok(v) = HeaderValue::from_bytes(raw) {
+            headers.append(header::AUTHORIZATION, v);
+        }
+        let _ = carries_key(Some(KEY), &headers);
+    }
+
+    /// A route's `{id}` and `{eid}` path parameters (split at the first `/`): whatever is
+    /// accepted names a file inside the store, never a path out of it.
+    pub fn check_path_ids(raw: &str) {
+        let (id, eid) = match raw.split_once('/') {
+            Some((id, eid)) => (id, Some(eid)),
+            None => (raw, None),
+        };
+        let mut params = HashMap::new();
+        params.insert("id".to_string(), id.to_string());
+        if let Some(e) = eid {
+            params.insert("eid".to_string(), e.to_string());
+        }
+        let safe = |s: &str| {
+            !s.is_empty()
+                && s.len() <= 64
+                && s.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-')
+        };
+        if let Ok(t) = Target::from_path(params) {
+            assert!(safe(&t.id), "accepted id {:?}", t.id);
+            assert!(
+                t.eid.as_deref().is_none_or(safe),
+                "accepted eid {:?}",
+                t.eid
+            );
+            assert!(!t.stem().contains(['/', '\\', '.']), "stem {:?}", t.stem());
+        }
+        if let Ok(id) = scene_id(id) {
+            assert!(safe(id), "accepted id {id:?}");
         }
     }
 

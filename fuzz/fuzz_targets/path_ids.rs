@@ -1,0 +1,13 @@
+//! The routes' `{id}` / `{eid}` path parameters.
+//! The body is `checks::path_ids` in `fuzz/checks.rs`, which the stable corpus replay
+//! (`tests/it/corpus_replay.rs`) runs too.
+#![no_main]
+
+// Every target includes all the checks and runs one of them.
+#[allow(dead_code)]
+#[path = "../checks.rs"]
+mod checks;
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| {
+    checks::path_ids(data);
+});

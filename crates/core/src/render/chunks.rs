@@ -189,6 +189,8 @@ impl ChunkedScene {
             out.clear();
             let first = (part * per_part).min(self.chunks.len());
             let last = ((part + 1) * per_part).min(self.chunks.len());
+            // Room for every member (untouched pages cost nothing; no growth by copying).
+            out.reserve((last - first) * CHUNK);
             for (k, chunk) in self.chunks[first..last].iter().enumerate() {
                 if planes.culls(chunk) {
                     continue;

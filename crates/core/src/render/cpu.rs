@@ -36,12 +36,11 @@ pub struct PixelRect {
 const PARTS: usize = 64;
 
 /// Buffers that preparing a view reuses from one view to the next: per part, the visible splats
-/// with their reach, and all of them in one run; the depth keys and the radix sort's second
-/// buffer. Reusing them spares each view its page faults.
+/// with their reach; the depth keys and the radix sort's second buffer; the reach in depth
+/// order. Reusing them spares each view its page faults.
 #[derive(Default)]
 pub struct ViewScratch {
     parts: Vec<Vec<(Splat, PixelRect)>>,
-    visible: Vec<(Splat, PixelRect)>,
     keys: Vec<u64>,
     keys_tmp: Vec<u64>,
     sorted_reach: Vec<PixelRect>,
@@ -89,7 +88,11 @@ impl PreparedView {
             .enumerate()
             .for_each(|(part, out)| {
                 out.clear();
-                for i in (part * per_part).min(n)..((part + 1) * per_part).min(n) {
+                let range = (part * per_part).min(n)..((part + 1) * per_part).min(n);
+                // Room for every Gaussian of the range: untouched pages cost nothing, and the
+                // part never grows by copying itself.
+                out.reserve(range.len());
+                for i in range {
                     if keep.is_some_and(|k| !k(i)) {
                         continue;
                     }
@@ -133,24 +136,37 @@ impl PreparedView {
     fn sort_and_bin(&mut self, grid: TileGrid, scratch: &mut ViewScratch) {
         let ViewScratch {
             parts,
-            visible,
             keys,
             keys_tmp,
             sorted_reach,
         } = scratch;
-        visible.clear();
-        for part in parts.iter() {
-            visible.extend_from_slice(part);
-        }
-        let visible = &*visible;
+        // A key's low half locates its splat: part (6 bits) and place in the part (26 bits).
+        // Parts that large only come with scenes near 2³² Gaussians: then the splats are
+        // gathered into the first part and located by place alone.
+        let packed = parts.len() <= 64 && parts.iter().all(|p| p.len() < 1 << 26);
+        let shift: u32 = if packed {
+            26
+        } else {
+            let mut all = std::mem::take(&mut parts[0]);
+            for p in parts.iter_mut().skip(1) {
+                all.extend_from_slice(p);
+                p.clear();
+            }
+            parts[0] = all;
+            32
+        };
+        let parts = &*parts;
+        let place_mask = (1u64 << shift) - 1;
+        let at = |k: u64| -> &(Splat, PixelRect) {
+            let low = k & 0xffff_ffff;
+            &parts[(low >> shift) as usize][(low & place_mask) as usize]
+        };
         keys.clear();
-        keys.par_extend(
-            visible
-                .par_iter()
-                .with_min_len(4096)
-                .enumerate()
-                .map(|(k, (s, _))| (u64::from(s.depth.to_bits()) << 32) | k as u64),
-        );
+        for (p, part) in parts.iter().enumerate() {
+            keys.extend(part.iter().enumerate().map(|(j, (s, _))| {
+                (u64::from(s.depth.to_bits()) << 32) | ((p as u64) << shift) | j as u64
+            }));
+        }
         depth_sort(keys, keys_tmp);
         // Ties in depth: by Gaussian index, as a stable sort of index-ordered input gives.
         let mut start = 0;
@@ -161,23 +177,16 @@ impl PreparedView {
                 end += 1;
             }
             if end - start > 1 {
-                keys[start..end].sort_unstable_by_key(|&k| visible[k as u32 as usize].0.index());
+                keys[start..end].sort_unstable_by_key(|&k| at(k).0.index());
             }
             start = end;
         }
         self.grid = grid;
         self.splats.clear();
-        self.splats.par_extend(
-            keys.par_iter()
-                .with_min_len(4096)
-                .map(|&k| visible[k as u32 as usize].0),
-        );
+        self.splats
+            .par_extend(keys.par_iter().with_min_len(4096).map(|&k| at(k).0));
         sorted_reach.clear();
-        sorted_reach.par_extend(
-            keys.par_iter()
-                .with_min_len(4096)
-                .map(|&k| visible[k as u32 as usize].1),
-        );
+        sorted_reach.par_extend(keys.par_iter().with_min_len(4096).map(|&k| at(k).1));
         self.bin(grid, sorted_reach);
     }
 

@@ -24,9 +24,23 @@ export WGPU_BACKEND="${WGPU_BACKEND:-vulkan}"
 log=$(mktemp)
 trap 'rm -f "$log"' EXIT
 set +e
-cargo test --workspace --release --locked 2>&1 | tee "$log"
-status=${PIPESTATUS[0]}
+# Not `cargo test | tee`: a process a test leaks would hold the pipe open and tee would wait
+# for it forever. The output goes to the log, followed live until cargo itself exits.
+cargo test --workspace --release --locked >"$log" 2>&1 &
+cargo_pid=$!
+tail -n +1 --pid="$cargo_pid" -f "$log"
+wait "$cargo_pid"
+status=$?
 set -e
+# The tests' servers: an ephemeral port and a temporary data folder (tempfile's /tmp/.tmp*).
+test_servers='lightsplat serve --addr 127\.0\.0\.1:0 --data /tmp/\.tmp'
+leaked=$(pgrep -fa "$test_servers" || true)
+if [ -n "$leaked" ]; then
+  echo "test.sh: the tests left servers running (a test bug; killed now):" >&2
+  echo "$leaked" >&2
+  pkill -KILL -f "$test_servers" || true
+  [ "$status" = 0 ] && status=1
+fi
 # API conformance against the release binary the cargo tests just built (a few minutes).
 if [ "$status" = 0 ]; then
   bash scripts/api-conformance.sh || status=$?

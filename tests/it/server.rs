@@ -2298,6 +2298,16 @@ fn small_scene(
     dir.to_path_buf()
 }
 
+/// `s` with every regex metacharacter escaped (for `pgrep -f`'s extended regex).
+fn regex_escape(s: &str) -> String {
+    s.chars()
+        .flat_map(|c| {
+            let special = "\\.^$|?*+()[]{}".contains(c);
+            special.then_some('\\').into_iter().chain([c])
+        })
+        .collect()
+}
+
 /// The lines of an `strace -f -y` log, with helpers to find a call's first line.
 struct Trace(Vec<String>);
 
@@ -2365,12 +2375,41 @@ fn an_acknowledged_scene_reaches_the_disk_before_its_202() {
     let c = client();
     let id = accepted_id(upload(&c, &s, tar_gz(&scene), "?noise=5"));
     wait_status(&c, &s, &id, "ready");
-    // strace's own SIGKILL does not reach the traced server: stop it by its data directory.
+    // strace's own SIGKILL does not reach the traced server, and a signal to strace can leave
+    // it running untraced (holding the test runner's output pipe open): signal the server
+    // alone (its command line starts with the binary; strace's with `strace`), wait until it
+    // is gone, and only then stop strace.
+    let server_line = format!(
+        "^{} serve --addr 127.0.0.1:0 --data {}$",
+        regex_escape(env!("CARGO_BIN_EXE_lightsplat")),
+        regex_escape(data.to_str().unwrap())
+    );
+    let alive = || {
+        Command::new("pgrep")
+            .arg("-f")
+            .arg(&server_line)
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    assert!(alive(), "the traced server is running");
     let _ = Command::new("pkill")
-        .arg("-f")
-        .arg(data.to_str().unwrap())
+        .args(["-TERM", "-f", &server_line])
         .status();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while alive() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let stopped = !alive();
+    if !stopped {
+        let _ = Command::new("pkill")
+            .args(["-KILL", "-f", &server_line])
+            .status();
+    }
     drop(s);
+    assert!(
+        stopped,
+        "the traced server did not stop within 30 s of SIGTERM"
+    );
 
     let text = std::fs::read_to_string(&log).unwrap();
     let t = Trace(text.lines().map(str::to_string).collect());

@@ -195,9 +195,9 @@ fn a_bound_scene_uploads_its_gaussians_once() {
             "a view uploaded {} bytes",
             view.bytes_up
         );
-        // One submission per read-back: the pair and record totals, the reduced count and
-        // the reduced list itself.
-        assert!(view.submissions <= 4, "{view:?}");
+        // One submission per read-back: the record total (with the pair total, checked against
+        // the pair capacity), the reduced count and the reduced list itself.
+        assert!(view.submissions <= 3, "{view:?}");
         assert!(view.dispatches > view.submissions, "{view:?}");
         let want = gpu.contributions(&g, cam, masks, 0.04).unwrap();
         assert!(got == want, "bound and per-call contributions differ");
@@ -206,7 +206,8 @@ fn a_bound_scene_uploads_its_gaussians_once() {
         last = gpu.device_counters().unwrap();
         let alpha = bound.alpha(cam, None).unwrap();
         let view = gpu.device_counters().unwrap().since(&last);
-        assert!(view.submissions <= 2, "{view:?}");
+        // Projection, sorting, binning and blending in one submission, read back once.
+        assert_eq!(view.submissions, 1, "{view:?}");
         assert!(alpha == gpu.alpha(&g, cam, None).unwrap());
         last = gpu.device_counters().unwrap();
     }
@@ -229,6 +230,48 @@ fn a_bound_scene_uploads_its_gaussians_once() {
         );
     }
     gpu.set_device_side(true);
+}
+
+/// A device-prepared view's pair buffers have a capacity, not the exact total (which is never
+/// read back before blending): a view that needs more is rendered again with room for all, and
+/// answers as if it had fit at once.
+#[test]
+fn views_past_the_pair_capacity_are_rendered_again_with_room() {
+    let Some(gpu) = gpu_or_skip("pair capacity") else {
+        return;
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(32);
+    let g = random_scene(&mut rng, 2500);
+    let cam = random_camera(&mut rng);
+    let masks = random_masks(&mut rng, cam.width, cam.height);
+    let want_alpha = gpu.alpha(&g, &cam, None).unwrap();
+    let want = gpu.contributions(&g, &cam, &masks, 0.04).unwrap();
+    for (what, run) in [("alpha", 0), ("contributions", 1)] {
+        gpu.set_pair_capacity(16);
+        let retries = gpu.pair_retries();
+        if run == 0 {
+            assert!(gpu.alpha(&g, &cam, None).unwrap() == want_alpha, "{what}");
+        } else {
+            assert!(
+                gpu.contributions(&g, &cam, &masks, 0.04).unwrap() == want,
+                "{what}"
+            );
+        }
+        assert_eq!(
+            gpu.pair_retries() - retries,
+            1,
+            "{what}: rendered again once"
+        );
+        // The capacity grew to fit: the same view fits at once now.
+        let retries = gpu.pair_retries();
+        assert!(gpu.contributions(&g, &cam, &masks, 0.04).unwrap() == want);
+        assert_eq!(gpu.pair_retries(), retries, "{what}: no second retry");
+    }
+    assert_contributions_close(
+        &CpuBackend.contributions(&g, &cam, &masks, 0.04).unwrap(),
+        &want,
+        "pair capacity",
+    );
 }
 
 /// Where a view is prepared and its records reduced is decided once per call: another thread

@@ -45,10 +45,16 @@ fn emit_pairs(@builtin(global_invocation_id) gid: vec3<u32>) {
     let x1 = r.y & 0xffffu;
     let y1 = r.y >> 16u;
     var o = counts_sorted[p];
+    // The pair buffers are sized by a capacity, not by the total (which the host does not read
+    // back): pairs past it are dropped, and the host, seeing the total above the capacity at
+    // its next read-back, renders the view again with room for all.
+    let capacity = arrayLength(&pair_tiles);
     for (var y = y0; y < y1; y = y + 1u) {
         for (var x = x0; x < x1; x = x + 1u) {
-            pair_tiles[o] = y * bin.tiles_x + x;
-            pair_gaussians[o] = i;
+            if (o < capacity) {
+                pair_tiles[o] = y * bin.tiles_x + x;
+                pair_gaussians[o] = i;
+            }
             o = o + 1u;
         }
     }
@@ -56,11 +62,14 @@ fn emit_pairs(@builtin(global_invocation_id) gid: vec3<u32>) {
 
 // Per-tile ranges of the tile-sorted pair list: tile_offsets[t] = first pair of tile >= t.
 @group(0) @binding(7) var<storage, read_write> tile_offsets: array<u32>;
+// The pair count the device computed (bin.n is the pair buffers' capacity).
+@group(0) @binding(8) var<storage, read> pair_count: array<u32>;
 
 @compute @workgroup_size(WORKGROUP)
 fn tile_ranges(@builtin(global_invocation_id) gid: vec3<u32>) {
     let j = gid.x + gid.y * bin.dispatch_x * WORKGROUP;
-    if (j > bin.n) {
+    let n = min(bin.n, pair_count[0]);
+    if (j > n) {
         return;
     }
     var prev = 0u;
@@ -68,7 +77,7 @@ fn tile_ranges(@builtin(global_invocation_id) gid: vec3<u32>) {
         prev = pair_tiles[j - 1u] + 1u;
     }
     var cur = bin.tiles;
-    if (j < bin.n) {
+    if (j < n) {
         cur = pair_tiles[j];
     }
     // Tiles prev..=cur start at j (tiles with no pairs get empty ranges).

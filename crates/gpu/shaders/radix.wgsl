@@ -18,6 +18,13 @@ struct Sort {
 @group(0) @binding(3) var<storage, read_write> hist: array<u32>;
 @group(0) @binding(4) var<storage, read_write> keys_out: array<u32>;
 @group(0) @binding(5) var<storage, read_write> vals_out: array<u32>;
+// How many of the first sort.n elements are sorted: count[0] (a count the device computed, so the
+// host needs no read-back to dispatch; sort.n is then the buffers' capacity).
+@group(0) @binding(6) var<storage, read> count: array<u32>;
+
+fn element_count() -> u32 {
+    return min(sort.n, count[0]);
+}
 
 var<workgroup> counters: array<atomic<u32>, 256>;
 var<workgroup> digits: array<u32, 256>;
@@ -33,11 +40,12 @@ fn radix_hist(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
     if (block >= sort.blocks) {
         return;
     }
+    let n = element_count();
     atomicStore(&counters[lid], 0u);
     workgroupBarrier();
     for (var round = 0u; round < RADIX_BLOCK / WORKGROUP; round = round + 1u) {
         let i = block * RADIX_BLOCK + round * WORKGROUP + lid;
-        if (i < sort.n) {
+        if (i < n) {
             atomicAdd(&counters[(keys_in[i] >> sort.shift) & 255u], 1u);
         }
     }
@@ -52,11 +60,12 @@ fn radix_scatter(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocatio
     if (block >= sort.blocks) {
         return;
     }
+    let n = element_count();
     running[lid] = hist[lid * sort.blocks + block];
     workgroupBarrier();
     for (var round = 0u; round < RADIX_BLOCK / WORKGROUP; round = round + 1u) {
         let i = block * RADIX_BLOCK + round * WORKGROUP + lid;
-        let valid = i < sort.n;
+        let valid = i < n;
         var d = 256u; // no digit
         if (valid) {
             d = (keys_in[i] >> sort.shift) & 255u;

@@ -2,7 +2,7 @@
 //! prepared and the records reduced (the device on hardware GPUs; the host on CPU adapters such
 //! as lavapipe, where the host's own code is faster), then runs the stages.
 
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 
 use parking_lot::Mutex;
 
@@ -16,7 +16,7 @@ use lightsplat_core::scene::{Camera, Gaussians};
 
 use crate::context::{AdapterSummary, GpuContext};
 use crate::pipelines::{Gpu, Pipelines};
-use crate::raster::{self, Reduction};
+use crate::raster::{self, Blended, Reduction};
 use crate::view::{self, ViewBuffers};
 
 pub struct GpuBackend {
@@ -30,7 +30,16 @@ pub struct GpuBackend {
     /// hardware GPUs) or on the host (default on CPU adapters such as lavapipe, where the
     /// host's own code is faster: 4.1 s against 16.4 s for the tiny synthetic scene).
     device_side: AtomicBool,
+    /// Pairs a device-prepared view's buffers are made for: grown (never shrunk) whenever a
+    /// view needs more, that view then rendered again.
+    pair_capacity: AtomicU32,
+    /// Views rendered again for want of pair room (for logs and tests).
+    pair_retries: AtomicU64,
 }
+
+/// The pair capacity a backend starts with (256 KiB a buffer); binding a scene raises it to two
+/// pairs a Gaussian, and a view that needs more raises it to its own total and a quarter.
+const FIRST_PAIR_CAPACITY: u32 = 1 << 16;
 
 impl GpuBackend {
     /// Opens the first adapter of the backends in `WGPU_BACKEND` (default: all enabled, i.e.
@@ -59,6 +68,8 @@ impl GpuBackend {
             serial: Mutex::new(()),
             device_prepared: AtomicU64::new(0),
             device_side: AtomicBool::new(device_side),
+            pair_capacity: AtomicU32::new(FIRST_PAIR_CAPACITY),
+            pair_retries: AtomicU64::new(0),
         })
     }
 
@@ -95,6 +106,38 @@ impl GpuBackend {
         self.device_side.load(Ordering::Relaxed)
     }
 
+    /// How many views were rendered twice because their pairs outgrew the capacity.
+    pub fn pair_retries(&self) -> u64 {
+        self.pair_retries.load(Ordering::Relaxed)
+    }
+
+    /// Sets the pair capacity device-prepared views start from (tests: a small one forces the
+    /// grow-and-render-again path).
+    pub fn set_pair_capacity(&self, pairs: u32) {
+        self.pair_capacity.store(pairs.max(1), Ordering::Relaxed);
+    }
+
+    /// Runs `attempt` with the current pair capacity until its view's pairs fit, growing the
+    /// capacity to what the view needed (with a quarter more) each time they did not. A view's
+    /// pair total does not change between attempts, so the second attempt fits (or the view no
+    /// longer fits the device and the attempt prepares it on the host).
+    fn with_pair_room<T>(
+        &self,
+        mut attempt: impl FnMut(u32) -> Result<Blended<T>, RenderError>,
+    ) -> Result<T, RenderError> {
+        loop {
+            match attempt(self.pair_capacity.load(Ordering::Relaxed))? {
+                Blended::Done(t) => return Ok(t),
+                Blended::NeedsPairs(total) => {
+                    let grown = (total as u64 + total as u64 / 4 + 1024).min(u32::MAX as u64);
+                    self.pair_capacity
+                        .fetch_max(grown as u32, Ordering::Relaxed);
+                    self.pair_retries.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+        }
+    }
+
     /// How many views were projected, sorted and binned on the device so far.
     pub fn device_prepared_views(&self) -> u64 {
         self.device_prepared.load(Ordering::Relaxed)
@@ -108,9 +151,12 @@ impl GpuBackend {
         camera: &Camera,
         subset: Option<&[bool]>,
         on_device: bool,
+        pair_capacity: u32,
     ) -> Result<ViewBuffers, RenderError> {
         if on_device {
-            if let Some(v) = crate::prepare::device_view(self.gpu(), gaussians, camera, subset)? {
+            if let Some(v) =
+                crate::prepare::device_view(self.gpu(), gaussians, camera, subset, pair_capacity)?
+            {
                 self.device_prepared.fetch_add(1, Ordering::Relaxed);
                 return Ok(v);
             }
@@ -134,7 +180,8 @@ impl GpuBackend {
     pub fn alpha_prepared(&self, prepared: &PreparedView) -> Result<Vec<f32>, RenderError> {
         let _guard = self.serial.lock();
         self.ctx.scoped("alpha render", || {
-            raster::alpha(self.gpu(), &view::upload(&self.ctx, prepared))
+            // A host-prepared view has no pair room to run out of.
+            self.with_pair_room(|_| raster::alpha(self.gpu(), &view::upload(&self.ctx, prepared)))
         })
     }
 
@@ -149,7 +196,9 @@ impl GpuBackend {
         let reduction = Self::reduction(self.device_side());
         self.ctx.scoped("fused injection", || {
             let view = view::upload(&self.ctx, prepared);
-            raster::contributions(self.gpu(), &view, mask_ids, threshold, reduction)
+            self.with_pair_room(|_| {
+                raster::contributions(self.gpu(), &view, mask_ids, threshold, reduction)
+            })
         })
     }
 }
@@ -170,11 +219,18 @@ struct GpuScene<'a> {
 }
 
 impl GpuScene<'_> {
-    fn view(&self, camera: &Camera, subset: Option<&[bool]>) -> Result<ViewBuffers, RenderError> {
+    fn view(
+        &self,
+        camera: &Camera,
+        subset: Option<&[bool]>,
+        pair_capacity: u32,
+    ) -> Result<ViewBuffers, RenderError> {
         let b = self.backend;
         if let Some(packed) = &self.packed {
             let n = self.gaussians.len();
-            if let Some(v) = crate::prepare::device_view_of(b.gpu(), packed, n, camera, subset)? {
+            let view =
+                crate::prepare::device_view_of(b.gpu(), packed, n, camera, subset, pair_capacity)?;
+            if let Some(v) = view {
                 b.device_prepared.fetch_add(1, Ordering::Relaxed);
                 return Ok(v);
             }
@@ -199,14 +255,16 @@ impl BoundScene for GpuScene<'_> {
         let b = self.backend;
         let _guard = b.serial.lock();
         b.ctx.scoped("fused injection", || {
-            let view = self.view(camera, None)?;
-            raster::contributions(
-                b.gpu(),
-                &view,
-                mask_ids,
-                threshold,
-                GpuBackend::reduction(self.on_device),
-            )
+            b.with_pair_room(|capacity| {
+                let view = self.view(camera, None, capacity)?;
+                raster::contributions(
+                    b.gpu(),
+                    &view,
+                    mask_ids,
+                    threshold,
+                    GpuBackend::reduction(self.on_device),
+                )
+            })
         })
     }
 
@@ -215,8 +273,9 @@ impl BoundScene for GpuScene<'_> {
         let b = self.backend;
         let _guard = b.serial.lock();
         b.ctx.scoped("alpha render", || {
-            let view = self.view(camera, subset)?;
-            raster::alpha(b.gpu(), &view)
+            b.with_pair_room(|capacity| {
+                raster::alpha(b.gpu(), &self.view(camera, subset, capacity)?)
+            })
         })
     }
 }
@@ -231,6 +290,10 @@ impl Backend for GpuBackend {
         gaussians: &'a Gaussians,
     ) -> Result<Box<dyn BoundScene + 'a>, RenderError> {
         let on_device = self.device_side();
+        // Room for two pairs a Gaussian from the start: most views then fit at the first try.
+        let two_per_gaussian = (gaussians.len() as u64 * 2).min(u32::MAX as u64) as u32;
+        self.pair_capacity
+            .fetch_max(two_per_gaussian, Ordering::Relaxed);
         let packed = if on_device && crate::prepare::fits_device(self.gpu(), gaussians.len()) {
             let _guard = self.serial.lock();
             Some(self.ctx.scoped("uploading the Gaussians", || {
@@ -272,14 +335,16 @@ impl Backend for GpuBackend {
         // Decided once per call: a concurrent set_device_side cannot mix the two paths.
         let on_device = self.device_side();
         self.ctx.scoped("fused injection", || {
-            let view = self.view(gaussians, camera, None, on_device)?;
-            raster::contributions(
-                self.gpu(),
-                &view,
-                mask_ids,
-                threshold,
-                Self::reduction(on_device),
-            )
+            self.with_pair_room(|capacity| {
+                let view = self.view(gaussians, camera, None, on_device, capacity)?;
+                raster::contributions(
+                    self.gpu(),
+                    &view,
+                    mask_ids,
+                    threshold,
+                    Self::reduction(on_device),
+                )
+            })
         })
     }
 
@@ -293,8 +358,10 @@ impl Backend for GpuBackend {
         let _guard = self.serial.lock();
         let on_device = self.device_side();
         self.ctx.scoped("alpha render", || {
-            let view = self.view(gaussians, camera, subset, on_device)?;
-            raster::alpha(self.gpu(), &view)
+            self.with_pair_room(|capacity| {
+                let view = self.view(gaussians, camera, subset, on_device, capacity)?;
+                raster::alpha(self.gpu(), &view)
+            })
         })
     }
 

@@ -249,22 +249,38 @@ impl GpuContext {
         offset: u64,
         bytes: u64,
     ) -> Result<Vec<u8>, RenderError> {
-        if bytes == 0 {
-            return Ok(Vec::new());
+        let mut out = self.read_back_many(&[(buffer, offset, bytes)])?;
+        Ok(out.pop().unwrap_or_default())
+    }
+
+    /// Copies several `(buffer, offset, bytes)` ranges back to the host in one submission (with
+    /// the dispatches recorded before it), one `Vec` per range.
+    pub fn read_back_many(
+        &self,
+        ranges: &[(&wgpu::Buffer, u64, u64)],
+    ) -> Result<Vec<Vec<u8>>, RenderError> {
+        let total: u64 = ranges.iter().map(|r| r.2.next_multiple_of(4)).sum();
+        if total == 0 {
+            return Ok(ranges.iter().map(|_| Vec::new()).collect());
         }
         let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("readback"),
-            size: bytes.next_multiple_of(4),
+            size: total,
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
         let mut enc = self.device.create_command_encoder(&Default::default());
-        enc.copy_buffer_to_buffer(buffer, offset, &staging, 0, bytes.next_multiple_of(4));
-        // The dispatches that produce the buffer go in the same submission.
+        let mut at = 0u64;
+        for &(buffer, offset, bytes) in ranges {
+            let padded = bytes.next_multiple_of(4);
+            if padded > 0 {
+                enc.copy_buffer_to_buffer(buffer, offset, &staging, at, padded);
+            }
+            at += padded;
+        }
+        // The dispatches that produce the buffers go in the same submission.
         self.submit_with(Some(enc));
-        self.counters
-            .bytes_down
-            .fetch_add(bytes.next_multiple_of(4), Ordering::Relaxed);
+        self.counters.bytes_down.fetch_add(total, Ordering::Relaxed);
         let slice = staging.slice(..);
         let (tx, rx) = std::sync::mpsc::channel();
         slice.map_async(wgpu::MapMode::Read, move |r| {
@@ -277,10 +293,24 @@ impl GpuContext {
             .map_err(device_err)?
             .map_err(|e| RenderError::Device(format!("reading back: {e}")))?;
         let data = slice.get_mapped_range().map_err(device_err)?;
-        let out = data[..bytes as usize].to_vec();
+        let mut out = Vec::with_capacity(ranges.len());
+        let mut at = 0usize;
+        for &(_, _, bytes) in ranges {
+            out.push(data[at..at + bytes as usize].to_vec());
+            at += bytes.next_multiple_of(4) as usize;
+        }
         drop(data);
         staging.unmap();
         Ok(out)
+    }
+
+    /// Records a copy of the u32 at element `index` of `src` into the first u32 of `dst` (on the
+    /// device, with the pending dispatches: no read-back).
+    pub fn copy_u32(&self, src: &wgpu::Buffer, index: u64, dst: &wgpu::Buffer) {
+        let mut pending = self.pending.lock();
+        let enc =
+            pending.get_or_insert_with(|| self.device.create_command_encoder(&Default::default()));
+        enc.copy_buffer_to_buffer(src, index * 4, dst, 0, 4);
     }
 
     /// One dispatch of `pipeline` with `bindings` (binding number, buffer) of group 0, on

@@ -1,9 +1,11 @@
 //! Preparing a view on the device (`project.wgsl`, `radix.wgsl`, `scan.wgsl`, `bin.wgsl`):
 //! projection, a stable radix sort by depth, tile counts scanned in depth order, the
 //! (tile, Gaussian) pairs, a stable radix sort by tile, and the per-tile ranges — the GPU
-//! counterpart of [`PreparedView::new`](lightsplat_core::render::cpu::PreparedView::new). Only
-//! the total pair count is read back (to size the pair buffers). Views whose buffers would
-//! exceed one binding give `None`, and the backend prepares them on the host in chunks instead.
+//! counterpart of [`PreparedView::new`](lightsplat_core::render::cpu::PreparedView::new).
+//! Nothing is read back: the pair buffers have a capacity the backend chooses, the kernels after
+//! the scan read the pair total on the device, and the blending stage checks the total against
+//! the capacity at its first read-back ([`PairCheck`]). Views whose buffers would exceed one
+//! binding give `None`, and the backend prepares them on the host in chunks instead.
 
 use lightsplat_core::render::project::{TileGrid, ViewTransform};
 use lightsplat_core::render::RenderError;
@@ -12,8 +14,8 @@ use lightsplat_core::scene::{Camera, Gaussians};
 use crate::constants::WORKGROUP;
 use crate::layouts::{self, BinParams, KERNEL_BYTES};
 use crate::pipelines::Gpu;
-use crate::primitives::{radix_sort, scan};
-use crate::view::{ChunkBuffers, ViewBuffers};
+use crate::primitives::{radix_sort, radix_sort_counted, scan};
+use crate::view::{ChunkBuffers, PairCheck, ViewBuffers};
 
 /// Bytes of one packed [`layouts::Gaussian`].
 const GAUSSIAN_BYTES: u64 = std::mem::size_of::<layouts::Gaussian>() as u64;
@@ -104,12 +106,13 @@ pub fn device_view(
     gaussians: &Gaussians,
     camera: &Camera,
     subset: Option<&[bool]>,
+    pair_capacity: u32,
 ) -> Result<Option<ViewBuffers>, RenderError> {
     if !fits_device(gpu, gaussians.len()) {
         return Ok(None);
     }
     let g_buf = upload_gaussians(gpu, gaussians);
-    device_view_of(gpu, &g_buf, gaussians.len(), camera, subset)
+    device_view_of(gpu, &g_buf, gaussians.len(), camera, subset, pair_capacity)
 }
 
 /// [`device_view`] of the `n` Gaussians already on the device in `g_buf`
@@ -120,6 +123,7 @@ pub fn device_view_of(
     n: usize,
     camera: &Camera,
     subset: Option<&[bool]>,
+    pair_capacity: u32,
 ) -> Result<Option<ViewBuffers>, RenderError> {
     let (ctx, p) = (gpu.ctx, gpu.pipes);
     let limit = ctx.max_binding();
@@ -177,17 +181,22 @@ pub fn device_view_of(
         (gx, gy),
     );
     scan(gpu, &offsets, n32 + 1);
-    let total = ctx.read_u32(&offsets, n as u64)?;
-    if total as u64 * 4 > limit || tiles as u64 * 256 * 4 > limit {
+    // The pair total stays on the device (no read-back): the kernels after this one read it
+    // from `pair_count`, the buffers are sized by `pair_capacity`, and the blending stage's
+    // first read-back brings the total along to check it fitted.
+    let capacity = pair_capacity.max(1);
+    if capacity as u64 * 4 > limit || tiles as u64 * 256 * 4 > limit {
         return Ok(None);
     }
+    let pair_count = ctx.zeroed("pair count", 4);
+    ctx.copy_u32(&offsets, n as u64, &pair_count);
     let (t0, t1) = (
-        ctx.zeroed("pair tiles", total as u64 * 4),
-        ctx.zeroed("pair tiles 2", total as u64 * 4),
+        ctx.zeroed("pair tiles", capacity as u64 * 4),
+        ctx.zeroed("pair tiles 2", capacity as u64 * 4),
     );
     let (g0, g1) = (
-        ctx.zeroed("pair gaussians", total as u64 * 4),
-        ctx.zeroed("pair gaussians 2", total as u64 * 4),
+        ctx.zeroed("pair gaussians", capacity as u64 * 4),
+        ctx.zeroed("pair gaussians 2", capacity as u64 * 4),
     );
     let (pair_tiles, pair_gauss) = ([&t0, &t1], [&g0, &g1]);
     ctx.run(
@@ -205,12 +214,19 @@ pub fn device_view_of(
         (gx, gy),
     );
     let tile_bits = 32 - tiles.leading_zeros();
-    let (sorted_tiles, entries) = radix_sort(gpu, pair_tiles, pair_gauss, total, tile_bits);
+    let (sorted_tiles, entries) = radix_sort_counted(
+        gpu,
+        pair_tiles,
+        pair_gauss,
+        capacity,
+        &pair_count,
+        tile_bits,
+    );
     let tile_offsets = ctx.zeroed("tile offsets", (tiles as u64 + 1) * 4);
     // One invocation per pair and one past the end (it closes the last tiles' ranges).
-    let (rx, ry) = ctx.grid_2d((total + 1).div_ceil(WORKGROUP));
+    let (rx, ry) = ctx.grid_2d((capacity + 1).div_ceil(WORKGROUP));
     let ranges_u = ctx.uniform(&BinParams {
-        n: total,
+        n: capacity,
         tiles_x: grid.tiles_x,
         tiles,
         dispatch_x: rx,
@@ -218,7 +234,12 @@ pub fn device_view_of(
     ctx.run(
         &p.tile_ranges,
         None,
-        &[(0, &ranges_u), (5, sorted_tiles), (7, &tile_offsets)],
+        &[
+            (0, &ranges_u),
+            (5, sorted_tiles),
+            (7, &tile_offsets),
+            (8, &pair_count),
+        ],
         (rx, ry),
     );
     // Keep only what blending needs; the entries buffer is whichever side the sort ended on.
@@ -233,7 +254,12 @@ pub fn device_view_of(
             entry_base: 0,
             kernels: None,
             entries,
-            entry_count: total,
+            // At most: the entries past the total are never reached through the offsets.
+            entry_count: capacity,
         }],
+        pair_check: Some(PairCheck {
+            count: pair_count,
+            capacity,
+        }),
     }))
 }

@@ -48,6 +48,21 @@ pub fn radix_sort<'a>(
     n: u32,
     bits: u32,
 ) -> (&'a wgpu::Buffer, &'a wgpu::Buffer) {
+    let count = gpu.ctx.storage("sort count", &n.to_le_bytes());
+    radix_sort_counted(gpu, keys, vals, n, &count, bits)
+}
+
+/// [`radix_sort`] of the first `min(capacity, count[0])` pairs, `count` a device buffer (a
+/// count computed on the device: no read-back needed to sort it). Dispatched for `capacity`.
+pub fn radix_sort_counted<'a>(
+    gpu: Gpu,
+    keys: [&'a wgpu::Buffer; 2],
+    vals: [&'a wgpu::Buffer; 2],
+    capacity: u32,
+    count: &wgpu::Buffer,
+    bits: u32,
+) -> (&'a wgpu::Buffer, &'a wgpu::Buffer) {
+    let n = capacity;
     let (ctx, p) = (gpu.ctx, gpu.pipes);
     let blocks = n.div_ceil(RADIX_BLOCK).max(1);
     let (gx, gy) = ctx.grid_2d(blocks);
@@ -64,14 +79,22 @@ pub fn radix_sort<'a>(
         ctx.run(
             &p.radix_hist,
             None,
-            &[(0, &u), (1, ki), (3, &hist)],
+            &[(0, &u), (1, ki), (3, &hist), (6, count)],
             (gx, gy),
         );
         scan(gpu, &hist, 256 * blocks);
         ctx.run(
             &p.radix_scatter,
             None,
-            &[(0, &u), (1, ki), (2, vi), (3, &hist), (4, ko), (5, vo)],
+            &[
+                (0, &u),
+                (1, ki),
+                (2, vi),
+                (3, &hist),
+                (4, ko),
+                (5, vo),
+                (6, count),
+            ],
             (gx, gy),
         );
         cur = 1 - cur;

@@ -22,6 +22,28 @@ pub enum Reduction {
     Host,
 }
 
+/// What a blending stage gives: its result, or, for a device-prepared view whose pairs did not
+/// fit the capacity they were given, the pair total to make room for (the view is then rendered
+/// again; nothing of the first try is used).
+pub enum Blended<T> {
+    Done(T),
+    NeedsPairs(u32),
+}
+
+/// The view's pair total, read back with the stage's first read-back, when it is past the
+/// capacity its buffers had.
+fn overflow(view: &ViewBuffers, count: Option<&Vec<u8>>) -> Option<u32> {
+    let check = view.pair_check.as_ref()?;
+    let bytes: [u8; 4] = count?.get(..4)?.try_into().ok()?;
+    let total = u32::from_le_bytes(bytes);
+    (total > check.capacity).then_some(total)
+}
+
+/// The read-back range of the view's pair total, if it has one.
+fn pair_count_range(view: &ViewBuffers) -> Option<(&wgpu::Buffer, u64, u64)> {
+    view.pair_check.as_ref().map(|c| (&c.count, 0, 4))
+}
+
 /// The buffers of one blending dispatch.
 struct Bindings<'a> {
     kernels: &'a wgpu::Buffer,
@@ -93,7 +115,7 @@ fn kernels_of<'a>(
 }
 
 /// 1 − T per pixel, row-major.
-pub fn alpha(gpu: Gpu, view: &ViewBuffers) -> Result<Vec<f32>, RenderError> {
+pub fn alpha(gpu: Gpu, view: &ViewBuffers) -> Result<Blended<Vec<f32>>, RenderError> {
     let ctx = gpu.ctx;
     let grid = view.grid;
     let pixels = grid.width as usize * grid.height as usize;
@@ -126,8 +148,15 @@ pub fn alpha(gpu: Gpu, view: &ViewBuffers) -> Result<Vec<f32>, RenderError> {
             },
         );
     }
-    let bytes = ctx.read_back(&alpha, pixels as u64 * 4)?;
-    Ok(bytemuck::pod_collect_to_vec::<u8, f32>(&bytes))
+    let mut ranges = vec![(&alpha, 0, pixels as u64 * 4)];
+    ranges.extend(pair_count_range(view));
+    let reads = ctx.read_back_many(&ranges)?;
+    if let Some(total) = overflow(view, reads.get(1)) {
+        return Ok(Blended::NeedsPairs(total));
+    }
+    Ok(Blended::Done(bytemuck::pod_collect_to_vec::<u8, f32>(
+        &reads[0],
+    )))
 }
 
 /// The fused injection of one view: per mask of `mask_ids` (local index per pixel, −1
@@ -138,7 +167,7 @@ pub fn contributions(
     mask_ids: &[i32],
     threshold: f32,
     reduction: Reduction,
-) -> Result<ViewContributions, RenderError> {
+) -> Result<Blended<ViewContributions>, RenderError> {
     let ctx = gpu.ctx;
     let max_binding = ctx.max_binding();
     if mask_ids.len() as u64 * 4 > max_binding {
@@ -163,12 +192,17 @@ pub fn contributions(
         } else {
             u64::MAX
         };
-        if (n_slots as u64).saturating_mul(per_pixel.min(c.entry_count as u64 + 1))
-            >= u32::MAX as u64
-        {
-            return Err(RenderError::Device(format!(
+        let may_wrap = |entries: u64| {
+            (n_slots as u64).saturating_mul(per_pixel.min(entries + 1)) >= u32::MAX as u64
+        };
+        let too_many = || {
+            RenderError::Device(format!(
                 "this view could record more than 2^32 contributions at τ = {threshold}; use the CPU backend"
-            )));
+            ))
+        };
+        // A device-prepared view's entry count is known at the first read-back only (below).
+        if view.pair_check.is_none() && may_wrap(c.entry_count as u64) {
+            return Err(too_many());
         }
         // One slot per pixel of the chunk, plus one that the scan turns into the total.
         let slots = ctx.zeroed("slots", (n_slots as u64 + 1) * 4);
@@ -187,7 +221,30 @@ pub fn contributions(
         // unless the host needs the per-tile split (host reduction, or more pairs than one
         // binding holds).
         scan(gpu, &slots, n_slots as u32 + 1);
-        let total = ctx.read_u32(&slots, n_slots as u64)? as u64;
+        // The first read-back brings the view's pair total along (device-prepared views).
+        let mut ranges = vec![(&slots, n_slots as u64 * 4, 4)];
+        ranges.extend(pair_count_range(view));
+        let reads = ctx.read_back_many(&ranges)?;
+        if let Some(total) = overflow(view, reads.get(1)) {
+            return Ok(Blended::NeedsPairs(total));
+        }
+        // The check above, now that the device-prepared view's entry count is known (a scan
+        // that could have wrapped is not used).
+        if let Some(entries) = reads
+            .get(1)
+            .and_then(|b| <[u8; 4]>::try_from(b.get(..4)?).ok())
+            .map(u32::from_le_bytes)
+        {
+            if may_wrap(entries as u64) {
+                return Err(too_many());
+            }
+        }
+        let total = reads[0]
+            .get(..4)
+            .and_then(|b| <[u8; 4]>::try_from(b).ok())
+            .map(u32::from_le_bytes)
+            .ok_or_else(|| RenderError::Device("reading back the record total".into()))?
+            as u64;
         let max_pairs = max_binding / PAIR_BYTES;
         let scanned: Vec<u32> = if reduction == Reduction::Host || total > max_pairs {
             bytemuck::pod_collect_to_vec(&ctx.read_back(&slots, n_slots as u64 * 4)?)
@@ -271,5 +328,7 @@ pub fn contributions(
             sub = sub_end;
         }
     }
-    Ok(ViewContributions::from_pairs(per_tile_pairs.concat()))
+    Ok(Blended::Done(ViewContributions::from_pairs(
+        per_tile_pairs.concat(),
+    )))
 }

@@ -18,6 +18,15 @@ pub struct ViewBuffers {
     /// carries its own).
     pub kernels: Option<wgpu::Buffer>,
     pub chunks: Vec<ChunkBuffers>,
+    /// A view prepared on the device: its pair total (on the device) and the capacity its pair
+    /// buffers were made with. The total must be checked at the first read-back.
+    pub pair_check: Option<PairCheck>,
+}
+
+/// The pair total of a device-prepared view and the capacity it had to fit.
+pub struct PairCheck {
+    pub count: wgpu::Buffer,
+    pub capacity: u32,
 }
 
 /// Tiles `[begin, end)` of a view and the entries they blend.
@@ -139,5 +148,6 @@ pub fn upload(ctx: &GpuContext, prepared: &PreparedView) -> ViewBuffers {
         offsets,
         kernels: shared,
         chunks,
+        pair_check: None,
     }
 }

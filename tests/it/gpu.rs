@@ -120,6 +120,7 @@ fn alpha_and_injection_match_the_cpu_on_random_scenes() {
         return;
     };
     let before = gpu.device_prepared_views();
+    let retries = gpu.pair_retries();
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     for round in 0..6 {
         let g = random_scene(&mut rng, 300 + 400 * round);
@@ -155,8 +156,12 @@ fn alpha_and_injection_match_the_cpu_on_random_scenes() {
             assert_alpha_close(&cpu_alpha, &ha, &format!("round {round} alpha, host side"));
         }
     }
-    // Projection, sorting and binning really ran on the device.
-    assert_eq!(gpu.device_prepared_views() - before, 6 * 5);
+    // Projection, sorting and binning really ran on the device (views rendered again for
+    // pair or record room prepared twice).
+    assert_eq!(
+        gpu.device_prepared_views() - before,
+        6 * 5 + (gpu.pair_retries() - retries)
+    );
 }
 
 /// A bound scene's Gaussians go to the device once, at binding: its views upload only their
@@ -185,7 +190,14 @@ fn a_bound_scene_uploads_its_gaussians_once() {
         bind.bytes_up
     );
     let mut last = bound_at;
-    for (cam, masks) in cams.iter().zip(&masks) {
+    // The first view sizes the capacities (it may be rendered again); the same views after it
+    // fit at once.
+    let views: Vec<_> = cams
+        .iter()
+        .zip(&masks)
+        .chain(cams.iter().zip(&masks))
+        .collect();
+    for (k, (cam, masks)) in views.into_iter().enumerate() {
         let got = bound.contributions(cam, masks, 0.04).unwrap();
         let view = gpu.device_counters().unwrap().since(&last);
         // The mask map (4 bytes a pixel) and uniforms go up; the Gaussians do not.
@@ -195,9 +207,13 @@ fn a_bound_scene_uploads_its_gaussians_once() {
             "a view uploaded {} bytes",
             view.bytes_up
         );
-        // One submission per read-back: the record total (with the pair total, checked against
-        // the pair capacity), the reduced count and the reduced list itself.
-        assert!(view.submissions <= 3, "{view:?}");
+        // All of it in one submission, read back once: the record, pair and reduced totals
+        // with the reduced list (a second try when a total outgrew its capacity).
+        if k < cams.len() {
+            assert!(view.submissions <= 2, "{view:?}");
+        } else {
+            assert_eq!(view.submissions, 1, "{view:?}");
+        }
         assert!(view.dispatches > view.submissions, "{view:?}");
         let want = gpu.contributions(&g, cam, masks, 0.04).unwrap();
         assert!(got == want, "bound and per-call contributions differ");
@@ -232,9 +248,9 @@ fn a_bound_scene_uploads_its_gaussians_once() {
     gpu.set_device_side(true);
 }
 
-/// A device-prepared view's pair buffers have a capacity, not the exact total (which is never
-/// read back before blending): a view that needs more is rendered again with room for all, and
-/// answers as if it had fit at once.
+/// A device-prepared view's pair, record and reduced-list buffers have capacities, not the exact
+/// totals (which are never read back before the end): a view that needs more is rendered again
+/// with room for all, and answers as if it had fit at once.
 #[test]
 fn views_past_the_pair_capacity_are_rendered_again_with_room() {
     let Some(gpu) = gpu_or_skip("pair capacity") else {
@@ -267,6 +283,24 @@ fn views_past_the_pair_capacity_are_rendered_again_with_room() {
         assert!(gpu.contributions(&g, &cam, &masks, 0.04).unwrap() == want);
         assert_eq!(gpu.pair_retries(), retries, "{what}: no second retry");
     }
+    // The records of the fused injection, likewise.
+    gpu.set_record_capacity(8);
+    let retries = gpu.pair_retries();
+    assert!(gpu.contributions(&g, &cam, &masks, 0.04).unwrap() == want);
+    assert_eq!(
+        gpu.pair_retries() - retries,
+        1,
+        "records: rendered again once"
+    );
+    // And the reduced list, which comes back whole.
+    gpu.set_compact_capacity(4);
+    let retries = gpu.pair_retries();
+    assert!(gpu.contributions(&g, &cam, &masks, 0.04).unwrap() == want);
+    assert_eq!(
+        gpu.pair_retries() - retries,
+        1,
+        "compact: rendered again once"
+    );
     assert_contributions_close(
         &CpuBackend.contributions(&g, &cam, &masks, 0.04).unwrap(),
         &want,

@@ -145,10 +145,14 @@ fn main(
                 if (params.mode == MODE_COUNT) {
                     count = count + 1u;
                 } else if (params.mode == MODE_WRITE) {
+                    // Records past the buffer's capacity are dropped: the host, reading the
+                    // total back with the results, renders the view again with room for all.
                     let o = out_pos * 3u;
-                    pairs[o] = u32(mask);
-                    pairs[o + 1u] = k.index;
-                    pairs[o + 2u] = bitcast<u32>(w);
+                    if (o + 2u < arrayLength(&pairs)) {
+                        pairs[o] = u32(mask);
+                        pairs[o + 1u] = k.index;
+                        pairs[o + 2u] = bitcast<u32>(w);
+                    }
                     out_pos = out_pos + 1u;
                 }
             }

@@ -21,6 +21,13 @@ struct Reduce {
 @group(0) @binding(3) var<storage, read_write> perm: array<u32>;
 @group(0) @binding(4) var<storage, read_write> heads: array<u32>;
 @group(0) @binding(5) var<storage, read_write> compact: array<u32>;
+// How many of the first red.n records there are: record_count[0], a count the device computed
+// (red.n is then the buffers' capacity; no read-back is needed to reduce them).
+@group(0) @binding(6) var<storage, read> record_count: array<u32>;
+
+fn records() -> u32 {
+    return min(red.n, record_count[0]);
+}
 
 fn index(gid: vec3<u32>) -> u32 {
     return gid.x + gid.y * red.dispatch_x * WORKGROUP;
@@ -29,7 +36,7 @@ fn index(gid: vec3<u32>) -> u32 {
 @compute @workgroup_size(WORKGROUP)
 fn split(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = index(gid);
-    if (i >= red.n) {
+    if (i >= records()) {
         return;
     }
     keys[i] = raw[3u * i + 1u];
@@ -39,7 +46,7 @@ fn split(@builtin(global_invocation_id) gid: vec3<u32>) {
 @compute @workgroup_size(WORKGROUP)
 fn gather(@builtin(global_invocation_id) gid: vec3<u32>) {
     let j = index(gid);
-    if (j >= red.n) {
+    if (j >= records()) {
         return;
     }
     keys[j] = raw[3u * perm[j]];
@@ -52,7 +59,7 @@ fn same_key(a: u32, b: u32) -> bool {
 @compute @workgroup_size(WORKGROUP)
 fn mark_heads(@builtin(global_invocation_id) gid: vec3<u32>) {
     let j = index(gid);
-    if (j >= red.n) {
+    if (j >= records()) {
         return;
     }
     heads[j] = select(1u, 0u, j > 0u && same_key(perm[j], perm[j - 1u]));
@@ -62,7 +69,8 @@ fn mark_heads(@builtin(global_invocation_id) gid: vec3<u32>) {
 @compute @workgroup_size(WORKGROUP)
 fn sums(@builtin(global_invocation_id) gid: vec3<u32>) {
     let j = index(gid);
-    if (j >= red.n) {
+    let n = records();
+    if (j >= n) {
         return;
     }
     let first = perm[j];
@@ -72,14 +80,18 @@ fn sums(@builtin(global_invocation_id) gid: vec3<u32>) {
     var total = 0.0;
     var k = j;
     loop {
-        if (k >= red.n || !same_key(perm[k], first)) {
+        if (k >= n || !same_key(perm[k], first)) {
             break;
         }
         total = total + bitcast<f32>(raw[3u * perm[k] + 2u]);
         k = k + 1u;
     }
     let o = heads[j];
-    compact[3u * o] = raw[3u * first];
-    compact[3u * o + 1u] = raw[3u * first + 1u];
-    compact[3u * o + 2u] = bitcast<u32>(total);
+    // The compact list has a capacity of its own (the host reads all of it back, so it is kept
+    // near the count): runs past it are dropped, and the host asks for the view again.
+    if (3u * o + 2u < arrayLength(&compact)) {
+        compact[3u * o] = raw[3u * first];
+        compact[3u * o + 1u] = raw[3u * first + 1u];
+        compact[3u * o + 2u] = bitcast<u32>(total);
+    }
 }

@@ -33,13 +33,30 @@ pub struct GpuBackend {
     /// Pairs a device-prepared view's buffers are made for: grown (never shrunk) whenever a
     /// view needs more, that view then rendered again.
     pair_capacity: AtomicU32,
-    /// Views rendered again for want of pair room (for logs and tests).
+    /// Records (mask, Gaussian, w) a device-reduced injection's buffers are made for: grown the
+    /// same way.
+    record_capacity: AtomicU32,
+    /// Reduced (mask, Gaussian) pairs such an injection reads back: all of this capacity comes
+    /// back, so it follows the counts seen (grown the same way).
+    compact_capacity: AtomicU32,
+    /// Views rendered again for want of pair or record room (for logs and tests).
     pair_retries: AtomicU64,
+}
+
+/// The capacities one attempt at a view is made with.
+#[derive(Debug, Clone, Copy)]
+struct Room {
+    pairs: u32,
+    records: u32,
+    compact: u32,
 }
 
 /// The pair capacity a backend starts with (256 KiB a buffer); binding a scene raises it to two
 /// pairs a Gaussian, and a view that needs more raises it to its own total and a quarter.
 const FIRST_PAIR_CAPACITY: u32 = 1 << 16;
+
+/// The compact list's first capacity (48 KiB read back a view until views need more).
+const FIRST_COMPACT_CAPACITY: u32 = 1 << 12;
 
 impl GpuBackend {
     /// Opens the first adapter of the backends in `WGPU_BACKEND` (default: all enabled, i.e.
@@ -69,6 +86,8 @@ impl GpuBackend {
             device_prepared: AtomicU64::new(0),
             device_side: AtomicBool::new(device_side),
             pair_capacity: AtomicU32::new(FIRST_PAIR_CAPACITY),
+            record_capacity: AtomicU32::new(FIRST_PAIR_CAPACITY),
+            compact_capacity: AtomicU32::new(FIRST_COMPACT_CAPACITY),
             pair_retries: AtomicU64::new(0),
         })
     }
@@ -106,7 +125,8 @@ impl GpuBackend {
         self.device_side.load(Ordering::Relaxed)
     }
 
-    /// How many views were rendered twice because their pairs outgrew the capacity.
+    /// How many times a view was rendered again because its pairs or records outgrew the
+    /// capacity.
     pub fn pair_retries(&self) -> u64 {
         self.pair_retries.load(Ordering::Relaxed)
     }
@@ -117,24 +137,49 @@ impl GpuBackend {
         self.pair_capacity.store(pairs.max(1), Ordering::Relaxed);
     }
 
+    /// Sets the capacity of a device-reduced injection's compact list (tests, as above).
+    pub fn set_compact_capacity(&self, pairs: u32) {
+        self.compact_capacity.store(pairs.max(1), Ordering::Relaxed);
+    }
+
+    /// Sets the record capacity of device-reduced injections (tests, as above).
+    pub fn set_record_capacity(&self, records: u32) {
+        self.record_capacity
+            .store(records.max(1), Ordering::Relaxed);
+    }
+
     /// Runs `attempt` with the current pair capacity until its view's pairs fit, growing the
     /// capacity to what the view needed (with a quarter more) each time they did not. A view's
     /// pair total does not change between attempts, so the second attempt fits (or the view no
     /// longer fits the device and the attempt prepares it on the host).
     fn with_pair_room<T>(
         &self,
-        mut attempt: impl FnMut(u32) -> Result<Blended<T>, RenderError>,
+        mut attempt: impl FnMut(Room) -> Result<Blended<T>, RenderError>,
     ) -> Result<T, RenderError> {
+        let grown =
+            |total: u32| (total as u64 + total as u64 / 4 + 1024).min(u32::MAX as u64) as u32;
         loop {
-            match attempt(self.pair_capacity.load(Ordering::Relaxed))? {
+            let room = Room {
+                pairs: self.pair_capacity.load(Ordering::Relaxed),
+                records: self.record_capacity.load(Ordering::Relaxed),
+                compact: self.compact_capacity.load(Ordering::Relaxed),
+            };
+            match attempt(room)? {
                 Blended::Done(t) => return Ok(t),
                 Blended::NeedsPairs(total) => {
-                    let grown = (total as u64 + total as u64 / 4 + 1024).min(u32::MAX as u64);
                     self.pair_capacity
-                        .fetch_max(grown as u32, Ordering::Relaxed);
-                    self.pair_retries.fetch_add(1, Ordering::Relaxed);
+                        .fetch_max(grown(total), Ordering::Relaxed);
+                }
+                Blended::NeedsRecords(total) => {
+                    self.record_capacity
+                        .fetch_max(grown(total), Ordering::Relaxed);
+                }
+                Blended::NeedsCompact(total) => {
+                    self.compact_capacity
+                        .fetch_max(grown(total), Ordering::Relaxed);
                 }
             }
+            self.pair_retries.fetch_add(1, Ordering::Relaxed);
         }
     }
 
@@ -196,8 +241,16 @@ impl GpuBackend {
         let reduction = Self::reduction(self.device_side());
         self.ctx.scoped("fused injection", || {
             let view = view::upload(&self.ctx, prepared);
-            self.with_pair_room(|_| {
-                raster::contributions(self.gpu(), &view, mask_ids, threshold, reduction)
+            self.with_pair_room(|room| {
+                raster::contributions(
+                    self.gpu(),
+                    &view,
+                    mask_ids,
+                    threshold,
+                    reduction,
+                    room.records,
+                    room.compact,
+                )
             })
         })
     }
@@ -255,14 +308,16 @@ impl BoundScene for GpuScene<'_> {
         let b = self.backend;
         let _guard = b.serial.lock();
         b.ctx.scoped("fused injection", || {
-            b.with_pair_room(|capacity| {
-                let view = self.view(camera, None, capacity)?;
+            b.with_pair_room(|room| {
+                let view = self.view(camera, None, room.pairs)?;
                 raster::contributions(
                     b.gpu(),
                     &view,
                     mask_ids,
                     threshold,
                     GpuBackend::reduction(self.on_device),
+                    room.records,
+                    room.compact,
                 )
             })
         })
@@ -273,9 +328,7 @@ impl BoundScene for GpuScene<'_> {
         let b = self.backend;
         let _guard = b.serial.lock();
         b.ctx.scoped("alpha render", || {
-            b.with_pair_room(|capacity| {
-                raster::alpha(b.gpu(), &self.view(camera, subset, capacity)?)
-            })
+            b.with_pair_room(|room| raster::alpha(b.gpu(), &self.view(camera, subset, room.pairs)?))
         })
     }
 }
@@ -335,14 +388,16 @@ impl Backend for GpuBackend {
         // Decided once per call: a concurrent set_device_side cannot mix the two paths.
         let on_device = self.device_side();
         self.ctx.scoped("fused injection", || {
-            self.with_pair_room(|capacity| {
-                let view = self.view(gaussians, camera, None, on_device, capacity)?;
+            self.with_pair_room(|room| {
+                let view = self.view(gaussians, camera, None, on_device, room.pairs)?;
                 raster::contributions(
                     self.gpu(),
                     &view,
                     mask_ids,
                     threshold,
                     Self::reduction(on_device),
+                    room.records,
+                    room.compact,
                 )
             })
         })
@@ -358,8 +413,8 @@ impl Backend for GpuBackend {
         let _guard = self.serial.lock();
         let on_device = self.device_side();
         self.ctx.scoped("alpha render", || {
-            self.with_pair_room(|capacity| {
-                let view = self.view(gaussians, camera, subset, on_device, capacity)?;
+            self.with_pair_room(|room| {
+                let view = self.view(gaussians, camera, subset, on_device, room.pairs)?;
                 raster::alpha(self.gpu(), &view)
             })
         })

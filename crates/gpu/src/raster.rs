@@ -10,7 +10,7 @@ use crate::constants::{MODE_ALPHA, MODE_COUNT, MODE_WRITE, PIXELS_PER_TILE};
 use crate::layouts::{RasterParams, PAIR_BYTES};
 use crate::pipelines::Gpu;
 use crate::primitives::scan;
-use crate::reduce::reduce_pairs;
+use crate::reduce::{compact_pairs, record_reduction, reduce_pairs};
 use crate::view::{ChunkBuffers, ViewBuffers};
 
 /// Where the injection's records are reduced.
@@ -28,6 +28,15 @@ pub enum Reduction {
 pub enum Blended<T> {
     Done(T),
     NeedsPairs(u32),
+    /// The fused injection's records outgrew their capacity: the total to make room for.
+    NeedsRecords(u32),
+    /// Its reduced (mask, Gaussian) list outgrew its capacity: the count to make room for.
+    NeedsCompact(u32),
+}
+
+fn u32_of(bytes: Option<&Vec<u8>>) -> Option<u32> {
+    let b: [u8; 4] = bytes?.get(..4)?.try_into().ok()?;
+    Some(u32::from_le_bytes(b))
 }
 
 /// The view's pair total, read back with the stage's first read-back, when it is past the
@@ -167,6 +176,8 @@ pub fn contributions(
     mask_ids: &[i32],
     threshold: f32,
     reduction: Reduction,
+    record_capacity: u32,
+    compact_capacity: u32,
 ) -> Result<Blended<ViewContributions>, RenderError> {
     let ctx = gpu.ctx;
     let max_binding = ctx.max_binding();
@@ -180,6 +191,37 @@ pub fn contributions(
     let masks = ctx.storage("mask ids", bytemuck::cast_slice(mask_ids));
     let (no_alpha, no_pairs) = (ctx.zeroed("no alpha", 16), ctx.zeroed("no pairs", 16));
     let per_tile = PIXELS_PER_TILE as usize;
+    let per_pixel = if threshold > 0.0 {
+        (1.0 / threshold) as u64 + 1
+    } else {
+        u64::MAX
+    };
+    // A view prepared and reduced on the device, whose records fit one binding at the
+    // capacity given: everything in one submission (see `contributions_counted`).
+    if let ([c], Some(check), Reduction::Device) =
+        (view.chunks.as_slice(), view.pair_check.as_ref(), reduction)
+    {
+        let capacity = record_capacity.max(1);
+        if capacity as u64 * PAIR_BYTES <= max_binding {
+            let n_slots = (c.end - c.begin) * per_tile;
+            return contributions_counted(
+                gpu,
+                view,
+                c,
+                check,
+                Counted {
+                    masks: &masks,
+                    no_alpha: &no_alpha,
+                    n_slots,
+                    per_pixel,
+                    threshold,
+                    mask_bits,
+                    capacity,
+                    compact_capacity: compact_capacity.clamp(1, capacity),
+                },
+            );
+        }
+    }
     let mut per_tile_pairs: Vec<Vec<(u64, f32)>> = Vec::new();
     for c in &view.chunks {
         let (begin, end) = (c.begin, c.end);
@@ -187,11 +229,6 @@ pub fn contributions(
         let n_slots = (end - begin) * per_tile;
         // The u32 scan must not wrap: a pixel records at most 1/τ + 1 weights w ≥ τ (they sum
         // to at most 1), and never more than the chunk's splats.
-        let per_pixel = if threshold > 0.0 {
-            (1.0 / threshold) as u64 + 1
-        } else {
-            u64::MAX
-        };
         let may_wrap = |entries: u64| {
             (n_slots as u64).saturating_mul(per_pixel.min(entries + 1)) >= u32::MAX as u64
         };
@@ -331,4 +368,99 @@ pub fn contributions(
     Ok(Blended::Done(ViewContributions::from_pairs(
         per_tile_pairs.concat(),
     )))
+}
+
+/// What [`contributions_counted`] needs besides the view.
+struct Counted<'a> {
+    masks: &'a wgpu::Buffer,
+    no_alpha: &'a wgpu::Buffer,
+    n_slots: usize,
+    per_pixel: u64,
+    threshold: f32,
+    mask_bits: u32,
+    capacity: u32,
+    compact_capacity: u32,
+}
+
+/// The fused injection of a device-prepared view in one submission: COUNT, the scan, WRITE into
+/// a record buffer of `capacity` (records past it dropped), the reduction on the device count,
+/// and one read-back of the record total, the pair total, the compact count and the compact
+/// list (all of its capacity: its length is only known on the device, so that capacity follows
+/// the counts seen). A total past its capacity asks for the view again with room
+/// ([`Blended::NeedsPairs`], [`Blended::NeedsRecords`], [`Blended::NeedsCompact`]).
+fn contributions_counted(
+    gpu: Gpu,
+    view: &ViewBuffers,
+    c: &ChunkBuffers,
+    check: &crate::view::PairCheck,
+    k: Counted,
+) -> Result<Blended<ViewContributions>, RenderError> {
+    let ctx = gpu.ctx;
+    let kernels = kernels_of(view, c)?;
+    let slots = ctx.zeroed("slots", (k.n_slots as u64 + 1) * 4);
+    let count = chunk_params(gpu, view, c, MODE_COUNT, k.threshold);
+    let records = ctx.zeroed("records", k.capacity as u64 * PAIR_BYTES);
+    let counting = Bindings {
+        kernels,
+        offsets: &view.offsets,
+        entries: &c.entries,
+        masks: k.masks,
+        alpha: k.no_alpha,
+        slots: &slots,
+        pairs: &records,
+    };
+    dispatch(gpu, count, &counting);
+    scan(gpu, &slots, k.n_slots as u32 + 1);
+    let record_count = ctx.zeroed("record count", 4);
+    ctx.copy_u32(&slots, k.n_slots as u64, &record_count);
+    let write = RasterParams {
+        mode: MODE_WRITE,
+        pair_base: 0,
+        ..count
+    };
+    dispatch(gpu, write, &counting);
+    let reduced = record_reduction(
+        gpu,
+        &records,
+        k.capacity,
+        &record_count,
+        k.compact_capacity,
+        k.mask_bits,
+    );
+    let reads = ctx.read_back_many(&[
+        (&record_count, 0, 4),
+        (&check.count, 0, 4),
+        (&reduced.heads, k.capacity as u64 * 4, 4),
+        (&reduced.compact, 0, k.compact_capacity as u64 * PAIR_BYTES),
+    ])?;
+    let value = |i: usize, what: &str| {
+        u32_of(reads.get(i)).ok_or_else(|| RenderError::Device(format!("reading back {what}")))
+    };
+    let (record_total, pair_total) = (value(0, "the record total")?, value(1, "the pair total")?);
+    if pair_total > check.capacity {
+        return Ok(Blended::NeedsPairs(pair_total));
+    }
+    // A scan that could have wrapped is not used (see `contributions`).
+    if (k.n_slots as u64).saturating_mul(k.per_pixel.min(pair_total as u64 + 1)) >= u32::MAX as u64
+    {
+        return Err(RenderError::Device(format!(
+            "this view could record more than 2^32 contributions at τ = {}; use the CPU backend",
+            k.threshold
+        )));
+    }
+    if record_total > k.capacity {
+        return Ok(Blended::NeedsRecords(record_total));
+    }
+    let compact = value(2, "the compact count")?;
+    if compact > k.compact_capacity {
+        return Ok(Blended::NeedsCompact(compact));
+    }
+    let compact = compact as usize;
+    let bytes = reads
+        .get(3)
+        .and_then(|b| b.get(..compact * PAIR_BYTES as usize))
+        .ok_or_else(|| RenderError::Device("reading back the compact list".into()))?;
+    Ok(Blended::Done(ViewContributions::from_pairs(compact_pairs(
+        bytes,
+    ))))
 }

@@ -8,7 +8,7 @@ use lightsplat_core::render::RenderError;
 use crate::constants::WORKGROUP;
 use crate::layouts::{ReduceParams, PAIR_BYTES};
 use crate::pipelines::Gpu;
-use crate::primitives::{radix_sort, scan};
+use crate::primitives::{radix_sort_counted, scan};
 
 /// Reduces the `n` raw records in `raw` (u32 triples: mask, Gaussian, w bits) to
 /// `((mask << 32) | gaussian, Σw)`, sorted by key, each sum taken in record order. `mask_bits`
@@ -22,6 +22,34 @@ pub fn reduce_pairs(
     if n == 0 {
         return Ok(Vec::new());
     }
+    let ctx = gpu.ctx;
+    let count = ctx.storage("record count", &n.to_le_bytes());
+    let reduced = record_reduction(gpu, raw, n, &count, n, mask_bits);
+    let total = ctx.read_u32(&reduced.heads, n as u64)?;
+    let out = ctx.read_back(&reduced.compact, total as u64 * PAIR_BYTES)?;
+    Ok(compact_pairs(&out))
+}
+
+/// The buffers [`record_reduction`] leaves: the scanned run heads (`capacity + 1` slots, the
+/// last one the compact count) and the compact triples.
+pub struct Reduced {
+    pub heads: wgpu::Buffer,
+    pub compact: wgpu::Buffer,
+}
+
+/// Records the reduction of the first `min(capacity, count[0])` records of `raw` (`count` on
+/// the device), reading nothing back: the compact count ends at element `capacity` of
+/// `heads` (slots past the records are zero), the compact list at the start of `compact`,
+/// which holds `compact_capacity` triples (runs past it are dropped: the count says so).
+pub fn record_reduction(
+    gpu: Gpu,
+    raw: &wgpu::Buffer,
+    capacity: u32,
+    count: &wgpu::Buffer,
+    compact_capacity: u32,
+    mask_bits: u32,
+) -> Reduced {
+    let n = capacity.max(1);
     let (ctx, p) = (gpu.ctx, gpu.pipes);
     let (gx, gy) = ctx.grid_2d(n.div_ceil(WORKGROUP));
     let u = ctx.uniform(&ReduceParams {
@@ -43,10 +71,10 @@ pub fn reduce_pairs(
     ctx.run(
         &p.split,
         None,
-        &[(0, &u), (1, raw), (2, &k0), (3, &p0)],
+        &[(0, &u), (1, raw), (2, &k0), (3, &p0), (6, count)],
         (gx, gy),
     );
-    let (_, perm) = radix_sort(gpu, [&k0, &k1], [&p0, &p1], n, 32);
+    let (_, perm) = radix_sort_counted(gpu, [&k0, &k1], [&p0, &p1], n, count, 32);
     // The second sort's input keys go in the buffer the first sort did not end in.
     let (mk, mk2, perm_in, perm_out) = if std::ptr::eq(perm, &p0) {
         (&k0, &k1, &p0, &p1)
@@ -56,31 +84,47 @@ pub fn reduce_pairs(
     ctx.run(
         &p.gather,
         None,
-        &[(0, &u), (1, raw), (2, mk), (3, perm_in)],
+        &[(0, &u), (1, raw), (2, mk), (3, perm_in), (6, count)],
         (gx, gy),
     );
-    let (_, perm) = radix_sort(gpu, [mk, mk2], [perm_in, perm_out], n, mask_bits.max(1));
+    let (_, perm) = radix_sort_counted(
+        gpu,
+        [mk, mk2],
+        [perm_in, perm_out],
+        n,
+        count,
+        mask_bits.max(1),
+    );
     ctx.run(
         &p.mark_heads,
         None,
-        &[(0, &u), (1, raw), (3, perm), (4, &heads)],
+        &[(0, &u), (1, raw), (3, perm), (4, &heads), (6, count)],
         (gx, gy),
     );
     scan(gpu, &heads, n + 1);
-    let count = ctx.read_u32(&heads, n as u64)?;
-    let compact = ctx.zeroed("compact pairs", count as u64 * PAIR_BYTES);
+    let compact = ctx.zeroed("compact pairs", compact_capacity.max(1) as u64 * PAIR_BYTES);
     ctx.run(
         &p.sums,
         None,
-        &[(0, &u), (1, raw), (3, perm), (4, &heads), (5, &compact)],
+        &[
+            (0, &u),
+            (1, raw),
+            (3, perm),
+            (4, &heads),
+            (5, &compact),
+            (6, count),
+        ],
         (gx, gy),
     );
-    let out: Vec<u32> =
-        bytemuck::pod_collect_to_vec(&ctx.read_back(&compact, count as u64 * PAIR_BYTES)?);
-    Ok(out
-        .chunks_exact(3)
+    Reduced { heads, compact }
+}
+
+/// `((mask << 32) | gaussian, Σw)` of compact triples read back.
+pub fn compact_pairs(bytes: &[u8]) -> Vec<(u64, f32)> {
+    let out: Vec<u32> = bytemuck::pod_collect_to_vec(bytes);
+    out.chunks_exact(3)
         .map(|t| (((t[0] as u64) << 32) | t[1] as u64, f32::from_bits(t[2])))
-        .collect())
+        .collect()
 }
 
 #[cfg(test)]

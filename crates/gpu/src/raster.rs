@@ -2,6 +2,8 @@
 //! and the fused injection — COUNT the (mask, Gaussian) records with w ≥ τ per pixel, scan the
 //! counts on the device, WRITE the records at their offsets, then reduce them on the device (or,
 //! where the "GPU" is the CPU itself, read them back and compact each tile on the host).
+//! A device-prepared, device-reduced view does all of it in one submission with one read-back
+//! (`contributions_counted`); the other paths read back the totals that size their buffers.
 
 use lightsplat_core::render::contrib::{compact_tile, ViewContributions};
 use lightsplat_core::render::RenderError;

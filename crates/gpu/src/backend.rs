@@ -9,8 +9,8 @@ use parking_lot::Mutex;
 use lightsplat_core::render::contrib::ViewContributions;
 use lightsplat_core::render::cpu::PreparedView;
 use lightsplat_core::render::{
-    check_alpha_input, check_mask_input, Backend, BoundScene, CpuBackend, CpuScene, DeviceCounters,
-    RenderError,
+    check_alpha_input, check_mask_input, with_keep, Backend, BoundScene, CpuBackend, CpuScene,
+    DeviceCounters, RenderError,
 };
 use lightsplat_core::scene::{Camera, Gaussians};
 
@@ -206,10 +206,7 @@ impl GpuBackend {
                 return Ok(v);
             }
         }
-        let prepared = match subset {
-            Some(s) => PreparedView::new(gaussians, camera, Some(&|i: usize| s[i])),
-            None => PreparedView::new(gaussians, camera, None),
-        };
+        let prepared = with_keep(subset, |keep| PreparedView::new(gaussians, camera, keep));
         Ok(view::upload(&self.ctx, &prepared))
     }
 
@@ -290,10 +287,9 @@ impl GpuScene<'_> {
         }
         let host = self.host.get_or_init(|| CpuScene::new(self.gaussians));
         let upload = |prepared: &PreparedView| view::upload(&b.ctx, prepared);
-        Ok(match subset {
-            Some(s) => host.with_view(camera, Some(&|i: usize| s[i]), upload),
-            None => host.with_view(camera, None, upload),
-        })
+        Ok(with_keep(subset, |keep| {
+            host.with_view(camera, keep, upload)
+        }))
     }
 }
 

@@ -159,22 +159,9 @@ impl ChunkedScene {
     }
 
     /// Every splat [`project`](super::project::project) keeps in this view among the Gaussians
-    /// `keep` accepts (all when `None`), each with `extra(&splat)`, in chunk order (not index
-    /// order), and how many chunks were tested and skipped.
-    pub fn visible<T: Send>(
-        &self,
-        view: &ViewTransform,
-        keep: Option<&(dyn Fn(usize) -> bool + Sync)>,
-        extra: impl Fn(&Splat) -> T + Sync,
-    ) -> Vec<(Splat, T)> {
-        let mut parts = Vec::new();
-        parts.resize_with(64, Vec::new);
-        self.visible_into(view, keep, extra, &mut parts);
-        parts.into_iter().flatten().collect()
-    }
-
-    /// [`ChunkedScene::visible`] into `parts` (each cleared, its capacity kept): the chunks are
-    /// split into as many runs as there are parts, each run's splats in its part, in parallel.
+    /// `keep` accepts (all when `None`), each with `extra(&splat)`, into `parts` (each cleared,
+    /// its capacity kept): the chunks are split into as many runs as there are parts, each run's
+    /// splats in its part in chunk order (not index order), in parallel.
     pub fn visible_into<T: Send>(
         &self,
         view: &ViewTransform,

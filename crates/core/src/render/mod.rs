@@ -201,10 +201,9 @@ impl BoundScene for CpuScene<'_> {
 
     fn alpha(&self, camera: &Camera, subset: Option<&[bool]>) -> Result<Vec<f32>, RenderError> {
         check_alpha_input(self.gaussians, camera, subset)?;
-        Ok(match subset {
-            Some(s) => self.with_view(camera, Some(&|i: usize| s[i]), cpu::alpha_image),
-            None => self.with_view(camera, None, cpu::alpha_image),
-        })
+        Ok(with_keep(subset, |keep| {
+            self.with_view(camera, keep, cpu::alpha_image)
+        }))
     }
 }
 
@@ -239,6 +238,18 @@ pub fn check_mask_input(camera: &Camera, mask_ids: &[i32]) -> Result<(), RenderE
         });
     }
     Ok(())
+}
+
+/// Runs `f` with the Gaussian filter a `subset` of flags stands for (`None`: every Gaussian),
+/// the form [`cpu::PreparedView`] takes it in.
+pub fn with_keep<R>(
+    subset: Option<&[bool]>,
+    f: impl FnOnce(Option<&(dyn Fn(usize) -> bool + Sync)>) -> R,
+) -> R {
+    match subset {
+        Some(s) => f(Some(&|i: usize| s[i])),
+        None => f(None),
+    }
 }
 
 /// The checks every backend's `alpha` makes: a sane image, one subset flag per Gaussian.
@@ -285,10 +296,9 @@ impl Backend for CpuBackend {
         subset: Option<&[bool]>,
     ) -> Result<Vec<f32>, RenderError> {
         check_alpha_input(gaussians, camera, subset)?;
-        let prepared = match subset {
-            Some(s) => cpu::PreparedView::new(gaussians, camera, Some(&|i: usize| s[i])),
-            None => cpu::PreparedView::new(gaussians, camera, None),
-        };
+        let prepared = with_keep(subset, |keep| {
+            cpu::PreparedView::new(gaussians, camera, keep)
+        });
         Ok(cpu::alpha_image(&prepared))
     }
 

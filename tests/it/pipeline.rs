@@ -242,6 +242,64 @@ fn the_same_inputs_give_the_same_field_bytes() {
     }
 }
 
+/// The CPU backend's own way only: one view at a time, every Gaussian projected per view (the
+/// default `Backend::bind`, no chunks, `views_at_once` 1).
+struct OneViewAtATime;
+
+impl Backend for OneViewAtATime {
+    fn name(&self) -> String {
+        "cpu, one view at a time".into()
+    }
+    fn contributions(
+        &self,
+        gaussians: &Gaussians,
+        camera: &lightsplat_core::scene::Camera,
+        mask_ids: &[i32],
+        threshold: f32,
+    ) -> Result<lightsplat_core::render::ViewContributions, lightsplat_core::render::RenderError>
+    {
+        CpuBackend.contributions(gaussians, camera, mask_ids, threshold)
+    }
+    fn alpha(
+        &self,
+        gaussians: &Gaussians,
+        camera: &lightsplat_core::scene::Camera,
+        subset: Option<&[bool]>,
+    ) -> Result<Vec<f32>, lightsplat_core::render::RenderError> {
+        CpuBackend.alpha(gaussians, camera, subset)
+    }
+    fn rgb(
+        &self,
+        gaussians: &Gaussians,
+        camera: &lightsplat_core::scene::Camera,
+        background: [f32; 3],
+    ) -> Result<Vec<[f32; 3]>, lightsplat_core::render::RenderError> {
+        CpuBackend.rgb(gaussians, camera, background)
+    }
+}
+
+/// The bound CPU scene (chunks, two views rendered at once and injected in order) distills to
+/// the same field as one view after another with every Gaussian projected.
+#[test]
+fn views_rendered_together_give_the_field_of_views_rendered_one_by_one() {
+    let (_d, source, g, _) = toy(&tiny_spec());
+    assert!(CpuBackend.bind(&g).unwrap().views_at_once() > 1);
+    assert_eq!(OneViewAtATime.bind(&g).unwrap().views_at_once(), 1);
+    let (together, report) =
+        distill::distill(&source, &g, &CpuBackend, &params(), &Silent).unwrap();
+    let (one_by_one, report_one) =
+        distill::distill(&source, &g, &OneViewAtATime, &params(), &Silent).unwrap();
+    assert!(report.counts.clusters > 1, "{:?}", report.counts);
+    assert_eq!(
+        serde_json::to_string(&report.counts).unwrap(),
+        serde_json::to_string(&report_one.counts).unwrap()
+    );
+    assert_eq!(together.cluster_ids, one_by_one.cluster_ids);
+    assert_eq!(together.cluster_features, one_by_one.cluster_features);
+    assert_eq!(together.masks.view, one_by_one.masks.view);
+    assert_eq!(together.masks.cluster, one_by_one.masks.cluster);
+}
+
 #[test]
 fn field_round_trips_and_refuses_mismatches() {
     let spec = tiny_spec();

@@ -9,6 +9,8 @@ pub mod inject;
 
 use std::time::Instant;
 
+use rayon::prelude::*;
+
 use serde::{Deserialize, Serialize};
 
 pub use crate::field::meta::{Counts, DistillReport, Timings};
@@ -119,7 +121,11 @@ pub fn distill(
     // Loading the next view's npy files overlaps with rasterizing the current one.
     let total_views = source.views.len();
     std::thread::scope(|scope| -> Result<(), DistillError> {
-        let (tx, rx) = std::sync::mpsc::sync_channel(1);
+        // Views are rendered `at_once` at a time, in parallel, and injected in order (the
+        // result does not depend on how many are rendered together); the loader keeps the
+        // next batch coming.
+        let at_once = bound.views_at_once().max(1);
+        let (tx, rx) = std::sync::mpsc::sync_channel(at_once);
         let level = params.level;
         let views = &source.views;
         scope.spawn(move || {
@@ -129,47 +135,62 @@ pub fn distill(
                 }
             }
         });
-        for (i, _) in views.iter().enumerate() {
+        let mut done = 0;
+        while done < total_views {
             if progress.canceled() {
                 return Err(DistillError::Canceled);
             }
             let wait = Instant::now();
-            let loaded = match rx.recv() {
-                Ok(v) => v?,
-                Err(_) => return Err(DistillError::Canceled),
-            };
-            timings.load_wait += wait.elapsed().as_secs_f64();
-            if loaded.dim != dim {
-                return Err(DistillError::FeatureDim {
-                    view: loaded.name,
-                    expected: dim,
-                    found: loaded.dim,
-                });
+            let mut batch = Vec::with_capacity(at_once);
+            for _ in 0..at_once.min(total_views - done) {
+                let loaded = match rx.recv() {
+                    Ok(v) => v?,
+                    Err(_) => return Err(DistillError::Canceled),
+                };
+                if loaded.dim != dim {
+                    return Err(DistillError::FeatureDim {
+                        view: loaded.name,
+                        expected: dim,
+                        found: loaded.dim,
+                    });
+                }
+                batch.push(loaded);
             }
-            counts.masks_in_tables += loaded.feature_rows.len();
-            counts.masks_visible += loaded.masks_visible;
+            timings.load_wait += wait.elapsed().as_secs_f64();
             let render_started = Instant::now();
-            let contributions = bound
-                .contributions(&loaded.camera, &loaded.mask_ids, params.contrib)
-                .map_err(|source| DistillError::Render {
-                    view: loaded.name.clone(),
-                    source,
-                })?;
+            let rendered: Vec<_> = batch
+                .par_iter()
+                .with_max_len(1)
+                .map(|loaded| {
+                    bound
+                        .contributions(&loaded.camera, &loaded.mask_ids, params.contrib)
+                        .map_err(|source| DistillError::Render {
+                            view: loaded.name.clone(),
+                            source,
+                        })
+                })
+                .collect();
             timings.render_inject += render_started.elapsed().as_secs_f64();
-            injection
-                .add_view(
-                    i as u32,
-                    contributions,
-                    &loaded.features,
-                    &loaded.feature_rows,
-                    dim,
-                    params,
-                )
-                .map_err(|source| DistillError::MaskTable {
-                    view: loaded.name.clone(),
-                    source,
-                })?;
-            progress.view_done(i + 1, total_views, &loaded.name);
+            for (loaded, contributions) in batch.into_iter().zip(rendered) {
+                let contributions = contributions?;
+                counts.masks_in_tables += loaded.feature_rows.len();
+                counts.masks_visible += loaded.masks_visible;
+                injection
+                    .add_view(
+                        done as u32,
+                        contributions,
+                        &loaded.features,
+                        &loaded.feature_rows,
+                        dim,
+                        params,
+                    )
+                    .map_err(|source| DistillError::MaskTable {
+                        view: loaded.name.clone(),
+                        source,
+                    })?;
+                done += 1;
+                progress.view_done(done, total_views, &loaded.name);
+            }
         }
         Ok(())
     })?;

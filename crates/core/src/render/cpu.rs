@@ -182,11 +182,11 @@ impl PreparedView {
             start = end;
         }
         self.grid = grid;
-        self.splats.clear();
-        self.splats
-            .par_extend(keys.par_iter().with_min_len(4096).map(|&k| at(k).0));
-        sorted_reach.clear();
-        sorted_reach.par_extend(keys.par_iter().with_min_len(4096).map(|&k| at(k).1));
+        // One gather for both: each key's (splat, reach) is one random read, not two.
+        keys.par_iter()
+            .with_min_len(4096)
+            .map(|&k| *at(k))
+            .unzip_into_vecs(&mut self.splats, sorted_reach);
         self.bin(grid, sorted_reach);
     }
 
@@ -338,7 +338,7 @@ fn depth_sort(keys: &mut Vec<u64>, tmp: &mut Vec<u64>) {
 ///
 /// The power is −q/2 with q = dᵀQd, Q = (a b; b c) the f32 conic taken as exact reals. Where
 /// q > L the f32 evaluation (rounded offsets, products and sums: a few ulp of
-/// S = ½(a·dx² + c·dy²) + |b·dx·dy| ≤ κ·q/2, κ = (1 + r)/(1 − r), r = |b|/√(ac)) is still below
+/// S = ½(a·dx² + c·dy²) + |b·dx·dy| ≤ κ·q/2, κ = (1 + r)/(1 − r) ≤ 4ac/det, r = |b|/√(ac)) is still below
 /// the cut-off −K once L = 2K·(1 + 64·ε·κ). The set q ≤ L lies within |dx| ≤ √(L·(Q⁻¹)ₓₓ),
 /// |dy| ≤ √(L·(Q⁻¹)ᵧᵧ), padded here by 1e-6 relative and 1e-3 pixel. Where the bound would be
 /// loose (κ > 10⁴: nearly degenerate conic) or meaningless (no negative cut-off, non-finite
@@ -361,14 +361,16 @@ pub fn reach(splat: &Splat, grid: &TileGrid) -> PixelRect {
     if !(det > 0.0) {
         return full;
     }
-    let r = b.abs() / (a * c).sqrt();
-    let kappa = (1.0 + r) / (1.0 - r);
+    let inv_det = 1.0 / det;
+    // κ = (1 + r)/(1 − r) = (1 + r)²/(1 − r²) ≤ 4ac/det (r < 1): the larger value serves as κ,
+    // which only widens the bound, for one division instead of a square root and two.
+    let kappa = 4.0 * a * c * inv_det;
     if !(kappa <= 1e4) {
         return full;
     }
     let level = -2.0 * cutoff * (1.0 + 64.0 * f64::from(f32::EPSILON) * kappa);
-    let hx = (level * c / det).sqrt() * (1.0 + 1e-6) + 1e-3;
-    let hy = (level * a / det).sqrt() * (1.0 + 1e-6) + 1e-3;
+    let hx = (level * c * inv_det).sqrt() * (1.0 + 1e-6) + 1e-3;
+    let hy = (level * a * inv_det).sqrt() * (1.0 + 1e-6) + 1e-3;
     let (mx, my) = (f64::from(k.mean[0]), f64::from(k.mean[1]));
     let span = |lo: f64, hi: f64, full_lo: u32, full_hi: u32| -> Option<(u32, u32)> {
         if !(lo.is_finite() && hi.is_finite()) {

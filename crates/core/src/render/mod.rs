@@ -119,6 +119,13 @@ pub trait BoundScene: Send + Sync {
 
     /// [`Backend::alpha`] of the bound scene.
     fn alpha(&self, camera: &Camera, subset: Option<&[bool]>) -> Result<Vec<f32>, RenderError>;
+
+    /// How many views a caller should render at once (each on its own thread) to keep this
+    /// backend busy: the CPU rasterizer has serial steps (the depth sort, the prefix sums) that
+    /// a second view fills; a device that serializes its work wants one.
+    fn views_at_once(&self) -> usize {
+        1
+    }
 }
 
 /// The default binding: every view through the backend's own per-call methods.
@@ -204,6 +211,9 @@ impl BoundScene for CpuScene<'_> {
         Ok(with_keep(subset, |keep| {
             self.with_view(camera, keep, cpu::alpha_image)
         }))
+    }
+    fn views_at_once(&self) -> usize {
+        2
     }
 }
 

@@ -283,8 +283,12 @@ impl Backend for OneViewAtATime {
 #[test]
 fn views_rendered_together_give_the_field_of_views_rendered_one_by_one() {
     let (_d, source, g, _) = toy(&tiny_spec());
-    assert!(CpuBackend.bind(&g).unwrap().views_at_once() > 1);
-    assert_eq!(OneViewAtATime.bind(&g).unwrap().views_at_once(), 1);
+    let pixels = source.views[0].load(0).unwrap().mask_ids.len();
+    assert!(CpuBackend.bind(&g).unwrap().views_at_once(pixels) > 1);
+    assert_eq!(OneViewAtATime.bind(&g).unwrap().views_at_once(pixels), 1);
+    // Large views keep the cores busy one at a time.
+    let large = lightsplat_core::render::TWO_VIEWS_UP_TO_PIXELS + 1;
+    assert_eq!(CpuBackend.bind(&g).unwrap().views_at_once(large), 1);
     let (together, report) =
         distill::distill(&source, &g, &CpuBackend, &params(), &Silent).unwrap();
     let (one_by_one, report_one) =

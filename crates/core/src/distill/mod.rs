@@ -18,7 +18,7 @@ pub use crate::params::{Ablation, DistillOverrides, DistillParams, Preset, Thres
 
 use crate::field::{Field, MaskProvenance, NO_CLUSTER};
 use crate::render::{Backend, RenderError};
-use crate::scene::{Gaussians, SceneError, SceneSource};
+use crate::scene::{Gaussians, LoadedView, SceneError, SceneSource};
 use inject::{Injection, UNASSIGNED};
 
 #[derive(Debug, thiserror::Error)]
@@ -121,11 +121,10 @@ pub fn distill(
     // Loading the next view's npy files overlaps with rasterizing the current one.
     let total_views = source.views.len();
     std::thread::scope(|scope| -> Result<(), DistillError> {
-        // Views are rendered `at_once` at a time, in parallel, and injected in order (the
-        // result does not depend on how many are rendered together); the loader keeps the
-        // next batch coming.
-        let at_once = bound.views_at_once().max(1);
-        let (tx, rx) = std::sync::mpsc::sync_channel(at_once);
+        // Views are rendered as many at a time as the bound scene asks for views of their
+        // size, in parallel, and injected in order (the result does not depend on how many are
+        // rendered together).
+        let (tx, rx) = std::sync::mpsc::sync_channel(1);
         let level = params.level;
         let views = &source.views;
         scope.spawn(move || {
@@ -141,8 +140,12 @@ pub fn distill(
                 return Err(DistillError::Canceled);
             }
             let wait = Instant::now();
-            let mut batch = Vec::with_capacity(at_once);
-            for _ in 0..at_once.min(total_views - done) {
+            let mut batch = Vec::with_capacity(2);
+            while done + batch.len() < total_views
+                && batch.first().is_none_or(|first: &LoadedView| {
+                    batch.len() < bound.views_at_once(first.mask_ids.len())
+                })
+            {
                 let loaded = match rx.recv() {
                     Ok(v) => v?,
                     Err(_) => return Err(DistillError::Canceled),

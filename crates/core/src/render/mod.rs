@@ -120,10 +120,11 @@ pub trait BoundScene: Send + Sync {
     /// [`Backend::alpha`] of the bound scene.
     fn alpha(&self, camera: &Camera, subset: Option<&[bool]>) -> Result<Vec<f32>, RenderError>;
 
-    /// How many views a caller should render at once (each on its own thread) to keep this
-    /// backend busy: the CPU rasterizer has serial steps (the depth sort, the prefix sums) that
-    /// a second view fills; a device that serializes its work wants one.
-    fn views_at_once(&self) -> usize {
+    /// How many views of `pixels` pixels each a caller should render at once (each on its own
+    /// thread) to keep this backend busy: the CPU rasterizer has serial steps (the depth sort,
+    /// the prefix sums) that a second small view fills; a device that serializes its work
+    /// wants one.
+    fn views_at_once(&self, _pixels: usize) -> usize {
         1
     }
 }
@@ -212,10 +213,21 @@ impl BoundScene for CpuScene<'_> {
             self.with_view(camera, keep, cpu::alpha_image)
         }))
     }
-    fn views_at_once(&self) -> usize {
-        2
+    /// Two views up to [`TWO_VIEWS_UP_TO_PIXELS`], one above: a large view keeps both cores busy
+    /// on its own, and two of them at once only double the buffers.
+    fn views_at_once(&self, pixels: usize) -> usize {
+        if pixels <= TWO_VIEWS_UP_TO_PIXELS {
+            2
+        } else {
+            1
+        }
     }
 }
+
+/// The largest views the CPU renders two at a time during a distillation (the lerf preset's
+/// 986×730 is below, the large preset's 1280×960 above). Measured: at 640×480 two at once are
+/// faster; at 4000×3000 they were slower (9.0 s against 7.4 s) and doubled the peak RSS.
+pub const TWO_VIEWS_UP_TO_PIXELS: usize = 1 << 20;
 
 /// Largest image the renderer accepts (per side); larger sizes are almost certainly bad input.
 pub const MAX_IMAGE_SIDE: u32 = 16384;

@@ -5,7 +5,8 @@
 #   scripts/install-system-packages.sh build     # building and testing: python3 + pip + venv (fetching ONNX Runtime, CLIP),
 #                                                # ca-certificates, Mesa >= 25 lavapipe (software Vulkan),
 #                                                # Node + npm (the web viewer), Chromium + chromedriver (its tests),
-#                                                # strace (the durability test)
+#                                                # strace (the durability test), nats-server (the
+#                                                # distributed mode's integration tests: JetStream)
 #   scripts/install-system-packages.sh runtime   # running the server image: ca-certificates, curl (health
 #                                                # check), Mesa >= 25 lavapipe for hosts without a GPU
 # Mesa comes from bookworm-backports: bookworm's Mesa 22.3 silently truncates shader loops after
@@ -28,6 +29,8 @@ case "$role" in
     have_cmd chromedriver || need+=(chromium-driver)
     # The durability test traces the server's fsyncs and renames.
     have_cmd strace || need+=(strace)
+    # The distributed mode (serve --nats) is tested against a real JetStream server.
+    have_cmd nats-server || need+=(nats-server)
     ;;
   runtime)
     [ -e /etc/ssl/certs/ca-certificates.crt ] || need+=(ca-certificates)

@@ -35,17 +35,23 @@ fn queue_demo(server: &Server) -> Result<()> {
         .encoder()
         .map_err(|e| anyhow!("--demo needs the text encoder: {e}"))?
         .clone();
-    let dir = service.store.staging_dir().join("demo-scene");
+    let dir = service.store().staging_dir().join("demo-scene");
     let spec = super::synth::demo_spec(encoder.dim(), super::synth::DEMO_SEED);
     let summary = synth::generate(&dir, &spec, encoder.as_ref(), &|_, _, _| {})?;
-    service
-        .submit_directory(
-            DEMO_ID,
-            &dir,
-            "demo (synthetic tiny room)".into(),
-            super::synth::demo_params(),
-        )
-        .map_err(|e| anyhow!("queueing the demo scene: {e}"))?;
+    match service.submit_directory(
+        DEMO_ID,
+        &dir,
+        "demo (synthetic tiny room)".into(),
+        super::synth::demo_params(),
+    ) {
+        Ok(_) => {}
+        // A replica beside this one (distributed mode) queued it first.
+        Err(lightsplat_server::ApiError::Conflict(_)) => {
+            tracing::info!("demo scene queued by another replica");
+            return Ok(());
+        }
+        Err(e) => return Err(anyhow!("queueing the demo scene: {e}")),
+    }
     tracing::info!(
         "demo scene queued: {} Gaussians, {} objects of {} classes",
         summary.gaussians,

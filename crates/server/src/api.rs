@@ -165,6 +165,21 @@ pub fn router(state: Arc<AppState>) -> Router {
         .with_state(state)
 }
 
+/// A distributed-mode worker's routes: health, readiness and metrics; everything else is an
+/// api replica's (404 here).
+pub fn worker_router(state: Arc<AppState>) -> Router {
+    let protected = Router::new()
+        .route("/metrics", get(metrics))
+        .route_layer(middleware::from_fn_with_state(state.clone(), require_key));
+    Router::new()
+        .route("/healthz", get(healthz))
+        .route("/readyz", get(readyz))
+        .merge(protected)
+        .fallback(no_route)
+        .method_not_allowed_fallback(method_not_allowed)
+        .with_state(state)
+}
+
 /// Whether `headers` carry the server's key (always true on a server without one).
 fn has_key(st: &AppState, headers: &HeaderMap) -> bool {
     carries_key(st.api_key.as_deref(), headers)
@@ -234,7 +249,7 @@ async fn readyz(State(st): St, headers: HeaderMap) -> Result<Json<serde_json::Va
                 "error": "the text encoder did not open; the cause is in the server log and in /readyz with the API key",
             }),
         },
-        "queue": {"waiting": s.queue.len(), "capacity": s.queue.capacity()},
+        "queue": {"waiting": s.queue_depth().0, "capacity": s.queue_depth().1},
     })))
 }
 
@@ -242,9 +257,10 @@ async fn metrics(State(st): St) -> Response {
     let s = &st.service;
     let (by_state, bytes, gaussians) = s.census();
     let by_state: Vec<(&'static str, usize)> = by_state.into_iter().collect();
+    let (queue_depth, queue_capacity) = s.queue_depth();
     let body = s.metrics.render(&Snapshot {
-        queue_depth: s.queue.len(),
-        queue_capacity: s.queue.capacity(),
+        queue_depth,
+        queue_capacity,
         scenes_by_state: &by_state,
         resident_bytes: bytes,
         resident_gaussians: gaussians,
@@ -904,7 +920,7 @@ async fn staged_file(
     let _permit = heavy_permit(st).await?;
     let path: PathBuf = st
         .service
-        .store
+        .store()
         .staging_dir()
         .join(format!("{}.out.ply", store::new_id()));
     let job_path = path.clone();

@@ -280,8 +280,8 @@ impl Service {
     ) -> Result<(EditRecord, Option<String>), ApiError> {
         let resident = self.resident(id)?;
         let eid = store::new_id();
-        let dir = edit_dir(&self.store, id, &eid);
-        let tmp = self.store.staging_dir().join(format!("edit-{eid}"));
+        let dir = edit_dir(self.store(), id, &eid);
+        let tmp = self.store().staging_dir().join(format!("edit-{eid}"));
         std::fs::create_dir_all(&tmp)
             .map_err(|e| ApiError::Internal(format!("staging an edit: {e}")))?;
         let result = (|| {
@@ -343,7 +343,7 @@ impl Service {
     pub fn delete_edit(&self, id: &str, eid: &str) -> Result<(), ApiError> {
         self.edits.get(id, eid)?;
         self.edits.remove(id, eid);
-        let dir = edit_dir(&self.store, id, eid);
+        let dir = edit_dir(self.store(), id, eid);
         std::fs::remove_dir_all(&dir)
             .map_err(|e| ApiError::Internal(format!("removing the edit: {e}")))
     }

@@ -73,6 +73,10 @@ pub enum ApiError {
     EncoderUnavailable(String),
     #[error("the server is shutting down")]
     ShuttingDown,
+    /// The shared store (NATS, in the distributed mode) cannot be reached: writes are refused,
+    /// resident scenes keep answering.
+    #[error("{0}; retry later")]
+    StoreUnavailable(String),
     /// A bug or an unexpected I/O failure on the server's side.
     #[error("internal error: {0}")]
     Internal(String),
@@ -113,9 +117,9 @@ impl ApiError {
             ApiError::QueueFull { .. } | ApiError::Busy { .. } | ApiError::StagingFull { .. } => {
                 StatusCode::TOO_MANY_REQUESTS
             }
-            ApiError::EncoderUnavailable(_) | ApiError::ShuttingDown => {
-                StatusCode::SERVICE_UNAVAILABLE
-            }
+            ApiError::EncoderUnavailable(_)
+            | ApiError::ShuttingDown
+            | ApiError::StoreUnavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
             ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
             ApiError::Http { status, .. } => *status,
         }
@@ -146,6 +150,7 @@ impl ApiError {
             ApiError::StagingFull { .. } => "staging_full",
             ApiError::EncoderUnavailable(_) => "encoder_unavailable",
             ApiError::ShuttingDown => "shutting_down",
+            ApiError::StoreUnavailable(_) => "store_unavailable",
             ApiError::Internal(_) => "internal",
             ApiError::Http { .. } => "http_error",
         }
@@ -173,6 +178,11 @@ impl IntoResponse for ApiError {
                     response.headers_mut().insert(header::RETRY_AFTER, v);
                 }
             }
+            ApiError::StoreUnavailable(_) => {
+                response
+                    .headers_mut()
+                    .insert(header::RETRY_AFTER, HeaderValue::from_static("5"));
+            }
             ApiError::Unauthorized => {
                 response
                     .headers_mut()
@@ -194,6 +204,26 @@ impl ApiError {
     /// names the files relative to the upload, never by server-side paths.
     pub fn unusable_scene_message(message: String) -> Self {
         ApiError::BadArchive(format!("the archive's scene is not usable: {message}"))
+    }
+}
+
+impl From<crate::backing::BackingError> for ApiError {
+    fn from(e: crate::backing::BackingError) -> Self {
+        use crate::backing::BackingError;
+        match e {
+            BackingError::Unavailable(m) => {
+                ApiError::StoreUnavailable(format!("the shared store is unavailable: {m}"))
+            }
+            BackingError::Conflict => ApiError::Conflict(
+                "the scene changed meanwhile (another replica or worker wrote it); read it again"
+                    .into(),
+            ),
+            BackingError::QueueFull => ApiError::QueueFull {
+                capacity: 0,
+                retry_after_s: 5,
+            },
+            BackingError::Io(e) => ApiError::Internal(format!("storage: {e}")),
+        }
     }
 }
 

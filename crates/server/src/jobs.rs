@@ -184,22 +184,64 @@ impl Progress for JobProgress {
     }
 }
 
+/// A job a worker holds: the in-memory queue's id, or a JetStream message to acknowledge.
+pub trait JobTicket: Send + Sync {
+    /// The scene.
+    fn id(&self) -> &str;
+    /// How many times this job was handed out, this time included (1 the first time).
+    fn delivery(&self) -> u32;
+    /// Tells the queue the job is still being worked on (a shared queue hands out again a job
+    /// whose worker went quiet).
+    fn keep_alive(&self);
+    /// The job is over, whatever its outcome: never hand it out again.
+    fn done(self: Box<Self>);
+    /// The job was interrupted (shutdown): hand it out again.
+    fn retry(self: Box<Self>);
+}
+
+/// Where workers take jobs from.
+pub trait JobSource: Send + Sync {
+    /// Blocks until a job is available; `None` once closed.
+    fn next_job(&self) -> Option<Box<dyn JobTicket>>;
+}
+
+impl JobSource for JobQueue {
+    fn next_job(&self) -> Option<Box<dyn JobTicket>> {
+        self.pop()
+            .map(|id| Box::new(crate::backing::LocalTicket(id)) as Box<dyn JobTicket>)
+    }
+}
+
+/// How a job ended for its queue.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JobEnd {
+    /// Over (ready, failed, canceled, deleted): acknowledged.
+    Done,
+    /// Interrupted by shutdown: handed out again.
+    Retry,
+    /// Another worker holds the job now (it was handed out again while this one ran): this
+    /// worker neither acknowledges nor returns it.
+    Superseded,
+}
+
 /// What runs a job: the service. `run_job` records the job's outcome itself; `job_panicked` is
 /// told when `run_job` panicked instead.
 pub trait JobRunner {
     fn runner_name(&self) -> String;
-    fn run_job(&self, id: &str);
+    fn run_job(&self, ticket: &dyn JobTicket) -> JobEnd;
     fn job_panicked(&self, id: &str, message: String);
 }
 
-/// A worker: takes jobs until the queue closes. Each job runs inside `catch_unwind`, so a
+/// A worker: takes jobs until the source closes. Each job runs inside `catch_unwind`, so a
 /// panic becomes the scene's error.
-pub fn worker_loop(queue: &JobQueue, runner: &(impl JobRunner + ?Sized), worker: usize) {
+pub fn worker_loop(jobs: &dyn JobSource, runner: &(impl JobRunner + ?Sized), worker: usize) {
     tracing::info!("worker {worker} started (backend {})", runner.runner_name());
-    while let Some(id) = queue.pop() {
-        let outcome =
-            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| runner.run_job(&id)));
-        if let Err(panic) = outcome {
+    while let Some(ticket) = jobs.next_job() {
+        let id = ticket.id().to_string();
+        let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            runner.run_job(ticket.as_ref())
+        }));
+        let end = outcome.unwrap_or_else(|panic| {
             let message = panic
                 .downcast_ref::<&str>()
                 .map(|s| s.to_string())
@@ -207,6 +249,12 @@ pub fn worker_loop(queue: &JobQueue, runner: &(impl JobRunner + ?Sized), worker:
                 .unwrap_or_else(|| "unknown panic".into());
             tracing::error!("job {id} panicked: {message}");
             runner.job_panicked(&id, message);
+            JobEnd::Done
+        });
+        match end {
+            JobEnd::Done => ticket.done(),
+            JobEnd::Retry => ticket.retry(),
+            JobEnd::Superseded => drop(ticket),
         }
     }
     tracing::info!("worker {worker} stopped");
@@ -225,11 +273,13 @@ mod tests {
         fn runner_name(&self) -> String {
             "test".into()
         }
-        fn run_job(&self, id: &str) {
+        fn run_job(&self, ticket: &dyn JobTicket) -> JobEnd {
+            let id = ticket.id();
             if id == "boom" {
                 panic!("exploded on purpose");
             }
             self.ran.lock().push(id.to_string());
+            JobEnd::Done
         }
         fn job_panicked(&self, id: &str, message: String) {
             self.panicked.lock().push((id.to_string(), message));

@@ -9,12 +9,14 @@
 
 pub mod api;
 pub mod archive;
+pub mod backing;
 pub mod edits;
 pub mod envelope;
 pub mod error;
 pub mod jobs;
 pub mod listen;
 pub mod metrics;
+pub mod nats;
 pub mod service;
 pub mod store;
 pub mod web;
@@ -150,6 +152,49 @@ pub struct ServeConfig {
     pub shutdown_grace_s: u64,
     #[cfg_attr(feature = "clap", command(flatten))]
     pub backend: BackendOption,
+    /// Most bytes the ready scenes' fields may hold in memory together; past it the least
+    /// recently queried are dropped and reloaded on their next query (0: no limit; the
+    /// distributed mode's api replicas want one).
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, env = "LIGHTSPLAT_RESIDENT_BUDGET", default_value_t = 0)
+    )]
+    pub resident_budget: usize,
+    /// Distributed mode: the NATS server (JetStream enabled) that holds the records, the
+    /// scenes and the job queue, shared by every replica and worker (`nats://host:4222`).
+    /// Without it, one process with its data directory.
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, env = "LIGHTSPLAT_NATS", value_name = "URL")
+    )]
+    pub nats: Option<String>,
+    /// Distributed mode: what this process does. `api` accepts uploads and answers queries,
+    /// `worker` distills jobs (serving only /healthz, /readyz and /metrics), `all` both.
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, env = "LIGHTSPLAT_ROLE", value_enum, default_value_t = Role::All)
+    )]
+    pub role: Role,
+    /// Distributed mode: prefix of the JetStream stream, KV and object store names, so that
+    /// several deployments can share one NATS server.
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, env = "LIGHTSPLAT_BUCKET_PREFIX", default_value = "lightsplat")
+    )]
+    pub bucket_prefix: String,
+    /// Distributed mode: seconds without a heartbeat after which a running job is handed to
+    /// another worker (its worker is presumed dead).
+    #[cfg_attr(
+        feature = "clap",
+        arg(long = "ack-wait", env = "LIGHTSPLAT_ACK_WAIT", default_value_t = 30)
+    )]
+    pub ack_wait_s: u64,
+    /// Distributed mode: a job started this many times without finishing fails.
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, env = "LIGHTSPLAT_MAX_ATTEMPTS", default_value_t = 3)
+    )]
+    pub max_attempts: u32,
     /// Testing knob: milliseconds each job waits before it starts.
     #[cfg_attr(
         feature = "clap",
@@ -183,8 +228,35 @@ impl Default for ServeConfig {
             max_connections: 512,
             shutdown_grace_s: 10,
             backend: BackendOption::default(),
+            resident_budget: 0,
+            nats: None,
+            role: Role::All,
+            bucket_prefix: "lightsplat".into(),
+            ack_wait_s: 30,
+            max_attempts: 3,
             job_delay_ms: 0,
         }
+    }
+}
+
+/// What a process of the distributed mode does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+pub enum Role {
+    /// Accepts uploads, answers status and queries; runs no jobs.
+    Api,
+    /// Runs jobs; its HTTP port answers only /healthz, /readyz and /metrics.
+    Worker,
+    /// Both.
+    All,
+}
+
+impl Role {
+    pub fn serves_api(self) -> bool {
+        matches!(self, Role::Api | Role::All)
+    }
+    pub fn runs_jobs(self) -> bool {
+        matches!(self, Role::Worker | Role::All)
     }
 }
 
@@ -286,26 +358,49 @@ impl Server {
             }
             Err(e) => tracing::warn!("text queries disabled: {e}"),
         }
+        if config.nats.is_none() && config.role != Role::All {
+            bail!(
+                "--role {:?} needs --nats URL (without it, one process does everything)",
+                config.role
+            );
+        }
         let backend = lightsplat_gpu::open_backend(config.backend.choice)
             .context("opening the render backend")?;
-        let service = Service::open(
-            ServiceConfig {
-                data: config.data.clone(),
-                queue_capacity: config.queue,
-                archive_limits: archive::ArchiveLimits {
-                    max_entries: config.max_entries,
-                    max_unpacked_bytes: config.max_unpacked,
-                },
-                max_staging: config
-                    .max_staging
-                    .unwrap_or(config.max_upload.saturating_add(config.max_unpacked)),
-                job_delay: Duration::from_millis(config.job_delay_ms),
-                max_view_pixels: config.max_view_pixels,
+        let service_config = ServiceConfig {
+            data: config.data.clone(),
+            queue_capacity: config.queue,
+            archive_limits: archive::ArchiveLimits {
+                max_entries: config.max_entries,
+                max_unpacked_bytes: config.max_unpacked,
             },
-            encoders,
-            backend,
-        )
-        .with_context(|| format!("opening the data directory {}", config.data.display()))?;
+            max_staging: config
+                .max_staging
+                .unwrap_or(config.max_upload.saturating_add(config.max_unpacked)),
+            job_delay: Duration::from_millis(config.job_delay_ms),
+            max_view_pixels: config.max_view_pixels,
+            resident_budget: config.resident_budget,
+            max_attempts: config.max_attempts.max(1),
+            // Four heartbeats per ack wait: one lost beat is no redelivery.
+            heartbeat: Duration::from_millis((config.ack_wait_s.max(1) * 1000) / 4),
+        };
+        let service = match &config.nats {
+            None => Service::open(service_config, encoders, backend)
+                .with_context(|| format!("opening the data directory {}", config.data.display()))?,
+            Some(url) => {
+                let backing = nats::NatsBacking::connect(&nats::NatsConfig {
+                    url: url.clone(),
+                    prefix: config.bucket_prefix.clone(),
+                    cache: config.data.clone(),
+                    queue_capacity: config.queue,
+                    ack_wait: Duration::from_secs(config.ack_wait_s.max(1)),
+                    takes_jobs: config.role.runs_jobs(),
+                    archive_limits: service_config.archive_limits,
+                })
+                .with_context(|| format!("connecting to NATS at {url}"))?;
+                Service::open_on(service_config, encoders, backend, backing)
+                    .with_context(|| format!("reading the scenes from NATS at {url}"))?
+            }
+        };
         Ok(Server {
             config,
             service,
@@ -325,12 +420,17 @@ impl Server {
             service,
             api_key,
         } = self;
-        let workers: Vec<_> = (0..config.workers)
+        let threads = if config.role.runs_jobs() {
+            config.workers
+        } else {
+            0
+        };
+        let workers: Vec<_> = (0..threads)
             .map(|i| {
                 let s = service.clone();
                 std::thread::Builder::new()
                     .name(format!("lightsplat-worker-{i}"))
-                    .spawn(move || jobs::worker_loop(&s.queue, s.as_ref(), i))
+                    .spawn(move || jobs::worker_loop(s.backing.jobs(), s.as_ref(), i))
             })
             .collect::<std::io::Result<_>>()
             .context("starting worker threads")?;
@@ -351,7 +451,12 @@ impl Server {
                 .await
                 .with_context(|| format!("binding {}", config.addr))?;
             let addr: SocketAddr = listener.local_addr()?;
-            let mut app = api::router(state)
+            let routes = if config.role.serves_api() {
+                api::router(state)
+            } else {
+                api::worker_router(state)
+            };
+            let mut app = routes
                 .layer(tower_http::trace::TraceLayer::new_for_http())
                 .layer(tower_http::timeout::TimeoutLayer::with_status_code(
                     axum::http::StatusCode::REQUEST_TIMEOUT,
@@ -369,9 +474,9 @@ impl Server {
                 let _ = out.flush();
             }
             tracing::info!(
-                "serving on http://{addr}: data {}, {} worker(s), queue {}, backend {}",
-                config.data.display(),
-                config.workers,
+                "serving on http://{addr}: {}, role {:?}, {threads} worker(s), queue {}, backend {}",
+                service.backing.describe(),
+                config.role,
                 config.queue,
                 service.backend_name()
             );
@@ -387,7 +492,7 @@ impl Server {
                     "shutting down: running jobs stop at their next view and stay queued"
                 );
                 shutdown_service.shutdown.store(true, Ordering::SeqCst);
-                shutdown_service.queue.close();
+                shutdown_service.close_queue();
             })
             .await;
             anyhow::Ok(())
@@ -396,7 +501,7 @@ impl Server {
         // grace; the runtime is not waited on beyond it.
         runtime.shutdown_timeout(Duration::from_secs(config.shutdown_grace_s));
         service.shutdown.store(true, Ordering::SeqCst);
-        service.queue.close();
+        service.close_queue();
         for w in workers {
             let _ = w.join();
         }

@@ -77,6 +77,12 @@ pub struct Metrics {
     finished: Mutex<Vec<(&'static str, u64)>>,
     pub uploads_accepted: AtomicU64,
     pub uploads_refused: AtomicU64,
+    /// Fields loaded into memory on a query (a shared store's scenes; those dropped for the
+    /// resident budget and asked for again).
+    pub field_loads: AtomicU64,
+    pub field_load: Histogram,
+    /// Fields dropped from memory for the resident budget.
+    pub field_evictions: AtomicU64,
 }
 
 impl Default for Metrics {
@@ -88,6 +94,9 @@ impl Default for Metrics {
             finished: Mutex::new(Vec::new()),
             uploads_accepted: AtomicU64::new(0),
             uploads_refused: AtomicU64::new(0),
+            field_loads: AtomicU64::new(0),
+            field_load: Histogram::new(JOB_BOUNDS),
+            field_evictions: AtomicU64::new(0),
         }
     }
 }
@@ -111,6 +120,15 @@ impl Metrics {
             Some((_, n)) => *n += 1,
             None => f.push((state, 1)),
         }
+    }
+
+    pub fn field_loaded(&self, seconds: f64) {
+        self.field_loads.fetch_add(1, Ordering::Relaxed);
+        self.field_load.observe(seconds);
+    }
+
+    pub fn field_evicted(&self) {
+        self.field_evictions.fetch_add(1, Ordering::Relaxed);
     }
 
     /// Jobs that ended with `outcome` (ready, failed, canceled) since start.
@@ -182,6 +200,11 @@ impl Metrics {
             "lightsplat_uploads_total{{result=\"refused\"}} {}",
             self.uploads_refused.load(Ordering::Relaxed)
         );
+        let _ = writeln!(out, "# HELP lightsplat_field_loads_total Fields loaded into memory on a query (first use, or after being dropped for the resident budget).\n# TYPE lightsplat_field_loads_total counter\nlightsplat_field_loads_total {}", self.field_loads.load(Ordering::Relaxed));
+        let _ = writeln!(out, "# HELP lightsplat_field_evictions_total Fields dropped from memory for the resident budget.\n# TYPE lightsplat_field_evictions_total counter\nlightsplat_field_evictions_total {}", self.field_evictions.load(Ordering::Relaxed));
+        let _ = writeln!(out, "# HELP lightsplat_field_load_seconds Time to load a field on a query (download included).\n# TYPE lightsplat_field_load_seconds histogram");
+        self.field_load
+            .render(&mut out, "lightsplat_field_load_seconds", "");
         let _ = writeln!(out, "# HELP lightsplat_job_seconds Distillation job wall time.\n# TYPE lightsplat_job_seconds histogram");
         self.job.render(&mut out, "lightsplat_job_seconds", "");
         let _ = writeln!(out, "# HELP lightsplat_query_seconds Query latency inside the server (encode + select + format).\n# TYPE lightsplat_query_seconds histogram");

@@ -23,8 +23,9 @@ use lightsplat_core::scene::{
 use lightsplat_text::TextEncoder;
 
 use crate::archive::{self, ArchiveLimits};
+use crate::backing::{Backing, BackingError, RecordSink, Revision};
 use crate::error::ApiError;
-use crate::jobs::{JobProgress, JobQueue, JobRunner, LiveProgress};
+use crate::jobs::{JobEnd, JobProgress, JobRunner, JobTicket, LiveProgress};
 use crate::metrics::Metrics;
 use crate::store::{self, JobErrorCode, JobFailure, JobStage, JobState, SceneRecord, Store};
 
@@ -39,6 +40,36 @@ pub struct ServiceConfig {
     pub job_delay: Duration,
     /// Largest mask map (width × height) an uploaded view may have.
     pub max_view_pixels: u64,
+    /// Most bytes the resident fields may hold together before the least recently used are
+    /// dropped (reloaded from the store on their next query); 0: no limit (every ready scene
+    /// stays resident, the embedded mode's default).
+    pub resident_budget: usize,
+    /// Shared backings: a job started this many times without finishing (its workers died)
+    /// fails instead of being tried again.
+    pub max_attempts: u32,
+    /// Shared backings: how often a running job writes its progress and tells the queue it is
+    /// alive.
+    pub heartbeat: Duration,
+}
+
+impl ServiceConfig {
+    /// The embedded defaults for a data directory (tests, the CLI's demo).
+    pub fn local(data: PathBuf) -> Self {
+        ServiceConfig {
+            data,
+            queue_capacity: 16,
+            archive_limits: ArchiveLimits {
+                max_entries: 200_000,
+                max_unpacked_bytes: 32 << 30,
+            },
+            max_staging: 40 << 30,
+            job_delay: Duration::ZERO,
+            max_view_pixels: 1 << 24,
+            resident_budget: 0,
+            max_attempts: 3,
+            heartbeat: Duration::from_secs(5),
+        }
+    }
 }
 
 /// What a ready scene keeps in memory: the u16 field and cluster table always; the Gaussians'
@@ -144,11 +175,25 @@ impl Resident {
 
 struct Entry {
     record: SceneRecord,
+    /// The record's revision in the backing (what a write says it read).
+    revision: Revision,
     cancel: Arc<AtomicBool>,
     live: Arc<Mutex<LiveProgress>>,
     resident: Option<Arc<Resident>>,
     /// Serializes this scene's record writes (held while writing, never with the map lock).
     persist: Arc<Mutex<()>>,
+    /// Serializes loading the field of a ready scene that is not resident.
+    loading: Arc<Mutex<()>>,
+    /// When a query last used the resident field (for dropping the least recently used).
+    last_used: Arc<std::sync::atomic::AtomicU64>,
+    /// The attempt of this scene's job that runs in this process, if one does.
+    running_here: Option<u32>,
+}
+
+/// A monotonic tick for "last used" (nanoseconds since the process started).
+fn tick() -> u64 {
+    static START: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+    START.get_or_init(Instant::now).elapsed().as_nanos() as u64
 }
 
 /// A text encoder the server holds, under the name queries use (`model=NAME`).
@@ -201,10 +246,10 @@ pub enum QueryInput {
 }
 
 pub struct Service {
-    pub store: Store,
+    /// Where records, inputs and fields are kept, and the job queue.
+    pub backing: Arc<dyn Backing>,
     /// Kept edits (derived scenes) of the ready scenes.
     pub edits: crate::edits::EditStore,
-    pub queue: JobQueue,
     pub metrics: Metrics,
     scenes: RwLock<HashMap<String, Entry>>,
     /// The text encoders, the first the default; or why there are none.
@@ -243,7 +288,24 @@ fn internal(what: &str, e: impl std::fmt::Display) -> ApiError {
 enum JobError {
     /// Canceled, deleted, or interrupted by shutdown.
     Stopped,
+    /// The shared store could not be reached: the job is handed out again later.
+    Unavailable(String),
     Failed(JobFailure),
+}
+
+/// What [`Service::start_job`] found.
+enum StartJob {
+    Started {
+        params: DistillParams,
+        cancel: Arc<AtomicBool>,
+        live: Arc<Mutex<LiveProgress>>,
+        /// The record's attempt count with this start.
+        attempt: u32,
+    },
+    /// Deleted, canceled or over: nothing to run.
+    Skip,
+    /// The store cannot be reached: hand the job out again later.
+    Retry,
 }
 
 impl From<DistillError> for JobError {
@@ -256,17 +318,31 @@ impl From<DistillError> for JobError {
 }
 
 impl Service {
-    /// Opens the data directory: ready scenes are loaded into memory, jobs that were queued or
-    /// running when the server stopped are queued again.
+    /// A service over the data directory `config.data` (the embedded mode).
     pub fn open(
         config: ServiceConfig,
         encoders: Result<Vec<NamedEncoder>, String>,
         backend: Arc<dyn Backend>,
     ) -> std::io::Result<Arc<Service>> {
-        let store = Store::open(&config.data)?;
+        let backing = crate::backing::LocalBacking::open(&config.data, config.queue_capacity)?;
+        Self::open_on(config, encoders, backend, backing).map_err(|e| match e {
+            BackingError::Io(e) => e,
+            e => std::io::Error::other(e.to_string()),
+        })
+    }
+
+    /// Opens the backing's scenes: with a local backing, ready scenes are loaded into memory
+    /// and jobs that were queued or running when the server stopped are queued again; with a
+    /// shared one, the records are read (fields load on first use) and the shared queue keeps
+    /// its own jobs.
+    pub fn open_on(
+        config: ServiceConfig,
+        encoders: Result<Vec<NamedEncoder>, String>,
+        backend: Arc<dyn Backend>,
+        backing: Arc<dyn Backing>,
+    ) -> Result<Arc<Service>, BackingError> {
         let service = Arc::new(Service {
             edits: crate::edits::EditStore::default(),
-            queue: JobQueue::new(config.queue_capacity),
             metrics: Metrics::default(),
             scenes: RwLock::new(HashMap::new()),
             encoders: encoders.and_then(|e| {
@@ -278,18 +354,22 @@ impl Service {
             }),
             shutdown: Arc::new(AtomicBool::new(false)),
             staging: crate::archive::StagingBudget::new(config.max_staging),
-            store,
+            backing,
             config,
             backend,
         });
         let mut requeued = 0;
-        for mut record in service.store.load_all() {
+        let shared = service.backing.shared();
+        for (mut record, mut revision) in service.backing.load_records()? {
             let mut resident = None;
             match &record.state {
-                JobState::Ready { .. } => match Field::load(&service.store.field_dir(&record.id)) {
+                // Shared: loaded on the first query, from the store.
+                JobState::Ready { .. } if shared => {}
+                JobState::Ready { .. } => match Field::load(&service.store().field_dir(&record.id))
+                {
                     Ok((field, meta)) => {
                         resident = Some(Arc::new(Resident::new(field, meta)));
-                        service.edits.load(&service.store, &record.id);
+                        service.edits.load(service.store(), &record.id);
                     }
                     Err(e) => {
                         tracing::error!("scene {}: its field does not load: {e}", record.id);
@@ -299,80 +379,162 @@ impl Service {
                                 format!("the distilled field does not load: {e}"),
                             ),
                         };
-                        service.store.save(&record)?;
+                        revision = service.backing.save_record(&record, revision)?;
                     }
                 },
-                JobState::Queued | JobState::Running { .. } => {
+                JobState::Queued | JobState::Running { .. }
+                    if service.backing.requeue_on_start() =>
+                {
                     record.state = JobState::Queued;
                     record.updated = store::now();
-                    service.store.save(&record)?;
-                    service.queue.push_acknowledged(record.id.clone());
+                    revision = service.backing.save_record(&record, revision)?;
+                    service.backing.enqueue(&record.id, true)?;
                     requeued += 1;
                 }
+                JobState::Queued | JobState::Running { .. } => {}
                 JobState::Failed { .. } | JobState::Canceled => {}
             }
-            service.insert(record, resident);
+            service.insert(record, revision, resident);
         }
         let n = service.scenes.read().len();
         tracing::info!(
-            "data directory {}: {n} scenes, {requeued} jobs requeued",
-            service.store.root.display()
+            "{}: {n} scenes, {requeued} jobs requeued",
+            service.backing.describe()
         );
+        let sink: Arc<dyn RecordSink> = service.clone();
+        service.backing.watch(Arc::downgrade(&sink));
         Ok(service)
     }
 
-    fn insert(&self, record: SceneRecord, resident: Option<Arc<Resident>>) {
+    /// The local working copy of the scenes (the data directory).
+    pub fn store(&self) -> &Store {
+        self.backing.local()
+    }
+
+    fn insert(&self, record: SceneRecord, revision: Revision, resident: Option<Arc<Resident>>) {
         self.scenes.write().insert(
             record.id.clone(),
             Entry {
                 record,
+                revision,
                 cancel: Arc::new(AtomicBool::new(false)),
                 live: Arc::new(Mutex::new(LiveProgress::default())),
                 resident,
                 persist: Arc::new(Mutex::new(())),
+                loading: Arc::new(Mutex::new(())),
+                last_used: Arc::new(std::sync::atomic::AtomicU64::new(tick())),
+                running_here: None,
             },
         );
+    }
+
+    /// Jobs waiting for a worker, and how many may wait.
+    pub fn queue_depth(&self) -> (usize, usize) {
+        (self.backing.waiting().unwrap_or(0), self.backing.capacity())
+    }
+
+    /// No worker takes another job (shutdown).
+    pub fn close_queue(&self) {
+        self.backing.close()
     }
 
     /// Changes a scene's record: the new record is written to disk first (outside the map
     /// lock, serialized per scene), then published in memory with `publish`'s other changes, so
     /// whatever a client has seen is already on disk. `false` when the scene no longer exists
     /// (nothing written). A failed write is returned, and the change is published anyway.
+    ///
+    /// With a shared backing, a write that another process's change beat (a cancel, a delete,
+    /// a second worker) is refused: the record is read again and published, the scene's job
+    /// is told to stop, and [`BackingError::Conflict`] is returned (nothing of `change` was
+    /// written).
     fn update(
         &self,
         id: &str,
         change: impl FnOnce(&mut SceneRecord),
         publish: impl FnOnce(&mut Entry),
-    ) -> std::io::Result<bool> {
+    ) -> Result<bool, BackingError> {
         let Some(persist) = self.scenes.read().get(id).map(|e| e.persist.clone()) else {
             return Ok(false);
         };
         // Every record change goes through here holding this lock: nothing can change the
         // record between the copy and the publish.
         let _writing = persist.lock();
-        let Some(mut record) = self.scenes.read().get(id).map(|e| e.record.clone()) else {
+        let Some((mut record, read)) = self
+            .scenes
+            .read()
+            .get(id)
+            .map(|e| (e.record.clone(), e.revision))
+        else {
             return Ok(false); // deleted meanwhile: its directory is gone, write nothing
         };
         change(&mut record);
         record.updated = store::now();
-        let saved = self.store.save(&record);
+        let saved = match self.backing.save_record(&record, read) {
+            Err(BackingError::Conflict) => {
+                let now = self.backing.load_record(id).ok().flatten();
+                self.apply_remote(id, now);
+                return Err(BackingError::Conflict);
+            }
+            // The write failed for another reason: published anyway (a local disk error is
+            // logged; the next write carries the whole record again).
+            Err(e) => Err(e),
+            Ok(revision) => Ok(revision),
+        };
         let mut map = self.scenes.write();
         let Some(e) = map.get_mut(id) else {
             return Ok(false);
         };
         e.record = record;
+        if let Ok(revision) = saved {
+            e.revision = revision;
+        }
         publish(e);
         saved.map(|_| true)
     }
 
-    fn update_logged(
-        &self,
-        id: &str,
-        change: impl FnOnce(&mut SceneRecord),
-        publish: impl FnOnce(&mut Entry),
-    ) {
-        if let Err(err) = self.update(id, change, publish) {
-            tracing::error!("scene {id}: could not write scene.json: {err}");
+    /// Another process's view of a scene replaces this one's: a newer record is published (a
+    /// final one, or one whose job another worker took, stops the job running here), a
+    /// deleted scene is dropped with its local copies. Callers hold the scene's persist lock
+    /// when it has an entry.
+    fn apply_remote(&self, id: &str, now: Option<(SceneRecord, Revision)>) {
+        match now {
+            None => {
+                let gone = self.scenes.write().remove(id);
+                if let Some(entry) = gone {
+                    entry.cancel.store(true, Ordering::SeqCst);
+                    self.edits.remove_scene(id);
+                    // No record write of this scene is in flight: callers hold its persist
+                    // lock (which is not reentrant: it is not taken again here).
+                    self.backing.forget_local(id);
+                    tracing::info!("scene {id}: deleted elsewhere");
+                }
+            }
+            Some((record, revision)) => {
+                let mut map = self.scenes.write();
+                match map.get_mut(id) {
+                    Some(e) if e.revision >= revision => {} // this process's own write, or older
+                    Some(e) => {
+                        // Another worker took the job this process runs (it was handed out
+                        // again): this one stops without writing.
+                        let taken = e.running_here.is_some_and(|a| a != record.attempts);
+                        if record.state.is_final() || taken {
+                            e.cancel.store(true, Ordering::SeqCst);
+                        }
+                        // A re-distilled or deleted field is reloaded on its next query.
+                        if !matches!(record.state, JobState::Ready { .. })
+                            || e.record.finished != record.finished
+                        {
+                            e.resident = None;
+                        }
+                        e.record = record;
+                        e.revision = revision;
+                    }
+                    None => {
+                        drop(map);
+                        self.insert(record, revision, None);
+                    }
+                }
+            }
         }
     }
 
@@ -442,14 +604,14 @@ impl Service {
 
     /// A fresh path in the staging area for an upload being received.
     pub fn upload_path(&self) -> PathBuf {
-        self.store
+        self.store()
             .staging_dir()
             .join(format!("{}.upload", store::new_id()))
     }
 
     fn queue_full(&self) -> ApiError {
         ApiError::QueueFull {
-            capacity: self.queue.capacity(),
+            capacity: self.backing.capacity(),
             retry_after_s: 5,
         }
     }
@@ -459,7 +621,7 @@ impl Service {
         if self.shutdown.load(Ordering::SeqCst) {
             return Err(ApiError::ShuttingDown);
         }
-        if self.queue.is_full() {
+        if self.backing.waiting()? >= self.backing.capacity() {
             return Err(self.queue_full());
         }
         Ok(())
@@ -476,7 +638,7 @@ impl Service {
     ) -> Result<SceneRecord, ApiError> {
         let result = self.check_accepting().and_then(|_| {
             let id = store::new_id();
-            let staging = self.store.staging_dir().join(&id);
+            let staging = self.store().staging_dir().join(&id);
             std::fs::create_dir_all(&staging).map_err(|e| internal("staging", e))?;
             let r = self.stage_archive(upload, &staging, &id, name, params);
             if staging.exists() {
@@ -498,12 +660,10 @@ impl Service {
         params: DistillParams,
         acknowledged: bool,
     ) -> Result<SceneRecord, ApiError> {
-        let dir = self.store.scene_dir(id);
-        // Durable before the 202: the new scene directory is fsynced into `scenes/` too.
-        lightsplat_core::fs::create_dir_durable(&dir)
-            .map_err(|e| internal("creating the scene directory", e))?;
-        lightsplat_core::fs::rename_durable(input, &self.store.input_dir(id))
-            .map_err(|e| internal("moving the staged scene", e))?;
+        self.backing.commit_input(id, input).map_err(|e| match e {
+            BackingError::Io(e) => internal("storing the staged scene", e),
+            e => ApiError::from(e),
+        })?;
         let now = store::now();
         let record = SceneRecord {
             id: id.to_string(),
@@ -516,19 +676,31 @@ impl Service {
             attempts: 0,
             state: JobState::Queued,
         };
-        if let Err(e) = self.store.save(&record) {
-            let _ = self.store.remove(id);
-            return Err(internal("writing scene.json", e));
-        }
-        self.insert(record.clone(), None);
-        if acknowledged {
-            self.queue.push_acknowledged(id.to_string());
-        } else if self.queue.push(id.to_string()).is_err() {
+        let revision = match self.backing.create_record(&record) {
+            Ok(r) => r,
+            // Another replica registered this id first (the demo): its scene stays.
+            Err(BackingError::Conflict) => {
+                self.backing.forget_local(id);
+                return Err(ApiError::Conflict(format!("scene {id} exists already")));
+            }
+            Err(e) => {
+                let _ = self.backing.remove_scene(id);
+                return Err(match e {
+                    BackingError::Io(e) => internal("writing the scene's record", e),
+                    e => ApiError::from(e),
+                });
+            }
+        };
+        self.insert(record.clone(), revision, None);
+        if let Err(e) = self.backing.enqueue(id, acknowledged) {
             self.scenes.write().remove(id);
-            let _ = self.store.remove(id);
-            return Err(self.queue_full());
+            let _ = self.backing.remove_scene(id);
+            return Err(match e {
+                BackingError::QueueFull => self.queue_full(),
+                e => ApiError::from(e),
+            });
         }
-        tracing::info!("scene {id} queued ({} waiting)", self.queue.len());
+        tracing::info!("scene {id} queued ({} waiting)", self.queue_depth().0);
         Ok(record)
     }
 
@@ -663,21 +835,37 @@ impl Service {
 
     /// Deletes a scene; a running job stops at its next view.
     pub fn delete(&self, id: &str) -> Result<(), ApiError> {
-        let entry = self
-            .scenes
-            .write()
-            .remove(id)
-            .ok_or_else(|| ApiError::NotFound(format!("no scene {id:?}")))?;
+        if !self.contains(id) {
+            return Err(ApiError::NotFound(format!("no scene {id:?}")));
+        }
+        // Gone from the shared store first: a store that cannot be reached refuses the delete
+        // (503) and the scene stays as it was.
+        if self.backing.shared() {
+            self.backing.remove_scene(id)?;
+        }
+        let Some(entry) = self.scenes.write().remove(id) else {
+            if self.backing.shared() {
+                // This process's own watch saw the delete first and dropped the scene.
+                tracing::info!("scene {id} deleted");
+                return Ok(());
+            }
+            return Err(ApiError::NotFound(format!("no scene {id:?}")));
+        };
         entry.cancel.store(true, Ordering::SeqCst);
         self.edits.remove_scene(id);
-        if self.queue.remove(id) {
+        if self.backing.unqueue(id) {
             self.metrics.job_finished("canceled", None);
         }
         // Wait for a record write in flight, so it cannot land in the directory being removed.
         let _writing = entry.persist.lock();
-        self.store
-            .remove(id)
-            .map_err(|e| internal("removing the scene's files", e))?;
+        if self.backing.shared() {
+            self.backing.forget_local(id);
+        } else {
+            self.backing.remove_scene(id).map_err(|e| match e {
+                BackingError::Io(e) => internal("removing the scene's files", e),
+                e => ApiError::from(e),
+            })?;
+        }
         tracing::info!("scene {id} deleted (was {})", entry.record.state.name());
         Ok(())
     }
@@ -698,7 +886,9 @@ impl Service {
                 )));
             }
             e.cancel.store(true, Ordering::SeqCst);
-            self.queue.remove(id)
+            // A shared queue's worker may be on another machine: the record says canceled at
+            // once, and that worker stops when it sees it.
+            self.backing.unqueue(id) || self.backing.shared()
         };
         if was_waiting {
             self.update(
@@ -709,7 +899,10 @@ impl Service {
                 },
                 |_| {},
             )
-            .map_err(|e| internal("writing scene.json", e))?;
+            .map_err(|e| match e {
+                BackingError::Io(e) => internal("writing scene.json", e),
+                e => ApiError::from(e),
+            })?;
             self.metrics.job_finished("canceled", None);
             tracing::info!("scene {id}: queued job canceled");
         } else {
@@ -718,20 +911,102 @@ impl Service {
         self.get(id)
     }
 
+    /// A ready scene's field in memory: resident already, or loaded now from the backing (a
+    /// shared store's scenes load on their first query, and come back after being dropped for
+    /// the resident budget).
     pub fn resident(&self, id: &str) -> Result<Arc<Resident>, ApiError> {
-        let map = self.scenes.read();
-        let e = map
-            .get(id)
-            .ok_or_else(|| ApiError::NotFound(format!("no scene {id:?}")))?;
-        e.resident.clone().ok_or_else(|| ApiError::NotReady {
-            id: id.to_string(),
-            status: e.record.state.name().to_string(),
-        })
+        let loading = {
+            let map = self.scenes.read();
+            let e = map
+                .get(id)
+                .ok_or_else(|| ApiError::NotFound(format!("no scene {id:?}")))?;
+            if let Some(r) = &e.resident {
+                e.last_used.store(tick(), Ordering::Relaxed);
+                return Ok(r.clone());
+            }
+            if !matches!(e.record.state, JobState::Ready { .. }) {
+                return Err(ApiError::NotReady {
+                    id: id.to_string(),
+                    status: e.record.state.name().to_string(),
+                });
+            }
+            e.loading.clone()
+        };
+        // One load per scene at a time; the others wait for it and take its result.
+        let _one = loading.lock();
+        if let Some(r) = self.scenes.read().get(id).and_then(|e| e.resident.clone()) {
+            return Ok(r);
+        }
+        let started = Instant::now();
+        let dir = self.backing.fetch_field(id)?;
+        let (field, meta) = Field::load(&dir).map_err(|e| {
+            internal(
+                "loading the scene's field",
+                client_message(self.store().root.as_path(), &e),
+            )
+        })?;
+        let resident = Arc::new(Resident::new(field, meta));
+        {
+            let mut map = self.scenes.write();
+            let e = map
+                .get_mut(id)
+                .ok_or_else(|| ApiError::NotFound(format!("no scene {id:?}")))?;
+            e.resident = Some(resident.clone());
+            e.last_used.store(tick(), Ordering::Relaxed);
+        }
+        self.metrics.field_loaded(started.elapsed().as_secs_f64());
+        tracing::info!(
+            "scene {id}: field loaded in {:.2} s ({} bytes)",
+            started.elapsed().as_secs_f64(),
+            resident.bytes()
+        );
+        self.enforce_resident_budget(id);
+        Ok(resident)
+    }
+
+    /// Drops the least recently used resident fields (never `keep`) while the resident
+    /// fields hold more than the budget.
+    fn enforce_resident_budget(&self, keep: &str) {
+        let budget = self.config.resident_budget;
+        if budget == 0 {
+            return;
+        }
+        let mut map = self.scenes.write();
+        loop {
+            let total: usize = map
+                .values()
+                .filter_map(|e| e.resident.as_ref())
+                .map(|r| r.bytes())
+                .sum();
+            if total <= budget {
+                return;
+            }
+            let victim = map
+                .iter()
+                .filter(|(id, e)| id.as_str() != keep && e.resident.is_some())
+                .min_by_key(|(_, e)| e.last_used.load(Ordering::Relaxed))
+                .map(|(id, _)| id.clone());
+            let Some(victim) = victim else {
+                return;
+            };
+            if let Some(e) = map.get_mut(&victim) {
+                e.resident = None;
+            }
+            self.metrics.field_evicted();
+            tracing::info!(
+                "scene {victim}: field dropped from memory (resident budget {budget} bytes)"
+            );
+        }
     }
 
     pub fn field_path(&self, id: &str) -> Result<PathBuf, ApiError> {
         self.resident(id)?;
-        Ok(self.store.field_dir(id).join("field.safetensors"))
+        Ok(self.backing.fetch_field(id)?.join("field.safetensors"))
+    }
+
+    /// The scene's input directory (downloaded from a shared store on first use).
+    fn input_dir(&self, id: &str) -> Result<PathBuf, ApiError> {
+        Ok(self.backing.fetch_input(id)?)
     }
 
     /// The query embedding for `resident`, and for text the encoder that made it.
@@ -855,7 +1130,7 @@ impl Service {
         if let Some(data) = slot.as_ref() {
             return Ok(data.clone());
         }
-        let input = self.store.input_dir(id);
+        let input = self.input_dir(id)?;
         let load = || -> Result<RenderData, String> {
             let source = self.scene_source(id, resident).map_err(|e| e.to_string())?;
             // Geometry only: the alpha mask needs no colour (the overlay loads SH per request).
@@ -879,7 +1154,11 @@ impl Service {
 
     /// The scene `resident` renders: the stored input, with an edit's PLY in place of its own.
     pub fn scene_source(&self, id: &str, resident: &Resident) -> Result<SceneSource, SceneError> {
-        let mut inputs = SceneInputs::discover(&self.store.input_dir(id))?;
+        let input = self
+            .backing
+            .fetch_input(id)
+            .map_err(|e| SceneError::Missing(format!("the scene's input: {e}")))?;
+        let mut inputs = SceneInputs::discover(&input)?;
         inputs.ply = resident.ply.clone();
         SceneSource::open_inputs(&inputs)
     }
@@ -944,14 +1223,12 @@ impl Service {
     pub fn ply_path(&self, id: &str, resident: &Resident) -> Result<PathBuf, ApiError> {
         match &resident.ply {
             Some(p) => Ok(p.clone()),
-            None => open_scene(&self.store.input_dir(id))
-                .map(|s| s.ply_path)
-                .map_err(|e| {
-                    internal(
-                        "finding the scene's PLY",
-                        client_message(&self.store.input_dir(id), &e),
-                    )
-                }),
+            None => {
+                let input = self.input_dir(id)?;
+                open_scene(&input)
+                    .map(|s| s.ply_path)
+                    .map_err(|e| internal("finding the scene's PLY", client_message(&input, &e)))
+            }
         }
     }
 
@@ -963,7 +1240,7 @@ impl Service {
             .map_err(|e| {
                 internal(
                     "loading the scene's colours",
-                    client_message(&self.store.input_dir(id), &e),
+                    client_message(&self.store().input_dir(id), &e),
                 )
             })
     }
@@ -993,9 +1270,14 @@ impl Service {
     }
 
     /// Records a job's final state if the scene still exists (a deleted scene stays deleted).
-    fn finish(&self, id: &str, state: JobState, resident: Option<Arc<Resident>>) {
+    fn finish(
+        &self,
+        id: &str,
+        state: JobState,
+        resident: Option<Arc<Resident>>,
+    ) -> Result<bool, BackingError> {
         let is_final = state.is_final();
-        self.update_logged(
+        let written = self.update(
             id,
             |r| {
                 r.state = state;
@@ -1004,43 +1286,120 @@ impl Service {
                 }
             },
             |e| {
+                e.running_here = None;
                 if resident.is_some() {
                     e.resident = resident;
                 }
             },
         );
+        match &written {
+            Ok(_) | Err(BackingError::Conflict) => {}
+            Err(err) => tracing::error!("scene {id}: could not write its record: {err}"),
+        }
+        written
     }
 
     fn fail_job(&self, id: &str, mut error: JobFailure) {
         // The client sees paths inside its upload, not where this server keeps it.
-        error.message = client_message(&self.store.input_dir(id), &error.message);
-        self.finish(id, JobState::Failed { error }, None);
+        error.message = client_message(&self.store().input_dir(id), &error.message);
+        let _ = self.finish(id, JobState::Failed { error }, None);
         self.metrics.job_finished("failed", None);
     }
 
-    /// Marks the job started; its settings, or `None` when the scene was deleted meanwhile.
-    fn start_job(
-        &self,
-        id: &str,
-    ) -> Option<(DistillParams, Arc<AtomicBool>, Arc<Mutex<LiveProgress>>)> {
-        let mut started = None;
-        self.update_logged(
+    /// Marks the job started, unless its record says it is over or gone.
+    fn start_job(&self, id: &str) -> StartJob {
+        for _ in 0..3 {
+            let (state_final, attempts) = match self.scenes.read().get(id) {
+                None => return StartJob::Skip,
+                Some(e) => (e.record.state.is_final(), e.record.attempts),
+            };
+            if state_final {
+                return StartJob::Skip; // canceled while waiting (a shared queue keeps its message)
+            }
+            if self.backing.shared() && attempts >= self.config.max_attempts {
+                self.fail_job(
+                    id,
+                    JobFailure::new(
+                        JobErrorCode::Internal,
+                        format!(
+                            "the job was started {attempts} times and never finished (its workers stopped or died); not tried again"
+                        ),
+                    ),
+                );
+                return StartJob::Skip;
+            }
+            let mut started = None;
+            let written = self.update(
+                id,
+                |r| {
+                    r.attempts += 1;
+                    r.started = Some(store::now());
+                    r.state = JobState::Running {
+                        stage: JobStage::Loading,
+                        views_done: 0,
+                        views_total: 0,
+                    };
+                },
+                |e| {
+                    *e.live.lock() = LiveProgress::default();
+                    e.cancel.store(false, Ordering::SeqCst);
+                    e.running_here = Some(e.record.attempts);
+                    started = Some(StartJob::Started {
+                        params: e.record.params,
+                        cancel: e.cancel.clone(),
+                        live: e.live.clone(),
+                        attempt: e.record.attempts,
+                    });
+                },
+            );
+            match written {
+                Ok(true) => return started.unwrap_or(StartJob::Skip),
+                Ok(false) => return StartJob::Skip,
+                Err(BackingError::Conflict) => continue, // read again: canceled? deleted?
+                Err(BackingError::Io(e)) => {
+                    // The local disk: the record is published anyway (as every write).
+                    tracing::error!("scene {id}: could not write its record: {e}");
+                    return started.unwrap_or(StartJob::Skip);
+                }
+                Err(e) => {
+                    tracing::warn!("scene {id}: cannot start the job now: {e}");
+                    return StartJob::Retry;
+                }
+            }
+        }
+        StartJob::Retry
+    }
+
+    /// Writes a running job's progress into its record (shared backings: other processes read
+    /// it there); a conflict means another process changed the record, and the job stops.
+    fn write_progress(&self, id: &str, live: &Mutex<LiveProgress>, cancel: &AtomicBool) {
+        let now = live.lock().clone();
+        let written = self.update(
             id,
             |r| {
-                r.attempts += 1;
-                r.started = Some(store::now());
-                r.state = JobState::Running {
-                    stage: JobStage::Loading,
-                    views_done: 0,
-                    views_total: 0,
-                };
+                if let JobState::Running { .. } = r.state {
+                    r.state = JobState::Running {
+                        stage: now.stage,
+                        views_done: now.views_done,
+                        views_total: now.views_total,
+                    };
+                }
             },
-            |e| {
-                *e.live.lock() = LiveProgress::default();
-                started = Some((e.record.params, e.cancel.clone(), e.live.clone()));
-            },
+            |_| {},
         );
-        started
+        match written {
+            Ok(_) => {}
+            Err(BackingError::Conflict) => cancel.store(true, Ordering::SeqCst),
+            Err(e) => tracing::warn!("scene {id}: progress not written: {e}"),
+        }
+    }
+
+    /// Another worker holds this scene's job now (attempt `attempt` was handed out again).
+    fn superseded(&self, id: &str, attempt: u32) -> bool {
+        self.scenes
+            .read()
+            .get(id)
+            .is_some_and(|e| e.record.attempts != attempt)
     }
 
     fn distill_into_store(
@@ -1052,7 +1411,10 @@ impl Service {
         let scene_failure = |e: &dyn std::fmt::Display| {
             JobError::Failed(JobFailure::new(JobErrorCode::InvalidScene, e.to_string()))
         };
-        let input = self.store.input_dir(id);
+        let input = self.backing.fetch_input(id).map_err(|e| match e {
+            BackingError::Unavailable(m) => JobError::Unavailable(m),
+            e => scene_failure(&format!("the scene's input: {e}")),
+        })?;
         let source = open_scene(&input).map_err(|e| scene_failure(&client_message(&input, &e)))?;
         let gaussians = source
             .load_gaussians(false)
@@ -1078,9 +1440,27 @@ impl Service {
         let meta = FieldMeta::describe(&source, gaussians.len(), &field, report)
             .map_err(|e| storage(&e))?;
         field
-            .save(&self.store.field_dir(id), &meta)
+            .save(&self.store().field_dir(id), &meta)
             .map_err(|e| storage(&e))?;
+        self.backing.commit_field(id).map_err(|e| match e {
+            BackingError::Unavailable(m) => JobError::Unavailable(m),
+            e => storage(&e),
+        })?;
         Ok(Arc::new(Resident::new(field, meta)))
+    }
+}
+
+impl RecordSink for Service {
+    fn record_changed(&self, id: &str, change: Option<(SceneRecord, Revision)>) {
+        // Ordered with this process's own writes of the scene.
+        let persist = self.scenes.read().get(id).map(|e| e.persist.clone());
+        match persist {
+            Some(p) => {
+                let _writing = p.lock();
+                self.apply_remote(id, change);
+            }
+            None => self.apply_remote(id, change),
+        }
     }
 }
 
@@ -1090,25 +1470,83 @@ impl JobRunner for Service {
     }
 
     /// Runs one job to its end (called by a worker thread) and records how it ended.
-    fn run_job(&self, id: &str) {
+    fn run_job(&self, ticket: &dyn JobTicket) -> JobEnd {
+        let id = ticket.id();
         let started = Instant::now();
-        let Some((params, cancel, live)) = self.start_job(id) else {
-            return; // deleted while waiting
-        };
-        tracing::info!("scene {id}: job started");
-        let stop = || cancel.load(Ordering::SeqCst) || self.shutdown.load(Ordering::SeqCst);
-        let delay_end = Instant::now() + self.config.job_delay;
-        while Instant::now() < delay_end && !stop() {
-            std::thread::sleep(Duration::from_millis(20));
+        // A shared queue's job can arrive before this process has seen its record.
+        if self.backing.shared() && !self.contains(id) {
+            match self.backing.load_record(id) {
+                Ok(now @ Some(_)) => self.apply_remote(id, now),
+                Ok(None) => {
+                    tracing::info!("scene {id}: job dropped (the scene was deleted)");
+                    return JobEnd::Done;
+                }
+                Err(e) => {
+                    tracing::warn!("scene {id}: job handed back: {e}");
+                    std::thread::sleep(Duration::from_secs(1));
+                    return JobEnd::Retry;
+                }
+            }
         }
-        let progress = JobProgress::new(id, live, cancel.clone(), self.shutdown.clone());
-        let outcome = if stop() {
-            Err(JobError::Stopped)
-        } else {
-            self.distill_into_store(id, &params, &progress)
+        let (params, cancel, live, attempt) = match self.start_job(id) {
+            StartJob::Started {
+                params,
+                cancel,
+                live,
+                attempt,
+            } => (params, cancel, live, attempt),
+            StartJob::Skip => return JobEnd::Done,
+            StartJob::Retry => {
+                std::thread::sleep(Duration::from_secs(1));
+                return JobEnd::Retry;
+            }
         };
+        tracing::info!(
+            "scene {id}: job started (attempt {attempt}, delivery {})",
+            ticket.delivery()
+        );
+        let finished = AtomicBool::new(false);
+        let outcome = std::thread::scope(|scope| {
+            // Shared: the queue hears that the job is alive, other processes see its progress.
+            if self.backing.shared() {
+                let (finished, live, cancel) = (&finished, &live, &cancel);
+                scope.spawn(move || {
+                    let beat = self.config.heartbeat.max(Duration::from_millis(100));
+                    let mut next = Instant::now() + beat;
+                    while !finished.load(Ordering::SeqCst) {
+                        if Instant::now() >= next {
+                            ticket.keep_alive();
+                            self.write_progress(id, live, cancel);
+                            next = Instant::now() + beat;
+                        }
+                        std::thread::sleep(Duration::from_millis(50));
+                    }
+                });
+            }
+            let stop = || cancel.load(Ordering::SeqCst) || self.shutdown.load(Ordering::SeqCst);
+            let delay_end = Instant::now() + self.config.job_delay;
+            while Instant::now() < delay_end && !stop() {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            let progress =
+                JobProgress::new(id, live.clone(), cancel.clone(), self.shutdown.clone());
+            let outcome = if stop() {
+                Err(JobError::Stopped)
+            } else {
+                self.distill_into_store(id, &params, &progress)
+            };
+            finished.store(true, Ordering::SeqCst);
+            outcome
+        });
+        if self.superseded(id, attempt) {
+            tracing::info!(
+                "scene {id}: another worker took the job; this attempt ({attempt}) stops"
+            );
+            return JobEnd::Superseded;
+        }
         let canceled = cancel.load(Ordering::SeqCst);
         let exists = self.contains(id);
+        let shared = self.backing.shared();
         match outcome {
             Ok(resident) => {
                 let state = JobState::Ready {
@@ -1118,10 +1556,35 @@ impl JobRunner for Service {
                     warnings: resident.meta.distill.warnings.clone(),
                     calibration: resident.meta.distill.calibration.clone().map(Box::new),
                 };
-                self.finish(id, state, Some(resident));
-                let s = started.elapsed().as_secs_f64();
-                self.metrics.job_finished("ready", Some(s));
-                tracing::info!("scene {id}: ready in {s:.2} s");
+                // Shared: the field is loaded by whoever queries it (from this process's copy
+                // here), not kept by the worker.
+                let keep = (!shared).then_some(resident);
+                match self.finish(id, state, keep) {
+                    Ok(true) => {
+                        let s = started.elapsed().as_secs_f64();
+                        self.metrics.job_finished("ready", Some(s));
+                        tracing::info!("scene {id}: ready in {s:.2} s");
+                    }
+                    Ok(false) | Err(BackingError::Conflict) => {
+                        // Deleted, canceled or taken meanwhile: the field goes again.
+                        if shared {
+                            self.backing.discard_field(id);
+                        }
+                        if self.superseded(id, attempt) {
+                            return JobEnd::Superseded;
+                        }
+                        tracing::info!(
+                            "scene {id}: finished after it was deleted or canceled; field dropped"
+                        );
+                        self.metrics.job_finished("canceled", None);
+                    }
+                    Err(_) if shared => return JobEnd::Retry,
+                    Err(_) => {}
+                }
+            }
+            Err(JobError::Unavailable(m)) => {
+                tracing::warn!("scene {id}: the shared store is unavailable ({m}); the job is handed out again");
+                return JobEnd::Retry;
             }
             // A deleted scene's job usually fails on its vanished files; either way it was
             // canceled, not failed.
@@ -1130,20 +1593,22 @@ impl JobRunner for Service {
                 self.metrics.job_finished("canceled", None);
             }
             Err(JobError::Stopped) if canceled => {
-                self.finish(id, JobState::Canceled, None);
+                let _ = self.finish(id, JobState::Canceled, None);
                 tracing::info!("scene {id}: job canceled");
                 self.metrics.job_finished("canceled", None);
             }
             Err(JobError::Stopped) => {
-                // Shutting down: leave it queued on disk so the next start runs it.
-                self.finish(id, JobState::Queued, None);
+                // Shutting down: leave it queued so the next start (or another worker) runs it.
+                let _ = self.finish(id, JobState::Queued, None);
                 tracing::info!("scene {id}: job interrupted by shutdown; stays queued");
+                return JobEnd::Retry;
             }
             Err(JobError::Failed(error)) => {
                 tracing::warn!("scene {id}: job failed: {}", error.message);
                 self.fail_job(id, error);
             }
         }
+        JobEnd::Done
     }
 
     fn job_panicked(&self, id: &str, message: String) {
@@ -1171,7 +1636,7 @@ mod tests {
     impl Drop for Fixture {
         fn drop(&mut self) {
             self.service.shutdown.store(true, Ordering::SeqCst);
-            self.service.queue.close();
+            self.service.close_queue();
             if let Some(w) = self.worker.take() {
                 let _ = w.join();
             }
@@ -1193,6 +1658,9 @@ mod tests {
                 },
                 max_staging: 4 << 30,
                 job_delay: delay,
+                resident_budget: 0,
+                max_attempts: 3,
+                heartbeat: Duration::from_secs(5),
             },
             Err("no encoder in this test".into()),
             Arc::new(CpuBackend),
@@ -1200,7 +1668,7 @@ mod tests {
         .unwrap();
         let worker = worker.then(|| {
             let s = service.clone();
-            std::thread::spawn(move || crate::jobs::worker_loop(&s.queue, s.as_ref(), 0))
+            std::thread::spawn(move || crate::jobs::worker_loop(s.backing.jobs(), s.as_ref(), 0))
         });
         Fixture {
             _tmp: tmp,
@@ -1210,7 +1678,7 @@ mod tests {
     }
 
     fn submit_toy(f: &Fixture, id: &str) {
-        let dir = f.service.store.staging_dir().join(format!("toy-{id}"));
+        let dir = f.service.store().staging_dir().join(format!("toy-{id}"));
         let spec = ToySpec {
             gaussians_per_object: 300,
             views: 4,
@@ -1241,7 +1709,7 @@ mod tests {
     }
 
     fn on_disk(f: &Fixture, id: &str) -> serde_json::Value {
-        let bytes = std::fs::read(f.service.store.scene_dir(id).join("scene.json")).unwrap();
+        let bytes = std::fs::read(f.service.store().scene_dir(id).join("scene.json")).unwrap();
         serde_json::from_slice(&bytes).unwrap()
     }
 
@@ -1257,7 +1725,7 @@ mod tests {
         });
         assert_eq!(f.service.metrics.jobs_finished("canceled"), 1);
         assert_eq!(f.service.metrics.jobs_finished("failed"), 0);
-        assert!(!f.service.store.scene_dir("a").exists());
+        assert!(!f.service.store().scene_dir("a").exists());
     }
 
     #[test]
@@ -1295,7 +1763,7 @@ mod tests {
         submit_toy(&f, "r");
         wait_for("ready", || status(&f, "r") == "ready");
         let resident = f.service.resident("r").unwrap();
-        let ply = f.service.store.input_dir("r").join("point_cloud.ply");
+        let ply = f.service.store().input_dir("r").join("point_cloud.ply");
         let aside = ply.with_extension("aside");
         std::fs::rename(&ply, &aside).unwrap();
         assert!(matches!(
@@ -1329,7 +1797,7 @@ mod tests {
             .service
             .render_png("o", &resident, &pick(0), &camera, true)
             .unwrap();
-        let ply = f.service.store.input_dir("o").join("point_cloud.ply");
+        let ply = f.service.store().input_dir("o").join("point_cloud.ply");
         let aside = ply.with_extension("aside");
         std::fs::rename(&ply, &aside).unwrap();
         let second = f
@@ -1362,7 +1830,7 @@ mod tests {
         submit_toy(&f, "d");
         // No worker: start the job by hand and look at the disk at once.
         let started = f.service.start_job("d");
-        assert!(started.is_some());
+        assert!(matches!(started, StartJob::Started { .. }));
         assert_eq!(status(&f, "d"), "running");
         let disk = on_disk(&f, "d");
         assert_eq!(disk["status"], "running");

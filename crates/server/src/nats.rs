@@ -1,0 +1,700 @@
+//! The distributed mode's [`Backing`]: one NATS JetStream server holds what every api replica
+//! and worker shares.
+//!
+//! ```text
+//! KV      <prefix>-records    scene id -> SceneRecord (JSON); revisions make writes conditional
+//! objects <prefix>-scenes     input/<id>.tar   the checked upload, as a tar of its directory
+//!                             field/<id>.tar   field.safetensors + meta.json once ready
+//! stream  <prefix>-jobs       work queue on <prefix>.jobs: one message per acknowledged scene,
+//!                             taken by the durable pull consumer <prefix>-workers with explicit
+//!                             acks (a job whose worker stops sending heartbeats for the ack wait
+//!                             is handed to another)
+//! ```
+//!
+//! Every process keeps a working copy under its `--data` directory: uploads are checked and
+//! staged there, jobs read inputs and write fields there, and queries load fields from there,
+//! downloading what is missing. Other processes' record changes arrive through a KV watch.
+//!
+//! async-nats is asynchronous and the service core is not: the backing runs its own small
+//! runtime and its synchronous methods wait for it (off the server's async threads through
+//! `block_in_place`), each with a deadline after which the store counts as unavailable.
+
+use std::future::Future;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Weak};
+use std::time::Duration;
+
+use async_nats::jetstream::{self, consumer::pull, kv, object_store, stream};
+use futures_util::StreamExt;
+
+use crate::archive::ArchiveLimits;
+use crate::backing::{Backing, BackingError, RecordSink, Revision};
+use crate::jobs::{JobSource, JobTicket};
+use crate::store::{SceneRecord, Store};
+
+/// What [`NatsBacking::connect`] needs.
+#[derive(Debug, Clone)]
+pub struct NatsConfig {
+    pub url: String,
+    /// Prefix of the stream, bucket and subject names.
+    pub prefix: String,
+    /// This process's working copy (the `--data` directory).
+    pub cache: PathBuf,
+    /// Most jobs waiting for a worker before uploads get 429.
+    pub queue_capacity: usize,
+    /// A running job without a heartbeat for this long is handed to another worker.
+    pub ack_wait: Duration,
+    /// This process takes jobs (the worker and all roles): it binds the queue's consumer.
+    pub takes_jobs: bool,
+    /// Limits for unpacking downloaded tars (they are this deployment's own, but a shared
+    /// store is read as carefully as an upload).
+    pub archive_limits: ArchiveLimits,
+}
+
+/// Deadline of a record operation (KV get, put, delete; stream info).
+const RECORD_TIMEOUT: Duration = Duration::from_secs(10);
+/// Deadline of moving an input or a field (object store put or get).
+const BLOB_TIMEOUT: Duration = Duration::from_secs(600);
+/// How long one pull of the job queue waits for a message before asking again.
+const PULL_EXPIRES: Duration = Duration::from_secs(2);
+
+pub struct NatsBacking {
+    store: Store,
+    runtime: tokio::runtime::Runtime,
+    records: kv::Store,
+    objects: object_store::ObjectStore,
+    jobs_stream: stream::Stream,
+    consumer: Option<jetstream::consumer::PullConsumer>,
+    js: jetstream::Context,
+    subject: String,
+    capacity: usize,
+    limits: ArchiveLimits,
+    closed: Arc<AtomicBool>,
+    describe: String,
+}
+
+fn unavailable(what: &str, e: impl std::fmt::Display) -> BackingError {
+    BackingError::Unavailable(format!("{what}: {e}"))
+}
+
+fn input_object(id: &str) -> String {
+    format!("input/{id}.tar")
+}
+
+fn field_object(id: &str) -> String {
+    format!("field/{id}.tar")
+}
+
+impl NatsBacking {
+    /// Connects, and creates the stream, buckets and consumer when they do not exist yet (every
+    /// process may: the first creates them, the others find them).
+    pub fn connect(config: &NatsConfig) -> Result<Arc<NatsBacking>, BackingError> {
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .thread_name("lightsplat-nats")
+            .enable_all()
+            .build()?;
+        let prefix = config.prefix.clone();
+        if prefix.is_empty()
+            || !prefix
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+        {
+            return Err(BackingError::Io(std::io::Error::other(format!(
+                "--bucket-prefix {prefix:?}: use letters, digits, '-' and '_' only"
+            ))));
+        }
+        let url = config.url.clone();
+        let takes_jobs = config.takes_jobs;
+        let ack_wait = config.ack_wait;
+        let (js, records, objects, jobs_stream, consumer) = runtime.block_on(async move {
+            let client = async_nats::ConnectOptions::new()
+                .name(format!("lightsplat {}", std::process::id()))
+                .connection_timeout(Duration::from_secs(5))
+                // Reconnects forever: NATS restarts are ridden out, writes meanwhile get 503.
+                .max_reconnects(None)
+                .connect(url.as_str())
+                .await
+                .map_err(|e| unavailable("connecting", e))?;
+            let js = jetstream::new(client);
+            // The KV bucket's stream made by hand, as async-nats' create_key_value would: that
+            // call first reads the account info, whose 2.10 fields nats-server 2.9 lacks.
+            let bucket = format!("{prefix}-records");
+            js.get_or_create_stream(stream::Config {
+                name: format!("KV_{bucket}"),
+                description: Some("LightSplat scene records".into()),
+                subjects: vec![format!("$KV.{bucket}.>")],
+                max_messages_per_subject: 1,
+                storage: stream::StorageType::File,
+                allow_rollup: true,
+                deny_delete: true,
+                allow_direct: true,
+                discard: stream::DiscardPolicy::New,
+                ..Default::default()
+            })
+            .await
+            .map_err(|e| unavailable("creating the records bucket", e))?;
+            let records = js
+                .get_key_value(bucket)
+                .await
+                .map_err(|e| unavailable("opening the records bucket", e))?;
+            let objects = match js.get_object_store(format!("{prefix}-scenes")).await {
+                Ok(o) => o,
+                Err(_) => js
+                    .create_object_store(object_store::Config {
+                        bucket: format!("{prefix}-scenes"),
+                        description: Some("LightSplat scene inputs and fields".into()),
+                        storage: stream::StorageType::File,
+                        ..Default::default()
+                    })
+                    .await
+                    .map_err(|e| unavailable("creating the scenes object store", e))?,
+            };
+            let jobs_stream = js
+                .get_or_create_stream(stream::Config {
+                    name: format!("{prefix}-jobs"),
+                    subjects: vec![format!("{prefix}.jobs")],
+                    retention: stream::RetentionPolicy::WorkQueue,
+                    storage: stream::StorageType::File,
+                    ..Default::default()
+                })
+                .await
+                .map_err(|e| unavailable("creating the job stream", e))?;
+            let consumer = if takes_jobs {
+                let name = format!("{prefix}-workers");
+                Some(
+                    jobs_stream
+                        .get_or_create_consumer(
+                            &name,
+                            pull::Config {
+                                durable_name: Some(name.clone()),
+                                ack_policy: jetstream::consumer::AckPolicy::Explicit,
+                                ack_wait,
+                                // Attempts are counted in the record (--max-attempts): the
+                                // queue itself never gives up on a job.
+                                max_deliver: -1,
+                                ..Default::default()
+                            },
+                        )
+                        .await
+                        .map_err(|e| unavailable("creating the workers' consumer", e))?,
+                )
+            } else {
+                None
+            };
+            Ok::<_, BackingError>((js, records, objects, jobs_stream, consumer))
+        })?;
+        Ok(Arc::new(NatsBacking {
+            store: Store::open(&config.cache)?,
+            runtime,
+            records,
+            objects,
+            jobs_stream,
+            consumer,
+            js,
+            subject: format!("{}.jobs", config.prefix),
+            capacity: config.queue_capacity,
+            limits: config.archive_limits,
+            closed: Arc::new(AtomicBool::new(false)),
+            describe: format!(
+                "NATS {} (prefix {}, working copy {})",
+                config.url,
+                config.prefix,
+                config.cache.display()
+            ),
+        }))
+    }
+
+    /// Runs `fut` on the backing's runtime and waits for it, at most `deadline`.
+    fn block<T: Send + 'static>(
+        &self,
+        what: &str,
+        deadline: Duration,
+        fut: impl Future<Output = Result<T, BackingError>> + Send + 'static,
+    ) -> Result<T, BackingError> {
+        let (tx, rx) = std::sync::mpsc::channel();
+        let task = self.runtime.spawn(async move {
+            let _ = tx.send(fut.await);
+        });
+        let wait = || rx.recv_timeout(deadline);
+        // On one of the server's async threads: tell its runtime this thread blocks.
+        let on_async_thread = tokio::runtime::Handle::try_current()
+            .is_ok_and(|h| h.runtime_flavor() == tokio::runtime::RuntimeFlavor::MultiThread);
+        let got = if on_async_thread {
+            tokio::task::block_in_place(wait)
+        } else {
+            wait()
+        };
+        match got {
+            Ok(r) => r,
+            Err(_) => {
+                task.abort();
+                Err(BackingError::Unavailable(format!(
+                    "{what}: no answer from NATS within {} s",
+                    deadline.as_secs()
+                )))
+            }
+        }
+    }
+
+    /// Uploads directory `dir` as a tar to object `name`.
+    fn put_dir(&self, name: String, dir: &Path) -> Result<(), BackingError> {
+        let tar_path = self
+            .store
+            .staging_dir()
+            .join(format!("{}.tar", crate::store::new_id()));
+        let packed = (|| -> std::io::Result<()> {
+            let file = std::fs::File::create(&tar_path)?;
+            let mut builder = tar::Builder::new(std::io::BufWriter::new(file));
+            builder.follow_symlinks(false);
+            builder.append_dir_all(".", dir)?;
+            builder
+                .into_inner()?
+                .into_inner()
+                .map_err(|e| e.into_error())?;
+            Ok(())
+        })();
+        let result = packed.map_err(BackingError::Io).and_then(|_| {
+            let objects = self.objects.clone();
+            let path = tar_path.clone();
+            let what = format!("uploading {name}");
+            self.block(&what.clone(), BLOB_TIMEOUT, async move {
+                let mut file = tokio::fs::File::open(&path).await?;
+                objects
+                    .put(name.as_str(), &mut file)
+                    .await
+                    .map_err(|e| unavailable(&what, e))?;
+                Ok(())
+            })
+        });
+        let _ = std::fs::remove_file(&tar_path);
+        result
+    }
+
+    /// Downloads object `name` (a tar) and unpacks it into `dest`, which must not exist yet;
+    /// `Ok(false)` when there is no such object.
+    fn get_dir(&self, name: String, dest: &Path) -> Result<bool, BackingError> {
+        let tar_path = self
+            .store
+            .staging_dir()
+            .join(format!("{}.tar", crate::store::new_id()));
+        let objects = self.objects.clone();
+        let path = tar_path.clone();
+        let what = format!("downloading {name}");
+        let found = self.block(&what.clone(), BLOB_TIMEOUT, async move {
+            let mut object = match objects.get(name.as_str()).await {
+                Ok(o) => o,
+                Err(e) if e.kind() == object_store::GetErrorKind::NotFound => return Ok(false),
+                Err(e) => return Err(unavailable(&what, e)),
+            };
+            let mut file = tokio::fs::File::create(&path).await?;
+            tokio::io::copy(&mut object, &mut file)
+                .await
+                .map_err(|e| unavailable(&what, e))?;
+            tokio::io::AsyncWriteExt::flush(&mut file).await?;
+            Ok(true)
+        });
+        let result = found.and_then(|found| {
+            if !found {
+                return Ok(false);
+            }
+            // Unpacked beside `dest`, then renamed: a reader never sees half a directory.
+            let tmp = self
+                .store
+                .staging_dir()
+                .join(format!("{}.unpack", crate::store::new_id()));
+            std::fs::create_dir_all(&tmp)?;
+            let unpacked = crate::archive::unpack_within(&tar_path, &tmp, self.limits, None)
+                .map_err(|e| BackingError::Io(std::io::Error::other(e.to_string())))
+                .and_then(|_| {
+                    if let Some(parent) = dest.parent() {
+                        std::fs::create_dir_all(parent)?;
+                    }
+                    match std::fs::rename(&tmp, dest) {
+                        Ok(()) => Ok(()),
+                        // Another request downloaded it meanwhile.
+                        Err(_) if dest.is_dir() => Ok(()),
+                        Err(e) => Err(e.into()),
+                    }
+                });
+            let _ = std::fs::remove_dir_all(&tmp);
+            unpacked.map(|_| true)
+        });
+        let _ = std::fs::remove_file(&tar_path);
+        result
+    }
+
+    fn decode(entry_value: &[u8], id: &str) -> Option<SceneRecord> {
+        match serde_json::from_slice::<SceneRecord>(entry_value) {
+            Ok(r) if r.id == id => Some(r),
+            Ok(r) => {
+                tracing::warn!("NATS record {id} holds scene {}; skipped", r.id);
+                None
+            }
+            Err(e) => {
+                tracing::warn!("NATS record {id} is unreadable ({e}); skipped");
+                None
+            }
+        }
+    }
+
+    /// The revision-checked write: `read` 0 creates.
+    fn write(
+        &self,
+        record: &SceneRecord,
+        read: Option<Revision>,
+    ) -> Result<Revision, BackingError> {
+        let bytes = serde_json::to_vec(record).map_err(std::io::Error::other)?;
+        let records = self.records.clone();
+        let id = record.id.clone();
+        self.block("writing a record", RECORD_TIMEOUT, async move {
+            let written = match read {
+                None => records.create(&id, bytes.into()).await.map_err(|e| {
+                    if e.kind() == kv::CreateErrorKind::AlreadyExists {
+                        BackingError::Conflict
+                    } else {
+                        unavailable("creating the record", e)
+                    }
+                }),
+                Some(revision) => records
+                    .update(&id, bytes.into(), revision)
+                    .await
+                    .map_err(|e| {
+                        if e.kind() == kv::UpdateErrorKind::WrongLastRevision {
+                            BackingError::Conflict
+                        } else {
+                            unavailable("writing the record", e)
+                        }
+                    }),
+            };
+            written
+        })
+    }
+}
+
+impl Backing for NatsBacking {
+    fn describe(&self) -> String {
+        self.describe.clone()
+    }
+    fn shared(&self) -> bool {
+        true
+    }
+    fn local(&self) -> &Store {
+        &self.store
+    }
+
+    fn load_records(&self) -> Result<Vec<(SceneRecord, Revision)>, BackingError> {
+        let records = self.records.clone();
+        let mut out = self.block("reading the records", BLOB_TIMEOUT, async move {
+            let mut keys = records
+                .keys()
+                .await
+                .map_err(|e| unavailable("listing the records", e))?;
+            let mut out = Vec::new();
+            while let Some(key) = keys.next().await {
+                let key = key.map_err(|e| unavailable("listing the records", e))?;
+                let entry = records
+                    .entry(key.as_str())
+                    .await
+                    .map_err(|e| unavailable("reading a record", e))?;
+                if let Some(e) = entry.filter(|e| e.operation == kv::Operation::Put) {
+                    if let Some(r) = NatsBacking::decode(&e.value, &key) {
+                        out.push((r, e.revision));
+                    }
+                }
+            }
+            Ok(out)
+        })?;
+        out.sort_by(|(a, _), (b, _)| (a.created, &a.id).cmp(&(b.created, &b.id)));
+        Ok(out)
+    }
+
+    fn load_record(&self, id: &str) -> Result<Option<(SceneRecord, Revision)>, BackingError> {
+        let records = self.records.clone();
+        let key = id.to_string();
+        self.block("reading a record", RECORD_TIMEOUT, async move {
+            let entry = records
+                .entry(key.as_str())
+                .await
+                .map_err(|e| unavailable("reading a record", e))?;
+            Ok(entry
+                .filter(|e| e.operation == kv::Operation::Put)
+                .and_then(|e| NatsBacking::decode(&e.value, &key).map(|r| (r, e.revision))))
+        })
+    }
+
+    fn create_record(&self, record: &SceneRecord) -> Result<Revision, BackingError> {
+        self.write(record, None)
+    }
+
+    fn save_record(&self, record: &SceneRecord, read: Revision) -> Result<Revision, BackingError> {
+        self.write(record, Some(read))
+    }
+
+    fn remove_scene(&self, id: &str) -> Result<(), BackingError> {
+        let records = self.records.clone();
+        let objects = self.objects.clone();
+        let key = id.to_string();
+        self.block("deleting the scene", RECORD_TIMEOUT, async move {
+            // The record first: once it is gone, no replica serves the scene and a worker's
+            // revision-checked write fails.
+            records
+                .delete(key.as_str())
+                .await
+                .map_err(|e| unavailable("deleting the record", e))?;
+            for name in [input_object(&key), field_object(&key)] {
+                if let Err(e) = objects.delete(name.as_str()).await {
+                    if e.kind() != object_store::DeleteErrorKind::NotFound {
+                        tracing::warn!("scene {key}: {name} not deleted from NATS: {e}");
+                    }
+                }
+            }
+            Ok(())
+        })?;
+        self.forget_local(id);
+        Ok(())
+    }
+
+    fn forget_local(&self, id: &str) {
+        if let Err(e) = self.store.remove(id) {
+            tracing::warn!("scene {id}: local copy not removed: {e}");
+        }
+    }
+
+    fn commit_input(&self, id: &str, staged: &Path) -> Result<(), BackingError> {
+        self.put_dir(input_object(id), staged)?;
+        // The local copy, for this process's renders (and a worker here).
+        let dir = self.store.scene_dir(id);
+        std::fs::create_dir_all(&dir)?;
+        std::fs::rename(staged, self.store.input_dir(id))?;
+        Ok(())
+    }
+
+    fn fetch_input(&self, id: &str) -> Result<PathBuf, BackingError> {
+        let dir = self.store.input_dir(id);
+        if dir.is_dir() {
+            return Ok(dir);
+        }
+        if self.get_dir(input_object(id), &dir)? {
+            Ok(dir)
+        } else {
+            Err(BackingError::Io(std::io::Error::new(
+                std::io::ErrorKind::NotFound,
+                format!("scene {id} has no input in the store"),
+            )))
+        }
+    }
+
+    fn commit_field(&self, id: &str) -> Result<(), BackingError> {
+        self.put_dir(field_object(id), &self.store.field_dir(id))
+    }
+
+    fn fetch_field(&self, id: &str) -> Result<PathBuf, BackingError> {
+        let dir = self.store.field_dir(id);
+        if dir.join("meta.json").is_file() {
+            return Ok(dir);
+        }
+        if self.get_dir(field_object(id), &dir)? {
+            Ok(dir)
+        } else {
+            Err(BackingError::Io(std::io::Error::new(
+                std::io::ErrorKind::NotFound,
+                format!("scene {id} has no field in the store"),
+            )))
+        }
+    }
+
+    fn discard_field(&self, id: &str) {
+        let objects = self.objects.clone();
+        let name = field_object(id);
+        let _ = self.block("deleting a field", RECORD_TIMEOUT, async move {
+            let _ = objects.delete(name.as_str()).await;
+            Ok(())
+        });
+        let _ = std::fs::remove_dir_all(self.store.field_dir(id));
+    }
+
+    fn enqueue(&self, id: &str, acknowledged: bool) -> Result<(), BackingError> {
+        if !acknowledged && self.waiting()? >= self.capacity {
+            return Err(BackingError::QueueFull);
+        }
+        let js = self.js.clone();
+        let subject = self.subject.clone();
+        let payload = id.to_string();
+        self.block("queueing the job", RECORD_TIMEOUT, async move {
+            // Published and stored (the ack) before the upload is acknowledged.
+            js.publish(subject, payload.into())
+                .await
+                .map_err(|e| unavailable("queueing the job", e))?
+                .await
+                .map_err(|e| unavailable("queueing the job", e))?;
+            Ok(())
+        })
+    }
+
+    fn unqueue(&self, _id: &str) -> bool {
+        false
+    }
+
+    fn waiting(&self) -> Result<usize, BackingError> {
+        let mut stream = self.jobs_stream.clone();
+        self.block("reading the queue", RECORD_TIMEOUT, async move {
+            // A work queue keeps a message until its job is acknowledged: waiting and running.
+            let info = stream
+                .info()
+                .await
+                .map_err(|e| unavailable("reading the queue", e))?;
+            Ok(info.state.messages as usize)
+        })
+    }
+
+    fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    fn jobs(&self) -> &dyn JobSource {
+        self
+    }
+
+    fn close(&self) {
+        self.closed.store(true, Ordering::SeqCst);
+    }
+
+    fn watch(&self, sink: Weak<dyn RecordSink>) {
+        let records = self.records.clone();
+        let closed = self.closed.clone();
+        self.runtime.spawn(async move {
+            // Rewatched after an error or the end of the stream (a NATS restart): the history
+            // of every key comes again, and revisions make repeats harmless.
+            while !closed.load(Ordering::SeqCst) {
+                match records.watch_with_history(">").await {
+                    Ok(mut watch) => {
+                        while let Some(entry) = watch.next().await {
+                            let Some(sink) = sink.upgrade() else { return };
+                            match entry {
+                                Ok(e) => {
+                                    let change = match e.operation {
+                                        kv::Operation::Put => NatsBacking::decode(&e.value, &e.key)
+                                            .map(|r| (r, e.revision)),
+                                        kv::Operation::Delete | kv::Operation::Purge => None,
+                                    };
+                                    if e.operation == kv::Operation::Put && change.is_none() {
+                                        continue;
+                                    }
+                                    let key = e.key.clone();
+                                    // The sink takes locks and touches the disk.
+                                    let _ = tokio::task::spawn_blocking(move || {
+                                        sink.record_changed(&key, change)
+                                    })
+                                    .await;
+                                }
+                                Err(e) => {
+                                    tracing::warn!("NATS record watch: {e}; watching again");
+                                    break;
+                                }
+                            }
+                        }
+                    }
+                    Err(e) => tracing::warn!("NATS record watch not started: {e}; retrying"),
+                }
+                tokio::time::sleep(Duration::from_secs(1)).await;
+            }
+        });
+    }
+}
+
+/// A job taken from the JetStream queue: acknowledged when over, handed back on shutdown,
+/// kept alive by heartbeats while it runs.
+struct NatsTicket {
+    id: String,
+    delivery: u32,
+    message: jetstream::Message,
+    handle: tokio::runtime::Handle,
+}
+
+impl NatsTicket {
+    fn ack(&self, kind: jetstream::AckKind) {
+        let (tx, rx) = std::sync::mpsc::channel();
+        let message = self.message.clone();
+        self.handle.spawn(async move {
+            let _ = tx.send(message.ack_with(kind).await);
+        });
+        match rx.recv_timeout(RECORD_TIMEOUT) {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => tracing::warn!("job {}: acknowledgement not sent: {e}", self.id),
+            Err(_) => tracing::warn!("job {}: acknowledgement timed out", self.id),
+        }
+    }
+}
+
+impl JobTicket for NatsTicket {
+    fn id(&self) -> &str {
+        &self.id
+    }
+    fn delivery(&self) -> u32 {
+        self.delivery
+    }
+    fn keep_alive(&self) {
+        self.ack(jetstream::AckKind::Progress);
+    }
+    fn done(self: Box<Self>) {
+        self.ack(jetstream::AckKind::Ack);
+    }
+    fn retry(self: Box<Self>) {
+        self.ack(jetstream::AckKind::Nak(None));
+    }
+}
+
+impl JobSource for NatsBacking {
+    fn next_job(&self) -> Option<Box<dyn JobTicket>> {
+        let consumer = self.consumer.clone()?;
+        while !self.closed.load(Ordering::SeqCst) {
+            let consumer = consumer.clone();
+            let fetched = self.block("taking a job", PULL_EXPIRES * 3, async move {
+                let mut batch = consumer
+                    .fetch()
+                    .max_messages(1)
+                    .expires(PULL_EXPIRES)
+                    .messages()
+                    .await
+                    .map_err(|e| unavailable("taking a job", e))?;
+                match batch.next().await {
+                    Some(Ok(m)) => Ok(Some(m)),
+                    Some(Err(e)) => Err(unavailable("taking a job", e)),
+                    None => Ok(None),
+                }
+            });
+            match fetched {
+                Ok(Some(message)) => {
+                    let delivery = message
+                        .info()
+                        .map(|i| i.delivered.clamp(1, u32::MAX as i64) as u32)
+                        .unwrap_or(1);
+                    let id = String::from_utf8_lossy(&message.payload).into_owned();
+                    if !crate::store::valid_id(&id) {
+                        tracing::warn!("job message {id:?} names no scene; dropped");
+                        let (tx, rx) = std::sync::mpsc::channel();
+                        self.runtime.spawn(async move {
+                            let _ = tx.send(message.ack_with(jetstream::AckKind::Term).await);
+                        });
+                        let _ = rx.recv_timeout(RECORD_TIMEOUT);
+                        continue;
+                    }
+                    return Some(Box::new(NatsTicket {
+                        id,
+                        delivery,
+                        message,
+                        handle: self.runtime.handle().clone(),
+                    }));
+                }
+                Ok(None) => {}
+                Err(e) => {
+                    tracing::warn!("{e}; trying again");
+                    std::thread::sleep(Duration::from_secs(1));
+                }
+            }
+        }
+        None
+    }
+}

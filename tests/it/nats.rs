@@ -1,0 +1,284 @@
+//! The distributed mode end to end: a real `nats-server -js` on a free loopback port with a
+//! temporary store, api replicas and workers as separate `lightsplat serve --nats` processes.
+//! Skipped with a message when nats-server is not installed; `REQUIRE_NATS=1` (CI) makes that a
+//! failure (scripts/install-system-packages.sh installs it).
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use reqwest::blocking::Client;
+use serde_json::{json, Value};
+
+use crate::server::{accepted_id, client, small_toy, tar_gz, upload, wait_status, Server};
+
+fn nats_server_or_skip(what: &str) -> Option<PathBuf> {
+    let found = std::env::var_os("PATH").and_then(|paths| {
+        std::env::split_paths(&paths)
+            .map(|d| d.join("nats-server"))
+            .find(|p| p.is_file())
+    });
+    if found.is_none() {
+        assert!(
+            std::env::var_os("REQUIRE_NATS").is_none(),
+            "REQUIRE_NATS is set but nats-server is not on PATH; run scripts/install-system-packages.sh"
+        );
+        eprintln!("SKIP {what}: nats-server is not installed (scripts/install-system-packages.sh installs it; REQUIRE_NATS=1 makes this a failure)");
+    }
+    found
+}
+
+/// A JetStream server on a fixed loopback port (kept across restarts) with its store in a
+/// temporary directory.
+struct Nats {
+    bin: PathBuf,
+    port: u16,
+    store: PathBuf,
+    child: Option<Child>,
+}
+
+impl Nats {
+    fn start(bin: &Path, store: &Path) -> Nats {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .map(|a| a.port())
+            .expect("a free port");
+        let mut n = Nats {
+            bin: bin.to_path_buf(),
+            port,
+            store: store.to_path_buf(),
+            child: None,
+        };
+        n.up();
+        n
+    }
+
+    fn url(&self) -> String {
+        format!("nats://127.0.0.1:{}", self.port)
+    }
+
+    fn up(&mut self) {
+        let child = Command::new(&self.bin)
+            .args([
+                "-js",
+                "-a",
+                "127.0.0.1",
+                "-p",
+                &self.port.to_string(),
+                "-sd",
+            ])
+            .arg(&self.store)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start nats-server");
+        self.child = Some(child);
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while std::net::TcpStream::connect(("127.0.0.1", self.port)).is_err() {
+            assert!(Instant::now() < deadline, "nats-server did not listen");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// kill -9 (JetStream's file store keeps what it acknowledged).
+    fn down(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+impl Drop for Nats {
+    fn drop(&mut self) {
+        self.down();
+    }
+}
+
+fn api(data: &Path, nats: &Nats) -> Server {
+    Server::start(data, &["--nats", &nats.url(), "--role", "api"], &[])
+}
+
+/// A worker whose jobs wait `delay_ms` before they start (time to kill one mid-job) and that
+/// is presumed dead after 2 s without a heartbeat.
+fn worker(data: &Path, nats: &Nats, delay_ms: u64) -> Server {
+    Server::start(
+        data,
+        &["--nats", &nats.url(), "--role", "worker", "--ack-wait", "2"],
+        &[("LIGHTSPLAT_JOB_DELAY_MS", &delay_ms.to_string())],
+    )
+}
+
+fn select(c: &Client, s: &Server, id: &str) -> (u16, Vec<u8>) {
+    let r = c
+        .post(s.url(&format!("/scenes/{id}/select")))
+        .json(&json!({"embedding": vec![1.0f32; 64], "mode": "multi"}))
+        .send()
+        .unwrap();
+    (r.status().as_u16(), r.bytes().unwrap().to_vec())
+}
+
+fn status_code(c: &Client, s: &Server, id: &str) -> u16 {
+    c.get(s.url(&format!("/scenes/{id}")))
+        .send()
+        .map(|r| r.status().as_u16())
+        .unwrap_or(0)
+}
+
+/// Which worker holds a copy of scene `id`'s input (the one that took its job).
+fn holder(workers: &[(&Path, usize)], id: &str) -> Option<usize> {
+    workers
+        .iter()
+        .find(|(data, _)| data.join("scenes").join(id).join("input").is_dir())
+        .map(|(_, i)| *i)
+}
+
+#[test]
+fn two_apis_two_workers_share_one_queue_and_survive_kills_and_a_nats_restart() {
+    let Some(bin) = nats_server_or_skip("the distributed mode") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    small_toy(&t.join("toy"));
+    let archive = tar_gz(&t.join("toy"));
+    let mut nats = Nats::start(&bin, &t.join("nats"));
+    let c = client();
+
+    let a = api(&t.join("a"), &nats);
+    let b = api(&t.join("b"), &nats);
+    let w1 = worker(&t.join("w1"), &nats, 3000);
+    let w2 = worker(&t.join("w2"), &nats, 3000);
+    // A worker answers health and metrics, not the API.
+    assert_eq!(
+        c.get(w1.url("/healthz")).send().unwrap().status().as_u16(),
+        200
+    );
+    assert_eq!(
+        c.get(w1.url("/scenes")).send().unwrap().status().as_u16(),
+        404
+    );
+
+    // Upload through A; the job runs on one worker, and B sees the same record.
+    let id = accepted_id(upload(&c, &a, archive.clone(), "?noise=20"));
+    let running = wait_status(&c, &b, &id, "running");
+    assert_eq!(running["attempts"], 1, "{running}");
+    // kill -9 the worker that took it: the job is handed to the other after the ack wait.
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let taken = loop {
+        if let Some(w) = holder(&[(&t.join("w1"), 1), (&t.join("w2"), 2)], &id) {
+            break w;
+        }
+        assert!(Instant::now() < deadline, "no worker took the job");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let survivor = if taken == 1 {
+        w1.kill();
+        w2
+    } else {
+        w2.kill();
+        w1
+    };
+    let ready = wait_status(&c, &b, &id, "ready");
+    assert_eq!(
+        ready["attempts"], 2,
+        "the second worker finished it: {ready}"
+    );
+    let other = if taken == 1 { "w2" } else { "w1" };
+    assert!(t
+        .join(other)
+        .join("scenes")
+        .join(&id)
+        .join("field")
+        .is_dir());
+
+    // The same answers from both replicas (each loads the field from the store).
+    let (sa, from_a) = select(&c, &a, &id);
+    let (sb, from_b) = select(&c, &b, &id);
+    assert_eq!((sa, sb), (200, 200), "{}", String::from_utf8_lossy(&from_a));
+    assert!(!from_a.is_empty());
+    assert_eq!(from_a, from_b);
+    let field_a = c
+        .get(a.url(&format!("/scenes/{id}/field")))
+        .send()
+        .unwrap()
+        .bytes()
+        .unwrap();
+    let field_b = c
+        .get(b.url(&format!("/scenes/{id}/field")))
+        .send()
+        .unwrap()
+        .bytes()
+        .unwrap();
+    assert_eq!(field_a, field_b);
+
+    // kill -9 an api replica: the other keeps serving and accepting.
+    a.kill();
+    assert_eq!(select(&c, &b, &id), (200, from_b.clone()));
+    let second = accepted_id(upload(&c, &b, archive.clone(), "?noise=20"));
+    wait_status(&c, &b, &second, "ready");
+
+    // NATS down: writes are refused with 503, the resident scene is still answered.
+    nats.down();
+    let r = upload(&c, &b, archive.clone(), "?noise=20");
+    assert_eq!(r.status().as_u16(), 503, "{:?}", r.text());
+    assert_eq!(select(&c, &b, &id), (200, from_b.clone()));
+    assert_eq!(status_code(&c, &b, &id), 200);
+
+    // NATS back (same store): every acknowledged scene is still there, for a replica that
+    // starts now as for the ones that rode out the restart.
+    nats.up();
+    let c_replica = api(&t.join("c"), &nats);
+    let listed: Value = c
+        .get(c_replica.url("/scenes"))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    let ids: Vec<&str> = listed["scenes"]
+        .as_array()
+        .map(|a| a.iter().filter_map(|s| s["id"].as_str()).collect())
+        .unwrap_or_default();
+    assert!(
+        ids.contains(&id.as_str()) && ids.contains(&second.as_str()),
+        "{listed}"
+    );
+    assert_eq!(select(&c, &c_replica, &id), (200, from_b.clone()));
+    // B writes again once NATS is back (it reconnects by itself).
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let third = loop {
+        let r = upload(&c, &b, archive.clone(), "?noise=20");
+        if r.status().as_u16() == 202 {
+            break accepted_id(r);
+        }
+        assert!(
+            Instant::now() < deadline,
+            "B still refuses writes: {:?}",
+            r.text()
+        );
+        std::thread::sleep(Duration::from_millis(500));
+    };
+    wait_status(&c, &c_replica, &third, "ready");
+
+    // DELETE on one replica: the other answers 404 within a bounded time.
+    let r = c.delete(b.url(&format!("/scenes/{id}"))).send().unwrap();
+    assert_eq!(r.status().as_u16(), 204);
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while status_code(&c, &c_replica, &id) != 404 {
+        assert!(
+            Instant::now() < deadline,
+            "replica C still serves the deleted scene"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert_eq!(select(&c, &c_replica, &id).0, 404);
+    // And its working copy goes soon after.
+    while t.join("c").join("scenes").join(&id).exists() {
+        assert!(
+            Instant::now() < deadline,
+            "C kept its copy of the deleted scene"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    drop(survivor);
+}

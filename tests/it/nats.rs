@@ -282,3 +282,107 @@ fn two_apis_two_workers_share_one_queue_and_survive_kills_and_a_nats_restart() {
     }
     drop(survivor);
 }
+
+/// A counter of a process's /metrics (0 when absent).
+fn metric(c: &Client, s: &Server, line_start: &str) -> f64 {
+    let text = c.get(s.url("/metrics")).send().unwrap().text().unwrap();
+    text.lines()
+        .find_map(|l| l.strip_prefix(line_start))
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or(0.0)
+}
+
+fn wait_until(what: &str, secs: u64, mut done: impl FnMut() -> bool) {
+    let deadline = Instant::now() + Duration::from_secs(secs);
+    while !done() {
+        assert!(Instant::now() < deadline, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn cancel_and_delete_reach_the_worker_and_a_job_whose_workers_keep_dying_fails() {
+    let Some(bin) = nats_server_or_skip("the distributed mode's cancel, delete and attempts")
+    else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    small_toy(&t.join("toy"));
+    let archive = tar_gz(&t.join("toy"));
+    let nats = Nats::start(&bin, &t.join("nats"));
+    let c = client();
+    let a = api(&t.join("a"), &nats);
+    let canceled = "lightsplat_jobs_finished_total{outcome=\"canceled\"}";
+
+    // Cancel on the api while the job runs on a worker: the record says canceled at once, and
+    // the worker stops without writing over it.
+    let w = worker(&t.join("w"), &nats, 60_000);
+    let id = accepted_id(upload(&c, &a, archive.clone(), "?noise=20"));
+    wait_status(&c, &a, &id, "running");
+    let r = c
+        .post(a.url(&format!("/scenes/{id}/cancel")))
+        .send()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    wait_until("the worker to stop the job", 20, || {
+        metric(&c, &w, canceled) >= 1.0
+    });
+    std::thread::sleep(Duration::from_millis(500));
+    let v = wait_status(&c, &a, &id, "canceled");
+    assert!(v["finished"].is_u64(), "{v}");
+
+    // Delete while the job runs: the worker drops it and its working copy; the scene stays
+    // gone.
+    let id = accepted_id(upload(&c, &a, archive.clone(), "?noise=20"));
+    wait_status(&c, &a, &id, "running");
+    let r = c.delete(a.url(&format!("/scenes/{id}"))).send().unwrap();
+    assert_eq!(r.status().as_u16(), 204);
+    wait_until("the worker to drop the job", 20, || {
+        metric(&c, &w, canceled) >= 2.0
+    });
+    wait_until("the worker's copy to go", 20, || {
+        !t.join("w").join("scenes").join(&id).exists()
+    });
+    assert_eq!(status_code(&c, &a, &id), 404);
+    w.kill();
+
+    // A job whose workers die each time: with --max-attempts 2, the third worker that takes
+    // it fails it instead of trying again.
+    let dying = |name: &str| {
+        Server::start(
+            &t.join(name),
+            &[
+                "--nats",
+                &nats.url(),
+                "--role",
+                "worker",
+                "--ack-wait",
+                "2",
+                "--max-attempts",
+                "2",
+            ],
+            &[("LIGHTSPLAT_JOB_DELAY_MS", "60000")],
+        )
+    };
+    let id = accepted_id(upload(&c, &a, archive.clone(), "?noise=20"));
+    for (attempt, name) in [(1, "d1"), (2, "d2")] {
+        let w = dying(name);
+        wait_until("the job to be taken again", 30, || {
+            let v: Value = c
+                .get(a.url(&format!("/scenes/{id}")))
+                .send()
+                .unwrap()
+                .json()
+                .unwrap();
+            v["status"] == "running" && v["attempts"] == attempt
+        });
+        w.kill();
+    }
+    let w = dying("d3");
+    let failed = wait_status(&c, &a, &id, "failed");
+    let message = failed["error"]["message"].as_str().unwrap_or("");
+    assert!(message.contains("started 2 times"), "{failed}");
+    assert_eq!(failed["attempts"], 2);
+    drop(w);
+}

@@ -67,6 +67,7 @@ pub struct NatsBacking {
     jobs_stream: stream::Stream,
     consumer: Option<jetstream::consumer::PullConsumer>,
     js: jetstream::Context,
+    client: async_nats::Client,
     subject: String,
     capacity: usize,
     limits: ArchiveLimits,
@@ -108,83 +109,84 @@ impl NatsBacking {
         let url = config.url.clone();
         let takes_jobs = config.takes_jobs;
         let ack_wait = config.ack_wait;
-        let (js, records, objects, jobs_stream, consumer) = runtime.block_on(async move {
-            let client = async_nats::ConnectOptions::new()
-                .name(format!("lightsplat {}", std::process::id()))
-                .connection_timeout(Duration::from_secs(5))
-                // Reconnects forever: NATS restarts are ridden out, writes meanwhile get 503.
-                .max_reconnects(None)
-                .connect(url.as_str())
+        let (client, js, records, objects, jobs_stream, consumer) =
+            runtime.block_on(async move {
+                let client = async_nats::ConnectOptions::new()
+                    .name(format!("lightsplat {}", std::process::id()))
+                    .connection_timeout(Duration::from_secs(5))
+                    // Reconnects forever: NATS restarts are ridden out, writes meanwhile get 503.
+                    .max_reconnects(None)
+                    .connect(url.as_str())
+                    .await
+                    .map_err(|e| unavailable("connecting", e))?;
+                let js = jetstream::new(client.clone());
+                // The KV bucket's stream made by hand, as async-nats' create_key_value would: that
+                // call first reads the account info, whose 2.10 fields nats-server 2.9 lacks.
+                let bucket = format!("{prefix}-records");
+                js.get_or_create_stream(stream::Config {
+                    name: format!("KV_{bucket}"),
+                    description: Some("LightSplat scene records".into()),
+                    subjects: vec![format!("$KV.{bucket}.>")],
+                    max_messages_per_subject: 1,
+                    storage: stream::StorageType::File,
+                    allow_rollup: true,
+                    deny_delete: true,
+                    allow_direct: true,
+                    discard: stream::DiscardPolicy::New,
+                    ..Default::default()
+                })
                 .await
-                .map_err(|e| unavailable("connecting", e))?;
-            let js = jetstream::new(client);
-            // The KV bucket's stream made by hand, as async-nats' create_key_value would: that
-            // call first reads the account info, whose 2.10 fields nats-server 2.9 lacks.
-            let bucket = format!("{prefix}-records");
-            js.get_or_create_stream(stream::Config {
-                name: format!("KV_{bucket}"),
-                description: Some("LightSplat scene records".into()),
-                subjects: vec![format!("$KV.{bucket}.>")],
-                max_messages_per_subject: 1,
-                storage: stream::StorageType::File,
-                allow_rollup: true,
-                deny_delete: true,
-                allow_direct: true,
-                discard: stream::DiscardPolicy::New,
-                ..Default::default()
-            })
-            .await
-            .map_err(|e| unavailable("creating the records bucket", e))?;
-            let records = js
-                .get_key_value(bucket)
-                .await
-                .map_err(|e| unavailable("opening the records bucket", e))?;
-            let objects = match js.get_object_store(format!("{prefix}-scenes")).await {
-                Ok(o) => o,
-                Err(_) => js
-                    .create_object_store(object_store::Config {
-                        bucket: format!("{prefix}-scenes"),
-                        description: Some("LightSplat scene inputs and fields".into()),
+                .map_err(|e| unavailable("creating the records bucket", e))?;
+                let records = js
+                    .get_key_value(bucket)
+                    .await
+                    .map_err(|e| unavailable("opening the records bucket", e))?;
+                let objects = match js.get_object_store(format!("{prefix}-scenes")).await {
+                    Ok(o) => o,
+                    Err(_) => js
+                        .create_object_store(object_store::Config {
+                            bucket: format!("{prefix}-scenes"),
+                            description: Some("LightSplat scene inputs and fields".into()),
+                            storage: stream::StorageType::File,
+                            ..Default::default()
+                        })
+                        .await
+                        .map_err(|e| unavailable("creating the scenes object store", e))?,
+                };
+                let jobs_stream = js
+                    .get_or_create_stream(stream::Config {
+                        name: format!("{prefix}-jobs"),
+                        subjects: vec![format!("{prefix}.jobs")],
+                        retention: stream::RetentionPolicy::WorkQueue,
                         storage: stream::StorageType::File,
                         ..Default::default()
                     })
                     .await
-                    .map_err(|e| unavailable("creating the scenes object store", e))?,
-            };
-            let jobs_stream = js
-                .get_or_create_stream(stream::Config {
-                    name: format!("{prefix}-jobs"),
-                    subjects: vec![format!("{prefix}.jobs")],
-                    retention: stream::RetentionPolicy::WorkQueue,
-                    storage: stream::StorageType::File,
-                    ..Default::default()
-                })
-                .await
-                .map_err(|e| unavailable("creating the job stream", e))?;
-            let consumer = if takes_jobs {
-                let name = format!("{prefix}-workers");
-                Some(
-                    jobs_stream
-                        .get_or_create_consumer(
-                            &name,
-                            pull::Config {
-                                durable_name: Some(name.clone()),
-                                ack_policy: jetstream::consumer::AckPolicy::Explicit,
-                                ack_wait,
-                                // Attempts are counted in the record (--max-attempts): the
-                                // queue itself never gives up on a job.
-                                max_deliver: -1,
-                                ..Default::default()
-                            },
-                        )
-                        .await
-                        .map_err(|e| unavailable("creating the workers' consumer", e))?,
-                )
-            } else {
-                None
-            };
-            Ok::<_, BackingError>((js, records, objects, jobs_stream, consumer))
-        })?;
+                    .map_err(|e| unavailable("creating the job stream", e))?;
+                let consumer = if takes_jobs {
+                    let name = format!("{prefix}-workers");
+                    Some(
+                        jobs_stream
+                            .get_or_create_consumer(
+                                &name,
+                                pull::Config {
+                                    durable_name: Some(name.clone()),
+                                    ack_policy: jetstream::consumer::AckPolicy::Explicit,
+                                    ack_wait,
+                                    // Attempts are counted in the record (--max-attempts): the
+                                    // queue itself never gives up on a job.
+                                    max_deliver: -1,
+                                    ..Default::default()
+                                },
+                            )
+                            .await
+                            .map_err(|e| unavailable("creating the workers' consumer", e))?,
+                    )
+                } else {
+                    None
+                };
+                Ok::<_, BackingError>((client, js, records, objects, jobs_stream, consumer))
+            })?;
         Ok(Arc::new(NatsBacking {
             store: Store::open(&config.cache)?,
             runtime,
@@ -193,6 +195,7 @@ impl NatsBacking {
             jobs_stream,
             consumer,
             js,
+            client,
             subject: format!("{}.jobs", config.prefix),
             capacity: config.queue_capacity,
             limits: config.archive_limits,
@@ -213,6 +216,14 @@ impl NatsBacking {
         deadline: Duration,
         fut: impl Future<Output = Result<T, BackingError>> + Send + 'static,
     ) -> Result<T, BackingError> {
+        // Disconnected (NATS down or restarting): refused at once rather than at the deadline;
+        // the client reconnects by itself.
+        if self.client.connection_state() != async_nats::connection::State::Connected {
+            return Err(BackingError::Unavailable(format!(
+                "{what}: not connected to NATS ({})",
+                self.client.connection_state()
+            )));
+        }
         let (tx, rx) = std::sync::mpsc::channel();
         let task = self.runtime.spawn(async move {
             let _ = tx.send(fut.await);
@@ -539,7 +550,7 @@ impl Backing for NatsBacking {
 
     fn waiting(&self) -> Result<usize, BackingError> {
         let mut stream = self.jobs_stream.clone();
-        self.block("reading the queue", RECORD_TIMEOUT, async move {
+        self.block("reading the queue", Duration::from_secs(2), async move {
             // A work queue keeps a message until its job is acknowledged: waiting and running.
             let info = stream
                 .info()

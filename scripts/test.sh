@@ -6,7 +6,8 @@
 # Vulkan adapter (setup.sh installs Mesa 25's lavapipe where there is no GPU), and the PLY
 # readability tests Python's plyfile (setup.sh makes a venv with it), and the browser test
 # headless Chromium, node and web/node_modules (setup.sh installs them and builds the viewer),
-# and the durability test strace (setup.sh installs it). After the cargo tests, the API
+# and the durability test strace, and the distributed mode's tests nats-server (setup.sh
+# installs both). After the cargo tests, the API
 # conformance run (scripts/api-conformance.sh: schemathesis against the release server's own
 # /openapi.yaml; its venv is made on first use, and where it cannot be it skips, or fails
 # under REQUIRE_SCHEMATHESIS=1).
@@ -19,6 +20,7 @@ export REQUIRE_GPU="${REQUIRE_GPU:-1}"
 export REQUIRE_PLYFILE="${REQUIRE_PLYFILE:-1}"
 export REQUIRE_BROWSER="${REQUIRE_BROWSER:-1}"
 export REQUIRE_STRACE="${REQUIRE_STRACE:-1}"
+export REQUIRE_NATS="${REQUIRE_NATS:-1}"
 export REQUIRE_SCHEMATHESIS="${REQUIRE_SCHEMATHESIS:-1}"
 export WGPU_BACKEND="${WGPU_BACKEND:-vulkan}"
 log=$(mktemp)

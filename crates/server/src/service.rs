@@ -1561,6 +1561,7 @@ impl JobRunner for Service {
                 let keep = (!shared).then_some(resident);
                 match self.finish(id, state, keep) {
                     Ok(true) => {
+                        self.enforce_resident_budget(id);
                         let s = started.elapsed().as_secs_f64();
                         self.metrics.job_finished("ready", Some(s));
                         tracing::info!("scene {id}: ready in {s:.2} s");
@@ -1646,6 +1647,10 @@ mod tests {
     /// A service over a temporary data directory with one worker; each job waits `delay`
     /// before it starts (so tests can act on a running job).
     fn fixture(delay: Duration, worker: bool) -> Fixture {
+        fixture_with_budget(delay, worker, 0)
+    }
+
+    fn fixture_with_budget(delay: Duration, worker: bool, resident_budget: usize) -> Fixture {
         let tmp = tempfile::tempdir().unwrap();
         let service = Service::open(
             ServiceConfig {
@@ -1658,7 +1663,7 @@ mod tests {
                 },
                 max_staging: 4 << 30,
                 job_delay: delay,
-                resident_budget: 0,
+                resident_budget,
                 max_attempts: 3,
                 heartbeat: Duration::from_secs(5),
             },
@@ -1836,5 +1841,39 @@ mod tests {
         assert_eq!(disk["status"], "running");
         assert_eq!(disk["attempts"], 1);
         assert_eq!(disk["stage"], "loading");
+    }
+
+    #[test]
+    fn past_the_resident_budget_the_least_recently_queried_field_is_dropped_and_reloads() {
+        // One byte: only the field used last stays in memory.
+        let f = fixture_with_budget(Duration::ZERO, true, 1);
+        let resident_here = |id: &str| {
+            f.service
+                .scenes
+                .read()
+                .get(id)
+                .is_some_and(|e| e.resident.is_some())
+        };
+        submit_toy(&f, "a");
+        wait_for("a ready", || status(&f, "a") == "ready");
+        let first = f.service.resident("a").unwrap().field.cluster_ids.clone();
+        submit_toy(&f, "b");
+        wait_for("b ready", || status(&f, "b") == "ready");
+        assert!(resident_here("b") && !resident_here("a"));
+        assert_eq!(f.service.metrics.field_evictions.load(Ordering::Relaxed), 1);
+        // Asked for again: loaded from the data directory, the same field; b goes instead.
+        let again = f.service.resident("a").unwrap();
+        assert_eq!(again.field.cluster_ids, first);
+        assert!(resident_here("a") && !resident_here("b"));
+        assert_eq!(f.service.metrics.field_loads.load(Ordering::Relaxed), 1);
+        assert_eq!(f.service.metrics.field_evictions.load(Ordering::Relaxed), 2);
+        // Still ready, whatever is resident.
+        assert_eq!(status(&f, "b"), "ready");
+        // Without a budget nothing is dropped.
+        let g = fixture(Duration::ZERO, true);
+        submit_toy(&g, "a");
+        submit_toy(&g, "b");
+        wait_for("both ready", || status(&g, "a") == "ready" && status(&g, "b") == "ready");
+        assert_eq!(g.service.metrics.field_evictions.load(Ordering::Relaxed), 0);
     }
 }

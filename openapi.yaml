@@ -14,6 +14,9 @@ info:
     `Authorization: Bearer <key>`. Outside this document, the server also answers the web
     viewer: `/` and `/scenes/{id}/view` (the page) and `/assets/...` (its files), without a
     key (they hold no data; the page asks for the key and sends it to these routes).
+    In the distributed mode (`serve --nats`, docs/distributed.md) a write that cannot reach
+    NATS, or a field that must be downloaded while it is down, is a 503 `store_unavailable`
+    with Retry-After; a cancel there writes `canceled` at once.
 servers:
   - url: http://127.0.0.1:7878
 security:
@@ -188,6 +191,7 @@ paths:
         "204": {description: Deleted.}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/cancel:
     parameters:
       - {$ref: "#/components/parameters/SceneId"}
@@ -207,6 +211,7 @@ paths:
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/select:
     parameters:
       - {$ref: "#/components/parameters/SceneId"}
@@ -273,6 +278,7 @@ paths:
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/ply:
     parameters:
       - {$ref: "#/components/parameters/SceneId"}
@@ -284,6 +290,7 @@ paths:
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/splat:
     parameters:
       - {$ref: "#/components/parameters/SceneId"}
@@ -301,6 +308,7 @@ paths:
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "429": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/cameras:
     parameters:
       - {$ref: "#/components/parameters/SceneId"}
@@ -336,6 +344,7 @@ paths:
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/cluster-ids:
     parameters:
       - {$ref: "#/components/parameters/SceneId"}
@@ -347,6 +356,7 @@ paths:
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/render:
     parameters:
       - {$ref: "#/components/parameters/SceneId"}
@@ -361,6 +371,7 @@ paths:
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "429": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/export:
     parameters:
       - {$ref: "#/components/parameters/SceneId"}
@@ -415,6 +426,7 @@ paths:
                   edits: {type: array, items: {$ref: "#/components/schemas/Edit"}}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
     post:
       summary: Edit the Gaussians a selection picks (remove, extract, recolor, tint, opacity, translate, rotate, scale)
       description: |
@@ -532,6 +544,7 @@ paths:
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/edits/{eid}/splat:
     parameters:
       - {$ref: "#/components/parameters/SceneId"}
@@ -544,6 +557,7 @@ paths:
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "429": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/edits/{eid}/cluster-ids:
     parameters:
       - {$ref: "#/components/parameters/SceneId"}
@@ -555,6 +569,7 @@ paths:
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/edits/{eid}/render:
     parameters:
       - {$ref: "#/components/parameters/SceneId"}
@@ -570,6 +585,7 @@ paths:
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "429": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/edits/{eid}/export:
     parameters:
       - {$ref: "#/components/parameters/SceneId"}
@@ -919,7 +935,7 @@ components:
           properties:
             code:
               type: string
-              enum: [bad_request, bad_archive, unauthorized, not_found, no_route, method_not_allowed, not_ready, conflict, empty_field, too_large, uri_too_long, headers_too_large, timeout, unsupported_media_type, dimension_mismatch, encoder_mismatch, invalid_edit, queue_full, busy, staging_full, encoder_unavailable, shutting_down, internal, http_error]
+              enum: [bad_request, bad_archive, unauthorized, not_found, no_route, method_not_allowed, not_ready, conflict, empty_field, too_large, uri_too_long, headers_too_large, timeout, unsupported_media_type, dimension_mismatch, encoder_mismatch, invalid_edit, queue_full, busy, staging_full, encoder_unavailable, shutting_down, store_unavailable, internal, http_error]
             message: {type: string}
     Encoder:
       type: [object, "null"]

@@ -16,7 +16,8 @@ cargo build --release --quiet --bin lightsplat
 bin=target/release/lightsplat
 work=$(mktemp -d)
 pids=()
-cleanup() { for p in "${pids[@]}"; do kill -9 "$p" 2>/dev/null || true; done; rm -rf "$work"; }
+stop_all() { for p in "${pids[@]}"; do { kill -9 "$p"; wait "$p"; } 2>/dev/null || true; done; pids=(); }
+cleanup() { stop_all; rm -rf "$work"; }
 trap cleanup EXIT
 free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
 
@@ -65,6 +66,5 @@ for workers in 1 2; do
   done
   printf '%d worker(s): %d/%d ready, %d failed in %.2f s (jobs per worker:%s)\n' \
     "$workers" "$ready" "$n" "$failed" "$(echo "$t1 - $t0" | bc -l)" "$per_worker"
-  for p in "${pids[@]}"; do kill -9 "$p" 2>/dev/null || true; done
-  pids=()
+  stop_all
 done

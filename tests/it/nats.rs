@@ -184,13 +184,17 @@ fn two_apis_two_workers_share_one_queue_and_survive_kills_and_a_nats_restart() {
         ready["attempts"], 2,
         "the second worker finished it: {ready}"
     );
+    let ready_jobs = "lightsplat_jobs_finished_total{outcome=\"ready\"}";
+    assert_eq!(
+        metric(&c, &survivor, ready_jobs),
+        1.0,
+        "the survivor ran it"
+    );
+    // A worker keeps no copy of a scene once its job is over (its disk does not fill up).
     let other = if taken == 1 { "w2" } else { "w1" };
-    assert!(t
-        .join(other)
-        .join("scenes")
-        .join(&id)
-        .join("field")
-        .is_dir());
+    wait_until("the worker to drop its copy", 10, || {
+        !t.join(other).join("scenes").join(&id).exists()
+    });
 
     // The same answers from both replicas (each loads the field from the store).
     let (sa, from_a) = select(&c, &a, &id);

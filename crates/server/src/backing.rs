@@ -66,6 +66,14 @@ pub trait Backing: Send + Sync {
     fn remove_scene(&self, id: &str) -> Result<(), BackingError>;
     /// Drops this process's copies of a scene another process deleted.
     fn forget_local(&self, id: &str);
+    /// Drops this process's copy of a scene's field that another process replaced (it is
+    /// downloaded again on the next query).
+    fn forget_local_field(&self, id: &str) {
+        let _ = std::fs::remove_dir_all(self.local().field_dir(id));
+    }
+    /// A job this process ran is over: a process that does not serve queries (a worker) drops
+    /// its working copy of the scene.
+    fn job_over(&self, _id: &str) {}
 
     /// The checked upload staged at `staged` becomes scene `id`'s input (moved into the local
     /// copy; uploaded too when shared). Durable when this returns.

@@ -394,6 +394,7 @@ impl Server {
                     queue_capacity: config.queue,
                     ack_wait: Duration::from_secs(config.ack_wait_s.max(1)),
                     takes_jobs: config.role.runs_jobs(),
+                    serves_queries: config.role.serves_api(),
                     archive_limits: service_config.archive_limits,
                 })
                 .with_context(|| format!("connecting to NATS at {url}"))?;

@@ -47,6 +47,9 @@ pub struct NatsConfig {
     pub ack_wait: Duration,
     /// This process takes jobs (the worker and all roles): it binds the queue's consumer.
     pub takes_jobs: bool,
+    /// This process answers queries (the api and all roles): it keeps its working copies of
+    /// the scenes; a worker drops a scene's copy once its job is over.
+    pub serves_queries: bool,
     /// Limits for unpacking downloaded tars (they are this deployment's own, but a shared
     /// store is read as carefully as an upload).
     pub archive_limits: ArchiveLimits,
@@ -70,6 +73,7 @@ pub struct NatsBacking {
     client: async_nats::Client,
     subject: String,
     capacity: usize,
+    serves_queries: bool,
     limits: ArchiveLimits,
     closed: Arc<AtomicBool>,
     describe: String,
@@ -198,6 +202,7 @@ impl NatsBacking {
             client,
             subject: format!("{}.jobs", config.prefix),
             capacity: config.queue_capacity,
+            serves_queries: config.serves_queries,
             limits: config.archive_limits,
             closed: Arc::new(AtomicBool::new(false)),
             describe: format!(
@@ -470,6 +475,12 @@ impl Backing for NatsBacking {
     fn forget_local(&self, id: &str) {
         if let Err(e) = self.store.remove(id) {
             tracing::warn!("scene {id}: local copy not removed: {e}");
+        }
+    }
+
+    fn job_over(&self, id: &str) {
+        if !self.serves_queries {
+            self.forget_local(id);
         }
     }
 

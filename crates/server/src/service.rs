@@ -520,11 +520,15 @@ impl Service {
                         if record.state.is_final() || taken {
                             e.cancel.store(true, Ordering::SeqCst);
                         }
-                        // A re-distilled or deleted field is reloaded on its next query.
-                        if !matches!(record.state, JobState::Ready { .. })
-                            || e.record.finished != record.finished
+                        // A field replaced by another process (re-distilled) is dropped, its
+                        // working copy too, and loaded again on its next query.
+                        let was_ready = matches!(e.record.state, JobState::Ready { .. });
+                        if was_ready
+                            && (!matches!(record.state, JobState::Ready { .. })
+                                || e.record.finished != record.finished)
                         {
                             e.resident = None;
+                            self.backing.forget_local_field(id);
                         }
                         e.record = record;
                         e.revision = revision;
@@ -1464,13 +1468,9 @@ impl RecordSink for Service {
     }
 }
 
-impl JobRunner for Service {
-    fn runner_name(&self) -> String {
-        self.backend_name()
-    }
-
-    /// Runs one job to its end (called by a worker thread) and records how it ended.
-    fn run_job(&self, ticket: &dyn JobTicket) -> JobEnd {
+impl Service {
+    /// Runs one job to its end and records how it ended.
+    fn run_job_to_its_end(&self, ticket: &dyn JobTicket) -> JobEnd {
         let id = ticket.id();
         let started = Instant::now();
         // A shared queue's job can arrive before this process has seen its record.
@@ -1610,6 +1610,21 @@ impl JobRunner for Service {
             }
         }
         JobEnd::Done
+    }
+}
+
+impl JobRunner for Service {
+    fn runner_name(&self) -> String {
+        self.backend_name()
+    }
+
+    /// Runs one job to its end (called by a worker thread) and records how it ended.
+    fn run_job(&self, ticket: &dyn JobTicket) -> JobEnd {
+        let end = self.run_job_to_its_end(ticket);
+        if end == JobEnd::Done {
+            self.backing.job_over(ticket.id());
+        }
+        end
     }
 
     fn job_panicked(&self, id: &str, message: String) {
@@ -1873,7 +1888,9 @@ mod tests {
         let g = fixture(Duration::ZERO, true);
         submit_toy(&g, "a");
         submit_toy(&g, "b");
-        wait_for("both ready", || status(&g, "a") == "ready" && status(&g, "b") == "ready");
+        wait_for("both ready", || {
+            status(&g, "a") == "ready" && status(&g, "b") == "ready"
+        });
         assert_eq!(g.service.metrics.field_evictions.load(Ordering::Relaxed), 0);
     }
 }

@@ -68,6 +68,12 @@ paths:
                     properties:
                       waiting: {type: integer}
                       capacity: {type: integer}
+                  store:
+                    type: object
+                    description: "Where scenes are kept: the data directory, or (serve --nats) NATS JetStream, and whether it is reachable now (while it is not, writes are 503 store_unavailable and resident scenes keep answering)."
+                    properties:
+                      kind: {type: string, enum: [local, nats]}
+                      available: {type: boolean}
         "503": {$ref: "#/components/responses/Error"}
   /metrics:
     get:
@@ -76,7 +82,9 @@ paths:
         lightsplat_queue_depth, lightsplat_queue_capacity, lightsplat_scenes{state},
         lightsplat_resident_bytes, lightsplat_resident_gaussians,
         lightsplat_jobs_finished_total{outcome}, lightsplat_uploads_total{result},
-        lightsplat_job_seconds (histogram), lightsplat_query_seconds{kind} (histogram).
+        lightsplat_job_seconds (histogram), lightsplat_query_seconds{kind} (histogram),
+        lightsplat_field_loads_total, lightsplat_field_evictions_total,
+        lightsplat_field_load_seconds (histogram).
       responses:
         "200":
           description: Prometheus text exposition format 0.0.4.

@@ -235,6 +235,7 @@ async fn readyz(State(st): St, headers: HeaderMap) -> Result<Json<serde_json::Va
     if s.shutdown.load(std::sync::atomic::Ordering::SeqCst) {
         return Err(ApiError::ShuttingDown);
     }
+    let (waiting, capacity) = s.queue_depth();
     Ok(Json(json!({
         "status": "ready",
         "backend": s.backend_name(),
@@ -249,7 +250,8 @@ async fn readyz(State(st): St, headers: HeaderMap) -> Result<Json<serde_json::Va
                 "error": "the text encoder did not open; the cause is in the server log and in /readyz with the API key",
             }),
         },
-        "queue": {"waiting": s.queue_depth().0, "capacity": s.queue_depth().1},
+        "queue": {"waiting": waiting, "capacity": capacity},
+        "store": {"kind": s.backing.kind(), "available": s.backing.available()},
     })))
 }
 

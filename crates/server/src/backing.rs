@@ -52,6 +52,14 @@ pub trait Backing: Send + Sync {
     }
     /// The local working copy (the data directory's layout).
     fn local(&self) -> &Store;
+    /// For /readyz: `local` or `nats`.
+    fn kind(&self) -> &'static str {
+        "local"
+    }
+    /// Whether the store can be reached now (a shared one's connection is up).
+    fn available(&self) -> bool {
+        true
+    }
 
     /// Every acknowledged record.
     fn load_records(&self) -> Result<Vec<(SceneRecord, Revision)>, BackingError>;

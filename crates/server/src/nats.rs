@@ -399,6 +399,12 @@ impl Backing for NatsBacking {
     fn local(&self) -> &Store {
         &self.store
     }
+    fn kind(&self) -> &'static str {
+        "nats"
+    }
+    fn available(&self) -> bool {
+        self.client.connection_state() == async_nats::connection::State::Connected
+    }
 
     fn load_records(&self) -> Result<Vec<(SceneRecord, Revision)>, BackingError> {
         let records = self.records.clone();

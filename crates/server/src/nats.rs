@@ -341,6 +341,23 @@ impl NatsBacking {
         result
     }
 
+    /// `dir` when this process has it (`present`), else object `name` downloaded into it.
+    fn local_or_downloaded(
+        &self,
+        name: String,
+        dir: PathBuf,
+        present: bool,
+        what: &str,
+    ) -> Result<PathBuf, BackingError> {
+        if present || self.get_dir(name.clone(), &dir)? {
+            return Ok(dir);
+        }
+        Err(BackingError::Io(std::io::Error::new(
+            std::io::ErrorKind::NotFound,
+            format!("the store has no {what} ({name})"),
+        )))
+    }
+
     fn decode(entry_value: &[u8], id: &str) -> Option<SceneRecord> {
         match serde_json::from_slice::<SceneRecord>(entry_value) {
             Ok(r) if r.id == id => Some(r),
@@ -501,17 +518,8 @@ impl Backing for NatsBacking {
 
     fn fetch_input(&self, id: &str) -> Result<PathBuf, BackingError> {
         let dir = self.store.input_dir(id);
-        if dir.is_dir() {
-            return Ok(dir);
-        }
-        if self.get_dir(input_object(id), &dir)? {
-            Ok(dir)
-        } else {
-            Err(BackingError::Io(std::io::Error::new(
-                std::io::ErrorKind::NotFound,
-                format!("scene {id} has no input in the store"),
-            )))
-        }
+        let present = dir.is_dir();
+        self.local_or_downloaded(input_object(id), dir, present, "input")
     }
 
     fn commit_field(&self, id: &str) -> Result<(), BackingError> {
@@ -520,17 +528,8 @@ impl Backing for NatsBacking {
 
     fn fetch_field(&self, id: &str) -> Result<PathBuf, BackingError> {
         let dir = self.store.field_dir(id);
-        if dir.join("meta.json").is_file() {
-            return Ok(dir);
-        }
-        if self.get_dir(field_object(id), &dir)? {
-            Ok(dir)
-        } else {
-            Err(BackingError::Io(std::io::Error::new(
-                std::io::ErrorKind::NotFound,
-                format!("scene {id} has no field in the store"),
-            )))
-        }
+        let present = dir.join("meta.json").is_file();
+        self.local_or_downloaded(field_object(id), dir, present, "field")
     }
 
     fn discard_field(&self, id: &str) {

@@ -216,6 +216,58 @@ fn two_apis_two_workers_share_one_queue_and_survive_kills_and_a_nats_restart() {
         .unwrap();
     assert_eq!(field_a, field_b);
 
+    // A kept edit made on A is B's too: status, list, selection; deleted on B, gone on A.
+    let r = c
+        .post(a.url(&format!("/scenes/{id}/edits")))
+        .json(&json!({
+            "selection": {"embedding": vec![1.0f32; 64], "mode": "multi"},
+            "ops": [{"op": "remove"}],
+            "store": true
+        }))
+        .send()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 201, "{:?}", r.text());
+    let mut made: Value = r.json().unwrap();
+    // The 201 also carries the query's warning (null here); the record is the rest.
+    made.as_object_mut().unwrap().remove("warning");
+    let eid = made["id"].as_str().unwrap().to_string();
+    let on_b: Value = c
+        .get(b.url(&format!("/scenes/{id}/edits/{eid}")))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    assert_eq!(on_b, made);
+    let listed: Value = c
+        .get(b.url(&format!("/scenes/{id}/edits")))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    assert_eq!(listed["edits"][0]["id"], made["id"], "{listed}");
+    let edit_select = |s: &Server| {
+        let r = c
+            .post(s.url(&format!("/scenes/{id}/edits/{eid}/select")))
+            .json(&json!({"embedding": vec![1.0f32; 64], "mode": "multi"}))
+            .send()
+            .unwrap();
+        (r.status().as_u16(), r.bytes().unwrap().to_vec())
+    };
+    let (sa, edit_a) = edit_select(&a);
+    assert_eq!(sa, 200);
+    assert_eq!(edit_select(&b), (200, edit_a));
+    let r = c
+        .delete(b.url(&format!("/scenes/{id}/edits/{eid}")))
+        .send()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 204);
+    let gone = c
+        .get(a.url(&format!("/scenes/{id}/edits/{eid}")))
+        .send()
+        .unwrap();
+    assert_eq!(gone.status().as_u16(), 404);
+    assert_eq!(edit_select(&a).0, 404);
+
     // kill -9 an api replica: the other keeps serving and accepting.
     a.kill();
     assert_eq!(select(&c, &b, &id), (200, from_b.clone()));

@@ -1346,8 +1346,7 @@ async fn list_edits(
     st.service.get(id)?;
     let edits = st
         .service
-        .edits
-        .list(id)
+        .edit_records(id)?
         .iter()
         .map(edit_json)
         .collect::<Result<Vec<_>, _>>()?;
@@ -1361,7 +1360,7 @@ async fn edit_status(
     let t = Target::from_path(params)?;
     let eid = t.eid.unwrap_or_default();
     st.service.get(&t.id)?;
-    Ok(Json(edit_json(&st.service.edits.get(&t.id, &eid)?.record)?))
+    Ok(Json(edit_json(&st.service.edit(&t.id, &eid)?.record)?))
 }
 
 async fn delete_edit(

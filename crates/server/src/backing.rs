@@ -96,6 +96,26 @@ pub trait Backing: Send + Sync {
     /// job taken meanwhile) is removed again.
     fn discard_field(&self, id: &str);
 
+    /// A kept edit written into the local copy (`scenes/<scene>/edits/<eid>/`, its record
+    /// `record` being `edit.json`) is shared with the other processes (shared backings).
+    fn commit_edit(&self, _scene: &str, _eid: &str, _record: &[u8]) -> Result<(), BackingError> {
+        Ok(())
+    }
+    /// The records (`edit.json`) of scene `scene`'s kept edits as the shared store has them;
+    /// `None`: the backing is not shared (this process's edits are all there are).
+    fn shared_edits(&self, _scene: &str) -> Result<Option<Vec<Vec<u8>>>, BackingError> {
+        Ok(None)
+    }
+    /// Whether the shared store still has the kept edit, downloading it into the local copy
+    /// when this process has none (`Ok(true)` for a backing that is not shared).
+    fn fetch_edit(&self, _scene: &str, _eid: &str) -> Result<bool, BackingError> {
+        Ok(true)
+    }
+    /// Removes a kept edit from the shared store.
+    fn remove_edit(&self, _scene: &str, _eid: &str) -> Result<(), BackingError> {
+        Ok(())
+    }
+
     /// Queues scene `id`'s job. `acknowledged`: the scene was already acknowledged (never
     /// refused for a full queue).
     fn enqueue(&self, id: &str, acknowledged: bool) -> Result<(), BackingError>;

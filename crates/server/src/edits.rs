@@ -79,28 +79,25 @@ impl EditStore {
             return;
         };
         for e in entries.flatten() {
-            let d = e.path();
-            let loaded = (|| -> Result<Arc<EditEntry>, String> {
-                let bytes = std::fs::read(d.join("edit.json")).map_err(|e| e.to_string())?;
-                let record: EditRecord =
-                    serde_json::from_slice(&bytes).map_err(|e| e.to_string())?;
-                let (field, meta) = Field::load(&d.join("field")).map_err(|e| e.to_string())?;
-                Ok(Arc::new(EditEntry {
-                    record,
-                    resident: Arc::new(Resident::edited(field, meta, d.join("scene.ply"))),
-                }))
-            })();
-            match loaded {
-                Ok(entry) => {
-                    self.map
-                        .write()
-                        .entry(scene.to_string())
-                        .or_default()
-                        .insert(entry.record.id.clone(), entry);
+            if let Some(eid) = e.file_name().to_str() {
+                if let Err(err) = self.load_one(store, scene, eid) {
+                    tracing::warn!("edit {}: not loaded ({err})", e.path().display());
                 }
-                Err(err) => tracing::warn!("edit {}: not loaded ({err})", d.display()),
             }
         }
+    }
+
+    /// Loads one kept edit from the local copy.
+    fn load_one(&self, store: &Store, scene: &str, eid: &str) -> Result<(), String> {
+        let d = edit_dir(store, scene, eid);
+        let bytes = std::fs::read(d.join("edit.json")).map_err(|e| e.to_string())?;
+        let record: EditRecord = serde_json::from_slice(&bytes).map_err(|e| e.to_string())?;
+        let (field, meta) = Field::load(&d.join("field")).map_err(|e| e.to_string())?;
+        self.insert(Arc::new(EditEntry {
+            record,
+            resident: Arc::new(Resident::edited(field, meta, d.join("scene.ply"))),
+        }));
+        Ok(())
     }
 
     pub fn get(&self, scene: &str, eid: &str) -> Result<Arc<EditEntry>, ApiError> {
@@ -221,6 +218,45 @@ impl Service {
         })
     }
 
+    /// Kept edit `eid` of scene `id`. With a shared backing, the store says whether it still
+    /// exists (another replica may have deleted it) and supplies it if this process has none.
+    pub fn edit(&self, id: &str, eid: &str) -> Result<Arc<EditEntry>, ApiError> {
+        if !store::valid_id(eid) {
+            return Err(ApiError::NotFound(format!(
+                "scene {id:?} has no edit {eid:?}"
+            )));
+        }
+        if self.backing.shared() {
+            if !self.backing.fetch_edit(id, eid)? {
+                self.edits.remove(id, eid);
+                return Err(ApiError::NotFound(format!(
+                    "scene {id:?} has no edit {eid:?}"
+                )));
+            }
+            if self.edits.get(id, eid).is_err() {
+                self.edits
+                    .load_one(self.store(), id, eid)
+                    .map_err(|e| ApiError::Internal(format!("loading edit {eid}: {e}")))?;
+            }
+        }
+        self.edits.get(id, eid)
+    }
+
+    /// Scene `id`'s kept edits (with a shared backing, every process's).
+    pub fn edit_records(&self, id: &str) -> Result<Vec<EditRecord>, ApiError> {
+        match self.backing.shared_edits(id)? {
+            None => Ok(self.edits.list(id)),
+            Some(records) => {
+                let mut out: Vec<EditRecord> = records
+                    .iter()
+                    .filter_map(|b| serde_json::from_slice(b).ok())
+                    .collect();
+                out.sort_by(|a, b| a.id.cmp(&b.id));
+                Ok(out)
+            }
+        }
+    }
+
     /// The scene `id`, or its kept edit `eid`.
     pub fn target(&self, id: &str, eid: Option<&str>) -> Result<Arc<Resident>, ApiError> {
         match eid {
@@ -228,7 +264,7 @@ impl Service {
             Some(eid) => {
                 // The scene must still be there (and ready) for its edits to be.
                 self.resident(id)?;
-                Ok(self.edits.get(id, eid)?.resident.clone())
+                Ok(self.edit(id, eid)?.resident.clone())
             }
         }
     }
@@ -325,6 +361,12 @@ impl Service {
                 record: record.clone(),
                 resident: Arc::new(Resident::edited(field, meta, dir.join("scene.ply"))),
             }));
+            // Shared with the other replicas before the 201.
+            if let Err(e) = self.backing.commit_edit(id, &eid, &json) {
+                self.edits.remove(id, &eid);
+                let _ = std::fs::remove_dir_all(&dir);
+                return Err(e.into());
+            }
             // A scene deleted while its edit was written takes the edit with it.
             if self.resident(id).is_err() {
                 self.edits.remove(id, &eid);
@@ -341,7 +383,8 @@ impl Service {
 
     /// Deletes a kept edit.
     pub fn delete_edit(&self, id: &str, eid: &str) -> Result<(), ApiError> {
-        self.edits.get(id, eid)?;
+        self.edit(id, eid)?;
+        self.backing.remove_edit(id, eid)?;
         self.edits.remove(id, eid);
         let dir = edit_dir(self.store(), id, eid);
         std::fs::remove_dir_all(&dir)

@@ -3,8 +3,10 @@
 //!
 //! ```text
 //! KV      <prefix>-records    scene id -> SceneRecord (JSON); revisions make writes conditional
+//! KV      <prefix>-edits      <id>.<eid> -> a kept edit's edit.json
 //! objects <prefix>-scenes     input/<id>.tar   the checked upload, as a tar of its directory
 //!                             field/<id>.tar   field.safetensors + meta.json once ready
+//!                             edit/<id>/<eid>.tar   a kept edit's directory
 //! stream  <prefix>-jobs       work queue on <prefix>.jobs: one message per acknowledged scene,
 //!                             taken by the durable pull consumer <prefix>-workers with explicit
 //!                             acks (a job whose worker stops sending heartbeats for the ack wait
@@ -66,6 +68,7 @@ pub struct NatsBacking {
     store: Store,
     runtime: tokio::runtime::Runtime,
     records: kv::Store,
+    edits: kv::Store,
     objects: object_store::ObjectStore,
     jobs_stream: stream::Stream,
     consumer: Option<jetstream::consumer::PullConsumer>,
@@ -91,6 +94,10 @@ fn field_object(id: &str) -> String {
     format!("field/{id}.tar")
 }
 
+fn edit_object(scene: &str, eid: &str) -> String {
+    format!("edit/{scene}/{eid}.tar")
+}
+
 impl NatsBacking {
     /// Connects, and creates the stream, buckets and consumer when they do not exist yet (every
     /// process may: the first creates them, the others find them).
@@ -113,7 +120,7 @@ impl NatsBacking {
         let url = config.url.clone();
         let takes_jobs = config.takes_jobs;
         let ack_wait = config.ack_wait;
-        let (client, js, records, objects, jobs_stream, consumer) =
+        let (client, js, records, edits, objects, jobs_stream, consumer) =
             runtime.block_on(async move {
                 let client = async_nats::ConnectOptions::new()
                     .name(format!("lightsplat {}", std::process::id()))
@@ -124,27 +131,33 @@ impl NatsBacking {
                     .await
                     .map_err(|e| unavailable("connecting", e))?;
                 let js = jetstream::new(client.clone());
-                // The KV bucket's stream made by hand, as async-nats' create_key_value would: that
-                // call first reads the account info, whose 2.10 fields nats-server 2.9 lacks.
-                let bucket = format!("{prefix}-records");
-                js.get_or_create_stream(stream::Config {
-                    name: format!("KV_{bucket}"),
-                    description: Some("LightSplat scene records".into()),
-                    subjects: vec![format!("$KV.{bucket}.>")],
-                    max_messages_per_subject: 1,
-                    storage: stream::StorageType::File,
-                    allow_rollup: true,
-                    deny_delete: true,
-                    allow_direct: true,
-                    discard: stream::DiscardPolicy::New,
-                    ..Default::default()
-                })
-                .await
-                .map_err(|e| unavailable("creating the records bucket", e))?;
-                let records = js
-                    .get_key_value(bucket)
-                    .await
-                    .map_err(|e| unavailable("opening the records bucket", e))?;
+                // The KV buckets' streams made by hand, as async-nats' create_key_value would:
+                // that call first reads the account info, whose 2.10 fields 2.9 lacks.
+                let open_kv = |bucket: String, description: &'static str| {
+                    let js = js.clone();
+                    async move {
+                        js.get_or_create_stream(stream::Config {
+                            name: format!("KV_{bucket}"),
+                            description: Some(description.into()),
+                            subjects: vec![format!("$KV.{bucket}.>")],
+                            max_messages_per_subject: 1,
+                            storage: stream::StorageType::File,
+                            allow_rollup: true,
+                            deny_delete: true,
+                            allow_direct: true,
+                            discard: stream::DiscardPolicy::New,
+                            ..Default::default()
+                        })
+                        .await
+                        .map_err(|e| unavailable(&format!("creating the bucket {bucket}"), e))?;
+                        js.get_key_value(bucket.clone())
+                            .await
+                            .map_err(|e| unavailable(&format!("opening the bucket {bucket}"), e))
+                    }
+                };
+                let records =
+                    open_kv(format!("{prefix}-records"), "LightSplat scene records").await?;
+                let edits = open_kv(format!("{prefix}-edits"), "LightSplat kept edits").await?;
                 let objects = match js.get_object_store(format!("{prefix}-scenes")).await {
                     Ok(o) => o,
                     Err(_) => js
@@ -189,12 +202,13 @@ impl NatsBacking {
                 } else {
                     None
                 };
-                Ok::<_, BackingError>((client, js, records, objects, jobs_stream, consumer))
+                Ok::<_, BackingError>((client, js, records, edits, objects, jobs_stream, consumer))
             })?;
         Ok(Arc::new(NatsBacking {
             store: Store::open(&config.cache)?,
             runtime,
             records,
+            edits,
             objects,
             jobs_stream,
             consumer,
@@ -473,6 +487,7 @@ impl Backing for NatsBacking {
 
     fn remove_scene(&self, id: &str) -> Result<(), BackingError> {
         let records = self.records.clone();
+        let edits = self.edits.clone();
         let objects = self.objects.clone();
         let key = id.to_string();
         self.block("deleting the scene", RECORD_TIMEOUT, async move {
@@ -482,7 +497,12 @@ impl Backing for NatsBacking {
                 .delete(key.as_str())
                 .await
                 .map_err(|e| unavailable("deleting the record", e))?;
-            for name in [input_object(&key), field_object(&key)] {
+            let mut names = vec![input_object(&key), field_object(&key)];
+            for eid in edit_keys(&edits, &key).await? {
+                let _ = edits.delete(format!("{key}.{eid}")).await;
+                names.push(edit_object(&key, &eid));
+            }
+            for name in names {
                 if let Err(e) = objects.delete(name.as_str()).await {
                     if e.kind() != object_store::DeleteErrorKind::NotFound {
                         tracing::warn!("scene {key}: {name} not deleted from NATS: {e}");
@@ -540,6 +560,75 @@ impl Backing for NatsBacking {
             Ok(())
         });
         let _ = std::fs::remove_dir_all(self.store.field_dir(id));
+    }
+
+    fn commit_edit(&self, scene: &str, eid: &str, record: &[u8]) -> Result<(), BackingError> {
+        let dir = self.store.scene_dir(scene).join("edits").join(eid);
+        self.put_dir(edit_object(scene, eid), &dir)?;
+        let edits = self.edits.clone();
+        let key = format!("{scene}.{eid}");
+        let value = record.to_vec();
+        self.block("recording the edit", RECORD_TIMEOUT, async move {
+            edits
+                .put(key.as_str(), value.into())
+                .await
+                .map_err(|e| unavailable("recording the edit", e))?;
+            Ok(())
+        })
+    }
+
+    fn shared_edits(&self, scene: &str) -> Result<Option<Vec<Vec<u8>>>, BackingError> {
+        let edits = self.edits.clone();
+        let scene = scene.to_string();
+        self.block("listing the edits", RECORD_TIMEOUT, async move {
+            let mut out = Vec::new();
+            for eid in edit_keys(&edits, &scene).await? {
+                if let Some(v) = edits
+                    .get(format!("{scene}.{eid}"))
+                    .await
+                    .map_err(|e| unavailable("reading an edit", e))?
+                {
+                    out.push(v.to_vec());
+                }
+            }
+            Ok(Some(out))
+        })
+    }
+
+    fn fetch_edit(&self, scene: &str, eid: &str) -> Result<bool, BackingError> {
+        let edits = self.edits.clone();
+        let key = format!("{scene}.{eid}");
+        let exists = self.block("reading an edit", RECORD_TIMEOUT, async move {
+            Ok(edits
+                .get(key)
+                .await
+                .map_err(|e| unavailable("reading an edit", e))?
+                .is_some())
+        })?;
+        let dir = self.store.scene_dir(scene).join("edits").join(eid);
+        if !exists {
+            let _ = std::fs::remove_dir_all(&dir);
+            return Ok(false);
+        }
+        if dir.join("edit.json").is_file() {
+            return Ok(true);
+        }
+        self.get_dir(edit_object(scene, eid), &dir)
+    }
+
+    fn remove_edit(&self, scene: &str, eid: &str) -> Result<(), BackingError> {
+        let edits = self.edits.clone();
+        let objects = self.objects.clone();
+        let key = format!("{scene}.{eid}");
+        let name = edit_object(scene, eid);
+        self.block("deleting the edit", RECORD_TIMEOUT, async move {
+            edits
+                .delete(key)
+                .await
+                .map_err(|e| unavailable("deleting the edit", e))?;
+            let _ = objects.delete(name.as_str()).await;
+            Ok(())
+        })
     }
 
     fn enqueue(&self, id: &str, acknowledged: bool) -> Result<(), BackingError> {
@@ -629,6 +718,23 @@ impl Backing for NatsBacking {
             }
         });
     }
+}
+
+/// The ids of scene `scene`'s kept edits in the edits bucket.
+async fn edit_keys(edits: &kv::Store, scene: &str) -> Result<Vec<String>, BackingError> {
+    let prefix = format!("{scene}.");
+    let mut keys = edits
+        .keys()
+        .await
+        .map_err(|e| unavailable("listing the edits", e))?;
+    let mut out = Vec::new();
+    while let Some(key) = keys.next().await {
+        let key = key.map_err(|e| unavailable("listing the edits", e))?;
+        if let Some(eid) = key.strip_prefix(&prefix) {
+            out.push(eid.to_string());
+        }
+    }
+    Ok(out)
 }
 
 /// A job taken from the JetStream queue: acknowledged when over, handed back on shutdown,

@@ -7,7 +7,7 @@ use anyhow::{bail, Result};
 use clap::Args;
 
 use lightsplat_bench::eval::{self, Frames};
-use lightsplat_bench::synth::{self, SynthPreset, SynthSpec};
+use lightsplat_bench::synth::{self, SamFailures, SynthPreset, SynthSpec};
 use lightsplat_core::distill::{self, DistillParams, Preset};
 use lightsplat_core::field::FieldMeta;
 use lightsplat_core::query::{self, SelectMode, DEFAULT_MULTI_DELTA};
@@ -42,6 +42,42 @@ pub struct SynthArgs {
     /// installed CLIP, or the bundled test encoder); recorded in language_features/encoder.json.
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// SAM's failure modes beyond the base model: none (the default) or realistic (all of
+    /// them at the strengths of docs/synthetic-benchmark.md); the --sam-* options set each.
+    #[arg(long, value_enum, default_value_t = SamModel::None)]
+    pub sam: SamModel,
+    /// Large-level chance that a support and what stands on it are one mask.
+    #[arg(long, value_parser = probability)]
+    pub sam_merge_large: Option<f64>,
+    /// Chance per object on a support of a mask on its shadow.
+    #[arg(long, value_parser = probability)]
+    pub sam_shadow: Option<f64>,
+    /// Background-texture masks per view.
+    #[arg(long)]
+    pub sam_texture: Option<usize>,
+    /// Spread of the per-view fate chances (0: every view alike).
+    #[arg(long, value_parser = probability)]
+    pub sam_inconsistency: Option<f64>,
+    /// Weight of the neighbouring object's class in a partial crop's feature.
+    #[arg(long, value_parser = probability)]
+    pub sam_crop_drift: Option<f64>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SamModel {
+    None,
+    Realistic,
+}
+
+fn probability(s: &str) -> Result<f64, String> {
+    let p: f64 = s
+        .parse()
+        .map_err(|_| format!("expected a number in [0, 1], got {s:?}"))?;
+    if (0.0..=1.0).contains(&p) {
+        Ok(p)
+    } else {
+        Err(format!("{p} is outside [0, 1]"))
+    }
 }
 
 fn parse_size(s: &str) -> Result<(u32, u32), String> {
@@ -86,6 +122,25 @@ pub fn run(a: SynthArgs, quiet: bool) -> Result<()> {
         spec.height = h;
     }
     spec.images = !a.no_images;
+    spec.sam = match a.sam {
+        SamModel::None => SamFailures::none(),
+        SamModel::Realistic => SamFailures::realistic(),
+    };
+    if let Some(p) = a.sam_merge_large {
+        spec.sam.merge_large = p;
+    }
+    if let Some(p) = a.sam_shadow {
+        spec.sam.shadow = p;
+    }
+    if let Some(n) = a.sam_texture {
+        spec.sam.texture = n.min(64);
+    }
+    if let Some(p) = a.sam_inconsistency {
+        spec.sam.inconsistency = p;
+    }
+    if let Some(p) = a.sam_crop_drift {
+        spec.sam.crop_drift = p as f32;
+    }
     let encoder = open_encoder(a.model.as_deref())?;
     spec.dim = encoder.dim();
     // The long stages go view by view (masks, then images); the short ones count as one step.

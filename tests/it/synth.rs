@@ -113,3 +113,59 @@ fn synthetic_scene_reads_distills_and_evaluates() {
     assert!(sem.miou > 0.0);
     assert!(ev.miou_3d.unwrap() > 0.0);
 }
+
+/// Each SAM failure mode does what docs/synthetic-benchmark.md says, alone, on one scene; and
+/// one that changes only features (crop drift) leaves every mask map as it was.
+#[test]
+fn each_sam_failure_mode_changes_the_masks_as_it_says() {
+    use lightsplat_bench::synth::SamFailures;
+    let Some(encoder) = lightsplat_text::test_encoder_or_skip("synth SAM failure modes") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let run = |name: &str, sam: SamFailures| {
+        let dir = tmp.path().join(name);
+        let spec = SynthSpec {
+            images: false,
+            sam,
+            ..small(11)
+        };
+        let summary = generate(&dir, &spec, &encoder, &|_, _, _| {}).unwrap();
+        (summary.masks_level3, hashes(&dir.join("language_features")))
+    };
+    let (clean, clean_files) = run("clean", SamFailures::none());
+    let one = |f: fn(&mut SamFailures)| {
+        let mut s = SamFailures::none();
+        f(&mut s);
+        s
+    };
+    let (merged, _) = run("merge", one(|s| s.merge_large = 1.0));
+    assert!(
+        merged < clean,
+        "a support with what stands on it is one mask: {merged} vs {clean}"
+    );
+    let (shadowed, _) = run("shadow", one(|s| s.shadow = 1.0));
+    assert!(
+        shadowed > clean,
+        "shadows are masks of their own: {shadowed} vs {clean}"
+    );
+    let (textured, _) = run("texture", one(|s| s.texture = 3));
+    assert!(
+        textured > clean,
+        "texture patches are masks: {textured} vs {clean}"
+    );
+    let (_, inconsistent) = run("inconsistent", one(|s| s.inconsistency = 0.9));
+    assert_ne!(inconsistent, clean_files, "per-view fates differ");
+    let (drifted, drifted_files) = run("drift", one(|s| s.crop_drift = 0.5));
+    assert_eq!(drifted, clean);
+    for (name, hash) in &clean_files {
+        if name.ends_with("_s.npy") {
+            assert_eq!(
+                drifted_files.get(name),
+                Some(hash),
+                "{name}: masks unchanged"
+            );
+        }
+    }
+    assert_ne!(drifted_files, clean_files, "features drift");
+}

@@ -7,6 +7,13 @@
 //!
 //! Level 3 (large) is object-centric; level 1 (small) is part-level; levels 0 and 2 are
 //! independent draws of the object-level process. Probabilities are in [`Corruption`].
+//!
+//! [`SamFailures`] adds the failure modes real SAM output has and the model above lacks, each
+//! off by default and switched on by a probability (docs/synthetic-benchmark.md gives their
+//! sources): large-level masks of a support with everything on it, masks on shadows, masks on
+//! background texture, view-inconsistent fates, and partial crops whose features drift toward
+//! the neighbouring object. A failure that is off draws no random number, so a scene without
+//! them is byte for byte what it was.
 
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -61,6 +68,49 @@ pub fn truth_map(prims: &[Primitive], cam: &Camera) -> Vec<Truth> {
         .collect()
 }
 
+/// SAM's failure modes beyond miss/split/merge/jitter/blobs; all zero: none.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct SamFailures {
+    /// Large level (3; half of it at level 2): the chance that a support (a table, a cabinet)
+    /// comes out as one mask with everything standing on it.
+    pub merge_large: f64,
+    /// Per object standing on a support: the chance of a mask on its shadow, the support's
+    /// pixels within a few pixels of the object's silhouette.
+    pub shadow: f64,
+    /// Masks per view on background texture (patches of the floor and walls, few Gaussians
+    /// of their own in a real capture), with features mostly of nothing in particular.
+    pub texture: usize,
+    /// Spread of the fates across views: each view scales the split, merge and miss chances
+    /// by a factor drawn in [1 − v, 1 + v] (SAM is not view-consistent).
+    pub inconsistency: f64,
+    /// Weight of the neighbouring object's class in the feature of a partial crop (a split
+    /// part drifts toward its support, a shadow toward the object casting it).
+    pub crop_drift: f32,
+}
+
+impl SamFailures {
+    /// None of them: the model the benchmark had.
+    pub fn none() -> Self {
+        SamFailures::default()
+    }
+
+    /// All of them, at the strengths docs/synthetic-benchmark.md gives.
+    pub fn realistic() -> Self {
+        SamFailures {
+            merge_large: 0.5,
+            shadow: 0.3,
+            texture: 3,
+            inconsistency: 0.5,
+            crop_drift: 0.35,
+        }
+    }
+
+    pub fn any(&self) -> bool {
+        *self != SamFailures::none()
+    }
+}
+
 #[derive(Debug, Clone, Copy)]
 pub struct Corruption {
     pub miss: f64,
@@ -71,6 +121,7 @@ pub struct Corruption {
     pub split: f64,
     pub jitter: f64,
     pub max_blobs: usize,
+    pub sam: SamFailures,
 }
 
 impl Default for Corruption {
@@ -83,6 +134,7 @@ impl Default for Corruption {
             split: 0.15,
             jitter: 0.3,
             max_blobs: 4,
+            sam: SamFailures::none(),
         }
     }
 }
@@ -92,6 +144,10 @@ impl Default for Corruption {
 pub struct MaskSpec {
     pub covers: Vec<(u32, u32, usize)>,
     pub junk: bool,
+    /// A partial crop's feature drifts toward this object's class with this weight.
+    pub drift: Option<(u32, f32)>,
+    /// Mostly nothing in particular (background texture): junk with a little of what it covers.
+    pub texture: bool,
 }
 
 /// One level: per pixel a local mask index (−1 none) and the masks.
@@ -100,15 +156,26 @@ pub struct LevelMasks {
     pub masks: Vec<MaskSpec>,
 }
 
-/// Builds one level's masks from the truth map.
+/// Builds level `level`'s masks from the truth map (level 1 always splits into parts).
 pub fn level_masks(
     truth: &[Truth],
     cam: &Camera,
     objects: &[SynthObject],
-    always_split: bool,
+    level: usize,
     c: &Corruption,
     rng: &mut ChaCha8Rng,
 ) -> LevelMasks {
+    let always_split = level == 1;
+    let sam = c.sam;
+    // View-inconsistent fates: this view's chances scaled by one factor.
+    let mut c = *c;
+    if sam.inconsistency > 0.0 {
+        let k = 1.0 + sam.inconsistency * rng.random_range(-1.0..1.0);
+        c.split = (c.split * k).clamp(0.0, 1.0);
+        c.merge = (c.merge * k).clamp(0.0, 1.0);
+        c.miss = (c.miss * k).clamp(0.0, 1.0);
+    }
+    let c = &c;
     let n_obj = objects.len();
     let mut pixels = vec![0usize; n_obj];
     for t in truth {
@@ -145,6 +212,23 @@ pub fn level_masks(
             Fate::Whole
         };
     }
+    // Large level: a support and everything on it, one mask.
+    let merge_large = match level {
+        3 => sam.merge_large,
+        2 => sam.merge_large / 2.0,
+        _ => 0.0,
+    };
+    if merge_large > 0.0 {
+        for s in 0..n_obj {
+            if fate[s] == Fate::Whole && rng.random_range(0.0..1.0) < merge_large {
+                for o in 0..n_obj {
+                    if objects[o].support == Some(s as u32) && fate[o] != Fate::Missed {
+                        fate[o] = Fate::MergedInto(s as u32);
+                    }
+                }
+            }
+        }
+    }
     // A merge into a support that was itself missed or split becomes a whole-object mask.
     for o in 0..n_obj {
         if let Fate::MergedInto(s) = fate[o] {
@@ -172,9 +256,17 @@ pub fn level_masks(
                 }
             }
             Fate::Split => {
+                // A part's crop looks a little like what it touches (its support).
+                let drift = obj
+                    .support
+                    .filter(|_| sam.crop_drift > 0.0)
+                    .map(|s| (s, sam.crop_drift));
                 for p in 0..obj.parts.len().max(1) {
                     label[key(o as u32, p as u32)] = masks.len() as i32;
-                    masks.push(MaskSpec::default());
+                    masks.push(MaskSpec {
+                        drift,
+                        ..MaskSpec::default()
+                    });
                 }
             }
             _ => {}
@@ -199,8 +291,79 @@ pub fn level_masks(
         })
         .collect();
 
-    // Boundary jitter: a pixel next to a different label takes it with probability `jitter`.
     let (w, h) = (cam.width as usize, cam.height as usize);
+    // Shadows: the support's pixels around an object's silhouette, as a mask of their own.
+    if sam.shadow > 0.0 {
+        for (o, obj) in objects.iter().enumerate() {
+            let Some(s) = obj.support else { continue };
+            if pixels[o] == 0 || rng.random_range(0.0..1.0) >= sam.shadow {
+                continue;
+            }
+            let r = rng.random_range(2.0..(w.min(h) as f64 / 30.0).max(3.0)) as usize;
+            let near = dilated(truth, w, h, |t| t.object == o as u32, r);
+            let id = masks.len() as i32;
+            let mut any = false;
+            for (i, t) in truth.iter().enumerate() {
+                if near[i] && t.object == s && map[i] >= 0 {
+                    map[i] = id;
+                    any = true;
+                }
+            }
+            if any {
+                masks.push(MaskSpec {
+                    drift: Some((o as u32, sam.crop_drift.max(0.3))),
+                    ..MaskSpec::default()
+                });
+            }
+        }
+    }
+    // Background texture: patches of the floor and walls (objects on nothing, with one part,
+    // covering much of the view) as masks of their own.
+    if sam.texture > 0 {
+        let background: Vec<u32> = (0..n_obj)
+            .filter(|&o| {
+                objects[o].support.is_none()
+                    && objects[o].parts.len() <= 1
+                    && pixels[o] * 20 > truth.len()
+            })
+            .map(|o| o as u32)
+            .collect();
+        for _ in 0..sam.texture {
+            if background.is_empty() {
+                break;
+            }
+            let bg = background[rng.random_range(0..background.len())];
+            let r = rng
+                .random_range((w.min(h) as f64 / 20.0).max(2.0)..(w.min(h) as f64 / 6.0).max(3.0));
+            let (bx, by) = (
+                rng.random_range(0.0..w as f64),
+                rng.random_range(0.0..h as f64),
+            );
+            let id = masks.len() as i32;
+            let mut any = false;
+            let (x0, x1) = ((bx - r).max(0.0) as usize, ((bx + r) as usize + 1).min(w));
+            let (y0, y1) = ((by - r).max(0.0) as usize, ((by + r) as usize + 1).min(h));
+            for y in y0..y1 {
+                for x in x0..x1 {
+                    let i = y * w + x;
+                    // Squarish patches: texture regions are not discs.
+                    if truth[i].object == bg
+                        && (x as f64 - bx).abs().max((y as f64 - by).abs()) <= r
+                    {
+                        map[i] = id;
+                        any = true;
+                    }
+                }
+            }
+            if any {
+                masks.push(MaskSpec {
+                    texture: true,
+                    ..MaskSpec::default()
+                });
+            }
+        }
+    }
+    // Boundary jitter: a pixel next to a different label takes it with probability `jitter`.
     let original = map.clone();
     for y in 0..h {
         for x in 0..w {
@@ -231,8 +394,8 @@ pub fn level_masks(
         );
         let id = masks.len() as i32;
         masks.push(MaskSpec {
-            covers: vec![],
             junk: true,
+            ..MaskSpec::default()
         });
         let (x0, x1) = ((bx - r).max(0.0) as usize, ((bx + r) as usize + 1).min(w));
         let (y0, y1) = ((by - r).max(0.0) as usize, ((by + r) as usize + 1).min(h));
@@ -275,4 +438,51 @@ pub fn level_masks(
         }
     }
     LevelMasks { map, masks: kept }
+}
+
+/// The pixels within `r` (Chebyshev distance) of a pixel where `inside` holds: two passes of
+/// a running window, so the cost does not grow with `r`.
+fn dilated(
+    truth: &[Truth],
+    w: usize,
+    h: usize,
+    inside: impl Fn(&Truth) -> bool,
+    r: usize,
+) -> Vec<bool> {
+    let src: Vec<bool> = truth.iter().map(inside).collect();
+    let mut rows = vec![false; w * h];
+    for y in 0..h {
+        let row = &src[y * w..(y + 1) * w];
+        let mut count = 0usize;
+        // count = set pixels in [x - r, x + r]
+        for x in 0..(r.min(w)) {
+            count += row[x] as usize;
+        }
+        for x in 0..w {
+            if x + r < w {
+                count += row[x + r] as usize;
+            }
+            if x > r {
+                count -= row[x - r - 1] as usize;
+            }
+            rows[y * w + x] = count > 0;
+        }
+    }
+    let mut out = vec![false; w * h];
+    for x in 0..w {
+        let mut count = 0usize;
+        for y in 0..(r.min(h)) {
+            count += rows[y * w + x] as usize;
+        }
+        for y in 0..h {
+            if y + r < h {
+                count += rows[(y + r) * w + x] as usize;
+            }
+            if y > r {
+                count -= rows[(y - r - 1) * w + x] as usize;
+            }
+            out[y * w + x] = count > 0;
+        }
+    }
+    out
 }

@@ -22,6 +22,7 @@ use layout::{Furnishing, Layout, SynthObject};
 use lightsplat_core::render::{Backend, CpuBackend};
 use lightsplat_core::scene::ply::RawGaussians;
 use lightsplat_core::scene::{cameras, colmap, language, ply, Camera, SceneError};
+pub use masks::SamFailures;
 use masks::{level_masks, truth_map, Corruption, NO_TRUTH};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -78,6 +79,10 @@ pub struct SynthSpec {
     pub floaters_sized_for: usize,
     /// Whether to render images/ (RGB of the Gaussians at every training view).
     pub images: bool,
+    /// SAM's failure modes beyond the base corruption model (none by default; `synth --sam
+    /// realistic` or each on its own, see docs/synthetic-benchmark.md).
+    #[serde(default)]
+    pub sam: SamFailures,
 }
 
 impl SynthSpec {
@@ -98,6 +103,7 @@ impl SynthSpec {
             floaters: 0.02,
             floaters_sized_for: 60_000,
             images: true,
+            sam: SamFailures::none(),
         };
         match preset {
             SynthPreset::Tiny => base,
@@ -414,7 +420,10 @@ pub fn generate(
         })
         .collect();
 
-    let corruption = Corruption::default();
+    let corruption = Corruption {
+        sam: spec.sam,
+        ..Corruption::default()
+    };
     let seeds: Vec<u64> = train.iter().map(|_| rng.random()).collect();
     let done = std::sync::atomic::AtomicUsize::new(0);
     let level3_masks: Vec<usize> = train
@@ -424,7 +433,7 @@ pub fn generate(
             let mut vrng = ChaCha8Rng::seed_from_u64(seed);
             let truth = truth_map(&layout.primitives, cam);
             let levels: Vec<masks::LevelMasks> = (0..4)
-                .map(|l| level_masks(&truth, cam, &layout.objects, l == 1, &corruption, &mut vrng))
+                .map(|l| level_masks(&truth, cam, &layout.objects, l, &corruption, &mut vrng))
                 .collect();
             let px = truth.len();
             let mut seg = vec![-1i32; 4 * px];
@@ -440,12 +449,23 @@ pub fn generate(
                     let f = if spec_m.junk && spec_m.covers.is_empty() {
                         fs.junk(&mut vrng)
                     } else {
-                        let mix: Vec<(Vec<f32>, f32)> = spec_m
+                        let mut mix: Vec<(Vec<f32>, f32)> = spec_m
                             .covers
                             .iter()
                             .map(|&(o, p, n)| (protos[o as usize][p as usize].clone(), n as f32))
                             .collect();
-                        if spec_m.junk {
+                        let covered: f32 = mix.iter().map(|m| m.1).sum();
+                        // A partial crop drifts toward its neighbour's class: weight w of the
+                        // whole mixture.
+                        if let Some((o, w)) = spec_m.drift {
+                            let w = w.clamp(0.0, 0.95);
+                            mix.push((protos[o as usize][0].clone(), covered * w / (1.0 - w)));
+                        }
+                        if spec_m.texture {
+                            // Background texture: mostly nothing in particular.
+                            mix.push((fs.junk(&mut vrng), covered * 3.0));
+                            fs.crop(&mix, &mut vrng)
+                        } else if spec_m.junk {
                             // A blob over an object still looks mostly like junk.
                             let mut mix = mix;
                             mix.push((

@@ -52,6 +52,9 @@ pub struct SynthArgs {
     /// Chance per object on a support of a mask on its shadow.
     #[arg(long, value_parser = probability)]
     pub sam_shadow: Option<f64>,
+    /// Chance per object on a support of small reflection masks looking like it.
+    #[arg(long, value_parser = probability)]
+    pub sam_reflection: Option<f64>,
     /// Background-texture masks per view.
     #[arg(long)]
     pub sam_texture: Option<usize>,
@@ -131,6 +134,9 @@ pub fn run(a: SynthArgs, quiet: bool) -> Result<()> {
     }
     if let Some(p) = a.sam_shadow {
         spec.sam.shadow = p;
+    }
+    if let Some(p) = a.sam_reflection {
+        spec.sam.reflection = p;
     }
     if let Some(n) = a.sam_texture {
         spec.sam.texture = n.min(64);

@@ -149,6 +149,11 @@ fn each_sam_failure_mode_changes_the_masks_as_it_says() {
         shadowed > clean,
         "shadows are masks of their own: {shadowed} vs {clean}"
     );
+    let (reflected, _) = run("reflection", one(|s| s.reflection = 1.0));
+    assert!(
+        reflected > clean,
+        "reflections are masks: {reflected} vs {clean}"
+    );
     let (textured, _) = run("texture", one(|s| s.texture = 3));
     assert!(
         textured > clean,

@@ -78,6 +78,10 @@ pub struct SamFailures {
     /// Per object standing on a support: the chance of a mask on its shadow, the support's
     /// pixels within a few pixels of the object's silhouette.
     pub shadow: f64,
+    /// Per object standing on a support: the chance of small masks (1 to 3) on its
+    /// reflections in the support near it, few pixels and few Gaussians each, whose features
+    /// look like the object (what τ_noise is there to filter).
+    pub reflection: f64,
     /// Masks per view on background texture (patches of the floor and walls, few Gaussians
     /// of their own in a real capture), with features mostly of nothing in particular.
     pub texture: usize,
@@ -100,6 +104,7 @@ impl SamFailures {
         SamFailures {
             merge_large: 0.5,
             shadow: 0.3,
+            reflection: 0.8,
             texture: 3,
             inconsistency: 0.5,
             crop_drift: 0.35,
@@ -314,6 +319,50 @@ pub fn level_masks(
                     drift: Some((o as u32, sam.crop_drift.max(0.3))),
                     ..MaskSpec::default()
                 });
+            }
+        }
+    }
+    // Reflections: small discs on the support near the object, looking like the object.
+    if sam.reflection > 0.0 {
+        let reach = (w.min(h) / 10).max(2);
+        let r_max = (w.min(h) as f64 / 80.0).max(2.5);
+        for (o, obj) in objects.iter().enumerate() {
+            let Some(s) = obj.support else { continue };
+            if pixels[o] == 0 || rng.random_range(0.0..1.0) >= sam.reflection {
+                continue;
+            }
+            let near = dilated(truth, w, h, |t| t.object == o as u32, reach);
+            let candidates: Vec<usize> = (0..truth.len())
+                .filter(|&i| near[i] && truth[i].object == s && map[i] >= 0)
+                .collect();
+            if candidates.is_empty() {
+                continue;
+            }
+            for _ in 0..rng.random_range(2..=5) {
+                let c0 = candidates[rng.random_range(0..candidates.len())];
+                let (cx, cy) = ((c0 % w) as f64, (c0 / w) as f64);
+                let r = rng.random_range(1.5..r_max);
+                let id = masks.len() as i32;
+                let mut any = false;
+                let (x0, x1) = ((cx - r).max(0.0) as usize, ((cx + r) as usize + 1).min(w));
+                let (y0, y1) = ((cy - r).max(0.0) as usize, ((cy + r) as usize + 1).min(h));
+                for y in y0..y1 {
+                    for x in x0..x1 {
+                        let i = y * w + x;
+                        if truth[i].object == s
+                            && (x as f64 - cx).powi(2) + (y as f64 - cy).powi(2) <= r * r
+                        {
+                            map[i] = id;
+                            any = true;
+                        }
+                    }
+                }
+                if any {
+                    masks.push(MaskSpec {
+                        drift: Some((o as u32, 0.95)),
+                        ..MaskSpec::default()
+                    });
+                }
             }
         }
     }

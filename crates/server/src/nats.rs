@@ -373,6 +373,12 @@ impl NatsBacking {
     }
 
     fn decode(entry_value: &[u8], id: &str) -> Option<SceneRecord> {
+        // A key names a directory of the working copy: only ids this server makes (hex,
+        // `demo`) are taken, whatever else a client of the NATS server may have written.
+        if !crate::store::valid_id(id) {
+            tracing::warn!("NATS record key {id:?} is not a scene id; skipped");
+            return None;
+        }
         match serde_json::from_slice::<SceneRecord>(entry_value) {
             Ok(r) if r.id == id => Some(r),
             Ok(r) => {

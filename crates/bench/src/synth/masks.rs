@@ -343,21 +343,13 @@ pub fn level_masks(
                 let (cx, cy) = ((c0 % w) as f64, (c0 / w) as f64);
                 let r = rng.random_range(1.5..r_max);
                 let id = masks.len() as i32;
-                let mut any = false;
-                let (x0, x1) = ((cx - r).max(0.0) as usize, ((cx + r) as usize + 1).min(w));
-                let (y0, y1) = ((cy - r).max(0.0) as usize, ((cy + r) as usize + 1).min(h));
-                for y in y0..y1 {
-                    for x in x0..x1 {
-                        let i = y * w + x;
-                        if truth[i].object == s
-                            && (x as f64 - cx).powi(2) + (y as f64 - cy).powi(2) <= r * r
-                        {
-                            map[i] = id;
-                            any = true;
-                        }
-                    }
-                }
-                if any {
+                let region = Region {
+                    object: s,
+                    centre: (cx, cy),
+                    r,
+                    square: false,
+                };
+                if paint(&mut map, truth, w, h, region, id) {
                     masks.push(MaskSpec {
                         drift: Some((o as u32, 0.95)),
                         ..MaskSpec::default()
@@ -389,22 +381,14 @@ pub fn level_masks(
                 rng.random_range(0.0..h as f64),
             );
             let id = masks.len() as i32;
-            let mut any = false;
-            let (x0, x1) = ((bx - r).max(0.0) as usize, ((bx + r) as usize + 1).min(w));
-            let (y0, y1) = ((by - r).max(0.0) as usize, ((by + r) as usize + 1).min(h));
-            for y in y0..y1 {
-                for x in x0..x1 {
-                    let i = y * w + x;
-                    // Squarish patches: texture regions are not discs.
-                    if truth[i].object == bg
-                        && (x as f64 - bx).abs().max((y as f64 - by).abs()) <= r
-                    {
-                        map[i] = id;
-                        any = true;
-                    }
-                }
-            }
-            if any {
+            // Squarish patches: texture regions are not discs.
+            let region = Region {
+                object: bg,
+                centre: (bx, by),
+                r,
+                square: true,
+            };
+            if paint(&mut map, truth, w, h, region, id) {
                 masks.push(MaskSpec {
                     texture: true,
                     ..MaskSpec::default()
@@ -487,6 +471,44 @@ pub fn level_masks(
         }
     }
     LevelMasks { map, masks: kept }
+}
+
+/// A disc (or a square) of radius `r` around `centre`, restricted to one object's pixels.
+#[derive(Clone, Copy)]
+struct Region {
+    object: u32,
+    centre: (f64, f64),
+    r: f64,
+    square: bool,
+}
+
+/// Gives mask `id` the pixels of `region`; whether there were any.
+fn paint(map: &mut [i32], truth: &[Truth], w: usize, h: usize, region: Region, id: i32) -> bool {
+    let Region {
+        object,
+        centre: (cx, cy),
+        r,
+        square,
+    } = region;
+    let (x0, x1) = ((cx - r).max(0.0) as usize, ((cx + r) as usize + 1).min(w));
+    let (y0, y1) = ((cy - r).max(0.0) as usize, ((cy + r) as usize + 1).min(h));
+    let mut any = false;
+    for y in y0..y1 {
+        for x in x0..x1 {
+            let i = y * w + x;
+            let (dx, dy) = (x as f64 - cx, y as f64 - cy);
+            let inside = if square {
+                dx.abs().max(dy.abs()) <= r
+            } else {
+                dx.powi(2) + dy.powi(2) <= r * r
+            };
+            if truth[i].object == object && inside {
+                map[i] = id;
+                any = true;
+            }
+        }
+    }
+    any
 }
 
 /// The pixels within `r` (Chebyshev distance) of a pixel where `inside` holds: two passes of

@@ -109,9 +109,10 @@ fn worker(data: &Path, nats: &Nats, delay_ms: u64) -> Server {
     )
 }
 
-fn select(c: &Client, s: &Server, id: &str) -> (u16, Vec<u8>) {
+/// The multi selection of one embedding on `target` (a scene, or `ID/edits/EID`).
+fn select(c: &Client, s: &Server, target: &str) -> (u16, Vec<u8>) {
     let r = c
-        .post(s.url(&format!("/scenes/{id}/select")))
+        .post(s.url(&format!("/scenes/{target}/select")))
         .json(&json!({"embedding": vec![1.0f32; 64], "mode": "multi"}))
         .send()
         .unwrap();
@@ -245,14 +246,8 @@ fn two_apis_two_workers_share_one_queue_and_survive_kills_and_a_nats_restart() {
         .json()
         .unwrap();
     assert_eq!(listed["edits"][0]["id"], made["id"], "{listed}");
-    let edit_select = |s: &Server| {
-        let r = c
-            .post(s.url(&format!("/scenes/{id}/edits/{eid}/select")))
-            .json(&json!({"embedding": vec![1.0f32; 64], "mode": "multi"}))
-            .send()
-            .unwrap();
-        (r.status().as_u16(), r.bytes().unwrap().to_vec())
-    };
+    let edit_target = format!("{id}/edits/{eid}");
+    let edit_select = |s: &Server| select(&c, s, &edit_target);
     let (sa, edit_a) = edit_select(&a);
     assert_eq!(sa, 200);
     assert_eq!(edit_select(&b), (200, edit_a));

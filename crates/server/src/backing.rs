@@ -175,9 +175,8 @@ impl Backing for LocalBacking {
             .map(|r| (r, self.next_revision()))
             .collect())
     }
-    fn load_record(&self, id: &str) -> Result<Option<(SceneRecord, Revision)>, BackingError> {
+    fn load_record(&self, _id: &str) -> Result<Option<(SceneRecord, Revision)>, BackingError> {
         // The local records are this process's own: the in-memory map is the truth.
-        let _ = id;
         Ok(None)
     }
     fn create_record(&self, record: &SceneRecord) -> Result<Revision, BackingError> {

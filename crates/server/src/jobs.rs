@@ -50,10 +50,6 @@ impl JobQueue {
         self.len() == 0
     }
 
-    pub fn is_full(&self) -> bool {
-        self.len() >= self.capacity
-    }
-
     /// Queues a new job, or refuses when `capacity` jobs are already waiting.
     pub fn push(&self, id: String) -> Result<(), QueueFull> {
         let mut q = self.lock();

@@ -82,6 +82,35 @@ pub struct NatsBacking {
     describe: String,
 }
 
+/// Runs `fut` on `runtime` and waits for it from this (synchronous) thread, at most
+/// `deadline`; on one of the server's async threads, its runtime is told that the thread blocks.
+fn wait_for<T: Send + 'static>(
+    runtime: &tokio::runtime::Handle,
+    what: &str,
+    deadline: Duration,
+    fut: impl Future<Output = Result<T, BackingError>> + Send + 'static,
+) -> Result<T, BackingError> {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let task = runtime.spawn(async move {
+        let _ = tx.send(fut.await);
+    });
+    let wait = || rx.recv_timeout(deadline);
+    let on_async_thread = tokio::runtime::Handle::try_current()
+        .is_ok_and(|h| h.runtime_flavor() == tokio::runtime::RuntimeFlavor::MultiThread);
+    let got = if on_async_thread {
+        tokio::task::block_in_place(wait)
+    } else {
+        wait()
+    };
+    got.unwrap_or_else(|_| {
+        task.abort();
+        Err(BackingError::Unavailable(format!(
+            "{what}: no answer from NATS within {} s",
+            deadline.as_secs()
+        )))
+    })
+}
+
 fn unavailable(what: &str, e: impl std::fmt::Display) -> BackingError {
     BackingError::Unavailable(format!("{what}: {e}"))
 }
@@ -243,29 +272,7 @@ impl NatsBacking {
                 self.client.connection_state()
             )));
         }
-        let (tx, rx) = std::sync::mpsc::channel();
-        let task = self.runtime.spawn(async move {
-            let _ = tx.send(fut.await);
-        });
-        let wait = || rx.recv_timeout(deadline);
-        // On one of the server's async threads: tell its runtime this thread blocks.
-        let on_async_thread = tokio::runtime::Handle::try_current()
-            .is_ok_and(|h| h.runtime_flavor() == tokio::runtime::RuntimeFlavor::MultiThread);
-        let got = if on_async_thread {
-            tokio::task::block_in_place(wait)
-        } else {
-            wait()
-        };
-        match got {
-            Ok(r) => r,
-            Err(_) => {
-                task.abort();
-                Err(BackingError::Unavailable(format!(
-                    "{what}: no answer from NATS within {} s",
-                    deadline.as_secs()
-                )))
-            }
-        }
+        wait_for(self.runtime.handle(), what, deadline, fut)
     }
 
     /// Uploads directory `dir` as a tar to object `name`.
@@ -446,13 +453,8 @@ impl Backing for NatsBacking {
     fn load_records(&self) -> Result<Vec<(SceneRecord, Revision)>, BackingError> {
         let records = self.records.clone();
         let mut out = self.block("reading the records", BLOB_TIMEOUT, async move {
-            let mut keys = records
-                .keys()
-                .await
-                .map_err(|e| unavailable("listing the records", e))?;
             let mut out = Vec::new();
-            while let Some(key) = keys.next().await {
-                let key = key.map_err(|e| unavailable("listing the records", e))?;
+            for key in keys_with_prefix(&records, "").await? {
                 let entry = records
                     .entry(key.as_str())
                     .await
@@ -726,21 +728,25 @@ impl Backing for NatsBacking {
     }
 }
 
-/// The ids of scene `scene`'s kept edits in the edits bucket.
-async fn edit_keys(edits: &kv::Store, scene: &str) -> Result<Vec<String>, BackingError> {
-    let prefix = format!("{scene}.");
-    let mut keys = edits
+/// The keys of `bucket` that start with `prefix`, without it.
+async fn keys_with_prefix(bucket: &kv::Store, prefix: &str) -> Result<Vec<String>, BackingError> {
+    let mut keys = bucket
         .keys()
         .await
-        .map_err(|e| unavailable("listing the edits", e))?;
+        .map_err(|e| unavailable("listing keys", e))?;
     let mut out = Vec::new();
     while let Some(key) = keys.next().await {
-        let key = key.map_err(|e| unavailable("listing the edits", e))?;
-        if let Some(eid) = key.strip_prefix(&prefix) {
-            out.push(eid.to_string());
+        let key = key.map_err(|e| unavailable("listing keys", e))?;
+        if let Some(rest) = key.strip_prefix(prefix) {
+            out.push(rest.to_string());
         }
     }
     Ok(out)
+}
+
+/// The ids of scene `scene`'s kept edits in the edits bucket.
+async fn edit_keys(edits: &kv::Store, scene: &str) -> Result<Vec<String>, BackingError> {
+    keys_with_prefix(edits, &format!("{scene}.")).await
 }
 
 /// A job taken from the JetStream queue: acknowledged when over, handed back on shutdown,
@@ -754,15 +760,15 @@ struct NatsTicket {
 
 impl NatsTicket {
     fn ack(&self, kind: jetstream::AckKind) {
-        let (tx, rx) = std::sync::mpsc::channel();
         let message = self.message.clone();
-        self.handle.spawn(async move {
-            let _ = tx.send(message.ack_with(kind).await);
+        let sent = wait_for(&self.handle, "acknowledging", RECORD_TIMEOUT, async move {
+            message
+                .ack_with(kind)
+                .await
+                .map_err(|e| unavailable("acknowledging", e))
         });
-        match rx.recv_timeout(RECORD_TIMEOUT) {
-            Ok(Ok(())) => {}
-            Ok(Err(e)) => tracing::warn!("job {}: acknowledgement not sent: {e}", self.id),
-            Err(_) => tracing::warn!("job {}: acknowledgement timed out", self.id),
+        if let Err(e) = sent {
+            tracing::warn!("job {}: acknowledgement not sent: {e}", self.id);
         }
     }
 }
@@ -813,11 +819,13 @@ impl JobSource for NatsBacking {
                     let id = String::from_utf8_lossy(&message.payload).into_owned();
                     if !crate::store::valid_id(&id) {
                         tracing::warn!("job message {id:?} names no scene; dropped");
-                        let (tx, rx) = std::sync::mpsc::channel();
-                        self.runtime.spawn(async move {
-                            let _ = tx.send(message.ack_with(jetstream::AckKind::Term).await);
-                        });
-                        let _ = rx.recv_timeout(RECORD_TIMEOUT);
+                        NatsTicket {
+                            id,
+                            delivery,
+                            message,
+                            handle: self.runtime.handle().clone(),
+                        }
+                        .ack(jetstream::AckKind::Term);
                         continue;
                     }
                     return Some(Box::new(NatsTicket {

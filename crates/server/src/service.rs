@@ -52,26 +52,6 @@ pub struct ServiceConfig {
     pub heartbeat: Duration,
 }
 
-impl ServiceConfig {
-    /// The embedded defaults for a data directory (tests, the CLI's demo).
-    pub fn local(data: PathBuf) -> Self {
-        ServiceConfig {
-            data,
-            queue_capacity: 16,
-            archive_limits: ArchiveLimits {
-                max_entries: 200_000,
-                max_unpacked_bytes: 32 << 30,
-            },
-            max_staging: 40 << 30,
-            job_delay: Duration::ZERO,
-            max_view_pixels: 1 << 24,
-            resident_budget: 0,
-            max_attempts: 3,
-            heartbeat: Duration::from_secs(5),
-        }
-    }
-}
-
 /// What a ready scene keeps in memory: the u16 field and cluster table always; the Gaussians'
 /// geometry and the cameras once a PNG was asked for.
 pub struct Resident {

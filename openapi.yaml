@@ -141,6 +141,8 @@ paths:
         - {name: feat, in: query, schema: {type: number}, description: τ_feat override.}
         - {name: level, in: query, schema: {type: integer, minimum: 0, maximum: 3}, description: LangSplat mask level (default 3).}
         - {name: thresholds, in: query, schema: {type: string, enum: [preset, auto]}, description: "preset (default): the preset's contrib and noise as they are; auto: both derived from the scene's density by a probe of three views (see docs/thresholds.md). auto with contrib or noise is a 400."}
+        - {name: method, in: query, schema: {type: string, enum: [paper, refined]}, description: "paper (default): LightSplat as published; refined: with the refinements past it (composite, covis, merge, features, coverage; see docs/refined-method.md)."}
+        - {name: without, in: query, schema: {type: string}, description: "Comma-separated refinements to switch off under method=refined (composite, covis, merge, features, coverage). An unknown name, or without under method=paper, is a 400."}
       requestBody:
         required: true
         content:
@@ -974,7 +976,7 @@ components:
         id: {type: string}
         name: {type: string}
         status: {type: string, enum: [queued, running, ready, failed, canceled]}
-        params: {type: object, description: "Distillation parameters as requested (contrib, noise, iou, feat, level, ablation, thresholds); with thresholds=auto the values used are in calibration."}
+        params: {type: object, description: "Distillation parameters as requested (contrib, noise, iou, feat, level, ablation, thresholds, refine: the refinements in force, all false for method=paper); with thresholds=auto the values used are in calibration."}
         created: {type: integer, description: "Unix seconds: when the upload was acknowledged (the job enqueued)."}
         updated: {type: integer, description: Unix seconds of the record's last change.}
         started: {type: integer, description: Unix seconds when a worker last started the job (absent before).}

@@ -1,26 +1,49 @@
 #!/usr/bin/env bash
-# Reproduces the synthetic benchmark table of the README: the full method and the paper's three
-# ablations on `lerf`-preset scenes for several seeds, and semantic segmentation on a
-# `scannet`-preset scene. Takes ~10 minutes per lerf seed on 2 cores (CPU backend).
+# Reproduces the benchmark tables of the README on the realistic synthetic benchmark
+# (`synth --sam realistic`, docs/synthetic-benchmark.md):
+#   1. the paper's Table 4 (full method and its three ablations, paper method) per seed;
+#   2. paper vs refined, and refined without each refinement (docs/refined-method.md);
+# for the lerf and scannet presets, then paper vs refined on scene_tiny when the shared test data
+# is there. Per-seed JSON reports and the tables (markdown) land in WORK_DIR.
 #   scripts/benchmark-table.sh [WORK_DIR] [SEEDS...]
+# Environment: VIEWS (training views per scene; default the preset's own: lerf 150, scannet
+# 120), PRESETS (default "lerf scannet"), SETS (default "table4 refinements"),
+# LIGHTSPLAT_BIN (measure an already-built binary, e.g. a copy while the tree is being edited).
+# The full presets take ~8 min per seed and set on 2 cores (CPU backend); VIEWS=40 about a third.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 work=${1:-/tmp/lightsplat-benchmark}
 shift || true
 seeds=${*:-0 1 2}
-# LIGHTSPLAT_BIN: measure an already-built binary (e.g. a copy, while the tree is being edited).
+presets=${PRESETS:-lerf scannet}
+sets=${SETS:-table4 refinements}
 if [ -n "${LIGHTSPLAT_BIN:-}" ]; then
   bin=$LIGHTSPLAT_BIN
 else
   cargo build --release --quiet
   bin=target/release/lightsplat
 fi
+views_arg=()
+[ -n "${VIEWS:-}" ] && views_arg=(--views "$VIEWS")
 mkdir -p "$work"
-for s in $seeds; do
-  [ -f "$work/lerf$s/gt/synth.json" ] || $bin -q synth "$work/lerf$s" --preset lerf --seed "$s" --no-images
-  echo "== lerf seed $s (default lerf preset parameters)"
-  $bin -q ablate "$work/lerf$s" --out "$work/lerf$s-fields" --json > "$work/lerf$s-ablate.json"
+for preset in $presets; do
+  for s in $seeds; do
+    d="$work/$preset$s"
+    [ -f "$d/gt/synth.json" ] || $bin -q synth "$d" --preset "$preset" --seed "$s" --no-images \
+      --sam realistic "${views_arg[@]}"
+    for set in $sets; do
+      echo "== $preset seed $s, $set"
+      $bin -q ablate "$d" --out "$d-$set-fields" --preset "$preset" --set "$set" --json \
+        > "$work/$preset$s-$set.json"
+      rm -rf "$d-$set-fields"
+    done
+  done
 done
-[ -f "$work/scannet0/gt/synth.json" ] || $bin -q synth "$work/scannet0" --preset scannet --seed 0 --no-images
-echo "== scannet seed 0 (scannet preset)"
-$bin -q ablate "$work/scannet0" --out "$work/scannet0-fields" --preset scannet --json > "$work/scannet0-ablate.json"
+tiny=../shared/testdata/scene_tiny
+if [ -f "$tiny/gt/queries.json" ]; then
+  echo "== scene_tiny, refinements (noise 50, iou 0.35, feat 0.8 as in README Use)"
+  $bin -q ablate "$tiny" --out "$work/tiny-fields" --noise 50 --iou 0.35 --feat 0.8 \
+    --set refinements --json > "$work/tiny-refinements.json"
+  rm -rf "$work/tiny-fields"
+fi
+python3 scripts/benchmark-summary.py "$work" | tee "$work/tables.md"

@@ -9,6 +9,7 @@ use clap::Args;
 use lightsplat_bench::eval::{self, EvalReport, Frames};
 use lightsplat_core::distill::{self, Ablation, DistillOverrides, DistillParams};
 use lightsplat_core::field::{Field, FieldMeta};
+use lightsplat_core::params::{Method, Refinements};
 use lightsplat_core::query::{SelectMode, DEFAULT_MULTI_DELTA};
 use lightsplat_core::render::BackendOption;
 use lightsplat_core::scene::cameras;
@@ -52,6 +53,10 @@ pub struct AblateArgs {
     #[command(flatten)]
     pub backend: BackendOption,
 
+    /// Which variants: table4 (the full method and the paper's three ablations, on top of
+    /// --method) or refinements (paper, refined, and refined without each refinement).
+    #[arg(long, value_enum, default_value_t = AblationSet::Table4)]
+    pub set: AblationSet,
     /// δ of the multi-mode evaluation (top1 is always evaluated too).
     #[arg(long, default_value_t = DEFAULT_MULTI_DELTA)]
     pub delta: f32,
@@ -59,6 +64,15 @@ pub struct AblateArgs {
     /// goes to stderr).
     #[arg(long)]
     pub json: bool,
+}
+
+/// The variants `ablate` distills.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum AblationSet {
+    /// full, no-filter, no-semantic, no-geometric (the paper's Table 4).
+    Table4,
+    /// paper, refined, and refined without each refinement (docs/refined-method.md).
+    Refinements,
 }
 
 /// Where human-readable tables go: stdout, or stderr when stdout carries JSON.
@@ -171,19 +185,55 @@ pub fn ablate(a: AblateArgs, quiet: bool) -> Result<()> {
     let truth = a.scene.truth_root()?;
     let queries = eval_queries(&truth, None)?;
     let base = a.params.resolve().map_err(anyhow::Error::msg)?;
-    let variants = [
-        ("full", Ablation::None),
-        ("no-filter", Ablation::NoFilter),
-        ("no-semantic", Ablation::NoSemantic),
-        ("no-geometric", Ablation::NoGeometric),
-    ];
+    let variants: Vec<(String, DistillParams)> = match a.set {
+        AblationSet::Table4 => [
+            ("full", Ablation::None),
+            ("no-filter", Ablation::NoFilter),
+            ("no-semantic", Ablation::NoSemantic),
+            ("no-geometric", Ablation::NoGeometric),
+        ]
+        .into_iter()
+        .map(|(name, ablation)| (name.to_string(), DistillParams { ablation, ..base }))
+        .collect(),
+        AblationSet::Refinements => {
+            let mut v = vec![
+                (
+                    "paper".to_string(),
+                    DistillParams {
+                        refine: Refinements::default(),
+                        ..base
+                    },
+                ),
+                (
+                    "refined".to_string(),
+                    DistillParams {
+                        refine: Refinements::REFINED,
+                        ..base
+                    },
+                ),
+            ];
+            // Each refinement of `refined` switched off, each one it leaves out switched on.
+            for name in Refinements::NAMES {
+                let on = Refinements::REFINED.get(name) == Some(true);
+                let (with, without, label) = if on {
+                    (None, Some(name), format!("no-{name}"))
+                } else {
+                    (Some(name), None, format!("with-{name}"))
+                };
+                let refine = Refinements::resolve(Method::Refined, with, without)
+                    .map_err(anyhow::Error::msg)?;
+                v.push((label, DistillParams { refine, ..base }));
+            }
+            v
+        }
+    };
     let mut rows = Vec::new();
     let backend = lightsplat_gpu::open_backend(a.backend.choice)?;
-    for (name, ablation) in variants {
-        let params = DistillParams { ablation, ..base };
+    for (name, params) in &variants {
+        let name = name.as_str();
         let progress = Meter::new(source.views.len(), "views", quiet);
         let (field, report) =
-            distill::distill(&source, &gaussians, backend.as_ref(), &params, &progress)?;
+            distill::distill(&source, &gaussians, backend.as_ref(), params, &progress)?;
         progress.finish();
         let meta = FieldMeta::describe(&source, gaussians.len(), &field, report.clone())?;
         field.save(&a.out.join(name), &meta)?;
@@ -216,9 +266,10 @@ pub fn ablate(a: AblateArgs, quiet: bool) -> Result<()> {
     let mut out = table_out(a.json);
     writeln!(
         out,
-        "{:<13} {:>8} {:>9} | {:>6} {:>6} {:>6} | {:>6} {:>6} {:>6} | {:>6} {:>6}",
+        "{:<13} {:>8} {:>6} {:>9} | {:>6} {:>6} {:>6} | {:>6} {:>6} {:>6} | {:>6} {:>6}",
         "variant",
         "clusters",
+        "cover%",
         "distill s",
         "top1",
         "mAcc",
@@ -233,9 +284,11 @@ pub fn ablate(a: AblateArgs, quiet: bool) -> Result<()> {
         let f = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
         writeln!(
             out,
-            "{:<13} {:>8} {:>9.2} | {:>6.1} {:>6.1} {:>6} | {:>6.1} {:>6.1} {:>6} | {:>6} {:>6}",
+            "{:<13} {:>8} {:>6.1} {:>9.2} | {:>6.1} {:>6.1} {:>6} | {:>6.1} {:>6.1} {:>6} | {:>6} {:>6}",
             name,
             report.counts.clusters,
+            100.0 * report.counts.gaussians_assigned as f64
+                / report.counts.gaussians.max(1) as f64,
             report.timings.total,
             t.selection_2d.miou,
             t.selection_2d.macc_25,

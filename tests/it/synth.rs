@@ -174,3 +174,71 @@ fn each_sam_failure_mode_changes_the_masks_as_it_says() {
     }
     assert_ne!(drifted_files, clean_files, "features drift");
 }
+
+/// `method=refined` end to end on a small realistic scene: every refinement does its part (the
+/// composite masks are found and set aside, the merge pass joins clusters, the neighbour fill
+/// assigns Gaussians no mask gave a cluster), the field is consistent, and `paper` is untouched
+/// by the switches existing.
+#[test]
+fn refined_method_sets_aside_composites_merges_fragments_and_fills_coverage() {
+    use lightsplat_bench::synth::SamFailures;
+    use lightsplat_core::field::NO_CLUSTER;
+    use lightsplat_core::params::Refinements;
+    let Some(encoder) = lightsplat_text::test_encoder_or_skip("refined method") else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let spec = SynthSpec {
+        images: false,
+        sam: SamFailures::realistic(),
+        ..SynthSpec::preset(SynthPreset::Tiny, 4)
+    };
+    generate(dir.path(), &spec, &encoder, &|_, _, _| {}).unwrap();
+    let source = SceneSource::open(dir.path()).unwrap();
+    let g = source.load_gaussians(false).unwrap();
+    let paper = DistillParams {
+        noise: 50,
+        ..DistillParams::preset(Preset::Lerf)
+    };
+    let refined = DistillParams {
+        refine: Refinements::REFINED,
+        ..paper
+    };
+    let (pf, pr) = distill::distill(&source, &g, &CpuBackend, &paper, &Silent).unwrap();
+    let (rf, rr) = distill::distill(&source, &g, &CpuBackend, &refined, &Silent).unwrap();
+    assert_eq!(pr.counts.masks_composite, None, "paper runs no refinement");
+    assert_eq!(pr.counts.gaussians_filled, None);
+    let composite = rr.counts.masks_composite.unwrap();
+    assert!(
+        composite > 0,
+        "realistic SAM merges supports with what stands on them"
+    );
+    let before = rr.counts.clusters_before_merge.unwrap();
+    assert!(
+        rr.counts.clusters < before,
+        "{} !< {before}",
+        rr.counts.clusters
+    );
+    let filled = rr.counts.gaussians_filled.unwrap();
+    assert!(filled > 0);
+    assert!(
+        rr.counts.gaussians_assigned > pr.counts.gaussians_assigned,
+        "coverage {} vs paper {}",
+        rr.counts.gaussians_assigned,
+        pr.counts.gaussians_assigned
+    );
+    for (field, report) in [(&pf, &pr), (&rf, &rr)] {
+        let n = field.n_clusters();
+        assert!(field
+            .cluster_ids
+            .iter()
+            .all(|&c| c == NO_CLUSTER || (c as usize) < n));
+        let sizes: u64 = field.cluster_sizes.iter().map(|&s| s as u64).sum();
+        assert_eq!(sizes as usize, report.counts.gaussians_assigned);
+        assert_eq!(field.cluster_features.len(), n * field.dim);
+    }
+    // The provenance names a cluster only for masks still kept (composites are not).
+    let kept_masks = rf.masks.cluster.iter().filter(|&&c| c >= 0).count();
+    assert_eq!(kept_masks, rr.counts.masks_kept - composite);
+    assert_eq!(rr.params.refine, Refinements::REFINED);
+}

@@ -61,6 +61,131 @@ pub enum Thresholds {
     Auto,
 }
 
+/// Which method distills: the paper's exactly, or the paper's with the refinements of
+/// [`Refinements`] (docs/refined-method.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// LightSplat as published, bit for bit.
+    #[default]
+    Paper,
+    /// The paper's pipeline with the refinements that won on the tuning seeds
+    /// ([`Refinements::REFINED`]), plus any named by `with`, less any named by `without`.
+    Refined,
+}
+
+/// The refinements past the paper, each its own switch so that each can be ablated. All off
+/// is the paper's method exactly.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(default)]
+pub struct Refinements {
+    /// Kept masks that hold most of a mask of another established cluster with another
+    /// feature (SAM's "table with what stands on it") are set aside before clustering, and
+    /// the Gaussians re-assigned without them.
+    pub composite: bool,
+    /// The mask graph's IoU counts only the Gaussians visible in both masks' views: two views
+    /// of one object see different sides of it, so their plain IoU is low although they
+    /// agree wherever both can see.
+    pub covis: bool,
+    /// A second, cluster-level pass merges a cluster into another that contains it (shared
+    /// Gaussians over the smaller one's) when their features agree: parts and single-view
+    /// fragments join their object.
+    pub merge: bool,
+    /// Cluster features weighted by each mask's influence (Σ α·T), masks whose feature
+    /// disagrees with their cluster's dropped from its mean.
+    pub features: bool,
+    /// Gaussians no mask assigned take the cluster their 3D neighbours agree on (within a
+    /// radius scaled by the Gaussian's size); a Gaussian with no assigned neighbour stays
+    /// unassigned.
+    pub coverage: bool,
+}
+
+impl Refinements {
+    /// What `method=refined` turns on: every refinement that won on the tuning seeds
+    /// (docs/refined-method.md). `covis` lost there and stays opt-in (`with=covis`).
+    pub const REFINED: Refinements = Refinements {
+        composite: true,
+        covis: false,
+        merge: true,
+        features: true,
+        coverage: true,
+    };
+    /// The names `with` and `without` take, in order.
+    pub const NAMES: [&'static str; 5] = ["composite", "covis", "merge", "features", "coverage"];
+
+    pub fn any(&self) -> bool {
+        self.composite || self.covis || self.merge || self.features || self.coverage
+    }
+
+    /// The method these switches amount to: `paper` when none is on.
+    pub fn method(&self) -> Method {
+        if self.any() {
+            Method::Refined
+        } else {
+            Method::Paper
+        }
+    }
+
+    /// Whether the refinement named `name` (one of [`Refinements::NAMES`]) is on.
+    pub fn get(&self, name: &str) -> Option<bool> {
+        Some(match name {
+            "composite" => self.composite,
+            "covis" => self.covis,
+            "merge" => self.merge,
+            "features" => self.features,
+            "coverage" => self.coverage,
+            _ => return None,
+        })
+    }
+
+    fn set(&mut self, name: &str, on: bool) -> Result<(), String> {
+        let slot = match name {
+            "composite" => &mut self.composite,
+            "covis" => &mut self.covis,
+            "merge" => &mut self.merge,
+            "features" => &mut self.features,
+            "coverage" => &mut self.coverage,
+            other => {
+                return Err(format!(
+                    "unknown refinement {other:?} (expected some of {})",
+                    Refinements::NAMES.join(", ")
+                ))
+            }
+        };
+        *slot = on;
+        Ok(())
+    }
+
+    /// `method`'s refinements with the comma-separated names of `with` switched on and those
+    /// of `without` switched off (both only under `method=refined`).
+    pub fn resolve(
+        method: Method,
+        with: Option<&str>,
+        without: Option<&str>,
+    ) -> Result<Refinements, String> {
+        let mut r = match method {
+            Method::Paper => Refinements::default(),
+            Method::Refined => Refinements::REFINED,
+        };
+        for (list, on, what) in [(with, true, "with"), (without, false, "without")] {
+            let Some(list) = list.filter(|l| !l.trim().is_empty()) else {
+                continue;
+            };
+            if method == Method::Paper {
+                return Err(format!(
+                    "{what} names refinements to switch {}, so it needs method=refined",
+                    if on { "on" } else { "off" }
+                ));
+            }
+            for name in list.split(',').map(str::trim) {
+                r.set(name, on).map_err(|e| format!("{what}: {e}"))?;
+            }
+        }
+        Ok(r)
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct DistillParams {
     /// τ_contrib: minimum w = α·T for a Gaussian to join a mask's set.
@@ -78,6 +203,9 @@ pub struct DistillParams {
     /// from the scene when the distillation starts (the report then holds the derived ones).
     #[serde(default)]
     pub thresholds: Thresholds,
+    /// The refinements past the paper in force (all off: the paper's method).
+    #[serde(default)]
+    pub refine: Refinements,
 }
 
 impl DistillParams {
@@ -95,6 +223,7 @@ impl DistillParams {
             level: 3,
             ablation: Ablation::None,
             thresholds: Thresholds::Preset,
+            refine: Refinements::default(),
         }
     }
 
@@ -137,7 +266,7 @@ impl Default for DistillParams {
 
 /// A preset with per-value overrides: what a user asks for, on the command line
 /// (`--preset --contrib --noise --iou --feat --level`) and in an upload's query string alike.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[cfg_attr(feature = "clap", derive(clap::Args))]
 #[serde(deny_unknown_fields)]
 pub struct DistillOverrides {
@@ -166,6 +295,19 @@ pub struct DistillOverrides {
     #[cfg_attr(feature = "clap", arg(long, value_enum, default_value_t = Thresholds::Preset))]
     #[serde(default)]
     pub thresholds: Thresholds,
+    /// paper: LightSplat as published; refined: with the refinements past it (composite,
+    /// merge, features, coverage; covis by `--with`; docs/refined-method.md).
+    #[cfg_attr(feature = "clap", arg(long, value_enum, default_value_t = Method::Paper))]
+    #[serde(default)]
+    pub method: Method,
+    /// Refinements to switch on beyond method=refined's, comma-separated (e.g. covis).
+    #[cfg_attr(feature = "clap", arg(long, value_name = "LIST"))]
+    #[serde(default)]
+    pub with: Option<String>,
+    /// Refinements to switch off under method=refined, comma-separated (e.g. coverage,merge).
+    #[cfg_attr(feature = "clap", arg(long, value_name = "LIST"))]
+    #[serde(default)]
+    pub without: Option<String>,
 }
 
 impl DistillOverrides {
@@ -191,6 +333,8 @@ impl DistillOverrides {
         p.iou = self.iou.unwrap_or(p.iou);
         p.feat = self.feat.unwrap_or(p.feat);
         p.level = self.level.unwrap_or(p.level);
+        p.refine =
+            Refinements::resolve(self.method, self.with.as_deref(), self.without.as_deref())?;
         p.validate()?;
         Ok(p)
     }
@@ -199,6 +343,44 @@ impl DistillOverrides {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn method_with_and_without_choose_the_refinements() {
+        let resolve = |method, with: Option<&str>, without: Option<&str>| {
+            DistillOverrides {
+                method,
+                with: with.map(String::from),
+                without: without.map(String::from),
+                ..Default::default()
+            }
+            .resolve()
+            .map(|p| p.refine)
+        };
+        assert_eq!(
+            resolve(Method::Paper, None, None),
+            Ok(Refinements::default())
+        );
+        assert_eq!(
+            resolve(Method::Refined, None, None),
+            Ok(Refinements::REFINED)
+        );
+        let r = resolve(Method::Refined, Some("covis"), Some("coverage, merge")).unwrap();
+        assert!(r.covis && !r.coverage && !r.merge && r.composite && r.features);
+        assert!(resolve(Method::Refined, None, Some("speed"))
+            .unwrap_err()
+            .contains("unknown refinement \"speed\""));
+        assert!(resolve(Method::Paper, None, Some("merge"))
+            .unwrap_err()
+            .contains("needs method=refined"));
+        assert_eq!(Refinements::REFINED.method(), Method::Refined);
+        assert_eq!(Refinements::default().method(), Method::Paper);
+        // A field written before the refinements existed reads as the paper's method.
+        let old: DistillParams = serde_json::from_str(
+            r#"{"contrib":0.04,"noise":200,"iou":0.6,"feat":0.75,"level":3,"ablation":"none"}"#,
+        )
+        .unwrap();
+        assert_eq!(old.refine, Refinements::default());
+    }
 
     #[test]
     fn overrides_replace_only_what_they_name() {

@@ -5,6 +5,7 @@
 use rayon::prelude::*;
 
 use super::inject::KeptMask;
+use super::refine::CoVisibility;
 use crate::params::{Ablation, DistillParams};
 
 /// Connected components of the mask graph.
@@ -20,9 +21,20 @@ pub struct Clustering {
 
 /// Builds the graph and returns its components.
 pub fn cluster(kept: &[KeptMask], n_gaussians: usize, params: &DistillParams) -> Clustering {
+    cluster_covisible(kept, n_gaussians, params, None)
+}
+
+/// [`cluster`] with the IoU of two masks measured over the Gaussians both their views see
+/// (the refined method's `covis`) when `covis` is given.
+pub fn cluster_covisible(
+    kept: &[KeptMask],
+    n_gaussians: usize,
+    params: &DistillParams,
+    covis: Option<&CoVisibility>,
+) -> Clustering {
     let (edges, overlapping) = match params.ablation {
         Ablation::NoGeometric => (semantic_edges(kept, params.feat), 0),
-        _ => geometric_edges(kept, n_gaussians, params),
+        _ => geometric_edges(kept, n_gaussians, params, covis),
     };
     let mut uf = UnionFind::new(kept.len());
     for &(a, b) in &edges {
@@ -58,6 +70,7 @@ fn geometric_edges(
     kept: &[KeptMask],
     n_gaussians: usize,
     params: &DistillParams,
+    covis: Option<&CoVisibility>,
 ) -> (Vec<(u32, u32)>, usize) {
     // CSR inverted index: Gaussian -> kept masks containing it (ascending).
     let mut offsets = vec![0u32; n_gaussians + 1];
@@ -102,9 +115,13 @@ fn geometric_edges(
                 let size_k = kept[k].gaussians.len() as f64;
                 let overlapping = touched.len();
                 for &other in touched.iter() {
-                    let inter = counts[other as usize] as f64;
+                    let shared = counts[other as usize];
+                    let inter = shared as f64;
                     counts[other as usize] = 0;
-                    let union = size_k + kept[other as usize].gaussians.len() as f64 - inter;
+                    let union = match covis {
+                        None => size_k + kept[other as usize].gaussians.len() as f64 - inter,
+                        Some(cv) => cv.union(k, other as usize, shared) as f64,
+                    };
                     // Compared in f32 like the threshold itself, so IoU = τ exactly is an edge.
                     let iou = (inter / union) as f32;
                     if iou >= params.iou
@@ -139,19 +156,19 @@ fn semantic_edges(kept: &[KeptMask], feat: f32) -> Vec<(u32, u32)> {
 }
 
 /// Union-find with path halving and union by size.
-struct UnionFind {
+pub(crate) struct UnionFind {
     parent: Vec<u32>,
     size: Vec<u32>,
 }
 
 impl UnionFind {
-    fn new(n: usize) -> Self {
+    pub(crate) fn new(n: usize) -> Self {
         UnionFind {
             parent: (0..n as u32).collect(),
             size: vec![1; n],
         }
     }
-    fn find(&mut self, mut x: usize) -> usize {
+    pub(crate) fn find(&mut self, mut x: usize) -> usize {
         while self.parent[x] as usize != x {
             let grand = self.parent[self.parent[x] as usize];
             self.parent[x] = grand;
@@ -159,7 +176,7 @@ impl UnionFind {
         }
         x
     }
-    fn union(&mut self, a: usize, b: usize) {
+    pub(crate) fn union(&mut self, a: usize, b: usize) {
         let (mut ra, mut rb) = (self.find(a), self.find(b));
         if ra == rb {
             return;
@@ -203,6 +220,8 @@ mod tests {
             mask: 0,
             gaussians: gaussians.collect(),
             feature: vec![feature[0] / n, feature[1] / n],
+            influence: 1.0,
+            member_influence: Vec::new(),
         }
     }
 

@@ -37,6 +37,13 @@ pub struct KeptMask {
     pub gaussians: Vec<u32>,
     /// Unit-norm CLIP feature.
     pub feature: Vec<f32>,
+    /// Σ influence over G_k: how much of the view's blended weight the mask's set carries
+    /// (weights the refined method's cluster features).
+    pub influence: f32,
+    /// Each member's influence, in the order of `gaussians`, when the injection keeps them
+    /// ([`Injection::keeping_influences`]; empty otherwise): what re-assigning the Gaussians
+    /// after some kept masks are set aside needs.
+    pub member_influence: Vec<f32>,
 }
 
 /// Accumulates injection across views. Memory: two values per Gaussian plus the kept sets.
@@ -46,6 +53,10 @@ pub struct Injection {
     /// Per Gaussian: the largest influence seen on a kept mask, and that mask (kept index).
     best_influence: Vec<f32>,
     best_mask: Vec<u32>,
+    /// Which views each Gaussian reached a mask in (kept or not), when asked for
+    /// ([`Injection::with_visibility`]): what the co-visible IoU of the refined method needs.
+    pub visibility: Option<super::refine::Visibility>,
+    keep_influences: bool,
     pub filter_seconds: f64,
 }
 
@@ -67,8 +78,30 @@ impl Injection {
             kept: Vec::new(),
             best_influence: vec![0.0; n_gaussians],
             best_mask: vec![UNASSIGNED; n_gaussians],
+            visibility: None,
+            keep_influences: false,
             filter_seconds: 0.0,
         }
+    }
+
+    /// Also keeps each kept mask's per-member influences ([`KeptMask::member_influence`]).
+    pub fn keeping_influences(mut self) -> Self {
+        self.keep_influences = true;
+        self
+    }
+
+    /// Also records, per Gaussian, the views among `n_views` it reached a mask in.
+    pub fn with_visibility(mut self, n_views: usize) -> Self {
+        self.visibility = Some(super::refine::Visibility::new(
+            self.best_mask.len(),
+            n_views,
+        ));
+        self
+    }
+
+    /// Each Gaussian's most influential kept mask, to be changed by the refinements.
+    pub fn assignment_mut(&mut self) -> &mut [u32] {
+        &mut self.best_mask
     }
 
     /// Adds one view. `features` is the view's K×dim table (local mask order), `rows` their rows in
@@ -100,6 +133,11 @@ impl Injection {
             let local = mc.mask as usize;
             let mask_index = self.masks.len() as u32;
             let size = mc.gaussians.len() as u32;
+            if let Some(v) = &mut self.visibility {
+                for &g in &mc.gaussians {
+                    v.mark(g, view);
+                }
+            }
             self.masks.view.push(view);
             self.masks.row.push(rows[local]);
             self.masks.size.push(size);
@@ -118,10 +156,17 @@ impl Injection {
                     self.best_mask[g] = kept_index;
                 }
             }
+            let influence = mc.influence.iter().sum();
             self.kept.push(KeptMask {
                 mask: mask_index,
                 gaussians: mc.gaussians,
                 feature: normalized(feature),
+                influence,
+                member_influence: if self.keep_influences {
+                    mc.influence
+                } else {
+                    Vec::new()
+                },
             });
         }
         self.filter_seconds += started.elapsed().as_secs_f64();

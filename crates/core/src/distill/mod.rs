@@ -6,6 +6,7 @@ pub mod cluster;
 pub mod diagnose;
 pub mod filter;
 pub mod inject;
+pub mod refine;
 
 use std::time::Instant;
 
@@ -80,6 +81,39 @@ pub trait Progress: Sync {
 pub struct Silent;
 impl Progress for Silent {}
 
+/// The refined method's `composite`: clusters once, sets aside the kept masks
+/// [`refine::composite_masks`] finds (their table entries become filtered out) and gives
+/// every Gaussian its most influential remaining mask.
+fn set_aside_composites(
+    injection: &mut Injection,
+    n_gaussians: usize,
+    params: &DistillParams,
+    counts: &mut Counts,
+) {
+    let first = cluster::cluster(&injection.kept, n_gaussians, params);
+    let composite = refine::composite_masks(&injection.kept, &first, n_gaussians, params.feat);
+    let n_composite = composite.iter().filter(|&&c| c).count();
+    counts.masks_composite = Some(n_composite);
+    if n_composite == 0 {
+        return;
+    }
+    let mut new_index = vec![UNASSIGNED; injection.kept.len()];
+    let old = std::mem::take(&mut injection.kept);
+    for (k, m) in old.into_iter().enumerate() {
+        if !composite[k] {
+            new_index[k] = injection.kept.len() as u32;
+            injection.kept.push(m);
+        }
+    }
+    for slot in injection.masks.kept.iter_mut() {
+        if let Some(&n) = new_index.get(*slot as usize) {
+            *slot = n;
+        }
+    }
+    let assignment = refine::most_influential(&injection.kept, n_gaussians);
+    injection.assignment_mut().copy_from_slice(&assignment);
+}
+
 /// Distills `source` (whose Gaussians are `gaussians`) into a cluster-id field.
 pub fn distill(
     source: &SceneSource,
@@ -112,7 +146,14 @@ pub fn distill(
         views: source.views.len(),
         ..Default::default()
     };
+    let refine = params.refine;
     let mut injection = Injection::new(gaussians.len());
+    if refine.covis {
+        injection = injection.with_visibility(source.views.len());
+    }
+    if refine.composite {
+        injection = injection.keeping_influences();
+    }
     progress.stage(Stage::Inject);
     let bind_started = Instant::now();
     let bound = backend.bind(gaussians).map_err(DistillError::Bind)?;
@@ -204,27 +245,74 @@ pub fn distill(
 
     progress.stage(Stage::Cluster);
     let cluster_started = Instant::now();
-    let clustering = cluster::cluster(&injection.kept, gaussians.len(), params);
-    if clustering.n_clusters > (u16::MAX - 1) as usize {
-        return Err(DistillError::TooManyClusters {
-            clusters: clustering.n_clusters,
-        });
+    if refine.composite {
+        set_aside_composites(&mut injection, gaussians.len(), params, &mut counts);
     }
-    let features = cluster::cluster_features(&injection.kept, &clustering, dim);
-    let mut cluster_sizes = vec![0u32; clustering.n_clusters];
-    let cluster_ids: Vec<u16> = injection
+    let covis = injection.visibility.take().map(|visibility| {
+        let mask_view = injection
+            .kept
+            .iter()
+            .map(|k| injection.masks.view[k.mask as usize])
+            .collect();
+        refine::CoVisibility::new(&injection.kept, mask_view, &visibility, total_views)
+    });
+    let mut clustering =
+        cluster::cluster_covisible(&injection.kept, gaussians.len(), params, covis.as_ref());
+    drop(covis);
+    let too_many = |clustering: &cluster::Clustering| {
+        (clustering.n_clusters > (u16::MAX - 1) as usize).then_some(DistillError::TooManyClusters {
+            clusters: clustering.n_clusters,
+        })
+    };
+    // Before the features are summed (C × dim f64), unless a merge may bring the count down.
+    if let Some(e) = too_many(&clustering).filter(|_| !refine.merge) {
+        return Err(e);
+    }
+    let features_of = |clustering: &cluster::Clustering| {
+        if refine.features {
+            refine::weighted_cluster_features(&injection.kept, clustering, dim, params.feat)
+        } else {
+            cluster::cluster_features(&injection.kept, clustering, dim)
+        }
+    };
+    let mut features = features_of(&clustering);
+    if refine.merge {
+        counts.clusters_before_merge = Some(clustering.n_clusters);
+        clustering = refine::merge_contained(
+            &injection.kept,
+            &clustering,
+            &features,
+            dim,
+            gaussians.len(),
+            refine::MERGE_CONTAINMENT,
+            refine::MERGE_FEATURE,
+        );
+        features = features_of(&clustering);
+    }
+    if let Some(e) = too_many(&clustering) {
+        return Err(e);
+    }
+    let mut cluster_ids: Vec<u16> = injection
         .assignment()
         .iter()
         .map(|&k| {
             if k == UNASSIGNED {
                 NO_CLUSTER
             } else {
-                let c = clustering.mask_cluster[k as usize];
-                cluster_sizes[c as usize] += 1;
-                c as u16
+                clustering.mask_cluster[k as usize] as u16
             }
         })
         .collect();
+    if refine.coverage {
+        let fill = refine::fill_from_neighbours(gaussians, &mut cluster_ids);
+        counts.gaussians_filled = Some(fill.filled);
+    }
+    let mut cluster_sizes = vec![0u32; clustering.n_clusters];
+    for &id in &cluster_ids {
+        if let Some(size) = cluster_sizes.get_mut(id as usize) {
+            *size += 1;
+        }
+    }
     timings.cluster = cluster_started.elapsed().as_secs_f64();
     timings.total = started.elapsed().as_secs_f64();
 

@@ -49,6 +49,16 @@ pub struct Counts {
     /// Clusters that own at least one Gaussian.
     pub clusters_nonempty: usize,
     pub gaussians_assigned: usize,
+    /// Refined method, `composite`: kept masks set aside as composites.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub masks_composite: Option<usize>,
+    /// Refined method, `merge`: clusters before the containment pass joined some.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clusters_before_merge: Option<usize>,
+    /// Refined method, `coverage`: Gaussians that took their neighbours' cluster (included in
+    /// `gaussians_assigned`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gaussians_filled: Option<usize>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

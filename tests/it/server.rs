@@ -656,6 +656,20 @@ fn bad_uploads_get_4xx_and_the_server_stays_healthy() {
             .unwrap(),
     );
     assert_eq!((status, code.as_str()), (400, "bad_request"), "{msg}");
+    for (query, names) in [
+        ("method=fast", "fast"),
+        ("method=refined&without=speed", "speed"),
+        ("without=merge", "method=refined"),
+    ] {
+        let (status, code, msg) = error_code(
+            c.post(s.url(&format!("/scenes?{query}")))
+                .body(vec![1])
+                .send()
+                .unwrap(),
+        );
+        assert_eq!((status, code.as_str()), (400, "bad_request"), "{query}: {msg}");
+        assert!(msg.contains(names), "{query}: {msg}");
+    }
     assert!(
         entries(&data.join("scenes")).is_empty(),
         "nothing was registered"
@@ -665,6 +679,30 @@ fn bad_uploads_get_4xx_and_the_server_stays_healthy() {
         "staging cleaned up"
     );
     assert!(!tmp.path().join("evil.txt").exists() && !Path::new("/tmp/evil.txt").exists());
+    s.stop();
+}
+
+/// `method=refined` on upload: the job runs the refinements asked for and the status says which.
+#[test]
+fn an_upload_can_ask_for_the_refined_method() {
+    let tmp = tempfile::tempdir().unwrap();
+    small_toy(&tmp.path().join("toy"));
+    let c = client();
+    let s = Server::start(&tmp.path().join("data"), &[], &[]);
+    let r = upload(
+        &c,
+        &s,
+        tar_gz(&tmp.path().join("toy")),
+        "?noise=20&method=refined&without=coverage",
+    );
+    let id = accepted_id(r);
+    let ready = wait_status(&c, &s, &id, "ready");
+    let refine = &ready["params"]["refine"];
+    assert_eq!(refine["composite"], true, "{ready}");
+    assert_eq!(refine["merge"], true, "{ready}");
+    assert_eq!(refine["coverage"], false, "{ready}");
+    assert_eq!(refine["covis"], false, "{ready}");
+    assert!(ready["counts"]["clusters_before_merge"].is_u64(), "{ready}");
     s.stop();
 }
 

@@ -667,7 +667,11 @@ fn bad_uploads_get_4xx_and_the_server_stays_healthy() {
                 .send()
                 .unwrap(),
         );
-        assert_eq!((status, code.as_str()), (400, "bad_request"), "{query}: {msg}");
+        assert_eq!(
+            (status, code.as_str()),
+            (400, "bad_request"),
+            "{query}: {msg}"
+        );
         assert!(msg.contains(names), "{query}: {msg}");
     }
     assert!(

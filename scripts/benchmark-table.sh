@@ -9,7 +9,8 @@
 # Environment: VIEWS (training views per scene; default the preset's own: lerf 150, scannet
 # 120), PRESETS (default "lerf scannet"), SETS (default "table4 refinements"),
 # LIGHTSPLAT_BIN (measure an already-built binary, e.g. a copy while the tree is being edited).
-# The full presets take ~8 min per seed and set on 2 cores (CPU backend); VIEWS=40 about a third.
+# Measured here (2 cores, CPU backend): VIEWS=40 SETS=refinements, 3 seeds of both presets, about
+# an hour; the presets' own view counts take 15-25 min per lerf seed and set, 5-8 per scannet one.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 work=${1:-/tmp/lightsplat-benchmark}

@@ -45,7 +45,8 @@ pub struct EvalArgs {
 pub struct AblateArgs {
     #[command(flatten)]
     pub scene: SceneArgs,
-    /// Directory for the four fields (full, no-filter, no-semantic, no-geometric).
+    /// Directory for the variants' fields, one folder each (table4: full, no-filter,
+    /// no-semantic, no-geometric; refinements: paper, refined, no-<name>, with-<name>).
     #[arg(long)]
     pub out: PathBuf,
     #[command(flatten)]

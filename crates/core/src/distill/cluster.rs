@@ -60,82 +60,127 @@ pub fn cluster_covisible(
 }
 
 #[inline]
-fn dot(a: &[f32], b: &[f32]) -> f32 {
+pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
-/// Edges from sparse intersections: for each mask, count shared Gaussians with every later mask
-/// through a Gaussian → masks inverted index; only pairs that overlap are ever touched.
+/// Which sorted Gaussian sets share Gaussians, found through a Gaussian → sets inverted index
+/// (compressed rows) so that only pairs that overlap are ever touched. The mask graph, the
+/// refined method's composite test and its cluster merge all count intersections this way.
+pub(crate) struct Overlaps<'a> {
+    sets: Vec<&'a [u32]>,
+    /// `members[offsets[g]..offsets[g + 1]]`: the sets holding Gaussian g, ascending.
+    offsets: Vec<u32>,
+    members: Vec<u32>,
+}
+
+impl<'a> Overlaps<'a> {
+    pub(crate) fn new(sets: Vec<&'a [u32]>, n_gaussians: usize) -> Self {
+        let mut offsets = vec![0u32; n_gaussians + 1];
+        for s in &sets {
+            for &g in *s {
+                if let Some(o) = offsets.get_mut(g as usize + 1) {
+                    *o += 1;
+                }
+            }
+        }
+        for i in 1..offsets.len() {
+            offsets[i] += offsets[i - 1];
+        }
+        let mut cursor = offsets.clone();
+        let mut members = vec![0u32; offsets.last().copied().unwrap_or(0) as usize];
+        for (k, s) in sets.iter().enumerate() {
+            for &g in *s {
+                if let Some(at) = cursor.get_mut(g as usize) {
+                    members[*at as usize] = k as u32;
+                    *at += 1;
+                }
+            }
+        }
+        Overlaps {
+            sets,
+            offsets,
+            members,
+        }
+    }
+
+    /// For every set a, in parallel: `visit(a, shared)` with `shared` the (b, |a ∩ b|) of every
+    /// set b that `consider(a, b)` admits and that shares a Gaussian with a, in the order they
+    /// were first met. Results in the order of a.
+    pub(crate) fn map<T: Send>(
+        &self,
+        consider: impl Fn(usize, usize) -> bool + Sync,
+        visit: impl Fn(usize, &[(u32, u32)]) -> T + Sync,
+    ) -> Vec<T> {
+        let n = self.sets.len();
+        (0..n)
+            .into_par_iter()
+            .map_init(
+                || (vec![0u32; n], Vec::<u32>::new(), Vec::<(u32, u32)>::new()),
+                |(counts, touched, shared), a| {
+                    for &g in self.sets[a] {
+                        let (s, e) = (
+                            self.offsets[g as usize] as usize,
+                            self.offsets[g as usize + 1] as usize,
+                        );
+                        for &b in &self.members[s..e] {
+                            if consider(a, b as usize) {
+                                if counts[b as usize] == 0 {
+                                    touched.push(b);
+                                }
+                                counts[b as usize] += 1;
+                            }
+                        }
+                    }
+                    shared.clear();
+                    for &b in touched.iter() {
+                        shared.push((b, counts[b as usize]));
+                        counts[b as usize] = 0;
+                    }
+                    touched.clear();
+                    visit(a, shared)
+                },
+            )
+            .collect()
+    }
+}
+
+/// Edges from sparse intersections: each mask against every later mask it shares Gaussians
+/// with.
 fn geometric_edges(
     kept: &[KeptMask],
     n_gaussians: usize,
     params: &DistillParams,
     covis: Option<&CoVisibility>,
 ) -> (Vec<(u32, u32)>, usize) {
-    // CSR inverted index: Gaussian -> kept masks containing it (ascending).
-    let mut offsets = vec![0u32; n_gaussians + 1];
-    for m in kept {
-        for &g in &m.gaussians {
-            offsets[g as usize + 1] += 1;
-        }
-    }
-    for i in 1..offsets.len() {
-        offsets[i] += offsets[i - 1];
-    }
-    let mut cursor = offsets.clone();
-    let mut members = vec![0u32; offsets.last().copied().unwrap_or(0) as usize];
-    for (k, m) in kept.iter().enumerate() {
-        for &g in &m.gaussians {
-            let c = &mut cursor[g as usize];
-            members[*c as usize] = k as u32;
-            *c += 1;
-        }
-    }
+    let overlaps = Overlaps::new(
+        kept.iter().map(|m| m.gaussians.as_slice()).collect(),
+        n_gaussians,
+    );
     let use_semantic = params.ablation != Ablation::NoSemantic;
-    let per_mask: Vec<(Vec<(u32, u32)>, usize)> = (0..kept.len())
-        .into_par_iter()
-        .map_init(
-            || (vec![0u32; kept.len()], Vec::<u32>::new()),
-            |(counts, touched), k| {
-                for &g in &kept[k].gaussians {
-                    let (s, e) = (
-                        offsets[g as usize] as usize,
-                        offsets[g as usize + 1] as usize,
-                    );
-                    for &other in &members[s..e] {
-                        if other as usize > k {
-                            if counts[other as usize] == 0 {
-                                touched.push(other);
-                            }
-                            counts[other as usize] += 1;
-                        }
-                    }
+    let per_mask: Vec<(Vec<(u32, u32)>, usize)> = overlaps.map(
+        |k, other| other > k,
+        |k, shared| {
+            let size_k = kept[k].gaussians.len() as f64;
+            let mut edges = Vec::new();
+            for &(other, count) in shared {
+                let inter = count as f64;
+                let union = match covis {
+                    None => size_k + kept[other as usize].gaussians.len() as f64 - inter,
+                    Some(cv) => cv.union(k, other as usize, count) as f64,
+                };
+                // Compared in f32 like the threshold itself, so IoU = τ exactly is an edge.
+                let iou = (inter / union) as f32;
+                if iou >= params.iou
+                    && (!use_semantic
+                        || dot(&kept[k].feature, &kept[other as usize].feature) >= params.feat)
+                {
+                    edges.push((k as u32, other));
                 }
-                let mut edges = Vec::new();
-                let size_k = kept[k].gaussians.len() as f64;
-                let overlapping = touched.len();
-                for &other in touched.iter() {
-                    let shared = counts[other as usize];
-                    let inter = shared as f64;
-                    counts[other as usize] = 0;
-                    let union = match covis {
-                        None => size_k + kept[other as usize].gaussians.len() as f64 - inter,
-                        Some(cv) => cv.union(k, other as usize, shared) as f64,
-                    };
-                    // Compared in f32 like the threshold itself, so IoU = τ exactly is an edge.
-                    let iou = (inter / union) as f32;
-                    if iou >= params.iou
-                        && (!use_semantic
-                            || dot(&kept[k].feature, &kept[other as usize].feature) >= params.feat)
-                    {
-                        edges.push((k as u32, other));
-                    }
-                }
-                touched.clear();
-                (edges, overlapping)
-            },
-        )
-        .collect();
+            }
+            (edges, shared.len())
+        },
+    );
     let overlapping = per_mask.iter().map(|p| p.1).sum();
     (
         per_mask.into_iter().flat_map(|p| p.0).collect(),

@@ -16,7 +16,7 @@ use std::num::NonZero;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 
-use super::cluster::{Clustering, UnionFind};
+use super::cluster::{dot, Clustering, Overlaps, UnionFind};
 use super::inject::KeptMask;
 use crate::field::NO_CLUSTER;
 use crate::scene::Gaussians;
@@ -135,54 +135,33 @@ pub fn composite_masks(
     for &c in &clustering.mask_cluster {
         cluster_masks[c as usize] += 1;
     }
-    let (offsets, members) =
-        inverted_index(kept.iter().map(|m| m.gaussians.as_slice()), n_gaussians);
-    let marked: Vec<u32> = (0..kept.len())
-        .into_par_iter()
-        .filter(|&m| cluster_masks[clustering.mask_cluster[m] as usize] >= COMPOSITE_MIN_MASKS)
-        .map_init(
-            || (vec![0u32; kept.len()], Vec::<u32>::new()),
-            |(counts, touched), m| {
-                let own = clustering.mask_cluster[m];
-                for &g in &kept[m].gaussians {
-                    let (s, e) = (
-                        offsets[g as usize] as usize,
-                        offsets[g as usize + 1] as usize,
-                    );
-                    for &k in &members[s..e] {
-                        let k = k as usize;
-                        if clustering.mask_cluster[k] != own
-                            && kept[k].gaussians.len() > kept[m].gaussians.len()
-                        {
-                            if counts[k] == 0 {
-                                touched.push(k as u32);
-                            }
-                            counts[k] += 1;
-                        }
-                    }
-                }
+    let overlaps = Overlaps::new(
+        kept.iter().map(|m| m.gaussians.as_slice()).collect(),
+        n_gaussians,
+    );
+    let established =
+        |m: usize| cluster_masks[clustering.mask_cluster[m] as usize] >= COMPOSITE_MIN_MASKS;
+    let marked: Vec<u32> = overlaps
+        .map(
+            |m, k| {
+                established(m)
+                    && clustering.mask_cluster[k] != clustering.mask_cluster[m]
+                    && kept[k].gaussians.len() > kept[m].gaussians.len()
+            },
+            |m, shared| {
                 let size = kept[m].gaussians.len() as f64;
-                let mut out = Vec::new();
-                for &k in touched.iter() {
-                    let inter = counts[k as usize] as f64;
-                    counts[k as usize] = 0;
-                    if inter / size >= COMPOSITE_CONTAINMENT {
-                        let cos: f32 = kept[k as usize]
-                            .feature
-                            .iter()
-                            .zip(&kept[m].feature)
-                            .map(|(a, b)| a * b)
-                            .sum();
-                        if cos < feat {
-                            out.push(k);
-                        }
-                    }
-                }
-                touched.clear();
-                out
+                shared
+                    .iter()
+                    .filter(|&&(k, inter)| {
+                        inter as f64 / size >= COMPOSITE_CONTAINMENT
+                            && dot(&kept[k as usize].feature, &kept[m].feature) < feat
+                    })
+                    .map(|&(k, _)| k)
+                    .collect::<Vec<u32>>()
             },
         )
-        .flatten_iter()
+        .into_iter()
+        .flatten()
         .collect();
     let mut composite = vec![false; kept.len()];
     for k in marked {
@@ -207,36 +186,6 @@ pub fn most_influential(kept: &[KeptMask], n_gaussians: usize) -> Vec<u32> {
         }
     }
     mask
-}
-
-/// CSR inverted index over sorted sets: `members[offsets[g]..offsets[g + 1]]` are the sets
-/// holding Gaussian g, ascending.
-fn inverted_index<'a>(
-    sets: impl Iterator<Item = &'a [u32]> + Clone,
-    n_gaussians: usize,
-) -> (Vec<u32>, Vec<u32>) {
-    let mut offsets = vec![0u32; n_gaussians + 1];
-    for s in sets.clone() {
-        for &g in s {
-            if let Some(o) = offsets.get_mut(g as usize + 1) {
-                *o += 1;
-            }
-        }
-    }
-    for i in 1..offsets.len() {
-        offsets[i] += offsets[i - 1];
-    }
-    let mut cursor = offsets.clone();
-    let mut members = vec![0u32; offsets.last().copied().unwrap_or(0) as usize];
-    for (c, s) in sets.enumerate() {
-        for &g in s {
-            if let Some(at) = cursor.get_mut(g as usize) {
-                members[*at as usize] = c as u32;
-                *at += 1;
-            }
-        }
-    }
-    (offsets, members)
 }
 
 /// A cluster joins another when at least this share of the smaller one's Gaussians (the union
@@ -271,44 +220,25 @@ pub fn merge_contained(
         s.sort_unstable();
         s.dedup();
     });
-    let (offsets, members) = inverted_index(sets.iter().map(Vec::as_slice), n_gaussians);
+    let overlaps = Overlaps::new(sets.iter().map(Vec::as_slice).collect(), n_gaussians);
     let row = |c: usize| &features[c * dim..(c + 1) * dim];
-    let edges: Vec<(u32, u32)> = (0..n)
-        .into_par_iter()
-        .map_init(
-            || (vec![0u32; n], Vec::<u32>::new()),
-            |(counts, touched), a| {
-                for &g in &sets[a] {
-                    let (s, e) = (
-                        offsets[g as usize] as usize,
-                        offsets[g as usize + 1] as usize,
-                    );
-                    for &b in &members[s..e] {
-                        if b as usize > a {
-                            if counts[b as usize] == 0 {
-                                touched.push(b);
-                            }
-                            counts[b as usize] += 1;
-                        }
-                    }
-                }
-                let mut out = Vec::new();
-                for &b in touched.iter() {
-                    let inter = counts[b as usize] as f64;
-                    counts[b as usize] = 0;
-                    let smaller = sets[a].len().min(sets[b as usize].len()) as f64;
-                    if inter / smaller >= containment {
-                        let cos: f32 = row(a).iter().zip(row(b as usize)).map(|(x, y)| x * y).sum();
-                        if cos >= feature {
-                            out.push((a as u32, b));
-                        }
-                    }
-                }
-                touched.clear();
-                out
+    let edges: Vec<(u32, u32)> = overlaps
+        .map(
+            |a, b| b > a,
+            |a, shared| {
+                shared
+                    .iter()
+                    .filter(|&&(b, inter)| {
+                        let smaller = sets[a].len().min(sets[b as usize].len()) as f64;
+                        inter as f64 / smaller >= containment
+                            && dot(row(a), row(b as usize)) >= feature
+                    })
+                    .map(|&(b, _)| (a as u32, b))
+                    .collect::<Vec<_>>()
             },
         )
-        .flatten_iter()
+        .into_iter()
+        .flatten()
         .collect();
     let mut uf = UnionFind::new(n);
     for &(a, b) in &edges {

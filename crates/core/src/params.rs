@@ -127,32 +127,31 @@ impl Refinements {
         }
     }
 
-    /// Whether the refinement named `name` (one of [`Refinements::NAMES`]) is on.
-    pub fn get(&self, name: &str) -> Option<bool> {
+    /// The switch named `name` (one of [`Refinements::NAMES`]).
+    fn slot(&mut self, name: &str) -> Option<&mut bool> {
         Some(match name {
-            "composite" => self.composite,
-            "covis" => self.covis,
-            "merge" => self.merge,
-            "features" => self.features,
-            "coverage" => self.coverage,
-            _ => return None,
-        })
-    }
-
-    fn set(&mut self, name: &str, on: bool) -> Result<(), String> {
-        let slot = match name {
             "composite" => &mut self.composite,
             "covis" => &mut self.covis,
             "merge" => &mut self.merge,
             "features" => &mut self.features,
             "coverage" => &mut self.coverage,
-            other => {
-                return Err(format!(
-                    "unknown refinement {other:?} (expected some of {})",
-                    Refinements::NAMES.join(", ")
-                ))
-            }
-        };
+            _ => return None,
+        })
+    }
+
+    /// Whether the refinement named `name` (one of [`Refinements::NAMES`]) is on.
+    pub fn get(&self, name: &str) -> Option<bool> {
+        let mut copy = *self;
+        copy.slot(name).map(|on| *on)
+    }
+
+    fn set(&mut self, name: &str, on: bool) -> Result<(), String> {
+        let slot = self.slot(name).ok_or_else(|| {
+            format!(
+                "unknown refinement {name:?} (expected some of {})",
+                Refinements::NAMES.join(", ")
+            )
+        })?;
         *slot = on;
         Ok(())
     }

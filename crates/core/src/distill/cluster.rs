@@ -243,6 +243,11 @@ pub fn cluster_features(kept: &[KeptMask], clustering: &Clustering, dim: usize) 
             *s += *f as f64;
         }
     }
+    normalize_rows(&sums, dim)
+}
+
+/// Rows of `dim` summed features, each scaled to unit length (an all-zero row stays zero).
+pub(crate) fn normalize_rows(sums: &[f64], dim: usize) -> Vec<f32> {
     let mut out = vec![0.0f32; sums.len()];
     for (src, dst) in sums.chunks(dim.max(1)).zip(out.chunks_mut(dim.max(1))) {
         let n = src.iter().map(|x| x * x).sum::<f64>().sqrt();

@@ -16,7 +16,7 @@ use std::num::NonZero;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 
-use super::cluster::{dot, Clustering, Overlaps, UnionFind};
+use super::cluster::{dot, normalize_rows, Clustering, Overlaps, UnionFind};
 use super::inject::KeptMask;
 use crate::field::NO_CLUSTER;
 use crate::scene::Gaussians;
@@ -309,19 +309,6 @@ pub fn weighted_cluster_features(
         }
     }
     mean(&|k| agreement[k] >= outlier || best[clustering.mask_cluster[k] as usize].1 == k)
-}
-
-fn normalize_rows(sums: &[f64], dim: usize) -> Vec<f32> {
-    let mut out = vec![0.0f32; sums.len()];
-    for (src, dst) in sums.chunks(dim.max(1)).zip(out.chunks_mut(dim.max(1))) {
-        let n = src.iter().map(|x| x * x).sum::<f64>().sqrt();
-        if n > 0.0 {
-            for (d, s) in dst.iter_mut().zip(src) {
-                *d = (s / n) as f32;
-            }
-        }
-    }
-    out
 }
 
 /// How far a neighbour may be, in units of the smaller of the two Gaussians' largest scale

@@ -232,6 +232,7 @@ paths:
         - {name: q, in: query, required: true, schema: {type: string}, description: Query text.}
         - {$ref: "#/components/parameters/Mode"}
         - {$ref: "#/components/parameters/Delta"}
+        - {$ref: "#/components/parameters/Negatives"}
         - {$ref: "#/components/parameters/Format"}
         - {name: indices, in: query, schema: {type: boolean, default: true}, description: "json: false leaves out the indices (null), for a client with the cluster ids."}
         - {name: camera, in: query, schema: {type: string}, description: Training camera name (format=png).}
@@ -502,6 +503,7 @@ paths:
         - {name: q, in: query, required: true, schema: {type: string}, description: Query text.}
         - {$ref: "#/components/parameters/Mode"}
         - {$ref: "#/components/parameters/Delta"}
+        - {$ref: "#/components/parameters/Negatives"}
         - {$ref: "#/components/parameters/Format"}
         - {name: indices, in: query, schema: {type: boolean, default: true}, description: "json: false leaves out the indices (null), for a client with the cluster ids."}
         - {name: camera, in: query, schema: {type: string}, description: Training camera name (format=png).}
@@ -671,7 +673,16 @@ components:
       name: delta
       in: query
       schema: {type: number, default: 0.05}
-      description: Cosine margin of mode=multi.
+      description: Cosine margin of mode=multi (relevancy margin with negatives).
+    Negatives:
+      name: negatives
+      in: query
+      schema: {type: string, maxLength: 4200}
+      description: |
+        Rank clusters by LERF's relevancy against these phrases instead of the cosine:
+        `canonical` ("object,things,stuff,texture") or up to 16 comma-separated phrases of at
+        most 256 bytes each, encoded with the query's encoder. A cluster one of them explains as
+        well as the query loses; each cluster's score is then its relevancy (0 to 1).
     Format:
       name: format
       in: query
@@ -704,6 +715,11 @@ components:
               embedding: {type: array, items: {type: number}, description: "Length D (the scene's feature dimension)."}
               mode: {type: string, enum: [top1, multi]}
               delta: {type: number}
+              negatives:
+                description: "As the negatives query parameter: `canonical`, comma-separated phrases, or a list of up to 16 phrases."
+                oneOf:
+                  - {type: string}
+                  - {type: array, maxItems: 16, items: {type: string, minLength: 1, maxLength: 256}}
               format: {type: string, enum: [json, indices, u32, bitmask, png, ply]}
               indices: {type: boolean, default: true, description: "json: false leaves out the indices."}
               camera: {type: string}
@@ -821,6 +837,7 @@ components:
             properties:
               scene: {type: string}
               mode: {type: object}
+              negatives: {type: [array, "null"], items: {type: string}, description: "The phrases clusters were ranked against (null: by cosine)."}
               clusters:
                 type: array
                 items:

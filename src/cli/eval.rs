@@ -14,7 +14,7 @@ use lightsplat_core::query::{SelectMode, DEFAULT_MULTI_DELTA};
 use lightsplat_core::render::BackendOption;
 use lightsplat_core::scene::cameras;
 
-use super::{Meter, QueryArgs, SceneArgs};
+use super::{Meter, NegativesArgs, QueryArgs, SceneArgs};
 
 #[derive(Args)]
 pub struct EvalArgs {
@@ -36,6 +36,12 @@ pub struct EvalArgs {
     pub label_cameras: Option<PathBuf>,
     #[command(flatten)]
     pub query: QueryArgs,
+    #[command(flatten)]
+    pub negatives: NegativesArgs,
+    /// ONNX text tower for --negatives (default: LIGHTSPLAT_MODEL, an installed CLIP, or the
+    /// bundled test encoder: the one `synth` uses by default).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
     /// Print the full report as JSON on stdout (the tables go to stderr).
     #[arg(long)]
     pub json: bool,
@@ -132,6 +138,7 @@ pub fn run(a: EvalArgs, quiet: bool) -> Result<()> {
         },
         None => Frames::SceneTest,
     };
+    let negatives = a.negatives.encode(a.model.as_deref(), field.dim)?;
     let meter = Meter::new(0, "frames", quiet);
     meter.stage("evaluate");
     let report = eval::evaluate_with_progress(
@@ -141,6 +148,7 @@ pub fn run(a: EvalArgs, quiet: bool) -> Result<()> {
         &queries,
         &frames,
         a.query.mode(),
+        negatives.as_ref(),
         &|done, total| meter.set(done, total),
     )?;
     meter.finish();
@@ -249,6 +257,7 @@ pub fn ablate(a: AblateArgs, quiet: bool) -> Result<()> {
                 &queries,
                 &Frames::SceneTest,
                 mode,
+                None,
                 &|done, total| meter.set(done, total),
             );
             meter.finish();

@@ -211,6 +211,49 @@ impl QueryArgs {
     }
 }
 
+/// Relevancy ranking against negative phrases (LERF's score) instead of the cosine.
+#[derive(Args, Clone, Debug, Default)]
+pub struct NegativesArgs {
+    /// Rank clusters by relevancy against these phrases (comma-separated), or `canonical` for
+    /// LERF's "object,things,stuff,texture": a cluster one of them explains as well as the
+    /// query loses. With it, --delta is in relevancy units (0 to 1). Encoded with --model.
+    #[arg(long, value_name = "canonical|PHRASES")]
+    pub negatives: Option<String>,
+}
+
+impl NegativesArgs {
+    /// The phrases asked for, `None` when none.
+    pub fn phrases(&self) -> Result<Option<Vec<String>>> {
+        self.negatives
+            .as_deref()
+            .map(|list| {
+                lightsplat_core::query::negative_phrases(list)
+                    .map_err(|e| anyhow::anyhow!("--negatives {list:?}: {e}"))
+            })
+            .transpose()
+    }
+
+    /// The negatives encoded with the encoder at `model` (the default one when `None`),
+    /// checked against the scene's dimension.
+    pub fn encode(
+        &self,
+        model: Option<&Path>,
+        dim: usize,
+    ) -> Result<Option<lightsplat_core::query::Negatives>> {
+        let Some(phrases) = self.phrases()? else {
+            return Ok(None);
+        };
+        let encoder = open_encoder(model)?;
+        encoder.check_dim(dim)?;
+        let embeddings = encoder.encode_batch(&phrases)?;
+        Ok(Some(lightsplat_core::query::Negatives::new(
+            phrases,
+            &embeddings,
+            dim,
+        )?))
+    }
+}
+
 /// Progress of a long step: a bar with its unit, rate and ETA on a terminal; otherwise one
 /// line on stderr every few seconds (and at the end), so logs of CI or `nohup` runs show it
 /// too. Quiet shows nothing.

@@ -11,7 +11,8 @@ use lightsplat_core::render::{Backend, CpuBackend};
 use lightsplat_core::scene::{cameras, Camera, SceneInputs, SceneSource};
 
 use super::{
-    check_text_query, emit, emit_bytes, feature_encoder, open_encoder, QueryArgs, QuerySource,
+    check_text_query, emit, emit_bytes, feature_encoder, open_encoder, NegativesArgs, QueryArgs,
+    QuerySource,
 };
 
 #[derive(Args)]
@@ -22,6 +23,8 @@ pub struct SelectArgs {
     pub source: QuerySource,
     #[command(flatten)]
     pub query: QueryArgs,
+    #[command(flatten)]
+    pub negatives: NegativesArgs,
     /// json: {clusters, count, indices}; indices: whitespace-separated Gaussian indices; u32:
     /// little-endian u32 per index; bitmask: one bit per Gaussian (bit i%8 of byte i/8). The
     /// HTTP API's formats, with png (the rendered mask) under `lightsplat render`.
@@ -35,7 +38,11 @@ pub struct SelectArgs {
 pub fn select(a: SelectArgs, quiet: bool) -> Result<()> {
     let (field, meta) = Field::load(&a.field)?;
     let q = a.source.query(field.dim)?;
-    let selection = query::select(&field, &q.embedding, a.query.mode())?;
+    let negatives = a.negatives.encode(a.source.model.as_deref(), field.dim)?;
+    let selection = match &negatives {
+        Some(n) => query::select_relevant(&field, None, &q.embedding, a.query.mode(), n)?,
+        None => query::select(&field, &q.embedding, a.query.mode())?,
+    };
     check_text_query(
         q.encoder.as_ref(),
         meta.feature_encoder.as_ref(),
@@ -210,6 +217,8 @@ pub struct RenderArgs {
     pub scale: f64,
     #[command(flatten)]
     pub query: QueryArgs,
+    #[command(flatten)]
+    pub negatives: NegativesArgs,
     /// Write a binary mask (alpha > threshold) instead of the alpha itself.
     #[arg(long, conflicts_with = "overlay")]
     pub threshold: Option<f32>,
@@ -289,7 +298,11 @@ pub fn render(a: RenderArgs, quiet: bool) -> Result<()> {
         strict: a.strict,
     };
     let q = query_source.query(field.dim)?;
-    let selection = query::select(&field, &q.embedding, a.query.mode())?;
+    let negatives = a.negatives.encode(a.model.as_deref(), field.dim)?;
+    let selection = match &negatives {
+        Some(n) => query::select_relevant(&field, None, &q.embedding, a.query.mode(), n)?,
+        None => query::select(&field, &q.embedding, a.query.mode())?,
+    };
     check_text_query(
         q.encoder.as_ref(),
         meta.feature_encoder.as_ref(),

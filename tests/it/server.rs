@@ -430,6 +430,66 @@ fn upload_poll_select_every_format_and_survive_a_restart() {
     .unwrap();
     assert_eq!(field.to_vec(), on_disk);
 
+    // negatives: ranked by LERF's relevancy, the same as the core's answer on the field on
+    // disk with the same encoder; GET and POST (a list) agree; bad lists are 400.
+    let (disk_field, _) =
+        lightsplat_core::field::Field::load(&data.join("scenes").join(&id).join("field")).unwrap();
+    let phrases = lightsplat_core::query::CANONICAL_NEGATIVES.map(String::from).to_vec();
+    let negatives = lightsplat_core::query::Negatives::new(
+        phrases.clone(),
+        &encoder.encode_batch(&phrases).unwrap(),
+        disk_field.dim,
+    )
+    .unwrap();
+    let expected = lightsplat_core::query::select_relevant(
+        &disk_field,
+        None,
+        &encoder.encode(&q.text).unwrap(),
+        lightsplat_core::query::SelectMode::Multi { delta: 0.05 },
+        &negatives,
+    )
+    .unwrap();
+    let relevant: Value = c
+        .get(s.url(&format!(
+            "/scenes/{id}/select?q={}&mode=multi&negatives=canonical",
+            q.text
+        )))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    assert_eq!(relevant["negatives"], json!(phrases));
+    assert_eq!(relevant["indices"], json!(expected.indices));
+    let ids = |v: &Value| -> Vec<u64> {
+        v["clusters"].as_array().unwrap().iter().map(|c| c["id"].as_u64().unwrap()).collect()
+    };
+    assert_eq!(
+        ids(&relevant),
+        expected.clusters.iter().map(|c| c.id as u64).collect::<Vec<_>>()
+    );
+    for cl in relevant["clusters"].as_array().unwrap() {
+        let score = cl["score"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&score), "relevancy {score}");
+    }
+    let posted: Value = c
+        .post(s.url(&format!("/scenes/{id}/select")))
+        .json(&json!({"text": q.text, "mode": "multi", "negatives": phrases}))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    assert_eq!(posted["indices"], relevant["indices"]);
+    assert_eq!(json_sel["negatives"], Value::Null, "without negatives: by cosine");
+    for bad in ["negatives=", "negatives=a,,b", &format!("negatives={}", "x".repeat(300))] {
+        let (status, code, msg) = error_code(
+            c.get(s.url(&format!("/scenes/{id}/select?q={}&{bad}", q.text)))
+                .send()
+                .unwrap(),
+        );
+        assert_eq!((status, code.as_str()), (400, "bad_request"), "{bad}: {msg}");
+        assert!(msg.contains("negative"), "{msg}");
+    }
+
     // A zip of the same scene is accepted too; DELETE removes it.
     let r = c
         .post(s.url("/scenes?noise=50"))

@@ -111,6 +111,8 @@ pub enum QueryError {
     EmptyField,
     #[error("multi-mode delta must be a finite number ≥ 0, got {0}")]
     BadDelta(f32),
+    #[error("negative {index}: {message}")]
+    BadNegative { index: usize, message: String },
     #[error("{path}: {message}")]
     File { path: String, message: String },
     #[error(transparent)]
@@ -148,6 +150,133 @@ pub fn cluster_scores(field: &Field, query: &[f32]) -> Result<Vec<f32>, QueryErr
                 .zip(&q)
                 .map(|(a, b)| a * b)
                 .sum()
+        })
+        .collect())
+}
+
+/// LERF's canonical negatives (Kerr et al. 2023, "LERF: Language Embedded Radiance Fields",
+/// §3.3): phrases every crop matches a little. A cluster that one of them explains as well as
+/// the query (a floor patch, a texture, a fragment of nothing in particular) loses relevancy.
+pub const CANONICAL_NEGATIVES: [&str; 4] = ["object", "things", "stuff", "texture"];
+
+/// Softmax temperature of the relevancy score, as LangSplat's evaluation code
+/// (`softmax(10 · [q·φ, n·φ])`) and LERF use it.
+pub const RELEVANCY_TEMPERATURE: f32 = 10.0;
+
+/// At most this many negative phrases per query, each at most [`MAX_NEGATIVE_BYTES`] long.
+pub const MAX_NEGATIVES: usize = 16;
+/// See [`MAX_NEGATIVES`].
+pub const MAX_NEGATIVE_BYTES: usize = 256;
+
+/// The phrases of a negatives list as the CLI (`--negatives`) and the API (`negatives=`) take
+/// it: `canonical` for [`CANONICAL_NEGATIVES`], otherwise comma-separated phrases.
+pub fn negative_phrases(list: &str) -> Result<Vec<String>, QueryError> {
+    if list.trim() == "canonical" {
+        return Ok(CANONICAL_NEGATIVES.map(String::from).to_vec());
+    }
+    let phrases: Vec<String> = list.split(',').map(|p| p.trim().to_string()).collect();
+    check_negative_phrases(&phrases)?;
+    Ok(phrases)
+}
+
+/// Refuses an empty list, empty phrases, and more or longer phrases than the limits.
+pub fn check_negative_phrases(phrases: &[String]) -> Result<(), QueryError> {
+    let bad = |index: usize, message: String| Err(QueryError::BadNegative { index, message });
+    if phrases.is_empty() {
+        return bad(0, "the list of negatives is empty".into());
+    }
+    if phrases.len() > MAX_NEGATIVES {
+        return bad(
+            MAX_NEGATIVES,
+            format!("{} phrases, at most {MAX_NEGATIVES} are taken", phrases.len()),
+        );
+    }
+    for (index, p) in phrases.iter().enumerate() {
+        if p.trim().is_empty() {
+            return bad(index, "is empty (comma-separated phrases, or canonical)".into());
+        }
+        if p.len() > MAX_NEGATIVE_BYTES {
+            return bad(index, format!("is longer than {MAX_NEGATIVE_BYTES} bytes"));
+        }
+    }
+    Ok(())
+}
+
+/// Negative phrases' embeddings, unit-norm, for relevancy scoring ([`relevancy_scores`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Negatives {
+    /// What the embeddings are of (the phrases), for reports.
+    pub names: Vec<String>,
+    dim: usize,
+    /// `len × dim`, row-major, each row unit-norm.
+    rows: Vec<f32>,
+}
+
+impl Negatives {
+    /// Checks and normalises each embedding (the field's dimension, finite, not all zeros);
+    /// `names[i]` is what embedding i is of.
+    pub fn new(names: Vec<String>, embeddings: &[Vec<f32>], dim: usize) -> Result<Self, QueryError> {
+        if names.len() != embeddings.len() {
+            return Err(QueryError::BadNegative {
+                index: names.len().min(embeddings.len()),
+                message: format!("{} names for {} embeddings", names.len(), embeddings.len()),
+            });
+        }
+        if embeddings.is_empty() {
+            return Err(QueryError::BadNegative {
+                index: 0,
+                message: "the list of negatives is empty".into(),
+            });
+        }
+        let mut rows = Vec::with_capacity(embeddings.len() * dim);
+        for (index, e) in embeddings.iter().enumerate() {
+            let unit = normalize_query(e, dim).map_err(|e| QueryError::BadNegative {
+                index,
+                message: e.to_string(),
+            })?;
+            rows.extend(unit);
+        }
+        Ok(Negatives { names, dim, rows })
+    }
+
+    pub fn len(&self) -> usize {
+        self.rows.len() / self.dim.max(1)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.rows.is_empty()
+    }
+}
+
+/// LERF's relevancy of every cluster for `query`: min over the negatives n of
+/// exp(t·q·φ) / (exp(t·q·φ) + exp(t·n·φ)) = σ(t·(q·φ − n·φ)), with t =
+/// [`RELEVANCY_TEMPERATURE`]. In (0, 1); 0.5 where a negative explains the cluster exactly as
+/// well as the query. Unlike the cosine it is lowered for clusters that match everything.
+pub fn relevancy_scores(
+    field: &Field,
+    query: &[f32],
+    negatives: &Negatives,
+) -> Result<Vec<f32>, QueryError> {
+    if negatives.dim != field.dim {
+        return Err(QueryError::Dimension {
+            expected: field.dim,
+            found: negatives.dim,
+        });
+    }
+    let positive = cluster_scores(field, query)?;
+    Ok(positive
+        .iter()
+        .enumerate()
+        .map(|(c, &qp)| {
+            let phi = field.cluster_feature(c);
+            negatives
+                .rows
+                .chunks_exact(negatives.dim)
+                .map(|n| {
+                    let np: f32 = phi.iter().zip(n).map(|(a, b)| a * b).sum();
+                    1.0 / (1.0 + (RELEVANCY_TEMPERATURE * (np - qp)).exp())
+                })
+                .fold(1.0f32, f32::min)
         })
         .collect())
 }
@@ -208,7 +337,21 @@ impl ClusterIndex {
 /// Selects Gaussians for a query embedding (a scan of every Gaussian's cluster id; for one
 /// query that is as cheap as building a [`ClusterIndex`]).
 pub fn select(field: &Field, query: &[f32], mode: SelectMode) -> Result<Selection, QueryError> {
-    select_with(field, None, query, mode)
+    select_with(field, None, query, mode, None)
+}
+
+/// [`select`] or [`select_indexed`] ranked by relevancy against `negatives`
+/// ([`relevancy_scores`]) instead of the cosine: top1 takes the most relevant cluster, multi
+/// every cluster within `delta` of its relevancy (relevancy units, (0, 1)). The clusters'
+/// `score` is their relevancy.
+pub fn select_relevant(
+    field: &Field,
+    index: Option<&ClusterIndex>,
+    query: &[f32],
+    mode: SelectMode,
+    negatives: &Negatives,
+) -> Result<Selection, QueryError> {
+    select_with(field, index, query, mode, Some(negatives))
 }
 
 /// [`select`] answered from `index` (built from the same field): the same selection, in time
@@ -219,7 +362,7 @@ pub fn select_indexed(
     query: &[f32],
     mode: SelectMode,
 ) -> Result<Selection, QueryError> {
-    select_with(field, Some(index), query, mode)
+    select_with(field, Some(index), query, mode, None)
 }
 
 fn select_with(
@@ -227,13 +370,17 @@ fn select_with(
     index: Option<&ClusterIndex>,
     query: &[f32],
     mode: SelectMode,
+    negatives: Option<&Negatives>,
 ) -> Result<Selection, QueryError> {
     if let SelectMode::Multi { delta } = mode {
         if !(delta.is_finite() && delta >= 0.0) {
             return Err(QueryError::BadDelta(delta));
         }
     }
-    let scores = cluster_scores(field, query)?;
+    let scores = match negatives {
+        Some(n) => relevancy_scores(field, query, n)?,
+        None => cluster_scores(field, query)?,
+    };
     // Clusters that own no Gaussian cannot be selected: they would return nothing.
     let mut ranked: Vec<(usize, f32)> = scores
         .iter()
@@ -635,6 +782,78 @@ mod tests {
         // An unknown cluster has no members rather than a panic.
         let field = random_field(10, 2, 4, 1);
         assert!(ClusterIndex::build(&field).members(7).is_empty());
+    }
+
+    /// A background cluster that every phrase matches (its feature close to what "stuff"
+    /// embeds to) outranks the object by cosine; against the negative it loses its relevancy,
+    /// and the object is selected in both modes.
+    #[test]
+    fn negatives_lower_a_background_cluster_below_the_object() {
+        let unit = |v: [f32; 4]| {
+            let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+            v.map(|x| x / n).to_vec()
+        };
+        let object = unit([0.8, 0.5, 0.33, 0.0]);
+        let background = unit([0.3, 0.954, 0.0, 0.0]);
+        // Gaussians 0..3 are the object's, 3..10 the background's.
+        let field = Field {
+            cluster_ids: [0u16, 0, 0, 1, 1, 1, 1, 1, 1, 1].to_vec(),
+            cluster_features: [object.clone(), background.clone()].concat(),
+            dim: 4,
+            cluster_sizes: vec![3, 7],
+            masks: Default::default(),
+        };
+        let query = [0.6, 0.8, 0.0, 0.0];
+        let names = |k: usize| (0..k).map(|i| format!("negative {i}")).collect::<Vec<_>>();
+        let stuff = vec![0.0, 1.0, 0.0, 0.0];
+        let negatives = Negatives::new(vec!["stuff".into()], std::slice::from_ref(&stuff), 4).unwrap();
+
+        let by_cosine = select(&field, &query, SelectMode::Top1).unwrap();
+        assert_eq!(by_cosine.clusters[0].id, 1, "cosine prefers the background");
+        let relevant =
+            select_relevant(&field, None, &query, SelectMode::Top1, &negatives).unwrap();
+        assert_eq!(relevant.clusters[0].id, 0, "relevancy prefers the object");
+        assert_eq!(relevant.indices, vec![0, 1, 2]);
+
+        // The scores are LERF's σ(t·(q·φ − n·φ)), lower for the background than 0.5.
+        let rel = relevancy_scores(&field, &query, &negatives).unwrap();
+        let cos = cluster_scores(&field, &query).unwrap();
+        for (c, phi) in [&object, &background].into_iter().enumerate() {
+            let expected = 1.0 / (1.0 + (RELEVANCY_TEMPERATURE * (phi[1] - cos[c])).exp());
+            assert!((rel[c] - expected).abs() < 1e-6, "{c}: {} vs {expected}", rel[c]);
+        }
+        assert!(rel[1] < 0.5 && rel[0] > 0.9, "{rel:?}");
+
+        // Multi at δ = 0.1: cosine takes both clusters, relevancy only the object.
+        let multi = SelectMode::Multi { delta: 0.1 };
+        assert_eq!(select(&field, &query, multi).unwrap().clusters.len(), 2);
+        let index = ClusterIndex::build(&field);
+        let relevant = select_relevant(&field, Some(&index), &query, multi, &negatives).unwrap();
+        assert_eq!(relevant.clusters.len(), 1);
+        assert_eq!(relevant.indices, vec![0, 1, 2]);
+
+        // The minimum over negatives: one that explains nothing changes nothing.
+        let unrelated = vec![0.0, 0.0, 0.0, 1.0];
+        let two = Negatives::new(names(2), &[stuff.clone(), unrelated], 4).unwrap();
+        assert_eq!(two.len(), 2);
+        let rel2 = relevancy_scores(&field, &query, &two).unwrap();
+        assert!((rel2[1] - rel[1]).abs() < 1e-6);
+
+        // Bad negatives are errors naming which one.
+        assert!(Negatives::new(vec![], &[], 4).is_err());
+        let e = Negatives::new(names(2), &[stuff.clone(), vec![0.0; 4]], 4).unwrap_err();
+        assert!(e.to_string().contains("negative 1"), "{e}");
+        assert!(Negatives::new(names(1), &[vec![1.0; 3]], 4).is_err());
+        assert!(Negatives::new(names(1), &[vec![f32::NAN, 0.0, 0.0, 1.0]], 4).is_err());
+        assert!(Negatives::new(names(2), std::slice::from_ref(&stuff), 4).is_err());
+        let wrong_dim = Negatives::new(names(1), &[vec![1.0; 3]], 3).unwrap();
+        assert_eq!(negative_phrases(" canonical ").unwrap(), CANONICAL_NEGATIVES);
+        assert_eq!(negative_phrases("wall, floor").unwrap(), ["wall", "floor"]);
+        assert!(negative_phrases("wall,,floor").is_err());
+        assert!(negative_phrases("").is_err());
+        assert!(negative_phrases(&vec!["x"; MAX_NEGATIVES + 1].join(",")).is_err());
+        assert!(negative_phrases(&"x".repeat(MAX_NEGATIVE_BYTES + 1)).is_err());
+        assert!(relevancy_scores(&field, &query, &wrong_dim).is_err());
     }
 
     #[test]

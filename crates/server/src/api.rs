@@ -701,6 +701,7 @@ struct SelectGet {
     q: Option<String>,
     mode: Option<ModeName>,
     delta: Option<f32>,
+    negatives: Option<String>,
     format: Option<SelectionFormat>,
     indices: Option<bool>,
     camera: Option<String>,
@@ -716,6 +717,7 @@ struct SelectPost {
     embedding: Option<Vec<f32>>,
     mode: Option<ModeName>,
     delta: Option<f32>,
+    negatives: Option<NegativesBody>,
     format: Option<SelectionFormat>,
     indices: Option<bool>,
     camera: Option<String>,
@@ -724,9 +726,31 @@ struct SelectPost {
     strict: Option<bool>,
 }
 
+/// `negatives` in a JSON body: `"canonical"` / `"a,b"` as in the query string, or a list.
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum NegativesBody {
+    List(Vec<String>),
+    Text(String),
+}
+
+/// The negative phrases of a select request (none: ranked by cosine).
+fn negatives_of(list: Option<NegativesBody>) -> Result<Option<Vec<String>>, ApiError> {
+    Ok(match list {
+        None => None,
+        Some(NegativesBody::Text(t)) => Some(lightsplat_core::query::negative_phrases(&t)?),
+        Some(NegativesBody::List(l)) => {
+            lightsplat_core::query::check_negative_phrases(&l)?;
+            Some(l)
+        }
+    })
+}
+
 struct SelectRequest {
     input: QueryInput,
     mode: SelectMode,
+    /// Rank by relevancy against these phrases (LERF's score) instead of the cosine.
+    negatives: Option<Vec<String>>,
     format: SelectionFormat,
     /// JSON: list the indices (default) or only the clusters (a viewer that has the cluster ids).
     with_indices: bool,
@@ -771,6 +795,7 @@ async fn select_get(
     let req = SelectRequest {
         input: text_input(text)?,
         mode: mode_of(q.mode, q.delta)?,
+        negatives: negatives_of(q.negatives.map(NegativesBody::Text))?,
         format: q.format.unwrap_or_default(),
         with_indices: q.indices.unwrap_or(true),
         camera: q.camera,
@@ -817,6 +842,7 @@ async fn select_post(
     let req = SelectRequest {
         input,
         mode: mode_of(b.mode, b.delta)?,
+        negatives: negatives_of(b.negatives)?,
         format: b.format.unwrap_or_default(),
         with_indices: b.indices.unwrap_or(true),
         camera: b.camera,
@@ -953,7 +979,13 @@ async fn run_select(
     let response = blocking(move || {
         let id = target.id;
         let resident = service.target(&id, target.eid.as_deref())?;
-        let answer = service.select_in(resident, &req.input, req.mode, &req.text)?;
+        let answer = service.select_in(
+            resident,
+            &req.input,
+            req.mode,
+            req.negatives.as_deref(),
+            &req.text,
+        )?;
         let (resident, sel) = (&answer.resident, &answer.value);
         let n = resident.field.n_gaussians();
         let count = sel.indices.len();
@@ -965,6 +997,7 @@ async fn run_select(
             SelectionFormat::Json => Json(json!({
                 "scene": id,
                 "mode": req.mode,
+                "negatives": req.negatives,
                 "clusters": sel.clusters,
                 "count": count,
                 "gaussians": n,
@@ -1160,7 +1193,13 @@ async fn select_ply(
     let started = Instant::now();
     let response = staged_file(st, filename, move |out| {
         let resident = service.target(&target.id, target.eid.as_deref())?;
-        let answer = service.select_in(resident.clone(), &req.input, req.mode, &req.text)?;
+        let answer = service.select_in(
+            resident.clone(),
+            &req.input,
+            req.mode,
+            req.negatives.as_deref(),
+            &req.text,
+        )?;
         let selection = EditSelection {
             what: SelectionInput::Indices(answer.value.indices.clone()),
             dilate: None,

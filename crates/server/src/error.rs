@@ -282,7 +282,9 @@ impl From<lightsplat_core::query::QueryError> for ApiError {
         use lightsplat_core::query::QueryError as Q;
         match e {
             Q::Dimension { .. } => ApiError::DimensionMismatch(e.to_string()),
-            Q::BadEmbedding(_) | Q::BadDelta(_) => ApiError::BadRequest(e.to_string()),
+            Q::BadEmbedding(_) | Q::BadDelta(_) | Q::BadNegative { .. } => {
+                ApiError::BadRequest(e.to_string())
+            }
             Q::EmptyField => ApiError::EmptyField(e.to_string()),
             // Reading a file or rendering on the server's side: not the request's fault.
             Q::File { .. } | Q::Render(_) => ApiError::Internal(e.to_string()),

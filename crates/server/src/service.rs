@@ -1036,21 +1036,36 @@ impl Service {
         id: &str,
         input: &QueryInput,
         mode: SelectMode,
+        negatives: Option<&[String]>,
         text: &TextOptions,
     ) -> Result<Answer<Selection>, ApiError> {
-        self.select_in(self.resident(id)?, input, mode, text)
+        self.select_in(self.resident(id)?, input, mode, negatives, text)
     }
 
-    /// [`Service::select`] on a resident scene or edit.
+    /// [`Service::select`] on a resident scene or edit; ranked by relevancy against
+    /// `negatives` (phrases, encoded with the query's encoder) when given.
     pub fn select_in(
         &self,
         resident: Arc<Resident>,
         input: &QueryInput,
         mode: SelectMode,
+        negatives: Option<&[String]>,
         text: &TextOptions,
     ) -> Result<Answer<Selection>, ApiError> {
         let (q, encoder) = self.embedding(&resident, input, text)?;
-        let selection = query::select_indexed(&resident.field, resident.cluster_index(), &q, mode)?;
+        let index = resident.cluster_index();
+        let selection = match negatives {
+            Some(phrases) => {
+                query::check_negative_phrases(phrases)?;
+                let named = self.encoder_for(&resident, text.model.as_deref())?;
+                let dim = resident.field.dim;
+                named.encoder.check_dim(dim)?;
+                let embeddings = named.encoder.encode_batch(phrases)?;
+                let negatives = query::Negatives::new(phrases.to_vec(), &embeddings, dim)?;
+                query::select_relevant(&resident.field, Some(index), &q, mode, &negatives)?
+            }
+            None => query::select_indexed(&resident.field, index, &q, mode)?,
+        };
         let warning = Self::check_text(&resident, encoder, &q, text)?;
         Ok(Answer {
             encoder: encoder.map(|e| e.identity.clone()),

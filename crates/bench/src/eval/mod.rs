@@ -141,6 +141,10 @@ pub struct QueryResult {
 #[derive(Debug, Clone, Serialize)]
 pub struct EvalReport {
     pub mode: SelectMode,
+    /// The negatives clusters were ranked against by relevancy (LERF's score); empty: by
+    /// cosine.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub negatives: Vec<String>,
     /// LERF-OVS 2D protocol over (frame, query) pairs.
     pub selection_2d: SelectionSummary,
     /// Mean 3D IoU over queries (×100), when per-Gaussian GT exists.
@@ -185,10 +189,12 @@ pub fn evaluate(
     frames: &Frames,
     mode: SelectMode,
 ) -> Result<EvalReport, EvalError> {
-    evaluate_with_progress(scene, field, gaussians, queries, frames, mode, &|_, _| {})
+    evaluate_with_progress(scene, field, gaussians, queries, frames, mode, None, &|_, _| {})
 }
 
-/// [`evaluate`], telling `progress(frames done, frames in all)` after each evaluation frame.
+/// [`evaluate`], ranking clusters by relevancy against `negatives` when given
+/// ([`query::select_relevant`]), telling `progress(frames done, frames in all)` after each
+/// evaluation frame.
 pub fn evaluate_with_progress(
     scene: &Path,
     field: &Field,
@@ -196,8 +202,13 @@ pub fn evaluate_with_progress(
     queries: &[EvalQuery],
     frames: &Frames,
     mode: SelectMode,
+    negatives: Option<&query::Negatives>,
     progress: &dyn Fn(usize, usize),
 ) -> Result<EvalReport, EvalError> {
+    let select = |embedding: &[f32]| match negatives {
+        Some(n) => query::select_relevant(field, None, embedding, mode, n),
+        None => query::select(field, embedding, mode),
+    };
     let truth = read_truth(scene)?;
     if let Some(t) = &truth {
         if t.gaussian_object.len() != gaussians.len() {
@@ -213,7 +224,7 @@ pub fn evaluate_with_progress(
     }
     let selections: Vec<query::Selection> = queries
         .iter()
-        .map(|q| query::select(field, &q.embedding, mode))
+        .map(|q| select(&q.embedding))
         .collect::<Result<_, _>>()?;
 
     // Each query's Gaussian subset, built once and rendered at every frame.
@@ -352,13 +363,14 @@ pub fn evaluate_with_progress(
     for _ in 0..reps {
         for q in queries {
             let t = Instant::now();
-            let s = query::select(field, &q.embedding, mode)?;
+            let s = select(&q.embedding)?;
             times.push(t.elapsed().as_secs_f64() * 1e3);
             std::hint::black_box(s);
         }
     }
     Ok(EvalReport {
         mode,
+        negatives: negatives.map(|n| n.names.clone()).unwrap_or_default(),
         selection_2d,
         miou_3d,
         queries: results,

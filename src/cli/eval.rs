@@ -61,12 +61,20 @@ pub struct AblateArgs {
     pub backend: BackendOption,
 
     /// Which variants: table4 (the full method and the paper's three ablations, on top of
-    /// --method) or refinements (paper, refined, and refined without each refinement).
+    /// --method), refinements (paper, refined, and refined without each refinement) or
+    /// methods (paper and refined).
     #[arg(long, value_enum, default_value_t = AblationSet::Table4)]
     pub set: AblationSet,
     /// δ of the multi-mode evaluation (top1 is always evaluated too).
     #[arg(long, default_value_t = DEFAULT_MULTI_DELTA)]
     pub delta: f32,
+    /// Evaluate every variant's selections by relevancy against these negatives.
+    #[command(flatten)]
+    pub negatives: NegativesArgs,
+    /// ONNX text tower for --negatives (default: LIGHTSPLAT_MODEL, an installed CLIP, or the
+    /// bundled test encoder).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
     /// Print every variant's distillation report and evaluations as JSON on stdout (the table
     /// goes to stderr).
     #[arg(long)]
@@ -80,6 +88,8 @@ pub enum AblationSet {
     Table4,
     /// paper, refined, and refined without each refinement (docs/refined-method.md).
     Refinements,
+    /// paper and refined only.
+    Methods,
 }
 
 /// Where human-readable tables go: stdout, or stderr when stdout carries JSON.
@@ -147,8 +157,10 @@ pub fn run(a: EvalArgs, quiet: bool) -> Result<()> {
         &gaussians,
         &queries,
         &frames,
-        a.query.mode(),
-        negatives.as_ref(),
+        eval::Selector {
+            mode: a.query.mode(),
+            negatives: negatives.as_ref(),
+        },
         &|done, total| meter.set(done, total),
     )?;
     meter.finish();
@@ -204,7 +216,7 @@ pub fn ablate(a: AblateArgs, quiet: bool) -> Result<()> {
         .into_iter()
         .map(|(name, ablation)| (name.to_string(), DistillParams { ablation, ..base }))
         .collect(),
-        AblationSet::Refinements => {
+        AblationSet::Refinements | AblationSet::Methods => {
             let mut v = vec![
                 (
                     "paper".to_string(),
@@ -222,7 +234,11 @@ pub fn ablate(a: AblateArgs, quiet: bool) -> Result<()> {
                 ),
             ];
             // Each refinement of `refined` switched off, each one it leaves out switched on.
-            for name in Refinements::NAMES {
+            let ablated: &[&str] = match a.set {
+                AblationSet::Refinements => &Refinements::NAMES,
+                _ => &[],
+            };
+            for &name in ablated {
                 let on = Refinements::REFINED.get(name) == Some(true);
                 let (with, without, label) = if on {
                     (None, Some(name), format!("no-{name}"))
@@ -236,6 +252,7 @@ pub fn ablate(a: AblateArgs, quiet: bool) -> Result<()> {
             v
         }
     };
+    let negatives = a.negatives.encode(a.model.as_deref(), source.feature_dim)?;
     let mut rows = Vec::new();
     let backend = lightsplat_gpu::open_backend(a.backend.choice)?;
     for (name, params) in &variants {
@@ -247,7 +264,7 @@ pub fn ablate(a: AblateArgs, quiet: bool) -> Result<()> {
         let meta = FieldMeta::describe(&source, gaussians.len(), &field, report.clone())?;
         field.save(&a.out.join(name), &meta)?;
         // Both selection rules: top1 (OpenGaussian protocol) and multi (within δ of the best).
-        let scene_eval = |mode| {
+        let scene_eval = |mode: SelectMode| {
             let meter = Meter::new(0, "frames", quiet);
             meter.stage(&format!("eval {name}"));
             let r = eval::evaluate_with_progress(
@@ -256,8 +273,10 @@ pub fn ablate(a: AblateArgs, quiet: bool) -> Result<()> {
                 &gaussians,
                 &queries,
                 &Frames::SceneTest,
-                mode,
-                None,
+                eval::Selector {
+                    mode,
+                    negatives: negatives.as_ref(),
+                },
                 &|done, total| meter.set(done, total),
             );
             meter.finish();
@@ -312,8 +331,12 @@ pub fn ablate(a: AblateArgs, quiet: bool) -> Result<()> {
     }
     writeln!(
         out,
-        "(2D: LERF-OVS protocol, mIoU and mAcc@0.25 over (frame, query) pairs at the held-out views; 3D: mean IoU over Gaussians; multi δ = {})",
-        a.delta
+        "(2D: LERF-OVS protocol, mIoU and mAcc@0.25 over (frame, query) pairs at the held-out views; 3D: mean IoU over Gaussians; multi δ = {}{})",
+        a.delta,
+        negatives
+            .as_ref()
+            .map(|n| format!("; ranked by relevancy against {}", n.names.join(", ")))
+            .unwrap_or_default()
     )?;
     if a.json {
         let report: Vec<_> = rows

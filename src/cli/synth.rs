@@ -64,6 +64,10 @@ pub struct SynthArgs {
     /// Weight of the neighbouring object's class in a partial crop's feature.
     #[arg(long, value_parser = probability)]
     pub sam_crop_drift: Option<f64>,
+    /// Weight with which near-duplicate classes (cup/bowl, chair/sofa, cabinet/door) take
+    /// each other's image direction (not part of realistic).
+    #[arg(long, value_parser = probability)]
+    pub sam_near_duplicate: Option<f64>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -146,6 +150,9 @@ pub fn run(a: SynthArgs, quiet: bool) -> Result<()> {
     }
     if let Some(p) = a.sam_crop_drift {
         spec.sam.crop_drift = p as f32;
+    }
+    if let Some(p) = a.sam_near_duplicate {
+        spec.sam.near_duplicate = p as f32;
     }
     let encoder = open_encoder(a.model.as_deref())?;
     spec.dim = encoder.dim();

@@ -180,6 +180,23 @@ fn gt_mask_png(path: &Path, cam: &Camera) -> Result<Option<Vec<bool>>, EvalError
     Ok(Some(m))
 }
 
+/// How an evaluation selects: the rule, and the negatives clusters are ranked against by
+/// relevancy ([`query::select_relevant`]; none: by cosine).
+#[derive(Debug, Clone, Copy)]
+pub struct Selector<'a> {
+    pub mode: SelectMode,
+    pub negatives: Option<&'a query::Negatives>,
+}
+
+impl From<SelectMode> for Selector<'_> {
+    fn from(mode: SelectMode) -> Self {
+        Selector {
+            mode,
+            negatives: None,
+        }
+    }
+}
+
 /// Evaluates a field against a scene's ground truth.
 pub fn evaluate(
     scene: &Path,
@@ -189,22 +206,21 @@ pub fn evaluate(
     frames: &Frames,
     mode: SelectMode,
 ) -> Result<EvalReport, EvalError> {
-    evaluate_with_progress(scene, field, gaussians, queries, frames, mode, None, &|_, _| {})
+    evaluate_with_progress(scene, field, gaussians, queries, frames, mode.into(), &|_, _| {})
 }
 
-/// [`evaluate`], ranking clusters by relevancy against `negatives` when given
-/// ([`query::select_relevant`]), telling `progress(frames done, frames in all)` after each
-/// evaluation frame.
+/// [`evaluate`] with any [`Selector`], telling `progress(frames done, frames in all)` after
+/// each evaluation frame.
 pub fn evaluate_with_progress(
     scene: &Path,
     field: &Field,
     gaussians: &Gaussians,
     queries: &[EvalQuery],
     frames: &Frames,
-    mode: SelectMode,
-    negatives: Option<&query::Negatives>,
+    selector: Selector,
     progress: &dyn Fn(usize, usize),
 ) -> Result<EvalReport, EvalError> {
+    let Selector { mode, negatives } = selector;
     let select = |embedding: &[f32]| match negatives {
         Some(n) => query::select_relevant(field, None, embedding, mode, n),
         None => query::select(field, embedding, mode),

@@ -61,6 +61,11 @@ impl TextSpace for lightsplat_text::TextEncoder {
 /// directions stay within about +-0.4 of orthogonal (text embeddings alone spread +-0.6).
 const TEXT_SHARE: f32 = 0.8;
 
+/// Class pairs whose image crops CLIP confuses beyond what their names share (two containers,
+/// two seats, two flat-fronted boxes): what `SamFailures::near_duplicate` mixes.
+pub const NEAR_DUPLICATES: &[(&str, &str)] =
+    &[("cup", "bowl"), ("chair", "sofa"), ("cabinet", "door")];
+
 struct Word {
     text: Vec<f32>,
     direction: Vec<f32>,
@@ -157,6 +162,38 @@ impl FeatureSpace {
                 .collect(),
             words,
         })
+    }
+
+    /// Pulls each class of every pair of [`NEAR_DUPLICATES`] toward the other's image
+    /// direction, `weight` of the mixture: crops of a cup then look like crops of a bowl, as
+    /// CLIP's image embeddings of near-synonymous classes do, while the text queries stay the
+    /// encoder's. 0 changes nothing.
+    pub fn with_near_duplicates(mut self, weight: f32) -> Self {
+        if weight <= 0.0 {
+            return self;
+        }
+        for (a, b) in NEAR_DUPLICATES {
+            let (Some(da), Some(db)) = (self.words.get(*a), self.words.get(*b)) else {
+                continue;
+            };
+            let mix = |own: &[f32], other: &[f32]| {
+                let mut v = vec![0.0; own.len()];
+                axpy(&mut v, 1.0 - weight, own);
+                axpy(&mut v, weight, other);
+                normalized(v)
+            };
+            let (na, nb) = (
+                mix(&da.direction, &db.direction),
+                mix(&db.direction, &da.direction),
+            );
+            if let Some(w) = self.words.get_mut(*a) {
+                w.direction = na;
+            }
+            if let Some(w) = self.words.get_mut(*b) {
+                w.direction = nb;
+            }
+        }
+        self
     }
 
     fn word(&self, name: &str) -> &Word {
@@ -302,5 +339,40 @@ mod tests {
             ga > unrelated + 0.05 && ga < ap,
             "apple vs green apple: {ap} / {ga} (unrelated mean {unrelated})"
         );
+    }
+
+    /// Near-duplicates: a cup's prototype moves toward the bowl's (and back), unrelated
+    /// classes and text embeddings do not move, and weight 0 is the space as it was.
+    #[test]
+    fn near_duplicates_pull_pairs_together_and_nothing_else() {
+        let Some(encoder) = lightsplat_text::test_encoder_or_skip("near_duplicates") else {
+            return;
+        };
+        let vocabulary = crate::synth::layout::vocabulary();
+        let base = FeatureSpace::new(&encoder, &vocabulary, 5).unwrap();
+        let same = FeatureSpace::new(&encoder, &vocabulary, 5)
+            .unwrap()
+            .with_near_duplicates(0.0);
+        let near = FeatureSpace::new(&encoder, &vocabulary, 5)
+            .unwrap()
+            .with_near_duplicates(0.4);
+        for c in ["cup", "bowl", "chair", "book"] {
+            assert_eq!(base.image_prototype(c), same.image_prototype(c));
+            assert_eq!(base.text_embedding(c), near.text_embedding(c));
+        }
+        let pair = |fs: &FeatureSpace, a: &str, b: &str| {
+            cos(&fs.image_prototype(a), &fs.image_prototype(b))
+        };
+        let (before, after) = (pair(&base, "cup", "bowl"), pair(&near, "cup", "bowl"));
+        eprintln!("cup-bowl prototypes: {before:.3} -> {after:.3}");
+        assert!(after > before + 0.05, "{before} -> {after}");
+        assert!(pair(&near, "sofa", "chair") > pair(&base, "sofa", "chair") + 0.05);
+        assert_eq!(base.image_prototype("book"), near.image_prototype("book"));
+        // The cup query now scores bowls closer to cups than before.
+        let q = near.text_embedding("cup");
+        let gap = |fs: &FeatureSpace| {
+            cos(&q, &fs.image_prototype("cup")) - cos(&q, &fs.image_prototype("bowl"))
+        };
+        assert!(gap(&near) < gap(&base), "{} vs {}", gap(&near), gap(&base));
     }
 }

@@ -91,6 +91,17 @@ pub struct SamFailures {
     /// Weight of the neighbouring object's class in the feature of a partial crop (a split
     /// part drifts toward its support, a shadow toward the object casting it).
     pub crop_drift: f32,
+    /// Weight with which each class of a near-duplicate pair (cup/bowl, chair/sofa,
+    /// cabinet/door: `features::NEAR_DUPLICATES`) takes the other's image direction: CLIP
+    /// confuses their crops beyond what their names share. Not in `realistic()` (its
+    /// calibration was recorded before this existed); docs/synthetic-benchmark.md measures it.
+    /// Left out of gt/synth.json at 0, so scenes without it keep their bytes.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub near_duplicate: f32,
+}
+
+fn is_zero(w: &f32) -> bool {
+    *w == 0.0
 }
 
 impl SamFailures {
@@ -108,6 +119,7 @@ impl SamFailures {
             texture: 3,
             inconsistency: 0.5,
             crop_drift: 0.35,
+            near_duplicate: 0.0,
         }
     }
 

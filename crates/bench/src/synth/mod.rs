@@ -372,12 +372,14 @@ pub fn generate(
         vocabulary.extend(o.parts.iter().cloned());
     }
     progress("embedding class names", 0, 1);
-    let fs = FeatureSpace::new(text, &vocabulary, spec.seed ^ 0x5EED).map_err(|e| {
-        SceneError::Inconsistent(format!(
-            "embedding the synthetic class names with {}: {e}",
-            text.describe()
-        ))
-    })?;
+    let fs = FeatureSpace::new(text, &vocabulary, spec.seed ^ 0x5EED)
+        .map_err(|e| {
+            SceneError::Inconsistent(format!(
+                "embedding the synthetic class names with {}: {e}",
+                text.describe()
+            ))
+        })?
+        .with_near_duplicates(spec.sam.near_duplicate);
     if fs.dim != spec.dim {
         return Err(SceneError::Inconsistent(format!(
             "the synthetic spec asks for {}-dimensional features but the text encoder {} gives {}",

@@ -198,9 +198,10 @@ pub const MERGE_FEATURE: f32 = 0.9;
 
 /// Joins clusters contained one in the other (|A ∩ B| / min(|A|, |B|) ≥ `containment`) whose
 /// features (`features`, C × dim, unit rows) have cosine ≥ `feature`, over the union of each
-/// cluster's masks' Gaussian sets. One pass over the pairs as they were before it (no
-/// chaining through a merged feature), then components; clusters renumbered by first
-/// appearance of their masks, as [`super::cluster::cluster`] numbers them.
+/// cluster's masks' Gaussian sets. The pairs are taken most similar first, and a pair joins
+/// its two groups only while their Gaussian-weighted mean features still agree (cosine ≥
+/// `feature`), so agreeing neighbours do not chain two things that never agree; clusters
+/// renumbered by first appearance of their masks, as [`super::cluster::cluster`] numbers them.
 pub fn merge_contained(
     kept: &[KeptMask],
     clustering: &Clustering,
@@ -222,27 +223,54 @@ pub fn merge_contained(
     });
     let overlaps = Overlaps::new(sets.iter().map(Vec::as_slice).collect(), n_gaussians);
     let row = |c: usize| &features[c * dim..(c + 1) * dim];
-    let edges: Vec<(u32, u32)> = overlaps
+    let mut candidates: Vec<(u32, u32, f32)> = overlaps
         .map(
             |a, b| b > a,
             |a, shared| {
                 shared
                     .iter()
-                    .filter(|&&(b, inter)| {
+                    .filter_map(|&(b, inter)| {
                         let smaller = sets[a].len().min(sets[b as usize].len()) as f64;
-                        inter as f64 / smaller >= containment
-                            && dot(row(a), row(b as usize)) >= feature
+                        let cosine = dot(row(a), row(b as usize));
+                        (inter as f64 / smaller >= containment && cosine >= feature)
+                            .then_some((a as u32, b, cosine))
                     })
-                    .map(|&(b, _)| (a as u32, b))
                     .collect::<Vec<_>>()
             },
         )
         .into_iter()
         .flatten()
         .collect();
+    // Most similar pairs first; a pair joins only while the two groups it would join still
+    // agree (their Gaussian-weighted mean features at cosine ≥ `feature`). Plain components
+    // chain: an object's cluster inside a close-up "object on the table" cluster inside the
+    // table's would make the object part of the table although the two never agree.
+    candidates.sort_by(|x, y| y.2.total_cmp(&x.2).then((x.0, x.1).cmp(&(y.0, y.1))));
+    let mut sums: Vec<f64> = (0..n)
+        .flat_map(|c| {
+            let weight = sets[c].len() as f64;
+            row(c).iter().map(move |&v| v as f64 * weight)
+        })
+        .collect();
+    let agree = |sums: &[f64], a: usize, b: usize| {
+        let (ra, rb) = (&sums[a * dim..(a + 1) * dim], &sums[b * dim..(b + 1) * dim]);
+        let norm = |r: &[f64]| r.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let d: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+        d >= feature as f64 * norm(ra) * norm(rb)
+    };
     let mut uf = UnionFind::new(n);
-    for &(a, b) in &edges {
-        uf.union(a as usize, b as usize);
+    let mut edges = 0usize;
+    for &(a, b, _) in &candidates {
+        let (ra, rb) = (uf.find(a as usize), uf.find(b as usize));
+        if ra == rb || !agree(&sums, ra, rb) {
+            continue;
+        }
+        uf.union(ra, rb);
+        edges += 1;
+        let (root, other) = if uf.find(ra) == ra { (ra, rb) } else { (rb, ra) };
+        for j in 0..dim {
+            sums[root * dim + j] += sums[other * dim + j];
+        }
     }
     let mut label = vec![u32::MAX; n];
     let mut next = 0u32;
@@ -261,7 +289,7 @@ pub fn merge_contained(
     Clustering {
         mask_cluster,
         n_clusters: next as usize,
-        n_edges: clustering.n_edges + edges.len(),
+        n_edges: clustering.n_edges + edges,
         n_overlapping_pairs: clustering.n_overlapping_pairs,
     }
 }
@@ -465,6 +493,30 @@ mod tests {
         let merged = merge_contained(&kept, &c, &f, 2, 1000, MERGE_CONTAINMENT, MERGE_FEATURE);
         assert_eq!(merged.mask_cluster, vec![0, 0, 1, 2]);
         assert_eq!(merged.n_clusters, 3);
+    }
+
+    /// The chain that plain components make at many views: a bottle's cluster inside a
+    /// close-up "bottle on the table" cluster (features 23° apart) inside the table's (25°
+    /// further): each pair agrees, the bottle and the table do not. The bottle keeps its
+    /// close-up; the table stays apart.
+    #[test]
+    fn a_merge_does_not_chain_an_object_into_its_support_through_a_close_up() {
+        let at = |deg: f32| [deg.to_radians().cos(), deg.to_radians().sin()];
+        let kept = vec![
+            mask(100..120, at(0.0), 1.0),
+            mask(90..130, at(23.0), 1.0),
+            mask(0..200, at(48.0), 1.0),
+        ];
+        let c = singletons(3);
+        let f: Vec<f32> = kept.iter().flat_map(|m| m.feature.clone()).collect();
+        let merged = merge_contained(&kept, &c, &f, 2, 1000, MERGE_CONTAINMENT, MERGE_FEATURE);
+        assert_eq!(merged.mask_cluster, vec![0, 0, 1]);
+        // Without the bottle, the close-up does join the table (the pair agrees).
+        let kept = kept[1..].to_vec();
+        let f: Vec<f32> = kept.iter().flat_map(|m| m.feature.clone()).collect();
+        let merged =
+            merge_contained(&kept, &singletons(2), &f, 2, 1000, MERGE_CONTAINMENT, MERGE_FEATURE);
+        assert_eq!(merged.mask_cluster, vec![0, 0]);
     }
 
     #[test]

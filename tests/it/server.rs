@@ -434,7 +434,9 @@ fn upload_poll_select_every_format_and_survive_a_restart() {
     // disk with the same encoder; GET and POST (a list) agree; bad lists are 400.
     let (disk_field, _) =
         lightsplat_core::field::Field::load(&data.join("scenes").join(&id).join("field")).unwrap();
-    let phrases = lightsplat_core::query::CANONICAL_NEGATIVES.map(String::from).to_vec();
+    let phrases = lightsplat_core::query::CANONICAL_NEGATIVES
+        .map(String::from)
+        .to_vec();
     let negatives = lightsplat_core::query::Negatives::new(
         phrases.clone(),
         &encoder.encode_batch(&phrases).unwrap(),
@@ -461,11 +463,20 @@ fn upload_poll_select_every_format_and_survive_a_restart() {
     assert_eq!(relevant["negatives"], json!(phrases));
     assert_eq!(relevant["indices"], json!(expected.indices));
     let ids = |v: &Value| -> Vec<u64> {
-        v["clusters"].as_array().unwrap().iter().map(|c| c["id"].as_u64().unwrap()).collect()
+        v["clusters"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c["id"].as_u64().unwrap())
+            .collect()
     };
     assert_eq!(
         ids(&relevant),
-        expected.clusters.iter().map(|c| c.id as u64).collect::<Vec<_>>()
+        expected
+            .clusters
+            .iter()
+            .map(|c| c.id as u64)
+            .collect::<Vec<_>>()
     );
     for cl in relevant["clusters"].as_array().unwrap() {
         let score = cl["score"].as_f64().unwrap();
@@ -479,14 +490,26 @@ fn upload_poll_select_every_format_and_survive_a_restart() {
         .json()
         .unwrap();
     assert_eq!(posted["indices"], relevant["indices"]);
-    assert_eq!(json_sel["negatives"], Value::Null, "without negatives: by cosine");
-    for bad in ["negatives=", "negatives=a,,b", &format!("negatives={}", "x".repeat(300))] {
+    assert_eq!(
+        json_sel["negatives"],
+        Value::Null,
+        "without negatives: by cosine"
+    );
+    for bad in [
+        "negatives=",
+        "negatives=a,,b",
+        &format!("negatives={}", "x".repeat(300)),
+    ] {
         let (status, code, msg) = error_code(
             c.get(s.url(&format!("/scenes/{id}/select?q={}&{bad}", q.text)))
                 .send()
                 .unwrap(),
         );
-        assert_eq!((status, code.as_str()), (400, "bad_request"), "{bad}: {msg}");
+        assert_eq!(
+            (status, code.as_str()),
+            (400, "bad_request"),
+            "{bad}: {msg}"
+        );
         assert!(msg.contains("negative"), "{msg}");
     }
 

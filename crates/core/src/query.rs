@@ -188,12 +188,18 @@ pub fn check_negative_phrases(phrases: &[String]) -> Result<(), QueryError> {
     if phrases.len() > MAX_NEGATIVES {
         return bad(
             MAX_NEGATIVES,
-            format!("{} phrases, at most {MAX_NEGATIVES} are taken", phrases.len()),
+            format!(
+                "{} phrases, at most {MAX_NEGATIVES} are taken",
+                phrases.len()
+            ),
         );
     }
     for (index, p) in phrases.iter().enumerate() {
         if p.trim().is_empty() {
-            return bad(index, "is empty (comma-separated phrases, or canonical)".into());
+            return bad(
+                index,
+                "is empty (comma-separated phrases, or canonical)".into(),
+            );
         }
         if p.len() > MAX_NEGATIVE_BYTES {
             return bad(index, format!("is longer than {MAX_NEGATIVE_BYTES} bytes"));
@@ -215,7 +221,11 @@ pub struct Negatives {
 impl Negatives {
     /// Checks and normalises each embedding (the field's dimension, finite, not all zeros);
     /// `names[i]` is what embedding i is of.
-    pub fn new(names: Vec<String>, embeddings: &[Vec<f32>], dim: usize) -> Result<Self, QueryError> {
+    pub fn new(
+        names: Vec<String>,
+        embeddings: &[Vec<f32>],
+        dim: usize,
+    ) -> Result<Self, QueryError> {
         if names.len() != embeddings.len() {
             return Err(QueryError::BadNegative {
                 index: names.len().min(embeddings.len()),
@@ -806,12 +816,12 @@ mod tests {
         let query = [0.6, 0.8, 0.0, 0.0];
         let names = |k: usize| (0..k).map(|i| format!("negative {i}")).collect::<Vec<_>>();
         let stuff = vec![0.0, 1.0, 0.0, 0.0];
-        let negatives = Negatives::new(vec!["stuff".into()], std::slice::from_ref(&stuff), 4).unwrap();
+        let negatives =
+            Negatives::new(vec!["stuff".into()], std::slice::from_ref(&stuff), 4).unwrap();
 
         let by_cosine = select(&field, &query, SelectMode::Top1).unwrap();
         assert_eq!(by_cosine.clusters[0].id, 1, "cosine prefers the background");
-        let relevant =
-            select_relevant(&field, None, &query, SelectMode::Top1, &negatives).unwrap();
+        let relevant = select_relevant(&field, None, &query, SelectMode::Top1, &negatives).unwrap();
         assert_eq!(relevant.clusters[0].id, 0, "relevancy prefers the object");
         assert_eq!(relevant.indices, vec![0, 1, 2]);
 
@@ -820,7 +830,11 @@ mod tests {
         let cos = cluster_scores(&field, &query).unwrap();
         for (c, phi) in [&object, &background].into_iter().enumerate() {
             let expected = 1.0 / (1.0 + (RELEVANCY_TEMPERATURE * (phi[1] - cos[c])).exp());
-            assert!((rel[c] - expected).abs() < 1e-6, "{c}: {} vs {expected}", rel[c]);
+            assert!(
+                (rel[c] - expected).abs() < 1e-6,
+                "{c}: {} vs {expected}",
+                rel[c]
+            );
         }
         assert!(rel[1] < 0.5 && rel[0] > 0.9, "{rel:?}");
 
@@ -847,7 +861,10 @@ mod tests {
         assert!(Negatives::new(names(1), &[vec![f32::NAN, 0.0, 0.0, 1.0]], 4).is_err());
         assert!(Negatives::new(names(2), std::slice::from_ref(&stuff), 4).is_err());
         let wrong_dim = Negatives::new(names(1), &[vec![1.0; 3]], 3).unwrap();
-        assert_eq!(negative_phrases(" canonical ").unwrap(), CANONICAL_NEGATIVES);
+        assert_eq!(
+            negative_phrases(" canonical ").unwrap(),
+            CANONICAL_NEGATIVES
+        );
         assert_eq!(negative_phrases("wall, floor").unwrap(), ["wall", "floor"]);
         assert!(negative_phrases("wall,,floor").is_err());
         assert!(negative_phrases("").is_err());

@@ -206,7 +206,15 @@ pub fn evaluate(
     frames: &Frames,
     mode: SelectMode,
 ) -> Result<EvalReport, EvalError> {
-    evaluate_with_progress(scene, field, gaussians, queries, frames, mode.into(), &|_, _| {})
+    evaluate_with_progress(
+        scene,
+        field,
+        gaussians,
+        queries,
+        frames,
+        mode.into(),
+        &|_, _| {},
+    )
 }
 
 /// [`evaluate`] with any [`Selector`], telling `progress(frames done, frames in all)` after

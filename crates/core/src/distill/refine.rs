@@ -267,7 +267,11 @@ pub fn merge_contained(
         }
         uf.union(ra, rb);
         edges += 1;
-        let (root, other) = if uf.find(ra) == ra { (ra, rb) } else { (rb, ra) };
+        let (root, other) = if uf.find(ra) == ra {
+            (ra, rb)
+        } else {
+            (rb, ra)
+        };
         for j in 0..dim {
             sums[root * dim + j] += sums[other * dim + j];
         }
@@ -514,8 +518,15 @@ mod tests {
         // Without the bottle, the close-up does join the table (the pair agrees).
         let kept = kept[1..].to_vec();
         let f: Vec<f32> = kept.iter().flat_map(|m| m.feature.clone()).collect();
-        let merged =
-            merge_contained(&kept, &singletons(2), &f, 2, 1000, MERGE_CONTAINMENT, MERGE_FEATURE);
+        let merged = merge_contained(
+            &kept,
+            &singletons(2),
+            &f,
+            2,
+            1000,
+            MERGE_CONTAINMENT,
+            MERGE_FEATURE,
+        );
         assert_eq!(merged.mask_cluster, vec![0, 0]);
     }
 

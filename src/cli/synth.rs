@@ -68,6 +68,10 @@ pub struct SynthArgs {
     /// each other's image direction (not part of realistic).
     #[arg(long, value_parser = probability)]
     pub sam_near_duplicate: Option<f64>,
+    /// Large-level chance per pair of objects touching in the image that they are one mask
+    /// side by side (not part of realistic).
+    #[arg(long, value_parser = probability)]
+    pub sam_merge_adjacent: Option<f64>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -153,6 +157,9 @@ pub fn run(a: SynthArgs, quiet: bool) -> Result<()> {
     }
     if let Some(p) = a.sam_near_duplicate {
         spec.sam.near_duplicate = p as f32;
+    }
+    if let Some(p) = a.sam_merge_adjacent {
+        spec.sam.merge_adjacent = p;
     }
     let encoder = open_encoder(a.model.as_deref())?;
     spec.dim = encoder.dim();

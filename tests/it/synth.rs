@@ -115,7 +115,8 @@ fn synthetic_scene_reads_distills_and_evaluates() {
 }
 
 /// Each SAM failure mode does what docs/synthetic-benchmark.md says, alone, on one scene; and
-/// one that changes only features (crop drift) leaves every mask map as it was.
+/// the ones that change only features (crop drift, near-duplicate classes) leave every mask
+/// map as it was.
 #[test]
 fn each_sam_failure_mode_changes_the_masks_as_it_says() {
     use lightsplat_bench::synth::SamFailures;
@@ -173,6 +174,22 @@ fn each_sam_failure_mode_changes_the_masks_as_it_says() {
         }
     }
     assert_ne!(drifted_files, clean_files, "features drift");
+    let (side_by_side, _) = run("adjacent", one(|s| s.merge_adjacent = 1.0));
+    assert!(
+        side_by_side < clean,
+        "objects touching in the image are one mask: {side_by_side} vs {clean}"
+    );
+    // Near-duplicate classes change features only.
+    let mut near = SamFailures::none();
+    near.near_duplicate = 0.5;
+    let (near_masks, near_files) = run("near", near);
+    assert_eq!(near_masks, clean);
+    for (name, hash) in &clean_files {
+        if name.ends_with("_s.npy") {
+            assert_eq!(near_files.get(name), Some(hash), "{name}: masks unchanged");
+        }
+    }
+    assert_ne!(near_files, clean_files, "look-alike classes' features move");
 }
 
 /// `method=refined` end to end on a small realistic scene: every refinement does its part (the

@@ -98,6 +98,16 @@ pub struct SamFailures {
     /// Left out of gt/synth.json at 0, so scenes without it keep their bytes.
     #[serde(skip_serializing_if = "is_zero")]
     pub near_duplicate: f32,
+    /// Large level (3; half of it at level 2): the chance per pair of objects that touch in the
+    /// image (within 2 px; neither the other's support, neither floor nor wall) that they come
+    /// out as one mask side by side (two chairs, a cup beside a bowl). Not in `realistic()`
+    /// either; left out of gt/synth.json at 0.
+    #[serde(skip_serializing_if = "is_zero_f64")]
+    pub merge_adjacent: f64,
+}
+
+fn is_zero_f64(p: &f64) -> bool {
+    *p == 0.0
 }
 
 fn is_zero(w: &f32) -> bool {
@@ -120,6 +130,7 @@ impl SamFailures {
             inconsistency: 0.5,
             crop_drift: 0.35,
             near_duplicate: 0.0,
+            merge_adjacent: 0.0,
         }
     }
 
@@ -243,6 +254,46 @@ pub fn level_masks(
                         fate[o] = Fate::MergedInto(s as u32);
                     }
                 }
+            }
+        }
+    }
+    // Large level: two objects that touch in the image, one mask side by side.
+    let merge_adjacent = match level {
+        3 => sam.merge_adjacent,
+        2 => sam.merge_adjacent / 2.0,
+        _ => 0.0,
+    };
+    if merge_adjacent > 0.0 {
+        let (w, h) = (cam.width as usize, cam.height as usize);
+        let structure = |o: u32| matches!(objects[o as usize].class.as_str(), "floor" | "wall");
+        let related = |a: u32, b: u32| {
+            objects[a as usize].support == Some(b) || objects[b as usize].support == Some(a)
+        };
+        let mut touching = std::collections::BTreeSet::new();
+        for y in 0..h {
+            for x in 0..w {
+                let a = truth[y * w + x].object;
+                if a == NO_TRUTH || structure(a) {
+                    continue;
+                }
+                for (dx, dy) in [(1, 0), (2, 0), (0, 1), (0, 2), (1, 1)] {
+                    let (nx, ny) = (x + dx, y + dy);
+                    if nx >= w || ny >= h {
+                        continue;
+                    }
+                    let b = truth[ny * w + nx].object;
+                    if b != NO_TRUTH && b != a && !structure(b) && !related(a, b) {
+                        touching.insert((a.min(b), a.max(b)));
+                    }
+                }
+            }
+        }
+        for (a, b) in touching {
+            if fate[a as usize] == Fate::Whole
+                && fate[b as usize] == Fate::Whole
+                && rng.random_range(0.0..1.0) < merge_adjacent
+            {
+                fate[b as usize] = Fate::MergedInto(a);
             }
         }
     }

@@ -197,7 +197,7 @@ pub struct QueryArgs {
     /// Selection rule: the best cluster (top1) or every cluster within --delta of it (multi).
     #[arg(long, value_enum, default_value = "top1")]
     pub mode: ModeArg,
-    /// δ of the multi mode (cosine below the best cluster's).
+    /// δ of the multi mode (cosine below the best cluster's; relevancy with --negatives).
     #[arg(long, default_value_t = DEFAULT_MULTI_DELTA)]
     pub delta: f32,
 }

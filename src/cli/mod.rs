@@ -143,6 +143,35 @@ impl QuerySource {
     }
 }
 
+impl QuerySource {
+    /// [`QuerySource::query`] and the negatives asked for, through one opening of the encoder
+    /// (an ONNX session is not free to open twice).
+    pub fn query_and_negatives(
+        &self,
+        scene_dim: usize,
+        negatives: &NegativesArgs,
+    ) -> Result<(Query, Option<lightsplat_core::query::Negatives>)> {
+        let Some(phrases) = negatives.phrases()? else {
+            return Ok((self.query(scene_dim)?, None));
+        };
+        let encoder = open_encoder(self.model.as_deref())?;
+        encoder.check_dim(scene_dim)?;
+        let query = match (&self.embedding, &self.text) {
+            (Some(path), _) => Query {
+                embedding: load_query(path)?,
+                encoder: None,
+            },
+            (None, Some(text)) => Query {
+                embedding: encoder.encode(text)?,
+                encoder: Some(feature_encoder(&encoder)),
+            },
+            (None, None) => bail!("give --embedding FILE or --text TEXT"),
+        };
+        let negatives = encode_negatives(&encoder, phrases, scene_dim)?;
+        Ok((query, Some(negatives)))
+    }
+}
+
 /// A text encoder as a scene records it.
 pub fn feature_encoder(e: &TextEncoder) -> FeatureEncoder {
     let id = e.identity();
@@ -245,13 +274,21 @@ impl NegativesArgs {
         };
         let encoder = open_encoder(model)?;
         encoder.check_dim(dim)?;
-        let embeddings = encoder.encode_batch(&phrases)?;
-        Ok(Some(lightsplat_core::query::Negatives::new(
-            phrases,
-            &embeddings,
-            dim,
-        )?))
+        Ok(Some(encode_negatives(&encoder, phrases, dim)?))
     }
+}
+
+fn encode_negatives(
+    encoder: &TextEncoder,
+    phrases: Vec<String>,
+    dim: usize,
+) -> Result<lightsplat_core::query::Negatives> {
+    let embeddings = encoder.encode_batch(&phrases)?;
+    Ok(lightsplat_core::query::Negatives::new(
+        phrases,
+        &embeddings,
+        dim,
+    )?)
 }
 
 /// Progress of a long step: a bar with its unit, rate and ETA on a terminal; otherwise one

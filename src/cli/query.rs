@@ -37,8 +37,7 @@ pub struct SelectArgs {
 
 pub fn select(a: SelectArgs, quiet: bool) -> Result<()> {
     let (field, meta) = Field::load(&a.field)?;
-    let q = a.source.query(field.dim)?;
-    let negatives = a.negatives.encode(a.source.model.as_deref(), field.dim)?;
+    let (q, negatives) = a.source.query_and_negatives(field.dim, &a.negatives)?;
     let selection = match &negatives {
         Some(n) => query::select_relevant(&field, None, &q.embedding, a.query.mode(), n)?,
         None => query::select(&field, &q.embedding, a.query.mode())?,
@@ -297,8 +296,7 @@ pub fn render(a: RenderArgs, quiet: bool) -> Result<()> {
         model: a.model.clone(),
         strict: a.strict,
     };
-    let q = query_source.query(field.dim)?;
-    let negatives = a.negatives.encode(a.model.as_deref(), field.dim)?;
+    let (q, negatives) = query_source.query_and_negatives(field.dim, &a.negatives)?;
     let selection = match &negatives {
         Some(n) => query::select_relevant(&field, None, &q.embedding, a.query.mode(), n)?,
         None => query::select(&field, &q.embedding, a.query.mode())?,

@@ -136,6 +136,53 @@ fn synth_distill_select_text_picks_the_right_objects() {
             good += 1;
         }
     }
+    // --negatives: the answer is the core's relevancy ranking with the same encoder, and a bad
+    // list is refused naming the phrase.
+    let q = &queries[0];
+    let o = lightsplat(&[
+        "select",
+        field_s,
+        "--text",
+        &q.text,
+        "--mode",
+        "multi",
+        "--negatives",
+        "canonical",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let answer: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let encoder = lightsplat_text::TextEncoder::open_default().unwrap();
+    let (f, _) = lightsplat_core::field::Field::load(&field).unwrap();
+    let phrases = lightsplat_core::query::CANONICAL_NEGATIVES
+        .map(String::from)
+        .to_vec();
+    let negatives = lightsplat_core::query::Negatives::new(
+        phrases.clone(),
+        &encoder.encode_batch(&phrases).unwrap(),
+        f.dim,
+    )
+    .unwrap();
+    let expected = lightsplat_core::query::select_relevant(
+        &f,
+        None,
+        &encoder.encode(&q.text).unwrap(),
+        lightsplat_core::query::SelectMode::Multi { delta: 0.05 },
+        &negatives,
+    )
+    .unwrap();
+    assert_eq!(answer["indices"], serde_json::json!(expected.indices));
+    let o = lightsplat(&[
+        "select",
+        field_s,
+        "--text",
+        &q.text,
+        "--negatives",
+        "wall,,floor",
+    ]);
+    assert!(!o.status.success());
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(stderr.contains("negative 1"), "{stderr}");
+
     let report = lines.join("\n");
     eprintln!("{report}");
     // Measured: 14 of 15 classes at seed 4; the miss is "chair" landing on the sofa (the

@@ -172,6 +172,7 @@ paths:
                   status: {type: string, const: queued}
                   links: {$ref: "#/components/schemas/Links"}
         "400": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "401": {$ref: "#/components/responses/Error"}
         "413": {$ref: "#/components/responses/Error"}
         "415": {$ref: "#/components/responses/Error"}
@@ -196,12 +197,14 @@ paths:
               schema: {$ref: "#/components/schemas/Scene"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
     delete:
       summary: Delete a scene (a running job is canceled at its next view)
       responses:
         "204": {description: Deleted.}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/cancel:
     parameters:
@@ -221,6 +224,7 @@ paths:
               schema: {$ref: "#/components/schemas/Scene"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/select:
@@ -242,6 +246,7 @@ paths:
       responses:
         "200": {$ref: "#/components/responses/Selection"}
         "400": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
@@ -255,6 +260,7 @@ paths:
       responses:
         "200": {$ref: "#/components/responses/Selection"}
         "400": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
@@ -271,6 +277,7 @@ paths:
       responses:
         "200": {$ref: "#/components/responses/Segment"}
         "400": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
@@ -289,6 +296,7 @@ paths:
               schema: {type: string, format: binary}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/ply:
@@ -301,6 +309,7 @@ paths:
         "200": {$ref: "#/components/responses/Ply"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/splat:
@@ -318,6 +327,7 @@ paths:
         "200": {$ref: "#/components/responses/Splat"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "429": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
@@ -355,6 +365,7 @@ paths:
                         position: {type: array, items: {type: number}}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/cluster-ids:
@@ -367,6 +378,7 @@ paths:
         "200": {$ref: "#/components/responses/ClusterIds"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/render:
@@ -379,6 +391,7 @@ paths:
       responses:
         "200": {$ref: "#/components/responses/Png"}
         "400": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
@@ -403,6 +416,7 @@ paths:
       responses:
         "200": {$ref: "#/components/responses/Ply"}
         "400": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
@@ -416,6 +430,7 @@ paths:
       responses:
         "200": {$ref: "#/components/responses/Ply"}
         "400": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
@@ -438,6 +453,7 @@ paths:
                   edits: {type: array, items: {$ref: "#/components/schemas/Edit"}}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
     post:
       summary: Edit the Gaussians a selection picks (remove, extract, recolor, tint, opacity, translate, rotate, scale)
@@ -467,6 +483,7 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/Edit"}
         "400": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
@@ -487,12 +504,14 @@ paths:
               schema: {$ref: "#/components/schemas/Edit"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
     delete:
       summary: Delete a kept edit
       responses:
         "204": {description: Deleted.}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
   /scenes/{id}/edits/{eid}/select:
     parameters:
       - {$ref: "#/components/parameters/SceneId"}
@@ -513,6 +532,7 @@ paths:
       responses:
         "200": {$ref: "#/components/responses/Selection"}
         "400": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
@@ -525,6 +545,7 @@ paths:
       responses:
         "200": {$ref: "#/components/responses/Selection"}
         "400": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
@@ -541,6 +562,7 @@ paths:
       responses:
         "200": {$ref: "#/components/responses/Segment"}
         "400": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
@@ -556,6 +578,7 @@ paths:
         "200": {$ref: "#/components/responses/Ply"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/edits/{eid}/splat:
@@ -568,6 +591,7 @@ paths:
         "200": {$ref: "#/components/responses/Splat"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "429": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
@@ -581,6 +605,7 @@ paths:
         "200": {$ref: "#/components/responses/ClusterIds"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/edits/{eid}/render:
@@ -594,6 +619,7 @@ paths:
       responses:
         "200": {$ref: "#/components/responses/Png"}
         "400": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
@@ -618,6 +644,7 @@ paths:
       responses:
         "200": {$ref: "#/components/responses/Ply"}
         "400": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
@@ -630,6 +657,7 @@ paths:
       responses:
         "200": {$ref: "#/components/responses/Ply"}
         "400": {$ref: "#/components/responses/Error"}
+        "414": {$ref: "#/components/responses/Error"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}

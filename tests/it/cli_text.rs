@@ -153,23 +153,7 @@ fn synth_distill_select_text_picks_the_right_objects() {
     let answer: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     let encoder = lightsplat_text::TextEncoder::open_default().unwrap();
     let (f, _) = lightsplat_core::field::Field::load(&field).unwrap();
-    let phrases = lightsplat_core::query::CANONICAL_NEGATIVES
-        .map(String::from)
-        .to_vec();
-    let negatives = lightsplat_core::query::Negatives::new(
-        phrases.clone(),
-        &encoder.encode_batch(&phrases).unwrap(),
-        f.dim,
-    )
-    .unwrap();
-    let expected = lightsplat_core::query::select_relevant(
-        &f,
-        None,
-        &encoder.encode(&q.text).unwrap(),
-        lightsplat_core::query::SelectMode::Multi { delta: 0.05 },
-        &negatives,
-    )
-    .unwrap();
+    let expected = crate::common::canonical_relevant_selection(&f, &encoder, &q.text);
     assert_eq!(answer["indices"], serde_json::json!(expected.indices));
     let o = lightsplat(&[
         "select",

@@ -170,3 +170,28 @@ pub fn python_with_plyfile() -> Option<PathBuf> {
     println!("SKIP: no Python with plyfile (scripts/fetch-plyfile.sh makes one); checked with the project's reader only");
     None
 }
+
+/// What `select --text TEXT --mode multi --negatives canonical` (and the API's
+/// `negatives=canonical`) must answer on `field`: the core's relevancy selection at the
+/// default δ, with `encoder` embedding the query and LERF's canonical negatives.
+pub fn canonical_relevant_selection(
+    field: &lightsplat_core::field::Field,
+    encoder: &lightsplat_text::TextEncoder,
+    text: &str,
+) -> lightsplat_core::query::Selection {
+    use lightsplat_core::query::{self, Negatives, SelectMode, CANONICAL_NEGATIVES};
+    let phrases = CANONICAL_NEGATIVES.map(String::from).to_vec();
+    let embeddings = encoder.encode_batch(&phrases).unwrap();
+    let negatives = Negatives::new(phrases, &embeddings, field.dim).unwrap();
+    let mode = SelectMode::Multi {
+        delta: query::DEFAULT_MULTI_DELTA,
+    };
+    query::select_relevant(
+        field,
+        None,
+        &encoder.encode(text).unwrap(),
+        mode,
+        &negatives,
+    )
+    .unwrap()
+}

@@ -434,23 +434,10 @@ fn upload_poll_select_every_format_and_survive_a_restart() {
     // disk with the same encoder; GET and POST (a list) agree; bad lists are 400.
     let (disk_field, _) =
         lightsplat_core::field::Field::load(&data.join("scenes").join(&id).join("field")).unwrap();
+    let expected = common::canonical_relevant_selection(&disk_field, &encoder, &q.text);
     let phrases = lightsplat_core::query::CANONICAL_NEGATIVES
         .map(String::from)
         .to_vec();
-    let negatives = lightsplat_core::query::Negatives::new(
-        phrases.clone(),
-        &encoder.encode_batch(&phrases).unwrap(),
-        disk_field.dim,
-    )
-    .unwrap();
-    let expected = lightsplat_core::query::select_relevant(
-        &disk_field,
-        None,
-        &encoder.encode(&q.text).unwrap(),
-        lightsplat_core::query::SelectMode::Multi { delta: 0.05 },
-        &negatives,
-    )
-    .unwrap();
     let relevant: Value = c
         .get(s.url(&format!(
             "/scenes/{id}/select?q={}&mode=multi&negatives=canonical",

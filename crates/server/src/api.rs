@@ -739,10 +739,8 @@ fn negatives_of(list: Option<NegativesBody>) -> Result<Option<Vec<String>>, ApiE
     Ok(match list {
         None => None,
         Some(NegativesBody::Text(t)) => Some(lightsplat_core::query::negative_phrases(&t)?),
-        Some(NegativesBody::List(l)) => {
-            lightsplat_core::query::check_negative_phrases(&l)?;
-            Some(l)
-        }
+        // Checked by `Service::select_in`, before anything is encoded.
+        Some(NegativesBody::List(l)) => Some(l),
     })
 }
 

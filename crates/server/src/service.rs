@@ -1052,11 +1052,13 @@ impl Service {
         negatives: Option<&[String]>,
         text: &TextOptions,
     ) -> Result<Answer<Selection>, ApiError> {
+        if let Some(phrases) = negatives {
+            query::check_negative_phrases(phrases)?;
+        }
         let (q, encoder) = self.embedding(&resident, input, text)?;
         let index = resident.cluster_index();
         let selection = match negatives {
             Some(phrases) => {
-                query::check_negative_phrases(phrases)?;
                 let named = self.encoder_for(&resident, text.model.as_deref())?;
                 let dim = resident.field.dim;
                 named.encoder.check_dim(dim)?;

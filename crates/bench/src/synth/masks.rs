@@ -265,7 +265,11 @@ pub fn level_masks(
     };
     if merge_adjacent > 0.0 {
         let (w, h) = (cam.width as usize, cam.height as usize);
-        let structure = |o: u32| matches!(objects[o as usize].class.as_str(), "floor" | "wall");
+        let is_structure: Vec<bool> = objects
+            .iter()
+            .map(|o| matches!(o.class.as_str(), "floor" | "wall"))
+            .collect();
+        let structure = |o: u32| is_structure[o as usize];
         let related = |a: u32, b: u32| {
             objects[a as usize].support == Some(b) || objects[b as usize].support == Some(a)
         };

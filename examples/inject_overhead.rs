@@ -3,11 +3,13 @@
 //!
 //! cargo run --release --example inject_overhead -- SCENE_DIR [views] [runs]
 
+#[path = "common/sampled_views.rs"]
+mod sampled_views;
+
 use std::time::Instant;
 
 use lightsplat_core::render::cpu::PreparedView;
 use lightsplat_core::render::{Backend, CpuBackend};
-use lightsplat_core::scene::SceneSource;
 
 fn median(v: Vec<f64>) -> f64 {
     lightsplat_core::stats::median(&v).unwrap_or(0.0)
@@ -20,16 +22,7 @@ fn main() -> anyhow::Result<()> {
         .ok_or_else(|| anyhow::anyhow!("usage: inject_overhead SCENE_DIR [views] [runs]"))?;
     let n_views: usize = a.get(2).map(|s| s.parse()).transpose()?.unwrap_or(10);
     let runs: usize = a.get(3).map(|s| s.parse()).transpose()?.unwrap_or(3);
-    let source = SceneSource::open(std::path::Path::new(scene))?;
-    let g = source.load_gaussians(true)?;
-    let step = (source.views.len() / n_views.max(1)).max(1);
-    let views: Vec<_> = source
-        .views
-        .iter()
-        .step_by(step)
-        .take(n_views)
-        .map(|v| v.load(3))
-        .collect::<Result<_, _>>()?;
+    let (g, views) = sampled_views::load(scene, n_views)?;
     let (mut plain, mut fused, mut prep) = (vec![], vec![], vec![]);
     for _ in 0..runs {
         for v in &views {

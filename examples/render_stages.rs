@@ -5,13 +5,15 @@
 //!
 //! cargo run --release --example render_stages -- SCENE_DIR [views] [runs] [blend-only-repeats]
 
+#[path = "common/sampled_views.rs"]
+mod sampled_views;
+
 use std::time::Instant;
 
 use lightsplat_core::render::chunks::ChunkedScene;
 use lightsplat_core::render::contrib::contributions;
 use lightsplat_core::render::cpu::{reach, PreparedView, ViewScratch};
 use lightsplat_core::render::project::ViewTransform;
-use lightsplat_core::scene::SceneSource;
 
 fn median(v: &[f64]) -> f64 {
     lightsplat_core::stats::median(v).unwrap_or(0.0)
@@ -24,19 +26,8 @@ fn main() -> anyhow::Result<()> {
     })?;
     let n_views: usize = a.get(2).map(|s| s.parse()).transpose()?.unwrap_or(10);
     let runs: usize = a.get(3).map(|s| s.parse()).transpose()?.unwrap_or(3);
-    let source = SceneSource::open(std::path::Path::new(scene))?;
-    let g = source.load_gaussians(true)?;
-    let step = (source.views.len() / n_views.max(1)).max(1);
-    let views: Vec<_> = source
-        .views
-        .iter()
-        .step_by(step)
-        .take(n_views)
-        .map(|v| v.load(3))
-        .collect::<Result<_, _>>()?;
-    let first = views
-        .first()
-        .ok_or_else(|| anyhow::anyhow!("{scene}: the scene has no views"))?;
+    let (g, views) = sampled_views::load(scene, n_views)?;
+    let first = &views[0]; // `sampled_views::load` returns at least one
     let t = Instant::now();
     let chunked = ChunkedScene::new(&g);
     let bind = t.elapsed().as_secs_f64();

@@ -10,6 +10,7 @@ mod sampled_views;
 
 use std::time::Instant;
 
+use lightsplat_core::distill::{DistillParams, Preset};
 use lightsplat_core::render::chunks::ChunkedScene;
 use lightsplat_core::render::contrib::contributions;
 use lightsplat_core::render::cpu::{reach, PreparedView, ViewScratch};
@@ -31,14 +32,31 @@ fn main() -> anyhow::Result<()> {
     let t = Instant::now();
     let chunked = ChunkedScene::new(&g);
     let bind = t.elapsed().as_secs_f64();
+    // τ_contrib of the scannet and lerf presets.
+    let threshold = DistillParams::preset(Preset::Scannet).contrib;
+    let mut view = PreparedView::empty();
+    let mut scratch = ViewScratch::default();
+    if let Some(reps) = a.get(4) {
+        let reps: usize = reps.parse()?;
+        view.prepare_from_scene(&chunked, &first.camera, None, &mut scratch);
+        let t = Instant::now();
+        for _ in 0..reps {
+            std::hint::black_box(contributions(&view, &first.mask_ids, threshold));
+        }
+        println!(
+            "blend+inject only, first view: {:.4}s per run over {reps} runs",
+            t.elapsed().as_secs_f64() / reps.max(1) as f64
+        );
+        return Ok(());
+    }
     let (mut visible, mut prepare, mut blend) = (vec![], vec![], vec![]);
     let (mut splats, mut pairs, mut blends) = (0usize, 0usize, 0usize);
     let mut parts: Vec<Vec<_>> = (0..64).map(|_| Vec::new()).collect();
-    let mut view = PreparedView::empty();
-    let mut scratch = ViewScratch::default();
     for _ in 0..runs {
         for v in &views {
             let transform = ViewTransform::new(&v.camera);
+            // Culling and projection alone; `prepare_from_scene` repeats them before sorting and
+            // binning, whose time is the difference of the two.
             let t = Instant::now();
             chunked.visible_into(&transform, None, |s| reach(s, &transform.grid), &mut parts);
             visible.push(t.elapsed().as_secs_f64());
@@ -46,25 +64,12 @@ fn main() -> anyhow::Result<()> {
             view.prepare_from_scene(&chunked, &v.camera, None, &mut scratch);
             prepare.push(t.elapsed().as_secs_f64());
             let t = Instant::now();
-            let c = contributions(&view, &v.mask_ids, 0.04);
+            let c = contributions(&view, &v.mask_ids, threshold);
             blend.push(t.elapsed().as_secs_f64());
             splats += view.splats.len();
             pairs += view.pair_count();
             blends += c.masks.iter().map(|m| m.gaussians.len()).sum::<usize>();
         }
-    }
-    if let Some(reps) = a.get(4) {
-        let reps: usize = reps.parse()?;
-        view.prepare_from_scene(&chunked, &first.camera, None, &mut scratch);
-        let t = Instant::now();
-        for _ in 0..reps {
-            std::hint::black_box(contributions(&view, &first.mask_ids, 0.04));
-        }
-        println!(
-            "blend+inject only, first view: {:.4}s per run over {reps} runs",
-            t.elapsed().as_secs_f64() / reps.max(1) as f64
-        );
-        return Ok(());
     }
     let n = (runs * views.len()).max(1);
     println!(

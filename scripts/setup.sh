@@ -11,7 +11,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 if ! command -v cargo >/dev/null 2>&1; then
-  echo "setup: cargo not found. Install Rust (rustup) first: this project builds with stable Rust >= 1.85." >&2
+  echo "setup: cargo not found. Install Rust (rustup) first: this project builds with stable Rust >= 1.88." >&2
   exit 1
 fi
 echo "setup: $(cargo --version)"

@@ -573,7 +573,7 @@ pub fn segment(field: &Field, classes: &[f32], k: usize) -> Result<Vec<i32>, Que
     if k == 0 {
         return Err(QueryError::BadEmbedding("list is empty".into()));
     }
-    if classes.len() % k != 0 {
+    if !classes.len().is_multiple_of(k) {
         return Err(QueryError::BadEmbedding(format!(
             "table of {k} classes has {} values, not a multiple of {k}",
             classes.len()

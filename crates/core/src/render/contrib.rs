@@ -130,6 +130,7 @@ pub fn contributions(
             tile,
             scratch,
             threshold,
+            threshold,
             |p| mask_ids.get(p).is_some_and(|&m| m >= 0),
             |pixel, gaussian, _alpha, weight| {
                 if weight >= threshold {

@@ -5,7 +5,7 @@
 use rayon::prelude::*;
 
 use super::chunks::ChunkedScene;
-use super::project::{project, Splat, TileGrid, ViewTransform, TILE, T_MIN};
+use super::project::{project, Kernel, Splat, TileGrid, ViewTransform, TILE, T_MIN};
 use crate::scene::{Camera, Gaussians};
 
 /// A view ready to rasterize: the visible splats sorted front to back and their tile lists.
@@ -429,7 +429,7 @@ pub(crate) struct TileScratch {
     by_pixel: Vec<(u32, f32, f32)>,
 }
 
-const TILE_PIXELS: usize = (TILE * TILE) as usize;
+pub(super) const TILE_PIXELS: usize = (TILE * TILE) as usize;
 
 impl TileScratch {
     pub(crate) fn new() -> Self {
@@ -455,6 +455,74 @@ fn tile_bounds(grid: &TileGrid, tile: TileId) -> PixelRect {
     }
 }
 
+/// The blending state of one tile: which pixels still blend (a bit per pixel, a `u16` per
+/// row), how many, and each pixel's T; shared by the scalar rows and the vector ones.
+pub(super) struct TileLive<'a> {
+    pub(super) live: [u16; W],
+    pub(super) live_count: u32,
+    pub(super) transmittance: &'a mut [f32; TILE_PIXELS],
+    /// A pixel stops once its T falls below this (0: never).
+    pub(super) stop_below: f32,
+    /// Only blends with w ≥ this are handed to the caller (−∞: all of them).
+    pub(super) report_from: f32,
+}
+
+/// Tile width in pixels, as an index.
+pub(super) const W: usize = TILE as usize;
+
+impl TileLive<'_> {
+    /// Splat `s` over row `ly` of the tile (pixel centres `xs`, `fy`), at the pixels of
+    /// `candidates` (live, in its reach) between `x0` and `x1`. Branch-free over the row's span
+    /// in chunks of four pixels: the same f32 expression per pixel as `Kernel::alpha_at`, so the
+    /// same bits.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn row_scalar(
+        &mut self,
+        s: &Kernel,
+        xs: &[f32; W],
+        fy: f32,
+        ly: usize,
+        (x0, x1): (usize, usize),
+        candidates: u16,
+        on_blend: &mut impl FnMut(usize, u32, f32, f32),
+    ) {
+        let mut power = [0.0f32; W];
+        let mut pass = 0u16;
+        for c in (x0 / 4)..x1.div_ceil(4) {
+            for lx in 4 * c..4 * c + 4 {
+                power[lx] = s.power_at(xs[lx], fy);
+                pass |= (s.may_blend(power[lx]) as u16) << lx;
+            }
+        }
+        let mut bits = candidates & pass;
+        while bits != 0 {
+            let lx = bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            let Some(alpha) = s.alpha_of(power[lx]) else {
+                continue;
+            };
+            let l = ly * W + lx;
+            let transmittance = self.transmittance[l];
+            let next = transmittance * (1.0 - alpha);
+            if next < T_MIN {
+                self.live[ly] &= !(1u16 << lx);
+                self.live_count -= 1;
+                continue;
+            }
+            let weight = alpha * transmittance;
+            if weight >= self.report_from {
+                on_blend(l, s.index, alpha, weight);
+            }
+            self.transmittance[l] = next;
+            if next < self.stop_below {
+                self.live[ly] &= !(1u16 << lx);
+                self.live_count -= 1;
+            }
+        }
+    }
+}
+
 /// Front-to-back blending of one tile, splat by splat: each splat visits only the pixels of its
 /// [`reach`] in this tile, row by row, skipping pixels that are done. Per pixel this makes the
 /// same decisions in the same order as walking the tile's list pixel by pixel (the skipped
@@ -466,16 +534,20 @@ fn tile_bounds(grid: &TileGrid, tile: TileId) -> PixelRect {
 /// A pixel also stops once its T falls below `stop_below` (0: never): for a caller that only
 /// wants blends with w = α·T ≥ `stop_below`, as every later blend there has w ≤ T (α < 1, and
 /// the f32 product of T and α ≤ 0.99 rounds to at most T), so none of them would count. Its
-/// final T is then not the full render's.
+/// final T is then not the full render's. Only blends with w ≥ `report_from` reach `on_blend`
+/// (`f32::NEG_INFINITY`: all).
+///
+/// On x86-64 CPUs with AVX2 and FMA whose C library's `expf` this crate's vector port matches
+/// ([`super::simd`]), the rows run eight pixels a vector, with the same results bit for bit.
 #[inline(always)]
 fn blend_tile_splats(
     prepared: &PreparedView,
     tile: TileId,
     scratch: &mut TileScratch,
     stop_below: f32,
+    report_from: f32,
     mut on_blend: impl FnMut(usize, u32, f32, f32),
 ) {
-    const W: usize = TILE as usize;
     let b = tile_bounds(&prepared.grid, tile);
     // One bit per pixel still blending (wanted, T not exhausted), a u16 per tile row.
     let mut live = [0u16; W];
@@ -484,61 +556,71 @@ fn blend_tile_splats(
             *row |= (scratch.wanted[ly * W + lx] as u16) << lx;
         }
     }
-    let mut live_count: u32 = live.iter().map(|r| r.count_ones()).sum();
+    let live_count: u32 = live.iter().map(|r| r.count_ones()).sum();
     scratch.transmittance = [1.0; TILE_PIXELS];
+    let mut state = TileLive {
+        live,
+        live_count,
+        transmittance: &mut scratch.transmittance,
+        stop_below,
+        report_from,
+    };
     let xs: [f32; W] = std::array::from_fn(|i| (b.x0 + i as u32) as f32);
     let start = prepared.tile_offsets[tile.index] as usize;
     let end = prepared.tile_offsets[tile.index + 1] as usize;
-    let entries = prepared.tile_entries[start..end]
-        .iter()
-        .zip(&prepared.entry_rects[start..end]);
-    for (&k, rect) in entries {
+    let entries = &prepared.tile_entries[start..end];
+    let rects = &prepared.entry_rects[start..end];
+    #[cfg(target_arch = "x86_64")]
+    if let Some(rows) = super::simd::Rows::detect() {
+        rows.blend(
+            prepared,
+            entries,
+            rects,
+            &xs,
+            b.y0,
+            &mut state,
+            &mut on_blend,
+        );
+        return;
+    }
+    blend_entries_scalar(
+        prepared,
+        entries,
+        rects,
+        &xs,
+        b.y0,
+        &mut state,
+        &mut on_blend,
+    );
+}
+
+/// The splats of `entries` (with their tile-local reach `rects`) over a tile whose pixel centres
+/// are `xs` across and start at `y0` down, one pixel at a time.
+#[inline(always)]
+pub(super) fn blend_entries_scalar(
+    prepared: &PreparedView,
+    entries: &[u32],
+    rects: &[[u8; 4]],
+    xs: &[f32; W],
+    y0: u32,
+    state: &mut TileLive,
+    on_blend: &mut impl FnMut(usize, u32, f32, f32),
+) {
+    for (&k, rect) in entries.iter().zip(rects) {
         let s = &prepared.splats[k as usize].kernel;
         // Every pixel of the tile is done: no later splat can blend.
-        if live_count == 0 {
+        if state.live_count == 0 {
             break;
         }
-        let [x0, y0, x1, y1] = (*rect).map(u32::from);
+        let [x0, ry0, x1, ry1] = (*rect).map(usize::from);
         let span = ((1u32 << x1) - (1u32 << x0)) as u16;
-        for ly in y0 as usize..y1 as usize {
-            let candidates = live[ly] & span;
+        for ly in ry0..ry1 {
+            let candidates = state.live[ly] & span;
             if candidates == 0 {
                 continue;
             }
-            let fy = (b.y0 + ly as u32) as f32;
-            // The row's span at once, branch-free (the per-pixel test is unpredictable), in
-            // chunks of four pixels: the same f32 expression per pixel as `Kernel::alpha_at`, so
-            // the same bits.
-            let mut power = [0.0f32; W];
-            let mut pass = 0u16;
-            for c in (x0 as usize / 4)..(x1 as usize).div_ceil(4) {
-                for lx in 4 * c..4 * c + 4 {
-                    power[lx] = s.power_at(xs[lx], fy);
-                    pass |= (s.may_blend(power[lx]) as u16) << lx;
-                }
-            }
-            let mut bits = candidates & pass;
-            while bits != 0 {
-                let lx = bits.trailing_zeros() as usize;
-                bits &= bits - 1;
-                let Some(alpha) = s.alpha_of(power[lx]) else {
-                    continue;
-                };
-                let l = ly * W + lx;
-                let transmittance = scratch.transmittance[l];
-                let next = transmittance * (1.0 - alpha);
-                if next < T_MIN {
-                    live[ly] &= !(1u16 << lx);
-                    live_count -= 1;
-                    continue;
-                }
-                on_blend(l, s.index, alpha, alpha * transmittance);
-                scratch.transmittance[l] = next;
-                if next < stop_below {
-                    live[ly] &= !(1u16 << lx);
-                    live_count -= 1;
-                }
-            }
+            let fy = (y0 + ly as u32) as f32;
+            state.row_scalar(s, xs, fy, ly, (x0, x1), candidates, on_blend);
         }
     }
 }
@@ -597,15 +679,21 @@ pub(crate) fn blend_tile_unordered(
     tile: TileId,
     scratch: &mut TileScratch,
     stop_below: f32,
+    report_from: f32,
     wants: impl Fn(usize) -> bool,
     mut on_blend: impl FnMut(usize, u32, f32, f32),
 ) -> PixelRect {
     let grid = prepared.grid;
     set_wanted(&grid, tile, scratch, wants);
     let b = tile_bounds(&grid, tile);
-    blend_tile_splats(prepared, tile, scratch, stop_below, |l, g, a, w| {
-        on_blend(image_pixel(&grid, &b, l), g, a, w)
-    });
+    blend_tile_splats(
+        prepared,
+        tile,
+        scratch,
+        stop_below,
+        report_from,
+        |l, g, a, w| on_blend(image_pixel(&grid, &b, l), g, a, w),
+    );
     b
 }
 
@@ -636,9 +724,14 @@ fn blend_tile<V: TileVisitor>(
     set_wanted(&grid, tile, scratch, |p| visitor.wants_pixel(p));
     let mut records = std::mem::take(&mut scratch.records);
     records.clear();
-    blend_tile_splats(prepared, tile, scratch, 0.0, |l, g, a, w| {
-        records.push((l as u32, g, a, w))
-    });
+    blend_tile_splats(
+        prepared,
+        tile,
+        scratch,
+        0.0,
+        f32::NEG_INFINITY,
+        |l, g, a, w| records.push((l as u32, g, a, w)),
+    );
     // Regroup the splat-major blends per pixel (a stable counting sort keeps each pixel's
     // front-to-back order), then replay them pixel by pixel as the visitor expects.
     let mut starts = [0u32; TILE_PIXELS + 1];
@@ -677,7 +770,16 @@ pub fn alpha_image(prepared: &PreparedView) -> Vec<f32> {
     let n = grid.width as usize * grid.height as usize;
     let mut out = vec![0.0f32; n];
     let tiles = for_each_tile(grid, |tile, scratch| {
-        let b = blend_tile_unordered(prepared, tile, scratch, 0.0, |_| true, |_, _, _, _| {});
+        let b = blend_tile_unordered(
+            prepared,
+            tile,
+            scratch,
+            0.0,
+            // T is all this needs: no blend is handed out.
+            f32::INFINITY,
+            |_| true,
+            |_, _, _, _| {},
+        );
         let alpha: Vec<f32> = scratch.transmittance.iter().map(|t| 1.0 - t).collect();
         (b, alpha)
     });
@@ -712,13 +814,20 @@ pub fn rgb_image(
         let mut acc = vec![[0.0f32; 3]; TILE_PIXELS];
         let b = tile_bounds(&grid, tile);
         set_wanted(&grid, tile, scratch, |_| true);
-        blend_tile_splats(prepared, tile, scratch, 0.0, |l, g, _, w| {
-            if let Some(c) = colours.get(g as usize) {
-                for (a, v) in acc[l].iter_mut().zip(c) {
-                    *a += w * v;
+        blend_tile_splats(
+            prepared,
+            tile,
+            scratch,
+            0.0,
+            f32::NEG_INFINITY,
+            |l, g, _, w| {
+                if let Some(c) = colours.get(g as usize) {
+                    for (a, v) in acc[l].iter_mut().zip(c) {
+                        *a += w * v;
+                    }
                 }
-            }
-        });
+            },
+        );
         for (c, t) in acc.iter_mut().zip(&scratch.transmittance) {
             for (v, bg) in c.iter_mut().zip(background) {
                 *v += t * bg;
@@ -894,7 +1003,7 @@ mod tests {
             }
             // Fused injection, pixel-major as before: per tile, pixels row-major.
             let mask_ids: Vec<i32> = (0..(w * h) as usize)
-                .map(|p| ((p % w as usize) / 13) as i32 - ((p / w as usize) % 7 == 0) as i32)
+                .map(|p| ((p % w as usize) / 13) as i32 - (p / w as usize).is_multiple_of(7) as i32)
                 .collect();
             let tau = 0.01;
             let mut per_tile: Vec<Vec<(u64, f32)>> = vec![Vec::new(); prepared.grid.tile_count()];

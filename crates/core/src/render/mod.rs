@@ -6,6 +6,8 @@ pub mod contrib;
 pub mod cpu;
 pub mod project;
 pub mod sh;
+#[cfg(target_arch = "x86_64")]
+mod simd;
 
 pub use contrib::{MaskContributions, ViewContributions};
 

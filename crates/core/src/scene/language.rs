@@ -332,7 +332,7 @@ pub fn write_language_features(
             seg.len()
         )));
     }
-    if dim == 0 || features.len() % dim != 0 {
+    if dim == 0 || !features.len().is_multiple_of(dim) {
         return Err(SceneError::Inconsistent(format!(
             "{}: {} feature values are not a multiple of dim {dim}",
             f_path.display(),

@@ -205,9 +205,32 @@ pub fn read_data_from_reader<T: npyz::Deserialize>(
         .map_err(|e| SceneError::malformed(path, format!("reading {} data: {e}", info.descr)))
 }
 
+/// An element type [`for_each`] decodes itself from little-endian bytes.
+pub trait Element: npyz::Deserialize + Copy {
+    const SIZE: usize;
+    fn from_le(bytes: &[u8]) -> Self;
+}
+
+macro_rules! element {
+    ($($t:ty),*) => {$(
+        impl Element for $t {
+            const SIZE: usize = std::mem::size_of::<$t>();
+            #[inline(always)]
+            fn from_le(bytes: &[u8]) -> Self {
+                let mut b = [0u8; std::mem::size_of::<$t>()];
+                b.copy_from_slice(bytes);
+                <$t>::from_le_bytes(b)
+            }
+        }
+    )*};
+}
+element!(f32, f64, i16, i32, i64);
+
 /// Calls `visit` with every element's index and value, in file order, without holding the
 /// array: a `(4, 3000, 4000)` float64 mask map is 384 MB whole, a read buffer this way.
-pub fn for_each<T: npyz::Deserialize>(
+/// Little-endian data (numpy's default, `<`) is decoded here in blocks; other byte orders go
+/// through `npyz` one element at a time.
+pub fn for_each<T: Element>(
     path: &Path,
     info: &NpyInfo,
     mut visit: impl FnMut(u64, T) -> Result<(), SceneError>,
@@ -218,6 +241,25 @@ pub fn for_each<T: npyz::Deserialize>(
     let reading = |e: &dyn std::fmt::Display| {
         SceneError::malformed(path, format!("reading {} data: {e}", info.descr))
     };
+    if info.descr.starts_with('<') && info.scalar.size() == T::SIZE as u64 {
+        const BLOCK: usize = 1 << 16;
+        let mut buf = vec![0u8; BLOCK - BLOCK % T::SIZE];
+        let mut left = info.len;
+        let mut i = 0u64;
+        while left > 0 {
+            // `read_info` matched the file's length to the shape: short reads are a file that
+            // changed underneath, reported as truncated.
+            let n = (left.min((buf.len() / T::SIZE) as u64)) as usize;
+            let block = buf.get_mut(..n * T::SIZE).unwrap_or_default();
+            f.read_exact(block).map_err(|e| reading(&e))?;
+            for bytes in block.chunks_exact(T::SIZE) {
+                visit(i, T::from_le(bytes))?;
+                i += 1;
+            }
+            left -= n as u64;
+        }
+        return Ok(());
+    }
     let data = NpyFile::with_header(info.header.clone(), BufReader::with_capacity(1 << 16, f))
         .data::<T>()
         .map_err(|e| reading(&e))?;

@@ -104,8 +104,14 @@ pub fn read_segmentation(path: &Path, level: usize) -> Result<LevelMap, SceneErr
                        // levels as read, then as ids, cost ~50 bytes a pixel (1.4 GB for 4000×3000 views).
     let mut ids = Vec::with_capacity(plane);
     let mut level_max = [-1i64; LEVELS];
+    // The level of element i is i / plane, followed as the elements come in order (no
+    // division per pixel).
+    let (mut l, mut level_end) = (0usize, plane);
     visit_ids(path, &info, |i, id| {
-        let l = i.checked_div(plane).unwrap_or(LEVELS);
+        while i >= level_end && l < LEVELS {
+            l += 1;
+            level_end += plane;
+        }
         if let Some(m) = level_max.get_mut(l) {
             *m = (*m).max(i64::from(id));
         }
@@ -163,15 +169,23 @@ fn visit_ids(
     }
 }
 
+#[inline(always)]
 fn id_of(path: &Path, index: usize, v: f64) -> Result<i32, SceneError> {
-    let ok = v.is_finite() && v.fract() == 0.0 && (-1.0..=i32::MAX as f64).contains(&v);
-    if !ok {
-        return Err(SceneError::malformed(
-            path,
-            format!("invalid mask id {v} at element {index} (expected -1 or an integer ≥ 0)"),
-        ));
+    // An integer in [−1, i32::MAX] (NaN and ±∞ fail the range): the same test as
+    // `v.fract() == 0.0` with the range, without the library's `trunc` per pixel.
+    if (-1.0..=i32::MAX as f64).contains(&v) && (v as i32) as f64 == v {
+        Ok(v as i32)
+    } else {
+        Err(invalid_id(path, index, v))
     }
-    Ok(v as i32)
+}
+
+#[cold]
+fn invalid_id(path: &Path, index: usize, v: f64) -> SceneError {
+    SceneError::malformed(
+        path,
+        format!("invalid mask id {v} at element {index} (expected -1 or an integer ≥ 0)"),
+    )
 }
 
 fn to_usize(path: &Path, v: u64) -> Result<usize, SceneError> {

@@ -221,3 +221,85 @@ fn scene_tiny_view() {
     assert!(k > 0 && v.masks_visible <= k);
     assert!(v.mask_ids.iter().all(|&i| i >= -1 && (i as i64) < k as i64));
 }
+
+/// A `.npy` file written byte by byte: version 1, `descr`, C order, `shape`, then `data`.
+fn raw_npy(path: &Path, descr: &str, shape: &[usize], data: &[u8]) {
+    let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
+    let mut dict = format!(
+        "{{'descr': '{descr}', 'fortran_order': False, 'shape': ({},), }}",
+        dims.join(", ")
+    );
+    while (10 + dict.len() + 1) % 64 != 0 {
+        dict.push(' ');
+    }
+    dict.push('\n');
+    let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
+    bytes.extend_from_slice(&(dict.len() as u16).to_le_bytes());
+    bytes.extend_from_slice(dict.as_bytes());
+    bytes.extend_from_slice(data);
+    std::fs::write(path, bytes).unwrap();
+}
+
+#[test]
+fn segmentation_reads_alike_in_either_byte_order_and_across_read_blocks() {
+    // 4 × 150 × 200 ids: 480 000 bytes as f32, several of the reader's 64 KiB blocks.
+    let (h, w) = (150usize, 200usize);
+    let plane = h * w;
+    let ids: Vec<i32> = (0..4 * plane)
+        .map(|i| {
+            let (l, p) = (i / plane, i % plane);
+            if p % 7 == 0 {
+                -1
+            } else {
+                (l * 10 + p % 10) as i32
+            }
+        })
+        .collect();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("v_s.npy");
+    let mut expected = None;
+    for (descr, bytes) in [
+        (
+            "<f4",
+            ids.iter()
+                .flat_map(|&v| (v as f32).to_le_bytes())
+                .collect::<Vec<u8>>(),
+        ),
+        (
+            ">f4",
+            ids.iter().flat_map(|&v| (v as f32).to_be_bytes()).collect(),
+        ),
+        (
+            "<f8",
+            ids.iter().flat_map(|&v| (v as f64).to_le_bytes()).collect(),
+        ),
+        (
+            ">i2",
+            ids.iter().flat_map(|&v| (v as i16).to_be_bytes()).collect(),
+        ),
+        (
+            "<i2",
+            ids.iter().flat_map(|&v| (v as i16).to_le_bytes()).collect(),
+        ),
+        (
+            "<i8",
+            ids.iter().flat_map(|&v| (v as i64).to_le_bytes()).collect(),
+        ),
+    ] {
+        raw_npy(&path, descr, &[4, h, w], &bytes);
+        let map = read_segmentation(&path, 2).unwrap();
+        assert_eq!(map.ids, ids[2 * plane..3 * plane], "{descr}");
+        let got = (map.start, map.end, map.level_max);
+        assert_eq!(*expected.get_or_insert(got), got, "{descr}");
+    }
+    assert_eq!(expected, Some((20, Some(30), [9, 19, 29, 39])));
+    // A bad id in the last block is still found, at its element.
+    let mut bad: Vec<u8> = ids.iter().flat_map(|&v| (v as f32).to_le_bytes()).collect();
+    let last = 4 * plane - 1;
+    bad[4 * last..].copy_from_slice(&2_147_483_648.0f32.to_le_bytes());
+    raw_npy(&path, "<f4", &[4, h, w], &bad);
+    err_contains(
+        read_segmentation(&path, 0).unwrap_err(),
+        &["v_s.npy", "2147483648", &format!("element {last}")],
+    );
+}

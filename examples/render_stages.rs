@@ -1,5 +1,5 @@
 //! Where one CPU view's time goes: culling and projection of the bound scene, then sorting and
-//! binning, then blending with fused injection, per view (medians over the views and runs), and
+//! binning, then blending with fused injection (and, beside it, the plain alpha blending), per view (medians over the views and runs), and
 //! the work counts behind them. With a fourth argument, only the blending of the first view,
 //! that many times (for profiling the blending loop under `perf record`).
 //!
@@ -13,7 +13,7 @@ use std::time::Instant;
 use lightsplat_core::distill::{DistillParams, Preset};
 use lightsplat_core::render::chunks::ChunkedScene;
 use lightsplat_core::render::contrib::contributions;
-use lightsplat_core::render::cpu::{reach, PreparedView, ViewScratch};
+use lightsplat_core::render::cpu::{alpha_image, reach, PreparedView, ViewScratch};
 use lightsplat_core::render::project::ViewTransform;
 
 fn median(v: &[f64]) -> f64 {
@@ -49,7 +49,7 @@ fn main() -> anyhow::Result<()> {
         );
         return Ok(());
     }
-    let (mut visible, mut prepare, mut blend) = (vec![], vec![], vec![]);
+    let (mut visible, mut prepare, mut blend, mut alpha) = (vec![], vec![], vec![], vec![]);
     let (mut splats, mut pairs, mut blends) = (0usize, 0usize, 0usize);
     let mut parts: Vec<Vec<_>> = (0..64).map(|_| Vec::new()).collect();
     for _ in 0..runs {
@@ -66,6 +66,9 @@ fn main() -> anyhow::Result<()> {
             let t = Instant::now();
             let c = contributions(&view, &v.mask_ids, threshold);
             blend.push(t.elapsed().as_secs_f64());
+            let t = Instant::now();
+            std::hint::black_box(alpha_image(&view));
+            alpha.push(t.elapsed().as_secs_f64());
             splats += view.splats.len();
             pairs += view.pair_count();
             blends += c.masks.iter().map(|m| m.gaussians.len()).sum::<usize>();
@@ -80,10 +83,11 @@ fn main() -> anyhow::Result<()> {
         first.camera.height
     );
     println!(
-        "per view (median): cull+project {:.4}s, prepare (cull+project+sort+bin) {:.4}s, blend+inject {:.4}s",
+        "per view (median): cull+project {:.4}s, prepare (cull+project+sort+bin) {:.4}s, blend+inject {:.4}s, plain alpha blend {:.4}s",
         median(&visible),
         median(&prepare),
-        median(&blend)
+        median(&blend),
+        median(&alpha)
     );
     println!(
         "per view (mean): {} visible splats, {} (tile, splat) pairs, {} (mask, Gaussian) pairs",

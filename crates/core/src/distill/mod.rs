@@ -155,11 +155,8 @@ pub fn distill(
         injection = injection.keeping_influences();
     }
     progress.stage(Stage::Inject);
-    let bind_started = Instant::now();
-    let bound = backend.bind(gaussians).map_err(DistillError::Bind)?;
-    timings.render_inject += bind_started.elapsed().as_secs_f64();
-
-    // Loading the next view's npy files overlaps with rasterizing the current one.
+    // Loading the next view's npy files overlaps with rasterizing the current one, and the
+    // first views' with binding the scene.
     let total_views = source.views.len();
     std::thread::scope(|scope| -> Result<(), DistillError> {
         // Views are rendered as many at a time as the bound scene asks for views of their
@@ -175,6 +172,10 @@ pub fn distill(
                 }
             }
         });
+        let bind_started = Instant::now();
+        // On an error the receiver is dropped, which ends the loading thread.
+        let bound = backend.bind(gaussians).map_err(DistillError::Bind)?;
+        timings.render_inject += bind_started.elapsed().as_secs_f64();
         let mut done = 0;
         while done < total_views {
             if progress.canceled() {

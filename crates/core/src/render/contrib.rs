@@ -29,6 +29,54 @@ impl ViewContributions {
     pub fn from_pairs(mut pairs: Vec<(u64, f32)>) -> Self {
         // Stable: equal keys keep tile order, so influence sums are deterministic.
         pairs.par_sort_by_key(|p| p.0);
+        Self::from_sorted_pairs(pairs)
+    }
+
+    /// [`ViewContributions::from_pairs`] of the concatenation of `runs`, for pairs that come in
+    /// few masks: a stable counting sort by mask, then each mask's pairs sorted by Gaussian
+    /// (stable too, and quick on the presorted runs of each tile). Equal keys keep their order
+    /// in the runs, as the one stable sort keeps it, so the sums are the same bits.
+    pub fn from_pair_runs(runs: Vec<Vec<(u64, f32)>>) -> Self {
+        let masks = runs
+            .iter()
+            .flatten()
+            .map(|p| (p.0 >> 32) as usize + 1)
+            .max()
+            .unwrap_or(0);
+        let total: usize = runs.iter().map(Vec::len).sum();
+        // Hundreds of masks at most in a view; past a table per pair, the general sort.
+        if masks > total.max(1 << 16) {
+            return Self::from_pairs(runs.concat());
+        }
+        let mut start = vec![0usize; masks + 1];
+        for p in runs.iter().flatten() {
+            start[(p.0 >> 32) as usize + 1] += 1;
+        }
+        for m in 0..masks {
+            start[m + 1] += start[m];
+        }
+        let mut sorted = vec![(0u64, 0.0f32); total];
+        let mut cursor = start.clone();
+        for p in runs.into_iter().flatten() {
+            let c = &mut cursor[(p.0 >> 32) as usize];
+            sorted[*c] = p;
+            *c += 1;
+        }
+        let mut buckets = Vec::with_capacity(masks);
+        let mut rest = &mut sorted[..];
+        for m in 0..masks {
+            let (bucket, tail) = std::mem::take(&mut rest).split_at_mut(start[m + 1] - start[m]);
+            buckets.push(bucket);
+            rest = tail;
+        }
+        buckets
+            .into_par_iter()
+            .for_each(|bucket| bucket.sort_by_key(|p| p.0));
+        Self::from_sorted_pairs(sorted)
+    }
+
+    /// The per-mask sets from pairs sorted by key, equal keys in the order their weights add.
+    fn from_sorted_pairs(pairs: Vec<(u64, f32)>) -> Self {
         let mut masks: Vec<MaskContributions> = Vec::new();
         let mut last_key = u64::MAX;
         for (key, w) in pairs {
@@ -149,6 +197,48 @@ pub fn contributions(
         pairs.sort_unstable_by_key(|p| p.0);
         pairs
     });
-    let pairs: Vec<(u64, f32)> = per_tile.concat();
-    ViewContributions::from_pairs(pairs)
+    ViewContributions::from_pair_runs(per_tile)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn pair_runs_give_the_sets_and_sums_of_one_stable_sort_bit_for_bit() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for case in 0..50 {
+            // Tile runs, each sorted by key and unique within itself, keys shared across runs.
+            let masks = [1u64, 3, 40, 300][case % 4];
+            let runs: Vec<Vec<(u64, f32)>> = (0..rng.random_range(0..60))
+                .map(|_| {
+                    let mut run: Vec<(u64, f32)> = (0..rng.random_range(0..80))
+                        .map(|_| {
+                            let key = rng.random_range(0..masks) << 32 | rng.random_range(0..500);
+                            (key, rng.random_range(0.04f32..3.0))
+                        })
+                        .collect();
+                    run.sort_by_key(|p| p.0);
+                    run.dedup_by_key(|p| p.0);
+                    run
+                })
+                .collect();
+            let want = ViewContributions::from_pairs(runs.concat());
+            let got = ViewContributions::from_pair_runs(runs);
+            assert_eq!(want.masks.len(), got.masks.len(), "case {case}");
+            for (w, g) in want.masks.iter().zip(&got.masks) {
+                assert_eq!(
+                    (w.mask, &w.gaussians),
+                    (g.mask, &g.gaussians),
+                    "case {case}"
+                );
+                let bits = |m: &MaskContributions| {
+                    m.influence.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+                };
+                assert_eq!(bits(w), bits(g), "case {case}");
+            }
+        }
+    }
 }

@@ -257,7 +257,9 @@ fn blend_entries(
         // entry's splat now, or each one stalls on its cache miss.
         if let Some(ahead) = entries.get(i + PREFETCH_AHEAD) {
             if let Some(splat) = prepared.splats.get(*ahead as usize) {
-                prefetch(splat);
+                // Its kernel may straddle two cache lines.
+                prefetch(&splat.kernel.mean);
+                prefetch(&splat.kernel.index);
             }
         }
         let s: &Kernel = &prepared.splats[k as usize].kernel;

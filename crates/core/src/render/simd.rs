@@ -518,7 +518,7 @@ mod tests {
     }
 
     #[test]
-    #[ignore = "exhaustive, ~40 s in release: cargo test --release -p lightsplat-core -- --ignored vector_exp_equals"]
+    #[ignore = "exhaustive, ~6 s in release: cargo test --release -p lightsplat-core -- --ignored vector_exp_equals"]
     fn vector_exp_equals_the_c_library_on_every_float_of_the_rasterizer_range() {
         let Some(rows) = Rows::supported() else {
             eprintln!("skipped: this CPU has no AVX2/FMA, the vector rows are never used");

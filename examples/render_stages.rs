@@ -13,7 +13,7 @@ use std::time::Instant;
 use lightsplat_core::distill::{DistillParams, Preset};
 use lightsplat_core::render::chunks::ChunkedScene;
 use lightsplat_core::render::contrib::contributions;
-use lightsplat_core::render::cpu::{alpha_image, reach, PreparedView, ViewScratch};
+use lightsplat_core::render::cpu::{alpha_image, PreparedView, ViewScratch};
 use lightsplat_core::render::project::ViewTransform;
 
 fn median(v: &[f64]) -> f64 {
@@ -58,7 +58,7 @@ fn main() -> anyhow::Result<()> {
             // Culling and projection alone; `prepare_from_scene` repeats them before sorting and
             // binning, whose time is the difference of the two.
             let t = Instant::now();
-            chunked.visible_into(&transform, None, |s| reach(s, &transform.grid), &mut parts);
+            chunked.visible_into(&transform, None, &mut parts);
             visible.push(t.elapsed().as_secs_f64());
             let t = Instant::now();
             view.prepare_from_scene(&chunked, &v.camera, None, &mut scratch);

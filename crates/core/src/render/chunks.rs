@@ -10,9 +10,10 @@
 
 use rayon::prelude::*;
 
+use super::cpu::PixelRect;
+use super::lanes::{self, LANES};
 use super::project::{
-    power_cutoff, project_prefiltered, radius_factor, GaussianRef, Splat, ViewTransform, DILATION,
-    NEAR_PLANE,
+    power_cutoff, radius_factor, GaussianRef, Splat, ViewTransform, DILATION, NEAR_PLANE,
 };
 use crate::scene::Gaussians;
 
@@ -159,53 +160,109 @@ impl ChunkedScene {
     }
 
     /// Every splat [`project`](super::project::project) keeps in this view among the Gaussians
-    /// `keep` accepts (all when `None`), each with `extra(&splat)`, into `parts` (each cleared,
-    /// its capacity kept): the chunks are split into as many runs as there are parts, each run's
-    /// splats in its part in chunk order (not index order), in parallel.
-    pub fn visible_into<T: Send>(
+    /// `keep` accepts (all when `None`), each with its [`reach`](super::cpu::reach), into
+    /// `parts` (each cleared, its capacity kept): the chunks are split into as many runs as
+    /// there are parts, each run's splats in its part in chunk order (not index order), in
+    /// parallel. The projection runs four Gaussians at a time ([`super::lanes`]), compiled for
+    /// AVX2 where the CPU has it and `LIGHTSPLAT_CPU_SIMD=0` does not forbid it.
+    pub fn visible_into(
         &self,
         view: &ViewTransform,
         keep: Option<&(dyn Fn(usize) -> bool + Sync)>,
-        extra: impl Fn(&Splat) -> T + Sync,
-        parts: &mut [Vec<(Splat, T)>],
+        parts: &mut [Vec<(Splat, PixelRect)>],
     ) {
-        let planes = Planes::new(view);
-        let bound = Bound::new(view);
+        let cull = ViewCull {
+            view,
+            planes: Planes::new(view),
+            bound: Bound::new(view),
+            keep,
+        };
         let per_part = self.chunks.len().div_ceil(parts.len().max(1)).max(1);
+        #[cfg(target_arch = "x86_64")]
+        let wide = super::simd::WideLanes::detect();
         parts.par_iter_mut().enumerate().for_each(|(part, out)| {
             out.clear();
             let first = (part * per_part).min(self.chunks.len());
             let last = ((part + 1) * per_part).min(self.chunks.len());
-            // Room for every member (untouched pages cost nothing; no growth by copying).
-            out.reserve((last - first) * CHUNK);
-            for (k, chunk) in self.chunks[first..last].iter().enumerate() {
-                if planes.culls(chunk) {
+            #[cfg(target_arch = "x86_64")]
+            if let Some(wide) = wide {
+                wide.visible_part(self, &cull, first..last, out);
+                return;
+            }
+            self.visible_part(&cull, first..last, out);
+        });
+    }
+
+    /// [`ChunkedScene::visible_into`] for the chunks `chunks`, into `out`.
+    #[inline(always)]
+    pub(super) fn visible_part(
+        &self,
+        cull: &ViewCull<'_>,
+        chunks: std::ops::Range<usize>,
+        out: &mut Vec<(Splat, PixelRect)>,
+    ) {
+        // Room for every member (untouched pages cost nothing; no growth by copying).
+        out.reserve(chunks.len() * CHUNK);
+        let mut pending = [0usize; LANES];
+        let mut waiting = 0;
+        for k in chunks {
+            let chunk = &self.chunks[k];
+            if cull.planes.culls(chunk) {
+                continue;
+            }
+            let begin = k * CHUNK;
+            let end = (begin + CHUNK).min(self.gaussians.len());
+            // Members whose centre is not finite are left to the projection's own tests.
+            let mut candidates = if chunk.radius.is_finite() {
+                cull.bound
+                    .may_reach(&self.gaussians[begin..end], &self.rho[begin..end])
+            } else {
+                u64::MAX >> (64 - (end - begin))
+            };
+            while candidates != 0 {
+                let slot = begin + candidates.trailing_zeros() as usize;
+                candidates &= candidates - 1;
+                if cull
+                    .keep
+                    .is_some_and(|keep| !keep(self.index[slot] as usize))
+                {
                     continue;
                 }
-                let begin = (first + k) * CHUNK;
-                let end = (begin + CHUNK).min(self.gaussians.len());
-                // Members whose centre is not finite are left to the projection's own tests.
-                let mut candidates = if chunk.radius.is_finite() {
-                    bound.may_reach(&self.gaussians[begin..end], &self.rho[begin..end])
-                } else {
-                    u64::MAX >> (64 - (end - begin))
-                };
-                while candidates != 0 {
-                    let slot = begin + candidates.trailing_zeros() as usize;
-                    candidates &= candidates - 1;
-                    let i = self.index[slot];
-                    if keep.is_some_and(|keep| !keep(i as usize)) {
-                        continue;
-                    }
-                    let projected =
-                        project_prefiltered(self.gaussians[slot], i, view, self.cutoff[slot]);
-                    if let Some(s) = projected.filter(|s| s.tile_count() > 0) {
-                        let e = extra(&s);
-                        out.push((s, e));
-                    }
+                pending[waiting] = slot;
+                waiting += 1;
+                if waiting == LANES {
+                    self.project_lanes(&pending, LANES, cull.view, out);
+                    waiting = 0;
                 }
             }
-        });
+        }
+        if waiting > 0 {
+            // The idle lanes repeat a waiting Gaussian; their splats are not kept.
+            for k in waiting..LANES {
+                pending[k] = pending[0];
+            }
+            self.project_lanes(&pending, waiting, cull.view, out);
+        }
+    }
+
+    /// Projects the Gaussians in `slots` and keeps the splats of the first `live`.
+    #[inline(always)]
+    fn project_lanes(
+        &self,
+        slots: &[usize; LANES],
+        live: usize,
+        view: &ViewTransform,
+        out: &mut Vec<(Splat, PixelRect)>,
+    ) {
+        let mut projected = [None; LANES];
+        lanes::project_and_reach(
+            &slots.map(|s| self.gaussians[s]),
+            slots.map(|s| self.index[s]),
+            slots.map(|s| self.cutoff[s]),
+            view,
+            &mut projected,
+        );
+        out.extend(projected[..live].iter().flatten().copied());
     }
 
     /// How many chunks this view culls, of how many (for benchmarks and tests).
@@ -286,6 +343,14 @@ impl Linear {
         let terms = self.abs_sum * size + self.b.abs() + radius * self.norm;
         at + radius * self.norm + 1e-9 * terms
     }
+}
+
+/// What a view culls by: its chunk tests, its per-Gaussian bound and the caller's filter.
+pub(super) struct ViewCull<'a> {
+    view: &'a ViewTransform,
+    planes: Planes,
+    bound: Bound,
+    keep: Option<&'a (dyn Fn(usize) -> bool + Sync)>,
 }
 
 /// The view's culling tests for a chunk.

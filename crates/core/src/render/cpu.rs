@@ -127,7 +127,7 @@ impl PreparedView {
         let view = ViewTransform::new(camera);
         let grid = view.grid;
         scratch.parts.resize_with(PARTS, Vec::new);
-        scene.visible_into(&view, keep, |s| reach(s, &grid), &mut scratch.parts);
+        scene.visible_into(&view, keep, &mut scratch.parts);
         self.sort_and_bin(grid, scratch);
     }
 

@@ -4,6 +4,7 @@
 pub mod chunks;
 pub mod contrib;
 pub mod cpu;
+mod lanes;
 pub mod project;
 pub mod sh;
 #[cfg(target_arch = "x86_64")]

@@ -15,7 +15,7 @@
 //! port with `f32::exp` on a sample of that range once per process, and uses the vector rows
 //! only where every one agrees.
 //!
-//! This is the crate's one module with `unsafe`: the call into `#[target_feature]` code after
+//! This is the crate's one module with `unsafe`: the calls into `#[target_feature]` code after
 //! the CPU was checked, unaligned loads and stores of eight f32 from references to `[f32; 8]`,
 //! and one gather from a 32-entry table with indices masked to 0..32.
 #![allow(unsafe_code)]
@@ -23,8 +23,9 @@
 use std::arch::x86_64::*;
 use std::sync::OnceLock;
 
-use super::cpu::{PreparedView, TileLive, W};
-use super::project::{Kernel, ALPHA_MAX, ALPHA_MIN, T_MIN};
+use super::chunks::{ChunkedScene, ViewCull};
+use super::cpu::{PixelRect, PreparedView, TileLive, W};
+use super::project::{Kernel, Splat, ALPHA_MAX, ALPHA_MIN, T_MIN};
 
 /// glibc's `__exp2f_data.tab`: `tab[i]` is the bits of 2^(i/32) less `i << 47`, so that adding
 /// the whole rounded `k << 47` gives the bits of 2^(k/32).
@@ -143,6 +144,48 @@ impl Rows {
         // SAFETY: a `Rows` exists only where the CPU has AVX2 and FMA.
         unsafe { blend_entries(prepared, entries, rects, xs, y0, state, on_blend) }
     }
+}
+
+/// Proof that this CPU has AVX2: the projection lanes ([`super::lanes`]) then run compiled
+/// for it, four f64 a vector. Plain IEEE arithmetic either way, so the splats are the same;
+/// `LIGHTSPLAT_CPU_SIMD=0` keeps the baseline code too.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct WideLanes(());
+
+impl WideLanes {
+    #[inline]
+    pub(super) fn detect() -> Option<WideLanes> {
+        static USABLE: OnceLock<bool> = OnceLock::new();
+        USABLE
+            .get_or_init(|| {
+                std::env::var_os("LIGHTSPLAT_CPU_SIMD").is_none_or(|v| v != "0")
+                    && is_x86_feature_detected!("avx2")
+            })
+            .then_some(WideLanes(()))
+    }
+
+    /// [`ChunkedScene::visible_part`], compiled for AVX2.
+    #[inline]
+    pub(super) fn visible_part(
+        self,
+        scene: &ChunkedScene,
+        cull: &ViewCull<'_>,
+        chunks: std::ops::Range<usize>,
+        out: &mut Vec<(Splat, PixelRect)>,
+    ) {
+        // SAFETY: a `WideLanes` exists only where the CPU has AVX2.
+        unsafe { visible_part_avx2(scene, cull, chunks, out) }
+    }
+}
+
+#[target_feature(enable = "avx2")]
+fn visible_part_avx2(
+    scene: &ChunkedScene,
+    cull: &ViewCull<'_>,
+    chunks: std::ops::Range<usize>,
+    out: &mut Vec<(Splat, PixelRect)>,
+) {
+    scene.visible_part(cull, chunks, out);
 }
 
 #[target_feature(enable = "avx2,fma")]

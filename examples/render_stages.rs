@@ -69,7 +69,7 @@ fn main() -> anyhow::Result<()> {
             let t = Instant::now();
             std::hint::black_box(alpha_image(&view));
             alpha.push(t.elapsed().as_secs_f64());
-            splats += view.splats.len();
+            splats += view.kernels.len();
             pairs += view.pair_count();
             blends += c.masks.iter().map(|m| m.gaussians.len()).sum::<usize>();
         }

@@ -39,7 +39,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let t = Instant::now();
         p.prepare_from_scene(&scene, cam, None, &mut scratch);
         let t_chunked = ms(t);
-        let same = per_gaussian.splats == p.splats
+        let same = per_gaussian.kernels == p.kernels
             && per_gaussian.tile_offsets == p.tile_offsets
             && per_gaussian.tile_entries == p.tile_entries
             && per_gaussian.entry_rects == p.entry_rects;
@@ -53,7 +53,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         println!(
             "{}: {} visible, {} pairs, {culled}/{chunks} chunks culled; prepare {t_per_gaussian:.1} ms per Gaussian, {t_chunked:.1} ms chunked (same: {same}); alpha {t_alpha:.1} ms; injection {t_contrib:.1} ms ({} masks)",
             cam.name,
-            p.splats.len(),
+            p.kernels.len(),
             p.pair_count(),
             c.masks.len()
         );

@@ -43,20 +43,17 @@ pub struct ChunkBuffers {
 
 fn kernels_of(prepared: &PreparedView) -> Vec<Kernel> {
     prepared
-        .splats
+        .kernels
         .iter()
-        .map(|s| {
-            let k = s.kernel;
-            Kernel {
-                mx: k.mean[0],
-                my: k.mean[1],
-                ca: k.conic[0],
-                cb: k.conic[1],
-                cc: k.conic[2],
-                opacity: k.opacity,
-                cutoff: k.power_cutoff,
-                index: k.index,
-            }
+        .map(|&k| Kernel {
+            mx: k.mean[0],
+            my: k.mean[1],
+            ca: k.conic[0],
+            cb: k.conic[1],
+            cc: k.conic[2],
+            opacity: k.opacity,
+            cutoff: k.power_cutoff,
+            index: k.index,
         })
         .collect()
 }
@@ -125,7 +122,7 @@ fn chunk_buffers(
 /// Uploads a host-prepared view, in tile-range chunks that fit the bindings.
 pub fn upload(ctx: &GpuContext, prepared: &PreparedView) -> ViewBuffers {
     let all = kernels_of(prepared);
-    let fit = prepared.splats.len() as u64 * KERNEL_BYTES <= ctx.max_binding();
+    let fit = prepared.kernels.len() as u64 * KERNEL_BYTES <= ctx.max_binding();
     let shared = fit.then(|| ctx.storage("kernels", bytemuck::cast_slice(&all)));
     let offsets = ctx.storage("tile offsets", bytemuck::cast_slice(&prepared.tile_offsets));
     let chunks = chunks(ctx, prepared, fit)

@@ -10,10 +10,10 @@
 
 use rayon::prelude::*;
 
-use super::cpu::PixelRect;
+use super::cpu::VisibleSplat;
 use super::lanes::{self, LANES};
 use super::project::{
-    power_cutoff, radius_factor, GaussianRef, Splat, ViewTransform, DILATION, NEAR_PLANE,
+    power_cutoff, radius_factor, GaussianRef, ViewTransform, DILATION, NEAR_PLANE,
 };
 use crate::scene::Gaussians;
 
@@ -169,7 +169,7 @@ impl ChunkedScene {
         &self,
         view: &ViewTransform,
         keep: Option<&(dyn Fn(usize) -> bool + Sync)>,
-        parts: &mut [Vec<(Splat, PixelRect)>],
+        parts: &mut [Vec<VisibleSplat>],
     ) {
         let cull = ViewCull {
             view,
@@ -199,7 +199,7 @@ impl ChunkedScene {
         &self,
         cull: &ViewCull<'_>,
         chunks: std::ops::Range<usize>,
-        out: &mut Vec<(Splat, PixelRect)>,
+        out: &mut Vec<VisibleSplat>,
     ) {
         // Room for every member (untouched pages cost nothing; no growth by copying).
         out.reserve(chunks.len() * CHUNK);
@@ -252,7 +252,7 @@ impl ChunkedScene {
         slots: &[usize; LANES],
         live: usize,
         view: &ViewTransform,
-        out: &mut Vec<(Splat, PixelRect)>,
+        out: &mut Vec<VisibleSplat>,
     ) {
         let mut projected = [None; LANES];
         lanes::project_and_reach(
@@ -262,7 +262,12 @@ impl ChunkedScene {
             view,
             &mut projected,
         );
-        out.extend(projected[..live].iter().flatten().copied());
+        out.extend(
+            projected[..live]
+                .iter()
+                .flatten()
+                .map(|(s, reach)| VisibleSplat::new(s, *reach)),
+        );
     }
 
     /// How many chunks this view culls, of how many (for benchmarks and tests).
@@ -526,7 +531,7 @@ mod tests {
                 let want = PreparedView::new(&g, &cam, None);
                 let got = PreparedView::from_scene(&chunked, &cam, None);
                 let same = |a: &PreparedView, b: &PreparedView| {
-                    a.splats == b.splats
+                    a.kernels == b.kernels
                         && a.tile_offsets == b.tile_offsets
                         && a.tile_entries == b.tile_entries
                         && a.entry_rects == b.entry_rects
@@ -564,7 +569,7 @@ mod tests {
         let chunked = ChunkedScene::new(&g);
         let want = PreparedView::new(&g, &cam, None);
         let got = PreparedView::from_scene(&chunked, &cam, None);
-        assert!(want.splats.len() > 100, "{} splats", want.splats.len());
-        assert!(want.splats == got.splats);
+        assert!(want.kernels.len() > 100, "{} splats", want.kernels.len());
+        assert!(want.kernels == got.kernels);
     }
 }

@@ -8,14 +8,15 @@ use super::chunks::ChunkedScene;
 use super::project::{project, Kernel, Splat, TileGrid, ViewTransform, TILE, T_MIN};
 use crate::scene::{Camera, Gaussians};
 
-/// A view ready to rasterize: the visible splats sorted front to back and their tile lists.
+/// A view ready to rasterize: the kernels of the visible splats sorted front to back and their
+/// tile lists.
 pub struct PreparedView {
     pub grid: TileGrid,
-    /// Visible splats, sorted by (depth, Gaussian index).
-    pub splats: Vec<Splat>,
+    /// Kernels of the visible splats, sorted by (depth, Gaussian index).
+    pub kernels: Vec<Kernel>,
     /// `tile_offsets[t]..tile_offsets[t+1]` indexes `tile_entries` for tile t.
     pub tile_offsets: Vec<u32>,
-    /// Indices into `splats`, each tile's run in front-to-back order.
+    /// Indices into `kernels`, each tile's run in front-to-back order.
     pub tile_entries: Vec<u32>,
     /// Per entry of `tile_entries`: the pixels of the tile the splat can blend at (its
     /// [`reach`] in tile-local coordinates, half-open: x0, y0, x1, y1).
@@ -31,19 +32,50 @@ pub struct PixelRect {
     pub y1: u32,
 }
 
+impl PixelRect {
+    pub const EMPTY: PixelRect = PixelRect {
+        x0: 0,
+        y0: 0,
+        x1: 0,
+        y1: 0,
+    };
+}
+
+/// What sorting and binning need of a visible splat (a [`Splat`] with a tile, which
+/// [`reach`] has refined into pixels): 52 bytes where the splat and its reach were 72.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VisibleSplat {
+    pub kernel: Kernel,
+    /// View-space z (the sort key).
+    pub depth: f32,
+    pub reach: PixelRect,
+}
+
+impl VisibleSplat {
+    #[inline(always)]
+    pub fn new(splat: &Splat, reach: PixelRect) -> Self {
+        VisibleSplat {
+            kernel: splat.kernel,
+            depth: splat.depth,
+            reach,
+        }
+    }
+}
+
 /// Parts a view's visible splats are gathered in, in parallel (a multiple of any thread count
 /// worth having, so that the threads share the work evenly).
 const PARTS: usize = 64;
 
-/// Buffers that preparing a view reuses from one view to the next: per part, the visible splats
-/// with their reach; the depth keys and the radix sort's second buffer; the reach in depth
-/// order. Reusing them spares each view its page faults.
+/// Buffers that preparing a view reuses from one view to the next: per part, the visible
+/// splats; the depth keys and the radix sort's second buffer; the reach in depth order; per
+/// run of the gather, its tiles' entry counts. Reusing them spares each view its page faults.
 #[derive(Default)]
 pub struct ViewScratch {
-    parts: Vec<Vec<(Splat, PixelRect)>>,
+    parts: Vec<Vec<VisibleSplat>>,
     keys: Vec<u64>,
     keys_tmp: Vec<u64>,
     sorted_reach: Vec<PixelRect>,
+    run_counts: Vec<Vec<u32>>,
 }
 
 impl PreparedView {
@@ -52,7 +84,7 @@ impl PreparedView {
     pub fn empty() -> Self {
         PreparedView {
             grid: TileGrid::new(0, 0),
-            splats: Vec::new(),
+            kernels: Vec::new(),
             tile_offsets: vec![0],
             tile_entries: Vec::new(),
             entry_rects: Vec::new(),
@@ -97,7 +129,7 @@ impl PreparedView {
                         continue;
                     }
                     if let Some(s) = project(gaussians, i, &view).filter(|s| s.tile_count() > 0) {
-                        out.push((s, reach(&s, &view.grid)));
+                        out.push(VisibleSplat::new(&s, reach(&s, &view.grid)));
                     }
                 }
             });
@@ -139,6 +171,7 @@ impl PreparedView {
             keys,
             keys_tmp,
             sorted_reach,
+            run_counts,
         } = scratch;
         // A key's low half locates its splat: part (6 bits) and place in the part (26 bits).
         // Parts that large only come with scenes near 2³² Gaussians: then the splats are
@@ -157,14 +190,14 @@ impl PreparedView {
         };
         let parts = &*parts;
         let place_mask = (1u64 << shift) - 1;
-        let at = |k: u64| -> &(Splat, PixelRect) {
+        let at = |k: u64| -> &VisibleSplat {
             let low = k & 0xffff_ffff;
             &parts[(low >> shift) as usize][(low & place_mask) as usize]
         };
         keys.clear();
         for (p, part) in parts.iter().enumerate() {
-            keys.extend(part.iter().enumerate().map(|(j, (s, _))| {
-                (u64::from(s.depth.to_bits()) << 32) | ((p as u64) << shift) | j as u64
+            keys.extend(part.iter().enumerate().map(|(j, v)| {
+                (u64::from(v.depth.to_bits()) << 32) | ((p as u64) << shift) | j as u64
             }));
         }
         depth_sort(keys, keys_tmp);
@@ -177,60 +210,83 @@ impl PreparedView {
                 end += 1;
             }
             if end - start > 1 {
-                keys[start..end].sort_unstable_by_key(|&k| at(k).0.index());
+                keys[start..end].sort_unstable_by_key(|&k| at(k).kernel.index);
             }
             start = end;
         }
         self.grid = grid;
-        // One gather for both: each key's (splat, reach) is one random read, not two.
-        keys.par_iter()
-            .with_min_len(4096)
-            .map(|&k| *at(k))
-            .unzip_into_vecs(&mut self.splats, sorted_reach);
-        self.bin(grid, sorted_reach);
-    }
-
-    /// Bins the sorted splats, of reach `reach[k]`, into tiles: in parallel over bands of tile
-    /// rows (each band's entries are one run of the entry list), each band walking the splats in
-    /// depth order.
-    fn bin(&mut self, grid: TileGrid, reach: &[PixelRect]) {
-        // Binned by reach, not by the 3σ tile rectangle: a tile the reach misses would only
-        // ever reject the splat. Each entry carries the reach clipped to its tile, so the
-        // blending loop reads it in sequence instead of looking it up per splat.
-        let rows = |r: &PixelRect| r.y0 / TILE..r.y1.div_ceil(TILE);
-        let cols = |r: &PixelRect| r.x0 / TILE..r.x1.div_ceil(TILE);
-        let empty = |r: &PixelRect| r.x0 >= r.x1 || r.y0 >= r.y1;
-        let bands = rayon::current_num_threads().clamp(1, grid.tiles_y.max(1) as usize);
-        let band_rows = grid.tiles_y.div_ceil(bands as u32).max(1);
+        // One gather for both (each key's splat is one random read, not two), in as many runs
+        // as threads, each run counting the entries its splats give each tile on the way.
+        let n = keys.len();
+        self.kernels.clear();
+        self.kernels.resize(n, Kernel::EMPTY);
+        sorted_reach.clear();
+        sorted_reach.resize(n, PixelRect::EMPTY);
+        let runs = rayon::current_num_threads().clamp(1, n.div_ceil(4096).max(1));
+        let per_run = n.div_ceil(runs).max(1);
+        let tiles = grid.tile_count();
+        run_counts.resize_with(runs, Vec::new);
+        for counts in run_counts.iter_mut() {
+            counts.clear();
+            counts.resize(tiles, 0);
+        }
         let tiles_x = grid.tiles_x as usize;
-        // Counts per tile, each band counting its own rows.
-        let counts = &mut self.tile_offsets;
-        counts.clear();
-        counts.resize(grid.tile_count() + 1, 0);
-        counts[1..]
-            .par_chunks_mut((band_rows as usize * tiles_x).max(1))
-            .enumerate()
-            .for_each(|(band, counts)| {
-                let first_row = band as u32 * band_rows;
-                let last_row = first_row + band_rows;
-                for r in reach {
-                    if empty(r) {
-                        continue;
+        self.kernels
+            .par_chunks_mut(per_run)
+            .zip(sorted_reach.par_chunks_mut(per_run))
+            .zip(keys.par_chunks(per_run))
+            .zip(run_counts.par_iter_mut())
+            .for_each(|(((kernels, reach), keys), counts)| {
+                for (i, ((kernel, r), &k)) in kernels
+                    .iter_mut()
+                    .zip(reach.iter_mut())
+                    .zip(keys)
+                    .enumerate()
+                {
+                    // The keys are in depth order, their splats anywhere: ask for a later
+                    // one's now, or each read stalls on its cache miss.
+                    if let Some(&ahead) = keys.get(i + GATHER_AHEAD) {
+                        let v = at(ahead);
+                        prefetch(&v.kernel.mean);
+                        prefetch(&v.reach.y1);
                     }
-                    let ys = rows(r);
-                    for ty in ys.start.max(first_row)..ys.end.min(last_row) {
-                        let row = (ty - first_row) as usize * tiles_x;
-                        let xs = cols(r);
+                    let v = at(k);
+                    *kernel = v.kernel;
+                    *r = v.reach;
+                    for ty in tile_rows(&v.reach) {
+                        let row = ty as usize * tiles_x;
+                        let xs = tile_cols(&v.reach);
                         for c in &mut counts[row + xs.start as usize..row + xs.end as usize] {
                             *c += 1;
                         }
                     }
                 }
             });
-        for t in 1..counts.len() {
-            counts[t] += counts[t - 1];
+        let offsets = &mut self.tile_offsets;
+        offsets.clear();
+        offsets.resize(tiles + 1, 0);
+        let mut total = 0u32;
+        for t in 0..tiles {
+            offsets[t] = total;
+            for counts in &run_counts[..runs] {
+                total += counts[t];
+            }
         }
-        let total = counts.last().copied().unwrap_or(0) as usize;
+        offsets[tiles] = total;
+        self.bin(grid, sorted_reach);
+    }
+
+    /// Fills the tile lists, whose offsets are set, from the sorted splats' reach `reach[k]`:
+    /// in parallel over bands of tile rows (each band's entries are one run of the entry
+    /// list), each band walking the splats in depth order.
+    fn bin(&mut self, grid: TileGrid, reach: &[PixelRect]) {
+        // Binned by reach, not by the 3σ tile rectangle: a tile the reach misses would only
+        // ever reject the splat. Each entry carries the reach clipped to its tile, so the
+        // blending loop reads it in sequence instead of looking it up per splat.
+        let bands = rayon::current_num_threads().clamp(1, grid.tiles_y.max(1) as usize);
+        let band_rows = grid.tiles_y.div_ceil(bands as u32).max(1);
+        let tiles_x = grid.tiles_x as usize;
+        let total = self.tile_offsets.last().copied().unwrap_or(0) as usize;
         self.tile_entries.clear();
         self.tile_entries.resize(total, 0);
         self.entry_rects.clear();
@@ -263,10 +319,7 @@ impl PreparedView {
                     .map(|&o| o - base)
                     .collect();
                 for (k, r) in reach.iter().enumerate() {
-                    if empty(r) {
-                        continue;
-                    }
-                    let ys = rows(r);
+                    let ys = tile_rows(r);
                     let (y_from, y_to) = (ys.start.max(first_row), ys.end.min(last_row));
                     if y_from >= y_to {
                         continue;
@@ -274,7 +327,7 @@ impl PreparedView {
                     for ty in y_from..y_to {
                         let (ty0, ty1) = (ty * TILE, ty * TILE + TILE);
                         let local_y = [r.y0.max(ty0) - ty0, r.y1.min(ty1) - ty0];
-                        for tx in cols(r) {
+                        for tx in tile_cols(r) {
                             let (tx0, tx1) = (tx * TILE, tx * TILE + TILE);
                             let t = (ty - first_row) as usize * tiles_x + tx as usize;
                             let c = cursor[t] as usize;
@@ -297,6 +350,33 @@ impl PreparedView {
     pub fn pair_count(&self) -> usize {
         self.tile_entries.len()
     }
+}
+
+/// How many keys ahead the gather asks for its splat.
+const GATHER_AHEAD: usize = 12;
+
+/// Asks for the cache line of `value` (a hint that cannot fault; nothing off x86-64).
+#[inline(always)]
+fn prefetch<T>(value: &T) {
+    #[cfg(target_arch = "x86_64")]
+    super::simd::prefetch_hint(value);
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = value;
+}
+
+/// The tile rows a reach covers (none where it is empty).
+#[inline(always)]
+fn tile_rows(r: &PixelRect) -> std::ops::Range<u32> {
+    if r.x0 >= r.x1 || r.y0 >= r.y1 {
+        return 0..0;
+    }
+    r.y0 / TILE..r.y1.div_ceil(TILE)
+}
+
+/// The tile columns a non-empty reach covers.
+#[inline(always)]
+fn tile_cols(r: &PixelRect) -> std::ops::Range<u32> {
+    r.x0 / TILE..r.x1.div_ceil(TILE)
 }
 
 /// Sorts `keys` (depth bits above, anything below) by their upper 32 bits, stably: an LSD radix
@@ -607,7 +687,7 @@ pub(super) fn blend_entries_scalar(
     on_blend: &mut impl FnMut(usize, u32, f32, f32),
 ) {
     for (&k, rect) in entries.iter().zip(rects) {
-        let s = &prepared.splats[k as usize].kernel;
+        let s = &prepared.kernels[k as usize];
         // Every pixel of the tile is done: no later splat can blend.
         if state.live_count == 0 {
             break;
@@ -905,10 +985,7 @@ mod tests {
             let (tx, ty) = (t as u32 % grid.tiles_x, t as u32 / grid.tiles_x);
             let list = &prepared.tile_entries
                 [prepared.tile_offsets[t] as usize..prepared.tile_offsets[t + 1] as usize];
-            let local: Vec<Kernel> = list
-                .iter()
-                .map(|&k| prepared.splats[k as usize].kernel)
-                .collect();
+            let local: Vec<Kernel> = list.iter().map(|&k| prepared.kernels[k as usize]).collect();
             for py in ty * TILE..((ty + 1) * TILE).min(grid.height) {
                 for px in tx * TILE..((tx + 1) * TILE).min(grid.width) {
                     let pixel = py as usize * grid.width as usize + px as usize;
@@ -964,7 +1041,7 @@ mod tests {
             let cam = camera(&mut rng, w, h);
             let prepared = PreparedView::new(&g, &cam, None);
             assert!(
-                prepared.splats.len() > 500,
+                prepared.kernels.len() > 500,
                 "round {round}: a scene worth testing"
             );
             let want = reference(&prepared);
@@ -1030,6 +1107,20 @@ mod tests {
         }
     }
 
+    /// The splats behind a view's kernels, projected again (each must give its kernel).
+    fn splats_of(prepared: &PreparedView, g: &Gaussians, cam: &Camera) -> Vec<Splat> {
+        let view = ViewTransform::new(cam);
+        prepared
+            .kernels
+            .iter()
+            .map(|k| {
+                let s = project(g, k.index as usize, &view).expect("a kept splat projects");
+                assert_eq!(s.kernel, *k);
+                s
+            })
+            .collect()
+    }
+
     #[test]
     fn pixels_outside_the_reach_fail_the_exact_test() {
         let mut rng = ChaCha8Rng::seed_from_u64(12);
@@ -1038,7 +1129,7 @@ mod tests {
             let g = scene(&mut rng, 3000);
             let cam = camera(&mut rng, 96, 80);
             let prepared = PreparedView::new(&g, &cam, None);
-            for s in &prepared.splats {
+            for s in &splats_of(&prepared, &g, &cam) {
                 let r = reach(s, &prepared.grid);
                 for py in s.tile_min[1] * TILE..(s.tile_max[1] * TILE).min(cam.height) {
                     for px in s.tile_min[0] * TILE..(s.tile_max[0] * TILE).min(cam.width) {
@@ -1072,14 +1163,14 @@ mod tests {
             g.positions[k][1] = 1.5;
         }
         let prepared = PreparedView::new(&g, &cam, None);
-        assert!(prepared.splats.len() > 500);
-        let ties = prepared
-            .splats
+        let splats = splats_of(&prepared, &g, &cam);
+        assert!(splats.len() > 500);
+        let ties = splats
             .windows(2)
             .filter(|w| w[0].depth == w[1].depth)
             .count();
         assert!(ties > 50, "{ties} ties");
-        for w in prepared.splats.windows(2) {
+        for w in splats.windows(2) {
             let order = w[0]
                 .depth
                 .total_cmp(&w[1].depth)

@@ -39,6 +39,15 @@ pub struct Kernel {
 }
 
 impl Kernel {
+    /// A kernel that blends nowhere (zero opacity, at the origin), for filling buffers.
+    pub const EMPTY: Kernel = Kernel {
+        mean: [0.0; 2],
+        conic: [0.0; 3],
+        opacity: 0.0,
+        power_cutoff: 0.0,
+        index: 0,
+    };
+
     /// Alpha of this splat at a pixel centre, or `None` where it is skipped (power > 0 or
     /// alpha < 1/255). The exact expression every backend uses.
     #[inline(always)]

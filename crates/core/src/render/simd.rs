@@ -24,8 +24,8 @@ use std::arch::x86_64::*;
 use std::sync::OnceLock;
 
 use super::chunks::{ChunkedScene, ViewCull};
-use super::cpu::{PixelRect, PreparedView, TileLive, W};
-use super::project::{Kernel, Splat, ALPHA_MAX, ALPHA_MIN, T_MIN};
+use super::cpu::{PreparedView, TileLive, VisibleSplat, W};
+use super::project::{Kernel, ALPHA_MAX, ALPHA_MIN, T_MIN};
 
 /// glibc's `__exp2f_data.tab`: `tab[i]` is the bits of 2^(i/32) less `i << 47`, so that adding
 /// the whole rounded `k << 47` gives the bits of 2^(k/32).
@@ -171,7 +171,7 @@ impl WideLanes {
         scene: &ChunkedScene,
         cull: &ViewCull<'_>,
         chunks: std::ops::Range<usize>,
-        out: &mut Vec<(Splat, PixelRect)>,
+        out: &mut Vec<VisibleSplat>,
     ) {
         // SAFETY: a `WideLanes` exists only where the CPU has AVX2.
         unsafe { visible_part_avx2(scene, cull, chunks, out) }
@@ -183,7 +183,7 @@ fn visible_part_avx2(
     scene: &ChunkedScene,
     cull: &ViewCull<'_>,
     chunks: std::ops::Range<usize>,
-    out: &mut Vec<(Splat, PixelRect)>,
+    out: &mut Vec<VisibleSplat>,
 ) {
     scene.visible_part(cull, chunks, out);
 }
@@ -253,6 +253,13 @@ fn prefetch<T>(value: &T) {
     _mm_prefetch::<_MM_HINT_T0>((value as *const T).cast::<i8>());
 }
 
+/// [`prefetch`] for the code outside this module.
+#[inline(always)]
+pub(super) fn prefetch_hint<T>(value: &T) {
+    // SAFETY: every x86-64 CPU has SSE.
+    unsafe { prefetch(value) }
+}
+
 /// All-ones lanes where `bits` has its lane's bit (lane i: bit i).
 #[inline]
 #[target_feature(enable = "avx2")]
@@ -299,13 +306,13 @@ fn blend_entries(
         // The splats are in depth order and a tile takes a sparse few: ask for a later
         // entry's splat now, or each one stalls on its cache miss.
         if let Some(ahead) = entries.get(i + PREFETCH_AHEAD) {
-            if let Some(splat) = prepared.splats.get(*ahead as usize) {
-                // Its kernel may straddle two cache lines.
-                prefetch(&splat.kernel.mean);
-                prefetch(&splat.kernel.index);
+            if let Some(kernel) = prepared.kernels.get(*ahead as usize) {
+                // It may straddle two cache lines.
+                prefetch(&kernel.mean);
+                prefetch(&kernel.index);
             }
         }
-        let s: &Kernel = &prepared.splats[k as usize].kernel;
+        let s: &Kernel = &prepared.kernels[k as usize];
         let [x0, ry0, x1, ry1] = (*rect).map(usize::from);
         let span = ((1u32 << x1) - (1u32 << x0)) as u16;
         let mean_x = _mm256_set1_ps(s.mean[0]);
@@ -410,14 +417,14 @@ fn blend_entries(
 mod tests {
     use super::*;
     use crate::render::cpu::{blend_entries_scalar, TILE_PIXELS};
-    use crate::render::project::{power_cutoff, Splat, TileGrid};
+    use crate::render::project::{power_cutoff, TileGrid};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
     /// One 16×16 tile at (`x0`, `y0`) of a larger image, with `n` random splats in its list
     /// (some hostile: NaN or huge values, no cut-off, opacity above 1) and random reaches.
     fn tile_view(rng: &mut ChaCha8Rng, n: usize) -> PreparedView {
-        let mut splats = Vec::new();
+        let mut kernels = Vec::new();
         let mut rects = Vec::new();
         for i in 0..n {
             let opacity: f32 = match rng.random_range(0..20) {
@@ -441,18 +448,12 @@ mod tests {
                 4 => conic = [1e-4, 0.0, 1e-4],
                 _ => {}
             }
-            splats.push(Splat {
-                kernel: Kernel {
-                    mean,
-                    conic,
-                    opacity,
-                    power_cutoff: cutoff,
-                    index: i as u32 * 7 + 3,
-                },
-                depth: i as f32,
-                radius: 1,
-                tile_min: [2, 2],
-                tile_max: [3, 3],
+            kernels.push(Kernel {
+                mean,
+                conic,
+                opacity,
+                power_cutoff: cutoff,
+                index: i as u32 * 7 + 3,
             });
             let (x0, y0) = (rng.random_range(0..16u8), rng.random_range(0..16u8));
             let full = rng.random_bool(0.3);
@@ -464,7 +465,7 @@ mod tests {
         }
         PreparedView {
             grid: TileGrid::new(80, 80),
-            splats,
+            kernels,
             tile_offsets: vec![0, n as u32],
             tile_entries: (0..n as u32).collect(),
             entry_rects: rects,

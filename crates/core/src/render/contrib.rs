@@ -4,7 +4,7 @@
 
 use rayon::prelude::*;
 
-use super::cpu::{blend_tile_unordered, for_each_tile, PreparedView};
+use super::cpu::{blend_tile_local, for_each_tile, tile_bounds, PreparedView, TILE_PIXELS};
 use super::project::TILE;
 
 /// The Gaussians one mask of one view gathered: `G_k` and each member's influence `Σ w`.
@@ -123,23 +123,28 @@ pub fn compact_tile(mut pairs: Vec<(u64, f32)>) -> Vec<(u64, f32)> {
 }
 
 /// Per-mask sums of the current splat's weights, in first-touch order.
-#[derive(Default)]
 struct SplatSums {
     gaussian: u32,
-    /// Sum per mask id (grown on demand) and whether it was touched since the last flush, and
-    /// those ids in first-touch order.
+    /// Sum per mask id below the tile's largest plus one, whether it was touched since the
+    /// last flush, and those ids in first-touch order.
     sum: Vec<(f32, bool)>,
     touched: Vec<u32>,
 }
 
 impl SplatSums {
+    fn new(masks: usize) -> Self {
+        SplatSums {
+            gaussian: 0,
+            sum: vec![(0.0, false); masks],
+            touched: Vec::new(),
+        }
+    }
+
     #[inline(always)]
     fn add(&mut self, mask: u32, weight: f32) {
-        let m = mask as usize;
-        if m >= self.sum.len() {
-            self.sum.resize(m + 1, (0.0, false));
-        }
-        let slot = &mut self.sum[m];
+        let Some(slot) = self.sum.get_mut(mask as usize) else {
+            return;
+        };
         if !slot.1 {
             *slot = (0.0, true);
             self.touched.push(mask);
@@ -170,25 +175,36 @@ pub fn contributions(
         // key's weights in the order `compact_tile` would (its stable sort keeps the pixel-major
         // push order, which is row-major per key too), starting from 0 + first = first. So the
         // sums are the same bits, with one pair per key to sort instead of one per pixel.
-        let mut sums = SplatSums::default();
+        // The tile's mask ids by tile pixel (−1 outside the image), looked up once.
+        let b = tile_bounds(&prepared.grid, tile);
+        let width = prepared.grid.width as usize;
+        let mut masks = [-1i32; TILE_PIXELS];
+        for ly in 0..b.y1 - b.y0 {
+            let row = (b.y0 + ly) as usize * width + b.x0 as usize;
+            let width = (b.x1 - b.x0) as usize;
+            let local = &mut masks[(ly * TILE) as usize..][..width];
+            if let Some(ids) = mask_ids.get(row..row + width) {
+                local.copy_from_slice(ids);
+            }
+        }
+        let mut sums = SplatSums::new(masks.iter().map(|&m| m + 1).max().unwrap_or(0) as usize);
         // Background pixels inject nothing, so they are not blended at all; nor is a pixel
-        // whose T fell below τ, where no later blend reaches w ≥ τ.
-        blend_tile_unordered(
+        // whose T fell below τ, where no later blend reaches w ≥ τ. Every blended pixel has a
+        // mask, then.
+        blend_tile_local(
             prepared,
             tile,
             scratch,
             threshold,
             threshold,
-            |p| mask_ids.get(p).is_some_and(|&m| m >= 0),
-            |pixel, gaussian, _alpha, weight| {
+            |l| masks[l] >= 0,
+            |l, gaussian, _alpha, weight| {
                 if weight >= threshold {
-                    if let Some(&m) = mask_ids.get(pixel) {
-                        if gaussian != sums.gaussian {
-                            sums.flush(&mut pairs);
-                            sums.gaussian = gaussian;
-                        }
-                        sums.add(m as u32, weight);
+                    if gaussian != sums.gaussian {
+                        sums.flush(&mut pairs);
+                        sums.gaussian = gaussian;
                     }
+                    sums.add(masks[l] as u32, weight);
                 }
             },
         );

@@ -524,7 +524,7 @@ impl TileScratch {
 
 /// Pixel bounds of a tile, half-open, clipped to the image.
 #[inline]
-fn tile_bounds(grid: &TileGrid, tile: TileId) -> PixelRect {
+pub(crate) fn tile_bounds(grid: &TileGrid, tile: TileId) -> PixelRect {
     let x0 = tile.x * TILE;
     let y0 = tile.y * TILE;
     PixelRect {
@@ -775,6 +775,29 @@ pub(crate) fn blend_tile_unordered(
         |l, g, a, w| on_blend(image_pixel(&grid, &b, l), g, a, w),
     );
     b
+}
+
+/// [`blend_tile_unordered`] with tile pixels named by their tile-local index `l` (row-major,
+/// [`TILE`] per row) for both `wants(l)` (asked only for pixels in the image) and `on_blend`.
+#[inline(always)]
+pub(crate) fn blend_tile_local(
+    prepared: &PreparedView,
+    tile: TileId,
+    scratch: &mut TileScratch,
+    stop_below: f32,
+    report_from: f32,
+    wants: impl Fn(usize) -> bool,
+    on_blend: impl FnMut(usize, u32, f32, f32),
+) {
+    let b = tile_bounds(&prepared.grid, tile);
+    scratch.wanted = [false; TILE_PIXELS];
+    for ly in 0..b.y1 - b.y0 {
+        for lx in 0..b.x1 - b.x0 {
+            let l = (ly * TILE + lx) as usize;
+            scratch.wanted[l] = wants(l);
+        }
+    }
+    blend_tile_splats(prepared, tile, scratch, stop_below, report_from, on_blend);
 }
 
 /// Rasterizes the prepared view, making one visitor per tile with `make`; returns the visitors

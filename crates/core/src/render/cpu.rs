@@ -1177,6 +1177,53 @@ mod tests {
     }
 
     #[test]
+    fn each_tile_lists_the_splats_its_pixels_reach_in_depth_order() {
+        let mut rng = ChaCha8Rng::seed_from_u64(15);
+        for (w, h) in [(96, 80), (70, 33), (17, 200)] {
+            let g = scene(&mut rng, 4000);
+            let cam = camera(&mut rng, w, h);
+            let prepared = PreparedView::new(&g, &cam, None);
+            let splats = splats_of(&prepared, &g, &cam);
+            let grid = prepared.grid;
+            let mut listed = 0;
+            for ty in 0..grid.tiles_y {
+                for tx in 0..grid.tiles_x {
+                    let t = (ty * grid.tiles_x + tx) as usize;
+                    let (x0, y0) = (tx * TILE, ty * TILE);
+                    let want: Vec<(u32, [u8; 4])> = splats
+                        .iter()
+                        .enumerate()
+                        .filter_map(|(k, s)| {
+                            let r = reach(s, &grid);
+                            let (cx0, cx1) = (r.x0.max(x0), r.x1.min(x0 + TILE));
+                            let (cy0, cy1) = (r.y0.max(y0), r.y1.min(y0 + TILE));
+                            (cx0 < cx1 && cy0 < cy1).then(|| {
+                                let local = [cx0 - x0, cy0 - y0, cx1 - x0, cy1 - y0];
+                                (k as u32, local.map(|v| v as u8))
+                            })
+                        })
+                        .collect();
+                    let range =
+                        prepared.tile_offsets[t] as usize..prepared.tile_offsets[t + 1] as usize;
+                    let got: Vec<(u32, [u8; 4])> = prepared.tile_entries[range.clone()]
+                        .iter()
+                        .copied()
+                        .zip(prepared.entry_rects[range].iter().copied())
+                        .collect();
+                    assert_eq!(got, want, "tile ({tx}, {ty}) of {w}x{h}");
+                    listed += got.len();
+                }
+            }
+            assert_eq!(listed, prepared.pair_count());
+            assert!(
+                listed > splats.len(),
+                "{listed} entries for {} splats",
+                splats.len()
+            );
+        }
+    }
+
+    #[test]
     fn views_are_sorted_by_depth_then_index() {
         let mut rng = ChaCha8Rng::seed_from_u64(13);
         let mut g = scene(&mut rng, 5000);

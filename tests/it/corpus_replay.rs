@@ -37,6 +37,15 @@ fn corpus_files(dir: &Path) -> Vec<PathBuf> {
     files
 }
 
+/// The message a panic carried (empty when it was not a string).
+fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
+    panic
+        .downcast_ref::<String>()
+        .cloned()
+        .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+        .unwrap_or_default()
+}
+
 #[test]
 fn every_committed_fuzz_corpus_input_passes_its_target_check() {
     let start = Instant::now();
@@ -47,11 +56,7 @@ fn every_committed_fuzz_corpus_input_passes_its_target_check() {
             let data = std::fs::read(&file).unwrap();
             inputs += 1;
             if let Err(panic) = catch_unwind(AssertUnwindSafe(|| check(&data))) {
-                let msg = panic
-                    .downcast_ref::<String>()
-                    .cloned()
-                    .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
-                    .unwrap_or_default();
+                let msg = panic_message(panic.as_ref());
                 failures.push(format!("{name}: {}: {msg}", file.display()));
             }
         }
@@ -174,11 +179,7 @@ fn seeded_mutations_of_the_corpus_pass_their_target_checks() {
             let data = mutate(&mut rng, input, other);
             runs += 1;
             if let Err(panic) = catch_unwind(AssertUnwindSafe(|| check(&data))) {
-                let msg = panic
-                    .downcast_ref::<String>()
-                    .cloned()
-                    .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
-                    .unwrap_or_default();
+                let msg = panic_message(panic.as_ref());
                 std::fs::create_dir_all(&out).unwrap();
                 let file = out.join(format!("{name}-{runs}"));
                 std::fs::write(&file, &data).unwrap();

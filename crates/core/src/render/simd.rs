@@ -73,6 +73,12 @@ const C2: u64 = 0x3f962e42ff0c52d6;
 /// Powers at or above this take the port; glibc's own special cases start at |x| ≥ 88.
 const EXP_FLOOR: f32 = -87.0;
 
+/// Whether the vector code may run: not under `LIGHTSPLAT_CPU_SIMD=0` (then the scalar rows
+/// and the projection lanes built for the baseline CPU run).
+fn vectors_allowed() -> bool {
+    std::env::var_os("LIGHTSPLAT_CPU_SIMD").is_none_or(|v| v != "0")
+}
+
 /// Proof that this CPU has AVX2 and FMA and that the port equals the C library's `expf`: the
 /// only way to the vector rows.
 #[derive(Debug, Clone, Copy)]
@@ -86,7 +92,7 @@ impl Rows {
         static USABLE: OnceLock<bool> = OnceLock::new();
         USABLE
             .get_or_init(|| {
-                std::env::var_os("LIGHTSPLAT_CPU_SIMD").is_none_or(|v| v != "0")
+                vectors_allowed()
                     && Rows::supported().is_some_and(|rows| rows.exp_matches_library(4099))
             })
             .then_some(Rows(()))
@@ -157,10 +163,7 @@ impl WideLanes {
     pub(super) fn detect() -> Option<WideLanes> {
         static USABLE: OnceLock<bool> = OnceLock::new();
         USABLE
-            .get_or_init(|| {
-                std::env::var_os("LIGHTSPLAT_CPU_SIMD").is_none_or(|v| v != "0")
-                    && is_x86_feature_detected!("avx2")
-            })
+            .get_or_init(|| vectors_allowed() && is_x86_feature_detected!("avx2"))
             .then_some(WideLanes(()))
     }
 

@@ -712,20 +712,21 @@ fn image_pixel(grid: &TileGrid, b: &PixelRect, l: usize) -> usize {
     (b.y0 + ly) as usize * grid.width as usize + (b.x0 + lx) as usize
 }
 
-/// Marks the tile's pixels that are in the image and that `wants` accepts.
+/// Marks the tile's pixels that are in the image and that `wants(tile pixel, image pixel)`
+/// accepts.
 #[inline(always)]
 fn set_wanted(
     grid: &TileGrid,
     tile: TileId,
     scratch: &mut TileScratch,
-    wants: impl Fn(usize) -> bool,
+    wants: impl Fn(usize, usize) -> bool,
 ) {
     let b = tile_bounds(grid, tile);
     scratch.wanted = [false; TILE_PIXELS];
     for py in b.y0..b.y1 {
         for px in b.x0..b.x1 {
             let l = ((py - b.y0) * TILE + (px - b.x0)) as usize;
-            scratch.wanted[l] = wants(py as usize * grid.width as usize + px as usize);
+            scratch.wanted[l] = wants(l, py as usize * grid.width as usize + px as usize);
         }
     }
 }
@@ -764,7 +765,7 @@ pub(crate) fn blend_tile_unordered(
     mut on_blend: impl FnMut(usize, u32, f32, f32),
 ) -> PixelRect {
     let grid = prepared.grid;
-    set_wanted(&grid, tile, scratch, wants);
+    set_wanted(&grid, tile, scratch, |_, p| wants(p));
     let b = tile_bounds(&grid, tile);
     blend_tile_splats(
         prepared,
@@ -789,14 +790,7 @@ pub(crate) fn blend_tile_local(
     wants: impl Fn(usize) -> bool,
     on_blend: impl FnMut(usize, u32, f32, f32),
 ) {
-    let b = tile_bounds(&prepared.grid, tile);
-    scratch.wanted = [false; TILE_PIXELS];
-    for ly in 0..b.y1 - b.y0 {
-        for lx in 0..b.x1 - b.x0 {
-            let l = (ly * TILE + lx) as usize;
-            scratch.wanted[l] = wants(l);
-        }
-    }
+    set_wanted(&prepared.grid, tile, scratch, |l, _| wants(l));
     blend_tile_splats(prepared, tile, scratch, stop_below, report_from, on_blend);
 }
 
@@ -824,7 +818,7 @@ fn blend_tile<V: TileVisitor>(
 ) {
     let grid = prepared.grid;
     let b = tile_bounds(&grid, tile);
-    set_wanted(&grid, tile, scratch, |p| visitor.wants_pixel(p));
+    set_wanted(&grid, tile, scratch, |_, p| visitor.wants_pixel(p));
     let mut records = std::mem::take(&mut scratch.records);
     records.clear();
     blend_tile_splats(
@@ -916,7 +910,7 @@ pub fn rgb_image(
         // Per pixel, Σ w·colour front to back: the same sums in the same order as pixel-major.
         let mut acc = vec![[0.0f32; 3]; TILE_PIXELS];
         let b = tile_bounds(&grid, tile);
-        set_wanted(&grid, tile, scratch, |_| true);
+        set_wanted(&grid, tile, scratch, |_, _| true);
         blend_tile_splats(
             prepared,
             tile,

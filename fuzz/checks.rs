@@ -77,16 +77,20 @@ pub fn ply_body(data: &[u8]) {
     if let Ok(stream) = PlyStream::open(file.path()) {
         let _ = stream.header_with(stream.count(), &[("ushort", "cluster_id")]);
         let rs = stream.record_size();
-        let _ = stream.for_each(|r| {
-            if let Record::Vertex(_, rec) = r {
-                assert_eq!(rec.len(), rs);
-                for &o in stream.offsets.position.iter().chain(&stream.offsets.sh) {
-                    let _ = ply::get_f32(rec, o);
+        let never = lightsplat_core::cancel::Cancel::never();
+        let _ = stream.for_each(
+            &never,
+            |r| -> Result<(), lightsplat_core::scene::SceneError> {
+                if let Record::Vertex(_, rec) = r {
+                    assert_eq!(rec.len(), rs);
+                    for &o in stream.offsets.position.iter().chain(&stream.offsets.sh) {
+                        let _ = ply::get_f32(rec, o);
+                    }
                 }
-            }
-            Ok(())
-        });
-        let _ = stream.positions();
+                Ok(())
+            },
+        );
+        let _ = stream.positions(&never);
     }
 }
 

@@ -7,6 +7,7 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 
+use lightsplat_core::cancel::Cancel;
 use lightsplat_core::edit::{self, Op, Plan, Selector};
 use lightsplat_core::field::{Field, FieldMeta};
 use lightsplat_core::query::{self, labels_u16};
@@ -172,7 +173,7 @@ impl SelectionArgs {
             (Some(_), None) => bail!("--dilate needs the scene's positions"),
             (None, _) => None,
         };
-        Ok(edit::select(field, &selector, dilate)?)
+        Ok(edit::select(field, &selector, dilate, &Cancel::never())?)
     }
 }
 
@@ -215,7 +216,7 @@ pub fn edit_scene(a: EditArgs, quiet: bool) -> Result<()> {
     meta.check_scene(&ply, stream.count())?;
     // Positions only where needed (a centroid, a dilation); the PLY is streamed when written.
     let positions = if Plan::needs_positions(&ops) || a.selection.dilate.is_some() {
-        Some(stream.positions()?)
+        Some(stream.positions(&Cancel::never())?)
     } else {
         None
     };
@@ -225,7 +226,7 @@ pub fn edit_scene(a: EditArgs, quiet: bool) -> Result<()> {
     let selected = mask.iter().filter(|&&m| m).count();
     let plan = Plan::new(&mask, &ops, positions.as_deref())?;
     drop(positions);
-    let summary = edit::write_edited(&ply, &plan, &a.out)?;
+    let summary = edit::write_edited(&ply, &plan, &a.out, &Cancel::never())?;
     let field_out = a.field_out.clone().unwrap_or_else(|| field_dir_for(&a.out));
     let edited_field = field.subset(&plan.keep);
     let edited_meta = meta.for_edited_ply(&a.out, edited_field.n_gaussians())?;
@@ -316,12 +317,12 @@ pub fn export(a: ExportArgs, quiet: bool) -> Result<()> {
             let n = field.n_gaussians();
             meta.check_scene(&ply, n)?;
             let labels = labels.unwrap_or_else(|| vec![u16::MAX; n]);
-            edit::write_labelled(&ply, &field.cluster_ids, &labels, &a.out)?
+            edit::write_labelled(&ply, &field.cluster_ids, &labels, &a.out, &Cancel::never())?
         }
         ExportKind::Colours => {
             meta.check_scene(&ply, field.n_gaussians())?;
             let groups = labels.unwrap_or_else(|| field.cluster_ids.clone());
-            edit::write_segmentation_colours(&ply, &groups, &a.out)?
+            edit::write_segmentation_colours(&ply, &groups, &a.out, &Cancel::never())?
         }
         ExportKind::Selection => {
             if !a.selection.given() {
@@ -330,14 +331,14 @@ pub fn export(a: ExportArgs, quiet: bool) -> Result<()> {
             let stream = PlyStream::open(&ply)?;
             meta.check_scene(&ply, stream.count())?;
             let positions = match a.selection.dilate {
-                Some(_) => Some(stream.positions()?),
+                Some(_) => Some(stream.positions(&Cancel::never())?),
                 None => None,
             };
             let mask = a
                 .selection
                 .mask(&field, &meta, positions.as_deref(), quiet)?;
-            let plan = Plan::new(&mask, &[Op::Extract], None)?;
-            let summary = edit::write_edited(&ply, &plan, &a.out)?;
+            let plan = Plan::new(&mask, &[Op::Extract {}], None)?;
+            let summary = edit::write_edited(&ply, &plan, &a.out, &Cancel::never())?;
             kept = Some(plan.keep);
             summary
         }

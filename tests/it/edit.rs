@@ -7,12 +7,16 @@ use std::path::Path;
 
 use crate::common;
 
+use lightsplat_core::cancel::Cancel;
 use lightsplat_core::edit::{self, Op, Plan};
 use lightsplat_core::render::{Backend, CpuBackend};
 use lightsplat_core::scene::ply::{read_gaussians, write_ply, PlyStream, RawGaussians};
 use lightsplat_core::scene::{Camera, Gaussians};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+
+/// Edits in these tests are never called off.
+const NEVER: Cancel = Cancel::never();
 
 /// A degree-3 scene: an object (a ball of Gaussians with random SH) at (0.5, 0, 4) and a wall
 /// of others behind it; the first `object` Gaussians are the object.
@@ -119,7 +123,7 @@ fn untouched_gaussians_are_byte_identical_and_remove_drops_exactly_the_selection
         ],
         &g,
     );
-    let summary = edit::write_edited(&ply, &p, &out).unwrap();
+    let summary = edit::write_edited(&ply, &p, &out, &NEVER).unwrap();
     assert_eq!((summary.written, summary.edited), (800, 200));
     let (a, b) = (records(&ply, 800), records(&out, 800));
     for i in 0..800 {
@@ -134,8 +138,8 @@ fn untouched_gaussians_are_byte_identical_and_remove_drops_exactly_the_selection
     assert_eq!(head(&ply), head(&out));
 
     let removed = dir.path().join("removed.ply");
-    let p = plan(&mask, &[Op::Remove], &g);
-    edit::write_edited(&ply, &p, &removed).unwrap();
+    let p = plan(&mask, &[Op::Remove {}], &g);
+    edit::write_edited(&ply, &p, &removed, &NEVER).unwrap();
     let r = read_gaussians(&removed, true).unwrap();
     let kept: Vec<usize> = (0..800).filter(|&i| !mask[i]).collect();
     assert_eq!(r.len(), kept.len());
@@ -157,6 +161,7 @@ fn recolor_changes_pixels_only_where_the_selection_shows() {
         &ply,
         &plan(&mask, &["recolor=#ff0000".parse().unwrap()], &g),
         &out,
+        &NEVER,
     )
     .unwrap();
     let e = read_gaussians(&out, true).unwrap();
@@ -195,6 +200,7 @@ fn scale_multiplies_the_selections_extent_and_sizes_about_its_centroid() {
         &ply,
         &plan(&mask, &["enlarge=1.5".parse().unwrap()], &g),
         &out,
+        &NEVER,
     )
     .unwrap();
     let e = read_gaussians(&out, true).unwrap();
@@ -244,7 +250,7 @@ fn rotating_a_degree_3_object_renders_as_the_object_seen_from_the_inverse_camera
     let op: Op = format!("rotate={},{},{},{deg}", axis[0], axis[1], axis[2])
         .parse()
         .unwrap();
-    edit::write_edited(&ply, &plan(&mask, &[op], &g), &out).unwrap();
+    edit::write_edited(&ply, &plan(&mask, &[op], &g), &out, &NEVER).unwrap();
     let e = read_gaussians(&out, true).unwrap();
     // The rotation about the centroid c: X' = R (X - c) + c. Seen from camera (W, t), the
     // rotated object equals the original seen from (W R, W c - W R c + t).
@@ -295,9 +301,9 @@ fn edited_and_labelled_plys_read_back() {
         .collect();
     let labels: Vec<u16> = (0..200).map(|i| (i % 2) as u16).collect();
     let labelled = dir.path().join("labelled.ply");
-    edit::write_labelled(&ply, &ids, &labels, &labelled).unwrap();
+    edit::write_labelled(&ply, &ids, &labels, &labelled, &NEVER).unwrap();
     let colours = dir.path().join("colours.ply");
-    edit::write_segmentation_colours(&ply, &ids, &colours).unwrap();
+    edit::write_segmentation_colours(&ply, &ids, &colours, &NEVER).unwrap();
     for p in [&labelled, &colours] {
         let back = read_gaussians(p, true).unwrap();
         assert_eq!(back.len(), 200);
@@ -314,9 +320,9 @@ fn edited_and_labelled_plys_read_back() {
     // tools read with): the same count and properties, in order, as the project's header.
     let removed = dir.path().join("removed.ply");
     let mask: Vec<bool> = (0..200).map(|i| i % 4 == 0).collect();
-    edit::write_edited(&ply, &plan(&mask, &[Op::Remove], &g), &removed).unwrap();
+    edit::write_edited(&ply, &plan(&mask, &[Op::Remove {}], &g), &removed, &NEVER).unwrap();
     let alone = dir.path().join("alone.ply");
-    edit::write_edited(&ply, &plan(&mask, &[Op::Extract], &g), &alone).unwrap();
+    edit::write_edited(&ply, &plan(&mask, &[Op::Extract {}], &g), &alone, &NEVER).unwrap();
     let Some(python) = common::python_with_plyfile() else {
         return;
     };

@@ -13,6 +13,7 @@
 //! The `clap` feature derives command-line arguments for the types the CLI shares with the HTTP
 //! API.
 
+pub mod cancel;
 pub mod distill;
 pub mod edit;
 pub mod field;

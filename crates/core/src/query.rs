@@ -136,6 +136,14 @@ pub fn normalize_query(embedding: &[f32], dim: usize) -> Result<Vec<f32>, QueryE
     if norm == 0.0 {
         return Err(QueryError::BadEmbedding("is all zeros".into()));
     }
+    // Values near f32's limit square past it: the norm is +inf and every cosine would be 0.
+    if !norm.is_finite() {
+        return Err(QueryError::BadEmbedding(format!(
+            "has values too large to normalise (its norm overflows f32; the largest is {:e}): \
+             send a unit-length or moderately scaled vector",
+            embedding.iter().fold(0.0f32, |m, v| m.max(v.abs()))
+        )));
+    }
     Ok(embedding.iter().map(|v| v / norm).collect())
 }
 

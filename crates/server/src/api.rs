@@ -26,22 +26,25 @@ use lightsplat_core::edit::Op;
 use lightsplat_core::query::{labels_u16, SelectMode, SelectionFormat, DEFAULT_MULTI_DELTA};
 use lightsplat_core::scene::FeatureEncoder;
 
+use lightsplat_core::cancel::Cancel;
+
 use crate::edits::{EditSelection, ExportKind, ExportRequest, SelectionInput};
 use crate::error::ApiError;
 use crate::metrics::Snapshot;
 use crate::service::{QueryInput, Service, TextOptions};
 use crate::store;
+use crate::work::WorkGate;
 
 /// Largest JSON request body (select with an embedding, segment with many classes).
 pub const MAX_JSON_BODY: usize = 16 << 20;
 
 pub struct AppState {
     pub service: Arc<Service>,
-    /// Bearer token required on every route but /healthz and /readyz.
+    /// Bearer token required on every route but /healthz, /readyz and the viewer's files.
     pub api_key: Option<Vec<u8>>,
     pub max_upload: u64,
-    /// Requests that write or render a whole scene (edits, exports, RGB renders).
-    pub heavy: HeavyGate,
+    /// The budget of whole-scene work (edits, exports, segmentations, renders, `.splat`).
+    pub work: WorkGate,
     /// Uploads being unpacked now ([`UNPACK_AT_ONCE`]); the others wait with their body staged.
     pub unpacking: Arc<Semaphore>,
 }
@@ -49,70 +52,6 @@ pub struct AppState {
 /// How many uploads unpack at once: unpacking is disk and inflate work, and many at once only
 /// share the disk while each holds its staged bytes longer.
 pub const UNPACK_AT_ONCE: usize = 2;
-
-/// How many whole-scene requests (edits, exports, renders) run at once.
-pub const HEAVY_AT_ONCE: usize = 2;
-/// How many may run or wait; beyond, a 429 `busy`.
-pub const HEAVY_PENDING_MAX: usize = 16;
-
-/// Bounds the whole-scene requests: `at_once` run, up to `max_pending` run or wait, the rest
-/// are refused at once (429 `busy`, Retry-After).
-pub struct HeavyGate {
-    running: Arc<Semaphore>,
-    pending: Arc<std::sync::atomic::AtomicUsize>,
-    max_pending: usize,
-}
-
-/// A place among the whole-scene requests, given back on drop.
-pub struct HeavyPermit {
-    _permit: tokio::sync::OwnedSemaphorePermit,
-    _pending: PendingSlot,
-}
-
-struct PendingSlot(Arc<std::sync::atomic::AtomicUsize>);
-
-impl Drop for PendingSlot {
-    fn drop(&mut self) {
-        self.0.fetch_sub(1, std::sync::atomic::Ordering::SeqCst);
-    }
-}
-
-impl HeavyGate {
-    pub fn new(at_once: usize, max_pending: usize) -> HeavyGate {
-        HeavyGate {
-            running: Arc::new(Semaphore::new(at_once)),
-            pending: Default::default(),
-            max_pending,
-        }
-    }
-
-    /// Waits for a turn, or refuses at once when `max_pending` requests already run or wait.
-    pub async fn enter(&self) -> Result<HeavyPermit, ApiError> {
-        use std::sync::atomic::Ordering::SeqCst;
-        let before = self.pending.fetch_add(1, SeqCst);
-        let slot = PendingSlot(self.pending.clone());
-        if before >= self.max_pending {
-            return Err(ApiError::Busy {
-                waiting: before,
-                retry_after_s: 5,
-            });
-        }
-        let permit = self
-            .running
-            .clone()
-            .acquire_owned()
-            .await
-            .map_err(|_| ApiError::ShuttingDown)?;
-        Ok(HeavyPermit {
-            _permit: permit,
-            _pending: slot,
-        })
-    }
-}
-
-async fn heavy_permit(st: &AppState) -> Result<HeavyPermit, ApiError> {
-    st.heavy.enter().await
-}
 
 type St = State<Arc<AppState>>;
 
@@ -317,6 +256,32 @@ impl Target {
         match &self.eid {
             None => self.id.clone(),
             Some(e) => format!("{}-{e}", self.id),
+        }
+    }
+
+    /// Whether the scene (or the edit) was deleted.
+    fn gone(&self, service: &Service) -> bool {
+        !service.contains(&self.id)
+            || self
+                .eid
+                .as_deref()
+                .is_some_and(|e| service.edit(&self.id, e).is_err())
+    }
+
+    fn not_found(&self) -> ApiError {
+        match &self.eid {
+            None => ApiError::NotFound(format!("no scene {:?}", self.id)),
+            Some(e) => ApiError::NotFound(format!("scene {:?} has no edit {e:?}", self.id)),
+        }
+    }
+
+    /// A request's outcome, with a deletion that raced it settled: when the scene or edit
+    /// was deleted while the request read its files, a failure is that deletion's 404 (the
+    /// files vanished under the request), never a 500.
+    fn settle<T>(&self, service: &Service, result: Result<T, ApiError>) -> Result<T, ApiError> {
+        match result {
+            Err(e) if e.status().is_server_error() && self.gone(service) => Err(self.not_found()),
+            r => r,
         }
     }
 }
@@ -758,6 +723,13 @@ struct SelectRequest {
 }
 
 fn mode_of(mode: Option<ModeName>, delta: Option<f32>) -> Result<SelectMode, ApiError> {
+    if let Some(d) = delta {
+        if !(d.is_finite() && d >= 0.0) {
+            return Err(ApiError::BadRequest(format!(
+                "delta must be a finite number ≥ 0, got {d}"
+            )));
+        }
+    }
     match (mode.unwrap_or_default(), delta) {
         (ModeName::Top1, Some(_)) => Err(ApiError::BadRequest(
             "delta applies to mode=multi only".into(),
@@ -906,57 +878,64 @@ fn binary(bytes: Vec<u8>, headers: &[(&'static str, String)]) -> Response {
     r
 }
 
-/// Streams the file at `path` as an attachment named `filename`.
-async fn file_response(
-    path: &std::path::Path,
-    content_type: &'static str,
-    filename: &str,
-    headers: &[(&'static str, String)],
+/// PLY has no registered media type: answered as bytes, with an attachment name.
+const PLY_TYPE: &str = "application/octet-stream";
+
+/// A path removed when dropped: what whole-scene work wrote, gone on every way out (once
+/// the finished file is open, removing its name frees it when the download ends).
+struct RemoveOnDrop(PathBuf);
+
+impl Drop for RemoveOnDrop {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+/// Headers of an answer, as (name, value).
+type AnswerHeaders = Vec<(&'static str, String)>;
+
+/// Runs `write` as whole-scene work ([`WorkGate::run`]): it writes a file to the staging path
+/// it is given and returns the answer's headers; the work then opens the file and removes its
+/// name, and the open file is streamed. A failed or abandoned request leaves nothing in
+/// `staging/`: the writers remove partial files, the work removes the rest.
+async fn whole_scene_file(
+    st: &AppState,
+    target: &Target,
+    filename: String,
+    write: impl FnOnce(&std::path::Path, &Cancel) -> Result<AnswerHeaders, ApiError> + Send + 'static,
 ) -> Result<Response, ApiError> {
-    let file = tokio::fs::File::open(path)
-        .await
-        .map_err(|e| ApiError::Internal(format!("opening {}: {e}", path.display())))?;
-    let len = file.metadata().await.map(|m| m.len()).ok();
+    let path: PathBuf = st
+        .service
+        .store()
+        .staging_dir()
+        .join(format!("{}.out.ply", store::new_id()));
+    let written = st
+        .work
+        .run(move |cancel| {
+            let staged = RemoveOnDrop(path);
+            let headers = write(&staged.0, cancel)?;
+            cancel
+                .check()
+                .map_err(|c| ApiError::from(lightsplat_core::edit::EditError::from(c)))?;
+            let file = std::fs::File::open(&staged.0)
+                .map_err(|e| ApiError::Internal(format!("opening the written file: {e}")))?;
+            let len = file.metadata().map(|m| m.len()).ok();
+            Ok((file, len, headers))
+        })
+        .await;
+    let (file, len, headers) = target.settle(&st.service, written)?;
+    let file = tokio::fs::File::from_std(file);
     let mut r = Response::new(Body::from_stream(tokio_util::io::ReaderStream::new(file)));
     let h = r.headers_mut();
-    h.insert(header::CONTENT_TYPE, HeaderValue::from_static(content_type));
+    h.insert(header::CONTENT_TYPE, HeaderValue::from_static(PLY_TYPE));
     if let Ok(v) = HeaderValue::from_str(&format!("attachment; filename=\"{filename}\"")) {
         h.insert(header::CONTENT_DISPOSITION, v);
     }
     if let Some(len) = len {
         h.insert(header::CONTENT_LENGTH, HeaderValue::from(len));
     }
-    set_headers(&mut r, headers);
+    set_headers(&mut r, &headers);
     Ok(r)
-}
-
-/// PLY has no registered media type: answered as bytes, with an attachment name.
-const PLY_TYPE: &str = "application/octet-stream";
-
-/// Runs `write` (a blocking job that writes a file to the path it is given and returns the
-/// answer's headers) under a [`HEAVY_AT_ONCE`] permit, then streams the file. The file is
-/// unlinked once open, so a finished or abandoned download leaves nothing behind.
-async fn staged_file(
-    st: &AppState,
-    filename: String,
-    write: impl FnOnce(&std::path::Path) -> Result<Vec<(&'static str, String)>, ApiError>
-        + Send
-        + 'static,
-) -> Result<Response, ApiError> {
-    let _permit = heavy_permit(st).await?;
-    let path: PathBuf = st
-        .service
-        .store()
-        .staging_dir()
-        .join(format!("{}.out.ply", store::new_id()));
-    let job_path = path.clone();
-    let written = blocking(move || write(&job_path)).await;
-    let response = match written {
-        Ok(headers) => file_response(&path, PLY_TYPE, &filename, &headers).await,
-        Err(e) => Err(e),
-    };
-    let _ = tokio::fs::remove_file(&path).await;
-    response
 }
 
 async fn run_select(
@@ -974,9 +953,11 @@ async fn run_select(
     }
     let service = st.service.clone();
     let started = Instant::now();
-    let response = blocking(move || {
-        let id = target.id;
-        let resident = service.target(&id, target.eid.as_deref())?;
+    let id = target.id.clone();
+    let eid = target.eid.clone();
+    let format = req.format;
+    let answer = move |_: &Cancel| -> Result<Response, ApiError> {
+        let resident = service.target(&id, eid.as_deref())?;
         let answer = service.select_in(
             resident,
             &req.input,
@@ -1036,13 +1017,19 @@ async fn run_select(
             answer.warning.as_deref(),
         );
         Ok(response)
-    })
-    .await;
+    };
+    // A PNG renders the whole scene (and an overlay reads its colours): whole-scene work.
+    // The other formats copy rows of the cluster index.
+    let response = if format == SelectionFormat::Png {
+        st.work.run(answer).await
+    } else {
+        blocking(move || answer(&Cancel::never())).await
+    };
     st.service
         .metrics
         .select
         .observe(started.elapsed().as_secs_f64());
-    response
+    target.settle(&st.service, response)
 }
 
 #[derive(Deserialize)]
@@ -1101,68 +1088,83 @@ async fn segment(
     };
     let service = st.service.clone();
     let started = Instant::now();
-    let response = blocking(move || {
-        let resident = service.target(&id, target.eid.as_deref())?;
-        let answer = service.segment_in(resident, &inputs, &text)?;
-        let (resident, labels) = (&answer.resident, &answer.value);
-        let mut response = match format {
-            SegmentFormat::U16 => {
-                let bytes: Vec<u8> = labels_u16(labels)
-                    .into_iter()
-                    .flat_map(u16::to_le_bytes)
-                    .collect();
-                binary(
-                    bytes,
-                    &[("x-lightsplat-gaussians", labels.len().to_string())],
-                )
-            }
-            SegmentFormat::Json => {
-                let mut counts = vec![0usize; inputs.len()];
-                let mut unlabeled = 0usize;
-                for &l in labels {
-                    match usize::try_from(l).ok().and_then(|i| counts.get_mut(i)) {
-                        Some(c) => *c += 1,
-                        None => unlabeled += 1,
-                    }
+    let eid = target.eid.clone();
+    // Encodes up to --max-classes texts and labels every Gaussian: whole-scene work.
+    let response = st
+        .work
+        .run(move |_| {
+            let resident = service.target(&id, eid.as_deref())?;
+            let answer = service.segment_in(resident, &inputs, &text)?;
+            let (resident, labels) = (&answer.resident, &answer.value);
+            let mut response = match format {
+                SegmentFormat::U16 => {
+                    let bytes: Vec<u8> = labels_u16(labels)
+                        .into_iter()
+                        .flat_map(u16::to_le_bytes)
+                        .collect();
+                    binary(
+                        bytes,
+                        &[("x-lightsplat-gaussians", labels.len().to_string())],
+                    )
                 }
-                let classes: Vec<serde_json::Value> = names
-                    .iter()
-                    .zip(&counts)
-                    .enumerate()
-                    .map(|(i, (name, n))| json!({"index": i, "name": name, "gaussians": n}))
-                    .collect();
-                Json(json!({
-                    "scene": id,
-                    "gaussians": resident.field.n_gaussians(),
-                    "classes": classes,
-                    "unlabeled": unlabeled,
-                    "encoder": encoder_json(answer.encoder.as_ref()),
-                    "warning": answer.warning,
-                }))
-                .into_response()
-            }
-        };
-        query_headers(
-            &mut response,
-            answer.encoder.as_ref(),
-            answer.warning.as_deref(),
-        );
-        Ok(response)
-    })
-    .await;
+                SegmentFormat::Json => {
+                    let mut counts = vec![0usize; inputs.len()];
+                    let mut unlabeled = 0usize;
+                    for &l in labels {
+                        match usize::try_from(l).ok().and_then(|i| counts.get_mut(i)) {
+                            Some(c) => *c += 1,
+                            None => unlabeled += 1,
+                        }
+                    }
+                    let classes: Vec<serde_json::Value> = names
+                        .iter()
+                        .zip(&counts)
+                        .enumerate()
+                        .map(|(i, (name, n))| json!({"index": i, "name": name, "gaussians": n}))
+                        .collect();
+                    Json(json!({
+                        "scene": id,
+                        "gaussians": resident.field.n_gaussians(),
+                        "classes": classes,
+                        "unlabeled": unlabeled,
+                        "encoder": encoder_json(answer.encoder.as_ref()),
+                        "warning": answer.warning,
+                    }))
+                    .into_response()
+                }
+            };
+            query_headers(
+                &mut response,
+                answer.encoder.as_ref(),
+                answer.warning.as_deref(),
+            );
+            Ok(response)
+        })
+        .await;
     st.service
         .metrics
         .segment
         .observe(started.elapsed().as_secs_f64());
-    response
+    target.settle(&st.service, response)
 }
 
 async fn download_field(State(st): St, Path(id): Path<String>) -> Result<Response, ApiError> {
-    let id = scene_id(&id)?.to_string();
-    let path = st.service.field_path(&id)?;
-    let file = tokio::fs::File::open(&path)
-        .await
-        .map_err(|e| ApiError::Internal(format!("opening {}: {e}", path.display())))?;
+    let target = Target {
+        id: scene_id(&id)?.to_string(),
+        eid: None,
+    };
+    let id = target.id.clone();
+    let service = st.service.clone();
+    // Open before answering: a field deleted meanwhile is a 404, and once open it is read
+    // whole whatever happens to its name.
+    let opened = blocking(move || {
+        let path = service.field_path(&id)?;
+        std::fs::File::open(&path)
+            .map_err(|e| ApiError::Internal(format!("opening {}: {e}", path.display())))
+    })
+    .await;
+    let file = tokio::fs::File::from_std(target.settle(&st.service, opened)?);
+    let id = &target.id;
     let len = file.metadata().await.map(|m| m.len()).ok();
     let stream = tokio_util::io::ReaderStream::new(file);
     let mut r = Response::new(Body::from_stream(stream));
@@ -1189,8 +1191,9 @@ async fn select_ply(
     let service = st.service.clone();
     let filename = format!("{}-selection.ply", target.stem());
     let started = Instant::now();
-    let response = staged_file(st, filename, move |out| {
-        let resident = service.target(&target.id, target.eid.as_deref())?;
+    let (id, eid) = (target.id.clone(), target.eid.clone());
+    let response = whole_scene_file(st, &target, filename, move |out, cancel| {
+        let resident = service.target(&id, eid.as_deref())?;
         let answer = service.select_in(
             resident.clone(),
             &req.input,
@@ -1203,12 +1206,13 @@ async fn select_ply(
             dilate: None,
         };
         let outcome = service.edit_to_file(
-            &target.id,
+            &id,
             &resident,
             &selection,
-            &[Op::Extract],
+            &[Op::Extract {}],
             &req.text,
             out,
+            cancel,
         )?;
         let mut headers = vec![
             ("x-lightsplat-count", outcome.selected.to_string()),
@@ -1280,6 +1284,10 @@ impl SelectionBody {
                 _ => return Err(ApiError::Internal("selection kind".into())),
             }
         };
+        if let Some(r) = self.dilate {
+            lightsplat_core::edit::check_dilation_radius(r)
+                .map_err(|e| ApiError::BadRequest(e.to_string()))?;
+        }
         Ok(EditSelection {
             what,
             dilate: self.dilate,
@@ -1293,7 +1301,9 @@ const MAX_OPS: usize = 64;
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct EditBody {
-    selection: serde_json::Value,
+    // Parsed straight into its type (not through a JSON value): a 16 MB index list costs its
+    // 4 bytes an index, and a key given twice is refused here as at the top level.
+    selection: SelectionBody,
     ops: Vec<Op>,
     /// Keep the result as an edit of the scene (201, its record) instead of answering the PLY.
     store: Option<bool>,
@@ -1301,13 +1311,7 @@ struct EditBody {
     strict: Option<bool>,
 }
 
-fn parse_selection(v: &serde_json::Value) -> Result<EditSelection, ApiError> {
-    let body: SelectionBody = serde_json::from_value(v.clone())
-        .map_err(|e| ApiError::BadRequest(format!("selection: {e}")))?;
-    body.resolve()
-}
-
-fn edit_json(record: &crate::edits::EditRecord) -> Result<serde_json::Value, ApiError> {
+fn edit_json(record: &crate::edit_store::EditRecord) -> Result<serde_json::Value, ApiError> {
     let mut v = serde_json::to_value(record)
         .map_err(|e| ApiError::Internal(format!("serializing edit {}: {e}", record.id)))?;
     v["links"] = edit_links(&record.scene, &record.id);
@@ -1337,19 +1341,27 @@ async fn create_edit(
     for op in &b.ops {
         op.check()?;
     }
-    let selection = parse_selection(&b.selection)?;
+    let selection = b.selection.resolve()?;
     let text = TextOptions {
         model: b.model,
         strict: b.strict.unwrap_or(false),
     };
-    // The scene must be ready before a permit is spent on it.
-    st.service.resident(&id)?;
+    let target = Target {
+        id: id.clone(),
+        eid: None,
+    };
+    // The scene must be ready before a place is spent on it.
     let service = st.service.clone();
+    let ready = blocking(move || service.resident(&id).map(|_| id)).await;
+    let id = target.settle(&st.service, ready)?;
+    let service = st.service.clone();
+    let ops = b.ops;
     if b.store.unwrap_or(false) {
-        let _permit = heavy_permit(&st).await?;
-        let (record, warning) =
-            blocking(move || service.store_edit(&id, &selection, b.selection, &b.ops, &text))
-                .await?;
+        let stored = st
+            .work
+            .run(move |cancel| service.store_edit(&id, &selection, &ops, &text, cancel))
+            .await;
+        let (record, warning) = target.settle(&st.service, stored)?;
         let mut v = edit_json(&record)?;
         v["warning"] = json!(warning);
         let location = format!("/scenes/{}/edits/{}", record.scene, record.id);
@@ -1361,9 +1373,9 @@ async fn create_edit(
         return Ok(r);
     }
     let filename = format!("{id}-edited.ply");
-    staged_file(&st, filename, move |out| {
+    whole_scene_file(&st, &target, filename, move |out, cancel| {
         let resident = service.resident(&id)?;
-        let o = service.edit_to_file(&id, &resident, &selection, &b.ops, &text, out)?;
+        let o = service.edit_to_file(&id, &resident, &selection, &ops, &text, out, cancel)?;
         let mut headers = vec![
             ("x-lightsplat-selected", o.selected.to_string()),
             ("x-lightsplat-gaussians", o.summary.written.to_string()),
@@ -1379,11 +1391,15 @@ async fn list_edits(
     State(st): St,
     Path(id): Path<String>,
 ) -> Result<Json<serde_json::Value>, ApiError> {
-    let id = scene_id(&id)?;
-    st.service.get(id)?;
-    let edits = st
-        .service
-        .edit_records(id)?
+    let id = scene_id(&id)?.to_string();
+    let service = st.service.clone();
+    // A shared store lists every replica's edits: a network call, off the async threads.
+    let records = blocking(move || {
+        service.get(&id)?;
+        service.edit_records(&id)
+    })
+    .await?;
+    let edits = records
         .iter()
         .map(edit_json)
         .collect::<Result<Vec<_>, _>>()?;
@@ -1395,9 +1411,14 @@ async fn edit_status(
     Path(params): Path<HashMap<String, String>>,
 ) -> Result<Json<serde_json::Value>, ApiError> {
     let t = Target::from_path(params)?;
-    let eid = t.eid.unwrap_or_default();
-    st.service.get(&t.id)?;
-    Ok(Json(edit_json(&st.service.edit(&t.id, &eid)?.record)?))
+    let (id, eid) = (t.id.clone(), t.eid.clone().unwrap_or_default());
+    let service = st.service.clone();
+    let record = blocking(move || {
+        service.get(&id)?;
+        Ok(service.edit(&id, &eid)?.record.clone())
+    })
+    .await?;
+    Ok(Json(edit_json(&record)?))
 }
 
 async fn delete_edit(
@@ -1411,6 +1432,18 @@ async fn delete_edit(
     Ok(StatusCode::NO_CONTENT)
 }
 
+/// The PLY a scene (or edit) renders, off the async threads (finding it may load a field).
+async fn target_ply(st: &AppState, t: &Target) -> Result<PathBuf, ApiError> {
+    let service = st.service.clone();
+    let (id, eid) = (t.id.clone(), t.eid.clone());
+    let found = blocking(move || {
+        let resident = service.target(&id, eid.as_deref())?;
+        service.ply_path(&id, &resident)
+    })
+    .await;
+    t.settle(&st.service, found)
+}
+
 /// The PLY a scene (its upload's) or an edit renders, with HTTP range requests and
 /// `Last-Modified` (a viewer or a download manager resumes a large scene).
 async fn download_ply(
@@ -1419,25 +1452,35 @@ async fn download_ply(
     req: Request,
 ) -> Result<Response, ApiError> {
     let t = Target::from_path(params)?;
-    let resident = st.service.target(&t.id, t.eid.as_deref())?;
-    let path = st.service.ply_path(&t.id, &resident)?;
-    serve_file(&path, &format!("{}.ply", t.stem()), req).await
+    let path = target_ply(&st, &t).await?;
+    serve_file(&st, &t, &path, &format!("{}.ply", t.stem()), req).await
 }
 
-/// Serves `path` (ranges, `Last-Modified`) as bytes named `filename`.
+/// Serves `path` (ranges as RFC 9110 has them, see [`crate::ranges`]; `Last-Modified`) as
+/// bytes named `filename`. A file that vanished because its scene or edit was deleted is a 404.
 async fn serve_file(
+    st: &AppState,
+    target: &Target,
     path: &std::path::Path,
     filename: &str,
-    req: Request,
+    mut req: Request,
 ) -> Result<Response, ApiError> {
     use tower::ServiceExt;
+    let meta = tokio::fs::metadata(path)
+        .await
+        .map_err(|e| ApiError::Internal(format!("reading {}: {e}", path.display())));
+    let meta = target.settle(&st.service, meta)?;
+    crate::ranges::normalize(req.headers_mut(), meta.len(), meta.modified().ok());
     let served = tower_http::services::ServeFile::new(path)
         .oneshot(req)
         .await
         .map_err(|e| ApiError::Internal(format!("serving {}: {e}", path.display())))?;
     let mut r = served.map(Body::new);
     if r.status() == StatusCode::NOT_FOUND {
-        return Err(ApiError::Internal(format!("{} is missing", path.display())));
+        return target.settle(
+            &st.service,
+            Err(ApiError::Internal(format!("{} is missing", path.display()))),
+        );
     }
     let h = r.headers_mut();
     h.insert(header::CONTENT_TYPE, HeaderValue::from_static(PLY_TYPE));
@@ -1448,41 +1491,53 @@ async fn serve_file(
 }
 
 /// The scene (or edit) as a compact `.splat` (32 B per Gaussian, PLY order, no SH beyond the
-/// DC colour): what the viewer downloads for large scenes. Written once beside the PLY (under a
-/// whole-scene permit, into a temporary file renamed into place), then served like the PLY.
+/// DC colour): what the viewer downloads for large scenes. Written once beside the PLY (as
+/// whole-scene work, into `staging/` and renamed into place unless the scene or edit was
+/// deleted meanwhile), then served like the PLY.
 async fn download_splat(
     State(st): St,
     Path(params): Path<HashMap<String, String>>,
     req: Request,
 ) -> Result<Response, ApiError> {
     let t = Target::from_path(params)?;
-    let resident = st.service.target(&t.id, t.eid.as_deref())?;
-    let ply = st.service.ply_path(&t.id, &resident)?;
+    let ply = target_ply(&st, &t).await?;
     let cache = ply.with_extension("view.splat");
     if !cache.is_file() {
-        let _permit = heavy_permit(&st).await?;
-        // Another request may have written it while this one waited.
-        if !cache.is_file() {
-            let target = cache.clone();
-            blocking(move || {
-                let tmp = target.with_extension(format!("tmp-{}", store::new_id()));
-                let written = lightsplat_core::edit::write_splat(&ply, &tmp);
-                let renamed = written.map_err(ApiError::from).and_then(|_| {
+        let service = st.service.clone();
+        let (id, eid) = (t.id.clone(), t.eid.clone());
+        let target = cache.clone();
+        let written = st
+            .work
+            .run(move |cancel| {
+                if target.is_file() {
+                    return Ok(()); // another request wrote it while this one waited
+                }
+                let tmp = RemoveOnDrop(
+                    service
+                        .store()
+                        .staging_dir()
+                        .join(format!("{}.splat", store::new_id())),
+                );
+                lightsplat_core::edit::write_splat(&ply, &tmp.0, cancel)?;
+                service.in_scene_dir(&id, || {
+                    if let Some(e) = &eid {
+                        if service.edits.get(&id, e).is_none() {
+                            return Err(ApiError::NotFound(format!(
+                                "scene {id:?} has no edit {e:?}"
+                            )));
+                        }
+                    }
                     // A cache, but one a client trusts once it exists: its bytes were
                     // fsynced by write_splat, and the name is made durable with them.
-                    lightsplat_core::fs::rename_durable(&tmp, &target).map_err(|e| {
+                    lightsplat_core::fs::rename_durable(&tmp.0, &target).map_err(|e| {
                         ApiError::Internal(format!("keeping {}: {e}", target.display()))
                     })
-                });
-                if renamed.is_err() {
-                    let _ = std::fs::remove_file(&tmp);
-                }
-                renamed
+                })
             })
-            .await?;
-        }
+            .await;
+        t.settle(&st.service, written)?;
     }
-    serve_file(&cache, &format!("{}.splat", t.stem()), req).await
+    serve_file(&st, &t, &cache, &format!("{}.splat", t.stem()), req).await
 }
 
 /// The scene's training cameras: OpenCV pinhole intrinsics (COLMAP's principal point), the
@@ -1491,13 +1546,31 @@ async fn list_cameras(
     State(st): St,
     Path(id): Path<String>,
 ) -> Result<Json<serde_json::Value>, ApiError> {
-    let id = scene_id(&id)?.to_string();
-    let service = st.service.clone();
-    let cameras = blocking(move || {
+    let t = Target {
+        id: scene_id(&id)?.to_string(),
+        eid: None,
+    };
+    let (service, id) = (st.service.clone(), t.id.clone());
+    let known = blocking(move || {
         let resident = service.resident(&id)?;
-        Ok(service.render_data(&id, &resident)?.cameras.clone())
+        Ok(resident.render_data().map(|d| d.cameras.clone()))
     })
-    .await?;
+    .await;
+    let cameras = match t.settle(&st.service, known)? {
+        Some(c) => c,
+        // The first call loads the scene's geometry with its cameras: whole-scene work.
+        None => {
+            let (service, id) = (st.service.clone(), t.id.clone());
+            let loaded = st
+                .work
+                .run(move |_| {
+                    let resident = service.resident(&id)?;
+                    Ok(service.render_data(&id, &resident)?.cameras.clone())
+                })
+                .await;
+            t.settle(&st.service, loaded)?
+        }
+    };
     let list: Vec<serde_json::Value> = cameras
         .iter()
         .map(|c| {
@@ -1525,19 +1598,24 @@ async fn cluster_ids(
     Path(params): Path<HashMap<String, String>>,
 ) -> Result<Response, ApiError> {
     let t = Target::from_path(params)?;
-    let resident = st.service.target(&t.id, t.eid.as_deref())?;
-    let ids = &resident.field.cluster_ids;
-    let bytes: Vec<u8> = ids.iter().flat_map(|v| v.to_le_bytes()).collect();
-    Ok(binary(
-        bytes,
-        &[
-            ("x-lightsplat-gaussians", ids.len().to_string()),
-            (
-                "x-lightsplat-clusters",
-                resident.field.n_clusters().to_string(),
-            ),
-        ],
-    ))
+    let (service, id, eid) = (st.service.clone(), t.id.clone(), t.eid.clone());
+    let answer = blocking(move || {
+        let resident = service.target(&id, eid.as_deref())?;
+        let ids = &resident.field.cluster_ids;
+        let bytes: Vec<u8> = ids.iter().flat_map(|v| v.to_le_bytes()).collect();
+        Ok(binary(
+            bytes,
+            &[
+                ("x-lightsplat-gaussians", ids.len().to_string()),
+                (
+                    "x-lightsplat-clusters",
+                    resident.field.n_clusters().to_string(),
+                ),
+            ],
+        ))
+    })
+    .await;
+    t.settle(&st.service, answer)
 }
 
 #[derive(Deserialize)]
@@ -1557,14 +1635,16 @@ async fn render_rgb(
     let camera = q.camera.ok_or_else(|| {
         ApiError::BadRequest("missing camera=NAME (a training camera of the scene)".into())
     })?;
-    st.service.target(&t.id, t.eid.as_deref())?;
-    let _permit = heavy_permit(&st).await?;
     let service = st.service.clone();
-    let png = blocking(move || {
-        let resident = service.target(&t.id, t.eid.as_deref())?;
-        service.render_rgb_png(&t.id, &resident, &camera)
-    })
-    .await?;
+    let (id, eid) = (t.id.clone(), t.eid.clone());
+    let png = st
+        .work
+        .run(move |_| {
+            let resident = service.target(&id, eid.as_deref())?;
+            service.render_rgb_png(&id, &resident, &camera)
+        })
+        .await;
+    let png = t.settle(&st.service, png)?;
     Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
 }
 
@@ -1575,7 +1655,7 @@ struct ExportBody {
     kind: ExportKind,
     classes: Option<Vec<String>>,
     embeddings: Option<Vec<Vec<f32>>>,
-    selection: Option<serde_json::Value>,
+    selection: Option<SelectionBody>,
     model: Option<String>,
     strict: Option<bool>,
 }
@@ -1628,24 +1708,18 @@ async fn export_get(
                 .collect::<Result<Vec<u16>, _>>()?,
         ),
     };
+    // Built as the POST body's selection is, not through JSON: a NaN in the query string
+    // stays a NaN (and is refused) instead of becoming null (and the default).
     let selection = if q.q.is_some() || clusters.is_some() || q.dilate.is_some() {
-        let mut v = json!({});
-        if let Some(text) = &q.q {
-            v["text"] = json!(text);
-        }
-        if let Some(c) = clusters {
-            v["clusters"] = json!(c);
-        }
-        if let Some(m) = q.mode {
-            v["mode"] = json!(m);
-        }
-        if let Some(d) = q.delta {
-            v["delta"] = json!(d);
-        }
-        if let Some(d) = q.dilate {
-            v["dilate"] = json!(d);
-        }
-        Some(v)
+        Some(SelectionBody {
+            text: q.q,
+            embedding: None,
+            clusters,
+            indices: None,
+            mode: q.mode,
+            delta: q.delta,
+            dilate: q.dilate,
+        })
     } else {
         if q.mode.is_some() || q.delta.is_some() {
             return Err(ApiError::BadRequest(
@@ -1691,8 +1765,8 @@ async fn run_export(st: Arc<AppState>, t: Target, b: ExportBody) -> Result<Respo
     if classes.len() > 65534 {
         return Err(ApiError::BadRequest("more than 65534 classes".into()));
     }
-    let selection = match (&b.selection, b.kind) {
-        (Some(v), ExportKind::Selection) => Some(parse_selection(v)?),
+    let selection = match (b.selection, b.kind) {
+        (Some(v), ExportKind::Selection) => Some(v.resolve()?),
         (None, ExportKind::Selection) => {
             return Err(ApiError::BadRequest(
                 "as=selection needs a selection ({\"text\": ...}, {\"clusters\": [...]} or \
@@ -1721,7 +1795,8 @@ async fn run_export(st: Arc<AppState>, t: Target, b: ExportBody) -> Result<Respo
             strict: b.strict.unwrap_or(false),
         },
     };
-    st.service.target(&t.id, t.eid.as_deref())?;
+    // The scene (or edit) must be there before a place is spent on it.
+    target_ply(&st, &t).await?;
     let kind_name = match b.kind {
         ExportKind::Labels => "labels",
         ExportKind::Colours => "colours",
@@ -1729,8 +1804,10 @@ async fn run_export(st: Arc<AppState>, t: Target, b: ExportBody) -> Result<Respo
     };
     let filename = format!("{}-{kind_name}.ply", t.stem());
     let service = st.service.clone();
-    staged_file(&st, filename, move |out| {
-        let (summary, warning) = service.export_to_file(&t.id, t.eid.as_deref(), &request, out)?;
+    let (id, eid) = (t.id.clone(), t.eid.clone());
+    whole_scene_file(&st, &t, filename, move |out, cancel| {
+        let (summary, warning) =
+            service.export_to_file(&id, eid.as_deref(), &request, out, cancel)?;
         let mut headers = vec![("x-lightsplat-gaussians", summary.written.to_string())];
         headers.extend(query_header_list(None, warning.as_deref()));
         Ok(headers)
@@ -1798,44 +1875,6 @@ mod tests {
         }
         out.sort();
         out
-    }
-
-    #[test]
-    fn the_heavy_gate_runs_a_few_queues_some_and_refuses_the_rest() {
-        let rt = tokio::runtime::Builder::new_current_thread()
-            .build()
-            .expect("runtime");
-        rt.block_on(async {
-            let gate = Arc::new(HeavyGate::new(2, 4));
-            let a = gate.enter().await.expect("first runs");
-            let _b = gate.enter().await.expect("second runs");
-            // Two more wait (pending 3 and 4 of 4) ...
-            let waiting: Vec<_> = (0..2)
-                .map(|_| {
-                    let g = gate.clone();
-                    tokio::spawn(async move { g.enter().await.map(|_| ()) })
-                })
-                .collect();
-            tokio::task::yield_now().await;
-            // ... and the fifth is refused at once, with a Retry-After.
-            match gate.enter().await {
-                Err(ApiError::Busy {
-                    waiting,
-                    retry_after_s,
-                }) => {
-                    assert_eq!(waiting, 4);
-                    assert!(retry_after_s > 0);
-                }
-                Err(e) => panic!("expected busy, got {e}"),
-                Ok(_) => panic!("expected busy, got a permit"),
-            }
-            // A finished request lets a waiting one run; the waiters complete.
-            drop(a);
-            for w in waiting {
-                w.await.expect("task").expect("a waiting request runs");
-            }
-            assert!(gate.enter().await.is_ok(), "room again once they are done");
-        });
     }
 
     #[test]
@@ -1935,10 +1974,10 @@ pub mod fuzzing {
             for op in &e.ops {
                 let _ = op.check();
             }
-            let _ = parse_selection(&e.selection);
+            let _ = e.selection.resolve();
         }
         if let Ok(e) = parse_json::<ExportBody>(&body) {
-            let _ = e.selection.as_ref().map(parse_selection);
+            let _ = e.selection.map(SelectionBody::resolve);
         }
     }
 }

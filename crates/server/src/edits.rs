@@ -1,24 +1,28 @@
 //! Edits over HTTP: an operation list on a selection of a ready scene, written as a PLY for the
-//! client to download, or kept as a derived scene (`scenes/<id>/edits/<eid>/`: `edit.json`,
-//! `scene.ply`, `field/`) that renders with the scene's cameras and answers queries. Exports
-//! (labels, segmentation colours, the selection alone) are written the same way. Knows no
-//! HTTP: the transport hands in parsed requests and streams the files.
+//! client to download, or kept as a derived scene (see [`crate::edit_store`]) that renders
+//! with the scene's cameras and answers queries. Exports (labels, segmentation colours, the
+//! selection alone) are written the same way. Knows no HTTP: the transport hands in parsed
+//! requests and streams the files.
+//!
+//! Every function here is whole-scene work: it runs under a place of the work budget
+//! (`crate::work`) and checks the [`Cancel`] it is given, so an abandoned request stops and
+//! removes what it wrote.
 
-use std::collections::{BTreeMap, HashMap};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 
-use parking_lot::RwLock;
-use serde::{Deserialize, Serialize};
+use serde::Deserialize;
 
+use lightsplat_core::cancel::Cancel;
 use lightsplat_core::edit::{self, EditSummary, Op, Plan, Selector};
-use lightsplat_core::field::Field;
 use lightsplat_core::query::{self, labels_u16, SelectMode};
 use lightsplat_core::scene::ply::PlyStream;
 
+use crate::edit_store::{edit_dir, EditEntry, EditRecord, StoredSelection, SELECTION_BITMASK};
 use crate::error::ApiError;
-use crate::service::{QueryInput, Resident, Service, TextOptions};
-use crate::store::{self, Store};
+use crate::resident::Resident;
+use crate::service::{QueryInput, Service, TextOptions};
+use crate::store;
 
 /// What an edit or export selects.
 #[derive(Debug, Clone)]
@@ -39,101 +43,41 @@ pub struct EditSelection {
     pub dilate: Option<f32>,
 }
 
-/// A kept edit, as `edit.json` and `GET /scenes/{id}/edits/{eid}` show it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct EditRecord {
-    pub id: String,
-    pub scene: String,
-    /// Unix seconds.
-    pub created: u64,
-    pub ops: Vec<Op>,
-    /// The request's selection, as given.
-    pub selection: serde_json::Value,
-    pub selected: usize,
-    pub gaussians: usize,
-    pub edited: usize,
-    pub bytes: u64,
-}
-
-/// A kept edit in memory.
-pub struct EditEntry {
-    pub record: EditRecord,
-    pub resident: Arc<Resident>,
-}
-
-/// The kept edits of every scene.
-#[derive(Default)]
-pub struct EditStore {
-    map: RwLock<HashMap<String, BTreeMap<String, Arc<EditEntry>>>>,
-}
-
-fn edit_dir(store: &Store, scene: &str, eid: &str) -> PathBuf {
-    store.scene_dir(scene).join("edits").join(eid)
-}
-
-impl EditStore {
-    /// Loads the kept edits of `scene` from disk (unreadable ones are reported and skipped).
-    pub fn load(&self, store: &Store, scene: &str) {
-        let dir = store.scene_dir(scene).join("edits");
-        let Ok(entries) = std::fs::read_dir(&dir) else {
-            return;
+impl EditSelection {
+    /// The compact form a kept edit's record holds.
+    fn stored(&self) -> StoredSelection {
+        let mut s = StoredSelection {
+            dilate: self.dilate,
+            ..Default::default()
         };
-        for e in entries.flatten() {
-            if let Some(eid) = e.file_name().to_str() {
-                if let Err(err) = self.load_one(store, scene, eid) {
-                    tracing::warn!("edit {}: not loaded ({err})", e.path().display());
+        match &self.what {
+            SelectionInput::Query { input, mode } => {
+                match input {
+                    QueryInput::Text(t) => s.text = Some(t.clone()),
+                    QueryInput::Embedding(e) => s.embedding = Some(e.clone()),
+                }
+                match mode {
+                    SelectMode::Top1 => s.mode = Some("top1".into()),
+                    SelectMode::Multi { delta } => {
+                        s.mode = Some("multi".into());
+                        s.delta = Some(*delta);
+                    }
                 }
             }
+            SelectionInput::Clusters(c) => {
+                let mut c = c.clone();
+                c.sort_unstable();
+                c.dedup();
+                s.clusters = Some(c);
+            }
+            SelectionInput::Indices(i) => {
+                let mut i = i.clone();
+                i.sort_unstable();
+                i.dedup();
+                s.indices_count = Some(i.len());
+            }
         }
-    }
-
-    /// Loads one kept edit from the local copy.
-    fn load_one(&self, store: &Store, scene: &str, eid: &str) -> Result<(), String> {
-        let d = edit_dir(store, scene, eid);
-        let bytes = std::fs::read(d.join("edit.json")).map_err(|e| e.to_string())?;
-        let record: EditRecord = serde_json::from_slice(&bytes).map_err(|e| e.to_string())?;
-        let (field, meta) = Field::load(&d.join("field")).map_err(|e| e.to_string())?;
-        self.insert(Arc::new(EditEntry {
-            record,
-            resident: Arc::new(Resident::edited(field, meta, d.join("scene.ply"))),
-        }));
-        Ok(())
-    }
-
-    pub fn get(&self, scene: &str, eid: &str) -> Result<Arc<EditEntry>, ApiError> {
-        self.map
-            .read()
-            .get(scene)
-            .and_then(|m| m.get(eid))
-            .cloned()
-            .ok_or_else(|| ApiError::NotFound(format!("scene {scene:?} has no edit {eid:?}")))
-    }
-
-    pub fn list(&self, scene: &str) -> Vec<EditRecord> {
-        self.map
-            .read()
-            .get(scene)
-            .map(|m| m.values().map(|e| e.record.clone()).collect())
-            .unwrap_or_default()
-    }
-
-    pub fn remove_scene(&self, scene: &str) {
-        self.map.write().remove(scene);
-    }
-
-    fn insert(&self, entry: Arc<EditEntry>) {
-        self.map
-            .write()
-            .entry(entry.record.scene.clone())
-            .or_default()
-            .insert(entry.record.id.clone(), entry);
-    }
-
-    fn remove(&self, scene: &str, eid: &str) -> bool {
-        self.map
-            .write()
-            .get_mut(scene)
-            .is_some_and(|m| m.remove(eid).is_some())
+        s
     }
 }
 
@@ -172,6 +116,10 @@ pub struct ExportRequest {
     pub text: TextOptions,
 }
 
+fn no_edit(id: &str, eid: &str) -> ApiError {
+    ApiError::NotFound(format!("scene {id:?} has no edit {eid:?}"))
+}
+
 impl Service {
     /// The selection as a flag per Gaussian of `resident`, with the warning a text query
     /// carries (or its refusal under `strict`).
@@ -182,12 +130,10 @@ impl Service {
         selection: &EditSelection,
         text: &TextOptions,
         needs_positions: bool,
+        cancel: &Cancel,
     ) -> Result<Masked, ApiError> {
         let positions = if needs_positions || selection.dilate.is_some() {
-            Some(
-                ply.positions()
-                    .map_err(|e| ApiError::Internal(e.to_string()))?,
-            )
+            Some(ply.positions(cancel).map_err(edit::EditError::from)?)
         } else {
             None
         };
@@ -210,7 +156,7 @@ impl Service {
             (Some(r), Some(p)) => Some((r, p)),
             _ => None,
         };
-        let mask = edit::select(&resident.field, &selector, dilate)?;
+        let mask = edit::select(&resident.field, &selector, dilate, cancel)?;
         Ok(Masked {
             mask,
             positions,
@@ -222,24 +168,20 @@ impl Service {
     /// exists (another replica may have deleted it) and supplies it if this process has none.
     pub fn edit(&self, id: &str, eid: &str) -> Result<Arc<EditEntry>, ApiError> {
         if !store::valid_id(eid) {
-            return Err(ApiError::NotFound(format!(
-                "scene {id:?} has no edit {eid:?}"
-            )));
+            return Err(no_edit(id, eid));
         }
         if self.backing.shared() {
             if !self.backing.fetch_edit(id, eid)? {
                 self.edits.remove(id, eid);
-                return Err(ApiError::NotFound(format!(
-                    "scene {id:?} has no edit {eid:?}"
-                )));
+                return Err(no_edit(id, eid));
             }
-            if self.edits.get(id, eid).is_err() {
+            if self.edits.get(id, eid).is_none() {
                 self.edits
                     .load_one(self.store(), id, eid)
                     .map_err(|e| ApiError::Internal(format!("loading edit {eid}: {e}")))?;
             }
         }
-        self.edits.get(id, eid)
+        self.edits.get(id, eid).ok_or_else(|| no_edit(id, eid))
     }
 
     /// Scene `id`'s kept edits (with a shared backing, every process's).
@@ -257,20 +199,30 @@ impl Service {
         }
     }
 
-    /// The scene `id`, or its kept edit `eid`.
+    /// The scene `id`, or its kept edit `eid`, in memory (an edit's field is loaded on use
+    /// and counts against the resident budget like a scene's).
     pub fn target(&self, id: &str, eid: Option<&str>) -> Result<Arc<Resident>, ApiError> {
         match eid {
             None => self.resident(id),
             Some(eid) => {
                 // The scene must still be there (and ready) for its edits to be.
                 self.resident(id)?;
-                Ok(self.edit(id, eid)?.resident.clone())
+                let entry = self.edit(id, eid)?;
+                let was_loaded = entry.loaded().is_some();
+                let resident = entry
+                    .resident()
+                    .map_err(|e| ApiError::Internal(format!("loading edit {eid}: {e}")))?;
+                if !was_loaded {
+                    self.enforce_resident_budget(Some(&resident));
+                }
+                Ok(resident)
             }
         }
     }
 
     /// Applies `ops` to the selection of `resident` (scene `id` or one of its edits) and
-    /// writes the edited PLY to `out`.
+    /// writes the edited PLY to `out` (nothing is left there on an error or a cancel).
+    #[allow(clippy::too_many_arguments)]
     pub fn edit_to_file(
         &self,
         id: &str,
@@ -279,6 +231,7 @@ impl Service {
         ops: &[Op],
         text: &TextOptions,
         out: &Path,
+        cancel: &Cancel,
     ) -> Result<EditOutcome, ApiError> {
         let ply_path = self.ply_path(id, resident)?;
         let ply = PlyStream::open(&ply_path).map_err(|e| ApiError::Internal(e.to_string()))?;
@@ -293,10 +246,18 @@ impl Service {
             mask,
             positions,
             warning,
-        } = self.edit_mask(resident, &ply, selection, text, Plan::needs_positions(ops))?;
+        } = self.edit_mask(
+            resident,
+            &ply,
+            selection,
+            text,
+            Plan::needs_positions(ops),
+            cancel,
+        )?;
         let selected = mask.iter().filter(|&&m| m).count();
         let plan = Plan::new(&mask, ops, positions.as_deref())?;
-        let summary = edit::write_edited(&ply_path, &plan, out)?;
+        drop(positions);
+        let summary = edit::write_edited(&ply_path, &plan, out, cancel)?;
         Ok(EditOutcome {
             summary,
             plan,
@@ -305,21 +266,57 @@ impl Service {
         })
     }
 
+    /// Refuses a new kept edit of scene `id` past the caps: `adding` more PLY bytes (0 before
+    /// the edit is written) would exceed `--max-kept-edit-bytes`, or the scene has
+    /// `--max-kept-edits` already.
+    fn check_edit_caps(&self, id: &str, adding: u64) -> Result<(), ApiError> {
+        let records = self.edit_records(id)?;
+        let limits = &self.config.limits;
+        if records.len() >= limits.max_kept_edits {
+            return Err(ApiError::TooManyEdits(format!(
+                "scene {id} has {} kept edits, as many as this server keeps per scene \
+                 (--max-kept-edits {}); delete one first",
+                records.len(),
+                limits.max_kept_edits
+            )));
+        }
+        let kept: u64 = records.iter().map(|r| r.bytes).sum();
+        if kept.saturating_add(adding) > limits.max_kept_edit_bytes
+            || (adding == 0 && kept >= limits.max_kept_edit_bytes)
+        {
+            return Err(ApiError::TooLarge(format!(
+                "scene {id}'s kept edits hold {kept} bytes of PLY{}; this server keeps at most \
+                 {} per scene (--max-kept-edit-bytes); delete some first",
+                if adding > 0 {
+                    format!(" and this one would add {adding}")
+                } else {
+                    String::new()
+                },
+                limits.max_kept_edit_bytes
+            )));
+        }
+        Ok(())
+    }
+
     /// Applies `ops` and keeps the result as an edit of scene `id`.
     pub fn store_edit(
         &self,
         id: &str,
         selection: &EditSelection,
-        selection_json: serde_json::Value,
         ops: &[Op],
         text: &TextOptions,
+        cancel: &Cancel,
     ) -> Result<(EditRecord, Option<String>), ApiError> {
         let resident = self.resident(id)?;
+        // Refused before any work when the scene's edits are at a cap already.
+        self.check_edit_caps(id, 0)?;
         let eid = store::new_id();
         let dir = edit_dir(self.store(), id, &eid);
         let tmp = self.store().staging_dir().join(format!("edit-{eid}"));
         std::fs::create_dir_all(&tmp)
             .map_err(|e| ApiError::Internal(format!("staging an edit: {e}")))?;
+        let internal =
+            |what: &str, e: &dyn std::fmt::Display| ApiError::Internal(format!("{what}: {e}"));
         let result = (|| {
             let ply = tmp.join("scene.ply");
             let EditOutcome {
@@ -327,68 +324,94 @@ impl Service {
                 plan,
                 warning,
                 selected,
-            } = self.edit_to_file(id, &resident, selection, ops, text, &ply)?;
+            } = self.edit_to_file(id, &resident, selection, ops, text, &ply, cancel)?;
+            cancel.check().map_err(edit::EditError::from)?;
             let field = resident.field.subset(&plan.keep);
             let meta = resident
                 .meta
                 .for_edited_ply(&ply, field.n_gaussians())
-                .map_err(|e| ApiError::Internal(e.to_string()))?;
+                .map_err(|e| internal("describing the edit's field", &e))?;
             field
                 .save(&tmp.join("field"), &meta)
-                .map_err(|e| ApiError::Internal(e.to_string()))?;
+                .map_err(|e| internal("saving the edit's field", &e))?;
+            if let SelectionInput::Indices(list) = &selection.what {
+                let bits = query::Selection {
+                    clusters: Vec::new(),
+                    indices: list.clone(),
+                }
+                .bitmask(resident.field.n_gaussians());
+                lightsplat_core::fs::write_atomic(&tmp.join(SELECTION_BITMASK), &bits)
+                    .map_err(|e| internal("writing the selection", &e))?;
+            }
             let record = EditRecord {
                 id: eid.clone(),
                 scene: id.to_string(),
                 created: store::now(),
                 ops: ops.to_vec(),
-                selection: selection_json,
+                selection: selection.stored(),
                 selected,
                 gaussians: summary.written,
                 edited: summary.edited,
                 bytes: summary.bytes,
             };
             let json = serde_json::to_vec_pretty(&record)
-                .map_err(|e| ApiError::Internal(e.to_string()))?;
+                .map_err(|e| internal("serializing the edit", &e))?;
             lightsplat_core::fs::write_atomic(&tmp.join("edit.json"), &json)
-                .map_err(|e| ApiError::Internal(format!("writing edit.json: {e}")))?;
-            lightsplat_core::fs::create_dir_durable(dir.parent().unwrap_or(&dir))
-                .map_err(|e| ApiError::Internal(format!("storing the edit: {e}")))?;
-            lightsplat_core::fs::rename_durable(&tmp, &dir)
-                .map_err(|e| ApiError::Internal(format!("storing the edit: {e}")))?;
-            let (field, meta) =
-                Field::load(&dir.join("field")).map_err(|e| ApiError::Internal(e.to_string()))?;
-            self.edits.insert(Arc::new(EditEntry {
-                record: record.clone(),
-                resident: Arc::new(Resident::edited(field, meta, dir.join("scene.ply"))),
-            }));
-            // Shared with the other replicas before the 201.
-            if let Err(e) = self.backing.commit_edit(id, &eid, &json) {
-                self.edits.remove(id, &eid);
-                let _ = std::fs::remove_dir_all(&dir);
-                return Err(e.into());
-            }
-            // A scene deleted while its edit was written takes the edit with it.
-            if self.resident(id).is_err() {
-                self.edits.remove(id, &eid);
-                let _ = std::fs::remove_dir_all(&dir);
-                return Err(ApiError::NotFound(format!("no scene {id:?}")));
-            }
+                .map_err(|e| internal("writing edit.json", &e))?;
+            cancel.check().map_err(edit::EditError::from)?;
+            // The caps again, with this edit's size, and the commit, one edit at a time.
+            let _commit = self.edits.commit_lock();
+            self.check_edit_caps(id, summary.bytes)?;
+            self.in_scene_dir(id, || {
+                let edits = dir.parent().unwrap_or(&dir);
+                lightsplat_core::fs::create_dir_durable(edits)
+                    .and_then(|_| lightsplat_core::fs::rename_durable(&tmp, &dir))
+                    .map_err(|e| internal("storing the edit", &e))?;
+                self.edits.insert(
+                    record.clone(),
+                    dir.clone(),
+                    Some(Arc::new(Resident::edited(
+                        field,
+                        meta,
+                        dir.join("scene.ply"),
+                    ))),
+                );
+                // Shared with the other replicas before the 201.
+                if let Err(e) = self.backing.commit_edit(id, &eid, &json) {
+                    self.edits.remove(id, &eid);
+                    let _ = std::fs::remove_dir_all(&dir);
+                    return Err(e.into());
+                }
+                Ok(())
+            })?;
             Ok((record, warning))
         })();
         if tmp.exists() {
             let _ = std::fs::remove_dir_all(&tmp);
         }
+        if result.is_ok() {
+            self.enforce_resident_budget(None);
+        }
         result
     }
 
-    /// Deletes a kept edit.
+    /// Deletes a kept edit. A request reading it meanwhile finishes (it holds its files
+    /// open) or finds it gone (404); a file being cached into its folder waits or is refused.
     pub fn delete_edit(&self, id: &str, eid: &str) -> Result<(), ApiError> {
         self.edit(id, eid)?;
         self.backing.remove_edit(id, eid)?;
-        self.edits.remove(id, eid);
-        let dir = edit_dir(self.store(), id, eid);
-        std::fs::remove_dir_all(&dir)
-            .map_err(|e| ApiError::Internal(format!("removing the edit: {e}")))
+        self.in_scene_dir_exclusive(id, || {
+            if !self.edits.remove(id, eid) {
+                return Err(no_edit(id, eid)); // deleted by a request beside this one
+            }
+            let dir = edit_dir(self.store(), id, eid);
+            match std::fs::remove_dir_all(&dir) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                    Err(ApiError::Internal(format!("removing the edit: {e}")))
+                }
+                _ => Ok(()),
+            }
+        })
     }
 
     /// Writes an export of scene `id` to `out`: the scene with `cluster_id`/`label`, in
@@ -399,6 +422,7 @@ impl Service {
         eid: Option<&str>,
         req: &ExportRequest,
         out: &Path,
+        cancel: &Cancel,
     ) -> Result<(EditSummary, Option<String>), ApiError> {
         let ExportRequest {
             kind,
@@ -413,6 +437,7 @@ impl Service {
         } else {
             Some(self.segment_in(resident.clone(), classes, text)?)
         };
+        cancel.check().map_err(edit::EditError::from)?;
         let warning = labels.as_ref().and_then(|a| a.warning.clone());
         let summary = match *kind {
             ExportKind::Labels => {
@@ -420,13 +445,13 @@ impl Service {
                 let labels = labels
                     .map(|a| labels_u16(&a.value))
                     .unwrap_or_else(|| vec![query::NO_LABEL_U16; n]);
-                edit::write_labelled(&ply_path, &resident.field.cluster_ids, &labels, out)?
+                edit::write_labelled(&ply_path, &resident.field.cluster_ids, &labels, out, cancel)?
             }
             ExportKind::Colours => {
                 let groups = labels
                     .map(|a| labels_u16(&a.value))
                     .unwrap_or_else(|| resident.field.cluster_ids.clone());
-                edit::write_segmentation_colours(&ply_path, &groups, out)?
+                edit::write_segmentation_colours(&ply_path, &groups, out, cancel)?
             }
             ExportKind::Selection => {
                 let selection = selection.as_ref().ok_or_else(|| {
@@ -435,7 +460,15 @@ impl Service {
                             .into(),
                     )
                 })?;
-                let o = self.edit_to_file(id, &resident, selection, &[Op::Extract], text, out)?;
+                let o = self.edit_to_file(
+                    id,
+                    &resident,
+                    selection,
+                    &[Op::Extract {}],
+                    text,
+                    out,
+                    cancel,
+                )?;
                 return Ok((o.summary, o.warning));
             }
         };

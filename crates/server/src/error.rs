@@ -55,9 +55,13 @@ pub enum ApiError {
     /// `strict`: the text query's encoder is not the scene's, or its best score is implausible.
     #[error("{0}")]
     EncoderMismatch(String),
-    /// An edit that cannot be done as asked (a bad colour or value, an empty selection).
+    /// An edit that cannot be done as asked (a bad colour or value, an empty selection, a
+    /// result that is not finite, a dilation past its work bound).
     #[error("{0}")]
     InvalidEdit(String),
+    /// The scene has as many kept edits as the server keeps (`--max-kept-edits`).
+    #[error("{0}")]
+    TooManyEdits(String),
     /// The uploads in flight together hold the server's whole staging budget.
     #[error("{message}")]
     StagingFull { message: String, retry_after_s: u64 },
@@ -83,6 +87,32 @@ pub enum ApiError {
     /// Any other status a framework layer answered with (see `envelope`).
     #[error("{message}")]
     Http { status: StatusCode, message: String },
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn server_paths_are_scrubbed_and_nothing_else() {
+        assert_eq!(
+            scrub_paths("writing the PLY /tmp/x/data/scenes/ab/scene.ply: No such file"),
+            "writing the PLY <server path>: No such file"
+        );
+        assert_eq!(
+            scrub_paths("opening \"/srv/ls data/f\" failed (/a/b)"),
+            "opening \"<server path> data/f\" failed (<server path>)"
+        );
+        for kept in [
+            "nats://host:4222 is down",
+            "a/b relative",
+            "ratio 3/4",
+            "/ alone",
+            "GET /scenes",
+        ] {
+            assert_eq!(scrub_paths(kept), kept);
+        }
+    }
 }
 
 #[derive(Serialize)]
@@ -113,7 +143,8 @@ impl ApiError {
             ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             ApiError::DimensionMismatch(_)
             | ApiError::EncoderMismatch(_)
-            | ApiError::InvalidEdit(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            | ApiError::InvalidEdit(_)
+            | ApiError::TooManyEdits(_) => StatusCode::UNPROCESSABLE_ENTITY,
             ApiError::QueueFull { .. } | ApiError::Busy { .. } | ApiError::StagingFull { .. } => {
                 StatusCode::TOO_MANY_REQUESTS
             }
@@ -145,6 +176,7 @@ impl ApiError {
             ApiError::DimensionMismatch(_) => "dimension_mismatch",
             ApiError::EncoderMismatch(_) => "encoder_mismatch",
             ApiError::InvalidEdit(_) => "invalid_edit",
+            ApiError::TooManyEdits(_) => "too_many_edits",
             ApiError::QueueFull { .. } => "queue_full",
             ApiError::Busy { .. } => "busy",
             ApiError::StagingFull { .. } => "staging_full",
@@ -157,16 +189,50 @@ impl ApiError {
     }
 }
 
+/// A server-side error's message as a client may see it: absolute paths (where this server
+/// keeps its data, its libraries) replaced by `<server path>`. The log keeps them.
+pub fn scrub_paths(message: &str) -> String {
+    let mut out = String::with_capacity(message.len());
+    let mut rest = message;
+    let mut boundary = true; // at the start, or after a separator
+    while let Some(c) = rest.chars().next() {
+        if c == '/' && boundary {
+            let end = rest
+                .find(|c: char| c.is_whitespace() || matches!(c, '"' | '\'' | '`' | ')' | ','))
+                .unwrap_or(rest.len());
+            // "{path}: {error}": the punctuation after a path is not part of it.
+            let end = rest[..end].trim_end_matches([':', ';', '.']).len();
+            let token = &rest[..end];
+            // A path has a second component; a lone "/" or "/x" says nothing about the server.
+            if token[1..].contains('/') {
+                out.push_str("<server path>");
+                rest = &rest[end..];
+                boundary = false;
+                continue;
+            }
+        }
+        boundary = c.is_whitespace() || matches!(c, '"' | '\'' | '`' | '(' | '=' | '[');
+        out.push(c);
+        rest = &rest[c.len_utf8()..];
+    }
+    out
+}
+
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         let status = self.status();
         if status == StatusCode::INTERNAL_SERVER_ERROR {
             tracing::error!("{self}");
         }
+        let message = if status.is_server_error() {
+            scrub_paths(&self.to_string())
+        } else {
+            self.to_string()
+        };
         let body = Body {
             error: Inner {
                 code: self.code(),
-                message: self.to_string(),
+                message,
             },
         };
         let mut response = (status, axum::Json(body)).into_response();
@@ -273,6 +339,13 @@ impl From<EditError> for ApiError {
             EditError::Query(q) => q.into(),
             // The scene's own files: not the request's fault.
             EditError::Scene(s) => ApiError::Internal(format!("writing the PLY: {s}")),
+            // Only its own client could see this answer, and it is gone; or the request ran
+            // past --request-timeout, or the server is stopping.
+            EditError::Canceled(_) => ApiError::Timeout(
+                "the request was called off before it finished (its client went away, it ran \
+                 past --request-timeout, or the server is shutting down)"
+                    .into(),
+            ),
         }
     }
 }

@@ -10,6 +10,7 @@
 pub mod api;
 pub mod archive;
 pub mod backing;
+pub mod edit_store;
 pub mod edits;
 pub mod envelope;
 pub mod error;
@@ -17,9 +18,13 @@ pub mod jobs;
 pub mod listen;
 pub mod metrics;
 pub mod nats;
+pub mod ranges;
+pub mod rendering;
+pub mod resident;
 pub mod service;
 pub mod store;
 pub mod web;
+pub mod work;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -195,6 +200,25 @@ pub struct ServeConfig {
         arg(long, env = "LIGHTSPLAT_MAX_ATTEMPTS", default_value_t = 3)
     )]
     pub max_attempts: u32,
+    /// Most kept edits (`"store": true`) one scene may have; past it a new one is 422
+    /// `too_many_edits`.
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, env = "LIGHTSPLAT_MAX_KEPT_EDITS", default_value_t = 32)
+    )]
+    pub max_kept_edits: usize,
+    /// Most bytes of PLY one scene's kept edits may hold together; past it a new one is 413.
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, env = "LIGHTSPLAT_MAX_KEPT_EDIT_BYTES", default_value_t = 16 << 30)
+    )]
+    pub max_kept_edit_bytes: u64,
+    /// Most classes one segmentation (or labelled export) may name; past it a 413.
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, env = "LIGHTSPLAT_MAX_CLASSES", default_value_t = 256)
+    )]
+    pub max_classes: usize,
     /// Testing knob: milliseconds each job waits before it starts.
     #[cfg_attr(
         feature = "clap",
@@ -234,6 +258,9 @@ impl Default for ServeConfig {
             bucket_prefix: "lightsplat".into(),
             ack_wait_s: 30,
             max_attempts: 3,
+            max_kept_edits: 32,
+            max_kept_edit_bytes: 16 << 30,
+            max_classes: 256,
             job_delay_ms: 0,
         }
     }
@@ -382,6 +409,11 @@ impl Server {
             max_attempts: config.max_attempts.max(1),
             // Four heartbeats per ack wait: one lost beat is no redelivery.
             heartbeat: Duration::from_millis((config.ack_wait_s.max(1) * 1000) / 4),
+            limits: service::RequestLimits {
+                max_kept_edits: config.max_kept_edits,
+                max_kept_edit_bytes: config.max_kept_edit_bytes,
+                max_classes: config.max_classes.max(1),
+            },
         };
         let service = match &config.nats {
             None => Service::open(service_config, encoders, backend)
@@ -444,7 +476,7 @@ impl Server {
             service: service.clone(),
             api_key,
             max_upload: config.max_upload,
-            heavy: api::HeavyGate::new(api::HEAVY_AT_ONCE, api::HEAVY_PENDING_MAX),
+            work: work::WorkGate::new(work::WORK_AT_ONCE, work::WORK_PENDING_MAX),
             unpacking: Arc::new(tokio::sync::Semaphore::new(api::UNPACK_AT_ONCE)),
         });
         let served = runtime.block_on(async {

@@ -16,10 +16,8 @@ use parking_lot::{Mutex, RwLock};
 use lightsplat_core::distill::{self, DistillError, DistillParams};
 use lightsplat_core::field::{Field, FieldMeta};
 use lightsplat_core::query::{self, SelectMode, Selection};
-use lightsplat_core::render::{Backend, CpuBackend};
-use lightsplat_core::scene::{
-    Camera, FeatureEncoder, Gaussians, SceneError, SceneInputs, SceneSource,
-};
+use lightsplat_core::render::Backend;
+use lightsplat_core::scene::{FeatureEncoder, SceneError, SceneInputs, SceneSource};
 use lightsplat_text::TextEncoder;
 
 use crate::archive::{self, ArchiveLimits};
@@ -27,6 +25,7 @@ use crate::backing::{Backing, BackingError, RecordSink, Revision};
 use crate::error::ApiError;
 use crate::jobs::{JobEnd, JobProgress, JobRunner, JobTicket, LiveProgress};
 use crate::metrics::Metrics;
+pub use crate::resident::{RenderData, Resident};
 use crate::store::{self, JobErrorCode, JobFailure, JobStage, JobState, SceneRecord, Store};
 
 #[derive(Debug, Clone)]
@@ -50,106 +49,28 @@ pub struct ServiceConfig {
     /// Shared backings: how often a running job writes its progress and tells the queue it is
     /// alive.
     pub heartbeat: Duration,
+    /// What a request may ask of the whole-scene routes.
+    pub limits: RequestLimits,
 }
 
-/// What a ready scene keeps in memory: the u16 field and cluster table always; the Gaussians'
-/// geometry and the cameras once a PNG was asked for.
-pub struct Resident {
-    pub field: Field,
-    pub meta: FieldMeta,
-    /// An edit's own PLY (with the scene's cameras); `None`: the scene's.
-    pub ply: Option<PathBuf>,
-    /// Loaded on first use. A failed load is not kept: the next request tries again.
-    render: Mutex<Option<Arc<RenderData>>>,
-    /// Each cluster's Gaussians, built on the first selection (4 bytes per assigned Gaussian):
-    /// a selection then copies its clusters' rows instead of scanning every id.
-    cluster_index: std::sync::OnceLock<query::ClusterIndex>,
-    /// The RGB renders from training cameras, most recent last: an overlay is the render tinted
-    /// by the selection's alpha, so only the first overlay from a camera reads the PLY's colours
-    /// and renders them (at most [`RGB_CACHE_BYTES`] kept per scene).
-    rgb_renders: Mutex<Vec<(String, RgbImage)>>,
+/// Caps on what requests may make the server keep or compute (each a `serve` option).
+#[derive(Debug, Clone, Copy)]
+pub struct RequestLimits {
+    /// Kept edits per scene (`--max-kept-edits`).
+    pub max_kept_edits: usize,
+    /// Bytes of PLY a scene's kept edits may hold together (`--max-kept-edit-bytes`).
+    pub max_kept_edit_bytes: u64,
+    /// Classes one segmentation or labelled export may name (`--max-classes`).
+    pub max_classes: usize,
 }
 
-/// An RGB render, shared between the cache and the requests using it.
-type RgbImage = Arc<Vec<[f32; 3]>>;
-
-/// The most bytes of RGB renders a resident scene keeps (a 986×730 render is 8.6 MB).
-pub const RGB_CACHE_BYTES: usize = 64 << 20;
-
-pub struct RenderData {
-    pub gaussians: Gaussians,
-    pub cameras: Vec<Camera>,
-}
-
-impl RenderData {
-    fn bytes(&self) -> usize {
-        let g = &self.gaussians;
-        g.positions.len() * 12
-            + g.scales.len() * 12
-            + g.rotations.len() * 16
-            + g.opacities.len() * 4
-            + g.sh.len() * 4
-    }
-}
-
-impl Resident {
-    pub fn new(field: Field, meta: FieldMeta) -> Self {
-        Resident {
-            field,
-            meta,
-            ply: None,
-            render: Mutex::new(None),
-            cluster_index: std::sync::OnceLock::new(),
-            rgb_renders: Mutex::new(Vec::new()),
+impl Default for RequestLimits {
+    fn default() -> Self {
+        RequestLimits {
+            max_kept_edits: 32,
+            max_kept_edit_bytes: 16 << 30,
+            max_classes: 256,
         }
-    }
-
-    /// The kept RGB render from camera `name`, made the most recent.
-    fn cached_rgb(&self, name: &str) -> Option<RgbImage> {
-        let mut kept = self.rgb_renders.lock();
-        let at = kept.iter().position(|(n, _)| n == name)?;
-        let entry = kept.remove(at);
-        let rgb = entry.1.clone();
-        kept.push(entry);
-        Some(rgb)
-    }
-
-    /// Keeps `rgb` as camera `name`'s render, dropping the least recent past the budget.
-    fn keep_rgb(&self, name: &str, rgb: RgbImage) {
-        let mut kept = self.rgb_renders.lock();
-        kept.retain(|(n, _)| n != name);
-        kept.push((name.to_string(), rgb));
-        let bytes =
-            |k: &[(String, Arc<Vec<[f32; 3]>>)]| k.iter().map(|(_, r)| r.len() * 12).sum::<usize>();
-        while kept.len() > 1 && bytes(&kept) > RGB_CACHE_BYTES {
-            kept.remove(0);
-        }
-    }
-
-    /// The cluster index, built now if this is the first selection.
-    pub fn cluster_index(&self) -> &query::ClusterIndex {
-        self.cluster_index
-            .get_or_init(|| query::ClusterIndex::build(&self.field))
-    }
-
-    /// An edit: its field, and its PLY rendered with the scene's cameras.
-    pub fn edited(field: Field, meta: FieldMeta, ply: PathBuf) -> Self {
-        Resident {
-            ply: Some(ply),
-            ..Resident::new(field, meta)
-        }
-    }
-
-    pub fn bytes(&self) -> usize {
-        self.field.resident_bytes()
-            + self.render.lock().as_ref().map_or(0, |r| r.bytes())
-            + self.cluster_index.get().map_or(0, |i| i.bytes())
-            + self
-                .rgb_renders
-                .lock()
-                .iter()
-                .map(|(_, r)| r.len() * 12)
-                .sum::<usize>()
     }
 }
 
@@ -164,16 +85,12 @@ struct Entry {
     persist: Arc<Mutex<()>>,
     /// Serializes loading the field of a ready scene that is not resident.
     loading: Arc<Mutex<()>>,
-    /// When a query last used the resident field (for dropping the least recently used).
-    last_used: Arc<std::sync::atomic::AtomicU64>,
+    /// Guards the scene's directory: writes into it (a kept edit moved into place, a cached
+    /// `.splat`) hold it shared and find `false` once the scene is deleted; a delete holds it
+    /// exclusively, so nothing lands in a directory being removed.
+    files: Arc<RwLock<bool>>,
     /// The attempt of this scene's job that runs in this process, if one does.
     running_here: Option<u32>,
-}
-
-/// A monotonic tick for "last used" (nanoseconds since the process started).
-fn tick() -> u64 {
-    static START: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
-    START.get_or_init(Instant::now).elapsed().as_nanos() as u64
 }
 
 /// A text encoder the server holds, under the name queries use (`model=NAME`).
@@ -229,7 +146,7 @@ pub struct Service {
     /// Where records, inputs and fields are kept, and the job queue.
     pub backing: Arc<dyn Backing>,
     /// Kept edits (derived scenes) of the ready scenes.
-    pub edits: crate::edits::EditStore,
+    pub edits: crate::edit_store::EditStore,
     pub metrics: Metrics,
     scenes: RwLock<HashMap<String, Entry>>,
     /// The text encoders, the first the default; or why there are none.
@@ -237,19 +154,19 @@ pub struct Service {
     pub shutdown: Arc<AtomicBool>,
     /// What the uploads in flight hold of `config.max_staging`.
     pub staging: crate::archive::StagingBudget,
-    config: ServiceConfig,
+    pub(crate) config: ServiceConfig,
     /// The rasterizer the workers distill with and PNGs are rendered by.
-    backend: Arc<dyn Backend>,
+    pub(crate) backend: Arc<dyn Backend>,
 }
 
 /// A stored scene: a merged folder, or a data and a model folder side by side.
-fn open_scene(dir: &Path) -> Result<SceneSource, SceneError> {
+pub(crate) fn open_scene(dir: &Path) -> Result<SceneSource, SceneError> {
     SceneSource::open_inputs(&SceneInputs::discover(dir)?)
 }
 
 /// A scene error as a client may see it: paths relative to the upload, not the server's own
 /// (staging or data directory).
-fn client_message(root: &Path, e: &dyn std::fmt::Display) -> String {
+pub(crate) fn client_message(root: &Path, e: &dyn std::fmt::Display) -> String {
     let root = root.display().to_string();
     e.to_string()
         .replace(&format!("{root}/"), "")
@@ -260,7 +177,7 @@ fn scene_error(root: &Path, e: SceneError) -> ApiError {
     ApiError::unusable_scene_message(client_message(root, &e))
 }
 
-fn internal(what: &str, e: impl std::fmt::Display) -> ApiError {
+pub(crate) fn internal(what: &str, e: impl std::fmt::Display) -> ApiError {
     ApiError::Internal(format!("{what}: {e}"))
 }
 
@@ -322,7 +239,7 @@ impl Service {
         backing: Arc<dyn Backing>,
     ) -> Result<Arc<Service>, BackingError> {
         let service = Arc::new(Service {
-            edits: crate::edits::EditStore::default(),
+            edits: crate::edit_store::EditStore::default(),
             metrics: Metrics::default(),
             scenes: RwLock::new(HashMap::new()),
             encoders: encoders.and_then(|e| {
@@ -402,7 +319,7 @@ impl Service {
                 resident,
                 persist: Arc::new(Mutex::new(())),
                 loading: Arc::new(Mutex::new(())),
-                last_used: Arc::new(std::sync::atomic::AtomicU64::new(tick())),
+                files: Arc::new(RwLock::new(true)),
                 running_here: None,
             },
         );
@@ -482,6 +399,7 @@ impl Service {
                 let gone = self.scenes.write().remove(id);
                 if let Some(entry) = gone {
                     entry.cancel.store(true, Ordering::SeqCst);
+                    *entry.files.write() = false;
                     self.edits.remove_scene(id);
                     // No record write of this scene is in flight: callers hold its persist
                     // lock (which is not reentrant: it is not taken again here).
@@ -802,19 +720,73 @@ impl Service {
         out
     }
 
-    /// Counts by state, resident bytes in all: for /metrics.
+    /// Counts by state, resident bytes and Gaussians in all (scenes and kept edits): for
+    /// /metrics.
     pub fn census(&self) -> (HashMap<&'static str, usize>, usize, usize) {
-        let map = self.scenes.read();
         let mut by_state = HashMap::new();
-        let (mut bytes, mut gaussians) = (0, 0);
-        for e in map.values() {
+        for e in self.scenes.read().values() {
             *by_state.entry(e.record.state.name()).or_insert(0) += 1;
-            if let Some(r) = &e.resident {
-                bytes += r.bytes();
-                gaussians += r.field.n_gaussians();
-            }
+        }
+        let (mut bytes, mut gaussians) = (0, 0);
+        for r in self.residents() {
+            bytes += r.bytes();
+            gaussians += r.field.n_gaussians();
         }
         (by_state, bytes, gaussians)
+    }
+
+    /// Everything in memory that the resident budget counts: the ready scenes' fields and
+    /// the kept edits' fields, each with its render data and caches.
+    fn residents(&self) -> Vec<Arc<Resident>> {
+        let mut out: Vec<Arc<Resident>> = self
+            .scenes
+            .read()
+            .values()
+            .filter_map(|e| e.resident.clone())
+            .collect();
+        out.extend(self.edits.entries().iter().filter_map(|e| e.loaded()));
+        out
+    }
+
+    /// Runs `write`, a change to scene `id`'s directory (a kept edit moved into place, a
+    /// cached file), unless the scene was deleted: a delete waits for it, and none starts
+    /// once a delete began (404 then).
+    pub(crate) fn in_scene_dir<T>(
+        &self,
+        id: &str,
+        write: impl FnOnce() -> Result<T, ApiError>,
+    ) -> Result<T, ApiError> {
+        let files = self
+            .scenes
+            .read()
+            .get(id)
+            .map(|e| e.files.clone())
+            .ok_or_else(|| ApiError::NotFound(format!("no scene {id:?}")))?;
+        let alive = files.read();
+        if !*alive {
+            return Err(ApiError::NotFound(format!("no scene {id:?}")));
+        }
+        write()
+    }
+
+    /// [`Service::in_scene_dir`] with the directory to itself: no write into it runs
+    /// meanwhile (deleting a kept edit).
+    pub(crate) fn in_scene_dir_exclusive<T>(
+        &self,
+        id: &str,
+        change: impl FnOnce() -> Result<T, ApiError>,
+    ) -> Result<T, ApiError> {
+        let files = self
+            .scenes
+            .read()
+            .get(id)
+            .map(|e| e.files.clone())
+            .ok_or_else(|| ApiError::NotFound(format!("no scene {id:?}")))?;
+        let alive = files.write();
+        if !*alive {
+            return Err(ApiError::NotFound(format!("no scene {id:?}")));
+        }
+        change()
     }
 
     /// Deletes a scene; a running job stops at its next view.
@@ -836,6 +808,8 @@ impl Service {
             return Err(ApiError::NotFound(format!("no scene {id:?}")));
         };
         entry.cancel.store(true, Ordering::SeqCst);
+        // Writes into the scene's directory in flight finish first; none starts after.
+        *entry.files.write() = false;
         self.edits.remove_scene(id);
         if self.backing.unqueue(id) {
             self.metrics.job_finished("canceled", None);
@@ -905,7 +879,7 @@ impl Service {
                 .get(id)
                 .ok_or_else(|| ApiError::NotFound(format!("no scene {id:?}")))?;
             if let Some(r) = &e.resident {
-                e.last_used.store(tick(), Ordering::Relaxed);
+                r.touch();
                 return Ok(r.clone());
             }
             if !matches!(e.record.state, JobState::Ready { .. }) {
@@ -936,7 +910,6 @@ impl Service {
                 .get_mut(id)
                 .ok_or_else(|| ApiError::NotFound(format!("no scene {id:?}")))?;
             e.resident = Some(resident.clone());
-            e.last_used.store(tick(), Ordering::Relaxed);
         }
         self.metrics.field_loaded(started.elapsed().as_secs_f64());
         tracing::info!(
@@ -944,41 +917,57 @@ impl Service {
             started.elapsed().as_secs_f64(),
             resident.bytes()
         );
-        self.enforce_resident_budget(id);
+        self.enforce_resident_budget(Some(&resident));
         Ok(resident)
     }
 
-    /// Drops the least recently used resident fields (never `keep`) while the resident
-    /// fields hold more than the budget.
-    fn enforce_resident_budget(&self, keep: &str) {
+    /// Drops the least recently used residents (scenes' and kept edits' fields, with their
+    /// render data; never `keep`, the one a request is using) while together they hold more
+    /// than the budget. Called whenever a resident grew: a field loaded, render data loaded,
+    /// an RGB render kept.
+    pub(crate) fn enforce_resident_budget(&self, keep: Option<&Arc<Resident>>) {
         let budget = self.config.resident_budget;
         if budget == 0 {
             return;
         }
-        let mut map = self.scenes.write();
+        let kept = |r: &Arc<Resident>| keep.is_some_and(|k| Arc::ptr_eq(k, r));
         loop {
-            let total: usize = map
-                .values()
-                .filter_map(|e| e.resident.as_ref())
-                .map(|r| r.bytes())
-                .sum();
+            let residents = self.residents();
+            let total: usize = residents.iter().map(|r| r.bytes()).sum();
             if total <= budget {
                 return;
             }
-            let victim = map
+            let Some(victim) = residents
                 .iter()
-                .filter(|(id, e)| id.as_str() != keep && e.resident.is_some())
-                .min_by_key(|(_, e)| e.last_used.load(Ordering::Relaxed))
-                .map(|(id, _)| id.clone());
-            let Some(victim) = victim else {
+                .filter(|r| !kept(r))
+                .min_by_key(|r| r.last_used())
+                .cloned()
+            else {
                 return;
             };
-            if let Some(e) = map.get_mut(&victim) {
-                e.resident = None;
+            // Whichever scene or edit holds it lets it go.
+            let mut dropped = None;
+            for (id, e) in self.scenes.write().iter_mut() {
+                if e.resident.as_ref().is_some_and(|r| Arc::ptr_eq(r, &victim)) {
+                    e.resident = None;
+                    dropped = Some(format!("scene {id}"));
+                }
             }
+            if dropped.is_none() {
+                for e in self.edits.entries() {
+                    if e.loaded().is_some_and(|r| Arc::ptr_eq(&r, &victim)) {
+                        e.evict();
+                        dropped = Some(format!("edit {}/{}", e.record.scene, e.record.id));
+                    }
+                }
+            }
+            let Some(what) = dropped else {
+                return; // gone meanwhile (deleted): the next pass counts again
+            };
             self.metrics.field_evicted();
             tracing::info!(
-                "scene {victim}: field dropped from memory (resident budget {budget} bytes)"
+                "{what}: field dropped from memory ({} bytes; resident budget {budget} bytes)",
+                victim.bytes()
             );
         }
     }
@@ -986,11 +975,6 @@ impl Service {
     pub fn field_path(&self, id: &str) -> Result<PathBuf, ApiError> {
         self.resident(id)?;
         Ok(self.backing.fetch_field(id)?.join("field.safetensors"))
-    }
-
-    /// The scene's input directory (downloaded from a shared store on first use).
-    fn input_dir(&self, id: &str) -> Result<PathBuf, ApiError> {
-        Ok(self.backing.fetch_input(id)?)
     }
 
     /// The query embedding for `resident`, and for text the encoder that made it.
@@ -1097,6 +1081,13 @@ impl Service {
         if classes.is_empty() {
             return Err(ApiError::BadRequest("the class list is empty".into()));
         }
+        let max = self.config.limits.max_classes;
+        if classes.len() > max {
+            return Err(ApiError::TooLarge(format!(
+                "{} classes; this server takes at most {max} per request (--max-classes)",
+                classes.len()
+            )));
+        }
         let dim = resident.field.dim;
         let mut rows = Vec::with_capacity(classes.len() * dim);
         let mut text_encoder = None;
@@ -1122,152 +1113,6 @@ impl Service {
             value: labels,
             warning,
         })
-    }
-
-    /// Geometry and cameras for rendering, loaded on first use; a failure is reported and
-    /// tried again by the next request.
-    pub fn render_data(&self, id: &str, resident: &Resident) -> Result<Arc<RenderData>, ApiError> {
-        let mut slot = resident.render.lock();
-        if let Some(data) = slot.as_ref() {
-            return Ok(data.clone());
-        }
-        let input = self.input_dir(id)?;
-        let load = || -> Result<RenderData, String> {
-            let source = self.scene_source(id, resident).map_err(|e| e.to_string())?;
-            // Geometry only: the alpha mask needs no colour (the overlay loads SH per request).
-            let gaussians = source.load_gaussians(false).map_err(|e| e.to_string())?;
-            resident
-                .meta
-                .check_scene(&source.ply_path, gaussians.len())
-                .map_err(|e| e.to_string())?;
-            let cameras = source.views.iter().map(|v| v.mask_camera()).collect();
-            Ok(RenderData { gaussians, cameras })
-        };
-        let data = Arc::new(load().map_err(|e| {
-            internal(
-                "loading the scene for rendering",
-                client_message(&input, &e),
-            )
-        })?);
-        *slot = Some(data.clone());
-        Ok(data)
-    }
-
-    /// The scene `resident` renders: the stored input, with an edit's PLY in place of its own.
-    pub fn scene_source(&self, id: &str, resident: &Resident) -> Result<SceneSource, SceneError> {
-        let input = self
-            .backing
-            .fetch_input(id)
-            .map_err(|e| SceneError::Missing(format!("the scene's input: {e}")))?;
-        let mut inputs = SceneInputs::discover(&input)?;
-        inputs.ply = resident.ply.clone();
-        SceneSource::open_inputs(&inputs)
-    }
-
-    /// The training camera `name` of a resident scene.
-    pub fn camera(&self, id: &str, resident: &Resident, name: &str) -> Result<Camera, ApiError> {
-        let data = self.render_data(id, resident)?;
-        data.cameras
-            .iter()
-            .find(|c| c.name == name)
-            .cloned()
-            .ok_or_else(|| {
-                let some: Vec<&str> = data
-                    .cameras
-                    .iter()
-                    .take(5)
-                    .map(|c| c.name.as_str())
-                    .collect();
-                ApiError::BadRequest(format!(
-                    "no training camera {name:?} in this scene ({} cameras, e.g. {})",
-                    data.cameras.len(),
-                    some.join(", ")
-                ))
-            })
-    }
-
-    /// The plain RGB render of a resident scene (or edit) from a training camera, as PNG.
-    pub fn render_rgb_png(
-        &self,
-        id: &str,
-        resident: &Resident,
-        camera: &str,
-    ) -> Result<Vec<u8>, ApiError> {
-        let cam = self.camera(id, resident, camera)?;
-        let rgb = self.rgb_render(id, resident, &cam)?;
-        lightsplat_core::image::rgb_png_bytes(cam.width, cam.height, &rgb)
-            .map_err(|e| internal("encoding the PNG", e))
-    }
-
-    /// The RGB render from a training camera: kept from an earlier request, or rendered from
-    /// the PLY's colours now (and kept).
-    fn rgb_render(
-        &self,
-        id: &str,
-        resident: &Resident,
-        cam: &Camera,
-    ) -> Result<RgbImage, ApiError> {
-        if let Some(rgb) = resident.cached_rgb(&cam.name) {
-            return Ok(rgb);
-        }
-        let coloured = self.coloured_gaussians(id, resident)?;
-        let rgb = Arc::new(
-            CpuBackend
-                .rgb(&coloured, cam, [0.0; 3])
-                .map_err(|e| internal("rendering", e))?,
-        );
-        resident.keep_rgb(&cam.name, rgb.clone());
-        Ok(rgb)
-    }
-
-    /// The PLY a resident scene (or edit) renders.
-    pub fn ply_path(&self, id: &str, resident: &Resident) -> Result<PathBuf, ApiError> {
-        match &resident.ply {
-            Some(p) => Ok(p.clone()),
-            None => {
-                let input = self.input_dir(id)?;
-                open_scene(&input)
-                    .map(|s| s.ply_path)
-                    .map_err(|e| internal("finding the scene's PLY", client_message(&input, &e)))
-            }
-        }
-    }
-
-    /// The scene's (or edit's) Gaussians with their SH colours, read from its PLY: what the RGB
-    /// renders need beyond the geometry kept for masks.
-    fn coloured_gaussians(&self, id: &str, resident: &Resident) -> Result<Gaussians, ApiError> {
-        self.scene_source(id, resident)
-            .and_then(|s| s.load_gaussians(true))
-            .map_err(|e| {
-                internal(
-                    "loading the scene's colours",
-                    client_message(&self.store().input_dir(id), &e),
-                )
-            })
-    }
-
-    /// The selection's accumulated alpha from a training camera, as a grayscale PNG; with
-    /// `overlay`, the RGB render with the selection tinted red.
-    pub fn render_png(
-        &self,
-        id: &str,
-        resident: &Resident,
-        selection: &Selection,
-        camera: &str,
-        overlay: bool,
-    ) -> Result<Vec<u8>, ApiError> {
-        let data = self.render_data(id, resident)?;
-        let cam = &self.camera(id, resident, camera)?;
-        let alpha =
-            query::render_selection(self.backend.as_ref(), &data.gaussians, cam, selection)?;
-        let png = if overlay {
-            let rgb = self.rgb_render(id, resident, cam)?;
-            let tinted = query::overlay(&rgb, &alpha);
-            lightsplat_core::image::rgb_png_bytes(cam.width, cam.height, &tinted)
-        } else {
-            lightsplat_core::image::gray_png_bytes(cam.width, cam.height, &alpha)
-        };
-        png.map_err(|e| internal("encoding the PNG", e))
     }
 
     /// Records a job's final state if the scene still exists (a deleted scene stays deleted).
@@ -1555,10 +1400,10 @@ impl Service {
                 };
                 // Shared: the field is loaded by whoever queries it (from this process's copy
                 // here), not kept by the worker.
-                let keep = (!shared).then_some(resident);
+                let keep = (!shared).then(|| resident.clone());
                 match self.finish(id, state, keep) {
                     Ok(true) => {
-                        self.enforce_resident_budget(id);
+                        self.enforce_resident_budget(Some(&resident));
                         let s = started.elapsed().as_secs_f64();
                         self.metrics.job_finished("ready", Some(s));
                         tracing::info!("scene {id}: ready in {s:.2} s");
@@ -1639,6 +1484,7 @@ impl JobRunner for Service {
 mod tests {
     use super::*;
     use lightsplat_bench::toy::{write_toy_scene, ToySpec};
+    use lightsplat_core::render::CpuBackend;
 
     struct Fixture {
         _tmp: tempfile::TempDir,
@@ -1678,6 +1524,7 @@ mod tests {
                 resident_budget,
                 max_attempts: 3,
                 heartbeat: Duration::from_secs(5),
+                limits: RequestLimits::default(),
             },
             Err("no encoder in this test".into()),
             Arc::new(CpuBackend),
@@ -1824,19 +1671,14 @@ mod tests {
         std::fs::rename(&aside, &ply).unwrap();
         assert_ne!(first, second, "two selections, two overlays");
         // The same as from a scene that never rendered: nothing stale in the kept render.
-        let fresh = Resident::new(resident.field.clone(), resident.meta.clone());
+        let fresh = Arc::new(Resident::new(resident.field.clone(), resident.meta.clone()));
         let again = f
             .service
             .render_png("o", &fresh, &pick(1), &camera, true)
             .unwrap();
         assert_eq!(second, again);
         // Counted in the scene's resident bytes.
-        let kept: usize = resident
-            .rgb_renders
-            .lock()
-            .iter()
-            .map(|(_, r)| r.len() * 12)
-            .sum();
+        let kept = resident.rgb_bytes();
         assert!(kept > 0);
         assert!(resident.bytes() >= resident.field.resident_bytes() + kept);
     }

@@ -19,6 +19,7 @@ pub mod write;
 
 use serde::{Deserialize, Serialize};
 
+use crate::cancel::{Cancel, Canceled};
 use crate::field::{Field, NO_CLUSTER};
 use crate::query::{self, SelectMode};
 
@@ -32,6 +33,8 @@ pub const SH_C0: f32 = 0.282_094_79;
 
 #[derive(Debug, thiserror::Error)]
 pub enum EditError {
+    /// An operation that cannot be done as asked: a bad value, or a result a PLY reader would
+    /// refuse (a non-finite position, a scale whose exp() overflows).
     #[error("{0}")]
     BadOp(String),
     #[error("{0}")]
@@ -41,17 +44,31 @@ pub enum EditError {
     #[error(transparent)]
     Query(#[from] query::QueryError),
     #[error(transparent)]
-    Scene(#[from] crate::scene::SceneError),
+    Scene(crate::scene::SceneError),
+    #[error(transparent)]
+    Canceled(#[from] Canceled),
+}
+
+impl From<crate::scene::SceneError> for EditError {
+    fn from(e: crate::scene::SceneError) -> Self {
+        match e {
+            // One way to say "called off", whichever loop noticed.
+            crate::scene::SceneError::Canceled(c) => EditError::Canceled(c),
+            e => EditError::Scene(e),
+        }
+    }
 }
 
 /// One editing operation on the selected Gaussians.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "op", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Op {
+    // Struct variants, not unit ones: serde checks `deny_unknown_fields` only on those, so
+    // `{"op": "remove", "factor": 2}` is refused instead of silently dropping `factor`.
     /// Drop the selection.
-    Remove,
+    Remove {},
     /// Keep only the selection.
-    Extract,
+    Extract {},
     /// Multiply the opacity by `factor` (≥ 0; the result is clamped below 1).
     Opacity { factor: f32 },
     /// Set the colour to `color` (sRGB `#rrggbb`): the SH DC term, with the higher bands
@@ -128,8 +145,8 @@ impl std::str::FromStr for Op {
             arg.ok_or_else(|| EditError::BadOp(format!("{name} needs a value: {name}={what}")))
         };
         let op = match name {
-            "remove" => Op::Remove,
-            "extract" => Op::Extract,
+            "remove" => Op::Remove {},
+            "extract" => Op::Extract {},
             "opacity" => Op::Opacity {
                 factor: numbers::<1>("opacity", need("FACTOR")?)?[0] as f32,
             },
@@ -276,11 +293,13 @@ pub enum Selector {
 }
 
 /// One flag per Gaussian: the Gaussians `selector` names, then every Gaussian within `dilate`
-/// (world units) of a selected one, when given.
+/// (world units) of a selected one, when given. `cancel` is checked between chunks of the
+/// dilation.
 pub fn select(
     field: &Field,
     selector: &Selector,
     dilate: Option<(f32, &[[f32; 3]])>,
+    cancel: &Cancel,
 ) -> Result<Vec<bool>, EditError> {
     let n = field.n_gaussians();
     let mut mask = vec![false; n];
@@ -323,55 +342,153 @@ pub fn select(
                 positions.len()
             )));
         }
-        if !(radius.is_finite() && radius > 0.0) {
-            return Err(EditError::BadSelection(format!(
-                "dilation radius must be > 0, got {radius}"
-            )));
-        }
-        mask = dilated(&mask, positions, radius);
+        check_dilation_radius(radius)?;
+        mask = dilated(&mask, positions, radius, cancel)?;
     }
     Ok(mask)
 }
 
-/// Every Gaussian within `radius` of a selected one, through a uniform grid of cell `radius`.
-fn dilated(mask: &[bool], positions: &[[f32; 3]], radius: f32) -> Vec<bool> {
-    use std::collections::HashMap;
-    let cell = |p: &[f32; 3]| p.map(|v| (v / radius).floor() as i64);
-    let mut grid: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
-    for (i, p) in positions.iter().enumerate() {
-        if mask[i] {
-            grid.entry(cell(p)).or_default().push(i as u32);
+/// A dilation radius must be a finite number > 0.
+pub fn check_dilation_radius(radius: f32) -> Result<(), EditError> {
+    if radius.is_finite() && radius > 0.0 {
+        Ok(())
+    } else {
+        Err(EditError::BadSelection(format!(
+            "dilation radius must be a finite number > 0, got {radius}"
+        )))
+    }
+}
+
+/// Distance tests a dilation may make per Gaussian of the scene on average (past a fixed
+/// allowance of [`DILATION_TESTS_FLOOR`]): an ordinary dilation makes a few; only Gaussians
+/// packed far closer than the radius's grid cell, on top of each other, make thousands.
+pub const DILATION_TESTS_PER_GAUSSIAN: u64 = 256;
+/// Distance tests any dilation may make, whatever the scene's size.
+pub const DILATION_TESTS_FLOOR: u64 = 1 << 26;
+
+/// Grid cells per axis of the scene's extent, at most: a radius far below the extent / 2^20
+/// gets cells of that size (cells at least as large as the radius still find every
+/// neighbour), so the cell coordinates stay exact integers. (Cells of `radius` itself
+/// overflowed for a tiny radius and put every Gaussian in one saturated cell.)
+const MAX_CELLS_PER_AXIS: f64 = (1u32 << 20) as f64;
+
+/// Gaussians one checkpoint of the dilation covers.
+const DILATION_CHUNK: usize = 1 << 16;
+
+/// Every Gaussian within `radius` of a selected one, through a uniform grid of the selected
+/// Gaussians; bounded in work ([`DILATION_TESTS_PER_GAUSSIAN`]).
+fn dilated(
+    mask: &[bool],
+    positions: &[[f32; 3]],
+    radius: f32,
+    cancel: &Cancel,
+) -> Result<Vec<bool>, EditError> {
+    use rayon::prelude::*;
+    use std::sync::atomic::{AtomicU64, Ordering};
+    let n = positions.len();
+    let mut lo = [f32::INFINITY; 3];
+    let mut hi = [f32::NEG_INFINITY; 3];
+    for p in positions {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
         }
     }
-    let r2 = radius * radius;
-    positions
-        .iter()
-        .enumerate()
-        .map(|(i, p)| {
-            if mask[i] {
-                return true;
+    let extent = (0..3)
+        .map(|k| (hi[k] as f64 - lo[k] as f64).max(0.0))
+        .fold(0.0f64, f64::max);
+    let cell = (radius as f64)
+        .max(extent / MAX_CELLS_PER_AXIS)
+        .max(f64::MIN_POSITIVE);
+    let key = |p: &[f32; 3]| -> [i32; 3] {
+        [0, 1, 2].map(|k| ((p[k] as f64 - lo[k] as f64) / cell).floor() as i32)
+    };
+    let mut grid: rustc_hash::FxHashMap<[i32; 3], Vec<u32>> = Default::default();
+    // Unselected Gaussians outside the selection's box grown by the radius need no lookup.
+    let mut near_lo = [f32::INFINITY; 3];
+    let mut near_hi = [f32::NEG_INFINITY; 3];
+    for (i, p) in positions.iter().enumerate() {
+        if mask[i] {
+            grid.entry(key(p)).or_default().push(i as u32);
+            for k in 0..3 {
+                near_lo[k] = near_lo[k].min(p[k]);
+                near_hi[k] = near_hi[k].max(p[k]);
             }
-            let c = cell(p);
-            for dx in -1..=1 {
-                for dy in -1..=1 {
-                    for dz in -1..=1 {
-                        if let Some(list) = grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
-                            for &j in list {
-                                let q = positions[j as usize];
-                                let d2 = (p[0] - q[0]).powi(2)
-                                    + (p[1] - q[1]).powi(2)
-                                    + (p[2] - q[2]).powi(2);
-                                if d2 <= r2 {
-                                    return true;
+        }
+    }
+    let budget = (n as u64)
+        .saturating_mul(DILATION_TESTS_PER_GAUSSIAN)
+        .max(DILATION_TESTS_FLOOR);
+    let tests = AtomicU64::new(0);
+    let over_budget = || {
+        EditError::BadSelection(format!(
+            "dilating by {radius} would take more than {budget} distance tests \
+             ({DILATION_TESTS_PER_GAUSSIAN} per Gaussian of the scene): the selected Gaussians \
+             are packed far closer together than a grid cell of this scene (its extent / \
+             2^20); use a radius of at least {:.3e}, or no dilation",
+            extent / MAX_CELLS_PER_AXIS
+        ))
+    };
+    let r2 = radius * radius;
+    let chunks: Vec<Vec<bool>> = positions
+        .par_chunks(DILATION_CHUNK)
+        .enumerate()
+        .map(|(c, chunk)| -> Result<Vec<bool>, EditError> {
+            cancel.check()?;
+            if tests.load(Ordering::Relaxed) > budget {
+                return Err(over_budget());
+            }
+            let mut made = 0u64;
+            let out: Vec<bool> = chunk
+                .iter()
+                .enumerate()
+                .map(|(j, p)| {
+                    let i = c * DILATION_CHUNK + j;
+                    if mask[i] {
+                        return true;
+                    }
+                    if made > budget {
+                        return false; // over: the chunk is refused below
+                    }
+                    let near =
+                        (0..3).all(|k| p[k] >= near_lo[k] - radius && p[k] <= near_hi[k] + radius);
+                    if !near {
+                        return false;
+                    }
+                    let at = key(p);
+                    for dx in -1..=1 {
+                        for dy in -1..=1 {
+                            for dz in -1..=1 {
+                                let Some(list) = grid.get(&[at[0] + dx, at[1] + dy, at[2] + dz])
+                                else {
+                                    continue;
+                                };
+                                for &s in list {
+                                    made += 1;
+                                    if made > budget {
+                                        return false;
+                                    }
+                                    let q = positions[s as usize];
+                                    let d2 = (p[0] - q[0]).powi(2)
+                                        + (p[1] - q[1]).powi(2)
+                                        + (p[2] - q[2]).powi(2);
+                                    if d2 <= r2 {
+                                        return true;
+                                    }
                                 }
                             }
                         }
                     }
-                }
+                    false
+                })
+                .collect();
+            if tests.fetch_add(made, Ordering::Relaxed) + made > budget {
+                return Err(over_budget());
             }
-            false
+            Ok(out)
         })
-        .collect()
+        .collect::<Result<_, _>>()?;
+    Ok(chunks.concat())
 }
 
 /// One operation with everything per-Gaussian application needs, precomputed.
@@ -397,7 +514,82 @@ pub struct Plan {
     pub keep: Vec<bool>,
     /// Per Gaussian: changed by the steps (a kept, selected Gaussian).
     pub edit: Vec<bool>,
-    steps: Vec<Step>,
+    /// Each step with the index of the operation it comes from (for errors).
+    steps: Vec<(usize, Step)>,
+    /// The operations' names, in order (for errors).
+    op_names: Vec<&'static str>,
+}
+
+/// An operation whose result for one Gaussian a PLY reader would refuse.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepFault {
+    /// Index of the operation in the list (0-based).
+    pub op: usize,
+    pub op_name: &'static str,
+    /// What became unreadable, e.g. "position x = inf".
+    pub what: String,
+}
+
+impl StepFault {
+    /// The error an edit answers with for Gaussian `gaussian`.
+    pub fn into_error(self, gaussian: usize) -> EditError {
+        EditError::BadOp(format!(
+            "operation {} ({}) makes Gaussian {gaussian}'s {}, which no PLY reader takes back \
+             (values must stay finite, and a scale's exp() too): use a smaller value",
+            self.op + 1,
+            self.op_name,
+            self.what
+        ))
+    }
+}
+
+impl Op {
+    /// The operation's name as the JSON `op` tag spells it.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Op::Remove {} => "remove",
+            Op::Extract {} => "extract",
+            Op::Opacity { .. } => "opacity",
+            Op::Recolor { .. } => "recolor",
+            Op::Tint { .. } => "tint",
+            Op::Translate { .. } => "translate",
+            Op::Rotate { .. } => "rotate",
+            Op::Scale { .. } => "scale",
+        }
+    }
+}
+
+/// The first value of one Gaussian (in PLY terms) that the PLY reader would refuse, if any:
+/// the reader's own rules (every value finite, exp(log-scale) finite, a non-zero quaternion).
+fn unreadable(
+    position: &[f32; 3],
+    log_scale: &[f32; 3],
+    rotation: &[f32; 4],
+    opacity_logit: f32,
+    sh: &[f32],
+) -> Option<String> {
+    const AXES: [&str; 3] = ["x", "y", "z"];
+    if let Some(k) = position.iter().position(|v| !v.is_finite()) {
+        return Some(format!("position {} = {}", AXES[k], position[k]));
+    }
+    if let Some(k) = log_scale.iter().position(|v| !v.exp().is_finite()) {
+        return Some(format!(
+            "scale_{k} = {} (log; its exp() overflows)",
+            log_scale[k]
+        ));
+    }
+    if rotation.iter().any(|v| !v.is_finite())
+        || rotation.iter().map(|&v| v as f64 * v as f64).sum::<f64>() <= 0.0
+    {
+        return Some(format!("rotation {rotation:?}"));
+    }
+    if !opacity_logit.is_finite() {
+        return Some(format!("opacity = {opacity_logit}"));
+    }
+    if let Some(k) = sh.iter().position(|v| !v.is_finite()) {
+        return Some(format!("SH coefficient {k} = {}", sh[k]));
+    }
+    None
 }
 
 fn dc_of(color: [f32; 3]) -> [f32; 3] {
@@ -459,10 +651,11 @@ impl Plan {
         let mut keep = vec![true; n];
         let mut selected_alive = true;
         let mut steps = Vec::new();
-        for op in ops {
+        for (at, op) in ops.iter().enumerate() {
             op.check()?;
+            let mut push = |step: Step| steps.push((at, step));
             match op {
-                Op::Remove => {
+                Op::Remove {} => {
                     for (k, &m) in keep.iter_mut().zip(mask) {
                         if m {
                             *k = false;
@@ -470,37 +663,35 @@ impl Plan {
                     }
                     selected_alive = false;
                 }
-                Op::Extract => {
+                Op::Extract {} => {
                     for (k, &m) in keep.iter_mut().zip(mask) {
                         if !m {
                             *k = false;
                         }
                     }
                 }
-                Op::Opacity { factor } => steps.push(Step::Opacity(*factor)),
+                Op::Opacity { factor } => push(Step::Opacity(*factor)),
                 Op::Recolor { color, bands } => {
-                    steps.push(Step::Recolor(dc_of(parse_color(color)?), *bands))
+                    push(Step::Recolor(dc_of(parse_color(color)?), *bands))
                 }
-                Op::Tint { color, amount } => {
-                    steps.push(Step::Tint(dc_of(parse_color(color)?), *amount))
-                }
+                Op::Tint { color, amount } => push(Step::Tint(dc_of(parse_color(color)?), *amount)),
                 Op::Translate { offset } => {
                     for k in 0..3 {
                         centroid[k] += offset[k] as f64;
                     }
-                    steps.push(Step::Translate(*offset));
+                    push(Step::Translate(*offset));
                 }
                 Op::Rotate { .. } => {
                     let q = op.rotation()?;
                     let r = quat_matrix(q);
-                    steps.push(Step::Rotate(
+                    push(Step::Rotate(
                         centroid,
                         r,
                         q,
                         Box::new(sh_rotation::band_rotations(r)),
                     ));
                 }
-                Op::Scale { factor } => steps.push(Step::Scale(centroid, *factor as f64)),
+                Op::Scale { factor } => push(Step::Scale(centroid, *factor as f64)),
             }
         }
         let edit: Vec<bool> = mask
@@ -508,7 +699,12 @@ impl Plan {
             .zip(&keep)
             .map(|(&m, &k)| m && k && selected_alive && !steps.is_empty())
             .collect();
-        Ok(Plan { keep, edit, steps })
+        Ok(Plan {
+            keep,
+            edit,
+            steps,
+            op_names: ops.iter().map(Op::name).collect(),
+        })
     }
 
     pub fn kept(&self) -> usize {
@@ -516,7 +712,9 @@ impl Plan {
     }
 
     /// Applies the steps to one Gaussian in PLY terms: position, log-scale, quaternion
-    /// (w, x, y, z), opacity logit, SH `[coeff j][channel c]` (j = 0 the DC term).
+    /// (w, x, y, z), opacity logit, SH `[coeff j][channel c]` (j = 0 the DC term). Refuses,
+    /// naming the operation, a step whose result the PLY reader would not take back (a
+    /// translation or scaling past f32's range, a log-scale whose exp() overflows).
     pub fn apply(
         &self,
         position: &mut [f32; 3],
@@ -524,8 +722,8 @@ impl Plan {
         rotation: &mut [f32; 4],
         opacity_logit: &mut f32,
         sh: &mut [f32],
-    ) {
-        for step in &self.steps {
+    ) -> Result<(), StepFault> {
+        for (at, step) in &self.steps {
             match step {
                 Step::Opacity(f) => {
                     let a = 1.0 / (1.0 + (-*opacity_logit as f64).exp());
@@ -578,7 +776,15 @@ impl Plan {
                     }
                 }
             }
+            if let Some(what) = unreadable(position, log_scale, rotation, *opacity_logit, sh) {
+                return Err(StepFault {
+                    op: *at,
+                    op_name: self.op_names.get(*at).copied().unwrap_or("?"),
+                    what,
+                });
+            }
         }
+        Ok(())
     }
 }
 
@@ -608,7 +814,7 @@ mod tests {
 
     #[test]
     fn operations_parse_from_the_command_line_and_refuse_nonsense() {
-        assert_eq!("remove".parse::<Op>().unwrap(), Op::Remove);
+        assert_eq!("remove".parse::<Op>().unwrap(), Op::Remove {});
         assert_eq!(
             "recolor=#ff3030".parse::<Op>().unwrap(),
             Op::Recolor {
@@ -643,6 +849,22 @@ mod tests {
         .unwrap();
         assert_eq!(json.len(), 3);
         assert!(serde_json::from_str::<Op>(r#"{"op":"melt"}"#).is_err());
+        // Unknown fields are refused on every operation, the field-less ones included.
+        for bad in [
+            r#"{"op":"remove","factor":2}"#,
+            r##"{"op":"extract","color":"#ffffff"}"##,
+            r#"{"op":"scale","factor":2,"axis":[0,0,1]}"#,
+        ] {
+            assert!(serde_json::from_str::<Op>(bad).is_err(), "{bad} parsed");
+        }
+        assert_eq!(
+            serde_json::from_str::<Op>(r#"{"op":"remove"}"#).unwrap(),
+            Op::Remove {}
+        );
+        assert_eq!(
+            serde_json::to_string(&Op::Remove {}).unwrap(),
+            r#"{"op":"remove"}"#
+        );
     }
 
     #[test]
@@ -650,9 +872,130 @@ mod tests {
         let positions: Vec<[f32; 3]> = (0..50).map(|i| [i as f32 * 0.1, 0.0, 0.0]).collect();
         let mut mask = vec![false; 50];
         mask[10] = true;
-        let out = dilated(&mask, &positions, 0.25);
+        let out = dilated(&mask, &positions, 0.25, &Cancel::never()).unwrap();
         let picked: Vec<usize> = (0..50).filter(|&i| out[i]).collect();
         assert_eq!(picked, vec![8, 9, 10, 11, 12]);
+    }
+
+    /// The brute-force answer a dilation must give.
+    fn dilated_by_brute_force(mask: &[bool], positions: &[[f32; 3]], radius: f32) -> Vec<bool> {
+        let r2 = radius * radius;
+        let selected: Vec<[f32; 3]> = positions
+            .iter()
+            .zip(mask)
+            .filter(|(_, &m)| m)
+            .map(|(p, _)| *p)
+            .collect();
+        positions
+            .iter()
+            .zip(mask)
+            .map(|(p, &m)| {
+                m || selected.iter().any(|q| {
+                    (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2) <= r2
+                })
+            })
+            .collect()
+    }
+
+    fn scattered(n: usize, seed: u64) -> Vec<[f32; 3]> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        (0..n)
+            .map(|_| [0, 1, 2].map(|_| rng.random_range(-5.0f32..5.0)))
+            .collect()
+    }
+
+    #[test]
+    fn dilation_equals_brute_force_for_any_radius() {
+        let positions = scattered(3000, 7);
+        let mask: Vec<bool> = (0..3000).map(|i| i % 97 == 0).collect();
+        for radius in [1e-30, 1e-6, 0.05, 0.3, 1.0, 4.0, 100.0, 1e30] {
+            assert_eq!(
+                dilated(&mask, &positions, radius, &Cancel::never()).unwrap(),
+                dilated_by_brute_force(&mask, &positions, radius),
+                "radius {radius}"
+            );
+        }
+    }
+
+    /// A radius far below the scene's scale used to put every Gaussian in one grid cell (the
+    /// cell coordinate saturated), costing selected × unselected distance tests.
+    #[test]
+    fn a_tiny_dilation_radius_stays_cheap() {
+        let positions = scattered(400_000, 3);
+        let mask: Vec<bool> = (0..positions.len()).map(|i| i % 50 == 0).collect();
+        let started = std::time::Instant::now();
+        let out = dilated(&mask, &positions, 1e-30, &Cancel::never()).unwrap();
+        assert_eq!(out, mask, "nothing lies within 1e-30 of another point");
+        // 8 000 selected × 392 000 others would be 3.1e9 tests; the bound is 1.0e8.
+        assert!(
+            started.elapsed() < std::time::Duration::from_secs(20),
+            "{:?}",
+            started.elapsed()
+        );
+    }
+
+    #[test]
+    fn dilation_past_its_work_bound_is_refused_and_a_cancel_stops_it() {
+        // Two far corners make the grid's cells about 1 unit wide; 40 000 Gaussians packed in
+        // [0, 0.5] along x, every other one selected, far farther apart than the radius: each
+        // unselected one tests every selected one of its cell.
+        let mut positions: Vec<[f32; 3]> = (0..40_000)
+            .map(|i| [i as f32 * 1.25e-5, 0.0, 0.0])
+            .collect();
+        positions.push([1e6, 1e6, 1e6]);
+        positions.push([-1e6, -1e6, -1e6]);
+        let mask: Vec<bool> = (0..positions.len())
+            .map(|i| i % 2 == 0 && i < 40_000)
+            .collect();
+        match dilated(&mask, &positions, 1e-7, &Cancel::never()) {
+            Err(EditError::BadSelection(m)) => {
+                assert!(m.contains("distance tests"), "{m}");
+                assert!(m.contains("1e-7") || m.contains("0.0000001"), "{m}");
+            }
+            other => panic!("expected the work bound, got {other:?}"),
+        }
+        let cancel = Cancel::new();
+        cancel.cancel();
+        let scattered = scattered(1000, 1);
+        assert!(matches!(
+            dilated(&vec![true; 1000], &scattered, 0.1, &cancel),
+            Err(EditError::Canceled(_))
+        ));
+    }
+
+    #[test]
+    fn an_operation_whose_result_a_reader_refuses_names_itself() {
+        let positions = [[1.0, 0.0, 0.0], [2.0, 0.0, 0.0]];
+        let mask = [true, false];
+        let apply = |ops: &[Op]| {
+            let plan = Plan::new(&mask, ops, Some(&positions)).unwrap();
+            // A Gaussian e¹ units across: scaled by 3e38 it is past f32's range.
+            let (mut pos, mut s, mut r, mut o, mut sh) = (
+                positions[0],
+                [1.0; 3],
+                [1.0, 0.0, 0.0, 0.0],
+                0.0,
+                vec![0.0; 3],
+            );
+            plan.apply(&mut pos, &mut s, &mut r, &mut o, &mut sh)
+        };
+        let far = Op::Translate {
+            offset: [3e38, 0.0, 0.0],
+        };
+        // One step is still finite; the second overflows to inf.
+        assert_eq!(apply(std::slice::from_ref(&far)), Ok(()));
+        let fault = apply(&[far.clone(), far]).unwrap_err();
+        assert_eq!((fault.op, fault.op_name), (1, "translate"));
+        assert!(fault.what.contains("position x = inf"), "{}", fault.what);
+        let fault = apply(&[Op::Scale { factor: 3e38 }]).unwrap_err();
+        assert_eq!(fault.op_name, "scale");
+        assert!(fault.what.contains("exp() overflows"), "{}", fault.what);
+        let message = fault.into_error(17).to_string();
+        assert!(message.contains("operation 1 (scale)"), "{message}");
+        assert!(message.contains("Gaussian 17"), "{message}");
+        // An ordinary edit is untouched.
+        assert_eq!(apply(&[Op::Scale { factor: 2.0 }]), Ok(()));
     }
 
     #[test]
@@ -673,7 +1016,8 @@ mod tests {
         for p in &positions[..2] {
             let (mut pos, mut s, mut r, mut o, mut sh) =
                 (*p, [0.0; 3], [1.0, 0.0, 0.0, 0.0], 0.0, vec![0.0; 3]);
-            plan.apply(&mut pos, &mut s, &mut r, &mut o, &mut sh);
+            plan.apply(&mut pos, &mut s, &mut r, &mut o, &mut sh)
+                .unwrap();
             got.push(pos[0]);
             assert!((s[0] - 2f32.ln()).abs() < 1e-6);
         }
@@ -681,14 +1025,14 @@ mod tests {
         // Remove then anything: nothing is edited, the selection is gone.
         let plan = Plan::new(
             &mask,
-            &[Op::Remove, Op::Scale { factor: 2.0 }],
+            &[Op::Remove {}, Op::Scale { factor: 2.0 }],
             Some(&positions),
         )
         .unwrap();
         assert_eq!(plan.keep, vec![false, false, true]);
         assert!(plan.edit.iter().all(|e| !e));
         assert!(matches!(
-            Plan::new(&[false; 3], &[Op::Remove], Some(&positions)),
+            Plan::new(&[false; 3], &[Op::Remove {}], Some(&positions)),
             Err(EditError::EmptySelection(_))
         ));
     }

@@ -9,6 +9,7 @@ use std::io::{BufWriter, Write};
 use std::path::Path;
 
 use super::{EditError, Plan, SH_C0};
+use crate::cancel::Cancel;
 use crate::scene::ply::{get_f32, set_f32, PlyStream, Record};
 use crate::scene::SceneError;
 
@@ -21,11 +22,21 @@ pub struct EditSummary {
     pub bytes: u64,
 }
 
-/// A buffered output file whose write errors name it.
+/// A buffered output file whose write errors name it. Removed again when dropped unfinished
+/// (an error, a cancel): a writer that fails leaves no partial file behind.
 struct Out<'a> {
     path: &'a Path,
     w: BufWriter<File>,
     bytes: u64,
+    finished: bool,
+}
+
+impl Drop for Out<'_> {
+    fn drop(&mut self) {
+        if !self.finished {
+            let _ = std::fs::remove_file(self.path);
+        }
+    }
 }
 
 impl<'a> Out<'a> {
@@ -35,6 +46,7 @@ impl<'a> Out<'a> {
             path,
             w: BufWriter::with_capacity(1 << 20, f),
             bytes: 0,
+            finished: false,
         })
     }
     fn write(&mut self, b: &[u8]) -> Result<(), SceneError> {
@@ -49,12 +61,20 @@ impl<'a> Out<'a> {
             .get_ref()
             .sync_all()
             .map_err(|e| SceneError::io(self.path, e))?;
+        self.finished = true;
         Ok(self.bytes)
     }
 }
 
-/// Writes `input` edited by `plan` to `out`.
-pub fn write_edited(input: &Path, plan: &Plan, out: &Path) -> Result<EditSummary, EditError> {
+/// Writes `input` edited by `plan` to `out`. An operation whose result the PLY reader would
+/// refuse is an error naming it and the Gaussian ([`super::StepFault`]); `cancel` is checked
+/// between chunks of records. On any error (every writer here) no file is left at `out`.
+pub fn write_edited(
+    input: &Path,
+    plan: &Plan,
+    out: &Path,
+    cancel: &Cancel,
+) -> Result<EditSummary, EditError> {
     let ply = PlyStream::open(input)?;
     if plan.keep.len() != ply.count() {
         return Err(EditError::BadSelection(format!(
@@ -71,9 +91,9 @@ pub fn write_edited(input: &Path, plan: &Plan, out: &Path) -> Result<EditSummary
     let mut rec = vec![0u8; ply.record_size()];
     let mut sh = vec![0f32; o.sh.len()];
     let mut edited = 0usize;
-    ply.for_each(|r| {
+    ply.for_each(cancel, |r| -> Result<(), EditError> {
         let (i, raw) = match r {
-            Record::Prefix(pre) => return w.write(pre),
+            Record::Prefix(pre) => return Ok(w.write(pre)?),
             Record::Vertex(i, raw) => (i, raw),
         };
         {
@@ -81,7 +101,7 @@ pub fn write_edited(input: &Path, plan: &Plan, out: &Path) -> Result<EditSummary
                 return Ok(());
             }
             if !plan.edit[i] {
-                return w.write(raw);
+                return Ok(w.write(raw)?);
             }
             rec.copy_from_slice(raw);
             let mut pos = o.position.map(|k| get_f32(&rec, k));
@@ -91,7 +111,8 @@ pub fn write_edited(input: &Path, plan: &Plan, out: &Path) -> Result<EditSummary
             for (v, &k) in sh.iter_mut().zip(&o.sh) {
                 *v = get_f32(&rec, k);
             }
-            plan.apply(&mut pos, &mut scale, &mut rot, &mut opacity, &mut sh);
+            plan.apply(&mut pos, &mut scale, &mut rot, &mut opacity, &mut sh)
+                .map_err(|fault| fault.into_error(i))?;
             for (k, v) in o.position.iter().zip(pos) {
                 set_f32(&mut rec, *k, v);
             }
@@ -106,7 +127,7 @@ pub fn write_edited(input: &Path, plan: &Plan, out: &Path) -> Result<EditSummary
                 set_f32(&mut rec, *k, *v);
             }
             edited += 1;
-            w.write(&rec)
+            Ok(w.write(&rec)?)
         }
     })?;
     let bytes = w.finish()?;
@@ -125,6 +146,7 @@ pub fn write_labelled(
     cluster_ids: &[u16],
     labels: &[u16],
     out: &Path,
+    cancel: &Cancel,
 ) -> Result<EditSummary, EditError> {
     let ply = PlyStream::open(input)?;
     let n = ply.count();
@@ -138,7 +160,7 @@ pub fn write_labelled(
     }
     let mut w = Out::create(out)?;
     w.write(&ply.header_with(n, &[("ushort", "cluster_id"), ("ushort", "label")]))?;
-    ply.for_each(|r| {
+    ply.for_each(cancel, |r| {
         let (i, raw) = match r {
             Record::Prefix(pre) => return w.write(pre),
             Record::Vertex(i, raw) => (i, raw),
@@ -186,6 +208,7 @@ pub fn write_segmentation_colours(
     input: &Path,
     groups: &[u16],
     out: &Path,
+    cancel: &Cancel,
 ) -> Result<EditSummary, EditError> {
     let ply = PlyStream::open(input)?;
     let n = ply.count();
@@ -200,7 +223,7 @@ pub fn write_segmentation_colours(
     let mut w = Out::create(out)?;
     w.write(&ply.header_with(n, &[]))?;
     let mut rec = vec![0u8; ply.record_size()];
-    ply.for_each(|r| {
+    ply.for_each(cancel, |r| {
         let (i, raw) = match r {
             Record::Prefix(pre) => return w.write(pre),
             Record::Vertex(i, raw) => (i, raw),
@@ -237,13 +260,13 @@ pub const SPLAT_RECORD: usize = 32;
 /// (4 × u8: the SH DC colour `0.5 + C0·f_dc` and `sigmoid(opacity)`), and the unit rotation
 /// (w, x, y, z) as 4 × u8 `q·128 + 128`. 32 bytes instead of 62 floats: no view-dependent
 /// colour (SH degree > 0), a viewer's compact download. A non-finite value is an error.
-pub fn write_splat(input: &Path, out: &Path) -> Result<EditSummary, EditError> {
+pub fn write_splat(input: &Path, out: &Path, cancel: &Cancel) -> Result<EditSummary, EditError> {
     let ply = PlyStream::open(input)?;
     let o = ply.offsets.clone();
     let mut w = Out::create(out)?;
     let unit = |v: f32| (v * 255.0).round().clamp(0.0, 255.0) as u8;
     let mut rec_out = [0u8; SPLAT_RECORD];
-    ply.for_each(|r| {
+    ply.for_each(cancel, |r| {
         let Record::Vertex(i, rec) = r else {
             return Ok(());
         };

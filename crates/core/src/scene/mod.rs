@@ -161,6 +161,9 @@ pub enum SceneError {
     /// Inputs disagree with each other (duplicate names, features without a camera, ...).
     #[error("{0}")]
     Inconsistent(String),
+    /// The reading was called off (a server's client went away).
+    #[error(transparent)]
+    Canceled(#[from] crate::cancel::Canceled),
 }
 
 impl SceneError {

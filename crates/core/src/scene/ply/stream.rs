@@ -8,6 +8,7 @@ use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
 
 use super::header::{self, Field, VertexLayout};
+use crate::cancel::Cancel;
 use crate::scene::SceneError;
 
 /// Records read per chunk; bounds the buffer to a few MiB whatever the file size.
@@ -140,11 +141,13 @@ impl PlyStream {
     }
 
     /// Calls `f` with the bytes of the elements stored before the vertices (rare; empty
-    /// otherwise), then with every vertex record in order.
-    pub fn for_each(
+    /// otherwise), then with every vertex record in order. `cancel` is checked before each
+    /// chunk of records is read ([`SceneError::Canceled`] once it is raised).
+    pub fn for_each<E: From<SceneError>>(
         &self,
-        mut f: impl FnMut(Record<'_>) -> Result<(), SceneError>,
-    ) -> Result<(), SceneError> {
+        cancel: &Cancel,
+        mut f: impl FnMut(Record<'_>) -> Result<(), E>,
+    ) -> Result<(), E> {
         let path = &self.path;
         let mut reader = BufReader::new(File::open(path).map_err(|e| SceneError::io(path, e))?);
         let mut skip = vec![0u8; self.layout.header.len()];
@@ -157,7 +160,7 @@ impl PlyStream {
             .read_to_end(&mut pre)
             .map_err(|e| SceneError::io(path, e))?;
         if pre.len() as u64 != self.layout.body_skip {
-            return Err(SceneError::malformed(path, "truncated before the vertices"));
+            return Err(SceneError::malformed(path, "truncated before the vertices").into());
         }
         f(Record::Prefix(&pre))?;
         let rs = self.layout.record_size;
@@ -166,6 +169,7 @@ impl PlyStream {
         let mut buf = vec![0u8; per_chunk * rs];
         let mut done = 0usize;
         while done < n {
+            cancel.check().map_err(SceneError::from)?;
             let k = per_chunk.min(n - done);
             let bytes = &mut buf[..k * rs];
             reader.read_exact(bytes).map_err(|e| {
@@ -182,10 +186,10 @@ impl PlyStream {
 
 impl PlyStream {
     /// Every Gaussian's position, read straight from the records (no other property decoded).
-    pub fn positions(&self) -> Result<Vec<[f32; 3]>, SceneError> {
+    pub fn positions(&self, cancel: &Cancel) -> Result<Vec<[f32; 3]>, SceneError> {
         let mut out = Vec::with_capacity(self.count());
         let o = self.offsets.position;
-        self.for_each(|r| {
+        self.for_each(cancel, |r| {
             if let Record::Vertex(i, rec) = r {
                 let p = o.map(|k| get_f32(rec, k));
                 if p.iter().any(|v| !v.is_finite()) {

@@ -14,6 +14,17 @@ info:
     `Authorization: Bearer <key>`. Outside this document, the server also answers the web
     viewer: `/` and `/scenes/{id}/view` (the page) and `/assets/...` (its files), without a
     key (they hold no data; the page asks for the key and sends it to these routes).
+    Whole-scene work (edits, exports, segment, RGB renders and overlay PNGs, the first
+    `.splat`, the first camera load) runs 2 at once with up to 16 running or waiting, past
+    which it is a 429 `busy` with Retry-After; work whose client has gone stops at its next
+    checkpoint and deletes its output. Limits past which a request is refused, naming the
+    limit: `--max-classes` (256) classes per segment or labelled export (413),
+    `--max-kept-edits` (32) kept edits per scene (422 `too_many_edits`) and
+    `--max-kept-edit-bytes` (16 GiB) of their PLYs (413), 256 distance tests per Gaussian for
+    a dilation (422 `invalid_edit`). A scene or edit deleted while a request reads it is a
+    404 to that request; no 5xx message names a server path. File downloads take RFC 9110
+    ranges: a suffix longer than the file is the whole file (206), an If-Range other than the
+    file's Last-Modified is a 200.
     In the distributed mode (`serve --nats`, docs/distributed.md) a write that cannot reach
     NATS, or a field that must be downloaded while it is down, is a 503 `store_unavailable`
     with Retry-After; a cancel there writes `canceled` at once.
@@ -80,10 +91,12 @@ paths:
       summary: Prometheus metrics
       description: |
         lightsplat_queue_depth, lightsplat_queue_capacity, lightsplat_scenes{state},
-        lightsplat_resident_bytes, lightsplat_resident_gaussians,
+        lightsplat_resident_bytes, lightsplat_resident_gaussians, lightsplat_whole_scene_work_running,
+        lightsplat_whole_scene_work_pending,
         lightsplat_jobs_finished_total{outcome}, lightsplat_uploads_total{result},
         lightsplat_job_seconds (histogram), lightsplat_query_seconds{kind} (histogram),
         lightsplat_field_loads_total, lightsplat_field_evictions_total,
+        lightsplat_render_data_loads_total, lightsplat_rgb_renders_total,
         lightsplat_field_load_seconds (histogram).
       responses:
         "200":
@@ -282,6 +295,8 @@ paths:
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+        "413": {$ref: "#/components/responses/Error"}
+        "429": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/field:
     parameters:
@@ -367,6 +382,7 @@ paths:
         "404": {$ref: "#/components/responses/Error"}
         "414": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
+        "429": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/cluster-ids:
     parameters:
@@ -436,6 +452,7 @@ paths:
         "409": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
         "429": {$ref: "#/components/responses/Error"}
+        "413": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/edits:
     parameters:
@@ -489,6 +506,7 @@ paths:
         "409": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
         "429": {$ref: "#/components/responses/Error"}
+        "413": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/edits/{eid}:
     parameters:
@@ -567,6 +585,8 @@ paths:
         "404": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+        "413": {$ref: "#/components/responses/Error"}
+        "429": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /scenes/{id}/edits/{eid}/ply:
     parameters:
@@ -663,6 +683,7 @@ paths:
         "409": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
         "429": {$ref: "#/components/responses/Error"}
+        "413": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
 components:
   securitySchemes:
@@ -947,6 +968,22 @@ components:
         mode: {type: string, enum: [top1, multi]}
         delta: {type: number}
         dilate: {type: number, exclusiveMinimum: 0}
+    StoredSelection:
+      type: object
+      description: |
+        What a kept edit selected, compactly: exactly one of text, embedding, clusters (sorted,
+        each once) or indices_count (an index selection keeps only how many distinct Gaussians
+        it named; the set itself is the edit's `selection.bitmask` file on disk), with mode and
+        delta for a query and dilate when it was grown.
+      additionalProperties: false
+      properties:
+        text: {type: string}
+        embedding: {type: array, items: {type: number}}
+        clusters: {type: array, items: {type: integer}}
+        indices_count: {type: integer, minimum: 0}
+        mode: {type: string, enum: [top1, multi]}
+        delta: {type: number}
+        dilate: {type: number}
     Op:
       type: object
       required: [op]
@@ -974,7 +1011,7 @@ components:
         scene: {type: string}
         created: {type: integer, description: Unix seconds.}
         ops: {type: array, items: {$ref: "#/components/schemas/Op"}}
-        selection: {$ref: "#/components/schemas/EditSelection"}
+        selection: {$ref: "#/components/schemas/StoredSelection"}
         selected: {type: integer, description: Gaussians the selection picked.}
         gaussians: {type: integer, description: Gaussians in the edit.}
         edited: {type: integer, description: Gaussians whose values changed.}
@@ -991,7 +1028,7 @@ components:
           properties:
             code:
               type: string
-              enum: [bad_request, bad_archive, unauthorized, not_found, no_route, method_not_allowed, not_ready, conflict, empty_field, too_large, uri_too_long, headers_too_large, timeout, unsupported_media_type, dimension_mismatch, encoder_mismatch, invalid_edit, queue_full, busy, staging_full, encoder_unavailable, shutting_down, store_unavailable, internal, http_error]
+              enum: [bad_request, bad_archive, unauthorized, not_found, no_route, method_not_allowed, not_ready, conflict, empty_field, too_large, uri_too_long, headers_too_large, timeout, unsupported_media_type, dimension_mismatch, encoder_mismatch, invalid_edit, too_many_edits, queue_full, busy, staging_full, encoder_unavailable, shutting_down, store_unavailable, internal, http_error]
             message: {type: string}
     Encoder:
       type: [object, "null"]

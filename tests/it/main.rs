@@ -16,6 +16,7 @@ mod edit;
 #[path = "../../fuzz/checks.rs"]
 mod fuzz_checks;
 mod gpu;
+mod hostile_edits;
 mod nats;
 mod pipeline;
 mod raster;

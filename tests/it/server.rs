@@ -21,7 +21,11 @@ pub(crate) struct Server {
 
 impl Server {
     pub(crate) fn start(data: &Path, args: &[&str], env: &[(&str, &str)]) -> Server {
-        let mut cmd = Command::new(env!("CARGO_BIN_EXE_lightsplat"));
+        // LIGHTSPLAT_TEST_BIN: another build of the server (an older release), to check that a
+        // regression test fails without its fix.
+        let bin = std::env::var_os("LIGHTSPLAT_TEST_BIN")
+            .unwrap_or_else(|| env!("CARGO_BIN_EXE_lightsplat").into());
+        let mut cmd = Command::new(bin);
         cmd.args(["serve", "--addr", "127.0.0.1:0", "--data"])
             .arg(data)
             .args(args);
@@ -51,6 +55,11 @@ impl Server {
             .recv_timeout(Duration::from_secs(120))
             .expect("the server printed its address");
         Server { child, base }
+    }
+
+    /// The server's process id (for its memory figures in /proc).
+    pub(crate) fn pid(&self) -> u32 {
+        self.child.id()
     }
 
     pub(crate) fn url(&self, path: &str) -> String {
@@ -219,7 +228,7 @@ pub(crate) fn wait_status(c: &Client, s: &Server, id: &str, want: &str) -> Value
     }
 }
 
-fn error_code(r: reqwest::blocking::Response) -> (u16, String, String) {
+pub(crate) fn error_code(r: reqwest::blocking::Response) -> (u16, String, String) {
     let status = r.status().as_u16();
     let v: Value = r.json().unwrap_or(Value::Null);
     (

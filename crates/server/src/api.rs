@@ -205,6 +205,8 @@ async fn metrics(State(st): St) -> Response {
         scenes_by_state: &by_state,
         resident_bytes: bytes,
         resident_gaussians: gaussians,
+        work_running: st.work.running(),
+        work_pending: st.work.pending(),
     });
     (
         [(
@@ -1285,8 +1287,8 @@ impl SelectionBody {
             }
         };
         if let Some(r) = self.dilate {
-            lightsplat_core::edit::check_dilation_radius(r)
-                .map_err(|e| ApiError::BadRequest(e.to_string()))?;
+            // Refused as the core refuses it (422 invalid_edit), whichever route it came by.
+            lightsplat_core::edit::check_dilation_radius(r).map_err(ApiError::from)?;
         }
         Ok(EditSelection {
             what,

@@ -83,6 +83,11 @@ pub struct Metrics {
     pub field_load: Histogram,
     /// Fields dropped from memory for the resident budget.
     pub field_evictions: AtomicU64,
+    /// A scene's or edit's geometry read for rendering (once per resident, shared by the
+    /// requests that wait for it; again after an eviction).
+    pub render_data_loads: AtomicU64,
+    /// RGB renders made from a PLY's colours (each kept per camera afterwards).
+    pub rgb_renders: AtomicU64,
 }
 
 impl Default for Metrics {
@@ -97,6 +102,8 @@ impl Default for Metrics {
             field_loads: AtomicU64::new(0),
             field_load: Histogram::new(JOB_BOUNDS),
             field_evictions: AtomicU64::new(0),
+            render_data_loads: AtomicU64::new(0),
+            rgb_renders: AtomicU64::new(0),
         }
     }
 }
@@ -108,6 +115,9 @@ pub struct Snapshot<'a> {
     pub scenes_by_state: &'a [(&'static str, usize)],
     pub resident_bytes: usize,
     pub resident_gaussians: usize,
+    /// Whole-scene work running now, and running or waiting (the [`crate::work::WorkGate`]).
+    pub work_running: usize,
+    pub work_pending: usize,
 }
 
 impl Metrics {
@@ -178,6 +188,18 @@ impl Metrics {
         );
         gauge(
             &mut out,
+            "lightsplat_whole_scene_work_running",
+            "Whole-scene requests (edits, exports, segment, renders, .splat) running now.",
+            snap.work_running as f64,
+        );
+        gauge(
+            &mut out,
+            "lightsplat_whole_scene_work_pending",
+            "Whole-scene requests running or waiting for a turn.",
+            snap.work_pending as f64,
+        );
+        gauge(
+            &mut out,
             "lightsplat_resident_gaussians",
             "Gaussians of the ready scenes.",
             snap.resident_gaussians as f64,
@@ -202,6 +224,8 @@ impl Metrics {
         );
         let _ = writeln!(out, "# HELP lightsplat_field_loads_total Fields loaded into memory on a query (first use, or after being dropped for the resident budget).\n# TYPE lightsplat_field_loads_total counter\nlightsplat_field_loads_total {}", self.field_loads.load(Ordering::Relaxed));
         let _ = writeln!(out, "# HELP lightsplat_field_evictions_total Fields dropped from memory for the resident budget.\n# TYPE lightsplat_field_evictions_total counter\nlightsplat_field_evictions_total {}", self.field_evictions.load(Ordering::Relaxed));
+        let _ = writeln!(out, "# HELP lightsplat_render_data_loads_total Scene or edit geometry read for rendering (once per resident scene, shared by concurrent requests).\n# TYPE lightsplat_render_data_loads_total counter\nlightsplat_render_data_loads_total {}", self.render_data_loads.load(Ordering::Relaxed));
+        let _ = writeln!(out, "# HELP lightsplat_rgb_renders_total RGB renders made from a PLY's colours (kept per camera afterwards).\n# TYPE lightsplat_rgb_renders_total counter\nlightsplat_rgb_renders_total {}", self.rgb_renders.load(Ordering::Relaxed));
         let _ = writeln!(out, "# HELP lightsplat_field_load_seconds Time to load a field on a query (download included).\n# TYPE lightsplat_field_load_seconds histogram");
         self.field_load
             .render(&mut out, "lightsplat_field_load_seconds", "");

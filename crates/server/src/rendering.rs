@@ -30,6 +30,9 @@ impl Service {
             return Ok(data);
         }
         let data = resident.render_data_or_load(|| {
+            self.metrics
+                .render_data_loads
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             let input = self.backing.fetch_input(id)?;
             let load = || -> Result<RenderData, String> {
                 let source = self.scene_source(id, resident).map_err(|e| e.to_string())?;
@@ -114,6 +117,9 @@ impl Service {
         cam: &Camera,
     ) -> Result<RgbImage, ApiError> {
         let rgb = resident.rgb_or_render(&cam.name, || {
+            self.metrics
+                .rgb_renders
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             let coloured = self
                 .scene_source(id, resident)
                 .and_then(|s| s.load_gaussians(true))

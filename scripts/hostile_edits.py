@@ -216,8 +216,10 @@ def parallel(n, fn):
 
 
 def codes(statuses):
+    """Status codes with their counts; 0 (the client cut the request) as "cut"."""
     c = Counter(statuses)
-    return " ".join(f"{k}×{v}" if v > 1 else f"{k}" for k, v in sorted(c.items())).replace("0×", "cut×")
+    name = lambda k: "cut" if k == 0 else str(k)
+    return " ".join(f"{name(k)}×{v}" if v > 1 else name(k) for k, v in sorted(c.items()))
 
 
 def camera(s):
@@ -251,7 +253,11 @@ def c1_abandoned(b):
 
 def c2_big_selection(b):
     with Case(b, "16 MB selection") as c:
-        body = json.dumps({"selection": {"indices": [1] * 8_000_000}, "ops": [{"op": "remove"}], "store": True}).encode()
+        # "1," eight million times: 16 MB, under the 16 MiB body limit.
+        body = json.dumps(
+            {"selection": {"indices": [1] * 8_000_000}, "ops": [{"op": "remove"}], "store": True},
+            separators=(",", ":"),
+        ).encode()
         st = []
         for _ in range(8):
             status, _, out = c.s.req("POST", f"/scenes/{SID}/edits", body, {"content-type": "application/json"})

@@ -78,6 +78,22 @@ impl Demo {
             .unwrap_or_else(|| panic!("no metric {name} in\n{text}"))
     }
 
+    /// A metric an older build may not have (0 then).
+    fn metric_or_zero(&self, name: &str) -> f64 {
+        let text = self
+            .c
+            .get(self.url("/metrics"))
+            .send()
+            .unwrap()
+            .text()
+            .unwrap();
+        if text.lines().any(|l| l.starts_with(&format!("{name} "))) {
+            self.metric(name)
+        } else {
+            0.0
+        }
+    }
+
     fn staging(&self) -> Vec<PathBuf> {
         crate::common::files_under(&self.data.join("staging"))
     }
@@ -90,6 +106,31 @@ impl Demo {
             std::thread::sleep(Duration::from_millis(50));
         }
     }
+}
+
+/// CPU seconds the process has used (user + system).
+fn cpu_seconds(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
+    let after_name = stat.rsplit_once(')').unwrap().1;
+    let fields: Vec<&str> = after_name.split_whitespace().collect();
+    let ticks: f64 = fields[11].parse::<f64>().unwrap() + fields[12].parse::<f64>().unwrap();
+    ticks / 100.0 // USER_HZ, 100 on Linux
+}
+
+/// Waits until the process has used (almost) no CPU for a second: its work, cut short or
+/// not, is over (at most a minute).
+fn wait_idle(pid: u32) {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut last = cpu_seconds(pid);
+    while Instant::now() < deadline {
+        std::thread::sleep(Duration::from_secs(1));
+        let now = cpu_seconds(pid);
+        if now - last < 0.02 {
+            return;
+        }
+        last = now;
+    }
+    panic!("the server was still busy after a minute");
 }
 
 /// The process's peak resident set (VmHWM), in MiB.
@@ -125,7 +166,8 @@ fn abandoned_whole_scene_requests_leave_nothing_in_staging() {
             });
         }
     });
-    d.settle();
+    // The work stops at its next checkpoint, or finishes: either way its file goes.
+    wait_idle(d.s.pid());
     assert_eq!(d.staging(), Vec::<PathBuf>::new());
     let r = d.c.get(d.url("/healthz")).send().unwrap();
     assert_eq!(r.status().as_u16(), 200);
@@ -170,7 +212,7 @@ fn concurrent_overlay_pngs_of_a_new_edit_share_one_load() {
     let eid = d.kept_edit(json!({"clusters": [1]}));
     let camera = d.camera();
     let before = peak_rss_mib(d.s.pid());
-    let loads = d.metric("lightsplat_render_data_loads_total");
+    let loads = d.metric_or_zero("lightsplat_render_data_loads_total");
     let url = d.url(&format!(
         "/scenes/demo/edits/{eid}/select?q=chair&format=png&overlay=true&camera={camera}"
     ));

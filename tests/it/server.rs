@@ -24,6 +24,7 @@ impl Server {
         // LIGHTSPLAT_TEST_BIN: another build of the server (an older release), to check that a
         // regression test fails without its fix.
         let bin = std::env::var_os("LIGHTSPLAT_TEST_BIN")
+            .filter(|b| !b.is_empty())
             .unwrap_or_else(|| env!("CARGO_BIN_EXE_lightsplat").into());
         let mut cmd = Command::new(bin);
         cmd.args(["serve", "--addr", "127.0.0.1:0", "--data"])

@@ -443,3 +443,62 @@ fn cancel_and_delete_reach_the_worker_and_a_job_whose_workers_keep_dying_fails()
     assert_eq!(failed["attempts"], 2);
     drop(w);
 }
+
+/// Issue 36, finding 3: a cancel answered 503 while NATS is down changes nothing, on the
+/// replica that answered it or anywhere else; once NATS is back, the cancel goes through and
+/// both replicas agree with the store.
+#[test]
+fn a_cancel_refused_with_503_changes_nothing() {
+    let Some(bin) = nats_server_or_skip("a cancel during a NATS outage") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    small_toy(&t.join("toy"));
+    let mut nats = Nats::start(&bin, &t.join("nats"));
+    let c = client();
+    let a = api(&t.join("a"), &nats);
+    let b = api(&t.join("b"), &nats);
+    let w = worker(&t.join("w"), &nats, 120_000);
+    let id = accepted_id(upload(&c, &a, tar_gz(&t.join("toy")), "?noise=20"));
+    wait_status(&c, &a, &id, "running");
+    wait_status(&c, &b, &id, "running");
+
+    nats.down();
+    for _ in 0..2 {
+        let r = c
+            .post(a.url(&format!("/scenes/{id}/cancel")))
+            .send()
+            .unwrap();
+        let status = r.status().as_u16();
+        let v: Value = r.json().unwrap_or(Value::Null);
+        assert_eq!(
+            (status, &v["error"]["code"]),
+            (503, &json!("store_unavailable")),
+            "{v}"
+        );
+        // Not canceled here (the second try is a 503 again, not a 409 "is canceled").
+        for s in [&a, &b] {
+            let v: Value = c
+                .get(s.url(&format!("/scenes/{id}")))
+                .send()
+                .unwrap()
+                .json()
+                .unwrap();
+            assert_eq!(v["status"], "running", "{v}");
+        }
+    }
+
+    nats.up();
+    wait_until("the cancel to go through once NATS is back", 60, || {
+        c.post(a.url(&format!("/scenes/{id}/cancel")))
+            .send()
+            .map(|r| r.status().as_u16() == 200)
+            .unwrap_or(false)
+    });
+    for s in [&a, &b] {
+        let v = wait_status(&c, s, &id, "canceled");
+        assert!(v["finished"].is_u64(), "{v}");
+    }
+    drop(w);
+}

@@ -338,7 +338,8 @@ impl Service {
     /// Changes a scene's record: the new record is written to disk first (outside the map
     /// lock, serialized per scene), then published in memory with `publish`'s other changes, so
     /// whatever a client has seen is already on disk. `false` when the scene no longer exists
-    /// (nothing written). A failed write is returned, and the change is published anyway.
+    /// (nothing written). A failed write is returned; a local disk's failure is published
+    /// anyway, an unavailable shared store's is not (memory never runs ahead of the store).
     ///
     /// With a shared backing, a write that another process's change beat (a cancel, a delete,
     /// a second worker) is refused: the record is read again and published, the scene's job
@@ -372,8 +373,11 @@ impl Service {
                 self.apply_remote(id, now);
                 return Err(BackingError::Conflict);
             }
-            // The write failed for another reason: published anyway (a local disk error is
-            // logged; the next write carries the whole record again).
+            // The shared store is down: nothing changed there, so nothing changes here (a
+            // 503 changes nothing; the caller tries again or tells its client).
+            Err(e @ BackingError::Unavailable(_)) => return Err(e),
+            // The local disk failed: published anyway (the error is logged; the next write
+            // carries the whole record again).
             Err(e) => Err(e),
             Ok(revision) => Ok(revision),
         };
@@ -843,9 +847,12 @@ impl Service {
                     e.record.state.name()
                 )));
             }
-            e.cancel.store(true, Ordering::SeqCst);
             // A shared queue's worker may be on another machine: the record says canceled at
-            // once, and that worker stops when it sees it.
+            // once, and that worker stops when it sees it. The job running here (if any) is
+            // told only once the store took the record, so a 503 changes nothing.
+            if !self.backing.shared() {
+                e.cancel.store(true, Ordering::SeqCst);
+            }
             self.backing.unqueue(id) || self.backing.shared()
         };
         if was_waiting {
@@ -855,7 +862,7 @@ impl Service {
                     r.state = JobState::Canceled;
                     r.finished = Some(store::now());
                 },
-                |_| {},
+                |e| e.cancel.store(true, Ordering::SeqCst),
             )
             .map_err(|e| match e {
                 BackingError::Io(e) => internal("writing scene.json", e),

@@ -48,7 +48,8 @@ paths:
                   status: {type: string, const: ok}
   /readyz:
     get:
-      summary: Readiness (data directory loaded, not shutting down), backend and text encoder
+      summary: Readiness (data directory loaded, not shutting down, the shared store connected), backend and text encoder
+      description: 503 `shutting_down` after SIGTERM; in the distributed mode 503 `store_unavailable` (Retry-After) while NATS is not connected (the replica still answers its resident scenes, but refuses every write).
       security: []
       responses:
         "200":
@@ -213,6 +214,10 @@ paths:
         "414": {$ref: "#/components/responses/Error"}
     delete:
       summary: Delete a scene (a running job is canceled at its next view)
+      description: |
+        204 means the scene is gone, whoever removed it: DELETEs of one scene that run at the
+        same time (on one replica or several) may each answer 204. A DELETE of a scene that was
+        already gone when it arrived answers 404.
       responses:
         "204": {description: Deleted.}
         "401": {$ref: "#/components/responses/Error"}

@@ -275,12 +275,12 @@ fn two_apis_two_workers_share_one_queue_and_survive_kills_and_a_nats_restart() {
     assert_eq!(r.status().as_u16(), 503, "{:?}", r.text());
     assert_eq!(select(&c, &b, &id), (200, from_b.clone()));
     assert_eq!(status_code(&c, &b, &id), 200);
-    let ready: Value = c.get(b.url("/readyz")).send().unwrap().json().unwrap();
-    assert_eq!(
-        ready["store"],
-        json!({"kind": "nats", "available": false}),
-        "{ready}"
-    );
+    // Not ready while the store is unreachable (issue 36, finding 6).
+    let r = c.get(b.url("/readyz")).send().unwrap();
+    assert_eq!(r.status().as_u16(), 503);
+    assert!(r.headers().contains_key("retry-after"));
+    let ready: Value = r.json().unwrap();
+    assert_eq!(ready["error"]["code"], "store_unavailable", "{ready}");
 
     // NATS back (same store): every acknowledged scene is still there, for a replica that
     // starts now as for the ones that rode out the restart.

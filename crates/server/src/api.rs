@@ -174,6 +174,15 @@ async fn readyz(State(st): St, headers: HeaderMap) -> Result<Json<serde_json::Va
     if s.shutdown.load(std::sync::atomic::Ordering::SeqCst) {
         return Err(ApiError::ShuttingDown);
     }
+    // A replica that cannot reach its shared store refuses every write: not ready (it still
+    // answers the scenes it holds in memory to whoever asks).
+    if !s.backing.available() {
+        return Err(ApiError::StoreUnavailable(format!(
+            "the shared store ({}) is not connected: writes are refused until it is back; \
+             scenes resident here are still answered",
+            s.backing.kind()
+        )));
+    }
     let (waiting, capacity) = s.queue_depth();
     Ok(Json(json!({
         "status": "ready",

@@ -502,3 +502,121 @@ fn a_cancel_refused_with_503_changes_nothing() {
     }
     drop(w);
 }
+
+/// A worker that waits `save_delay_ms` between committing its field and writing its record
+/// ready: the window the fencing tests stall it in or cancel it in.
+fn slow_saving_worker(data: &Path, nats: &Nats, save_delay_ms: u64) -> Server {
+    Server::start(
+        data,
+        &["--nats", &nats.url(), "--role", "worker", "--ack-wait", "2"],
+        &[("LIGHTSPLAT_JOB_SAVE_DELAY_MS", &save_delay_ms.to_string())],
+    )
+}
+
+/// Waits until `worker_data`'s copy of scene `id` has its field written (the job is in its
+/// save window), and a little more so that the commit to NATS is done.
+fn wait_field_saved(worker_data: &Path, id: &str) {
+    let meta = worker_data
+        .join("scenes")
+        .join(id)
+        .join("field")
+        .join("meta.json");
+    wait_until("the worker to save the field", 60, || meta.is_file());
+    std::thread::sleep(Duration::from_millis(800));
+}
+
+fn signal(s: &Server, sig: &str) {
+    let ok = Command::new("kill")
+        .args([sig, &s.pid().to_string()])
+        .status()
+        .is_ok_and(|st| st.success());
+    assert!(ok, "kill {sig}");
+}
+
+/// Issue 36, finding 1: a worker stalled after committing its field loses the job to another
+/// worker; when it wakes, its refused ready write removes its own attempt's field only, and
+/// the ready scene's field (the winner's) loads on every replica, a new one included. (The
+/// probe's failure needs the stalled worker to write before its watch tells it of attempt 2,
+/// which this schedule rarely hits: the test passed on the code before the fencing too. What
+/// makes it hold is by construction: one field object per attempt, and a ready write only
+/// over the writer's own running attempt.)
+#[test]
+fn a_stalled_worker_that_lost_its_job_never_removes_the_winners_field() {
+    let Some(bin) = nats_server_or_skip("fencing a stalled worker's field") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    small_toy(&t.join("toy"));
+    let nats = Nats::start(&bin, &t.join("nats"));
+    let c = client();
+    let a = api(&t.join("a"), &nats);
+    let stalled = slow_saving_worker(&t.join("w1"), &nats, 4_000);
+    let id = accepted_id(upload(&c, &a, tar_gz(&t.join("toy")), "?noise=20"));
+    wait_field_saved(&t.join("w1"), &id);
+    signal(&stalled, "-STOP");
+    // Its heartbeats stop: after --ack-wait the job goes to another worker (attempt 2).
+    let winner = worker(&t.join("w2"), &nats, 0);
+    let v = wait_status(&c, &a, &id, "ready");
+    assert_eq!(v["attempts"], 2, "{v}");
+    signal(&stalled, "-CONT");
+    // The rest of its save window (at most 3.2 s: 0.8 s of it had passed), then it writes
+    // (refused) and discards what it committed.
+    std::thread::sleep(Duration::from_secs(6));
+    let fresh = api(&t.join("fresh"), &nats);
+    for s in [&a, &fresh] {
+        let v = wait_status(&c, s, &id, "ready");
+        assert_eq!(v["attempts"], 2, "{v}");
+        let (status, body) = select(&c, s, &id);
+        assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
+    }
+    drop(winner);
+}
+
+/// Issue 36, finding 2: a cancel answered while the job is between its field commit and its
+/// ready write stays: the worker's ready write is refused, on every replica the scene reads
+/// `canceled`.
+#[test]
+fn an_answered_cancel_wins_over_the_workers_ready_write() {
+    let Some(bin) = nats_server_or_skip("cancel against a job's ready write") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    small_toy(&t.join("toy"));
+    let nats = Nats::start(&bin, &t.join("nats"));
+    let c = client();
+    let a = api(&t.join("a"), &nats);
+    let b = api(&t.join("b"), &nats);
+    let w = slow_saving_worker(&t.join("w"), &nats, 3_000);
+    let id = accepted_id(upload(&c, &a, tar_gz(&t.join("toy")), "?noise=20"));
+    wait_field_saved(&t.join("w"), &id);
+    let r = c
+        .post(b.url(&format!("/scenes/{id}/cancel")))
+        .send()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    let v: Value = r.json().unwrap();
+    assert_eq!(v["status"], "canceled", "{v}");
+    // The worker's save window ends; its ready write must not land.
+    let ended = |outcome: &str| {
+        metric(
+            &c,
+            &w,
+            &format!("lightsplat_jobs_finished_total{{outcome=\"{outcome}\"}}"),
+        )
+    };
+    wait_until("the worker to end the job", 30, || {
+        ended("canceled") + ended("ready") >= 1.0
+    });
+    let fresh = api(&t.join("fresh"), &nats);
+    for s in [&a, &b, &fresh] {
+        let v: Value = c
+            .get(s.url(&format!("/scenes/{id}")))
+            .send()
+            .unwrap()
+            .json()
+            .unwrap();
+        assert_eq!(v["status"], "canceled", "{v}");
+    }
+}

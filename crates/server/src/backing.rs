@@ -88,13 +88,17 @@ pub trait Backing: Send + Sync {
     fn commit_input(&self, id: &str, staged: &Path) -> Result<(), BackingError>;
     /// The scene's input directory, downloaded first if this process has no copy.
     fn fetch_input(&self, id: &str) -> Result<PathBuf, BackingError>;
-    /// The field written to the local copy's field directory is made durable.
-    fn commit_field(&self, id: &str) -> Result<(), BackingError>;
-    /// The scene's field directory, downloaded first if this process has no copy.
-    fn fetch_field(&self, id: &str) -> Result<PathBuf, BackingError>;
-    /// A committed field whose record could not be marked ready (the scene was deleted or the
-    /// job taken meanwhile) is removed again.
-    fn discard_field(&self, id: &str);
+    /// The field job attempt `attempt` wrote to the local copy's field directory is made
+    /// durable, as that attempt's (a shared store keeps one object per attempt, so a stalled
+    /// attempt can never overwrite or remove the one whose record says ready).
+    fn commit_field(&self, id: &str, attempt: u32) -> Result<(), BackingError>;
+    /// The scene's field directory, downloaded first if this process has no copy: the field of
+    /// attempt `attempt`, the one the ready record names (its `attempts`).
+    fn fetch_field(&self, id: &str, attempt: u32) -> Result<PathBuf, BackingError>;
+    /// A committed field whose record could not be marked ready (the scene was deleted or
+    /// canceled, or the job taken by another attempt meanwhile) is removed again: attempt
+    /// `attempt`'s only.
+    fn discard_field(&self, id: &str, attempt: u32);
 
     /// A kept edit written into the local copy (`scenes/<scene>/edits/<eid>/`, its record
     /// `record` being `edit.json`) is shared with the other processes (shared backings).
@@ -203,13 +207,14 @@ impl Backing for LocalBacking {
     fn fetch_input(&self, id: &str) -> Result<PathBuf, BackingError> {
         Ok(self.store.input_dir(id))
     }
-    fn commit_field(&self, _id: &str) -> Result<(), BackingError> {
+    fn commit_field(&self, _id: &str, _attempt: u32) -> Result<(), BackingError> {
         Ok(()) // Field::save writes atomically into the data directory
     }
-    fn fetch_field(&self, id: &str) -> Result<PathBuf, BackingError> {
+    fn fetch_field(&self, id: &str, _attempt: u32) -> Result<PathBuf, BackingError> {
         Ok(self.store.field_dir(id))
     }
-    fn discard_field(&self, id: &str) {
+    // One process runs a local store's jobs, one attempt at a time.
+    fn discard_field(&self, id: &str, _attempt: u32) {
         let _ = std::fs::remove_dir_all(self.store.field_dir(id));
     }
     fn enqueue(&self, id: &str, acknowledged: bool) -> Result<(), BackingError> {

@@ -230,6 +230,18 @@ pub struct ServeConfig {
         )
     )]
     pub job_delay_ms: u64,
+    /// Testing knob: milliseconds a job waits between committing its field and writing its
+    /// record ready (a window to stall a worker in, for the fencing test).
+    #[cfg_attr(
+        feature = "clap",
+        arg(
+            long = "job-save-delay-ms",
+            env = "LIGHTSPLAT_JOB_SAVE_DELAY_MS",
+            default_value_t = 0,
+            hide = true
+        )
+    )]
+    pub job_save_delay_ms: u64,
 }
 
 impl Default for ServeConfig {
@@ -262,6 +274,7 @@ impl Default for ServeConfig {
             max_kept_edit_bytes: 16 << 30,
             max_classes: 256,
             job_delay_ms: 0,
+            job_save_delay_ms: 0,
         }
     }
 }
@@ -404,6 +417,7 @@ impl Server {
                 .max_staging
                 .unwrap_or(config.max_upload.saturating_add(config.max_unpacked)),
             job_delay: Duration::from_millis(config.job_delay_ms),
+            job_save_delay: Duration::from_millis(config.job_save_delay_ms),
             max_view_pixels: config.max_view_pixels,
             resident_budget: config.resident_budget,
             max_attempts: config.max_attempts.max(1),

@@ -119,7 +119,13 @@ fn input_object(id: &str) -> String {
     format!("input/{id}.tar")
 }
 
-fn field_object(id: &str) -> String {
+/// Job attempt `attempt`'s field of scene `id`.
+fn field_object(id: &str, attempt: u32) -> String {
+    format!("field/{id}/{attempt}.tar")
+}
+
+/// Where a field was kept before fields were kept per attempt (read, and deleted with its scene).
+fn legacy_field_object(id: &str) -> String {
     format!("field/{id}.tar")
 }
 
@@ -499,13 +505,24 @@ impl Backing for NatsBacking {
         let objects = self.objects.clone();
         let key = id.to_string();
         self.block("deleting the scene", RECORD_TIMEOUT, async move {
+            // Its attempts name its fields. An attempt that starts after this read writes its
+            // record over nothing (the delete below comes first or fails it) and removes its
+            // own field when its ready write is refused.
+            let attempts = records
+                .get(key.as_str())
+                .await
+                .ok()
+                .flatten()
+                .and_then(|v| NatsBacking::decode(&v, &key))
+                .map_or(0, |r| r.attempts);
             // The record first: once it is gone, no replica serves the scene and a worker's
             // revision-checked write fails.
             records
                 .delete(key.as_str())
                 .await
                 .map_err(|e| unavailable("deleting the record", e))?;
-            let mut names = vec![input_object(&key), field_object(&key)];
+            let mut names = vec![input_object(&key), legacy_field_object(&key)];
+            names.extend((1..=attempts).map(|a| field_object(&key, a)));
             for eid in edit_keys(&edits, &key).await? {
                 let _ = edits.delete(format!("{key}.{eid}")).await;
                 names.push(edit_object(&key, &eid));
@@ -550,19 +567,28 @@ impl Backing for NatsBacking {
         self.local_or_downloaded(input_object(id), dir, present, "input")
     }
 
-    fn commit_field(&self, id: &str) -> Result<(), BackingError> {
-        self.put_dir(field_object(id), &self.store.field_dir(id))
+    fn commit_field(&self, id: &str, attempt: u32) -> Result<(), BackingError> {
+        self.put_dir(field_object(id, attempt), &self.store.field_dir(id))
     }
 
-    fn fetch_field(&self, id: &str) -> Result<PathBuf, BackingError> {
+    fn fetch_field(&self, id: &str, attempt: u32) -> Result<PathBuf, BackingError> {
         let dir = self.store.field_dir(id);
-        let present = dir.join("meta.json").is_file();
-        self.local_or_downloaded(field_object(id), dir, present, "field")
+        if dir.join("meta.json").is_file()
+            || self.get_dir(field_object(id, attempt), &dir)?
+            // A scene made ready before fields were kept per attempt.
+            || self.get_dir(legacy_field_object(id), &dir)?
+        {
+            return Ok(dir);
+        }
+        Err(BackingError::Io(std::io::Error::new(
+            std::io::ErrorKind::NotFound,
+            format!("the store has no field ({})", field_object(id, attempt)),
+        )))
     }
 
-    fn discard_field(&self, id: &str) {
+    fn discard_field(&self, id: &str, attempt: u32) {
         let objects = self.objects.clone();
-        let name = field_object(id);
+        let name = field_object(id, attempt);
         let _ = self.block("deleting a field", RECORD_TIMEOUT, async move {
             let _ = objects.delete(name.as_str()).await;
             Ok(())

@@ -37,6 +37,8 @@ pub struct ServiceConfig {
     pub max_staging: u64,
     /// Sleep before each job starts (testing the queue and crash recovery; 0 in production).
     pub job_delay: Duration,
+    /// Sleep between a job's field commit and its ready write (testing the fencing; 0).
+    pub job_save_delay: Duration,
     /// Largest mask map (width × height) an uploaded view may have.
     pub max_view_pixels: u64,
     /// Most bytes the resident fields may hold together before the least recently used are
@@ -351,6 +353,20 @@ impl Service {
         change: impl FnOnce(&mut SceneRecord),
         publish: impl FnOnce(&mut Entry),
     ) -> Result<bool, BackingError> {
+        self.update_if(id, |_| true, change, publish)
+    }
+
+    /// [`Service::update`] when `holds(record)` (under the scene's persist lock, on the record
+    /// as it is now); `Ok(false)` and nothing written when it does not: a job attempt writes
+    /// its outcome only over its own running record, never over a cancel, a delete or a later
+    /// attempt.
+    fn update_if(
+        &self,
+        id: &str,
+        holds: impl FnOnce(&SceneRecord) -> bool,
+        change: impl FnOnce(&mut SceneRecord),
+        publish: impl FnOnce(&mut Entry),
+    ) -> Result<bool, BackingError> {
         let Some(persist) = self.scenes.read().get(id).map(|e| e.persist.clone()) else {
             return Ok(false);
         };
@@ -365,6 +381,9 @@ impl Service {
         else {
             return Ok(false); // deleted meanwhile: its directory is gone, write nothing
         };
+        if !holds(&record) {
+            return Ok(false);
+        }
         change(&mut record);
         record.updated = store::now();
         let saved = match self.backing.save_record(&record, read) {
@@ -903,7 +922,7 @@ impl Service {
             return Ok(r);
         }
         let started = Instant::now();
-        let dir = self.backing.fetch_field(id)?;
+        let dir = self.backing.fetch_field(id, self.ready_attempt(id))?;
         let (field, meta) = Field::load(&dir).map_err(|e| {
             internal(
                 "loading the scene's field",
@@ -981,7 +1000,16 @@ impl Service {
 
     pub fn field_path(&self, id: &str) -> Result<PathBuf, ApiError> {
         self.resident(id)?;
-        Ok(self.backing.fetch_field(id)?.join("field.safetensors"))
+        Ok(self
+            .backing
+            .fetch_field(id, self.ready_attempt(id))?
+            .join("field.safetensors"))
+    }
+
+    /// The attempt whose field a ready record names: its `attempts` (a ready record's attempt
+    /// is the one that wrote it ready, and it never starts another).
+    fn ready_attempt(&self, id: &str) -> u32 {
+        self.scenes.read().get(id).map_or(0, |e| e.record.attempts)
     }
 
     /// The query embedding for `resident`, and for text the encoder that made it.
@@ -1123,15 +1151,22 @@ impl Service {
     }
 
     /// Records a job's final state if the scene still exists (a deleted scene stays deleted).
+    /// From job attempt `attempt`: only while the record still says that attempt is running
+    /// (`Ok(false)` otherwise: a cancel, or a later attempt, wins).
     fn finish(
         &self,
         id: &str,
+        attempt: Option<u32>,
         state: JobState,
         resident: Option<Arc<Resident>>,
     ) -> Result<bool, BackingError> {
         let is_final = state.is_final();
-        let written = self.update(
+        let written = self.update_if(
             id,
+            |r| {
+                attempt
+                    .is_none_or(|a| r.attempts == a && matches!(r.state, JobState::Running { .. }))
+            },
             |r| {
                 r.state = state;
                 if is_final {
@@ -1152,10 +1187,11 @@ impl Service {
         written
     }
 
-    fn fail_job(&self, id: &str, mut error: JobFailure) {
+    /// Records a job's failure (from job attempt `attempt`, if it is still the running one).
+    fn fail_job(&self, id: &str, attempt: Option<u32>, mut error: JobFailure) {
         // The client sees paths inside its upload, not where this server keeps it.
         error.message = client_message(&self.store().input_dir(id), &error.message);
-        let _ = self.finish(id, JobState::Failed { error }, None);
+        let _ = self.finish(id, attempt, JobState::Failed { error }, None);
         self.metrics.job_finished("failed", None);
     }
 
@@ -1172,6 +1208,7 @@ impl Service {
             if self.backing.shared() && attempts >= self.config.max_attempts {
                 self.fail_job(
                     id,
+                    None,
                     JobFailure::new(
                         JobErrorCode::Internal,
                         format!(
@@ -1258,6 +1295,7 @@ impl Service {
     fn distill_into_store(
         &self,
         id: &str,
+        attempt: u32,
         params: &DistillParams,
         progress: &JobProgress,
     ) -> Result<Arc<Resident>, JobError> {
@@ -1295,10 +1333,13 @@ impl Service {
         field
             .save(&self.store().field_dir(id), &meta)
             .map_err(|e| storage(&e))?;
-        self.backing.commit_field(id).map_err(|e| match e {
-            BackingError::Unavailable(m) => JobError::Unavailable(m),
-            e => storage(&e),
-        })?;
+        self.backing
+            .commit_field(id, attempt)
+            .map_err(|e| match e {
+                BackingError::Unavailable(m) => JobError::Unavailable(m),
+                e => storage(&e),
+            })?;
+        std::thread::sleep(self.config.job_save_delay);
         Ok(Arc::new(Resident::new(field, meta)))
     }
 }
@@ -1382,7 +1423,7 @@ impl Service {
             let outcome = if stop() {
                 Err(JobError::Stopped)
             } else {
-                self.distill_into_store(id, &params, &progress)
+                self.distill_into_store(id, attempt, &params, &progress)
             };
             finished.store(true, Ordering::SeqCst);
             outcome
@@ -1408,7 +1449,7 @@ impl Service {
                 // Shared: the field is loaded by whoever queries it (from this process's copy
                 // here), not kept by the worker.
                 let keep = (!shared).then(|| resident.clone());
-                match self.finish(id, state, keep) {
+                match self.finish(id, Some(attempt), state, keep) {
                     Ok(true) => {
                         self.enforce_resident_budget(Some(&resident));
                         let s = started.elapsed().as_secs_f64();
@@ -1418,7 +1459,7 @@ impl Service {
                     Ok(false) | Err(BackingError::Conflict) => {
                         // Deleted, canceled or taken meanwhile: the field goes again.
                         if shared {
-                            self.backing.discard_field(id);
+                            self.backing.discard_field(id, attempt);
                         }
                         if self.superseded(id, attempt) {
                             return JobEnd::Superseded;
@@ -1443,19 +1484,19 @@ impl Service {
                 self.metrics.job_finished("canceled", None);
             }
             Err(JobError::Stopped) if canceled => {
-                let _ = self.finish(id, JobState::Canceled, None);
+                let _ = self.finish(id, Some(attempt), JobState::Canceled, None);
                 tracing::info!("scene {id}: job canceled");
                 self.metrics.job_finished("canceled", None);
             }
             Err(JobError::Stopped) => {
                 // Shutting down: leave it queued so the next start (or another worker) runs it.
-                let _ = self.finish(id, JobState::Queued, None);
+                let _ = self.finish(id, Some(attempt), JobState::Queued, None);
                 tracing::info!("scene {id}: job interrupted by shutdown; stays queued");
                 return JobEnd::Retry;
             }
             Err(JobError::Failed(error)) => {
                 tracing::warn!("scene {id}: job failed: {}", error.message);
-                self.fail_job(id, error);
+                self.fail_job(id, Some(attempt), error);
             }
         }
         JobEnd::Done
@@ -1479,6 +1520,7 @@ impl JobRunner for Service {
     fn job_panicked(&self, id: &str, message: String) {
         self.fail_job(
             id,
+            None,
             JobFailure::new(
                 JobErrorCode::Internal,
                 format!("internal error (panic in the job): {message}"),
@@ -1528,6 +1570,7 @@ mod tests {
                 },
                 max_staging: 4 << 30,
                 job_delay: delay,
+                job_save_delay: Duration::ZERO,
                 resident_budget,
                 max_attempts: 3,
                 heartbeat: Duration::from_secs(5),

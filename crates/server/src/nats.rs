@@ -59,6 +59,8 @@ pub struct NatsConfig {
 
 /// Deadline of a record operation (KV get, put, delete; stream info).
 const RECORD_TIMEOUT: Duration = Duration::from_secs(10);
+/// How often a request in flight looks at the connection (it fails once that is down).
+const CONNECTION_POLL: Duration = Duration::from_millis(50);
 /// Deadline of moving an input or a field (object store put or get).
 const BLOB_TIMEOUT: Duration = Duration::from_secs(600);
 /// How long one pull of the job queue waits for a message before asking again.
@@ -278,7 +280,26 @@ impl NatsBacking {
                 self.client.connection_state()
             )));
         }
-        wait_for(self.runtime.handle(), what, deadline, fut)
+        // A request in flight when the connection drops would wait for its deadline (10 s for
+        // a record, minutes for an object): it fails as soon as the client knows instead.
+        let client = self.client.clone();
+        let lost = format!("{what}: the connection to NATS was lost");
+        let guarded = async move {
+            let dropped = async {
+                loop {
+                    tokio::time::sleep(CONNECTION_POLL).await;
+                    let state = client.connection_state();
+                    if state != async_nats::connection::State::Connected {
+                        return state;
+                    }
+                }
+            };
+            tokio::select! {
+                done = fut => done,
+                state = dropped => Err(BackingError::Unavailable(format!("{lost} ({state})"))),
+            }
+        };
+        wait_for(self.runtime.handle(), what, deadline, guarded)
     }
 
     /// Uploads directory `dir` as a tar to object `name`.

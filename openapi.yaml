@@ -98,6 +98,7 @@ paths:
         lightsplat_job_seconds (histogram), lightsplat_query_seconds{kind} (histogram),
         lightsplat_field_loads_total, lightsplat_field_evictions_total,
         lightsplat_render_data_loads_total, lightsplat_rgb_renders_total,
+        lightsplat_orphans_removed_total{kind}, lightsplat_orphan_bytes_removed_total,
         lightsplat_field_load_seconds (histogram).
       responses:
         "200":

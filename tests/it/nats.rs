@@ -620,3 +620,105 @@ fn an_answered_cancel_wins_over_the_workers_ready_write() {
         assert_eq!(v["status"], "canceled", "{v}");
     }
 }
+
+/// Issue 36, finding 5: what no record needs (an object of a scene whose record is gone, the
+/// chunks of an upload cut off before its object was named) is removed by an api replica's
+/// sweep once old enough, counted in /metrics; a ready scene's objects stay.
+#[test]
+fn orphans_in_the_object_store_are_swept_and_counted() {
+    let Some(bin) = nats_server_or_skip("the orphan sweeper") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    small_toy(&t.join("toy"));
+    let nats = Nats::start(&bin, &t.join("nats"));
+    let c = client();
+    let no_sweep = ["--orphan-sweep-s", "0"];
+    let a = Server::start(
+        &t.join("a"),
+        &[&["--nats", &nats.url(), "--role", "api"][..], &no_sweep].concat(),
+        &[],
+    );
+    let _w = worker(&t.join("w"), &nats, 0);
+    let live = accepted_id(upload(&c, &a, tar_gz(&t.join("toy")), "?noise=20"));
+    wait_status(&c, &a, &live, "ready");
+
+    // The orphans, written as a replica killed mid-upload leaves them.
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let url = nats.url();
+    let orphan = "input/0123456789abcdef.tar";
+    let chunks = "$O.lightsplat-scenes.C.orphanchunksofacutupload";
+    let js = rt.block_on(async {
+        let client = async_nats::connect(url.as_str()).await.unwrap();
+        let js = async_nats::jetstream::new(client);
+        let objects = js.get_object_store("lightsplat-scenes").await.unwrap();
+        objects
+            .put(
+                orphan,
+                &mut &b"an upload whose record was never written"[..],
+            )
+            .await
+            .unwrap();
+        for _ in 0..3 {
+            js.publish(chunks, vec![7u8; 1000].into())
+                .await
+                .unwrap()
+                .await
+                .unwrap();
+        }
+        js
+    });
+    let exists = |name: &str| {
+        rt.block_on(async {
+            let objects = js.get_object_store("lightsplat-scenes").await.unwrap();
+            // A deleted object keeps a tombstone: its info says deleted.
+            objects.info(name).await.is_ok_and(|i| !i.deleted)
+        })
+    };
+    let chunks_left = || {
+        rt.block_on(async {
+            let stream = js.get_stream("OBJ_lightsplat-scenes").await.unwrap();
+            stream.get_last_raw_message_by_subject(chunks).await.is_ok()
+        })
+    };
+    assert!(exists(orphan) && chunks_left());
+
+    // A sweep with the default age leaves them (they are seconds old).
+    let patient = api(&t.join("patient"), &nats);
+    let objects_swept = "lightsplat_orphans_removed_total{kind=\"object\"}";
+    std::thread::sleep(Duration::from_secs(2));
+    assert_eq!(metric(&c, &patient, objects_swept), 0.0);
+    assert!(exists(orphan) && chunks_left());
+
+    // One that takes any age removes both, and nothing the ready scene needs.
+    let sweeper = Server::start(
+        &t.join("sweeper"),
+        &[
+            "--nats",
+            &nats.url(),
+            "--role",
+            "api",
+            "--orphan-sweep-s",
+            "1",
+            "--orphan-age-s",
+            "0",
+        ],
+        &[],
+    );
+    wait_until("the sweep to remove the orphans", 30, || {
+        metric(&c, &sweeper, objects_swept) >= 1.0
+            && metric(
+                &c,
+                &sweeper,
+                "lightsplat_orphans_removed_total{kind=\"chunk\"}",
+            ) >= 3.0
+    });
+    assert!(!exists(orphan));
+    assert!(!chunks_left());
+    assert!(exists(&format!("input/{live}.tar")));
+    let fresh = api(&t.join("fresh"), &nats);
+    let (status, body) = select(&c, &fresh, &live);
+    assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
+    drop((patient, sweeper));
+}

@@ -13,6 +13,7 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::time::Duration;
 
 use crate::jobs::{JobQueue, JobSource, JobTicket};
 use crate::store::{SceneRecord, Store};
@@ -34,6 +35,17 @@ pub enum BackingError {
     QueueFull,
     #[error("{0}")]
     Io(#[from] std::io::Error),
+}
+
+/// What one pass of [`Backing::sweep_orphans`] removed.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Swept {
+    /// Objects whose scene (or kept edit) has no record.
+    pub objects: usize,
+    /// Their bytes.
+    pub object_bytes: u64,
+    /// Chunks of object uploads that never finished (no object names them).
+    pub chunks: usize,
 }
 
 /// Told of record changes other processes made (shared backings only).
@@ -99,6 +111,13 @@ pub trait Backing: Send + Sync {
     /// canceled, or the job taken by another attempt meanwhile) is removed again: attempt
     /// `attempt`'s only.
     fn discard_field(&self, id: &str, attempt: u32);
+
+    /// Removes from a shared store what no record needs and that is older than `min_age`:
+    /// objects of scenes or edits whose record is gone, and the chunks of uploads cut off
+    /// before their object was named (a killed replica, an outage mid-upload).
+    fn sweep_orphans(&self, _min_age: Duration) -> Result<Swept, BackingError> {
+        Ok(Swept::default())
+    }
 
     /// A kept edit written into the local copy (`scenes/<scene>/edits/<eid>/`, its record
     /// `record` being `edit.json`) is shared with the other processes (shared backings).

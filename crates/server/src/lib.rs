@@ -200,6 +200,21 @@ pub struct ServeConfig {
         arg(long, env = "LIGHTSPLAT_MAX_ATTEMPTS", default_value_t = 3)
     )]
     pub max_attempts: u32,
+    /// Distributed mode, api replicas: seconds between sweeps of the shared store for orphans
+    /// (objects whose record is gone, chunks of uploads cut off before their object was
+    /// named); 0: never.
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, env = "LIGHTSPLAT_ORPHAN_SWEEP_S", default_value_t = 600)
+    )]
+    pub orphan_sweep_s: u64,
+    /// Distributed mode: an orphan is removed only once it is this many seconds old (an upload
+    /// still in progress stores its input before its record).
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, env = "LIGHTSPLAT_ORPHAN_AGE_S", default_value_t = 3600)
+    )]
+    pub orphan_age_s: u64,
     /// Most kept edits (`"store": true`) one scene may have; past it a new one is 422
     /// `too_many_edits`.
     #[cfg_attr(
@@ -270,6 +285,8 @@ impl Default for ServeConfig {
             bucket_prefix: "lightsplat".into(),
             ack_wait_s: 30,
             max_attempts: 3,
+            orphan_sweep_s: 600,
+            orphan_age_s: 3600,
             max_kept_edits: 32,
             max_kept_edit_bytes: 16 << 30,
             max_classes: 256,
@@ -472,6 +489,15 @@ impl Server {
         } else {
             0
         };
+        if service.backing.shared() && config.role.serves_api() && config.orphan_sweep_s > 0 {
+            let s = service.clone();
+            let every = Duration::from_secs(config.orphan_sweep_s);
+            let age = Duration::from_secs(config.orphan_age_s);
+            std::thread::Builder::new()
+                .name("lightsplat-orphans".into())
+                .spawn(move || s.sweep_orphans_every(every, age))
+                .context("starting the orphan sweeper")?;
+        }
         let workers: Vec<_> = (0..threads)
             .map(|i| {
                 let s = service.clone();

@@ -88,6 +88,10 @@ pub struct Metrics {
     pub render_data_loads: AtomicU64,
     /// RGB renders made from a PLY's colours (each kept per camera afterwards).
     pub rgb_renders: AtomicU64,
+    /// What the orphan sweeps removed from the shared store.
+    pub orphan_objects: AtomicU64,
+    pub orphan_bytes: AtomicU64,
+    pub orphan_chunks: AtomicU64,
 }
 
 impl Default for Metrics {
@@ -104,6 +108,9 @@ impl Default for Metrics {
             field_evictions: AtomicU64::new(0),
             render_data_loads: AtomicU64::new(0),
             rgb_renders: AtomicU64::new(0),
+            orphan_objects: AtomicU64::new(0),
+            orphan_bytes: AtomicU64::new(0),
+            orphan_chunks: AtomicU64::new(0),
         }
     }
 }
@@ -226,6 +233,8 @@ impl Metrics {
         let _ = writeln!(out, "# HELP lightsplat_field_evictions_total Fields dropped from memory for the resident budget.\n# TYPE lightsplat_field_evictions_total counter\nlightsplat_field_evictions_total {}", self.field_evictions.load(Ordering::Relaxed));
         let _ = writeln!(out, "# HELP lightsplat_render_data_loads_total Scene or edit geometry read for rendering (once per resident scene, shared by concurrent requests).\n# TYPE lightsplat_render_data_loads_total counter\nlightsplat_render_data_loads_total {}", self.render_data_loads.load(Ordering::Relaxed));
         let _ = writeln!(out, "# HELP lightsplat_rgb_renders_total RGB renders made from a PLY's colours (kept per camera afterwards).\n# TYPE lightsplat_rgb_renders_total counter\nlightsplat_rgb_renders_total {}", self.rgb_renders.load(Ordering::Relaxed));
+        let _ = writeln!(out, "# HELP lightsplat_orphans_removed_total What the orphan sweeps removed from the shared store: objects whose record is gone, chunks of uploads that never finished.\n# TYPE lightsplat_orphans_removed_total counter\nlightsplat_orphans_removed_total{{kind=\"object\"}} {}\nlightsplat_orphans_removed_total{{kind=\"chunk\"}} {}", self.orphan_objects.load(Ordering::Relaxed), self.orphan_chunks.load(Ordering::Relaxed));
+        let _ = writeln!(out, "# HELP lightsplat_orphan_bytes_removed_total Bytes of the orphan objects the sweeps removed.\n# TYPE lightsplat_orphan_bytes_removed_total counter\nlightsplat_orphan_bytes_removed_total {}", self.orphan_bytes.load(Ordering::Relaxed));
         let _ = writeln!(out, "# HELP lightsplat_field_load_seconds Time to load a field on a query (download included).\n# TYPE lightsplat_field_load_seconds histogram");
         self.field_load
             .render(&mut out, "lightsplat_field_load_seconds", "");

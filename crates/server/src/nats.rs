@@ -31,7 +31,7 @@ use async_nats::jetstream::{self, consumer::pull, kv, object_store, stream};
 use futures_util::StreamExt;
 
 use crate::archive::ArchiveLimits;
-use crate::backing::{Backing, BackingError, RecordSink, Revision};
+use crate::backing::{Backing, BackingError, RecordSink, Revision, Swept};
 use crate::jobs::{JobSource, JobTicket};
 use crate::store::{SceneRecord, Store};
 
@@ -75,6 +75,8 @@ pub struct NatsBacking {
     jobs_stream: stream::Stream,
     consumer: Option<jetstream::consumer::PullConsumer>,
     js: jetstream::Context,
+    /// `--bucket-prefix`: names the buckets and streams.
+    prefix: String,
     client: async_nats::Client,
     subject: String,
     capacity: usize,
@@ -119,6 +121,29 @@ fn unavailable(what: &str, e: impl std::fmt::Display) -> BackingError {
 
 fn input_object(id: &str) -> String {
     format!("input/{id}.tar")
+}
+
+/// The scene (and kept edit) an object of this server belongs to, from its name.
+fn object_owner(name: &str) -> Option<(String, Option<String>)> {
+    let stem = name.strip_suffix(".tar")?;
+    let (kind, rest) = stem.split_once('/')?;
+    let (scene, below) = match rest.split_once('/') {
+        Some((scene, below)) => (scene, Some(below)),
+        None => (rest, None),
+    };
+    if !crate::store::valid_id(scene) {
+        return None;
+    }
+    match (kind, below) {
+        ("input", None) | ("field", None) => Some((scene.to_string(), None)),
+        ("field", Some(attempt)) if attempt.parse::<u32>().is_ok() => {
+            Some((scene.to_string(), None))
+        }
+        ("edit", Some(eid)) if crate::store::valid_id(eid) => {
+            Some((scene.to_string(), Some(eid.to_string())))
+        }
+        _ => None,
+    }
 }
 
 /// Job attempt `attempt`'s field of scene `id`.
@@ -251,6 +276,7 @@ impl NatsBacking {
             consumer,
             js,
             client,
+            prefix: config.prefix.clone(),
             subject: format!("{}.jobs", config.prefix),
             capacity: config.queue_capacity,
             serves_queries: config.serves_queries,
@@ -615,6 +641,91 @@ impl Backing for NatsBacking {
             Ok(())
         });
         let _ = std::fs::remove_dir_all(self.store.field_dir(id));
+    }
+
+    fn sweep_orphans(&self, min_age: Duration) -> Result<Swept, BackingError> {
+        let objects = self.objects.clone();
+        let records = self.records.clone();
+        let edits = self.edits.clone();
+        let js = self.js.clone();
+        let bucket = format!("{}-scenes", self.prefix);
+        self.block("sweeping orphans", BLOB_TIMEOUT, async move {
+            let now = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_secs() as i64);
+            let old_enough = |unix_s: i64| now - unix_s >= min_age.as_secs() as i64;
+            let mut swept = Swept::default();
+            let mut live_chunks = std::collections::HashSet::new();
+            let mut listed = objects
+                .list()
+                .await
+                .map_err(|e| unavailable("listing the objects", e))?;
+            let mut infos = Vec::new();
+            while let Some(info) = listed.next().await {
+                infos.push(info.map_err(|e| unavailable("listing the objects", e))?);
+            }
+            for info in infos {
+                if info.deleted {
+                    continue;
+                }
+                live_chunks.insert(info.nuid.clone());
+                let Some((scene, edit)) = object_owner(&info.name) else {
+                    continue; // not a name this server writes: not ours to remove
+                };
+                let has_record = match &edit {
+                    None => records.get(scene.as_str()).await,
+                    Some(eid) => edits.get(format!("{scene}.{eid}")).await,
+                }
+                .map_err(|e| unavailable("reading a record", e))?
+                .is_some();
+                let modified = info.modified.map_or(now, |m| m.unix_timestamp());
+                if has_record || !old_enough(modified) {
+                    continue;
+                }
+                match objects.delete(info.name.as_str()).await {
+                    Ok(()) => {
+                        tracing::info!("orphan object {} removed ({} bytes)", info.name, info.size);
+                        swept.objects += 1;
+                        swept.object_bytes += info.size as u64;
+                    }
+                    Err(e) => tracing::warn!("orphan object {} not removed: {e}", info.name),
+                }
+            }
+            // Chunks no object names: an upload that never finished. Their last chunk's time
+            // says whether the upload may still be going on.
+            let stream = js
+                .get_stream(format!("OBJ_{bucket}"))
+                .await
+                .map_err(|e| unavailable("opening the object stream", e))?;
+            let chunk_prefix = format!("$O.{bucket}.C.");
+            let mut subjects = stream
+                .info_with_subjects(format!("{chunk_prefix}>"))
+                .await
+                .map_err(|e| unavailable("listing the chunks", e))?;
+            let mut orphans = Vec::new();
+            while let Some(subject) = subjects.next().await {
+                let (subject, count) = subject.map_err(|e| unavailable("listing the chunks", e))?;
+                let nuid = subject.strip_prefix(&chunk_prefix).unwrap_or_default();
+                if !live_chunks.contains(nuid) {
+                    orphans.push((subject, count));
+                }
+            }
+            for (subject, count) in orphans {
+                let last = stream.get_last_raw_message_by_subject(&subject).await;
+                let Ok(last) = last else { continue };
+                if !old_enough(last.time.unix_timestamp()) {
+                    continue;
+                }
+                match stream.purge().filter(subject.clone()).await {
+                    Ok(_) => {
+                        tracing::info!("orphan upload's chunks {subject} removed ({count} chunks)");
+                        swept.chunks += count;
+                    }
+                    Err(e) => tracing::warn!("orphan chunks {subject} not removed: {e}"),
+                }
+            }
+            Ok(swept)
+        })
     }
 
     fn commit_edit(&self, scene: &str, eid: &str, record: &[u8]) -> Result<(), BackingError> {

@@ -1006,6 +1006,32 @@ impl Service {
             .join("field.safetensors"))
     }
 
+    /// Sweeps the shared store for orphans every `every` (the first time at once), removing
+    /// those older than `age`, until shutdown.
+    pub fn sweep_orphans_every(&self, every: Duration, age: Duration) {
+        loop {
+            match self.backing.sweep_orphans(age) {
+                Ok(swept) => {
+                    let m = &self.metrics;
+                    m.orphan_objects
+                        .fetch_add(swept.objects as u64, Ordering::Relaxed);
+                    m.orphan_bytes
+                        .fetch_add(swept.object_bytes, Ordering::Relaxed);
+                    m.orphan_chunks
+                        .fetch_add(swept.chunks as u64, Ordering::Relaxed);
+                }
+                Err(e) => tracing::warn!("orphan sweep not done: {e}"),
+            }
+            let next = Instant::now() + every;
+            while Instant::now() < next {
+                if self.shutdown.load(Ordering::SeqCst) {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(200));
+            }
+        }
+    }
+
     /// The attempt whose field a ready record names: its `attempts` (a ready record's attempt
     /// is the one that wrote it ready, and it never starts another).
     fn ready_attempt(&self, id: &str) -> u32 {

@@ -18,6 +18,7 @@ mod fuzz_checks;
 mod gpu;
 mod hostile_edits;
 mod nats;
+mod nats_faults;
 mod pipeline;
 mod raster;
 mod scene_tiny;

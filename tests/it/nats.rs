@@ -12,7 +12,7 @@ use serde_json::{json, Value};
 
 use crate::server::{accepted_id, client, small_toy, tar_gz, upload, wait_status, Server};
 
-fn nats_server_or_skip(what: &str) -> Option<PathBuf> {
+pub(crate) fn nats_server_or_skip(what: &str) -> Option<PathBuf> {
     let found = std::env::var_os("PATH").and_then(|paths| {
         std::env::split_paths(&paths)
             .map(|d| d.join("nats-server"))
@@ -30,7 +30,7 @@ fn nats_server_or_skip(what: &str) -> Option<PathBuf> {
 
 /// A JetStream server on a fixed loopback port (kept across restarts) with its store in a
 /// temporary directory.
-struct Nats {
+pub(crate) struct Nats {
     bin: PathBuf,
     port: u16,
     store: PathBuf,
@@ -38,7 +38,7 @@ struct Nats {
 }
 
 impl Nats {
-    fn start(bin: &Path, store: &Path) -> Nats {
+    pub(crate) fn start(bin: &Path, store: &Path) -> Nats {
         let port = std::net::TcpListener::bind("127.0.0.1:0")
             .and_then(|l| l.local_addr())
             .map(|a| a.port())
@@ -53,11 +53,11 @@ impl Nats {
         n
     }
 
-    fn url(&self) -> String {
+    pub(crate) fn url(&self) -> String {
         format!("nats://127.0.0.1:{}", self.port)
     }
 
-    fn up(&mut self) {
+    pub(crate) fn up(&mut self) {
         let child = Command::new(&self.bin)
             .args([
                 "-js",
@@ -81,7 +81,7 @@ impl Nats {
     }
 
     /// kill -9 (JetStream's file store keeps what it acknowledged).
-    fn down(&mut self) {
+    pub(crate) fn down(&mut self) {
         if let Some(mut c) = self.child.take() {
             let _ = c.kill();
             let _ = c.wait();
@@ -95,13 +95,13 @@ impl Drop for Nats {
     }
 }
 
-fn api(data: &Path, nats: &Nats) -> Server {
+pub(crate) fn api(data: &Path, nats: &Nats) -> Server {
     Server::start(data, &["--nats", &nats.url(), "--role", "api"], &[])
 }
 
 /// A worker whose jobs wait `delay_ms` before they start (time to kill one mid-job) and that
 /// is presumed dead after 2 s without a heartbeat.
-fn worker(data: &Path, nats: &Nats, delay_ms: u64) -> Server {
+pub(crate) fn worker(data: &Path, nats: &Nats, delay_ms: u64) -> Server {
     Server::start(
         data,
         &["--nats", &nats.url(), "--role", "worker", "--ack-wait", "2"],
@@ -110,7 +110,7 @@ fn worker(data: &Path, nats: &Nats, delay_ms: u64) -> Server {
 }
 
 /// The multi selection of one embedding on `target` (a scene, or `ID/edits/EID`).
-fn select(c: &Client, s: &Server, target: &str) -> (u16, Vec<u8>) {
+pub(crate) fn select(c: &Client, s: &Server, target: &str) -> (u16, Vec<u8>) {
     let r = c
         .post(s.url(&format!("/scenes/{target}/select")))
         .json(&json!({"embedding": vec![1.0f32; 64], "mode": "multi"}))
@@ -341,7 +341,7 @@ fn two_apis_two_workers_share_one_queue_and_survive_kills_and_a_nats_restart() {
 }
 
 /// A counter of a process's /metrics (0 when absent).
-fn metric(c: &Client, s: &Server, line_start: &str) -> f64 {
+pub(crate) fn metric(c: &Client, s: &Server, line_start: &str) -> f64 {
     let text = c.get(s.url("/metrics")).send().unwrap().text().unwrap();
     text.lines()
         .find_map(|l| l.strip_prefix(line_start))
@@ -349,7 +349,7 @@ fn metric(c: &Client, s: &Server, line_start: &str) -> f64 {
         .unwrap_or(0.0)
 }
 
-fn wait_until(what: &str, secs: u64, mut done: impl FnMut() -> bool) {
+pub(crate) fn wait_until(what: &str, secs: u64, mut done: impl FnMut() -> bool) {
     let deadline = Instant::now() + Duration::from_secs(secs);
     while !done() {
         assert!(Instant::now() < deadline, "timed out waiting for {what}");
@@ -525,7 +525,7 @@ fn wait_field_saved(worker_data: &Path, id: &str) {
     std::thread::sleep(Duration::from_millis(800));
 }
 
-fn signal(s: &Server, sig: &str) {
+pub(crate) fn signal(s: &Server, sig: &str) {
     let ok = Command::new("kill")
         .args([sig, &s.pid().to_string()])
         .status()

@@ -28,6 +28,25 @@ one() {
     "$(echo "$(cat "$w/t_answer") - $(cat "$w/t_kill")" | bc)" "$(head -c 140 "$w/resp")"
   kill "$ap" 2>/dev/null || true; wait "$ap" 2>/dev/null || true; rm -rf "$w"
 }
+recovery() {
+  local bin=$1 w port np ap url t0 t1
+  w=$(mktemp -d); port=$((20000 + RANDOM % 20000))
+  nats-server -js -a 127.0.0.1 -p "$port" -sd "$w/nats" >/dev/null 2>&1 & np=$!
+  sleep 1
+  "$bin" serve --addr 127.0.0.1:0 --data "$w/a" --nats "nats://127.0.0.1:$port" --role api >"$w/out" 2>/dev/null & ap=$!
+  for _ in $(seq 100); do grep -q "listening on" "$w/out" && break; sleep 0.1; done
+  url=$(grep -o "http://[0-9.:]*" "$w/out" | head -1)
+  kill -9 "$np"; wait "$np" 2>/dev/null || true; sleep 5
+  nats-server -js -a 127.0.0.1 -p "$port" -sd "$w/nats" >/dev/null 2>&1 & np=$!
+  t0=$(date +%s.%N)
+  for _ in $(seq 400); do [ "$(curl -s -o /dev/null -w '%{http_code}' "$url/readyz")" = 200 ] && break; sleep 0.05; done
+  t1=$(date +%s.%N)
+  printf '%s: /readyz 200 again %.2f s after nats-server restarted\n' "$(basename "$bin")" "$(echo "$t1 - $t0" | bc)"
+  kill "$ap" "$np" 2>/dev/null || true; wait "$ap" "$np" 2>/dev/null || true; rm -rf "$w"
+}
 for _ in $(seq "${RUNS:-2}"); do
   for bin in "$@"; do one "$(realpath "$bin")"; done
+done
+for _ in $(seq "${RUNS:-2}"); do
+  for bin in "$@"; do recovery "$(realpath "$bin")"; done
 done

@@ -189,6 +189,11 @@ impl NatsBacking {
                     .connection_timeout(Duration::from_secs(5))
                     // Reconnects forever: NATS restarts are ridden out, writes meanwhile get 503.
                     .max_reconnects(None)
+                    // Every 0.5 s at most (the client's default backs off to 4 s): a replica is
+                    // writable again within half a second of NATS being back.
+                    .reconnect_delay_callback(|attempts| {
+                        Duration::from_millis((attempts.saturating_sub(1) as u64 * 100).min(500))
+                    })
                     .connect(url.as_str())
                     .await
                     .map_err(|e| unavailable("connecting", e))?;

@@ -553,10 +553,8 @@ impl Backing for NatsBacking {
 
     fn remove_scene(&self, id: &str) -> Result<(), BackingError> {
         let records = self.records.clone();
-        let edits = self.edits.clone();
-        let objects = self.objects.clone();
         let key = id.to_string();
-        self.block("deleting the scene", RECORD_TIMEOUT, async move {
+        let attempts = self.block("deleting the scene", RECORD_TIMEOUT, async move {
             // Its attempts name its fields. An attempt that starts after this read writes its
             // record over nothing (the delete below comes first or fails it) and removes its
             // own field when its ready write is refused.
@@ -573,6 +571,15 @@ impl Backing for NatsBacking {
                 .delete(key.as_str())
                 .await
                 .map_err(|e| unavailable("deleting the record", e))?;
+            Ok(attempts)
+        })?;
+        // The scene is gone now, whatever follows (so the answer is a 204, not a 503 for a
+        // change that was made): its objects go on a best effort, and what an outage leaves
+        // is the orphan sweeper's.
+        let edits = self.edits.clone();
+        let objects = self.objects.clone();
+        let key = id.to_string();
+        let cleaned = self.block("deleting the scene's objects", RECORD_TIMEOUT, async move {
             let mut names = vec![input_object(&key), legacy_field_object(&key)];
             names.extend((1..=attempts).map(|a| field_object(&key, a)));
             for eid in edit_keys(&edits, &key).await? {
@@ -587,7 +594,10 @@ impl Backing for NatsBacking {
                 }
             }
             Ok(())
-        })?;
+        });
+        if let Err(e) = cleaned {
+            tracing::warn!("scene {id}: objects left for the orphan sweeper: {e}");
+        }
         self.forget_local(id);
         Ok(())
     }
@@ -677,12 +687,23 @@ impl Backing for NatsBacking {
                 let Some((scene, edit)) = object_owner(&info.name) else {
                     continue; // not a name this server writes: not ours to remove
                 };
+                // An edit's object needs its scene's record and its own.
+                let scene_there = records
+                    .get(scene.as_str())
+                    .await
+                    .map_err(|e| unavailable("reading a record", e))?
+                    .is_some();
                 let has_record = match &edit {
-                    None => records.get(scene.as_str()).await,
-                    Some(eid) => edits.get(format!("{scene}.{eid}")).await,
-                }
-                .map_err(|e| unavailable("reading a record", e))?
-                .is_some();
+                    None => scene_there,
+                    Some(eid) => {
+                        scene_there
+                            && edits
+                                .get(format!("{scene}.{eid}"))
+                                .await
+                                .map_err(|e| unavailable("reading a record", e))?
+                                .is_some()
+                    }
+                };
                 let modified = info.modified.map_or(now, |m| m.unix_timestamp());
                 if has_record || !old_enough(modified) {
                     continue;

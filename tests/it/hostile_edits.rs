@@ -65,7 +65,8 @@ impl Demo {
         v["cameras"][0]["name"].as_str().unwrap().to_string()
     }
 
-    fn metric(&self, name: &str) -> f64 {
+    /// Metric `name`'s value, if the server reports it.
+    fn metric_if_any(&self, name: &str) -> (Option<f64>, String) {
         let text = self
             .c
             .get(self.url("/metrics"))
@@ -73,25 +74,22 @@ impl Demo {
             .unwrap()
             .text()
             .unwrap();
-        text.lines()
-            .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
-            .unwrap_or_else(|| panic!("no metric {name} in\n{text}"))
+        let value = text
+            .lines()
+            .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok());
+        (value, text)
+    }
+
+    fn metric(&self, name: &str) -> f64 {
+        match self.metric_if_any(name) {
+            (Some(v), _) => v,
+            (None, text) => panic!("no metric {name} in\n{text}"),
+        }
     }
 
     /// A metric an older build may not have (0 then).
     fn metric_or_zero(&self, name: &str) -> f64 {
-        let text = self
-            .c
-            .get(self.url("/metrics"))
-            .send()
-            .unwrap()
-            .text()
-            .unwrap();
-        if text.lines().any(|l| l.starts_with(&format!("{name} "))) {
-            self.metric(name)
-        } else {
-            0.0
-        }
+        self.metric_if_any(name).0.unwrap_or(0.0)
     }
 
     fn staging(&self) -> Vec<PathBuf> {

@@ -771,6 +771,15 @@ impl Service {
         out
     }
 
+    /// Scene `id`'s files lock: `true` while its directory is there.
+    fn scene_files(&self, id: &str) -> Result<Arc<RwLock<bool>>, ApiError> {
+        self.scenes
+            .read()
+            .get(id)
+            .map(|e| e.files.clone())
+            .ok_or_else(|| ApiError::NotFound(format!("no scene {id:?}")))
+    }
+
     /// Runs `write`, a change to scene `id`'s directory (a kept edit moved into place, a
     /// cached file), unless the scene was deleted: a delete waits for it, and none starts
     /// once a delete began (404 then).
@@ -779,12 +788,7 @@ impl Service {
         id: &str,
         write: impl FnOnce() -> Result<T, ApiError>,
     ) -> Result<T, ApiError> {
-        let files = self
-            .scenes
-            .read()
-            .get(id)
-            .map(|e| e.files.clone())
-            .ok_or_else(|| ApiError::NotFound(format!("no scene {id:?}")))?;
+        let files = self.scene_files(id)?;
         let alive = files.read();
         if !*alive {
             return Err(ApiError::NotFound(format!("no scene {id:?}")));
@@ -799,12 +803,7 @@ impl Service {
         id: &str,
         change: impl FnOnce() -> Result<T, ApiError>,
     ) -> Result<T, ApiError> {
-        let files = self
-            .scenes
-            .read()
-            .get(id)
-            .map(|e| e.files.clone())
-            .ok_or_else(|| ApiError::NotFound(format!("no scene {id:?}")))?;
+        let files = self.scene_files(id)?;
         let alive = files.write();
         if !*alive {
             return Err(ApiError::NotFound(format!("no scene {id:?}")));

@@ -80,6 +80,16 @@ impl Nats {
         }
     }
 
+    /// SIGTERM, and waits for it to exit (JetStream writes its state out first).
+    pub(crate) fn stop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = Command::new("kill")
+                .args(["-TERM", &c.id().to_string()])
+                .status();
+            let _ = c.wait();
+        }
+    }
+
     /// kill -9 (JetStream's file store keeps what it acknowledged).
     pub(crate) fn down(&mut self) {
         if let Some(mut c) = self.child.take() {
@@ -721,4 +731,135 @@ fn orphans_in_the_object_store_are_swept_and_counted() {
     let (status, body) = select(&c, &fresh, &live);
     assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
     drop((patient, sweeper));
+}
+
+/// The state nats-server 2.9 can leave after a crash (issue 36, finding 4; fixed upstream in
+/// nats-io/nats-server#5227): job messages the workers' consumer has settled, 0 pending and 0
+/// awaiting an ack, still stored by the jobs stream. A work-queue stream drops acknowledged
+/// messages at once, so the state is made with a stream made here first, before any replica,
+/// with limits retention (replicas use the stream they find): jobs published, taken and
+/// acknowledged through the workers' consumer stay stored.
+fn leave_settled_job_messages(rt: &tokio::runtime::Runtime, url: &str, ids: &[&str]) {
+    use async_nats::jetstream::{consumer, stream};
+    use futures_util::StreamExt;
+    rt.block_on(async {
+        let client = async_nats::connect(url).await.unwrap();
+        let js = async_nats::jetstream::new(client);
+        let jobs = js
+            .get_or_create_stream(stream::Config {
+                name: "lightsplat-jobs".into(),
+                subjects: vec!["lightsplat.jobs".into()],
+                retention: stream::RetentionPolicy::Limits,
+                storage: stream::StorageType::File,
+                ..Default::default()
+            })
+            .await
+            .unwrap();
+        for id in ids {
+            js.publish("lightsplat.jobs", id.to_string().into())
+                .await
+                .unwrap()
+                .await
+                .unwrap();
+        }
+        let workers: consumer::PullConsumer = jobs
+            .get_or_create_consumer(
+                "lightsplat-workers",
+                consumer::pull::Config {
+                    durable_name: Some("lightsplat-workers".into()),
+                    ack_policy: consumer::AckPolicy::Explicit,
+                    ack_wait: Duration::from_secs(2),
+                    max_deliver: -1,
+                    ..Default::default()
+                },
+            )
+            .await
+            .unwrap();
+        let mut taken = workers
+            .fetch()
+            .max_messages(ids.len())
+            .messages()
+            .await
+            .unwrap();
+        for _ in ids {
+            let m = taken.next().await.unwrap().unwrap();
+            m.double_ack().await.unwrap();
+        }
+        let info = jobs.consumer_info("lightsplat-workers").await.unwrap();
+        assert_eq!((info.num_pending, info.num_ack_pending), (0, 0));
+    });
+}
+
+fn stored_job_messages(rt: &tokio::runtime::Runtime, url: &str) -> u64 {
+    rt.block_on(async {
+        let client = async_nats::connect(url).await.unwrap();
+        let js = async_nats::jetstream::new(client);
+        let mut jobs = js.get_stream("lightsplat-jobs").await.unwrap();
+        jobs.info().await.unwrap().state.messages
+    })
+}
+
+fn queue_waiting(c: &Client, s: &Server) -> u64 {
+    let v: Value = c.get(s.url("/readyz")).send().unwrap().json().unwrap();
+    v["queue"]["waiting"].as_u64().unwrap_or(u64::MAX)
+}
+
+/// Issue 36, finding 4: the queue's waiting count is live work (the consumer's pending and
+/// awaiting-ack messages), and messages the queue settled but kept are removed when a replica
+/// starts and when it reconnects, counted in /metrics; a live job for a deleted scene counts
+/// until the worker that takes it acknowledges it.
+#[test]
+fn settled_job_messages_are_not_counted_as_waiting_and_are_removed() {
+    let Some(bin) = nats_server_or_skip("the job queue's reconciler") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let mut nats = Nats::start(&bin, &t.join("nats"));
+    let c = client();
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let url = nats.url();
+    leave_settled_job_messages(&rt, &url, &["gone-scene-1", "gone-scene-2"]);
+    assert_eq!(stored_job_messages(&rt, &url), 2);
+
+    // On start: not waiting, and removed.
+    let no_sweep = ["--orphan-sweep-s", "0"];
+    let a = Server::start(
+        &t.join("a"),
+        &[&["--nats", &url, "--role", "api"][..], &no_sweep].concat(),
+        &[],
+    );
+    assert_eq!(queue_waiting(&c, &a), 0);
+    assert_eq!(stored_job_messages(&rt, &url), 0);
+    let removed = "lightsplat_orphans_removed_total{kind=\"job_message\"}";
+    assert_eq!(metric(&c, &a, removed), 2.0);
+
+    // After a NATS restart: the running replica settles them again when it reconnects.
+    leave_settled_job_messages(&rt, &url, &["gone-scene-3"]);
+    assert_eq!(queue_waiting(&c, &a), 0);
+    // Stopped cleanly: a kill -9 can lose the consumer's last acks, and the jobs are live again.
+    nats.stop();
+    nats.up();
+    wait_until("the reconnected replica to settle the queue", 30, || {
+        metric(&c, &a, removed) >= 3.0
+    });
+    assert_eq!(stored_job_messages(&rt, &url), 0);
+
+    // A live message whose scene is gone counts until a worker takes it, which acknowledges it.
+    rt.block_on(async {
+        let client = async_nats::connect(url.as_str()).await.unwrap();
+        async_nats::jetstream::new(client)
+            .publish("lightsplat.jobs", "gone-scene-4".into())
+            .await
+            .unwrap()
+            .await
+            .unwrap();
+    });
+    assert_eq!(queue_waiting(&c, &a), 1);
+    let _w = worker(&t.join("w"), &nats, 0);
+    wait_until(
+        "the worker to acknowledge the job of a gone scene",
+        30,
+        || queue_waiting(&c, &a) == 0,
+    );
 }

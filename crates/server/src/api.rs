@@ -216,6 +216,7 @@ async fn metrics(State(st): St) -> Response {
         resident_gaussians: gaussians,
         work_running: st.work.running(),
         work_pending: st.work.pending(),
+        stale_jobs_removed: s.backing.stale_jobs_removed(),
     });
     (
         [(

@@ -152,6 +152,11 @@ pub trait Backing: Send + Sync {
     fn unqueue(&self, id: &str) -> bool;
     /// Jobs waiting for a worker (not counting running ones).
     fn waiting(&self) -> Result<usize, BackingError>;
+    /// Job messages the queue had settled but still stored, removed since start (see
+    /// `nats::queue`); a local queue has none.
+    fn stale_jobs_removed(&self) -> u64 {
+        0
+    }
     fn capacity(&self) -> usize;
     /// Where workers take jobs from.
     fn jobs(&self) -> &dyn JobSource;

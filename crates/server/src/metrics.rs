@@ -125,6 +125,8 @@ pub struct Snapshot<'a> {
     /// Whole-scene work running now, and running or waiting (the [`crate::work::WorkGate`]).
     pub work_running: usize,
     pub work_pending: usize,
+    /// Settled job messages removed from the shared queue since start.
+    pub stale_jobs_removed: u64,
 }
 
 impl Metrics {
@@ -233,7 +235,7 @@ impl Metrics {
         let _ = writeln!(out, "# HELP lightsplat_field_evictions_total Fields dropped from memory for the resident budget.\n# TYPE lightsplat_field_evictions_total counter\nlightsplat_field_evictions_total {}", self.field_evictions.load(Ordering::Relaxed));
         let _ = writeln!(out, "# HELP lightsplat_render_data_loads_total Scene or edit geometry read for rendering (once per resident scene, shared by concurrent requests).\n# TYPE lightsplat_render_data_loads_total counter\nlightsplat_render_data_loads_total {}", self.render_data_loads.load(Ordering::Relaxed));
         let _ = writeln!(out, "# HELP lightsplat_rgb_renders_total RGB renders made from a PLY's colours (kept per camera afterwards).\n# TYPE lightsplat_rgb_renders_total counter\nlightsplat_rgb_renders_total {}", self.rgb_renders.load(Ordering::Relaxed));
-        let _ = writeln!(out, "# HELP lightsplat_orphans_removed_total What the orphan sweeps removed from the shared store: objects whose record is gone, chunks of uploads that never finished.\n# TYPE lightsplat_orphans_removed_total counter\nlightsplat_orphans_removed_total{{kind=\"object\"}} {}\nlightsplat_orphans_removed_total{{kind=\"chunk\"}} {}", self.orphan_objects.load(Ordering::Relaxed), self.orphan_chunks.load(Ordering::Relaxed));
+        let _ = writeln!(out, "# HELP lightsplat_orphans_removed_total What the orphan sweeps removed from the shared store: objects whose record is gone, chunks of uploads that never finished, job messages the queue had settled.\n# TYPE lightsplat_orphans_removed_total counter\nlightsplat_orphans_removed_total{{kind=\"object\"}} {}\nlightsplat_orphans_removed_total{{kind=\"chunk\"}} {}\nlightsplat_orphans_removed_total{{kind=\"job_message\"}} {}", self.orphan_objects.load(Ordering::Relaxed), self.orphan_chunks.load(Ordering::Relaxed), snap.stale_jobs_removed);
         let _ = writeln!(out, "# HELP lightsplat_orphan_bytes_removed_total Bytes of the orphan objects the sweeps removed.\n# TYPE lightsplat_orphan_bytes_removed_total counter\nlightsplat_orphan_bytes_removed_total {}", self.orphan_bytes.load(Ordering::Relaxed));
         let _ = writeln!(out, "# HELP lightsplat_field_load_seconds Time to load a field on a query (download included).\n# TYPE lightsplat_field_load_seconds histogram");
         self.field_load

@@ -5,12 +5,13 @@
 //! KV      <prefix>-records    scene id -> SceneRecord (JSON); revisions make writes conditional
 //! KV      <prefix>-edits      <id>.<eid> -> a kept edit's edit.json
 //! objects <prefix>-scenes     input/<id>.tar   the checked upload, as a tar of its directory
-//!                             field/<id>.tar   field.safetensors + meta.json once ready
+//!                             field/<id>/<attempt>.tar   field.safetensors + meta.json of
+//!                                 the job attempt that wrote the record ready
 //!                             edit/<id>/<eid>.tar   a kept edit's directory
 //! stream  <prefix>-jobs       work queue on <prefix>.jobs: one message per acknowledged scene,
 //!                             taken by the durable pull consumer <prefix>-workers with explicit
 //!                             acks (a job whose worker stops sending heartbeats for the ack wait
-//!                             is handed to another)
+//!                             is handed to another); see [`queue`] for its count of live work
 //! ```
 //!
 //! Every process keeps a working copy under its `--data` directory: uploads are checked and
@@ -23,7 +24,7 @@
 
 use std::future::Future;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Weak};
 use std::time::Duration;
 
@@ -32,8 +33,10 @@ use futures_util::StreamExt;
 
 use crate::archive::ArchiveLimits;
 use crate::backing::{Backing, BackingError, RecordSink, Revision, Swept};
-use crate::jobs::{JobSource, JobTicket};
+use crate::jobs::JobSource;
 use crate::store::{SceneRecord, Store};
+
+mod queue;
 
 /// What [`NatsBacking::connect`] needs.
 #[derive(Debug, Clone)]
@@ -74,6 +77,10 @@ pub struct NatsBacking {
     objects: object_store::ObjectStore,
     jobs_stream: stream::Stream,
     consumer: Option<jetstream::consumer::PullConsumer>,
+    /// The workers' durable consumer's name (api replicas read its counts without binding it).
+    consumer_name: String,
+    /// Job messages [`queue::settle_stale`] removed since start.
+    stale_jobs_removed: Arc<AtomicU64>,
     js: jetstream::Context,
     /// `--bucket-prefix`: names the buckets and streams.
     prefix: String,
@@ -182,9 +189,20 @@ impl NatsBacking {
         let url = config.url.clone();
         let takes_jobs = config.takes_jobs;
         let ack_wait = config.ack_wait;
+        let consumer_name = format!("{prefix}-workers");
+        // Reconnects are told to a task that settles the queue (below), once it exists.
+        let (reconnected, mut reconnects) = tokio::sync::mpsc::unbounded_channel::<()>();
         let (client, js, records, edits, objects, jobs_stream, consumer) =
             runtime.block_on(async move {
                 let client = async_nats::ConnectOptions::new()
+                    .event_callback(move |event| {
+                        let reconnected = reconnected.clone();
+                        async move {
+                            if matches!(event, async_nats::Event::Connected) {
+                                let _ = reconnected.send(());
+                            }
+                        }
+                    })
                     .name(format!("lightsplat {}", std::process::id()))
                     .connection_timeout(Duration::from_secs(5))
                     // Reconnects forever: NATS restarts are ridden out, writes meanwhile get 503.
@@ -271,7 +289,24 @@ impl NatsBacking {
                 };
                 Ok::<_, BackingError>((client, js, records, edits, objects, jobs_stream, consumer))
             })?;
-        Ok(Arc::new(NatsBacking {
+        let stale_jobs_removed = Arc::new(AtomicU64::new(0));
+        {
+            // After a NATS restart its stream may hold jobs the consumer settled before it.
+            let stream = jobs_stream.clone();
+            let consumer = consumer_name.clone();
+            let removed = stale_jobs_removed.clone();
+            runtime.spawn(async move {
+                while reconnects.recv().await.is_some() {
+                    match queue::settle_stale(stream.clone(), &consumer).await {
+                        Ok(n) => {
+                            removed.fetch_add(n, Ordering::Relaxed);
+                        }
+                        Err(e) => tracing::warn!("queue not settled after reconnecting: {e}"),
+                    }
+                }
+            });
+        }
+        let backing = Arc::new(NatsBacking {
             store: Store::open(&config.cache)?,
             runtime,
             records,
@@ -279,6 +314,8 @@ impl NatsBacking {
             objects,
             jobs_stream,
             consumer,
+            consumer_name,
+            stale_jobs_removed,
             js,
             client,
             prefix: config.prefix.clone(),
@@ -293,7 +330,12 @@ impl NatsBacking {
                 config.prefix,
                 config.cache.display()
             ),
-        }))
+        });
+        // On start, too: this process may be the first since the crash that left them.
+        if let Err(e) = backing.settle_stale_jobs() {
+            tracing::warn!("queue not settled on start: {e}");
+        }
+        Ok(backing)
     }
 
     /// Runs `fut` on the backing's runtime and waits for it, at most `deadline`.
@@ -659,6 +701,10 @@ impl Backing for NatsBacking {
     }
 
     fn sweep_orphans(&self, min_age: Duration) -> Result<Swept, BackingError> {
+        // Job messages settled but kept (no age needed: the consumer's word is final).
+        if let Err(e) = self.settle_stale_jobs() {
+            tracing::warn!("queue not settled: {e}");
+        }
         let objects = self.objects.clone();
         let records = self.records.clone();
         let edits = self.edits.clone();
@@ -846,15 +892,16 @@ impl Backing for NatsBacking {
     }
 
     fn waiting(&self) -> Result<usize, BackingError> {
-        let mut stream = self.jobs_stream.clone();
+        let stream = self.jobs_stream.clone();
+        let consumer = self.consumer_name.clone();
         self.block("reading the queue", Duration::from_secs(2), async move {
-            // A work queue keeps a message until its job is acknowledged: waiting and running.
-            let info = stream
-                .info()
-                .await
-                .map_err(|e| unavailable("reading the queue", e))?;
-            Ok(info.state.messages as usize)
+            // Waiting and running: the consumer's count, not the stream's (see `queue`).
+            Ok(queue::queue_view(stream, &consumer).await?.live)
         })
+    }
+
+    fn stale_jobs_removed(&self) -> u64 {
+        self.stale_jobs_removed.load(Ordering::Relaxed)
     }
 
     fn capacity(&self) -> usize {
@@ -931,101 +978,4 @@ async fn keys_with_prefix(bucket: &kv::Store, prefix: &str) -> Result<Vec<String
 /// The ids of scene `scene`'s kept edits in the edits bucket.
 async fn edit_keys(edits: &kv::Store, scene: &str) -> Result<Vec<String>, BackingError> {
     keys_with_prefix(edits, &format!("{scene}.")).await
-}
-
-/// A job taken from the JetStream queue: acknowledged when over, handed back on shutdown,
-/// kept alive by heartbeats while it runs.
-struct NatsTicket {
-    id: String,
-    delivery: u32,
-    message: jetstream::Message,
-    handle: tokio::runtime::Handle,
-}
-
-impl NatsTicket {
-    fn ack(&self, kind: jetstream::AckKind) {
-        let message = self.message.clone();
-        let sent = wait_for(&self.handle, "acknowledging", RECORD_TIMEOUT, async move {
-            message
-                .ack_with(kind)
-                .await
-                .map_err(|e| unavailable("acknowledging", e))
-        });
-        if let Err(e) = sent {
-            tracing::warn!("job {}: acknowledgement not sent: {e}", self.id);
-        }
-    }
-}
-
-impl JobTicket for NatsTicket {
-    fn id(&self) -> &str {
-        &self.id
-    }
-    fn delivery(&self) -> u32 {
-        self.delivery
-    }
-    fn keep_alive(&self) {
-        self.ack(jetstream::AckKind::Progress);
-    }
-    fn done(self: Box<Self>) {
-        self.ack(jetstream::AckKind::Ack);
-    }
-    fn retry(self: Box<Self>) {
-        self.ack(jetstream::AckKind::Nak(None));
-    }
-}
-
-impl JobSource for NatsBacking {
-    fn next_job(&self) -> Option<Box<dyn JobTicket>> {
-        let consumer = self.consumer.clone()?;
-        while !self.closed.load(Ordering::SeqCst) {
-            let consumer = consumer.clone();
-            let fetched = self.block("taking a job", PULL_EXPIRES * 3, async move {
-                let mut batch = consumer
-                    .fetch()
-                    .max_messages(1)
-                    .expires(PULL_EXPIRES)
-                    .messages()
-                    .await
-                    .map_err(|e| unavailable("taking a job", e))?;
-                match batch.next().await {
-                    Some(Ok(m)) => Ok(Some(m)),
-                    Some(Err(e)) => Err(unavailable("taking a job", e)),
-                    None => Ok(None),
-                }
-            });
-            match fetched {
-                Ok(Some(message)) => {
-                    let delivery = message
-                        .info()
-                        .map(|i| i.delivered.clamp(1, u32::MAX as i64) as u32)
-                        .unwrap_or(1);
-                    let id = String::from_utf8_lossy(&message.payload).into_owned();
-                    if !crate::store::valid_id(&id) {
-                        tracing::warn!("job message {id:?} names no scene; dropped");
-                        NatsTicket {
-                            id,
-                            delivery,
-                            message,
-                            handle: self.runtime.handle().clone(),
-                        }
-                        .ack(jetstream::AckKind::Term);
-                        continue;
-                    }
-                    return Some(Box::new(NatsTicket {
-                        id,
-                        delivery,
-                        message,
-                        handle: self.runtime.handle().clone(),
-                    }));
-                }
-                Ok(None) => {}
-                Err(e) => {
-                    tracing::warn!("{e}; trying again");
-                    std::thread::sleep(Duration::from_secs(1));
-                }
-            }
-        }
-        None
-    }
 }

@@ -1,0 +1,194 @@
+//! The job queue on JetStream: tickets for the jobs a worker takes, and the queue's true
+//! count of live work.
+//!
+//! A work-queue stream drops a message once its consumer acknowledges it, but nats-server 2.9
+//! can keep a message the consumer has already settled (an ack lost in a crash; fixed upstream
+//! in nats-io/nats-server#5227): the stream still counts it while the consumer will never
+//! deliver it again. The queue's waiting count is therefore read from the consumer (undelivered
+//! plus awaiting an ack), and [`settle_stale`] removes such messages on start, after every
+//! reconnect and on each orphan sweep.
+
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use async_nats::jetstream::{self, context::ConsumerInfoErrorKind, stream};
+use futures_util::StreamExt;
+
+use super::{unavailable, wait_for, NatsBacking, PULL_EXPIRES, RECORD_TIMEOUT};
+use crate::backing::BackingError;
+use crate::jobs::{JobSource, JobTicket};
+
+/// What the queue holds, as its workers' consumer sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) struct QueueView {
+    /// Jobs not yet delivered or delivered and not yet acknowledged: live work.
+    pub live: usize,
+    /// Every stream message at or below this sequence is settled (0: none known to be).
+    pub settled_through: u64,
+}
+
+/// The queue's view from consumer `consumer` of `stream`; before any worker made the consumer,
+/// every message in the stream is live.
+pub(super) async fn queue_view(
+    mut stream: stream::Stream,
+    consumer: &str,
+) -> Result<QueueView, BackingError> {
+    match stream.consumer_info(consumer).await {
+        Ok(info) => Ok(QueueView {
+            live: (info.num_pending as usize).saturating_add(info.num_ack_pending),
+            // With nothing awaiting an ack, everything delivered is settled; otherwise only
+            // what lies below the ack floor (a message handed back with a nak stays pending).
+            settled_through: if info.num_ack_pending == 0 {
+                info.delivered.stream_sequence
+            } else {
+                info.ack_floor.stream_sequence
+            },
+        }),
+        Err(e) if e.kind() == ConsumerInfoErrorKind::NotFound => {
+            let info = stream
+                .info()
+                .await
+                .map_err(|e| unavailable("reading the queue", e))?;
+            Ok(QueueView {
+                live: info.state.messages as usize,
+                settled_through: 0,
+            })
+        }
+        Err(e) => Err(unavailable("reading the queue", e)),
+    }
+}
+
+/// Removes the messages the consumer has settled but the stream still holds; returns how many.
+/// Safe while workers run: the settled point only moves up, and new jobs get higher sequences.
+pub(super) async fn settle_stale(
+    stream: stream::Stream,
+    consumer: &str,
+) -> Result<u64, BackingError> {
+    let view = queue_view(stream.clone(), consumer).await?;
+    if view.settled_through == 0 {
+        return Ok(0);
+    }
+    let purged = stream
+        .purge()
+        .sequence(view.settled_through + 1)
+        .await
+        .map_err(|e| unavailable("removing settled job messages", e))?;
+    if purged.purged > 0 {
+        tracing::warn!(
+            "{} job message(s) the queue had already settled were still stored; removed",
+            purged.purged
+        );
+    }
+    Ok(purged.purged)
+}
+
+impl NatsBacking {
+    /// [`settle_stale`] from a synchronous caller, counting what it removed.
+    pub(super) fn settle_stale_jobs(&self) -> Result<u64, BackingError> {
+        let stream = self.jobs_stream.clone();
+        let consumer = self.consumer_name.clone();
+        let removed = self.block("settling the queue", RECORD_TIMEOUT, async move {
+            settle_stale(stream, &consumer).await
+        })?;
+        self.stale_jobs_removed
+            .fetch_add(removed, Ordering::Relaxed);
+        Ok(removed)
+    }
+}
+
+/// A job taken from the JetStream queue: acknowledged when over, handed back on shutdown,
+/// kept alive by heartbeats while it runs.
+struct NatsTicket {
+    id: String,
+    delivery: u32,
+    message: jetstream::Message,
+    handle: tokio::runtime::Handle,
+}
+
+impl NatsTicket {
+    fn ack(&self, kind: jetstream::AckKind) {
+        let message = self.message.clone();
+        let sent = wait_for(&self.handle, "acknowledging", RECORD_TIMEOUT, async move {
+            message
+                .ack_with(kind)
+                .await
+                .map_err(|e| unavailable("acknowledging", e))
+        });
+        if let Err(e) = sent {
+            tracing::warn!("job {}: acknowledgement not sent: {e}", self.id);
+        }
+    }
+}
+
+impl JobTicket for NatsTicket {
+    fn id(&self) -> &str {
+        &self.id
+    }
+    fn delivery(&self) -> u32 {
+        self.delivery
+    }
+    fn keep_alive(&self) {
+        self.ack(jetstream::AckKind::Progress);
+    }
+    fn done(self: Box<Self>) {
+        self.ack(jetstream::AckKind::Ack);
+    }
+    fn retry(self: Box<Self>) {
+        self.ack(jetstream::AckKind::Nak(None));
+    }
+}
+
+impl JobSource for NatsBacking {
+    fn next_job(&self) -> Option<Box<dyn JobTicket>> {
+        let consumer = self.consumer.clone()?;
+        while !self.closed.load(Ordering::SeqCst) {
+            let consumer = consumer.clone();
+            let fetched = self.block("taking a job", PULL_EXPIRES * 3, async move {
+                let mut batch = consumer
+                    .fetch()
+                    .max_messages(1)
+                    .expires(PULL_EXPIRES)
+                    .messages()
+                    .await
+                    .map_err(|e| unavailable("taking a job", e))?;
+                match batch.next().await {
+                    Some(Ok(m)) => Ok(Some(m)),
+                    Some(Err(e)) => Err(unavailable("taking a job", e)),
+                    None => Ok(None),
+                }
+            });
+            match fetched {
+                Ok(Some(message)) => {
+                    let delivery = message
+                        .info()
+                        .map(|i| i.delivered.clamp(1, u32::MAX as i64) as u32)
+                        .unwrap_or(1);
+                    let id = String::from_utf8_lossy(&message.payload).into_owned();
+                    if !crate::store::valid_id(&id) {
+                        tracing::warn!("job message {id:?} names no scene; dropped");
+                        NatsTicket {
+                            id,
+                            delivery,
+                            message,
+                            handle: self.runtime.handle().clone(),
+                        }
+                        .ack(jetstream::AckKind::Term);
+                        continue;
+                    }
+                    return Some(Box::new(NatsTicket {
+                        id,
+                        delivery,
+                        message,
+                        handle: self.runtime.handle().clone(),
+                    }));
+                }
+                Ok(None) => {}
+                Err(e) => {
+                    tracing::warn!("{e}; trying again");
+                    std::thread::sleep(Duration::from_secs(1));
+                }
+            }
+        }
+        None
+    }
+}

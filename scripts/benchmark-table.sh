@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Reproduces the benchmark tables of the README on the realistic synthetic benchmark
+# Reproduces the benchmark tables of docs/benchmarks.md on the realistic synthetic benchmark
 # (`synth --sam realistic`, docs/synthetic-benchmark.md):
 #   1. the paper's Table 4 (full method and its three ablations, paper method) per seed;
 #   2. paper vs refined, and refined without each refinement (docs/refined-method.md);
@@ -42,7 +42,7 @@ for preset in $presets; do
 done
 tiny=../shared/testdata/scene_tiny
 if [ -f "$tiny/gt/queries.json" ]; then
-  echo "== scene_tiny, refinements (noise 50, iou 0.35, feat 0.8 as in README Use)"
+  echo "== scene_tiny, refinements (noise 50, iou 0.35, feat 0.8 as in docs/cli.md, Use)"
   $bin -q ablate "$tiny" --out "$work/tiny-fields" --noise 50 --iou 0.35 --feat 0.8 \
     --set refinements --json > "$work/tiny-refinements.json"
   rm -rf "$work/tiny-fields"

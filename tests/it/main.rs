@@ -23,5 +23,6 @@ mod pipeline;
 mod raster;
 mod scene_tiny;
 mod server;
+mod slow_loads;
 mod synth;
 mod thresholds;

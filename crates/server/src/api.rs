@@ -183,7 +183,10 @@ async fn readyz(State(st): St, headers: HeaderMap) -> Result<Json<serde_json::Va
             s.backing.kind()
         )));
     }
-    let (waiting, capacity) = s.queue_depth();
+    let (waiting, capacity) = {
+        let s = s.clone();
+        blocking(move || Ok(s.queue_depth())).await?
+    };
     Ok(Json(json!({
         "status": "ready",
         "backend": s.backend_name(),
@@ -207,7 +210,12 @@ async fn metrics(State(st): St) -> Response {
     let s = &st.service;
     let (by_state, bytes, gaussians) = s.census();
     let by_state: Vec<(&'static str, usize)> = by_state.into_iter().collect();
-    let (queue_depth, queue_capacity) = s.queue_depth();
+    let (queue_depth, queue_capacity) = {
+        let s = s.clone();
+        blocking(move || Ok(s.queue_depth()))
+            .await
+            .unwrap_or((0, 0))
+    };
     let body = s.metrics.render(&Snapshot {
         queue_depth,
         queue_capacity,
@@ -241,6 +249,7 @@ fn scene_id(id: &str) -> Result<&str, ApiError> {
 }
 
 /// A scene, or one of its kept edits: what the query, render and export routes work on.
+#[derive(Clone)]
 struct Target {
     id: String,
     eid: Option<String>,
@@ -271,7 +280,8 @@ impl Target {
         }
     }
 
-    /// Whether the scene (or the edit) was deleted.
+    /// Whether the scene (or the edit) was deleted (asking a shared store whether the edit is
+    /// still there: blocking).
     fn gone(&self, service: &Service) -> bool {
         !service.contains(&self.id)
             || self
@@ -290,9 +300,15 @@ impl Target {
     /// A request's outcome, with a deletion that raced it settled: when the scene or edit
     /// was deleted while the request read its files, a failure is that deletion's 404 (the
     /// files vanished under the request), never a 500.
-    fn settle<T>(&self, service: &Service, result: Result<T, ApiError>) -> Result<T, ApiError> {
+    async fn settle<T>(&self, st: &AppState, result: Result<T, ApiError>) -> Result<T, ApiError> {
         match result {
-            Err(e) if e.status().is_server_error() && self.gone(service) => Err(self.not_found()),
+            Err(e) if e.status().is_server_error() => {
+                let (service, target) = (st.service.clone(), self.clone());
+                match blocking(move || Ok(target.gone(&service))).await {
+                    Ok(true) => Err(self.not_found()),
+                    _ => Err(e),
+                }
+            }
             r => r,
         }
     }
@@ -555,7 +571,10 @@ async fn receive_upload(
             return Err(too_large());
         }
     }
-    st.service.check_accepting()?;
+    {
+        let s = st.service.clone();
+        blocking(move || s.check_accepting()).await?;
+    }
     // Stream the body to disk: scenes are gigabytes, memory is not. The guard removes the
     // partial file on every way out, a timeout or a vanished client dropping this future
     // included.
@@ -935,7 +954,7 @@ async fn whole_scene_file(
             Ok((file, len, headers))
         })
         .await;
-    let (file, len, headers) = target.settle(&st.service, written)?;
+    let (file, len, headers) = target.settle(&st, written).await?;
     let file = tokio::fs::File::from_std(file);
     let mut r = Response::new(Body::from_stream(tokio_util::io::ReaderStream::new(file)));
     let h = r.headers_mut();
@@ -1041,7 +1060,7 @@ async fn run_select(
         .metrics
         .select
         .observe(started.elapsed().as_secs_f64());
-    target.settle(&st.service, response)
+    target.settle(&st, response).await
 }
 
 #[derive(Deserialize)]
@@ -1157,7 +1176,7 @@ async fn segment(
         .metrics
         .segment
         .observe(started.elapsed().as_secs_f64());
-    target.settle(&st.service, response)
+    target.settle(&st, response).await
 }
 
 async fn download_field(State(st): St, Path(id): Path<String>) -> Result<Response, ApiError> {
@@ -1175,7 +1194,7 @@ async fn download_field(State(st): St, Path(id): Path<String>) -> Result<Respons
             .map_err(|e| ApiError::Internal(format!("opening {}: {e}", path.display())))
     })
     .await;
-    let file = tokio::fs::File::from_std(target.settle(&st.service, opened)?);
+    let file = tokio::fs::File::from_std(target.settle(&st, opened).await?);
     let id = &target.id;
     let len = file.metadata().await.map(|m| m.len()).ok();
     let stream = tokio_util::io::ReaderStream::new(file);
@@ -1365,7 +1384,7 @@ async fn create_edit(
     // The scene must be ready before a place is spent on it.
     let service = st.service.clone();
     let ready = blocking(move || service.resident(&id).map(|_| id)).await;
-    let id = target.settle(&st.service, ready)?;
+    let id = target.settle(&st, ready).await?;
     let service = st.service.clone();
     let ops = b.ops;
     if b.store.unwrap_or(false) {
@@ -1373,7 +1392,7 @@ async fn create_edit(
             .work
             .run(move |cancel| service.store_edit(&id, &selection, &ops, &text, cancel))
             .await;
-        let (record, warning) = target.settle(&st.service, stored)?;
+        let (record, warning) = target.settle(&st, stored).await?;
         let mut v = edit_json(&record)?;
         v["warning"] = json!(warning);
         let location = format!("/scenes/{}/edits/{}", record.scene, record.id);
@@ -1453,7 +1472,7 @@ async fn target_ply(st: &AppState, t: &Target) -> Result<PathBuf, ApiError> {
         service.ply_path(&id, &resident)
     })
     .await;
-    t.settle(&st.service, found)
+    t.settle(&st, found).await
 }
 
 /// The PLY a scene (its upload's) or an edit renders, with HTTP range requests and
@@ -1481,7 +1500,7 @@ async fn serve_file(
     let meta = tokio::fs::metadata(path)
         .await
         .map_err(|e| ApiError::Internal(format!("reading {}: {e}", path.display())));
-    let meta = target.settle(&st.service, meta)?;
+    let meta = target.settle(&st, meta).await?;
     crate::ranges::normalize(req.headers_mut(), meta.len(), meta.modified().ok());
     let served = tower_http::services::ServeFile::new(path)
         .oneshot(req)
@@ -1489,10 +1508,12 @@ async fn serve_file(
         .map_err(|e| ApiError::Internal(format!("serving {}: {e}", path.display())))?;
     let mut r = served.map(Body::new);
     if r.status() == StatusCode::NOT_FOUND {
-        return target.settle(
-            &st.service,
-            Err(ApiError::Internal(format!("{} is missing", path.display()))),
-        );
+        return target
+            .settle(
+                &st,
+                Err(ApiError::Internal(format!("{} is missing", path.display()))),
+            )
+            .await;
     }
     let h = r.headers_mut();
     h.insert(header::CONTENT_TYPE, HeaderValue::from_static(PLY_TYPE));
@@ -1547,7 +1568,7 @@ async fn download_splat(
                 })
             })
             .await;
-        t.settle(&st.service, written)?;
+        t.settle(&st, written).await?;
     }
     serve_file(&st, &t, &cache, &format!("{}.splat", t.stem()), req).await
 }
@@ -1568,7 +1589,7 @@ async fn list_cameras(
         Ok(resident.render_data().map(|d| d.cameras.clone()))
     })
     .await;
-    let cameras = match t.settle(&st.service, known)? {
+    let cameras = match t.settle(&st, known).await? {
         Some(c) => c,
         // The first call loads the scene's geometry with its cameras: whole-scene work.
         None => {
@@ -1580,7 +1601,7 @@ async fn list_cameras(
                     Ok(service.render_data(&id, &resident)?.cameras.clone())
                 })
                 .await;
-            t.settle(&st.service, loaded)?
+            t.settle(&st, loaded).await?
         }
     };
     let list: Vec<serde_json::Value> = cameras
@@ -1627,7 +1648,7 @@ async fn cluster_ids(
         ))
     })
     .await;
-    t.settle(&st.service, answer)
+    t.settle(&st, answer).await
 }
 
 #[derive(Deserialize)]
@@ -1656,7 +1677,7 @@ async fn render_rgb(
             service.render_rgb_png(&id, &resident, &camera)
         })
         .await;
-    let png = t.settle(&st.service, png)?;
+    let png = t.settle(&st, png).await?;
     Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
 }
 

@@ -257,6 +257,18 @@ pub struct ServeConfig {
         )
     )]
     pub job_save_delay_ms: u64,
+    /// Testing knob: milliseconds each field load on a query waits (a slow store, for the
+    /// test that a slow load blocks no other request).
+    #[cfg_attr(
+        feature = "clap",
+        arg(
+            long = "field-load-delay-ms",
+            env = "LIGHTSPLAT_FIELD_LOAD_DELAY_MS",
+            default_value_t = 0,
+            hide = true
+        )
+    )]
+    pub field_load_delay_ms: u64,
 }
 
 impl Default for ServeConfig {
@@ -292,6 +304,7 @@ impl Default for ServeConfig {
             max_classes: 256,
             job_delay_ms: 0,
             job_save_delay_ms: 0,
+            field_load_delay_ms: 0,
         }
     }
 }
@@ -435,6 +448,7 @@ impl Server {
                 .unwrap_or(config.max_upload.saturating_add(config.max_unpacked)),
             job_delay: Duration::from_millis(config.job_delay_ms),
             job_save_delay: Duration::from_millis(config.job_save_delay_ms),
+            field_load_delay: Duration::from_millis(config.field_load_delay_ms),
             max_view_pixels: config.max_view_pixels,
             resident_budget: config.resident_budget,
             max_attempts: config.max_attempts.max(1),

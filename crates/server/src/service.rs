@@ -39,6 +39,8 @@ pub struct ServiceConfig {
     pub job_delay: Duration,
     /// Sleep between a job's field commit and its ready write (testing the fencing; 0).
     pub job_save_delay: Duration,
+    /// Sleep in each field load on a query (testing that it blocks nothing else; 0).
+    pub field_load_delay: Duration,
     /// Largest mask map (width × height) an uploaded view may have.
     pub max_view_pixels: u64,
     /// Most bytes the resident fields may hold together before the least recently used are
@@ -921,6 +923,7 @@ impl Service {
             return Ok(r);
         }
         let started = Instant::now();
+        std::thread::sleep(self.config.field_load_delay);
         let dir = self.backing.fetch_field(id, self.ready_attempt(id))?;
         let (field, meta) = Field::load(&dir).map_err(|e| {
             internal(
@@ -1596,6 +1599,7 @@ mod tests {
                 max_staging: 4 << 30,
                 job_delay: delay,
                 job_save_delay: Duration::ZERO,
+                field_load_delay: Duration::ZERO,
                 resident_budget,
                 max_attempts: 3,
                 heartbeat: Duration::from_secs(5),

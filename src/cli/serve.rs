@@ -46,7 +46,7 @@ fn queue_demo(server: &Server) -> Result<()> {
     ) {
         Ok(_) => {}
         // A replica beside this one (distributed mode) queued it first.
-        Err(lightsplat_server::ApiError::Conflict(_)) => {
+        Err(lightsplat_server::ServiceError::Conflict(_)) => {
             tracing::info!("demo scene queued by another replica");
             return Ok(());
         }

@@ -28,9 +28,9 @@ use lightsplat_core::scene::FeatureEncoder;
 
 use lightsplat_core::cancel::Cancel;
 
-use crate::edits::{EditSelection, ExportKind, ExportRequest, SelectionInput};
 use crate::error::ApiError;
 use crate::metrics::Snapshot;
+use crate::service::{EditSelection, ExportKind, ExportRequest, SelectionInput};
 use crate::service::{QueryInput, Service, TextOptions};
 use crate::store;
 use crate::work::WorkGate;
@@ -185,7 +185,7 @@ async fn readyz(State(st): St, headers: HeaderMap) -> Result<Json<serde_json::Va
     }
     let (waiting, capacity) = {
         let s = s.clone();
-        blocking(move || Ok(s.queue_depth())).await?
+        blocking(move || Ok::<_, ApiError>(s.queue_depth())).await?
     };
     Ok(Json(json!({
         "status": "ready",
@@ -212,7 +212,7 @@ async fn metrics(State(st): St) -> Response {
     let by_state: Vec<(&'static str, usize)> = by_state.into_iter().collect();
     let (queue_depth, queue_capacity) = {
         let s = s.clone();
-        blocking(move || Ok(s.queue_depth()))
+        blocking(move || Ok::<_, ApiError>(s.queue_depth()))
             .await
             .unwrap_or((0, 0))
     };
@@ -304,7 +304,7 @@ impl Target {
         match result {
             Err(e) if e.status().is_server_error() => {
                 let (service, target) = (st.service.clone(), self.clone());
-                match blocking(move || Ok(target.gone(&service))).await {
+                match blocking(move || Ok::<_, ApiError>(target.gone(&service))).await {
                     Ok(true) => Err(self.not_found()),
                     _ => Err(e),
                 }
@@ -356,12 +356,17 @@ fn parse_json<T: serde::de::DeserializeOwned>(body: &Bytes) -> Result<T, ApiErro
     serde_json::from_slice(body).map_err(|e| ApiError::BadRequest(format!("JSON body: {e}")))
 }
 
-async fn blocking<T: Send + 'static>(
-    f: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
-) -> Result<T, ApiError> {
+/// Runs `f` on the blocking pool: everything that touches the disk, a shared store or a
+/// field load goes through here, never on an async worker thread.
+async fn blocking<T, E>(f: impl FnOnce() -> Result<T, E> + Send + 'static) -> Result<T, ApiError>
+where
+    T: Send + 'static,
+    E: Into<ApiError> + Send + 'static,
+{
     tokio::task::spawn_blocking(f)
         .await
         .map_err(|e| ApiError::Internal(format!("request task failed: {e}")))?
+        .map_err(Into::into)
 }
 
 /// A record as the API shows it: the record's fields plus `links`.
@@ -506,23 +511,6 @@ async fn upload_scene(
     }
 }
 
-/// A partial upload on disk, removed when dropped unless released.
-struct StagedUpload(Option<PathBuf>);
-
-impl StagedUpload {
-    fn release(mut self) {
-        self.0 = None;
-    }
-}
-
-impl Drop for StagedUpload {
-    fn drop(&mut self) {
-        if let Some(p) = self.0.take() {
-            let _ = std::fs::remove_file(p);
-        }
-    }
-}
-
 async fn receive_upload(
     st: &AppState,
     headers: &HeaderMap,
@@ -579,7 +567,9 @@ async fn receive_upload(
     // partial file on every way out, a timeout or a vanished client dropping this future
     // included.
     let path = st.service.upload_path();
-    let staged = StagedUpload(Some(path.clone()));
+    // A partial upload on disk: removed when dropped, unless kept for the unpacking.
+    let upload_file = tempfile::TempPath::try_from_path(path.clone())
+        .map_err(|e| ApiError::Internal(format!("staging the upload: {e}")))?;
     // The body's bytes count against the server-wide staging budget until this returns.
     let mut reservation = crate::archive::Reservation::new(&st.service.staging);
     let written = async {
@@ -652,7 +642,7 @@ async fn receive_upload(
     .await;
     written?;
     // A turn to unpack; while waiting, the body stays staged (and counted), and a dropped
-    // request still removes it (`staged` is armed until the blocking job takes over).
+    // request still removes it (`upload_file` is armed until the blocking job takes over).
     let turn = st
         .unpacking
         .clone()
@@ -661,7 +651,7 @@ async fn receive_upload(
         .map_err(|_| ApiError::ShuttingDown)?;
     // From here the blocking job owns the file (it removes it whatever happens, even when this
     // future is dropped while it runs).
-    staged.release();
+    let _ = upload_file.keep(); // the unpacking owns the file now (it removes it)
     let service = st.service.clone();
     let name = q.name.clone();
     let record = blocking(move || {
@@ -914,14 +904,6 @@ const PLY_TYPE: &str = "application/octet-stream";
 
 /// A path removed when dropped: what whole-scene work wrote, gone on every way out (once
 /// the finished file is open, removing its name frees it when the download ends).
-struct RemoveOnDrop(PathBuf);
-
-impl Drop for RemoveOnDrop {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.0);
-    }
-}
-
 /// Headers of an answer, as (name, value).
 type AnswerHeaders = Vec<(&'static str, String)>;
 
@@ -943,12 +925,13 @@ async fn whole_scene_file(
     let written = st
         .work
         .run(move |cancel| {
-            let staged = RemoveOnDrop(path);
-            let headers = write(&staged.0, cancel)?;
+            let staged = tempfile::TempPath::try_from_path(path)
+                .map_err(|e| ApiError::Internal(format!("staging the answer: {e}")))?;
+            let headers = write(&staged, cancel)?;
             cancel
                 .check()
                 .map_err(|c| ApiError::from(lightsplat_core::edit::EditError::from(c)))?;
-            let file = std::fs::File::open(&staged.0)
+            let file = std::fs::File::open(&staged)
                 .map_err(|e| ApiError::Internal(format!("opening the written file: {e}")))?;
             let len = file.metadata().map(|m| m.len()).ok();
             Ok((file, len, headers))
@@ -1390,7 +1373,11 @@ async fn create_edit(
     if b.store.unwrap_or(false) {
         let stored = st
             .work
-            .run(move |cancel| service.store_edit(&id, &selection, &ops, &text, cancel))
+            .run(move |cancel| {
+                service
+                    .store_edit(&id, &selection, &ops, &text, cancel)
+                    .map_err(ApiError::from)
+            })
             .await;
         let (record, warning) = target.settle(&st, stored).await?;
         let mut v = edit_json(&record)?;
@@ -1446,7 +1433,7 @@ async fn edit_status(
     let service = st.service.clone();
     let record = blocking(move || {
         service.get(&id)?;
-        Ok(service.edit(&id, &eid)?.record.clone())
+        Ok::<_, ApiError>(service.edit(&id, &eid)?.record.clone())
     })
     .await?;
     Ok(Json(edit_json(&record)?))
@@ -1534,7 +1521,7 @@ async fn download_splat(
 ) -> Result<Response, ApiError> {
     let t = Target::from_path(params)?;
     let ply = target_ply(&st, &t).await?;
-    let cache = ply.with_extension("view.splat");
+    let cache = crate::service::splat_cache_path(&ply);
     if !cache.is_file() {
         let service = st.service.clone();
         let (id, eid) = (t.id.clone(), t.eid.clone());
@@ -1542,30 +1529,9 @@ async fn download_splat(
         let written = st
             .work
             .run(move |cancel| {
-                if target.is_file() {
-                    return Ok(()); // another request wrote it while this one waited
-                }
-                let tmp = RemoveOnDrop(
-                    service
-                        .store()
-                        .staging_dir()
-                        .join(format!("{}.splat", store::new_id())),
-                );
-                lightsplat_core::edit::write_splat(&ply, &tmp.0, cancel)?;
-                service.in_scene_dir(&id, || {
-                    if let Some(e) = &eid {
-                        if service.edits.get(&id, e).is_none() {
-                            return Err(ApiError::NotFound(format!(
-                                "scene {id:?} has no edit {e:?}"
-                            )));
-                        }
-                    }
-                    // A cache, but one a client trusts once it exists: its bytes were
-                    // fsynced by write_splat, and the name is made durable with them.
-                    lightsplat_core::fs::rename_durable(&tmp.0, &target).map_err(|e| {
-                        ApiError::Internal(format!("keeping {}: {e}", target.display()))
-                    })
-                })
+                service
+                    .write_splat_cache(&id, eid.as_deref(), &ply, &target, cancel)
+                    .map_err(ApiError::from)
             })
             .await;
         t.settle(&st, written).await?;
@@ -1586,7 +1552,7 @@ async fn list_cameras(
     let (service, id) = (st.service.clone(), t.id.clone());
     let known = blocking(move || {
         let resident = service.resident(&id)?;
-        Ok(resident.render_data().map(|d| d.cameras.clone()))
+        Ok::<_, ApiError>(resident.render_data().map(|d| d.cameras.clone()))
     })
     .await;
     let cameras = match t.settle(&st, known).await? {
@@ -1636,7 +1602,7 @@ async fn cluster_ids(
         let resident = service.target(&id, eid.as_deref())?;
         let ids = &resident.field.cluster_ids;
         let bytes: Vec<u8> = ids.iter().flat_map(|v| v.to_le_bytes()).collect();
-        Ok(binary(
+        Ok::<_, ApiError>(binary(
             bytes,
             &[
                 ("x-lightsplat-gaussians", ids.len().to_string()),
@@ -1674,7 +1640,7 @@ async fn render_rgb(
         .work
         .run(move |_| {
             let resident = service.target(&id, eid.as_deref())?;
-            service.render_rgb_png(&id, &resident, &camera)
+            Ok(service.render_rgb_png(&id, &resident, &camera)?)
         })
         .await;
     let png = t.settle(&st, png).await?;

@@ -1,4 +1,4 @@
-//! The one error type of the HTTP API. Every failure becomes `{"error": {"code", "message"}}`
+//! The one error type of the HTTP API, and the one mapping of the service's errors onto it. Every failure becomes `{"error": {"code", "message"}}`
 //! with a status chosen by the exhaustive match in [`ApiError::status`]: adding a variant does
 //! not compile until it has a status.
 
@@ -6,11 +6,7 @@ use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use serde::Serialize;
 
-use lightsplat_core::distill::DistillError;
-use lightsplat_core::edit::EditError;
-
-use crate::archive::ArchiveError;
-use crate::store::{JobErrorCode, JobFailure};
+use crate::service::ServiceError;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ApiError {
@@ -263,121 +259,62 @@ impl IntoResponse for ApiError {
 /// Retry-After of a `staging_full` answer: uploads in flight finish in about this long.
 pub const STAGING_RETRY_AFTER_S: u64 = 30;
 
-// ---- Every domain error → its API error, in one place.
+// ---- The service's errors → API errors, in one place (the service knows no HTTP).
 
-impl ApiError {
-    /// The uploaded scene cannot be opened as a scene (its files are unusable); `message`
-    /// names the files relative to the upload, never by server-side paths.
-    pub fn unusable_scene_message(message: String) -> Self {
-        ApiError::BadArchive(format!("the archive's scene is not usable: {message}"))
-    }
-}
-
-impl From<crate::backing::BackingError> for ApiError {
-    fn from(e: crate::backing::BackingError) -> Self {
-        use crate::backing::BackingError;
+impl From<ServiceError> for ApiError {
+    fn from(e: ServiceError) -> Self {
+        use ServiceError as S;
         match e {
-            BackingError::Unavailable(m) => {
-                ApiError::StoreUnavailable(format!("the shared store is unavailable: {m}"))
-            }
-            BackingError::Conflict => ApiError::Conflict(
-                "the scene changed meanwhile (another replica or worker wrote it); read it again"
-                    .into(),
-            ),
-            BackingError::QueueFull => ApiError::QueueFull {
-                capacity: 0,
-                retry_after_s: 5,
+            S::InvalidInput(m) => ApiError::BadRequest(m),
+            S::BadArchive(m) => ApiError::BadArchive(m),
+            S::NotFound(m) => ApiError::NotFound(m),
+            S::NotReady { id, status } => ApiError::NotReady { id, status },
+            S::Conflict(m) => ApiError::Conflict(m),
+            S::EmptyField(m) => ApiError::EmptyField(m),
+            S::TooLarge(m) => ApiError::TooLarge(m),
+            S::DimensionMismatch(m) => ApiError::DimensionMismatch(m),
+            S::EncoderMismatch(m) => ApiError::EncoderMismatch(m),
+            S::InvalidEdit(m) => ApiError::InvalidEdit(m),
+            S::TooManyEdits(m) => ApiError::TooManyEdits(m),
+            S::StagingFull {
+                message,
+                retry_after_s,
+            } => ApiError::StagingFull {
+                message,
+                retry_after_s,
             },
-            BackingError::Io(e) => ApiError::Internal(format!("storage: {e}")),
-        }
-    }
-}
-
-impl From<ArchiveError> for ApiError {
-    fn from(e: ArchiveError) -> Self {
-        match e {
-            ArchiveError::TooLarge(_) => ApiError::TooLarge(e.to_string()),
-            ArchiveError::StagingFull(_) => ApiError::StagingFull {
-                message: e.to_string(),
-                retry_after_s: STAGING_RETRY_AFTER_S,
+            S::QueueFull {
+                capacity,
+                retry_after_s,
+            } => ApiError::QueueFull {
+                capacity,
+                retry_after_s,
             },
-            ArchiveError::Io(_) => ApiError::Internal(format!("unpacking: {e}")),
-            ArchiveError::UnknownFormat(_)
-            | ArchiveError::UnsafeEntry { .. }
-            | ArchiveError::TooManyEntries(_)
-            | ArchiveError::Corrupt(_) => ApiError::BadArchive(e.to_string()),
-        }
-    }
-}
-
-impl From<&DistillError> for JobFailure {
-    fn from(e: &DistillError) -> Self {
-        let code = match e {
-            DistillError::Scene(_)
-            | DistillError::FeatureDim { .. }
-            | DistillError::MaskTable { .. } => JobErrorCode::InvalidScene,
-            DistillError::Params(_) | DistillError::NoClusters(_) => {
-                JobErrorCode::InvalidParameters
-            }
-            DistillError::TooManyClusters { .. } | DistillError::TooManyGaussians(_) => {
-                JobErrorCode::TooLarge
-            }
-            DistillError::Render { .. } | DistillError::Bind(_) => JobErrorCode::RenderFailed,
-            // Cancellation is not a failure; it never reaches here (see service::JobError).
-            DistillError::Canceled => JobErrorCode::Internal,
-        };
-        JobFailure::new(code, e.to_string())
-    }
-}
-
-impl From<EditError> for ApiError {
-    fn from(e: EditError) -> Self {
-        match e {
-            EditError::BadOp(_) | EditError::BadSelection(_) | EditError::EmptySelection(_) => {
-                ApiError::InvalidEdit(e.to_string())
-            }
-            EditError::Query(q) => q.into(),
-            // The scene's own files: not the request's fault.
-            EditError::Scene(s) => ApiError::Internal(format!("writing the PLY: {s}")),
+            S::EncoderUnavailable(m) => ApiError::EncoderUnavailable(m),
+            S::ShuttingDown => ApiError::ShuttingDown,
+            S::StoreUnavailable(m) => ApiError::StoreUnavailable(m),
             // Only its own client could see this answer, and it is gone; or the request ran
             // past --request-timeout, or the server is stopping.
-            EditError::Canceled(_) => ApiError::Timeout(
-                "the request was called off before it finished (its client went away, it ran \
-                 past --request-timeout, or the server is shutting down)"
-                    .into(),
-            ),
+            S::Canceled(m) => ApiError::Timeout(m),
+            S::Internal(m) => ApiError::Internal(m),
         }
     }
 }
 
-impl From<lightsplat_core::query::QueryError> for ApiError {
-    fn from(e: lightsplat_core::query::QueryError) -> Self {
-        use lightsplat_core::query::QueryError as Q;
-        match e {
-            Q::Dimension { .. } => ApiError::DimensionMismatch(e.to_string()),
-            Q::BadEmbedding(_) | Q::BadDelta(_) | Q::BadNegative { .. } => {
-                ApiError::BadRequest(e.to_string())
+/// The domain errors a handler meets directly take the same road.
+macro_rules! through_service_error {
+    ($($t:ty),*) => {$(
+        impl From<$t> for ApiError {
+            fn from(e: $t) -> Self {
+                ServiceError::from(e).into()
             }
-            Q::EmptyField => ApiError::EmptyField(e.to_string()),
-            // Reading a file or rendering on the server's side: not the request's fault.
-            Q::File { .. } | Q::Render(_) => ApiError::Internal(e.to_string()),
         }
-    }
+    )*};
 }
-
-impl From<lightsplat_text::TextError> for ApiError {
-    fn from(e: lightsplat_text::TextError) -> Self {
-        use lightsplat_text::TextError as T;
-        match e {
-            T::Dimension { .. } => ApiError::DimensionMismatch(e.to_string()),
-            T::RuntimeMissing { .. }
-            | T::RuntimeLoad { .. }
-            | T::RuntimeVersion { .. }
-            | T::ModelMissing { .. }
-            | T::ModelRead { .. }
-            | T::UnexpectedInputs { .. }
-            | T::UnexpectedOutputs { .. } => ApiError::EncoderUnavailable(e.to_string()),
-            T::Ort(_) => ApiError::Internal(format!("text encoder: {e}")),
-        }
-    }
-}
+through_service_error!(
+    crate::backing::BackingError,
+    crate::archive::ArchiveError,
+    lightsplat_core::edit::EditError,
+    lightsplat_core::query::QueryError,
+    lightsplat_text::TextError
+);

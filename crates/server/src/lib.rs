@@ -11,7 +11,6 @@ pub mod api;
 pub mod archive;
 pub mod backing;
 pub mod edit_store;
-pub mod edits;
 pub mod envelope;
 pub mod error;
 pub mod jobs;
@@ -19,7 +18,6 @@ pub mod listen;
 pub mod metrics;
 pub mod nats;
 pub mod ranges;
-pub mod rendering;
 pub mod resident;
 pub mod service;
 pub mod store;
@@ -38,7 +36,7 @@ use lightsplat_core::render::BackendOption;
 use lightsplat_text::TextEncoder;
 
 pub use error::ApiError;
-pub use service::{Service, ServiceConfig};
+pub use service::{Service, ServiceConfig, ServiceError};
 
 /// The server's configuration; with the `clap` feature, also the `lightsplat serve` arguments
 /// (each with an environment variable).

@@ -14,8 +14,8 @@ use lightsplat_core::query::{self, Selection};
 use lightsplat_core::render::{Backend, CpuBackend};
 use lightsplat_core::scene::{Camera, SceneError, SceneInputs, SceneSource};
 
-use crate::error::ApiError;
 use crate::resident::{RenderData, Resident, RgbImage};
+use crate::service::ServiceError;
 use crate::service::{client_message, internal, open_scene, Service};
 
 impl Service {
@@ -25,7 +25,7 @@ impl Service {
         &self,
         id: &str,
         resident: &Arc<Resident>,
-    ) -> Result<Arc<RenderData>, ApiError> {
+    ) -> Result<Arc<RenderData>, ServiceError> {
         if let Some(data) = resident.render_data() {
             return Ok(data);
         }
@@ -73,7 +73,7 @@ impl Service {
         id: &str,
         resident: &Arc<Resident>,
         name: &str,
-    ) -> Result<Camera, ApiError> {
+    ) -> Result<Camera, ServiceError> {
         let data = self.render_data(id, resident)?;
         data.cameras
             .iter()
@@ -86,7 +86,7 @@ impl Service {
                     .take(5)
                     .map(|c| c.name.as_str())
                     .collect();
-                ApiError::BadRequest(format!(
+                ServiceError::InvalidInput(format!(
                     "no training camera {name:?} in this scene ({} cameras, e.g. {})",
                     data.cameras.len(),
                     some.join(", ")
@@ -100,7 +100,7 @@ impl Service {
         id: &str,
         resident: &Arc<Resident>,
         camera: &str,
-    ) -> Result<Vec<u8>, ApiError> {
+    ) -> Result<Vec<u8>, ServiceError> {
         let cam = self.camera(id, resident, camera)?;
         let rgb = self.rgb_render(id, resident, &cam)?;
         lightsplat_core::image::rgb_png_bytes(cam.width, cam.height, &rgb)
@@ -115,7 +115,7 @@ impl Service {
         id: &str,
         resident: &Arc<Resident>,
         cam: &Camera,
-    ) -> Result<RgbImage, ApiError> {
+    ) -> Result<RgbImage, ServiceError> {
         let rgb = resident.rgb_or_render(&cam.name, || {
             self.metrics
                 .rgb_renders
@@ -138,7 +138,7 @@ impl Service {
     }
 
     /// The PLY a resident scene (or edit) renders.
-    pub fn ply_path(&self, id: &str, resident: &Resident) -> Result<PathBuf, ApiError> {
+    pub fn ply_path(&self, id: &str, resident: &Resident) -> Result<PathBuf, ServiceError> {
         match &resident.ply {
             Some(p) => Ok(p.clone()),
             None => {
@@ -159,7 +159,7 @@ impl Service {
         selection: &Selection,
         camera: &str,
         overlay: bool,
-    ) -> Result<Vec<u8>, ApiError> {
+    ) -> Result<Vec<u8>, ServiceError> {
         let data = self.render_data(id, resident)?;
         let cam = &self.camera(id, resident, camera)?;
         let alpha =
@@ -172,5 +172,49 @@ impl Service {
             lightsplat_core::image::gray_png_bytes(cam.width, cam.height, &alpha)
         };
         png.map_err(|e| internal("encoding the PNG", e))
+    }
+}
+
+/// Where a scene's (or edit's) `.splat` for the viewer is kept: beside its PLY.
+pub fn splat_cache_path(ply: &std::path::Path) -> PathBuf {
+    ply.with_extension("view.splat")
+}
+
+impl Service {
+    /// Writes `target` (the `.splat` cache of scene `id`, or of its edit `eid`) from `ply`
+    /// once: into `staging/`, then renamed into place unless the scene or edit was deleted
+    /// meanwhile (nothing is left in staging on an error or a cancel).
+    pub fn write_splat_cache(
+        &self,
+        id: &str,
+        eid: Option<&str>,
+        ply: &std::path::Path,
+        target: &std::path::Path,
+        cancel: &lightsplat_core::cancel::Cancel,
+    ) -> Result<(), ServiceError> {
+        if target.is_file() {
+            return Ok(()); // another request wrote it while this one waited
+        }
+        // Removed on every way out but the rename.
+        let tmp = tempfile::TempPath::try_from_path(
+            self.store()
+                .staging_dir()
+                .join(format!("{}.splat", crate::store::new_id())),
+        )
+        .map_err(|e| ServiceError::Internal(format!("staging the .splat: {e}")))?;
+        lightsplat_core::edit::write_splat(ply, &tmp, cancel)?;
+        self.in_scene_dir(id, || {
+            if let Some(e) = eid {
+                if self.edits.get(id, e).is_none() {
+                    return Err(ServiceError::NotFound(format!(
+                        "scene {id:?} has no edit {e:?}"
+                    )));
+                }
+            }
+            // A cache, but one a client trusts once it exists: its bytes were fsynced by
+            // write_splat, and the name is made durable with them.
+            lightsplat_core::fs::rename_durable(&tmp, target)
+                .map_err(|e| ServiceError::Internal(format!("keeping {}: {e}", target.display())))
+        })
     }
 }

@@ -19,8 +19,8 @@ use lightsplat_core::query::{self, labels_u16, SelectMode};
 use lightsplat_core::scene::ply::PlyStream;
 
 use crate::edit_store::{edit_dir, EditEntry, EditRecord, StoredSelection, SELECTION_BITMASK};
-use crate::error::ApiError;
 use crate::resident::Resident;
+use crate::service::ServiceError;
 use crate::service::{QueryInput, Service, TextOptions};
 use crate::store;
 
@@ -116,8 +116,8 @@ pub struct ExportRequest {
     pub text: TextOptions,
 }
 
-fn no_edit(id: &str, eid: &str) -> ApiError {
-    ApiError::NotFound(format!("scene {id:?} has no edit {eid:?}"))
+fn no_edit(id: &str, eid: &str) -> ServiceError {
+    ServiceError::NotFound(format!("scene {id:?} has no edit {eid:?}"))
 }
 
 impl Service {
@@ -131,7 +131,7 @@ impl Service {
         text: &TextOptions,
         needs_positions: bool,
         cancel: &Cancel,
-    ) -> Result<Masked, ApiError> {
+    ) -> Result<Masked, ServiceError> {
         let positions = if needs_positions || selection.dilate.is_some() {
             Some(ply.positions(cancel).map_err(edit::EditError::from)?)
         } else {
@@ -166,7 +166,7 @@ impl Service {
 
     /// Kept edit `eid` of scene `id`. With a shared backing, the store says whether it still
     /// exists (another replica may have deleted it) and supplies it if this process has none.
-    pub fn edit(&self, id: &str, eid: &str) -> Result<Arc<EditEntry>, ApiError> {
+    pub fn edit(&self, id: &str, eid: &str) -> Result<Arc<EditEntry>, ServiceError> {
         if !store::valid_id(eid) {
             return Err(no_edit(id, eid));
         }
@@ -178,14 +178,14 @@ impl Service {
             if self.edits.get(id, eid).is_none() {
                 self.edits
                     .load_one(self.store(), id, eid)
-                    .map_err(|e| ApiError::Internal(format!("loading edit {eid}: {e}")))?;
+                    .map_err(|e| ServiceError::Internal(format!("loading edit {eid}: {e}")))?;
             }
         }
         self.edits.get(id, eid).ok_or_else(|| no_edit(id, eid))
     }
 
     /// Scene `id`'s kept edits (with a shared backing, every process's).
-    pub fn edit_records(&self, id: &str) -> Result<Vec<EditRecord>, ApiError> {
+    pub fn edit_records(&self, id: &str) -> Result<Vec<EditRecord>, ServiceError> {
         match self.backing.shared_edits(id)? {
             None => Ok(self.edits.list(id)),
             Some(records) => {
@@ -201,7 +201,7 @@ impl Service {
 
     /// The scene `id`, or its kept edit `eid`, in memory (an edit's field is loaded on use
     /// and counts against the resident budget like a scene's).
-    pub fn target(&self, id: &str, eid: Option<&str>) -> Result<Arc<Resident>, ApiError> {
+    pub fn target(&self, id: &str, eid: Option<&str>) -> Result<Arc<Resident>, ServiceError> {
         match eid {
             None => self.resident(id),
             Some(eid) => {
@@ -211,7 +211,7 @@ impl Service {
                 let was_loaded = entry.loaded().is_some();
                 let resident = entry
                     .resident()
-                    .map_err(|e| ApiError::Internal(format!("loading edit {eid}: {e}")))?;
+                    .map_err(|e| ServiceError::Internal(format!("loading edit {eid}: {e}")))?;
                 if !was_loaded {
                     self.enforce_resident_budget(Some(&resident));
                 }
@@ -232,11 +232,11 @@ impl Service {
         text: &TextOptions,
         out: &Path,
         cancel: &Cancel,
-    ) -> Result<EditOutcome, ApiError> {
+    ) -> Result<EditOutcome, ServiceError> {
         let ply_path = self.ply_path(id, resident)?;
-        let ply = PlyStream::open(&ply_path).map_err(|e| ApiError::Internal(e.to_string()))?;
+        let ply = PlyStream::open(&ply_path).map_err(|e| ServiceError::Internal(e.to_string()))?;
         if ply.count() != resident.field.n_gaussians() {
-            return Err(ApiError::Internal(format!(
+            return Err(ServiceError::Internal(format!(
                 "the PLY has {} Gaussians, the field {}",
                 ply.count(),
                 resident.field.n_gaussians()
@@ -269,11 +269,11 @@ impl Service {
     /// Refuses a new kept edit of scene `id` past the caps: `adding` more PLY bytes (0 before
     /// the edit is written) would exceed `--max-kept-edit-bytes`, or the scene has
     /// `--max-kept-edits` already.
-    fn check_edit_caps(&self, id: &str, adding: u64) -> Result<(), ApiError> {
+    fn check_edit_caps(&self, id: &str, adding: u64) -> Result<(), ServiceError> {
         let records = self.edit_records(id)?;
         let limits = &self.config.limits;
         if records.len() >= limits.max_kept_edits {
-            return Err(ApiError::TooManyEdits(format!(
+            return Err(ServiceError::TooManyEdits(format!(
                 "scene {id} has {} kept edits, as many as this server keeps per scene \
                  (--max-kept-edits {}); delete one first",
                 records.len(),
@@ -284,7 +284,7 @@ impl Service {
         if kept.saturating_add(adding) > limits.max_kept_edit_bytes
             || (adding == 0 && kept >= limits.max_kept_edit_bytes)
         {
-            return Err(ApiError::TooLarge(format!(
+            return Err(ServiceError::TooLarge(format!(
                 "scene {id}'s kept edits hold {kept} bytes of PLY{}; this server keeps at most \
                  {} per scene (--max-kept-edit-bytes); delete some first",
                 if adding > 0 {
@@ -306,7 +306,7 @@ impl Service {
         ops: &[Op],
         text: &TextOptions,
         cancel: &Cancel,
-    ) -> Result<(EditRecord, Option<String>), ApiError> {
+    ) -> Result<(EditRecord, Option<String>), ServiceError> {
         let resident = self.resident(id)?;
         // Refused before any work when the scene's edits are at a cap already.
         self.check_edit_caps(id, 0)?;
@@ -314,9 +314,9 @@ impl Service {
         let dir = edit_dir(self.store(), id, &eid);
         let tmp = self.store().staging_dir().join(format!("edit-{eid}"));
         std::fs::create_dir_all(&tmp)
-            .map_err(|e| ApiError::Internal(format!("staging an edit: {e}")))?;
+            .map_err(|e| ServiceError::Internal(format!("staging an edit: {e}")))?;
         let internal =
-            |what: &str, e: &dyn std::fmt::Display| ApiError::Internal(format!("{what}: {e}"));
+            |what: &str, e: &dyn std::fmt::Display| ServiceError::Internal(format!("{what}: {e}"));
         let result = (|| {
             let ply = tmp.join("scene.ply");
             let EditOutcome {
@@ -397,7 +397,7 @@ impl Service {
 
     /// Deletes a kept edit. A request reading it meanwhile finishes (it holds its files
     /// open) or finds it gone (404); a file being cached into its folder waits or is refused.
-    pub fn delete_edit(&self, id: &str, eid: &str) -> Result<(), ApiError> {
+    pub fn delete_edit(&self, id: &str, eid: &str) -> Result<(), ServiceError> {
         self.edit(id, eid)?;
         self.backing.remove_edit(id, eid)?;
         self.in_scene_dir_exclusive(id, || {
@@ -407,7 +407,7 @@ impl Service {
             let dir = edit_dir(self.store(), id, eid);
             match std::fs::remove_dir_all(&dir) {
                 Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
-                    Err(ApiError::Internal(format!("removing the edit: {e}")))
+                    Err(ServiceError::Internal(format!("removing the edit: {e}")))
                 }
                 _ => Ok(()),
             }
@@ -423,7 +423,7 @@ impl Service {
         req: &ExportRequest,
         out: &Path,
         cancel: &Cancel,
-    ) -> Result<(EditSummary, Option<String>), ApiError> {
+    ) -> Result<(EditSummary, Option<String>), ServiceError> {
         let ExportRequest {
             kind,
             classes,
@@ -455,7 +455,7 @@ impl Service {
             }
             ExportKind::Selection => {
                 let selection = selection.as_ref().ok_or_else(|| {
-                    ApiError::BadRequest(
+                    ServiceError::InvalidInput(
                         "as=selection needs a selection (text, embedding, clusters or indices)"
                             .into(),
                     )

@@ -1,9 +1,16 @@
 //! The service core: scenes, their jobs and their resident fields. Knows no HTTP — the
-//! transport (`api.rs`) only parses requests and maps [`ApiError`]s to statuses.
+//! transport (`api`) only parses requests and maps [`ServiceError`]s to statuses (in
+//! `crate::error`, once).
 //!
 //! Locking: one map of scenes behind a read-write lock, held only for in-memory edits. Disk
 //! writes of a scene's record happen outside it, serialized per scene, and always write the
 //! record's latest state (so two updates can never land on disk in the wrong order).
+
+mod edits;
+pub use edits::{EditSelection, ExportKind, ExportRequest, SelectionInput};
+mod error;
+mod rendering;
+pub use rendering::splat_cache_path;
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -22,11 +29,11 @@ use lightsplat_text::TextEncoder;
 
 use crate::archive::{self, ArchiveLimits};
 use crate::backing::{Backing, BackingError, RecordSink, Revision};
-use crate::error::ApiError;
 use crate::jobs::{JobEnd, JobProgress, JobRunner, JobTicket, LiveProgress};
 use crate::metrics::Metrics;
 pub use crate::resident::{RenderData, Resident};
 use crate::store::{self, JobErrorCode, JobFailure, JobStage, JobState, SceneRecord, Store};
+pub use error::ServiceError;
 
 #[derive(Debug, Clone)]
 pub struct ServiceConfig {
@@ -177,12 +184,12 @@ pub(crate) fn client_message(root: &Path, e: &dyn std::fmt::Display) -> String {
         .replace(&root, "<upload>")
 }
 
-fn scene_error(root: &Path, e: SceneError) -> ApiError {
-    ApiError::unusable_scene_message(client_message(root, &e))
+fn scene_error(root: &Path, e: SceneError) -> ServiceError {
+    ServiceError::unusable_scene_message(client_message(root, &e))
 }
 
-pub(crate) fn internal(what: &str, e: impl std::fmt::Display) -> ApiError {
-    ApiError::Internal(format!("{what}: {e}"))
+pub(crate) fn internal(what: &str, e: impl std::fmt::Display) -> ServiceError {
+    ServiceError::Internal(format!("{what}: {e}"))
 }
 
 /// How a job ended without a field.
@@ -470,19 +477,19 @@ impl Service {
     }
 
     /// The default text encoder (the first given).
-    pub fn encoder(&self) -> Result<&Arc<TextEncoder>, ApiError> {
+    pub fn encoder(&self) -> Result<&Arc<TextEncoder>, ServiceError> {
         self.encoders()
             .and_then(|e| {
                 e.first()
-                    .ok_or_else(|| ApiError::EncoderUnavailable("none".into()))
+                    .ok_or_else(|| ServiceError::EncoderUnavailable("none".into()))
             })
             .map(|e| &e.encoder)
     }
 
-    fn encoders(&self) -> Result<&[NamedEncoder], ApiError> {
+    fn encoders(&self) -> Result<&[NamedEncoder], ServiceError> {
         self.encoders
             .as_deref()
-            .map_err(|e| ApiError::EncoderUnavailable(e.clone()))
+            .map_err(|e| ServiceError::EncoderUnavailable(e.clone()))
     }
 
     /// (name, dimension) of every encoder, or why there are none: for /readyz.
@@ -503,11 +510,11 @@ impl Service {
         &self,
         resident: &Resident,
         model: Option<&str>,
-    ) -> Result<&NamedEncoder, ApiError> {
+    ) -> Result<&NamedEncoder, ServiceError> {
         let list = self.encoders()?;
         if let Some(name) = model {
             return list.iter().find(|e| e.name == name).ok_or_else(|| {
-                ApiError::BadRequest(format!(
+                ServiceError::InvalidInput(format!(
                     "no text encoder named {name:?}; this server has {}",
                     list.iter()
                         .map(|e| e.name.as_str())
@@ -536,17 +543,17 @@ impl Service {
             .join(format!("{}.upload", store::new_id()))
     }
 
-    fn queue_full(&self) -> ApiError {
-        ApiError::QueueFull {
+    fn queue_full(&self) -> ServiceError {
+        ServiceError::QueueFull {
             capacity: self.backing.capacity(),
             retry_after_s: 5,
         }
     }
 
     /// Refuses early when no job could be queued.
-    pub fn check_accepting(&self) -> Result<(), ApiError> {
+    pub fn check_accepting(&self) -> Result<(), ServiceError> {
         if self.shutdown.load(Ordering::SeqCst) {
-            return Err(ApiError::ShuttingDown);
+            return Err(ServiceError::ShuttingDown);
         }
         if self.backing.waiting()? >= self.backing.capacity() {
             return Err(self.queue_full());
@@ -562,7 +569,7 @@ impl Service {
         upload: &Path,
         name: Option<String>,
         params: DistillParams,
-    ) -> Result<SceneRecord, ApiError> {
+    ) -> Result<SceneRecord, ServiceError> {
         let result = self.check_accepting().and_then(|_| {
             let id = store::new_id();
             let staging = self.store().staging_dir().join(&id);
@@ -586,10 +593,10 @@ impl Service {
         name: String,
         params: DistillParams,
         acknowledged: bool,
-    ) -> Result<SceneRecord, ApiError> {
+    ) -> Result<SceneRecord, ServiceError> {
         self.backing.commit_input(id, input).map_err(|e| match e {
             BackingError::Io(e) => internal("storing the staged scene", e),
-            e => ApiError::from(e),
+            e => ServiceError::from(e),
         })?;
         let now = store::now();
         let record = SceneRecord {
@@ -608,13 +615,13 @@ impl Service {
             // Another replica registered this id first (the demo): its scene stays.
             Err(BackingError::Conflict) => {
                 self.backing.forget_local(id);
-                return Err(ApiError::Conflict(format!("scene {id} exists already")));
+                return Err(ServiceError::Conflict(format!("scene {id} exists already")));
             }
             Err(e) => {
                 let _ = self.backing.remove_scene(id);
                 return Err(match e {
                     BackingError::Io(e) => internal("writing the scene's record", e),
-                    e => ApiError::from(e),
+                    e => ServiceError::from(e),
                 });
             }
         };
@@ -624,7 +631,7 @@ impl Service {
             let _ = self.backing.remove_scene(id);
             return Err(match e {
                 BackingError::QueueFull => self.queue_full(),
-                e => ApiError::from(e),
+                e => ServiceError::from(e),
             });
         }
         tracing::info!("scene {id} queued ({} waiting)", self.queue_depth().0);
@@ -639,7 +646,7 @@ impl Service {
         id: &str,
         name: Option<String>,
         params: DistillParams,
-    ) -> Result<SceneRecord, ApiError> {
+    ) -> Result<SceneRecord, ServiceError> {
         let (entries, bytes) = archive::unpack_within(
             archive_path,
             staging,
@@ -660,7 +667,7 @@ impl Service {
             .iter()
             .find(|v| (v.mask_width as u64) * (v.mask_height as u64) > self.config.max_view_pixels)
         {
-            return Err(ApiError::TooLarge(format!(
+            return Err(ServiceError::TooLarge(format!(
                 "view {} has {}×{} mask maps ({} pixels); this server takes at most {} pixels a view (--max-view-pixels); downscale the masks (distillation renders at their resolution)",
                 v.name,
                 v.mask_width,
@@ -670,7 +677,7 @@ impl Service {
             )));
         }
         if gaussians == 0 {
-            return Err(ApiError::unusable_scene_message(format!(
+            return Err(ServiceError::unusable_scene_message(format!(
                 "{} holds no Gaussians (element vertex 0)",
                 client_message(staging, &source.ply_path.display())
             )));
@@ -708,17 +715,17 @@ impl Service {
         dir: &Path,
         name: String,
         params: DistillParams,
-    ) -> Result<SceneRecord, ApiError> {
+    ) -> Result<SceneRecord, ServiceError> {
         open_scene(dir).map_err(|e| scene_error(dir, e))?;
         self.register(id, dir, name, params, true)
     }
 
     /// The record with live progress.
-    pub fn get(&self, id: &str) -> Result<SceneRecord, ApiError> {
+    pub fn get(&self, id: &str) -> Result<SceneRecord, ServiceError> {
         let map = self.scenes.read();
         let e = map
             .get(id)
-            .ok_or_else(|| ApiError::NotFound(format!("no scene {id:?}")))?;
+            .ok_or_else(|| ServiceError::NotFound(format!("no scene {id:?}")))?;
         let mut r = e.record.clone();
         if let JobState::Running { .. } = r.state {
             let live = e.live.lock().clone();
@@ -774,12 +781,12 @@ impl Service {
     }
 
     /// Scene `id`'s files lock: `true` while its directory is there.
-    fn scene_files(&self, id: &str) -> Result<Arc<RwLock<bool>>, ApiError> {
+    fn scene_files(&self, id: &str) -> Result<Arc<RwLock<bool>>, ServiceError> {
         self.scenes
             .read()
             .get(id)
             .map(|e| e.files.clone())
-            .ok_or_else(|| ApiError::NotFound(format!("no scene {id:?}")))
+            .ok_or_else(|| ServiceError::NotFound(format!("no scene {id:?}")))
     }
 
     /// Runs `write`, a change to scene `id`'s directory (a kept edit moved into place, a
@@ -788,12 +795,12 @@ impl Service {
     pub(crate) fn in_scene_dir<T>(
         &self,
         id: &str,
-        write: impl FnOnce() -> Result<T, ApiError>,
-    ) -> Result<T, ApiError> {
+        write: impl FnOnce() -> Result<T, ServiceError>,
+    ) -> Result<T, ServiceError> {
         let files = self.scene_files(id)?;
         let alive = files.read();
         if !*alive {
-            return Err(ApiError::NotFound(format!("no scene {id:?}")));
+            return Err(ServiceError::NotFound(format!("no scene {id:?}")));
         }
         write()
     }
@@ -803,20 +810,20 @@ impl Service {
     pub(crate) fn in_scene_dir_exclusive<T>(
         &self,
         id: &str,
-        change: impl FnOnce() -> Result<T, ApiError>,
-    ) -> Result<T, ApiError> {
+        change: impl FnOnce() -> Result<T, ServiceError>,
+    ) -> Result<T, ServiceError> {
         let files = self.scene_files(id)?;
         let alive = files.write();
         if !*alive {
-            return Err(ApiError::NotFound(format!("no scene {id:?}")));
+            return Err(ServiceError::NotFound(format!("no scene {id:?}")));
         }
         change()
     }
 
     /// Deletes a scene; a running job stops at its next view.
-    pub fn delete(&self, id: &str) -> Result<(), ApiError> {
+    pub fn delete(&self, id: &str) -> Result<(), ServiceError> {
         if !self.contains(id) {
-            return Err(ApiError::NotFound(format!("no scene {id:?}")));
+            return Err(ServiceError::NotFound(format!("no scene {id:?}")));
         }
         // Gone from the shared store first: a store that cannot be reached refuses the delete
         // (503) and the scene stays as it was.
@@ -829,7 +836,7 @@ impl Service {
                 tracing::info!("scene {id} deleted");
                 return Ok(());
             }
-            return Err(ApiError::NotFound(format!("no scene {id:?}")));
+            return Err(ServiceError::NotFound(format!("no scene {id:?}")));
         };
         entry.cancel.store(true, Ordering::SeqCst);
         // Writes into the scene's directory in flight finish first; none starts after.
@@ -845,7 +852,7 @@ impl Service {
         } else {
             self.backing.remove_scene(id).map_err(|e| match e {
                 BackingError::Io(e) => internal("removing the scene's files", e),
-                e => ApiError::from(e),
+                e => ServiceError::from(e),
             })?;
         }
         tracing::info!("scene {id} deleted (was {})", entry.record.state.name());
@@ -855,14 +862,14 @@ impl Service {
     /// Cancels a scene's job: a queued job is canceled at once, a running one at its next
     /// view. The scene stays, `canceled`, until deleted. Canceling a job that is over is a
     /// conflict.
-    pub fn cancel(&self, id: &str) -> Result<SceneRecord, ApiError> {
+    pub fn cancel(&self, id: &str) -> Result<SceneRecord, ServiceError> {
         let was_waiting = {
             let map = self.scenes.read();
             let e = map
                 .get(id)
-                .ok_or_else(|| ApiError::NotFound(format!("no scene {id:?}")))?;
+                .ok_or_else(|| ServiceError::NotFound(format!("no scene {id:?}")))?;
             if e.record.state.is_final() {
-                return Err(ApiError::Conflict(format!(
+                return Err(ServiceError::Conflict(format!(
                     "scene {id} is {}; only a queued or running job can be canceled",
                     e.record.state.name()
                 )));
@@ -886,7 +893,7 @@ impl Service {
             )
             .map_err(|e| match e {
                 BackingError::Io(e) => internal("writing scene.json", e),
-                e => ApiError::from(e),
+                e => ServiceError::from(e),
             })?;
             self.metrics.job_finished("canceled", None);
             tracing::info!("scene {id}: queued job canceled");
@@ -899,18 +906,18 @@ impl Service {
     /// A ready scene's field in memory: resident already, or loaded now from the backing (a
     /// shared store's scenes load on their first query, and come back after being dropped for
     /// the resident budget).
-    pub fn resident(&self, id: &str) -> Result<Arc<Resident>, ApiError> {
+    pub fn resident(&self, id: &str) -> Result<Arc<Resident>, ServiceError> {
         let loading = {
             let map = self.scenes.read();
             let e = map
                 .get(id)
-                .ok_or_else(|| ApiError::NotFound(format!("no scene {id:?}")))?;
+                .ok_or_else(|| ServiceError::NotFound(format!("no scene {id:?}")))?;
             if let Some(r) = &e.resident {
                 r.touch();
                 return Ok(r.clone());
             }
             if !matches!(e.record.state, JobState::Ready { .. }) {
-                return Err(ApiError::NotReady {
+                return Err(ServiceError::NotReady {
                     id: id.to_string(),
                     status: e.record.state.name().to_string(),
                 });
@@ -936,7 +943,7 @@ impl Service {
             let mut map = self.scenes.write();
             let e = map
                 .get_mut(id)
-                .ok_or_else(|| ApiError::NotFound(format!("no scene {id:?}")))?;
+                .ok_or_else(|| ServiceError::NotFound(format!("no scene {id:?}")))?;
             e.resident = Some(resident.clone());
         }
         self.metrics.field_loaded(started.elapsed().as_secs_f64());
@@ -1000,7 +1007,7 @@ impl Service {
         }
     }
 
-    pub fn field_path(&self, id: &str) -> Result<PathBuf, ApiError> {
+    pub fn field_path(&self, id: &str) -> Result<PathBuf, ServiceError> {
         self.resident(id)?;
         Ok(self
             .backing
@@ -1046,7 +1053,7 @@ impl Service {
         resident: &Resident,
         input: &QueryInput,
         text: &TextOptions,
-    ) -> Result<(Vec<f32>, Option<&NamedEncoder>), ApiError> {
+    ) -> Result<(Vec<f32>, Option<&NamedEncoder>), ServiceError> {
         match input {
             QueryInput::Embedding(e) => Ok((e.clone(), None)),
             QueryInput::Text(t) => {
@@ -1063,7 +1070,7 @@ impl Service {
         encoder: Option<&NamedEncoder>,
         queries: &[f32],
         text: &TextOptions,
-    ) -> Result<Option<String>, ApiError> {
+    ) -> Result<Option<String>, ServiceError> {
         let Some(encoder) = encoder else {
             return Ok(None);
         };
@@ -1073,7 +1080,7 @@ impl Service {
             &encoder.identity,
         );
         match warning {
-            Some(w) if text.strict => Err(ApiError::EncoderMismatch(w)),
+            Some(w) if text.strict => Err(ServiceError::EncoderMismatch(w)),
             w => Ok(w),
         }
     }
@@ -1085,7 +1092,7 @@ impl Service {
         mode: SelectMode,
         negatives: Option<&[String]>,
         text: &TextOptions,
-    ) -> Result<Answer<Selection>, ApiError> {
+    ) -> Result<Answer<Selection>, ServiceError> {
         self.select_in(self.resident(id)?, input, mode, negatives, text)
     }
 
@@ -1098,7 +1105,7 @@ impl Service {
         mode: SelectMode,
         negatives: Option<&[String]>,
         text: &TextOptions,
-    ) -> Result<Answer<Selection>, ApiError> {
+    ) -> Result<Answer<Selection>, ServiceError> {
         if let Some(phrases) = negatives {
             query::check_negative_phrases(phrases)?;
         }
@@ -1130,7 +1137,7 @@ impl Service {
         id: &str,
         classes: &[QueryInput],
         text: &TextOptions,
-    ) -> Result<Answer<Vec<i32>>, ApiError> {
+    ) -> Result<Answer<Vec<i32>>, ServiceError> {
         self.segment_in(self.resident(id)?, classes, text)
     }
 
@@ -1140,13 +1147,13 @@ impl Service {
         resident: Arc<Resident>,
         classes: &[QueryInput],
         text: &TextOptions,
-    ) -> Result<Answer<Vec<i32>>, ApiError> {
+    ) -> Result<Answer<Vec<i32>>, ServiceError> {
         if classes.is_empty() {
-            return Err(ApiError::BadRequest("the class list is empty".into()));
+            return Err(ServiceError::InvalidInput("the class list is empty".into()));
         }
         let max = self.config.limits.max_classes;
         if classes.len() > max {
-            return Err(ApiError::TooLarge(format!(
+            return Err(ServiceError::TooLarge(format!(
                 "{} classes; this server takes at most {max} per request (--max-classes)",
                 classes.len()
             )));
@@ -1157,7 +1164,7 @@ impl Service {
         for (i, c) in classes.iter().enumerate() {
             let (e, encoder) = self.embedding(&resident, c, text)?;
             if e.len() != dim {
-                return Err(ApiError::DimensionMismatch(format!(
+                return Err(ServiceError::DimensionMismatch(format!(
                     "class {i} has dimension {}, the scene's features have dimension {dim}",
                     e.len()
                 )));
@@ -1690,11 +1697,11 @@ mod tests {
         // Over is over.
         assert!(matches!(
             f.service.cancel("run"),
-            Err(ApiError::Conflict(_))
+            Err(ServiceError::Conflict(_))
         ));
         assert!(matches!(
             f.service.cancel("nope"),
-            Err(ApiError::NotFound(_))
+            Err(ServiceError::NotFound(_))
         ));
         // A canceled scene stays canceled across a restart and can be deleted.
         f.service.delete("run").unwrap();
@@ -1711,7 +1718,7 @@ mod tests {
         std::fs::rename(&ply, &aside).unwrap();
         assert!(matches!(
             f.service.render_data("r", &resident),
-            Err(ApiError::Internal(_))
+            Err(ServiceError::Internal(_))
         ));
         std::fs::rename(&aside, &ply).unwrap();
         let data = f.service.render_data("r", &resident).unwrap();

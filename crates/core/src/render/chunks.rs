@@ -10,11 +10,11 @@
 
 use rayon::prelude::*;
 
-use super::cpu::VisibleSplat;
 use super::lanes::{self, LANES};
 use super::project::{
     power_cutoff, radius_factor, GaussianRef, ViewTransform, DILATION, NEAR_PLANE,
 };
+use super::reach::VisibleSplat;
 use crate::scene::Gaussians;
 
 /// Gaussians per chunk: small enough to follow a surface, large enough that the per-chunk test
@@ -186,7 +186,12 @@ impl ChunkedScene {
             let last = ((part + 1) * per_part).min(self.chunks.len());
             #[cfg(target_arch = "x86_64")]
             if let Some(wide) = wide {
-                wide.visible_part(self, &cull, first..last, out);
+                wide.run(VisiblePart {
+                    scene: self,
+                    cull: &cull,
+                    chunks: first..last,
+                    out,
+                });
                 return;
             }
             self.visible_part(&cull, first..last, out);
@@ -195,7 +200,7 @@ impl ChunkedScene {
 
     /// [`ChunkedScene::visible_into`] for the chunks `chunks`, into `out`.
     #[inline(always)]
-    pub(super) fn visible_part(
+    fn visible_part(
         &self,
         cull: &ViewCull<'_>,
         chunks: std::ops::Range<usize>,
@@ -278,6 +283,24 @@ impl ChunkedScene {
     }
 }
 
+/// [`ChunkedScene::visible_part`]'s call, for [`super::simd::WideLanes::run`] to compile for
+/// AVX2.
+#[cfg(target_arch = "x86_64")]
+struct VisiblePart<'a> {
+    scene: &'a ChunkedScene,
+    cull: &'a ViewCull<'a>,
+    chunks: std::ops::Range<usize>,
+    out: &'a mut Vec<VisibleSplat>,
+}
+
+#[cfg(target_arch = "x86_64")]
+impl super::simd::Avx2Code for VisiblePart<'_> {
+    #[inline(always)]
+    fn run(self) {
+        self.scene.visible_part(self.cull, self.chunks, self.out);
+    }
+}
+
 impl Chunk {
     fn of(members: &[GaussianRef]) -> Chunk {
         let mut lo = [f64::INFINITY; 3];
@@ -351,7 +374,7 @@ impl Linear {
 }
 
 /// What a view culls by: its chunk tests, its per-Gaussian bound and the caller's filter.
-pub(super) struct ViewCull<'a> {
+struct ViewCull<'a> {
     view: &'a ViewTransform,
     planes: Planes,
     bound: Bound,

@@ -1,5 +1,5 @@
 //! [`project_prefiltered`](super::project::project_prefiltered) followed by
-//! [`reach`](super::cpu::reach), four Gaussians at once.
+//! [`reach`](super::reach::reach), four Gaussians at once.
 //!
 //! Each lane performs the scalar code's f64 operations in the scalar code's order (Rust never
 //! contracts a multiply and an add, and IEEE division, square root, `ceil` and `floor` are
@@ -12,8 +12,8 @@
 
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
-use super::cpu::PixelRect;
 use super::project::{GaussianRef, Kernel, Splat, ViewTransform, DILATION, NEAR_PLANE, TILE};
+use super::reach::PixelRect;
 
 /// Gaussians per call.
 pub const LANES: usize = 4;
@@ -287,8 +287,8 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     use super::*;
-    use crate::render::cpu::reach;
     use crate::render::project::{power_cutoff, project_prefiltered};
+    use crate::render::reach::reach;
     use crate::scene::Camera;
 
     /// `ordinary`, or now and then an extreme or non-finite value.

@@ -6,6 +6,7 @@ pub mod contrib;
 pub mod cpu;
 mod lanes;
 pub mod project;
+mod reach;
 pub mod sh;
 #[cfg(target_arch = "x86_64")]
 mod simd;

@@ -23,8 +23,7 @@
 use std::arch::x86_64::*;
 use std::sync::OnceLock;
 
-use super::chunks::{ChunkedScene, ViewCull};
-use super::cpu::{PreparedView, TileLive, VisibleSplat, W};
+use super::cpu::{TileLive, W};
 use super::project::{Kernel, ALPHA_MAX, ALPHA_MIN, T_MIN};
 
 /// glibc's `__exp2f_data.tab`: `tab[i]` is the bits of 2^(i/32) less `i << 47`, so that adding
@@ -134,12 +133,12 @@ impl Rows {
         out
     }
 
-    /// [`super::cpu::blend_entries_scalar`], eight pixels a vector.
+    /// The scalar rows' `blend_entries_scalar` (in `cpu/rows.rs`), eight pixels a vector.
     #[inline]
     #[allow(clippy::too_many_arguments)]
     pub(super) fn blend(
         self,
-        prepared: &PreparedView,
+        kernels: &[Kernel],
         entries: &[u32],
         rects: &[[u8; 4]],
         xs: &[f32; W],
@@ -148,13 +147,13 @@ impl Rows {
         on_blend: &mut impl FnMut(usize, u32, f32, f32),
     ) {
         // SAFETY: a `Rows` exists only where the CPU has AVX2 and FMA.
-        unsafe { blend_entries(prepared, entries, rects, xs, y0, state, on_blend) }
+        unsafe { blend_entries(kernels, entries, rects, xs, y0, state, on_blend) }
     }
 }
 
-/// Proof that this CPU has AVX2: the projection lanes ([`super::lanes`]) then run compiled
-/// for it, four f64 a vector. Plain IEEE arithmetic either way, so the splats are the same;
-/// `LIGHTSPLAT_CPU_SIMD=0` keeps the baseline code too.
+/// Proof that this CPU has AVX2: the chunks' projection lanes ([`super::lanes`]) then run
+/// compiled for it ([`WideLanes::run`]), four f64 a vector. Plain IEEE arithmetic either way, so
+/// the splats are the same; `LIGHTSPLAT_CPU_SIMD=0` keeps the baseline code too.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct WideLanes(());
 
@@ -167,28 +166,24 @@ impl WideLanes {
             .then_some(WideLanes(()))
     }
 
-    /// [`ChunkedScene::visible_part`], compiled for AVX2.
+    /// Runs `code` compiled for AVX2.
     #[inline]
-    pub(super) fn visible_part(
-        self,
-        scene: &ChunkedScene,
-        cull: &ViewCull<'_>,
-        chunks: std::ops::Range<usize>,
-        out: &mut Vec<VisibleSplat>,
-    ) {
+    pub(super) fn run(self, code: impl Avx2Code) {
         // SAFETY: a `WideLanes` exists only where the CPU has AVX2.
-        unsafe { visible_part_avx2(scene, cull, chunks, out) }
+        unsafe { run_avx2(code) }
     }
 }
 
+/// Code that [`WideLanes::run`] runs compiled for AVX2: its `run` is `#[inline(always)]`, so it
+/// is built into the AVX2 function below with everything it inlines in turn (the caller's own
+/// code, safe, which this module need not know).
+pub(super) trait Avx2Code {
+    fn run(self);
+}
+
 #[target_feature(enable = "avx2")]
-fn visible_part_avx2(
-    scene: &ChunkedScene,
-    cull: &ViewCull<'_>,
-    chunks: std::ops::Range<usize>,
-    out: &mut Vec<VisibleSplat>,
-) {
-    scene.visible_part(cull, chunks, out);
+fn run_avx2(code: impl Avx2Code) {
+    code.run();
 }
 
 #[target_feature(enable = "avx2,fma")]
@@ -282,7 +277,7 @@ fn bits_of(mask: __m256) -> u8 {
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
 fn blend_entries(
-    prepared: &PreparedView,
+    kernels: &[Kernel],
     entries: &[u32],
     rects: &[[u8; 4]],
     xs: &[f32; W],
@@ -309,13 +304,13 @@ fn blend_entries(
         // The splats are in depth order and a tile takes a sparse few: ask for a later
         // entry's splat now, or each one stalls on its cache miss.
         if let Some(ahead) = entries.get(i + PREFETCH_AHEAD) {
-            if let Some(kernel) = prepared.kernels.get(*ahead as usize) {
+            if let Some(kernel) = kernels.get(*ahead as usize) {
                 // It may straddle two cache lines.
                 prefetch(&kernel.mean);
                 prefetch(&kernel.index);
             }
         }
-        let s: &Kernel = &prepared.kernels[k as usize];
+        let s: &Kernel = &kernels[k as usize];
         let [x0, ry0, x1, ry1] = (*rect).map(usize::from);
         let span = ((1u32 << x1) - (1u32 << x0)) as u16;
         let mean_x = _mm256_set1_ps(s.mean[0]);
@@ -419,7 +414,7 @@ fn blend_entries(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::render::cpu::{blend_entries_scalar, TILE_PIXELS};
+    use crate::render::cpu::{blend_entries_scalar, PreparedView, TILE_PIXELS};
     use crate::render::project::{power_cutoff, TileGrid};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
@@ -502,9 +497,12 @@ mod tests {
         let mut on_blend =
             |l: usize, g: u32, a: f32, w: f32| blends.push((l, g, a.to_bits(), w.to_bits()));
         let (entries, rects) = (&view.tile_entries[..], &view.entry_rects[..]);
+        let kernels = &view.kernels;
         match vector {
-            Some(rows) => rows.blend(view, entries, rects, &xs, 32, &mut state, &mut on_blend),
-            None => blend_entries_scalar(view, entries, rects, &xs, 32, &mut state, &mut on_blend),
+            Some(rows) => rows.blend(kernels, entries, rects, &xs, 32, &mut state, &mut on_blend),
+            None => {
+                blend_entries_scalar(kernels, entries, rects, &xs, 32, &mut state, &mut on_blend)
+            }
         }
         let (live, live_count) = (state.live, state.live_count);
         (blends, transmittance.map(f32::to_bits), live, live_count)

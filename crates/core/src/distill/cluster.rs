@@ -4,20 +4,9 @@
 
 use rayon::prelude::*;
 
-use super::inject::KeptMask;
-use super::refine::CoVisibility;
+pub use super::graph::Clustering;
+use super::graph::{dot, normalize_rows, CoVisibility, KeptMask, Overlaps, UnionFind};
 use crate::params::{Ablation, DistillParams};
-
-/// Connected components of the mask graph.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Clustering {
-    /// Cluster of each kept mask, numbered by first appearance.
-    pub mask_cluster: Vec<u32>,
-    pub n_clusters: usize,
-    pub n_edges: usize,
-    /// Mask pairs that share at least one Gaussian (the sparse intersections counted).
-    pub n_overlapping_pairs: usize,
-}
 
 /// Builds the graph and returns its components.
 pub fn cluster(kept: &[KeptMask], n_gaussians: usize, params: &DistillParams) -> Clustering {
@@ -56,92 +45,6 @@ pub fn cluster_covisible(
         n_clusters: n_clusters as usize,
         n_edges: edges.len(),
         n_overlapping_pairs: overlapping,
-    }
-}
-
-#[inline]
-pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
-}
-
-/// Which sorted Gaussian sets share Gaussians, found through a Gaussian → sets inverted index
-/// (compressed rows) so that only pairs that overlap are ever touched. The mask graph, the
-/// refined method's composite test and its cluster merge all count intersections this way.
-pub(crate) struct Overlaps<'a> {
-    sets: Vec<&'a [u32]>,
-    /// `members[offsets[g]..offsets[g + 1]]`: the sets holding Gaussian g, ascending.
-    offsets: Vec<u32>,
-    members: Vec<u32>,
-}
-
-impl<'a> Overlaps<'a> {
-    pub(crate) fn new(sets: Vec<&'a [u32]>, n_gaussians: usize) -> Self {
-        let mut offsets = vec![0u32; n_gaussians + 1];
-        for s in &sets {
-            for &g in *s {
-                if let Some(o) = offsets.get_mut(g as usize + 1) {
-                    *o += 1;
-                }
-            }
-        }
-        for i in 1..offsets.len() {
-            offsets[i] += offsets[i - 1];
-        }
-        let mut cursor = offsets.clone();
-        let mut members = vec![0u32; offsets.last().copied().unwrap_or(0) as usize];
-        for (k, s) in sets.iter().enumerate() {
-            for &g in *s {
-                if let Some(at) = cursor.get_mut(g as usize) {
-                    members[*at as usize] = k as u32;
-                    *at += 1;
-                }
-            }
-        }
-        Overlaps {
-            sets,
-            offsets,
-            members,
-        }
-    }
-
-    /// For every set a, in parallel: `visit(a, shared)` with `shared` the (b, |a ∩ b|) of every
-    /// set b that `consider(a, b)` admits and that shares a Gaussian with a, in the order they
-    /// were first met. Results in the order of a.
-    pub(crate) fn map<T: Send>(
-        &self,
-        consider: impl Fn(usize, usize) -> bool + Sync,
-        visit: impl Fn(usize, &[(u32, u32)]) -> T + Sync,
-    ) -> Vec<T> {
-        let n = self.sets.len();
-        (0..n)
-            .into_par_iter()
-            .map_init(
-                || (vec![0u32; n], Vec::<u32>::new(), Vec::<(u32, u32)>::new()),
-                |(counts, touched, shared), a| {
-                    for &g in self.sets[a] {
-                        let (s, e) = (
-                            self.offsets[g as usize] as usize,
-                            self.offsets[g as usize + 1] as usize,
-                        );
-                        for &b in &self.members[s..e] {
-                            if consider(a, b as usize) {
-                                if counts[b as usize] == 0 {
-                                    touched.push(b);
-                                }
-                                counts[b as usize] += 1;
-                            }
-                        }
-                    }
-                    shared.clear();
-                    for &b in touched.iter() {
-                        shared.push((b, counts[b as usize]));
-                        counts[b as usize] = 0;
-                    }
-                    touched.clear();
-                    visit(a, shared)
-                },
-            )
-            .collect()
     }
 }
 
@@ -200,40 +103,6 @@ fn semantic_edges(kept: &[KeptMask], feat: f32) -> Vec<(u32, u32)> {
         .collect()
 }
 
-/// Union-find with path halving and union by size.
-pub(crate) struct UnionFind {
-    parent: Vec<u32>,
-    size: Vec<u32>,
-}
-
-impl UnionFind {
-    pub(crate) fn new(n: usize) -> Self {
-        UnionFind {
-            parent: (0..n as u32).collect(),
-            size: vec![1; n],
-        }
-    }
-    pub(crate) fn find(&mut self, mut x: usize) -> usize {
-        while self.parent[x] as usize != x {
-            let grand = self.parent[self.parent[x] as usize];
-            self.parent[x] = grand;
-            x = grand as usize;
-        }
-        x
-    }
-    pub(crate) fn union(&mut self, a: usize, b: usize) {
-        let (mut ra, mut rb) = (self.find(a), self.find(b));
-        if ra == rb {
-            return;
-        }
-        if self.size[ra] < self.size[rb] {
-            std::mem::swap(&mut ra, &mut rb);
-        }
-        self.parent[rb] = ra as u32;
-        self.size[ra] += self.size[rb];
-    }
-}
-
 /// Normalised mean feature of each cluster (C × dim, row-major).
 pub fn cluster_features(kept: &[KeptMask], clustering: &Clustering, dim: usize) -> Vec<f32> {
     let mut sums = vec![0.0f64; clustering.n_clusters * dim];
@@ -244,20 +113,6 @@ pub fn cluster_features(kept: &[KeptMask], clustering: &Clustering, dim: usize) 
         }
     }
     normalize_rows(&sums, dim)
-}
-
-/// Rows of `dim` summed features, each scaled to unit length (an all-zero row stays zero).
-pub(crate) fn normalize_rows(sums: &[f64], dim: usize) -> Vec<f32> {
-    let mut out = vec![0.0f32; sums.len()];
-    for (src, dst) in sums.chunks(dim.max(1)).zip(out.chunks_mut(dim.max(1))) {
-        let n = src.iter().map(|x| x * x).sum::<f64>().sqrt();
-        if n > 0.0 {
-            for (d, s) in dst.iter_mut().zip(src) {
-                *d = (s / n) as f32;
-            }
-        }
-    }
-    out
 }
 
 #[cfg(test)]

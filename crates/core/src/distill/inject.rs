@@ -4,6 +4,8 @@
 use crate::render::ViewContributions;
 
 use super::filter::keep_mask;
+pub use super::graph::KeptMask;
+use super::graph::Visibility;
 use crate::params::DistillParams;
 
 /// Every mask that reached at least one Gaussian, in the order views were processed.
@@ -28,24 +30,6 @@ impl MaskTable {
     }
 }
 
-/// A mask that survived the 3D-aware filter.
-#[derive(Debug, Clone)]
-pub struct KeptMask {
-    /// Index into [`MaskTable`].
-    pub mask: u32,
-    /// Sorted Gaussian indices (G_k).
-    pub gaussians: Vec<u32>,
-    /// Unit-norm CLIP feature.
-    pub feature: Vec<f32>,
-    /// Σ influence over G_k: how much of the view's blended weight the mask's set carries
-    /// (weights the refined method's cluster features).
-    pub influence: f32,
-    /// Each member's influence, in the order of `gaussians`, when the injection keeps them
-    /// ([`Injection::keeping_influences`]; empty otherwise): what re-assigning the Gaussians
-    /// after some kept masks are set aside needs.
-    pub member_influence: Vec<f32>,
-}
-
 /// Accumulates injection across views. Memory: two values per Gaussian plus the kept sets.
 pub struct Injection {
     pub masks: MaskTable,
@@ -55,7 +39,7 @@ pub struct Injection {
     best_mask: Vec<u32>,
     /// Which views each Gaussian reached a mask in (kept or not), when asked for
     /// ([`Injection::with_visibility`]): what the co-visible IoU of the refined method needs.
-    pub visibility: Option<super::refine::Visibility>,
+    pub visibility: Option<Visibility>,
     keep_influences: bool,
     pub filter_seconds: f64,
 }
@@ -92,10 +76,7 @@ impl Injection {
 
     /// Also records, per Gaussian, the views among `n_views` it reached a mask in.
     pub fn with_visibility(mut self, n_views: usize) -> Self {
-        self.visibility = Some(super::refine::Visibility::new(
-            self.best_mask.len(),
-            n_views,
-        ));
+        self.visibility = Some(Visibility::new(self.best_mask.len(), n_views));
         self
     }
 

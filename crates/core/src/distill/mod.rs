@@ -5,6 +5,7 @@ pub mod calibrate;
 pub mod cluster;
 pub mod diagnose;
 pub mod filter;
+mod graph;
 pub mod inject;
 pub mod refine;
 

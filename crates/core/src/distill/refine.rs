@@ -16,99 +16,10 @@ use std::num::NonZero;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 
-use super::cluster::{dot, normalize_rows, Clustering, Overlaps, UnionFind};
-use super::inject::KeptMask;
+use super::graph::{dot, normalize_rows, Clustering, KeptMask, Overlaps, UnionFind};
+pub use super::graph::{CoVisibility, Visibility};
 use crate::field::NO_CLUSTER;
 use crate::scene::Gaussians;
-
-/// Which views each Gaussian reached a mask in: one bit per (Gaussian, view), N × ⌈V/64⌉
-/// words (24 MB for 1M Gaussians and 150 views).
-#[derive(Debug, Clone)]
-pub struct Visibility {
-    words: usize,
-    bits: Vec<u64>,
-}
-
-impl Visibility {
-    pub fn new(n_gaussians: usize, n_views: usize) -> Self {
-        let words = n_views.div_ceil(64).max(1);
-        Visibility {
-            words,
-            bits: vec![0; n_gaussians * words],
-        }
-    }
-
-    #[inline]
-    pub fn mark(&mut self, gaussian: u32, view: u32) {
-        let at = gaussian as usize * self.words + view as usize / 64;
-        if let Some(w) = self.bits.get_mut(at) {
-            *w |= 1 << (view % 64);
-        }
-    }
-
-    /// The views `gaussian` reached a mask in, as bit words.
-    #[inline]
-    fn views_of(&self, gaussian: u32) -> &[u64] {
-        let at = gaussian as usize * self.words;
-        self.bits.get(at..at + self.words).unwrap_or(&[])
-    }
-}
-
-/// For every kept mask, how many of its Gaussians each view saw: what the IoU of two masks
-/// from views i and j is measured over, |A ∩ B| / (|A ∩ V_j| + |B ∩ V_i| − |A ∩ B|), where V
-/// is the set of Gaussians a view reached a mask with. A ⊂ V_i, so for two masks of one view
-/// it is the plain IoU.
-#[derive(Debug, Clone)]
-pub struct CoVisibility {
-    n_views: usize,
-    /// View of each kept mask.
-    mask_view: Vec<u32>,
-    /// kept × n_views: |G_k ∩ V_v|.
-    seen: Vec<u32>,
-}
-
-impl CoVisibility {
-    pub fn new(
-        kept: &[KeptMask],
-        mask_view: Vec<u32>,
-        visibility: &Visibility,
-        n_views: usize,
-    ) -> Self {
-        let seen: Vec<u32> = kept
-            .par_iter()
-            .flat_map_iter(|m| {
-                let mut row = vec![0u32; n_views];
-                for &g in &m.gaussians {
-                    for (w, &word) in visibility.views_of(g).iter().enumerate() {
-                        let mut rest = word;
-                        while rest != 0 {
-                            let v = w * 64 + rest.trailing_zeros() as usize;
-                            if let Some(c) = row.get_mut(v) {
-                                *c += 1;
-                            }
-                            rest &= rest - 1;
-                        }
-                    }
-                }
-                row
-            })
-            .collect();
-        CoVisibility {
-            n_views,
-            mask_view,
-            seen,
-        }
-    }
-
-    /// |A ∪ B| restricted to what both views see, for kept masks `a`, `b` sharing `inter`.
-    #[inline]
-    pub fn union(&self, a: usize, b: usize, inter: u32) -> u32 {
-        let (va, vb) = (self.mask_view[a] as usize, self.mask_view[b] as usize);
-        let a_in_b = self.seen[a * self.n_views + vb];
-        let b_in_a = self.seen[b * self.n_views + va];
-        (a_in_b + b_in_a).saturating_sub(inter).max(inter)
-    }
-}
 
 /// A kept mask is composite when it holds at least this share of a mask of another
 /// established cluster whose feature's cosine with the composite's is below τ_feat (the

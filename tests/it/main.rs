@@ -9,6 +9,7 @@
 mod browser;
 mod cli_text;
 mod common;
+mod copied_binary;
 mod corpus_replay;
 mod diagnose;
 mod edit;

@@ -3,6 +3,7 @@
 
 use std::path::Path;
 
+use super::models::BUNDLED_TEST_ENCODER_NAME;
 use super::session::ModelSource;
 use super::TextError;
 
@@ -18,7 +19,8 @@ pub struct EncoderIdentity {
 }
 
 /// The identity of the model `source` (opened as `path`), with `dim` left 0 for the caller to
-/// fill in once the model has said it.
+/// fill in once the model has said it. The bundled test encoder gets the name and hash its file
+/// would get, so features made with either copy match queries from the other.
 pub(super) fn identify(path: &Path, source: &ModelSource) -> Result<EncoderIdentity, TextError> {
     let (name, xxh3) = match source {
         ModelSource::File(file) => (
@@ -28,6 +30,7 @@ pub(super) fn identify(path: &Path, source: &ModelSource) -> Result<EncoderIdent
                 message: e.to_string(),
             })?,
         ),
+        ModelSource::Bundled(bytes) => (BUNDLED_TEST_ENCODER_NAME.to_string(), bytes_xxh3(bytes)),
     };
     Ok(EncoderIdentity { name, dim: 0, xxh3 })
 }
@@ -72,4 +75,9 @@ pub(super) fn file_xxh3(path: &Path) -> std::io::Result<String> {
         hasher.update(&buf[..n]);
     }
     Ok(format!("{:016x}", hasher.digest()))
+}
+
+/// The same digest as [`file_xxh3`] of a file holding `bytes`.
+pub(super) fn bytes_xxh3(bytes: &[u8]) -> String {
+    format!("{:016x}", xxhash_rust::xxh3::xxh3_64(bytes))
 }

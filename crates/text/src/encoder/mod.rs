@@ -13,7 +13,7 @@
 //! per process; later encoders share it.
 //!
 //! The parts, each in its own file: `runtime` finds and loads ONNX Runtime, `models` picks the
-//! default model, `session` builds a
+//! default model (and holds the bundled test encoder's compiled-in bytes), `session` builds a
 //! session and reads the model's signature, `identity` names and hashes the model, `inference`
 //! runs token rows and normalises the output, `cache` keeps recent embeddings, `error` says
 //! what went wrong. This file is the encoder itself: opening one and the public ways to encode.
@@ -133,6 +133,7 @@ impl TextEncoder {
     }
 
     /// Opens `model` with default options (2 intra-op threads, 4096 cached texts).
+    /// [`BUNDLED_TEST_ENCODER`] opens the copy compiled into the binary.
     pub fn open(model: impl AsRef<Path>) -> Result<Self, TextError> {
         Self::with_options(model, &TextEncoderOptions::default())
     }
@@ -190,6 +191,8 @@ impl TextEncoder {
         self.sequence
     }
 
+    /// The path the model was opened as ([`BUNDLED_TEST_ENCODER`] for the compiled-in copy,
+    /// which need not exist on disk).
     pub fn model_path(&self) -> &Path {
         &self.model_path
     }

@@ -1,14 +1,39 @@
 //! Which text tower a command uses when none is named: `LIGHTSPLAT_MODEL`, else the CLIP that
-//! `scripts/fetch-clip.sh` installed under the cache, else the bundled test encoder.
+//! `scripts/fetch-clip.sh` installed under the cache, else the bundled test encoder, whose
+//! bytes are compiled into the binary so that a copied or installed `lightsplat` still has a
+//! default model after its source tree is gone.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// The bundled test encoder (`models/test-encoder/model.onnx` of the source tree): random
 /// weights, no semantics; for tests, the demo and the synthetic benchmark.
+///
+/// This names the model rather than locates it: [`TextEncoder::open`](super::TextEncoder::open)
+/// given exactly this path loads the copy compiled into the binary, whether or not the file
+/// is still there. It stays the source-tree path so that what is printed and logged for the
+/// default model, and the name derived from it (`test-encoder`), are what they always were.
 pub const BUNDLED_TEST_ENCODER: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
     "/../../models/test-encoder/model.onnx"
 );
+
+/// The bytes of [`BUNDLED_TEST_ENCODER`], compiled in (6.5 MB). It is a self-contained ONNX
+/// file (no external data), so ONNX Runtime can build a session from memory alone.
+static BUNDLED_TEST_ENCODER_ONNX: &[u8] = include_bytes!(concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../models/test-encoder/model.onnx"
+));
+
+/// The name [`EncoderIdentity`](super::EncoderIdentity) gives the bundled test encoder: what a
+/// model file at [`BUNDLED_TEST_ENCODER`] is named after (its folder; the folder holds no
+/// `encoder.json`, and the compiled-in copy must not look for one in the source tree).
+pub(super) const BUNDLED_TEST_ENCODER_NAME: &str = "test-encoder";
+
+/// The compiled-in model when `path` names the bundled test encoder, `None` for any other path
+/// (even another spelling of the same file, which is read from disk like any model).
+pub(super) fn bundled_model_bytes(path: &Path) -> Option<&'static [u8]> {
+    (path == Path::new(BUNDLED_TEST_ENCODER)).then_some(BUNDLED_TEST_ENCODER_ONNX)
+}
 
 /// The CLIP that LangSplat's features speak, under the name `scripts/fetch-clip.sh` installs it.
 pub const DEFAULT_CLIP: &str = "ViT-B-16-laion2b_s34b_b88k";

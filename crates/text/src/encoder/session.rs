@@ -1,12 +1,14 @@
-//! Building the ONNX Runtime session for a model file, and reading from the model's metadata
-//! how to feed it: which input takes the token ids, which output is the embedding, and whether
-//! the sequence axis is dynamic.
+//! Building the ONNX Runtime session for a model, from its file or from the bundled test
+//! encoder's compiled-in bytes, and reading from the model's metadata how to feed it: which
+//! input takes the token ids, which output is the embedding, and whether the sequence axis is
+//! dynamic.
 
 use std::path::{Path, PathBuf};
 
 use ort::session::Session;
 use ort::value::{TensorElementType, ValueType};
 
+use super::models::bundled_model_bytes;
 use super::runtime::Runtime;
 use super::{TextEncoderOptions, TextError};
 
@@ -23,13 +25,17 @@ pub enum SequenceLength {
 pub(super) enum ModelSource<'a> {
     /// An ONNX file on disk.
     File(&'a Path),
+    /// The bundled test encoder's copy compiled into the binary.
+    Bundled(&'static [u8]),
 }
 
 impl<'a> ModelSource<'a> {
     /// The source for the model opened as `path`. Checked before ONNX Runtime is loaded, so a
     /// mistyped path is reported as such even where the runtime is missing too.
     pub(super) fn locate(path: &'a Path) -> Result<Self, TextError> {
-        if path.is_file() {
+        if let Some(bytes) = bundled_model_bytes(path) {
+            Ok(Self::Bundled(bytes))
+        } else if path.is_file() {
             Ok(Self::File(path))
         } else {
             Err(TextError::ModelMissing {
@@ -52,6 +58,9 @@ pub(super) fn build_session(
         .map_err(ort::Error::from)?;
     Ok(match source {
         ModelSource::File(path) => builder.commit_from_file(path)?,
+        // ONNX Runtime copies the graph out of the buffer while building the session (it is
+        // an .onnx model, not the .ort format that `commit_from_memory_directly` borrows).
+        ModelSource::Bundled(bytes) => builder.commit_from_memory(bytes)?,
     })
 }
 

@@ -252,6 +252,57 @@ fn rejects_models_with_unexpected_inputs_or_outputs() {
     }
 }
 
+/// The compiled-in copy is the file it was built from, and gets the name and hash the file gets
+/// (features made with one must match queries from the other).
+#[test]
+fn bundled_test_encoder_bytes_name_and_hash_match_its_file() {
+    let bundled = Path::new(BUNDLED_TEST_ENCODER);
+    let file = Path::new(TEST_MODEL_DIR).join("model.onnx");
+    let bytes = models::bundled_model_bytes(bundled).expect("BUNDLED_TEST_ENCODER is bundled");
+    assert!(bytes == std::fs::read(&file).unwrap().as_slice());
+    assert_eq!(
+        models::BUNDLED_TEST_ENCODER_NAME,
+        identity::model_name(bundled)
+    );
+    assert_eq!(
+        identity::bytes_xxh3(bytes),
+        identity::file_xxh3(&file).unwrap()
+    );
+    // Another spelling of the same file is read from disk like any other model.
+    let canonical = file.canonicalize().unwrap();
+    assert!(models::bundled_model_bytes(&canonical).is_none());
+}
+
+#[test]
+fn bundled_test_encoder_from_memory_encodes_like_its_file() {
+    if !ort_available("bundled_test_encoder_from_memory_encodes_like_its_file") {
+        return;
+    }
+    let memory = TextEncoder::open(BUNDLED_TEST_ENCODER).unwrap();
+    let on_disk = Path::new(TEST_MODEL_DIR)
+        .join("model.onnx")
+        .canonicalize()
+        .unwrap();
+    let file = TextEncoder::open(&on_disk).unwrap();
+    assert_eq!(memory.model_path(), Path::new(BUNDLED_TEST_ENCODER));
+    assert_eq!(file.model_path(), on_disk);
+    assert_eq!(memory.identity(), file.identity());
+    assert_eq!(memory.identity().name, "test-encoder");
+    assert_eq!(memory.sequence_length(), file.sequence_length());
+    assert_eq!(
+        (memory.input_name(), memory.output_name()),
+        (file.input_name(), file.output_name())
+    );
+    for case in &reference("model.onnx").cases {
+        assert_eq!(
+            memory.encode_uncached(&case.text).unwrap(),
+            file.encode_uncached(&case.text).unwrap(),
+            "{:?}",
+            case.text
+        );
+    }
+}
+
 #[test]
 fn missing_model_is_reported_before_loading_the_runtime() {
     let path = format!("{TEST_MODEL_DIR}/does-not-exist.onnx");

@@ -937,7 +937,7 @@ async fn whole_scene_file(
             Ok((file, len, headers))
         })
         .await;
-    let (file, len, headers) = target.settle(&st, written).await?;
+    let (file, len, headers) = target.settle(st, written).await?;
     let file = tokio::fs::File::from_std(file);
     let mut r = Response::new(Body::from_stream(tokio_util::io::ReaderStream::new(file)));
     let h = r.headers_mut();
@@ -1459,7 +1459,7 @@ async fn target_ply(st: &AppState, t: &Target) -> Result<PathBuf, ApiError> {
         service.ply_path(&id, &resident)
     })
     .await;
-    t.settle(&st, found).await
+    t.settle(st, found).await
 }
 
 /// The PLY a scene (its upload's) or an edit renders, with HTTP range requests and
@@ -1487,7 +1487,7 @@ async fn serve_file(
     let meta = tokio::fs::metadata(path)
         .await
         .map_err(|e| ApiError::Internal(format!("reading {}: {e}", path.display())));
-    let meta = target.settle(&st, meta).await?;
+    let meta = target.settle(st, meta).await?;
     crate::ranges::normalize(req.headers_mut(), meta.len(), meta.modified().ok());
     let served = tower_http::services::ServeFile::new(path)
         .oneshot(req)
@@ -1497,7 +1497,7 @@ async fn serve_file(
     if r.status() == StatusCode::NOT_FOUND {
         return target
             .settle(
-                &st,
+                st,
                 Err(ApiError::Internal(format!("{} is missing", path.display()))),
             )
             .await;

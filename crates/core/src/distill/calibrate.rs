@@ -34,7 +34,8 @@ use crate::render::cpu::{rasterize, PreparedView, TileVisitor};
 use crate::render::project::TILE;
 use crate::scene::{Gaussians, SceneSource};
 
-use super::{DistillError, Progress};
+use super::error::DistillError;
+use super::progress::Progress;
 
 /// F_ref: the share of the blended weight carried by blends with w ≥ the preset's τ_contrib
 /// on the reference scene.

@@ -7,7 +7,8 @@
 //! (surfaces behind a haze, every w small) kept 17 % (37 clusters) and its 10M room none: the
 //! scenes the rule must catch. Half is the line between them.
 
-use super::{DistillError, DistillReport};
+use super::error::DistillError;
+use crate::field::meta::DistillReport;
 use crate::params::{Ablation, Thresholds};
 
 /// Below this fraction of the masks that reached Gaussians kept, τ_noise is too high for the

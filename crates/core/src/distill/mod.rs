@@ -4,83 +4,26 @@
 pub mod calibrate;
 pub mod cluster;
 pub mod diagnose;
+mod error;
 pub mod filter;
 mod graph;
 pub mod inject;
+mod progress;
 pub mod refine;
 
 use std::time::Instant;
 
 use rayon::prelude::*;
 
-use serde::{Deserialize, Serialize};
-
 pub use crate::field::meta::{Counts, DistillReport, Timings};
 pub use crate::params::{Ablation, DistillOverrides, DistillParams, Preset, Thresholds};
+pub use error::DistillError;
+pub use progress::{Progress, Silent, Stage};
 
 use crate::field::{Field, MaskProvenance, NO_CLUSTER};
-use crate::render::{Backend, RenderError};
-use crate::scene::{Gaussians, LoadedView, SceneError, SceneSource};
+use crate::render::Backend;
+use crate::scene::{Gaussians, LoadedView, SceneSource};
 use inject::{Injection, UNASSIGNED};
-
-#[derive(Debug, thiserror::Error)]
-pub enum DistillError {
-    #[error(transparent)]
-    Scene(#[from] SceneError),
-    #[error("rendering view {view}: {source}")]
-    Render {
-        view: String,
-        #[source]
-        source: RenderError,
-    },
-    #[error("preparing the scene for rendering: {0}")]
-    Bind(#[source] RenderError),
-    #[error("invalid parameters: {0}")]
-    Params(String),
-    #[error("{clusters} clusters exceed the u16 field's limit of 65534; raise --noise or lower --iou/--feat")]
-    TooManyClusters { clusters: usize },
-    #[error("the scene has {0} Gaussians; cluster ids are indexed by u32 (at most 4294967295)")]
-    TooManyGaussians(usize),
-    #[error("view {view} has feature dimension {found}, the scene's is {expected}")]
-    FeatureDim {
-        view: String,
-        expected: usize,
-        found: usize,
-    },
-    #[error("view {view}: {source}")]
-    MaskTable {
-        view: String,
-        #[source]
-        source: inject::MaskOutOfRange,
-    },
-    #[error("the distillation produced no clusters, so no query could be answered: {0}")]
-    NoClusters(String),
-    #[error("canceled")]
-    Canceled,
-}
-
-/// Pipeline stages reported to [`Progress`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Stage {
-    /// Probing a few views for `thresholds=auto`.
-    Calibrate,
-    Inject,
-    Cluster,
-}
-
-/// Observer of a running distillation; also the cancellation point (checked between views).
-pub trait Progress: Sync {
-    fn stage(&self, _stage: Stage) {}
-    fn view_done(&self, _done: usize, _total: usize, _name: &str) {}
-    fn canceled(&self) -> bool {
-        false
-    }
-}
-
-/// A progress observer that does nothing.
-pub struct Silent;
-impl Progress for Silent {}
 
 /// The refined method's `composite`: clusters once, sets aside the kept masks
 /// [`refine::composite_masks`] finds (their table entries become filtered out) and gives

@@ -199,27 +199,6 @@ impl Service {
         }
     }
 
-    /// The scene `id`, or its kept edit `eid`, in memory (an edit's field is loaded on use
-    /// and counts against the resident budget like a scene's).
-    pub fn target(&self, id: &str, eid: Option<&str>) -> Result<Arc<Resident>, ServiceError> {
-        match eid {
-            None => self.resident(id),
-            Some(eid) => {
-                // The scene must still be there (and ready) for its edits to be.
-                self.resident(id)?;
-                let entry = self.edit(id, eid)?;
-                let was_loaded = entry.loaded().is_some();
-                let resident = entry
-                    .resident()
-                    .map_err(|e| ServiceError::Internal(format!("loading edit {eid}: {e}")))?;
-                if !was_loaded {
-                    self.enforce_resident_budget(Some(&resident));
-                }
-                Ok(resident)
-            }
-        }
-    }
-
     /// Applies `ops` to the selection of `resident` (scene `id` or one of its edits) and
     /// writes the edited PLY to `out` (nothing is left there on an error or a cancel).
     #[allow(clippy::too_many_arguments)]

@@ -4,7 +4,14 @@
 
 use std::path::PathBuf;
 
-use super::runtime::{PINNED_ORT_VERSION, REQUIRED_ORT_MINOR};
+// The two versions live here, not in runtime.rs, because the messages below say them and
+// runtime.rs already depends on this file.
+
+/// Minimum ONNX Runtime minor version (the crate's `api-N` feature).
+pub const REQUIRED_ORT_MINOR: u32 = ort::MINOR_VERSION;
+
+/// What the fetch script installs (`scripts/fetch-onnxruntime.sh`).
+pub const PINNED_ORT_VERSION: &str = "1.32.0";
 
 #[derive(Debug, thiserror::Error)]
 pub enum TextError {

@@ -3,8 +3,7 @@
 
 use std::path::Path;
 
-use super::models::BUNDLED_TEST_ENCODER_NAME;
-use super::session::ModelSource;
+use super::models::{ModelSource, BUNDLED_TEST_ENCODER_NAME};
 use super::TextError;
 
 /// Which text tower an encoder is, to record with features made in its space and to check

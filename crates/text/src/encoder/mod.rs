@@ -15,14 +15,15 @@
 //! The parts, each in its own file: `runtime` finds and loads ONNX Runtime, `models` picks the
 //! default model (and holds the bundled test encoder's compiled-in bytes), `session` builds a
 //! session and reads the model's signature, `identity` names and hashes the model, `inference`
-//! runs token rows and normalises the output, `cache` keeps recent embeddings, `error` says
-//! what went wrong. This file is the encoder itself: opening one and the public ways to encode.
+//! runs token rows and normalises the output, `cache` keeps recent embeddings, `options` says
+//! how to open one, `error` what went wrong. This file is the encoder itself: opening one and the public ways to encode.
 
 mod cache;
 mod error;
 mod identity;
 mod inference;
 mod models;
+mod options;
 mod runtime;
 mod session;
 #[cfg(test)]
@@ -38,47 +39,18 @@ use ort::session::Session;
 
 use crate::tokenizer::{clean_text, ClipTokenizer, CONTEXT_LENGTH};
 use cache::LruCache;
+use models::ModelSource;
 use runtime::Runtime;
-use session::ModelSource;
 
-pub use error::TextError;
+pub use error::{TextError, PINNED_ORT_VERSION, REQUIRED_ORT_MINOR};
 pub use identity::EncoderIdentity;
 pub use models::{
     cache_root, default_model, default_model_path, installed_models_dir, DefaultModel,
     BUNDLED_TEST_ENCODER, DEFAULT_CLIP,
 };
-pub use runtime::{
-    find_runtime_library, loaded_runtime_library, runtime_cache_dir, PINNED_ORT_VERSION,
-    REQUIRED_ORT_MINOR,
-};
+pub use options::TextEncoderOptions;
+pub use runtime::{find_runtime_library, loaded_runtime_library, runtime_cache_dir};
 pub use session::SequenceLength;
-
-#[derive(Debug, Clone)]
-pub struct TextEncoderOptions {
-    /// ONNX Runtime intra-op threads for this encoder's session.
-    pub intra_threads: usize,
-    /// Whether idle intra-op threads spin (ONNX Runtime's default). Spinning shaves a little
-    /// latency but keeps cores busy after each query, which competes with rendering.
-    pub intra_op_spinning: bool,
-    /// Cached embeddings (keyed by cleaned text); 0 disables the cache.
-    pub cache_capacity: usize,
-    /// Explicit ONNX Runtime library; `None` uses [`find_runtime_library`].
-    pub runtime_library: Option<PathBuf>,
-    /// Feed zero-padded 77-token rows even when the model accepts any length.
-    pub pad_to_context: bool,
-}
-
-impl Default for TextEncoderOptions {
-    fn default() -> Self {
-        Self {
-            intra_threads: 2,
-            intra_op_spinning: false,
-            cache_capacity: 4096,
-            runtime_library: None,
-            pad_to_context: false,
-        }
-    }
-}
 
 /// A CLIP text tower. Open once; `encode` takes `&self` and may be called from many threads
 /// (`ort` sessions need `&mut` to run, so runs are serialised on a mutex; tokenizing and the

@@ -1,9 +1,12 @@
 //! Which text tower a command uses when none is named: `LIGHTSPLAT_MODEL`, else the CLIP that
 //! `scripts/fetch-clip.sh` installed under the cache, else the bundled test encoder, whose
 //! bytes are compiled into the binary so that a copied or installed `lightsplat` still has a
-//! default model after its source tree is gone.
+//! default model after its source tree is gone. Also where an opened model's bytes come from:
+//! its file, or that compiled-in copy.
 
 use std::path::{Path, PathBuf};
+
+use super::TextError;
 
 /// The bundled test encoder (`models/test-encoder/model.onnx` of the source tree): random
 /// weights, no semantics; for tests, the demo and the synthetic benchmark.
@@ -33,6 +36,30 @@ pub(super) const BUNDLED_TEST_ENCODER_NAME: &str = "test-encoder";
 /// (even another spelling of the same file, which is read from disk like any model).
 pub(super) fn bundled_model_bytes(path: &Path) -> Option<&'static [u8]> {
     (path == Path::new(BUNDLED_TEST_ENCODER)).then_some(BUNDLED_TEST_ENCODER_ONNX)
+}
+
+/// Where a model's bytes come from.
+pub(super) enum ModelSource<'a> {
+    /// An ONNX file on disk.
+    File(&'a Path),
+    /// The bundled test encoder's copy compiled into the binary.
+    Bundled(&'static [u8]),
+}
+
+impl<'a> ModelSource<'a> {
+    /// The source for the model opened as `path`. Checked before ONNX Runtime is loaded, so a
+    /// mistyped path is reported as such even where the runtime is missing too.
+    pub(super) fn locate(path: &'a Path) -> Result<Self, TextError> {
+        if let Some(bytes) = bundled_model_bytes(path) {
+            Ok(Self::Bundled(bytes))
+        } else if path.is_file() {
+            Ok(Self::File(path))
+        } else {
+            Err(TextError::ModelMissing {
+                path: path.to_path_buf(),
+            })
+        }
+    }
 }
 
 /// The CLIP that LangSplat's features speak, under the name `scripts/fetch-clip.sh` installs it.

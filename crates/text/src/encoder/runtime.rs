@@ -11,14 +11,8 @@ use std::sync::Arc;
 
 use parking_lot::Mutex;
 
+use super::error::{TextError, REQUIRED_ORT_MINOR};
 use super::models::cache_root;
-use super::TextError;
-
-/// Minimum ONNX Runtime minor version (the crate's `api-N` feature).
-pub const REQUIRED_ORT_MINOR: u32 = ort::MINOR_VERSION;
-
-/// What the fetch script installs (`scripts/fetch-onnxruntime.sh`).
-pub const PINNED_ORT_VERSION: &str = "1.32.0";
 
 /// `<cache>/onnxruntime`, where the fetch script puts `<version>/libonnxruntime.so.<version>`.
 pub fn runtime_cache_dir() -> PathBuf {

@@ -8,9 +8,10 @@ use std::path::{Path, PathBuf};
 use ort::session::Session;
 use ort::value::{TensorElementType, ValueType};
 
-use super::models::bundled_model_bytes;
+use super::models::ModelSource;
+use super::options::TextEncoderOptions;
 use super::runtime::Runtime;
-use super::{TextEncoderOptions, TextError};
+use super::TextError;
 
 /// How the model's sequence axis is declared.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -19,30 +20,6 @@ pub enum SequenceLength {
     Variable,
     /// Fixed: fed ids truncated/zero-padded to this length.
     Fixed(usize),
-}
-
-/// Where a model's bytes come from.
-pub(super) enum ModelSource<'a> {
-    /// An ONNX file on disk.
-    File(&'a Path),
-    /// The bundled test encoder's copy compiled into the binary.
-    Bundled(&'static [u8]),
-}
-
-impl<'a> ModelSource<'a> {
-    /// The source for the model opened as `path`. Checked before ONNX Runtime is loaded, so a
-    /// mistyped path is reported as such even where the runtime is missing too.
-    pub(super) fn locate(path: &'a Path) -> Result<Self, TextError> {
-        if let Some(bytes) = bundled_model_bytes(path) {
-            Ok(Self::Bundled(bytes))
-        } else if path.is_file() {
-            Ok(Self::File(path))
-        } else {
-            Err(TextError::ModelMissing {
-                path: path.to_path_buf(),
-            })
-        }
-    }
 }
 
 /// A session for `source` with this encoder's threading options.

@@ -3,7 +3,7 @@
 
 use crate::cancel::Cancel;
 
-use super::EditError;
+use super::error::EditError;
 
 /// A dilation radius must be a finite number > 0.
 pub fn check_dilation_radius(radius: f32) -> Result<(), EditError> {

@@ -15,17 +15,19 @@
 //! chunk of records, whatever the scene's size.
 
 mod dilate;
+mod error;
 mod sh_rotation;
 pub mod write;
 
 use serde::{Deserialize, Serialize};
 
-use crate::cancel::{Cancel, Canceled};
+use crate::cancel::Cancel;
 use crate::field::{Field, NO_CLUSTER};
 use crate::query::{self, SelectMode};
 
 use dilate::dilated;
 pub use dilate::{check_dilation_radius, DILATION_TESTS_FLOOR, DILATION_TESTS_PER_GAUSSIAN};
+pub use error::EditError;
 pub use write::{
     write_edited, write_labelled, write_segmentation_colours, write_splat, EditSummary,
     SPLAT_RECORD,
@@ -33,34 +35,6 @@ pub use write::{
 
 /// `0.5 + C0 · f_dc` is the colour the SH DC term gives.
 pub const SH_C0: f32 = 0.282_094_79;
-
-#[derive(Debug, thiserror::Error)]
-pub enum EditError {
-    /// An operation that cannot be done as asked: a bad value, or a result a PLY reader would
-    /// refuse (a non-finite position, a scale whose exp() overflows).
-    #[error("{0}")]
-    BadOp(String),
-    #[error("{0}")]
-    BadSelection(String),
-    #[error("the selection is empty: nothing to edit ({0})")]
-    EmptySelection(String),
-    #[error(transparent)]
-    Query(#[from] query::QueryError),
-    #[error(transparent)]
-    Scene(crate::scene::SceneError),
-    #[error(transparent)]
-    Canceled(#[from] Canceled),
-}
-
-impl From<crate::scene::SceneError> for EditError {
-    fn from(e: crate::scene::SceneError) -> Self {
-        match e {
-            // One way to say "called off", whichever loop noticed.
-            crate::scene::SceneError::Canceled(c) => EditError::Canceled(c),
-            e => EditError::Scene(e),
-        }
-    }
-}
 
 /// One editing operation on the selected Gaussians.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -8,7 +8,8 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::Path;
 
-use super::{EditError, Plan, SH_C0};
+use super::error::EditError;
+use super::{Plan, SH_C0};
 use crate::cancel::Cancel;
 use crate::scene::ply::{get_f32, set_f32, PlyStream, Record};
 use crate::scene::SceneError;

@@ -4,9 +4,56 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
-use super::{JoinReport, ViewSource};
+use super::view::ViewSource;
 use crate::scene::language::{read_header_info, Scalar};
 use crate::scene::{Camera, SceneError};
+
+/// What the join did, for the user.
+#[derive(Debug, Clone, Default)]
+pub struct JoinReport {
+    /// `cameras.json`, `sparse/0 (COLMAP binary)` or `sparse/0 (COLMAP text)`.
+    pub camera_source: String,
+    pub joined: Vec<String>,
+    pub skipped_without_features: Vec<String>,
+    pub warnings: Vec<String>,
+}
+
+impl JoinReport {
+    /// One human line, e.g. "16 views joined from cameras.json; 2 cameras without language
+    /// features skipped: a, b".
+    pub fn summary(&self) -> String {
+        let n = self.joined.len();
+        let mut s = format!(
+            "{n} view{} joined from {}",
+            if n == 1 { "" } else { "s" },
+            self.camera_source
+        );
+        let k = self.skipped_without_features.len();
+        if k > 0 {
+            // Long lists would swamp the line; the full list is in the report.
+            const SHOWN: usize = 10;
+            let mut names = self
+                .skipped_without_features
+                .iter()
+                .take(SHOWN)
+                .cloned()
+                .collect::<Vec<_>>()
+                .join(", ");
+            if k > SHOWN {
+                names.push_str(&format!(" and {} more", k - SHOWN));
+            }
+            let plural = if k == 1 { "camera" } else { "cameras" };
+            s.push_str(&format!(
+                "; {k} {plural} without language features skipped: {names}"
+            ));
+        }
+        let w = self.warnings.len();
+        if w > 0 {
+            s.push_str(&format!("; {w} warning{}", if w == 1 { "" } else { "s" }));
+        }
+        s
+    }
+}
 
 pub(super) struct Joined {
     pub views: Vec<ViewSource>,

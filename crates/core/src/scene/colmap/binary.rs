@@ -6,7 +6,9 @@ use std::fs::File;
 use std::io::{BufRead, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
-use super::{intrinsics_from_model, model_name, quaternion_from_rotation, Image, Intrinsics};
+use super::model::{
+    intrinsics_from_model, model_name, quaternion_from_rotation, Image, Intrinsics,
+};
 use crate::scene::{Camera, SceneError};
 
 /// Smallest possible records, used to bound counts: camera = id, model, width, height;

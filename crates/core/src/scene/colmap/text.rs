@@ -5,7 +5,7 @@ use std::fmt::Write as _;
 use std::io::BufRead;
 use std::path::Path;
 
-use super::{intrinsics_from_model, quaternion_from_rotation, Image, Intrinsics};
+use super::model::{intrinsics_from_model, quaternion_from_rotation, Image, Intrinsics};
 use crate::scene::{Camera, SceneError};
 
 /// Lines of a text model, streamed: `images.txt` of a large reconstruction is mostly 2D points

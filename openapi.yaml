@@ -1034,7 +1034,7 @@ components:
           properties:
             code:
               type: string
-              enum: [bad_request, bad_archive, unauthorized, not_found, no_route, method_not_allowed, not_ready, conflict, empty_field, too_large, uri_too_long, headers_too_large, timeout, unsupported_media_type, dimension_mismatch, encoder_mismatch, invalid_edit, too_many_edits, queue_full, busy, staging_full, encoder_unavailable, shutting_down, store_unavailable, internal, http_error]
+              enum: [bad_request, bad_archive, unauthorized, not_found, no_route, method_not_allowed, not_ready, conflict, empty_field, too_large, uri_too_long, headers_too_large, timeout, unsupported_media_type, dimension_mismatch, encoder_mismatch, invalid_edit, too_many_edits, queue_full, busy, staging_full, encoder_unavailable, shutting_down, store_unavailable, store_outcome_unknown, internal, http_error]
             message: {type: string}
     Encoder:
       type: [object, "null"]

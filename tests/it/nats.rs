@@ -475,6 +475,14 @@ fn a_cancel_refused_with_503_changes_nothing() {
     wait_status(&c, &b, &id, "running");
 
     nats.down();
+    // Once A knows the connection is down (its /readyz says so), a cancel is refused before
+    // anything is sent. (One sent in the instant before, and cut off, is a different answer:
+    // 503 store_outcome_unknown, since the client resends it on reconnecting.)
+    wait_until("A to see NATS down", 10, || {
+        c.get(a.url("/readyz"))
+            .send()
+            .is_ok_and(|r| r.status().as_u16() == 503)
+    });
     for _ in 0..2 {
         let r = c
             .post(a.url(&format!("/scenes/{id}/cancel")))
@@ -500,12 +508,24 @@ fn a_cancel_refused_with_503_changes_nothing() {
     }
 
     nats.up();
-    wait_until("the cancel to go through once NATS is back", 60, || {
-        c.post(a.url(&format!("/scenes/{id}/cancel")))
+    let mut last = String::new();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let answer = c
+            .post(a.url(&format!("/scenes/{id}/cancel")))
             .send()
-            .map(|r| r.status().as_u16() == 200)
-            .unwrap_or(false)
-    });
+            .map(|r| (r.status().as_u16(), r.text().unwrap_or_default()));
+        match answer {
+            Ok((200, _)) => break,
+            Ok((status, body)) => last = format!("{status} {body}"),
+            Err(e) => last = e.to_string(),
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the cancel did not go through in 60 s once NATS was back; the last answer: {last}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
     for s in [&a, &b] {
         let v = wait_status(&c, s, &id, "canceled");
         assert!(v["finished"].is_u64(), "{v}");

@@ -142,9 +142,18 @@ fn a_seeded_schedule_of_faults_keeps_every_promise() {
                         .send()
                         .unwrap();
                     let code = resp.status().as_u16();
+                    let body = resp.text().unwrap_or_default();
+                    let error_code = serde_json::from_str::<serde_json::Value>(&body)
+                        .ok()
+                        .and_then(|v| v["error"]["code"].as_str().map(String::from))
+                        .unwrap_or_default();
                     match code {
                         200 => {
                             canceled.insert(id.clone());
+                        }
+                        503 if error_code == "store_outcome_unknown" => {
+                            // Sent, then cut off: it may yet be applied (the replicas must
+                            // still agree at the end).
                         }
                         503 => {
                             // A 503 changes nothing: this replica still says what it said.
@@ -155,7 +164,7 @@ fn a_seeded_schedule_of_faults_keeps_every_promise() {
                             );
                         }
                         409 | 404 => {}
-                        other => panic!("cancel on api{r}: {other} {:?}", resp.text()),
+                        other => panic!("cancel on api{r}: {other} {body}"),
                     }
                     format!("cancel {id} on api{r}: {code}")
                 }

@@ -30,6 +30,10 @@ pub enum BackingError {
     /// The shared store cannot be reached now; the client may retry.
     #[error("the shared store is unavailable: {0}")]
     Unavailable(String),
+    /// A write was sent, then the connection was lost before the store answered: it may be
+    /// applied when the client reconnects (it resends what it had sent), or may not.
+    #[error("the shared store did not answer a write: {0}")]
+    OutcomeUnknown(String),
     /// The job queue holds as many waiting jobs as it may.
     #[error("the job queue is full")]
     QueueFull,

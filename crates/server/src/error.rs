@@ -77,6 +77,10 @@ pub enum ApiError {
     /// resident scenes keep answering.
     #[error("{0}; retry later")]
     StoreUnavailable(String),
+    /// A write was sent to the shared store, whose connection was lost before it answered:
+    /// it may or may not be applied (read the resource again).
+    #[error("{0}")]
+    StoreOutcomeUnknown(String),
     /// A bug or an unexpected I/O failure on the server's side.
     #[error("internal error: {0}")]
     Internal(String),
@@ -146,7 +150,8 @@ impl ApiError {
             }
             ApiError::EncoderUnavailable(_)
             | ApiError::ShuttingDown
-            | ApiError::StoreUnavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
+            | ApiError::StoreUnavailable(_)
+            | ApiError::StoreOutcomeUnknown(_) => StatusCode::SERVICE_UNAVAILABLE,
             ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
             ApiError::Http { status, .. } => *status,
         }
@@ -179,6 +184,7 @@ impl ApiError {
             ApiError::EncoderUnavailable(_) => "encoder_unavailable",
             ApiError::ShuttingDown => "shutting_down",
             ApiError::StoreUnavailable(_) => "store_unavailable",
+            ApiError::StoreOutcomeUnknown(_) => "store_outcome_unknown",
             ApiError::Internal(_) => "internal",
             ApiError::Http { .. } => "http_error",
         }
@@ -240,7 +246,7 @@ impl IntoResponse for ApiError {
                     response.headers_mut().insert(header::RETRY_AFTER, v);
                 }
             }
-            ApiError::StoreUnavailable(_) => {
+            ApiError::StoreUnavailable(_) | ApiError::StoreOutcomeUnknown(_) => {
                 response
                     .headers_mut()
                     .insert(header::RETRY_AFTER, HeaderValue::from_static("5"));
@@ -293,6 +299,7 @@ impl From<ServiceError> for ApiError {
             S::EncoderUnavailable(m) => ApiError::EncoderUnavailable(m),
             S::ShuttingDown => ApiError::ShuttingDown,
             S::StoreUnavailable(m) => ApiError::StoreUnavailable(m),
+            S::StoreOutcomeUnknown(m) => ApiError::StoreOutcomeUnknown(m),
             // Only its own client could see this answer, and it is gone; or the request ran
             // past --request-timeout, or the server is stopping.
             S::Canceled(m) => ApiError::Timeout(m),

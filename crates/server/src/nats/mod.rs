@@ -375,6 +375,48 @@ impl NatsBacking {
         wait_for(self.runtime.handle(), what, deadline, guarded)
     }
 
+    /// [`NatsBacking::block`] for a record write: refused at once while disconnected (nothing
+    /// is sent, nothing changes), but once sent it is not abandoned when the connection drops,
+    /// since the client resends it on reconnecting and the store may still apply it. It waits
+    /// for the store's answer until `deadline`; past that the outcome is unknown and is
+    /// reported as such, never as "unavailable".
+    fn block_write<T: Send + 'static>(
+        &self,
+        what: &str,
+        deadline: Duration,
+        fut: impl Future<Output = Result<T, BackingError>> + Send + 'static,
+    ) -> Result<T, BackingError> {
+        if self.client.connection_state() != async_nats::connection::State::Connected {
+            return Err(BackingError::Unavailable(format!(
+                "{what}: not connected to NATS ({})",
+                self.client.connection_state()
+            )));
+        }
+        let client = self.client.clone();
+        let label = what.to_string();
+        let watched = async move {
+            let result = fut.await;
+            match result {
+                // Failed while the connection was down: sent or not, the store may apply it.
+                Err(BackingError::Unavailable(m))
+                    if client.connection_state() != async_nats::connection::State::Connected =>
+                {
+                    Err(BackingError::OutcomeUnknown(format!(
+                        "{label}: the connection to NATS was lost before the store answered ({m}); \
+                         the change may still be applied: read it again"
+                    )))
+                }
+                r => r,
+            }
+        };
+        wait_for(self.runtime.handle(), what, deadline, watched).map_err(|e| match e {
+            BackingError::Unavailable(m) => BackingError::OutcomeUnknown(format!(
+                "{m}; the change may still be applied: read it again"
+            )),
+            e => e,
+        })
+    }
+
     /// Uploads directory `dir` as a tar to object `name`.
     fn put_dir(&self, name: String, dir: &Path) -> Result<(), BackingError> {
         let tar_path = self
@@ -508,7 +550,7 @@ impl NatsBacking {
         let bytes = serde_json::to_vec(record).map_err(std::io::Error::other)?;
         let records = self.records.clone();
         let id = record.id.clone();
-        self.block("writing a record", RECORD_TIMEOUT, async move {
+        self.block_write("writing a record", RECORD_TIMEOUT, async move {
             let written = match read {
                 None => records.create(&id, bytes.into()).await.map_err(|e| {
                     if e.kind() == kv::CreateErrorKind::AlreadyExists {

@@ -58,28 +58,44 @@ pub(super) async fn queue_view(
     }
 }
 
+/// Most settled messages one pass removes (each is two requests).
+const SETTLE_AT_MOST: u64 = 10_000;
+
 /// Removes the messages the consumer has settled but the stream still holds; returns how many.
-/// Safe while workers run: the settled point only moves up, and new jobs get higher sequences.
+/// One by one, oldest first: a purge would be one request, but nats-server 2.9 resets the
+/// consumer's redelivery state on a purge even when it removes nothing (a job whose worker
+/// died was then never handed out again). Safe while workers run: the settled point only moves
+/// up, and new jobs get higher sequences. Nothing is sent when nothing is stale (the usual
+/// case: a work queue drops what its consumer acknowledges).
 pub(super) async fn settle_stale(
     stream: stream::Stream,
     consumer: &str,
 ) -> Result<u64, BackingError> {
     let view = queue_view(stream.clone(), consumer).await?;
-    if view.settled_through == 0 {
-        return Ok(0);
+    let mut removed = 0;
+    while removed < SETTLE_AT_MOST {
+        let state = stream
+            .clone()
+            .info()
+            .await
+            .map_err(|e| unavailable("reading the queue", e))?
+            .state
+            .clone();
+        if state.messages == 0 || state.first_sequence > view.settled_through {
+            break;
+        }
+        stream
+            .delete_message(state.first_sequence)
+            .await
+            .map_err(|e| unavailable("removing a settled job message", e))?;
+        removed += 1;
     }
-    let purged = stream
-        .purge()
-        .sequence(view.settled_through + 1)
-        .await
-        .map_err(|e| unavailable("removing settled job messages", e))?;
-    if purged.purged > 0 {
+    if removed > 0 {
         tracing::warn!(
-            "{} job message(s) the queue had already settled were still stored; removed",
-            purged.purged
+            "{removed} job message(s) the queue had already settled were still stored; removed"
         );
     }
-    Ok(purged.purged)
+    Ok(removed)
 }
 
 impl NatsBacking {

@@ -52,9 +52,13 @@ pub enum ServiceError {
     EncoderUnavailable(String),
     #[error("the server is shutting down")]
     ShuttingDown,
-    /// The shared store (NATS, in the distributed mode) cannot be reached.
+    /// The shared store (NATS, in the distributed mode) cannot be reached; nothing changed.
     #[error("{0}; retry later")]
     StoreUnavailable(String),
+    /// A write reached the connection, which was lost before the store answered: it may
+    /// or may not be applied.
+    #[error("{0}")]
+    StoreOutcomeUnknown(String),
     /// The work was called off before it finished (its requester went away, it ran past its
     /// deadline, or the server is stopping).
     #[error("{0}")]
@@ -79,6 +83,9 @@ impl From<crate::backing::BackingError> for ServiceError {
             BackingError::Unavailable(m) => {
                 ServiceError::StoreUnavailable(format!("the shared store is unavailable: {m}"))
             }
+            BackingError::OutcomeUnknown(m) => ServiceError::StoreOutcomeUnknown(format!(
+                "the shared store did not answer a write: {m}"
+            )),
             BackingError::Conflict => ServiceError::Conflict(
                 "the scene changed meanwhile (another replica or worker wrote it); read it again"
                     .into(),

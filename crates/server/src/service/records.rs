@@ -65,6 +65,9 @@ impl Service {
             // The shared store is down: nothing changed there, so nothing changes here (a
             // 503 changes nothing; the caller tries again or tells its client).
             Err(e @ BackingError::Unavailable(_)) => return Err(e),
+            // Sent, unanswered: if the store applies it, the watch brings it here as it brings
+            // every other process's change; until then nothing is published.
+            Err(e @ BackingError::OutcomeUnknown(_)) => return Err(e),
             // The local disk failed: published anyway (the error is logged; the next write
             // carries the whole record again).
             Err(e) => Err(e),

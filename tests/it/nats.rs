@@ -508,7 +508,7 @@ fn a_cancel_refused_with_503_changes_nothing() {
     }
 
     nats.up();
-    let mut last = String::new();
+    let mut last: String;
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
         let answer = c

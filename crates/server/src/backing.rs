@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
-use crate::jobs::{JobQueue, JobSource, JobTicket};
+use crate::jobs::{JobQueue, JobSource};
 use crate::store::{SceneRecord, Store};
 
 /// A record's version in its backing (the NATS KV revision; a counter locally).
@@ -270,20 +270,4 @@ impl Backing for LocalBacking {
     fn close(&self) {
         self.queue.close()
     }
-}
-
-/// A job taken from the in-memory queue: nothing to acknowledge (its record says where it
-/// stands, and a restart queues it again if it did not finish).
-pub struct LocalTicket(pub String);
-
-impl JobTicket for LocalTicket {
-    fn id(&self) -> &str {
-        &self.0
-    }
-    fn delivery(&self) -> u32 {
-        1
-    }
-    fn keep_alive(&self) {}
-    fn done(self: Box<Self>) {}
-    fn retry(self: Box<Self>) {}
 }

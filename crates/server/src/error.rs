@@ -262,9 +262,6 @@ impl IntoResponse for ApiError {
     }
 }
 
-/// Retry-After of a `staging_full` answer: uploads in flight finish in about this long.
-pub const STAGING_RETRY_AFTER_S: u64 = 30;
-
 // ---- The service's errors → API errors, in one place (the service knows no HTTP).
 
 impl From<ServiceError> for ApiError {

@@ -201,10 +201,26 @@ pub trait JobSource: Send + Sync {
     fn next_job(&self) -> Option<Box<dyn JobTicket>>;
 }
 
+/// A job taken from the in-memory queue: nothing to acknowledge (its record says where it
+/// stands, and a restart queues it again if it did not finish).
+pub struct LocalTicket(pub String);
+
+impl JobTicket for LocalTicket {
+    fn id(&self) -> &str {
+        &self.0
+    }
+    fn delivery(&self) -> u32 {
+        1
+    }
+    fn keep_alive(&self) {}
+    fn done(self: Box<Self>) {}
+    fn retry(self: Box<Self>) {}
+}
+
 impl JobSource for JobQueue {
     fn next_job(&self) -> Option<Box<dyn JobTicket>> {
         self.pop()
-            .map(|id| Box::new(crate::backing::LocalTicket(id)) as Box<dyn JobTicket>)
+            .map(|id| Box::new(LocalTicket(id)) as Box<dyn JobTicket>)
     }
 }
 

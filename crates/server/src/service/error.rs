@@ -5,8 +5,10 @@ use lightsplat_core::distill::DistillError;
 use lightsplat_core::edit::EditError;
 
 use crate::archive::ArchiveError;
-use crate::error::STAGING_RETRY_AFTER_S;
 use crate::store::{JobErrorCode, JobFailure};
+
+/// Retry-After of a `staging_full` answer: uploads in flight finish in about this long.
+pub const STAGING_RETRY_AFTER_S: u64 = 30;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {

@@ -8,7 +8,7 @@ use subtle::ConstantTimeEq;
 
 use crate::error::ApiError;
 
-use super::*;
+use super::common::*;
 
 /// Whether `headers` carry the server's key (always true on a server without one).
 pub(super) fn has_key(st: &AppState, headers: &HeaderMap) -> bool {

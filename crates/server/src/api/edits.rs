@@ -16,7 +16,8 @@ use crate::error::ApiError;
 use crate::service::{EditSelection, SelectionInput};
 use crate::service::{QueryInput, TextOptions};
 
-use super::*;
+use super::common::*;
+use super::select::{mode_of, no_query_string, text_input, ModeName};
 
 /// A selection in a JSON body: exactly one of `text`, `embedding`, `clusters`, `indices`;
 /// `mode`/`delta` for a text or an embedding; `dilate` grows any of them by a radius.

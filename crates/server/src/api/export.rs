@@ -12,7 +12,10 @@ use crate::error::ApiError;
 use crate::service::{ExportKind, ExportRequest};
 use crate::service::{QueryInput, TextOptions};
 
-use super::*;
+use super::common::*;
+use super::edits::SelectionBody;
+use super::files::target_ply;
+use super::select::{no_query_string, text_input, ModeName};
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]

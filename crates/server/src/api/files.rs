@@ -13,7 +13,7 @@ use serde_json::json;
 
 use crate::error::ApiError;
 
-use super::*;
+use super::common::*;
 
 pub(super) async fn download_field(
     State(st): St,

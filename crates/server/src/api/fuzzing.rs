@@ -1,7 +1,11 @@
 //! The request parsers of the routes, for the fuzz targets in `fuzz/` (not an API: no
 //! stability, no semantics beyond "bad input is an error, never a panic").
 
-use super::*;
+use super::common::*;
+use super::{auth::*, edits::*, export::*, files::*, scenes::*, select::*};
+use axum::body::Bytes;
+use axum::http::{header, HeaderMap, HeaderValue};
+use std::collections::HashMap;
 
 /// Parses `raw` as each route's query string (upload, select, render, export).
 pub fn parse_query_strings(raw: &str) {

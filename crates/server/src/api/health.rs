@@ -9,7 +9,8 @@ use serde_json::json;
 use crate::error::ApiError;
 use crate::metrics::Snapshot;
 
-use super::*;
+use super::auth::has_key;
+use super::common::*;
 
 pub(super) async fn healthz() -> Json<serde_json::Value> {
     Json(json!({"status": "ok"}))

@@ -13,7 +13,8 @@ use lightsplat_core::distill::{DistillOverrides, DistillParams};
 
 use crate::error::ApiError;
 
-use super::*;
+use super::common::*;
+use super::select::no_query_string;
 
 pub(super) async fn list_scenes(State(st): St) -> Result<Json<serde_json::Value>, ApiError> {
     let scenes = st

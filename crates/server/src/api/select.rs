@@ -21,7 +21,7 @@ use crate::error::ApiError;
 use crate::service::{EditSelection, SelectionInput};
 use crate::service::{QueryInput, TextOptions};
 
-use super::*;
+use super::common::*;
 
 #[derive(Debug, Clone, Copy, Deserialize, Serialize, PartialEq, Eq, Default)]
 #[serde(rename_all = "lowercase")]

@@ -1,6 +1,12 @@
 //! The router against openapi.yaml.
 
+use super::common::*;
 use super::*;
+use crate::service::Service;
+use crate::work::WorkGate;
+use axum::body::Body;
+use std::sync::Arc;
+use tokio::sync::Semaphore;
 
 /// `(METHOD, path)` of every operation in openapi.yaml.
 fn documented_routes() -> Vec<(String, String)> {

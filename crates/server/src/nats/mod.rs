@@ -33,10 +33,15 @@ use futures_util::StreamExt;
 
 use crate::archive::ArchiveLimits;
 use crate::backing::{Backing, BackingError, RecordSink, Revision, Swept};
-use crate::jobs::JobSource;
+use crate::jobs::{JobSource, JobTicket};
 use crate::store::{SceneRecord, Store};
 
+mod connection;
+mod names;
 mod queue;
+
+use connection::{unavailable, BLOB_TIMEOUT, PULL_EXPIRES, RECORD_TIMEOUT};
+use names::{edit_object, field_object, input_object, legacy_field_object, object_owner};
 
 /// What [`NatsBacking::connect`] needs.
 #[derive(Debug, Clone)]
@@ -60,15 +65,6 @@ pub struct NatsConfig {
     pub archive_limits: ArchiveLimits,
 }
 
-/// Deadline of a record operation (KV get, put, delete; stream info).
-const RECORD_TIMEOUT: Duration = Duration::from_secs(10);
-/// How often a request in flight looks at the connection (it fails once that is down).
-const CONNECTION_POLL: Duration = Duration::from_millis(50);
-/// Deadline of moving an input or a field (object store put or get).
-const BLOB_TIMEOUT: Duration = Duration::from_secs(600);
-/// How long one pull of the job queue waits for a message before asking again.
-const PULL_EXPIRES: Duration = Duration::from_secs(2);
-
 pub struct NatsBacking {
     store: Store,
     runtime: tokio::runtime::Runtime,
@@ -91,80 +87,6 @@ pub struct NatsBacking {
     limits: ArchiveLimits,
     closed: Arc<AtomicBool>,
     describe: String,
-}
-
-/// Runs `fut` on `runtime` and waits for it from this (synchronous) thread, at most
-/// `deadline`; on one of the server's async threads, its runtime is told that the thread blocks.
-fn wait_for<T: Send + 'static>(
-    runtime: &tokio::runtime::Handle,
-    what: &str,
-    deadline: Duration,
-    fut: impl Future<Output = Result<T, BackingError>> + Send + 'static,
-) -> Result<T, BackingError> {
-    let (tx, rx) = std::sync::mpsc::channel();
-    let task = runtime.spawn(async move {
-        let _ = tx.send(fut.await);
-    });
-    let wait = || rx.recv_timeout(deadline);
-    let on_async_thread = tokio::runtime::Handle::try_current()
-        .is_ok_and(|h| h.runtime_flavor() == tokio::runtime::RuntimeFlavor::MultiThread);
-    let got = if on_async_thread {
-        tokio::task::block_in_place(wait)
-    } else {
-        wait()
-    };
-    got.unwrap_or_else(|_| {
-        task.abort();
-        Err(BackingError::Unavailable(format!(
-            "{what}: no answer from NATS within {} s",
-            deadline.as_secs()
-        )))
-    })
-}
-
-fn unavailable(what: &str, e: impl std::fmt::Display) -> BackingError {
-    BackingError::Unavailable(format!("{what}: {e}"))
-}
-
-fn input_object(id: &str) -> String {
-    format!("input/{id}.tar")
-}
-
-/// The scene (and kept edit) an object of this server belongs to, from its name.
-fn object_owner(name: &str) -> Option<(String, Option<String>)> {
-    let stem = name.strip_suffix(".tar")?;
-    let (kind, rest) = stem.split_once('/')?;
-    let (scene, below) = match rest.split_once('/') {
-        Some((scene, below)) => (scene, Some(below)),
-        None => (rest, None),
-    };
-    if !crate::store::valid_id(scene) {
-        return None;
-    }
-    match (kind, below) {
-        ("input", None) | ("field", None) => Some((scene.to_string(), None)),
-        ("field", Some(attempt)) if attempt.parse::<u32>().is_ok() => {
-            Some((scene.to_string(), None))
-        }
-        ("edit", Some(eid)) if crate::store::valid_id(eid) => {
-            Some((scene.to_string(), Some(eid.to_string())))
-        }
-        _ => None,
-    }
-}
-
-/// Job attempt `attempt`'s field of scene `id`.
-fn field_object(id: &str, attempt: u32) -> String {
-    format!("field/{id}/{attempt}.tar")
-}
-
-/// Where a field was kept before fields were kept per attempt (read, and deleted with its scene).
-fn legacy_field_object(id: &str) -> String {
-    format!("field/{id}.tar")
-}
-
-fn edit_object(scene: &str, eid: &str) -> String {
-    format!("edit/{scene}/{eid}.tar")
 }
 
 impl NatsBacking {
@@ -339,82 +261,25 @@ impl NatsBacking {
     }
 
     /// Runs `fut` on the backing's runtime and waits for it, at most `deadline`.
+    /// Runs `fut` on the backing's runtime and waits for it, at most `deadline` (see
+    /// [`connection::block`]).
     fn block<T: Send + 'static>(
         &self,
         what: &str,
         deadline: Duration,
         fut: impl Future<Output = Result<T, BackingError>> + Send + 'static,
     ) -> Result<T, BackingError> {
-        // Disconnected (NATS down or restarting): refused at once rather than at the deadline;
-        // the client reconnects by itself.
-        if self.client.connection_state() != async_nats::connection::State::Connected {
-            return Err(BackingError::Unavailable(format!(
-                "{what}: not connected to NATS ({})",
-                self.client.connection_state()
-            )));
-        }
-        // A request in flight when the connection drops would wait for its deadline (10 s for
-        // a record, minutes for an object): it fails as soon as the client knows instead.
-        let client = self.client.clone();
-        let lost = format!("{what}: the connection to NATS was lost");
-        let guarded = async move {
-            let dropped = async {
-                loop {
-                    tokio::time::sleep(CONNECTION_POLL).await;
-                    let state = client.connection_state();
-                    if state != async_nats::connection::State::Connected {
-                        return state;
-                    }
-                }
-            };
-            tokio::select! {
-                done = fut => done,
-                state = dropped => Err(BackingError::Unavailable(format!("{lost} ({state})"))),
-            }
-        };
-        wait_for(self.runtime.handle(), what, deadline, guarded)
+        connection::block(&self.client, self.runtime.handle(), what, deadline, fut)
     }
 
-    /// [`NatsBacking::block`] for a record write: refused at once while disconnected (nothing
-    /// is sent, nothing changes), but once sent it is not abandoned when the connection drops,
-    /// since the client resends it on reconnecting and the store may still apply it. It waits
-    /// for the store's answer until `deadline`; past that the outcome is unknown and is
-    /// reported as such, never as "unavailable".
+    /// A record write (see [`connection::block_write`]).
     fn block_write<T: Send + 'static>(
         &self,
         what: &str,
         deadline: Duration,
         fut: impl Future<Output = Result<T, BackingError>> + Send + 'static,
     ) -> Result<T, BackingError> {
-        if self.client.connection_state() != async_nats::connection::State::Connected {
-            return Err(BackingError::Unavailable(format!(
-                "{what}: not connected to NATS ({})",
-                self.client.connection_state()
-            )));
-        }
-        let client = self.client.clone();
-        let label = what.to_string();
-        let watched = async move {
-            let result = fut.await;
-            match result {
-                // Failed while the connection was down: sent or not, the store may apply it.
-                Err(BackingError::Unavailable(m))
-                    if client.connection_state() != async_nats::connection::State::Connected =>
-                {
-                    Err(BackingError::OutcomeUnknown(format!(
-                        "{label}: the connection to NATS was lost before the store answered ({m}); \
-                         the change may still be applied: read it again"
-                    )))
-                }
-                r => r,
-            }
-        };
-        wait_for(self.runtime.handle(), what, deadline, watched).map_err(|e| match e {
-            BackingError::Unavailable(m) => BackingError::OutcomeUnknown(format!(
-                "{m}; the change may still be applied: read it again"
-            )),
-            e => e,
-        })
+        connection::block_write(&self.client, self.runtime.handle(), what, deadline, fut)
     }
 
     /// Uploads directory `dir` as a tar to object `name`.
@@ -1020,4 +885,73 @@ async fn keys_with_prefix(bucket: &kv::Store, prefix: &str) -> Result<Vec<String
 /// The ids of scene `scene`'s kept edits in the edits bucket.
 async fn edit_keys(edits: &kv::Store, scene: &str) -> Result<Vec<String>, BackingError> {
     keys_with_prefix(edits, &format!("{scene}.")).await
+}
+
+impl NatsBacking {
+    /// [`settle_stale`] from a synchronous caller, counting what it removed.
+    pub(super) fn settle_stale_jobs(&self) -> Result<u64, BackingError> {
+        let stream = self.jobs_stream.clone();
+        let consumer = self.consumer_name.clone();
+        let removed = self.block("settling the queue", RECORD_TIMEOUT, async move {
+            queue::settle_stale(stream, &consumer).await
+        })?;
+        self.stale_jobs_removed
+            .fetch_add(removed, Ordering::Relaxed);
+        Ok(removed)
+    }
+}
+
+impl JobSource for NatsBacking {
+    fn next_job(&self) -> Option<Box<dyn JobTicket>> {
+        let consumer = self.consumer.clone()?;
+        while !self.closed.load(Ordering::SeqCst) {
+            let consumer = consumer.clone();
+            let fetched = self.block("taking a job", PULL_EXPIRES * 3, async move {
+                let mut batch = consumer
+                    .fetch()
+                    .max_messages(1)
+                    .expires(PULL_EXPIRES)
+                    .messages()
+                    .await
+                    .map_err(|e| unavailable("taking a job", e))?;
+                match batch.next().await {
+                    Some(Ok(m)) => Ok(Some(m)),
+                    Some(Err(e)) => Err(unavailable("taking a job", e)),
+                    None => Ok(None),
+                }
+            });
+            match fetched {
+                Ok(Some(message)) => {
+                    let delivery = message
+                        .info()
+                        .map(|i| i.delivered.clamp(1, u32::MAX as i64) as u32)
+                        .unwrap_or(1);
+                    let id = String::from_utf8_lossy(&message.payload).into_owned();
+                    if !crate::store::valid_id(&id) {
+                        tracing::warn!("job message {id:?} names no scene; dropped");
+                        queue::NatsTicket {
+                            id,
+                            delivery,
+                            message,
+                            handle: self.runtime.handle().clone(),
+                        }
+                        .ack(jetstream::AckKind::Term);
+                        continue;
+                    }
+                    return Some(Box::new(queue::NatsTicket {
+                        id,
+                        delivery,
+                        message,
+                        handle: self.runtime.handle().clone(),
+                    }));
+                }
+                Ok(None) => {}
+                Err(e) => {
+                    tracing::warn!("{e}; trying again");
+                    std::thread::sleep(Duration::from_secs(1));
+                }
+            }
+        }
+        None
+    }
 }

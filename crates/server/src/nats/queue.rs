@@ -8,15 +8,11 @@
 //! plus awaiting an ack), and [`settle_stale`] removes such messages on start, after every
 //! reconnect and on each orphan sweep.
 
-use std::sync::atomic::Ordering;
-use std::time::Duration;
-
 use async_nats::jetstream::{self, context::ConsumerInfoErrorKind, stream};
-use futures_util::StreamExt;
 
-use super::{unavailable, wait_for, NatsBacking, PULL_EXPIRES, RECORD_TIMEOUT};
+use super::connection::{unavailable, wait_for, RECORD_TIMEOUT};
 use crate::backing::BackingError;
-use crate::jobs::{JobSource, JobTicket};
+use crate::jobs::JobTicket;
 
 /// What the queue holds, as its workers' consumer sees it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -98,31 +94,17 @@ pub(super) async fn settle_stale(
     Ok(removed)
 }
 
-impl NatsBacking {
-    /// [`settle_stale`] from a synchronous caller, counting what it removed.
-    pub(super) fn settle_stale_jobs(&self) -> Result<u64, BackingError> {
-        let stream = self.jobs_stream.clone();
-        let consumer = self.consumer_name.clone();
-        let removed = self.block("settling the queue", RECORD_TIMEOUT, async move {
-            settle_stale(stream, &consumer).await
-        })?;
-        self.stale_jobs_removed
-            .fetch_add(removed, Ordering::Relaxed);
-        Ok(removed)
-    }
-}
-
 /// A job taken from the JetStream queue: acknowledged when over, handed back on shutdown,
 /// kept alive by heartbeats while it runs.
-struct NatsTicket {
-    id: String,
-    delivery: u32,
-    message: jetstream::Message,
-    handle: tokio::runtime::Handle,
+pub(super) struct NatsTicket {
+    pub(super) id: String,
+    pub(super) delivery: u32,
+    pub(super) message: jetstream::Message,
+    pub(super) handle: tokio::runtime::Handle,
 }
 
 impl NatsTicket {
-    fn ack(&self, kind: jetstream::AckKind) {
+    pub(super) fn ack(&self, kind: jetstream::AckKind) {
         let message = self.message.clone();
         let sent = wait_for(&self.handle, "acknowledging", RECORD_TIMEOUT, async move {
             message
@@ -151,60 +133,5 @@ impl JobTicket for NatsTicket {
     }
     fn retry(self: Box<Self>) {
         self.ack(jetstream::AckKind::Nak(None));
-    }
-}
-
-impl JobSource for NatsBacking {
-    fn next_job(&self) -> Option<Box<dyn JobTicket>> {
-        let consumer = self.consumer.clone()?;
-        while !self.closed.load(Ordering::SeqCst) {
-            let consumer = consumer.clone();
-            let fetched = self.block("taking a job", PULL_EXPIRES * 3, async move {
-                let mut batch = consumer
-                    .fetch()
-                    .max_messages(1)
-                    .expires(PULL_EXPIRES)
-                    .messages()
-                    .await
-                    .map_err(|e| unavailable("taking a job", e))?;
-                match batch.next().await {
-                    Some(Ok(m)) => Ok(Some(m)),
-                    Some(Err(e)) => Err(unavailable("taking a job", e)),
-                    None => Ok(None),
-                }
-            });
-            match fetched {
-                Ok(Some(message)) => {
-                    let delivery = message
-                        .info()
-                        .map(|i| i.delivered.clamp(1, u32::MAX as i64) as u32)
-                        .unwrap_or(1);
-                    let id = String::from_utf8_lossy(&message.payload).into_owned();
-                    if !crate::store::valid_id(&id) {
-                        tracing::warn!("job message {id:?} names no scene; dropped");
-                        NatsTicket {
-                            id,
-                            delivery,
-                            message,
-                            handle: self.runtime.handle().clone(),
-                        }
-                        .ack(jetstream::AckKind::Term);
-                        continue;
-                    }
-                    return Some(Box::new(NatsTicket {
-                        id,
-                        delivery,
-                        message,
-                        handle: self.runtime.handle().clone(),
-                    }));
-                }
-                Ok(None) => {}
-                Err(e) => {
-                    tracing::warn!("{e}; trying again");
-                    std::thread::sleep(Duration::from_secs(1));
-                }
-            }
-        }
-        None
     }
 }

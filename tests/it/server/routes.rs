@@ -1,0 +1,507 @@
+//! The routes beyond upload: the API key, unknown scenes, every documented route, text answers and their encoder, the viewer's pages, cameras, cluster ids and ranged PLYs.
+
+use super::*;
+
+#[test]
+fn api_key_unknown_scene_dimension_mismatch_and_every_documented_route() {
+    let tmp = tempfile::tempdir().unwrap();
+    small_toy(&tmp.path().join("toy"));
+    let key_file = tmp.path().join("key");
+    std::fs::write(&key_file, "correct-horse-battery-staple\n").unwrap();
+    let data = tmp.path().join("data");
+    let c = client();
+    let s = Server::start(&data, &["--api-key-file", key_file.to_str().unwrap()], &[]);
+    let auth = "Bearer correct-horse-battery-staple";
+
+    assert_eq!(
+        c.get(s.url("/healthz")).send().unwrap().status().as_u16(),
+        200
+    );
+    assert_eq!(
+        c.get(s.url("/readyz")).send().unwrap().status().as_u16(),
+        200
+    );
+    let (status, code, _) = error_code(c.get(s.url("/scenes")).send().unwrap());
+    assert_eq!((status, code.as_str()), (401, "unauthorized"));
+    let r = c
+        .get(s.url("/scenes"))
+        .header("authorization", "Bearer wrong")
+        .send()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 401);
+    assert_eq!(r.headers()["www-authenticate"], "Bearer");
+    assert_eq!(
+        c.get(s.url("/scenes"))
+            .header("authorization", auth)
+            .send()
+            .unwrap()
+            .status()
+            .as_u16(),
+        200
+    );
+
+    let (status, code, _) = error_code(
+        c.get(s.url("/scenes/0123456789abcdef"))
+            .header("authorization", auth)
+            .send()
+            .unwrap(),
+    );
+    assert_eq!((status, code.as_str()), (404, "not_found"));
+    let (status, code, _) = error_code(
+        c.get(s.url("/scenes/..%2F..%2Fetc/select?q=x"))
+            .header("authorization", auth)
+            .send()
+            .unwrap(),
+    );
+    assert_eq!(status, 404, "{code}");
+
+    // A 64-dimensional scene: text through the 512-d encoder and a 512-d embedding are 422.
+    let r = c
+        .post(s.url("/scenes?noise=20"))
+        .header("authorization", auth)
+        .header("content-type", "application/gzip")
+        .body(tar_gz(&tmp.path().join("toy")))
+        .send()
+        .unwrap();
+    let id = accepted_id(r);
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        let v: Value = c
+            .get(s.url(&format!("/scenes/{id}")))
+            .header("authorization", auth)
+            .send()
+            .unwrap()
+            .json()
+            .unwrap();
+        if v["status"] == "ready" {
+            break;
+        }
+        assert!(v["status"] != "failed" && Instant::now() < deadline, "{v}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let r = c
+        .post(s.url(&format!("/scenes/{id}/select")))
+        .header("authorization", auth)
+        .json(&json!({"embedding": vec![0.1f32; 512]}))
+        .send()
+        .unwrap();
+    let (status, code, msg) = error_code(r);
+    assert_eq!(
+        (status, code.as_str()),
+        (422, "dimension_mismatch"),
+        "{msg}"
+    );
+    assert!(msg.contains("512") && msg.contains("64"), "{msg}");
+    let r = c
+        .get(s.url(&format!("/scenes/{id}/select?q=chair")))
+        .header("authorization", auth)
+        .send()
+        .unwrap();
+    let (status, code, msg) = error_code(r);
+    if code != "encoder_unavailable" || std::env::var_os("REQUIRE_ORT").is_some() {
+        assert_eq!(
+            (status, code.as_str()),
+            (422, "dimension_mismatch"),
+            "{msg}"
+        );
+        assert!(msg.contains("512") && msg.contains("64"), "{msg}");
+    }
+    let (status, code, _) = error_code(
+        c.get(s.url(&format!("/scenes/{id}/select?q=chair&mode=top1&delta=0.1")))
+            .header("authorization", auth)
+            .send()
+            .unwrap(),
+    );
+    assert_eq!((status, code.as_str()), (400, "bad_request"));
+
+    // Every operation in openapi.yaml reaches a handler (no 404 no_route, no 405), the edit
+    // routes with a kept edit.
+    let r = c
+        .post(s.url(&format!("/scenes/{id}/edits")))
+        .header("authorization", auth)
+        .json(&json!({"selection": {"clusters": [0]}, "ops": [{"op": "remove"}], "store": true}))
+        .send()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 201);
+    let eid = r.json::<Value>().unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let yaml = c
+        .get(s.url("/openapi.yaml"))
+        .header("authorization", auth)
+        .send()
+        .unwrap()
+        .text()
+        .unwrap();
+    assert!(yaml.starts_with("openapi: 3.1"));
+    let mut path = None;
+    let mut checked = 0;
+    for line in yaml.lines() {
+        if line.starts_with("components:") {
+            break;
+        }
+        if let Some(p) = line.strip_prefix("  /") {
+            path = Some(
+                format!("/{}", p.trim_end_matches(':'))
+                    .replace("{id}", &id)
+                    .replace("{eid}", &eid),
+            );
+        } else if let (Some(p), Some(m)) = (&path, line.strip_prefix("    ")) {
+            let m = m.trim_end_matches(':');
+            let method = match m {
+                "get" => reqwest::Method::GET,
+                "post" => reqwest::Method::POST,
+                "delete" => continue, // would remove the scene; DELETE is exercised elsewhere
+                _ => continue,
+            };
+            let r = c
+                .request(method, s.url(p))
+                .header("authorization", auth)
+                .header("content-type", "application/json")
+                .body("{}")
+                .send()
+                .unwrap();
+            let status = r.status().as_u16();
+            let (_, code, _) = error_code(r);
+            assert!(
+                status != 405 && code != "no_route",
+                "{m} {p}: {status} {code}"
+            );
+            checked += 1;
+        }
+    }
+    assert!(checked >= 22, "{checked} operations checked");
+    s.stop();
+}
+
+/// Text answers name their encoder; the wrong space warns in JSON and a header, and
+/// `strict=true` refuses with 422. Form uploads work, a POST with a query string is refused,
+/// and `format=indices` is the CLI's text format.
+#[test]
+fn text_answers_carry_their_encoder_and_warnings_and_uploads_take_forms() {
+    let tmp = tempfile::tempdir().unwrap();
+    let foreign = tmp.path().join("foreign");
+    write_toy_scene(
+        &foreign,
+        &ToySpec {
+            gaussians_per_object: 500,
+            views: 8,
+            width: 96,
+            height: 72,
+            dim: 512,
+            ..ToySpec::default()
+        },
+    )
+    .unwrap();
+    let c = client();
+    let s = Server::start(&tmp.path().join("data"), &["--backend", "cpu"], &[]);
+    // A form upload, as curl -F scene=@foreign.tgz sends it.
+    let form = reqwest::blocking::multipart::Form::new().part(
+        "scene",
+        reqwest::blocking::multipart::Part::bytes(tar_gz(&foreign)).file_name("foreign.tgz"),
+    );
+    let r = c
+        .post(s.url("/scenes?noise=20"))
+        .multipart(form)
+        .send()
+        .unwrap();
+    let id = accepted_id(r);
+    wait_status(&c, &s, &id, "ready");
+    let ready: Value = c.get(s.url("/readyz")).send().unwrap().json().unwrap();
+    if ready["text_encoder"]["available"] != true {
+        assert!(
+            std::env::var_os("REQUIRE_ORT").is_none(),
+            "REQUIRE_ORT is set but the server has no text encoder: {ready}"
+        );
+        eprintln!("SKIP: text encoder unavailable: {ready}");
+        return;
+    }
+    let r = c
+        .get(s.url(&format!("/scenes/{id}/select?q=chair")))
+        .send()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    let header = r
+        .headers()
+        .get("x-lightsplat-warning")
+        .map(|v| v.to_str().unwrap().to_string());
+    assert_eq!(
+        r.headers().get("x-lightsplat-encoder").unwrap(),
+        "test-encoder"
+    );
+    let v: Value = r.json().unwrap();
+    let warning = v["warning"].as_str().unwrap_or_default().to_string();
+    assert!(warning.contains("probably not the CLIP"), "{v}");
+    assert_eq!(header.as_deref(), Some(warning.as_str()));
+    assert_eq!(v["encoder"]["name"], "test-encoder");
+    let (status, code, _) = error_code(
+        c.get(s.url(&format!("/scenes/{id}/select?q=chair&strict=true")))
+            .send()
+            .unwrap(),
+    );
+    assert_eq!((status, code.as_str()), (422, "encoder_mismatch"));
+    let (status, code, _) = error_code(
+        c.post(s.url(&format!("/scenes/{id}/segment")))
+            .json(&json!({"classes": ["chair", "floor"], "strict": true}))
+            .send()
+            .unwrap(),
+    );
+    assert_eq!((status, code.as_str()), (422, "encoder_mismatch"));
+    // An unknown model name is a 400 naming the ones there are.
+    let (status, _, message) = error_code(
+        c.get(s.url(&format!("/scenes/{id}/select?q=chair&model=nope")))
+            .send()
+            .unwrap(),
+    );
+    assert!(
+        status == 400 && message.contains("test-encoder"),
+        "{message}"
+    );
+    // POST routes refuse a query string instead of ignoring it.
+    let (status, _, message) = error_code(
+        c.post(s.url(&format!("/scenes/{id}/select?mode=multi")))
+            .json(&json!({"text": "chair"}))
+            .send()
+            .unwrap(),
+    );
+    assert!(status == 400 && message.contains("JSON body"), "{message}");
+    // format=indices: the CLI's whitespace-separated text.
+    let r = c
+        .get(s.url(&format!("/scenes/{id}/select?q=chair&format=indices")))
+        .send()
+        .unwrap();
+    assert!(r.headers()["content-type"]
+        .to_str()
+        .unwrap()
+        .starts_with("text/plain"));
+    let count: usize = r.headers()["x-lightsplat-count"]
+        .to_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert_eq!(r.text().unwrap().split_whitespace().count(), count);
+
+    // A scene in the encoder's own space: no warning anywhere.
+    let room = tmp.path().join("room");
+    let o = Command::new(env!("CARGO_BIN_EXE_lightsplat"))
+        .args(["-q", "synth"])
+        .arg(&room)
+        .args(["--seed", "3", "--no-images"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r = upload(&c, &s, tar_gz(&room), "?noise=50");
+    let id = r.json::<Value>().unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    wait_status(&c, &s, &id, "ready");
+    let r = c
+        .get(s.url(&format!("/scenes/{id}/select?q=sofa&strict=true")))
+        .send()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    assert!(r.headers().get("x-lightsplat-warning").is_none());
+    let v: Value = r.json().unwrap();
+    assert!(v["warning"].is_null(), "{v}");
+    s.stop();
+}
+
+#[test]
+fn viewer_pages_cameras_cluster_ids_and_ranged_ply() {
+    let tmp = tempfile::tempdir().unwrap();
+    let s = Server::start(&tmp.path().join("data"), &["--demo"], &[]);
+    let c = client();
+    wait_status(&c, &s, "demo", "ready");
+
+    // The pages: the app when it was built into the binary, else how to build it.
+    for path in ["/", "/scenes/demo/view"] {
+        let r = c.get(s.url(path)).send().unwrap();
+        assert_eq!(r.status().as_u16(), 200, "{path}");
+        assert_eq!(r.headers()["content-type"], "text/html; charset=utf-8");
+        assert_eq!(r.headers()["cache-control"], "no-cache");
+        let page = r.text().unwrap();
+        if let Some(at) = page.find("src=\"/assets/app-").map(|at| at + 5) {
+            let end = page[at..].find(".js").expect("the script's name") + at + 3;
+            let r = c.get(s.url(&page[at..end])).send().unwrap();
+            assert_eq!(r.status().as_u16(), 200);
+            assert_eq!(
+                r.headers()["content-type"],
+                "text/javascript; charset=utf-8"
+            );
+            assert_eq!(
+                r.headers()["cache-control"],
+                "public, max-age=31536000, immutable"
+            );
+            let plain = r.bytes().unwrap().len();
+            assert!(plain > 100_000);
+            let gz = c
+                .get(s.url(&page[at..end]))
+                .header("accept-encoding", "gzip")
+                .send()
+                .unwrap();
+            assert_eq!(gz.headers()["content-encoding"], "gzip");
+            let packed = gz.bytes().unwrap().len();
+            assert!(packed < plain / 2, "gzip {packed} of {plain} bytes");
+        } else {
+            assert!(page.contains("npm run build"), "{page}");
+        }
+    }
+    let r = c.get(s.url("/assets/app-missing.js")).send().unwrap();
+    assert_eq!(r.status().as_u16(), 404);
+
+    // Cameras: intrinsics, world-to-camera pose, and the centre −Rᵀt.
+    let v: Value = c
+        .get(s.url("/scenes/demo/cameras"))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    let cams = v["cameras"].as_array().unwrap();
+    assert_eq!(cams.len(), 24);
+    for cam in cams {
+        assert_eq!(
+            (cam["width"].as_u64(), cam["height"].as_u64()),
+            (Some(200), Some(150))
+        );
+        assert!(cam["fx"].as_f64().unwrap() > 0.0);
+        let r: Vec<Vec<f64>> = serde_json::from_value(cam["rotation"].clone()).unwrap();
+        let t: Vec<f64> = serde_json::from_value(cam["translation"].clone()).unwrap();
+        let p: Vec<f64> = serde_json::from_value(cam["position"].clone()).unwrap();
+        for i in 0..3 {
+            let centre = -(r[0][i] * t[0] + r[1][i] * t[1] + r[2][i] * t[2]);
+            assert!((centre - p[i]).abs() < 1e-9, "{cam}");
+        }
+    }
+    let (status, code, _) = error_code(
+        c.get(s.url("/scenes/0123456789abcdef/cameras"))
+            .send()
+            .unwrap(),
+    );
+    assert_eq!((status, code.as_str()), (404, "not_found"));
+
+    // Cluster ids: one u16 per Gaussian; a query's selection is exactly its clusters' members.
+    let r = c.get(s.url("/scenes/demo/cluster-ids")).send().unwrap();
+    assert_eq!(r.headers()["content-type"], "application/octet-stream");
+    assert_eq!(r.headers()["x-lightsplat-gaussians"], "60000");
+    let clusters: usize = r.headers()["x-lightsplat-clusters"]
+        .to_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    let bytes = r.bytes().unwrap();
+    assert_eq!(bytes.len(), 2 * 60000);
+    let ids: Vec<u16> = bytes
+        .chunks(2)
+        .map(|b| u16::from_le_bytes([b[0], b[1]]))
+        .collect();
+    assert!(ids
+        .iter()
+        .all(|&i| i == u16::MAX || (i as usize) < clusters));
+    let full: Value = c
+        .get(s.url("/scenes/demo/select?q=sofa&mode=multi"))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    let chosen: Vec<u16> = full["clusters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|k| k["id"].as_u64().unwrap() as u16)
+        .collect();
+    let members: Vec<u64> = (0..ids.len() as u64)
+        .filter(|&i| chosen.contains(&ids[i as usize]))
+        .collect();
+    let indices: Vec<u64> = serde_json::from_value(full["indices"].clone()).unwrap();
+    assert_eq!(indices, members);
+    let lean: Value = c
+        .get(s.url("/scenes/demo/select?q=sofa&mode=multi&indices=false"))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
+    assert_eq!(lean["indices"], Value::Null);
+    assert_eq!(lean["count"], full["count"]);
+    assert_eq!(lean["clusters"], full["clusters"]);
+
+    // The PLY, whole and by range.
+    let whole = c.get(s.url("/scenes/demo/ply")).send().unwrap();
+    assert_eq!(whole.headers()["accept-ranges"], "bytes");
+    let len: usize = whole.headers()["content-length"]
+        .to_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    let body = whole.bytes().unwrap();
+    assert_eq!(body.len(), len);
+    let part = c
+        .get(s.url("/scenes/demo/ply"))
+        .header("range", "bytes=0-3")
+        .send()
+        .unwrap();
+    assert_eq!(part.status().as_u16(), 206);
+    assert_eq!(
+        part.headers()["content-range"].to_str().unwrap(),
+        format!("bytes 0-3/{len}")
+    );
+    assert_eq!(&part.bytes().unwrap()[..], b"ply\n");
+    let tail = c
+        .get(s.url("/scenes/demo/ply"))
+        .header("range", format!("bytes={}-", len - 10))
+        .send()
+        .unwrap();
+    assert_eq!(&tail.bytes().unwrap()[..], &body[len - 10..]);
+
+    // The compact .splat: 32 bytes per Gaussian in PLY order, the PLY's values quantized.
+    let ply_path = tmp.path().join("demo.ply");
+    std::fs::write(&ply_path, &body).unwrap();
+    let g = lightsplat_core::scene::ply::read_gaussians(&ply_path, true).unwrap();
+    let r = c.get(s.url("/scenes/demo/splat")).send().unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    let modified = r.headers()["last-modified"].clone();
+    let splat = r.bytes().unwrap();
+    assert_eq!(splat.len(), 32 * g.len());
+    let f = |b: &[u8], k: usize| {
+        f32::from_le_bytes([b[4 * k], b[4 * k + 1], b[4 * k + 2], b[4 * k + 3]])
+    };
+    let nc = g.sh_coeffs();
+    for (i, rec) in splat.chunks(32).enumerate() {
+        assert_eq!(
+            [f(rec, 0), f(rec, 1), f(rec, 2)],
+            g.positions[i],
+            "position {i}"
+        );
+        for k in 0..3 {
+            let want = g.scales[i][k];
+            assert!((f(rec, 3 + k) - want).abs() <= want * 1e-6, "scale {i}");
+            let colour = (0.5 + 0.282_094_8 * g.sh[i * nc * 3 + k]).clamp(0.0, 1.0) * 255.0;
+            assert!(
+                (rec[24 + k] as f32 - colour).abs() <= 0.51,
+                "colour {i}: {} vs {colour}",
+                rec[24 + k]
+            );
+        }
+        assert!(
+            (rec[27] as f32 - g.opacities[i] * 255.0).abs() <= 0.51,
+            "alpha {i}"
+        );
+        let q = g.rotations[i];
+        for k in 0..4 {
+            let want = (q[k] * 128.0 + 128.0).clamp(0.0, 255.0);
+            assert!((rec[28 + k] as f32 - want).abs() <= 0.51, "rotation {i}");
+        }
+    }
+    // Kept after the first request (the same file again), and served by range.
+    let again = c.get(s.url("/scenes/demo/splat")).send().unwrap();
+    assert_eq!(again.headers()["last-modified"], modified);
+    let part = c
+        .get(s.url("/scenes/demo/splat"))
+        .header("range", "bytes=32-63")
+        .send()
+        .unwrap();
+    assert_eq!(part.status().as_u16(), 206);
+    assert_eq!(&part.bytes().unwrap()[..], &splat[32..64]);
+    s.stop();
+}

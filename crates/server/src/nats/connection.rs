@@ -48,6 +48,17 @@ pub(super) fn unavailable(what: &str, e: impl std::fmt::Display) -> BackingError
     BackingError::Unavailable(format!("{what}: {e}"))
 }
 
+/// Disconnected (NATS down or restarting): refused at once, before anything is sent, rather
+/// than at the deadline; the client reconnects by itself.
+fn refuse_while_disconnected(client: &async_nats::Client, what: &str) -> Result<(), BackingError> {
+    match client.connection_state() {
+        async_nats::connection::State::Connected => Ok(()),
+        state => Err(BackingError::Unavailable(format!(
+            "{what}: not connected to NATS ({state})"
+        ))),
+    }
+}
+
 /// Runs `fut` on `runtime` and waits for it, at most `deadline`. Refused at once while
 /// disconnected (NATS down or restarting; the client reconnects by itself), and a request in
 /// flight fails as soon as the client sees the connection drop, not at its deadline.
@@ -58,14 +69,7 @@ pub(super) fn block<T: Send + 'static>(
     deadline: Duration,
     fut: impl Future<Output = Result<T, BackingError>> + Send + 'static,
 ) -> Result<T, BackingError> {
-    // Disconnected (NATS down or restarting): refused at once rather than at the deadline;
-    // the client reconnects by itself.
-    if client.connection_state() != async_nats::connection::State::Connected {
-        return Err(BackingError::Unavailable(format!(
-            "{what}: not connected to NATS ({})",
-            client.connection_state()
-        )));
-    }
+    refuse_while_disconnected(client, what)?;
     // A request in flight when the connection drops would wait for its deadline (10 s for
     // a record, minutes for an object): it fails as soon as the client knows instead.
     let client = client.clone();
@@ -100,12 +104,7 @@ pub(super) fn block_write<T: Send + 'static>(
     deadline: Duration,
     fut: impl Future<Output = Result<T, BackingError>> + Send + 'static,
 ) -> Result<T, BackingError> {
-    if client.connection_state() != async_nats::connection::State::Connected {
-        return Err(BackingError::Unavailable(format!(
-            "{what}: not connected to NATS ({})",
-            client.connection_state()
-        )));
-    }
+    refuse_while_disconnected(client, what)?;
     let client = client.clone();
     let label = what.to_string();
     let watched = async move {

@@ -219,11 +219,8 @@ impl NatsBacking {
             let removed = stale_jobs_removed.clone();
             runtime.spawn(async move {
                 while reconnects.recv().await.is_some() {
-                    match queue::settle_stale(stream.clone(), &consumer).await {
-                        Ok(n) => {
-                            removed.fetch_add(n, Ordering::Relaxed);
-                        }
-                        Err(e) => tracing::warn!("queue not settled after reconnecting: {e}"),
+                    if let Err(e) = queue::settle_stale(stream.clone(), &consumer, &removed).await {
+                        tracing::warn!("queue not settled after reconnecting: {e}");
                     }
                 }
             });
@@ -888,16 +885,14 @@ async fn edit_keys(edits: &kv::Store, scene: &str) -> Result<Vec<String>, Backin
 }
 
 impl NatsBacking {
-    /// [`settle_stale`] from a synchronous caller, counting what it removed.
+    /// [`queue::settle_stale`] from a synchronous caller.
     pub(super) fn settle_stale_jobs(&self) -> Result<u64, BackingError> {
         let stream = self.jobs_stream.clone();
         let consumer = self.consumer_name.clone();
-        let removed = self.block("settling the queue", RECORD_TIMEOUT, async move {
-            queue::settle_stale(stream, &consumer).await
-        })?;
-        self.stale_jobs_removed
-            .fetch_add(removed, Ordering::Relaxed);
-        Ok(removed)
+        let counted = self.stale_jobs_removed.clone();
+        self.block("settling the queue", RECORD_TIMEOUT, async move {
+            queue::settle_stale(stream, &consumer, &counted).await
+        })
     }
 }
 

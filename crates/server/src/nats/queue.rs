@@ -63,12 +63,16 @@ const SETTLE_AT_MOST: u64 = 10_000;
 /// died was then never handed out again). Safe while workers run: the settled point only moves
 /// up, and new jobs get higher sequences. Nothing is sent when nothing is stale (the usual
 /// case: a work queue drops what its consumer acknowledges).
+/// Each removal is added to `counted` as it happens (two passes may run at once: on connect
+/// and on the first connected event).
 pub(super) async fn settle_stale(
     stream: stream::Stream,
     consumer: &str,
+    counted: &std::sync::atomic::AtomicU64,
 ) -> Result<u64, BackingError> {
     let view = queue_view(stream.clone(), consumer).await?;
     let mut removed = 0;
+    let mut failed_at = None;
     while removed < SETTLE_AT_MOST {
         let state = stream
             .clone()
@@ -80,11 +84,18 @@ pub(super) async fn settle_stale(
         if state.messages == 0 || state.first_sequence > view.settled_through {
             break;
         }
-        stream
-            .delete_message(state.first_sequence)
-            .await
-            .map_err(|e| unavailable("removing a settled job message", e))?;
-        removed += 1;
+        // Another process settling at the same time may have taken it first: read again, and
+        // fail only when the same message will not go.
+        match stream.delete_message(state.first_sequence).await {
+            Ok(_) => {
+                removed += 1;
+                counted.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            }
+            Err(_) if failed_at != Some(state.first_sequence) => {
+                failed_at = Some(state.first_sequence);
+            }
+            Err(e) => return Err(unavailable("removing a settled job message", e)),
+        }
     }
     if removed > 0 {
         tracing::warn!(

@@ -3,9 +3,9 @@
 #   docker build -f docker/Dockerfile --build-arg ENCODER=test -t lightsplat .   # offline: test encoder only
 #   docker run -p 7878:7878 -v lightsplat-data:/data lightsplat serve --demo
 # Every stage installs through the scripts CI runs (scripts/setup.sh,
-# scripts/install-system-packages.sh, scripts/fetch-clip.sh).
+# scripts/setup/install-system-packages.sh, scripts/setup/fetch-clip.sh).
 #
-# ENCODER=clip (default) runs scripts/fetch-clip.sh at build time: OpenCLIP ViT-B-16 /
+# ENCODER=clip (default) runs scripts/setup/fetch-clip.sh at build time: OpenCLIP ViT-B-16 /
 # laion2b_s34b_b88k (what LangSplat's features speak) is exported to ONNX, checked against
 # open_clip, and installed where lightsplat looks first, so it is the image's default encoder.
 # That needs the internet (PyPI and the Hugging Face hub) during the build. ENCODER=test skips
@@ -20,15 +20,15 @@ ARG ENCODER=clip
 
 FROM rust:1.95-bookworm AS build
 WORKDIR /src
-COPY scripts/install-system-packages.sh scripts/
-RUN bash scripts/install-system-packages.sh build
+COPY scripts/setup/install-system-packages.sh scripts/
+RUN bash scripts/setup/install-system-packages.sh build
 COPY . .
 ENV LIGHTSPLAT_CACHE=/opt/lightsplat/cache
 RUN bash scripts/setup.sh && cargo build --release --locked
 
 # The real CLIP text tower, exported and verified.
 FROM build AS encoder-clip
-RUN bash scripts/fetch-clip.sh && rm -rf /opt/lightsplat/cache/clip-venv
+RUN bash scripts/setup/fetch-clip.sh && rm -rf /opt/lightsplat/cache/clip-venv
 
 # No download: only the bundled test encoder.
 FROM build AS encoder-test
@@ -37,7 +37,7 @@ RUN mkdir -p /opt/lightsplat/cache/models
 FROM encoder-${ENCODER} AS encoder
 
 FROM debian:bookworm-slim AS runtime
-COPY scripts/install-system-packages.sh /tmp/
+COPY scripts/setup/install-system-packages.sh /tmp/
 RUN bash /tmp/install-system-packages.sh runtime && rm -rf /var/lib/apt/lists/* /tmp/install-system-packages.sh
 COPY --from=build /src/target/release/lightsplat /usr/local/bin/lightsplat
 COPY --from=encoder /opt/lightsplat/cache /opt/lightsplat/cache

@@ -1,7 +1,7 @@
 //! HTTP figures of a running query server, one client, request kinds side by side: cached
 //! selects as JSON and as a bitmask, the selection's alpha mask PNG and its overlay PNG from a
 //! training camera. Prints req/s and latency percentiles per kind. Not a test;
-//! `scripts/http-bench.sh` runs it against the current and a previous binary on one scene.
+//! `scripts/bench/http-bench.sh` runs it against the current and a previous binary on one scene.
 //!
 //!   cargo run --release --example http_bench -- URL SCENE_ID [SECONDS_PER_KIND] [QUERY]
 

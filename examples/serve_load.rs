@@ -1,6 +1,6 @@
 //! Load check of the query server: concurrent clients sending select requests for a while,
 //! cached (one repeated text) and uncached (every text unique, so tokenizer and encoder run).
-//! Prints requests/s and latency percentiles. Not a test; `scripts/load-check.sh` runs it
+//! Prints requests/s and latency percentiles. Not a test; `scripts/bench/load-check.sh` runs it
 //! against a fresh `serve --demo`.
 //!
 //!   cargo run --release --example serve_load -- URL SCENE_ID [CLIENTS] [SECONDS] [QUERY]

@@ -7,7 +7,7 @@
 //! `spin` turns on ONNX Runtime's intra-op spinning (off by default in lightsplat).
 //!
 //! MODEL (or `-`) defaults to LIGHTSPLAT_MODEL or the bundled test encoder. Needs ONNX Runtime
-//! (scripts/fetch-onnxruntime.sh or ORT_DYLIB_PATH).
+//! (scripts/setup/fetch-onnxruntime.sh or ORT_DYLIB_PATH).
 
 use std::sync::Arc;
 use std::time::Instant;

@@ -1,7 +1,7 @@
 //! The body of every fuzz target, one function per target: what a reader of untrusted input is
 //! given and what it must promise (an error or a checked value, never a panic). Shared, with no
 //! copy, by two users (docs/fuzzing.md):
-//! - the cargo-fuzz wrappers `fuzz/fuzz_targets/<target>.rs` (nightly, libFuzzer, `scripts/fuzz.sh`),
+//! - the cargo-fuzz wrappers `fuzz/fuzz_targets/<target>.rs` (nightly, libFuzzer, `scripts/dev/fuzz.sh`),
 //!   each `fuzz_target!(|data| checks::<target>(data))`;
 //! - the corpus replay in the workspace tests (`tests/it/corpus_replay.rs`, stable, CI), which
 //!   runs every committed input of `fuzz/corpus/<target>/` through [`TARGETS`] once. That is a
@@ -24,7 +24,7 @@ use lightsplat_server::archive::{unpack_within, ArchiveLimits, StagingBudget};
 pub type Check = fn(&[u8]);
 
 /// Every target by name (the name of its `fuzz_targets/<name>.rs`, its `[[bin]]` and its
-/// `fuzz/corpus/<name>/`), in the order `scripts/fuzz.sh` runs them.
+/// `fuzz/corpus/<name>/`), in the order `scripts/dev/fuzz.sh` runs them.
 pub const TARGETS: &[(&str, Check)] = &[
     ("ply_header", ply_header),
     ("ply_body", ply_body),
@@ -175,7 +175,7 @@ const ARCHIVE_LIMITS: ArchiveLimits = ArchiveLimits {
 
 /// Upload unpacking: tar, tar.gz or zip (sniffed from the bytes, as the server does), written to
 /// a temporary file and unpacked into a temporary directory with small limits; both are removed
-/// after every input. Set TMPDIR to a tmpfs (scripts/fuzz.sh does) to keep the disk out of it.
+/// after every input. Set TMPDIR to a tmpfs (scripts/dev/fuzz.sh does) to keep the disk out of it.
 pub fn archive(data: &[u8]) {
     let (Ok(mut file), Ok(dest)) = (tempfile::NamedTempFile::new(), tempfile::tempdir()) else {
         return;

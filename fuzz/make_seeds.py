@@ -2,7 +2,7 @@
 """Writes the committed seed corpus, fuzz/corpus/<target>/seed-*: a few small valid (and a few
 nearly valid) inputs per target. Standard library only. Re-run after a format change:
     python3 fuzz/make_seeds.py
-The fuzzer adds its own finds beside these (scripts/fuzz.sh keeps those out of git unless they
+The fuzzer adds its own finds beside these (scripts/dev/fuzz.sh keeps those out of git unless they
 are crashes turned regression seeds: crash-*)."""
 import io, json, os, struct, tarfile, zipfile, gzip
 

@@ -8,7 +8,7 @@
 # headless Chromium, node and web/node_modules (setup.sh installs them and builds the viewer),
 # and the durability test strace, and the distributed mode's tests nats-server (setup.sh
 # installs both). After the cargo tests, the API
-# conformance run (scripts/api-conformance.sh: schemathesis against the release server's own
+# conformance run (scripts/dev/api-conformance.sh: schemathesis against the release server's own
 # /openapi.yaml; its venv is made on first use, and where it cannot be it skips, or fails
 # under REQUIRE_SCHEMATHESIS=1).
 set -euo pipefail
@@ -45,13 +45,13 @@ if [ -n "$leaked" ]; then
 fi
 # API conformance against the release binary the cargo tests just built (a few minutes).
 if [ "$status" = 0 ]; then
-  bash scripts/api-conformance.sh || status=$?
+  bash scripts/dev/api-conformance.sh || status=$?
 fi
 # The tests above replay the committed fuzz corpus (tests/it/corpus_replay.rs); that is not
 # fuzzing. Opt-in fuzz smoke run (docs/fuzzing.md): its cold cost (cargo-fuzz install, the
 # instrumented build) is far over the few minutes CI can give it, so it is not on by default.
 if [ "${FUZZ_SMOKE:-0}" = 1 ] && [ "$status" = 0 ]; then
-  bash scripts/fuzz.sh --smoke || status=$?
+  bash scripts/dev/fuzz.sh --smoke || status=$?
 fi
 # One line over every test binary (cargo prints a result line per binary).
 awk '/^test result:/ { bins++; for (i = 1; i <= NF; i++) { if ($(i+1) ~ /^passed/) p += $i; if ($(i+1) ~ /^failed/) f += $i; if ($(i+1) ~ /^ignored/) g += $i } }

@@ -54,7 +54,7 @@ fn viewer_in_headless_chromium() {
         lightsplat_testkit::skip_or_fail::<()>(
             "REQUIRE_BROWSER",
             "browser test",
-            "the viewer was not built into this binary (scripts/build-web.sh, then cargo build)",
+            "the viewer was not built into this binary (scripts/setup/build-web.sh, then cargo build)",
         );
         return;
     }

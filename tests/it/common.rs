@@ -140,7 +140,7 @@ pub fn random_camera(rng: &mut ChaCha8Rng) -> Camera {
     camera_c2w("r", 77, 53, 60.0, 55.0, rot, pos)
 }
 
-/// A Python that imports plyfile: `LIGHTSPLAT_TEST_PYTHON`, the venv `scripts/fetch-plyfile.sh`
+/// A Python that imports plyfile: `LIGHTSPLAT_TEST_PYTHON`, the venv `scripts/setup/fetch-plyfile.sh`
 /// makes (under `LIGHTSPLAT_CACHE`, default ~/.cache/lightsplat), or `python3`. None (after a
 /// SKIP line) when there is none; with `REQUIRE_PLYFILE` set that is a failure.
 pub fn python_with_plyfile() -> Option<PathBuf> {
@@ -165,9 +165,9 @@ pub fn python_with_plyfile() -> Option<PathBuf> {
     }
     assert!(
         std::env::var_os("REQUIRE_PLYFILE").is_none(),
-        "REQUIRE_PLYFILE is set but no Python with plyfile was found (tried {candidates:?}); run scripts/fetch-plyfile.sh"
+        "REQUIRE_PLYFILE is set but no Python with plyfile was found (tried {candidates:?}); run scripts/setup/fetch-plyfile.sh"
     );
-    println!("SKIP: no Python with plyfile (scripts/fetch-plyfile.sh makes one); checked with the project's reader only");
+    println!("SKIP: no Python with plyfile (scripts/setup/fetch-plyfile.sh makes one); checked with the project's reader only");
     None
 }
 

@@ -2,7 +2,7 @@
 //! that once crashed a reader) goes once through the very code its cargo-fuzz target runs
 //! (`fuzz/checks.rs`, included here as `crate::fuzz_checks`), on stable, in the ordinary test
 //! run; then a short smoke run of seeded random mutations of that corpus. Neither is
-//! coverage-guided; `scripts/fuzz.sh` (nightly, libFuzzer) is the real fuzzing
+//! coverage-guided; `scripts/dev/fuzz.sh` (nightly, libFuzzer) is the real fuzzing
 //! (docs/fuzzing.md).
 
 use std::collections::BTreeSet;
@@ -151,7 +151,7 @@ fn mutate(rng: &mut ChaCha8Rng, input: &[u8], other: &[u8]) -> Vec<u8> {
 
 /// A short smoke run in CI, on stable: each target's check on seeded random mutations of its
 /// committed corpus for a bounded time (0.8 s a target; `LIGHTSPLAT_FUZZ_SMOKE_SECONDS` sets
-/// another). Not coverage-guided, so it reaches far less than `scripts/fuzz.sh`; it catches a
+/// another). Not coverage-guided, so it reaches far less than `scripts/dev/fuzz.sh`; it catches a
 /// reader that panics or breaks its promise on a nearby malformed input. A failing input is
 /// written to `target/fuzz-smoke/<target>-<n>` (replayable by copying it into the corpus).
 #[test]

@@ -57,7 +57,7 @@ pub struct ServeConfig {
     pub data: PathBuf,
     /// ONNX text tower, as PATH or NAME=PATH; repeat for several (queries pick one with
     /// model=NAME; by default the one the scene's features record, else the first). Without
-    /// any: LIGHTSPLAT_MODEL, an installed CLIP (scripts/fetch-clip.sh), or the bundled test
+    /// any: LIGHTSPLAT_MODEL, an installed CLIP (scripts/setup/fetch-clip.sh), or the bundled test
     /// encoder.
     #[cfg_attr(feature = "clap", arg(long = "model", value_name = "[NAME=]PATH"))]
     pub models: Vec<String>,

@@ -107,7 +107,7 @@ fn answer(method: &str, path: &str) -> (u16, String) {
 /// Every documented operation is routed (its answer is not `no_route` or 405), and every
 /// method a documented path does not list is a 405: the router and openapi.yaml agree,
 /// asked of the router itself rather than of its source. (A route on a path openapi.yaml
-/// does not name at all is not seen here; scripts/api-conformance.sh probes the server.)
+/// does not name at all is not seen here; scripts/dev/api-conformance.sh probes the server.)
 #[test]
 fn every_documented_route_is_served_and_no_undocumented_method_is() {
     let documented = documented_routes();

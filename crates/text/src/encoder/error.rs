@@ -10,26 +10,26 @@ use std::path::PathBuf;
 /// Minimum ONNX Runtime minor version (the crate's `api-N` feature).
 pub const REQUIRED_ORT_MINOR: u32 = ort::MINOR_VERSION;
 
-/// What the fetch script installs (`scripts/fetch-onnxruntime.sh`).
+/// What the fetch script installs (`scripts/setup/fetch-onnxruntime.sh`).
 pub const PINNED_ORT_VERSION: &str = "1.32.0";
 
 #[derive(Debug, thiserror::Error)]
 pub enum TextError {
     #[error(
-        "ONNX Runtime library not found ({searched}); run scripts/fetch-onnxruntime.sh \
+        "ONNX Runtime library not found ({searched}); run scripts/setup/fetch-onnxruntime.sh \
          or set ORT_DYLIB_PATH to a libonnxruntime shared library (>= 1.{required})",
         required = REQUIRED_ORT_MINOR
     )]
     RuntimeMissing { searched: String },
     #[error(
-        "could not load ONNX Runtime from {}: {reason}; run scripts/fetch-onnxruntime.sh \
+        "could not load ONNX Runtime from {}: {reason}; run scripts/setup/fetch-onnxruntime.sh \
          or set ORT_DYLIB_PATH to a working libonnxruntime",
         path.display()
     )]
     RuntimeLoad { path: PathBuf, reason: String },
     #[error(
         "ONNX Runtime at {} is version {found}, lightsplat needs >= 1.{required}; \
-         run scripts/fetch-onnxruntime.sh (installs {pinned}) or point ORT_DYLIB_PATH at a newer one",
+         run scripts/setup/fetch-onnxruntime.sh (installs {pinned}) or point ORT_DYLIB_PATH at a newer one",
         path.display(),
         pinned = PINNED_ORT_VERSION
     )]

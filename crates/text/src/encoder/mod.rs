@@ -9,7 +9,7 @@
 //!
 //! ONNX Runtime is loaded at run time (`ort` with `load-dynamic`) from, in order:
 //! [`TextEncoderOptions::runtime_library`], `ORT_DYLIB_PATH`, or the newest version that
-//! `scripts/fetch-onnxruntime.sh` put under [`runtime_cache_dir`]. The library is loaded once
+//! `scripts/setup/fetch-onnxruntime.sh` put under [`runtime_cache_dir`]. The library is loaded once
 //! per process; later encoders share it.
 //!
 //! The parts, each in its own file: `runtime` finds and loads ONNX Runtime, `models` picks the
@@ -92,13 +92,13 @@ impl TextEncoder {
                 tracing::info!("text encoder {} (LIGHTSPLAT_MODEL)", encoder.identity.name)
             }
             DefaultModel::InstalledClip => tracing::info!(
-                "text encoder {} (installed by scripts/fetch-clip.sh at {})",
+                "text encoder {} (installed by scripts/setup/fetch-clip.sh at {})",
                 encoder.identity.name,
                 path.display()
             ),
             DefaultModel::TestEncoder => tracing::info!(
                 "text encoder: the bundled test encoder (random weights: it speaks only the \
-                 synthetic scenes' space; for real scenes run scripts/fetch-clip.sh or pass --model)"
+                 synthetic scenes' space; for real scenes run scripts/setup/fetch-clip.sh or pass --model)"
             ),
         }
         Ok(encoder)

@@ -1,5 +1,5 @@
 //! Which text tower a command uses when none is named: `LIGHTSPLAT_MODEL`, else the CLIP that
-//! `scripts/fetch-clip.sh` installed under the cache, else the bundled test encoder, whose
+//! `scripts/setup/fetch-clip.sh` installed under the cache, else the bundled test encoder, whose
 //! bytes are compiled into the binary so that a copied or installed `lightsplat` still has a
 //! default model after its source tree is gone. Also where an opened model's bytes come from:
 //! its file, or that compiled-in copy.
@@ -62,7 +62,7 @@ impl<'a> ModelSource<'a> {
     }
 }
 
-/// The CLIP that LangSplat's features speak, under the name `scripts/fetch-clip.sh` installs it.
+/// The CLIP that LangSplat's features speak, under the name `scripts/setup/fetch-clip.sh` installs it.
 pub const DEFAULT_CLIP: &str = "ViT-B-16-laion2b_s34b_b88k";
 
 /// `${LIGHTSPLAT_CACHE:-$HOME/.cache/lightsplat}`.
@@ -76,7 +76,7 @@ pub fn cache_root() -> PathBuf {
     }
 }
 
-/// Where `scripts/fetch-clip.sh` installs text towers: `<cache>/models/<name>/model.onnx`.
+/// Where `scripts/setup/fetch-clip.sh` installs text towers: `<cache>/models/<name>/model.onnx`.
 pub fn installed_models_dir() -> PathBuf {
     cache_root().join("models")
 }
@@ -86,7 +86,7 @@ pub fn installed_models_dir() -> PathBuf {
 pub enum DefaultModel {
     /// `LIGHTSPLAT_MODEL` names it.
     Environment,
-    /// The real CLIP `scripts/fetch-clip.sh` installed.
+    /// The real CLIP `scripts/setup/fetch-clip.sh` installed.
     InstalledClip,
     /// The bundled test encoder: nothing better is installed.
     TestEncoder,

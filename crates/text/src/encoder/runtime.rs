@@ -3,7 +3,7 @@
 //! `ort` is built with `load-dynamic`, so nothing links at build time and a missing or too old
 //! library is a clear run-time error rather than a build failure. The library is looked up, in
 //! order, as [`TextEncoderOptions::runtime_library`](super::TextEncoderOptions), `ORT_DYLIB_PATH`,
-//! or the newest version that `scripts/fetch-onnxruntime.sh` put under [`runtime_cache_dir`].
+//! or the newest version that `scripts/setup/fetch-onnxruntime.sh` put under [`runtime_cache_dir`].
 
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};

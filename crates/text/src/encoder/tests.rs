@@ -327,7 +327,7 @@ fn runtime_discovery_order() {
     let msg = err.to_string();
     assert!(matches!(err, TextError::RuntimeMissing { .. }));
     assert!(
-        msg.contains("scripts/fetch-onnxruntime.sh") && msg.contains("ORT_DYLIB_PATH"),
+        msg.contains("scripts/setup/fetch-onnxruntime.sh") && msg.contains("ORT_DYLIB_PATH"),
         "{msg}"
     );
     // Newest version directory wins (numeric, not lexicographic, order).

@@ -1,4 +1,4 @@
-"""The hostile-client probe of issue 35, as a script (run by scripts/hostile-edits.sh).
+"""The hostile-client probe of issue 35, as a script (run by scripts/dev/hostile-edits.sh).
 
 Every case runs on a fresh copy of one data directory (the 1M-Gaussian room, distilled once by
 the new binary) under a fresh server, for the old and the new binary in turn, and prints one

@@ -6,9 +6,9 @@
 # scene that was acknowledged (202) and not deleted must still be there. Prints requests,
 # errors (a 5xx, or an answer other than the one expected), acknowledged scenes lost (must be
 # 0) and the server's RSS over time; exits 1 if anything was lost or errored.
-#   scripts/soak.sh [MINUTES] [KILL_EVERY_S]     (defaults: 2 minutes, a kill every 20 s)
+#   scripts/bench/soak.sh [MINUTES] [KILL_EVERY_S]     (defaults: 2 minutes, a kill every 20 s)
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 minutes=${1:-2}
 kill_every=${2:-20}
 cargo build --release --quiet --bin lightsplat

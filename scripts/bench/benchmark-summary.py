@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Markdown tables from the JSON reports `scripts/benchmark-table.sh` leaves in WORK_DIR:
+"""Markdown tables from the JSON reports `scripts/bench/benchmark-table.sh` leaves in WORK_DIR:
 `<preset><seed>-<set>.json` (the output of `lightsplat ablate --set SET --json`) and
 `tiny-refinements.json`. Per-seed rows, then means over seeds; 2D figures are the LERF-OVS
 protocol's mIoU / mAcc@0.25, 3D the mean IoU over Gaussians, semseg the 3D semantic

@@ -13,7 +13,7 @@
 #      (a request without or with a wrong key must get a 401) run too. Fewer examples.
 # Prints schemathesis's summary of each and exits non-zero on any failure.
 #
-#   bash scripts/api-conformance.sh          # after cargo build --release
+#   bash scripts/dev/api-conformance.sh          # after cargo build --release
 #
 # Environment:
 #   LIGHTSPLAT_CACHE       cache root (default: $HOME/.cache/lightsplat); the venv is
@@ -25,7 +25,7 @@
 #   API_CONFORMANCE_SEED   schemathesis's seed (default: random; printed in its summary)
 #   LIGHTSPLAT_BIN         the binary (default: target/release/lightsplat)
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 SCHEMATHESIS_VERSION="${SCHEMATHESIS_VERSION:-4.32.5}"
 CACHE_ROOT="${LIGHTSPLAT_CACHE:-$HOME/.cache/lightsplat}"
 EXAMPLES="${API_CONFORMANCE_EXAMPLES:-20}"
@@ -44,10 +44,10 @@ skip_or_fail() {
   exit 0
 }
 
-# ---- The venv, as scripts/fetch-plyfile.sh makes its own.
+# ---- The venv, as scripts/setup/fetch-plyfile.sh makes its own.
 if ! { [ -x "$st" ] && "$st" --version 2>/dev/null | grep -qF "version $SCHEMATHESIS_VERSION"; }; then
   if ! python3 -c "import venv, ensurepip" >/dev/null 2>&1; then
-    skip_or_fail "python3 with venv is needed (apt-get install python3-venv; scripts/install-system-packages.sh build does it)"
+    skip_or_fail "python3 with venv is needed (apt-get install python3-venv; scripts/setup/install-system-packages.sh build does it)"
   fi
   say "creating $venv with schemathesis==$SCHEMATHESIS_VERSION"
   t0=$(date +%s)

@@ -3,9 +3,9 @@
 # port with a fresh data directory, waits for the demo scene, runs examples/http_bench.rs (one
 # client: cached select as JSON and bitmask, mask PNG, overlay PNG; SECONDS per kind), stops the
 # server. Binaries run one after the other on the same machine, so compare their lines.
-#   scripts/http-bench.sh [SECONDS] [BINARY...]      (default: target/release/lightsplat)
+#   scripts/bench/http-bench.sh [SECONDS] [BINARY...]      (default: target/release/lightsplat)
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 seconds=${1:-5}
 shift || true
 bins=("$@")

@@ -2,12 +2,12 @@
 # Debian packages LightSplat needs, installed only when missing (idempotent). The same script
 # runs in CI (through scripts/setup.sh) and in both stages of docker/Dockerfile, so the image
 # is built by the steps CI exercises.
-#   scripts/install-system-packages.sh build     # building and testing: python3 + pip + venv (fetching ONNX Runtime, CLIP),
+#   scripts/setup/install-system-packages.sh build     # building and testing: python3 + pip + venv (fetching ONNX Runtime, CLIP),
 #                                                # ca-certificates, Mesa >= 25 lavapipe (software Vulkan),
 #                                                # Node + npm (the web viewer), Chromium + chromedriver (its tests),
 #                                                # strace (the durability test), nats-server (the
 #                                                # distributed mode's integration tests: JetStream)
-#   scripts/install-system-packages.sh runtime   # running the server image: ca-certificates, curl (health
+#   scripts/setup/install-system-packages.sh runtime   # running the server image: ca-certificates, curl (health
 #                                                # check), Mesa >= 25 lavapipe for hosts without a GPU
 # Mesa comes from bookworm-backports: bookworm's Mesa 22.3 silently truncates shader loops after
 # 65 535 iterations per invocation, which corrupts long per-tile loops (tests keep a canary).
@@ -19,7 +19,7 @@ case "$role" in
   build)
     have_cmd python3 || need+=(python3)
     python3 -m pip --version >/dev/null 2>&1 || need+=(python3-pip)
-    # scripts/fetch-clip.sh makes a venv (Debian's python3 needs python3-venv for that).
+    # scripts/setup/fetch-clip.sh makes a venv (Debian's python3 needs python3-venv for that).
     python3 -c "import ensurepip, venv" >/dev/null 2>&1 || need+=(python3-venv)
     [ -e /etc/ssl/certs/ca-certificates.crt ] || need+=(ca-certificates)
     # The web viewer: built with Node and npm (web/), tested in headless Chromium.

@@ -4,9 +4,9 @@
 # Prints medians and the old/new ratio per figure, then checks that both distill to the same
 # bytes (field.safetensors) and the same counts (meta.json).
 #
-#   scripts/perf-compare.sh OLD_BIN NEW_BIN RUNS SCENE...
+#   scripts/bench/perf-compare.sh OLD_BIN NEW_BIN RUNS SCENE...
 #
-# e.g. scripts/perf-compare.sh /tmp/lightsplat-old target/release/lightsplat 3 /tmp/sc /tmp/lerf
+# e.g. scripts/bench/perf-compare.sh /tmp/lightsplat-old target/release/lightsplat 3 /tmp/sc /tmp/lerf
 set -euo pipefail
 old=$1 new=$2 runs=$3
 shift 3

@@ -5,9 +5,9 @@
 # server for nothing). Without npm it says so and leaves the viewer out: the server still
 # builds and `/` says how to build the viewer.
 set -euo pipefail
-cd "$(dirname "$0")/../web"
+cd "$(dirname "$0")/../../web"
 if ! command -v npm >/dev/null 2>&1; then
-  echo "build-web: npm not found; the viewer is not built (install nodejs and npm: scripts/install-system-packages.sh build)" >&2
+  echo "build-web: npm not found; the viewer is not built (install nodejs and npm: scripts/setup/install-system-packages.sh build)" >&2
   exit 0
 fi
 stamp=node_modules/.lightsplat-lock.sha256

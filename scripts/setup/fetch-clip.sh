@@ -9,13 +9,13 @@
 # binary is at hand, `lightsplat embed --model` must encode with it.
 # Needs the internet (PyPI, and the Hugging Face hub for the weights).
 #
-#   scripts/fetch-clip.sh                          # ViT-B-16 / laion2b_s34b_b88k
-#   scripts/fetch-clip.sh --model ViT-B-32 --pretrained laion2b_s34b_b79k
-#   scripts/fetch-clip.sh --random-weights         # no hub: random weights, to test the pipeline
-#   scripts/fetch-clip.sh --dest DIR               # install into DIR/<name>/ instead
+#   scripts/setup/fetch-clip.sh                          # ViT-B-16 / laion2b_s34b_b88k
+#   scripts/setup/fetch-clip.sh --model ViT-B-32 --pretrained laion2b_s34b_b79k
+#   scripts/setup/fetch-clip.sh --random-weights         # no hub: random weights, to test the pipeline
+#   scripts/setup/fetch-clip.sh --dest DIR               # install into DIR/<name>/ instead
 # Random weights install as <model>-random, which lightsplat never picks by default.
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 model=ViT-B-16
 pretrained=laion2b_s34b_b88k
 random=0
@@ -46,7 +46,7 @@ out="$dest/$name/model.onnx"
 venv="$cache/clip-venv"
 log() { echo "fetch-clip: $*" >&2; }
 
-command -v python3 >/dev/null || { log "python3 is missing (scripts/install-system-packages.sh build installs it)"; exit 1; }
+command -v python3 >/dev/null || { log "python3 is missing (scripts/setup/install-system-packages.sh build installs it)"; exit 1; }
 if [ ! -x "$venv/bin/python" ]; then
   log "creating the venv $venv"
   python3 -m venv "$venv"

@@ -4,10 +4,10 @@
 # `--thresholds auto`, each scored by `eval` (LERF-OVS 2D protocol, 3D IoU). Prints a markdown
 # table and the two ratios docs/thresholds.md quotes. CPU backend; ~8 minutes per seed on 2
 # cores, ~4 GB of disk in WORK_DIR (the 10M scene is 2.5 GB).
-#   scripts/density-sweep.sh [WORK_DIR] [SEED] [GAUSSIAN_COUNTS...]
+#   scripts/bench/density-sweep.sh [WORK_DIR] [SEED] [GAUSSIAN_COUNTS...]
 #   LIGHTSPLAT_BIN=path   measure an already-built binary
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 work=${1:-/tmp/lightsplat-density}
 seed=${2:-0}
 shift 2 || shift $# || true
@@ -18,7 +18,7 @@ else
   cargo build --release --quiet
   bin=target/release/lightsplat
 fi
-command -v python3 >/dev/null || { echo "density-sweep: python3 is needed for the table (scripts/install-system-packages.sh build installs it)" >&2; exit 1; }
+command -v python3 >/dev/null || { echo "density-sweep: python3 is needed for the table (scripts/setup/install-system-packages.sh build installs it)" >&2; exit 1; }
 mkdir -p "$work"
 rows="$work/rows-seed$seed.jsonl"
 : > "$rows"

@@ -5,13 +5,13 @@
 # seconds from the first upload to the last scene ready, the jobs each worker ran, and that
 # every acknowledged scene ended ready. On a 2-core machine the point is that the work is
 # shared and nothing is lost, not the speed-up (two workers share the same two cores).
-#   scripts/nats-throughput.sh [SCENES] [GAUSSIANS] [VIEWS]
+#   scripts/bench/nats-throughput.sh [SCENES] [GAUSSIANS] [VIEWS]
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 n=${1:-8}
 gaussians=${2:-40000}
 views=${3:-12}
-command -v nats-server >/dev/null || { echo "nats-throughput: nats-server is not installed (scripts/install-system-packages.sh)" >&2; exit 1; }
+command -v nats-server >/dev/null || { echo "nats-throughput: nats-server is not installed (scripts/setup/install-system-packages.sh)" >&2; exit 1; }
 cargo build --release --quiet --bin lightsplat
 bin=target/release/lightsplat
 work=$(mktemp -d)

@@ -2,7 +2,7 @@
 # A small Python venv with plyfile (the reader 3DGS tools use), for the tests that check the
 # PLYs LightSplat writes are readable outside the project. Idempotent; prints the venv's python
 # on stdout (progress on stderr), so
-#   export LIGHTSPLAT_TEST_PYTHON="$(bash scripts/fetch-plyfile.sh)"
+#   export LIGHTSPLAT_TEST_PYTHON="$(bash scripts/setup/fetch-plyfile.sh)"
 # works; the tests also look in the same cache without it.
 #
 # Environment:
@@ -19,7 +19,7 @@ if [ -x "$py" ] && "$py" -c "import plyfile" >/dev/null 2>&1; then
   exit 0
 fi
 if ! python3 -c "import venv, ensurepip" >/dev/null 2>&1; then
-  echo "fetch-plyfile: python3 with venv is needed (apt-get install python3-venv; scripts/install-system-packages.sh build does it)." >&2
+  echo "fetch-plyfile: python3 with venv is needed (apt-get install python3-venv; scripts/setup/install-system-packages.sh build does it)." >&2
   exit 1
 fi
 echo "fetch-plyfile: creating $venv with plyfile==$PLYFILE_VERSION" >&2

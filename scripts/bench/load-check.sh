@@ -3,9 +3,9 @@
 # temporary data directory, waits for the demo scene, runs examples/serve_load.rs with 1 and
 # CLIENTS concurrent clients for SECONDS each (cached and uncached text), prints the figures
 # and the demo scene's resident bytes per Gaussian, and stops the server.
-#   scripts/load-check.sh [CLIENTS] [SECONDS]
+#   scripts/bench/load-check.sh [CLIENTS] [SECONDS]
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 clients=${1:-8}
 seconds=${2:-10}
 cargo build --release --quiet --bin lightsplat --example serve_load

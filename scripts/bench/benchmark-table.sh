@@ -5,14 +5,14 @@
 #   2. paper vs refined, and refined without each refinement (docs/refined-method.md);
 # for the lerf and scannet presets, then paper vs refined on scene_tiny when the shared test data
 # is there. Per-seed JSON reports and the tables (markdown) land in WORK_DIR.
-#   scripts/benchmark-table.sh [WORK_DIR] [SEEDS...]
+#   scripts/bench/benchmark-table.sh [WORK_DIR] [SEEDS...]
 # Environment: VIEWS (training views per scene; default the preset's own: lerf 150, scannet
 # 120), PRESETS (default "lerf scannet"), SETS (default "table4 refinements"),
 # LIGHTSPLAT_BIN (measure an already-built binary, e.g. a copy while the tree is being edited).
 # Measured here (2 cores, CPU backend): VIEWS=40 SETS=refinements, 3 seeds of both presets, about
 # an hour; the presets' own view counts take 15-25 min per lerf seed and set, 5-8 per scannet one.
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 work=${1:-/tmp/lightsplat-benchmark}
 shift || true
 seeds=${*:-0 1 2}
@@ -47,4 +47,4 @@ if [ -f "$tiny/gt/queries.json" ]; then
     --set refinements --json > "$work/tiny-refinements.json"
   rm -rf "$work/tiny-fields"
 fi
-python3 scripts/benchmark-summary.py "$work" | tee "$work/tables.md"
+python3 scripts/bench/benchmark-summary.py "$work" | tee "$work/tables.md"

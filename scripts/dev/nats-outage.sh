@@ -4,13 +4,13 @@
 # ARCHIVE is sent, and KILL_AFTER seconds after the server logs that it unpacked it (while it
 # streams the input to NATS's object store) nats-server is killed -9. Prints the answer and the
 # seconds from the kill to it.
-#   scripts/nats-outage.sh ARCHIVE BIN [BIN...]     (KILL_AFTER=2.0, RUNS=2)
+#   scripts/dev/nats-outage.sh ARCHIVE BIN [BIN...]     (KILL_AFTER=2.0, RUNS=2)
 # ARCHIVE: a scene archive large enough to take seconds to store (the 1M-Gaussian room's tar
-# that scripts/hostile-edits.sh writes, /tmp/lightsplat-hostile/room.tar, is 529 MB).
+# that scripts/dev/hostile-edits.sh writes, /tmp/lightsplat-hostile/room.tar, is 529 MB).
 set -euo pipefail
-[ $# -ge 2 ] || { echo "usage: scripts/nats-outage.sh ARCHIVE BIN [BIN...]" >&2; exit 2; }
+[ $# -ge 2 ] || { echo "usage: scripts/dev/nats-outage.sh ARCHIVE BIN [BIN...]" >&2; exit 2; }
 archive=$(realpath "$1"); shift
-command -v nats-server >/dev/null || { echo "nats-outage: no nats-server (scripts/install-system-packages.sh)" >&2; exit 1; }
+command -v nats-server >/dev/null || { echo "nats-outage: no nats-server (scripts/setup/install-system-packages.sh)" >&2; exit 1; }
 one() {
   local bin=$1 w port np ap url
   w=$(mktemp -d); port=$((20000 + RANDOM % 20000))

@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Bounded cargo-fuzz run of every reader of untrusted input (docs/fuzzing.md):
-#   bash scripts/fuzz.sh [SECONDS_PER_TARGET]   (default 60; FUZZ_SECONDS works too)
-#   bash scripts/fuzz.sh --smoke                (10 s per target; FUZZ_SMOKE=1 scripts/test.sh)
-#   FUZZ_TARGETS="npy ply_body" bash scripts/fuzz.sh 30
+#   bash scripts/dev/fuzz.sh [SECONDS_PER_TARGET]   (default 60; FUZZ_SECONDS works too)
+#   bash scripts/dev/fuzz.sh --smoke                (10 s per target; FUZZ_SMOKE=1 scripts/test.sh)
+#   FUZZ_TARGETS="npy ply_body" bash scripts/dev/fuzz.sh 30
 # CI itself does not fuzz: cargo test replays fuzz/corpus through fuzz/checks.rs (stable).
 # Each target first replays its committed corpus (fuzz/corpus/<target>: seeds and every past
 # crash, which must all pass), then fuzzes for the given time with -timeout=10 s per input and
@@ -14,7 +14,7 @@
 # (REQUIRE_FUZZ=1 makes that a failure). cargo-fuzz is installed when missing unless
 # FUZZ_NO_INSTALL=1.
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 
 secs="${FUZZ_SECONDS:-60}"
 case "${1:-}" in

@@ -3,9 +3,9 @@
 # driver): builds, synthesises a `lerf`-preset scene (1M Gaussians, 150 views at 986x730),
 # and benches the CPU and GPU backends side by side on it (distill per stage, ratio to a plain
 # render, peak memory). The paper's anchor: 4.2 s per scene on one RTX 4090.
-#   scripts/gpu-bench.sh [WORK_DIR] [RUNS]
+#   scripts/bench/gpu-bench.sh [WORK_DIR] [RUNS]
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 work=${1:-/tmp/lightsplat-gpu-bench}
 runs=${2:-3}
 bash scripts/setup.sh >&2

@@ -2,11 +2,11 @@
 # Edit and export speed beside a plain copy of the same PLY, in one run: median of RUNS wall
 # times per command, its ratio to `dd` (read and write every byte), and peak RSS against the
 # PLY's size.
-#   scripts/edit-bench.sh [SCENE FIELD] [RUNS]
+#   scripts/bench/edit-bench.sh [SCENE FIELD] [RUNS]
 # Without SCENE/FIELD: the 1M-Gaussian, SH degree 3 `lerf` room (synth + distill, ~6 min once)
 # under /tmp/lightsplat-edit-bench. Outputs go beside the scene's PLY (the same disk).
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 if [ -n "${LIGHTSPLAT_BIN:-}" ]; then
   bin=$LIGHTSPLAT_BIN
 else

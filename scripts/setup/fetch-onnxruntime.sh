@@ -5,7 +5,7 @@
 #
 # Idempotent: when the library is already in the cache it downloads nothing.
 # Prints the library's path on stdout (progress goes to stderr), so
-#   export ORT_DYLIB_PATH="$(bash scripts/fetch-onnxruntime.sh)"
+#   export ORT_DYLIB_PATH="$(bash scripts/setup/fetch-onnxruntime.sh)"
 # works; without ORT_DYLIB_PATH lightsplat looks in the same cache dir (newest version).
 #
 # Environment:

@@ -20,7 +20,7 @@ ARG ENCODER=clip
 
 FROM rust:1.95-bookworm AS build
 WORKDIR /src
-COPY scripts/setup/install-system-packages.sh scripts/
+COPY scripts/setup/install-system-packages.sh scripts/setup/
 RUN bash scripts/setup/install-system-packages.sh build
 COPY . .
 ENV LIGHTSPLAT_CACHE=/opt/lightsplat/cache

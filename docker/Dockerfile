@@ -3,7 +3,8 @@
 #   docker build -f docker/Dockerfile --build-arg ENCODER=test -t lightsplat .   # offline: test encoder only
 #   docker run -p 7878:7878 -v lightsplat-data:/data lightsplat serve --demo
 # Every stage installs through the scripts CI runs (scripts/setup.sh,
-# scripts/setup/install-system-packages.sh, scripts/setup/fetch-clip.sh).
+# scripts/setup/install-system-packages.sh, scripts/setup/fetch-clip.sh); CI's setup.sh --test adds
+# only what the tests need, which the image does not install.
 #
 # ENCODER=clip (default) runs scripts/setup/fetch-clip.sh at build time: OpenCLIP ViT-B-16 /
 # laion2b_s34b_b88k (what LangSplat's features speak) is exported to ONNX, checked against

@@ -1,20 +1,20 @@
 #!/usr/bin/env bash
-# The whole test suite, as CI runs it: hygiene (scripts/lint.sh: fmt, clippy, unused
+# The whole test suite, as CI runs it. Installs nothing: `bash scripts/setup.sh --test` does (the
+# README's test command runs both). First a check of what the tests need (scripts/setup/check.sh:
+# no network, well under a second), which prints one line per missing thing with the command
+# that installs it and stops before building; then hygiene (scripts/lint.sh: fmt, clippy, unused
 # dependencies), then every crate's tests in release. Tests that read ../shared/testdata skip
 # with a message when it is absent (REQUIRE_TESTDATA=1 makes that a failure: .ci/run sets it);
-# the text-encoder tests require the ONNX Runtime library setup.sh fetched, and the GPU tests a
-# Vulkan adapter (setup.sh installs Mesa 25's lavapipe where there is no GPU), and the PLY
-# readability tests Python's plyfile (setup.sh makes a venv with it), and the browser test
-# headless Chromium, node and web/node_modules (setup.sh installs them and builds the viewer),
-# and the durability test strace, and the distributed mode's tests nats-server (setup.sh
-# installs both). After the cargo tests, the API
+# the text-encoder tests require the ONNX Runtime library (REQUIRE_ORT), the GPU tests a Vulkan
+# adapter (REQUIRE_GPU; setup installs Mesa 25's lavapipe where there is no GPU), the PLY
+# readability tests Python's plyfile (REQUIRE_PLYFILE), the browser test headless Chromium, node
+# and web/node_modules (REQUIRE_BROWSER), the durability test strace (REQUIRE_STRACE), and the
+# distributed mode's tests nats-server (REQUIRE_NATS). After the cargo tests, the API
 # conformance run (scripts/dev/api-conformance.sh: schemathesis against the release server's own
-# /openapi.yaml; its venv is made on first use, and where it cannot be it skips, or fails
-# under REQUIRE_SCHEMATHESIS=1).
+# /openapi.yaml; REQUIRE_SCHEMATHESIS). Each switch is on unless set to 0, which drops its check
+# and lets those tests skip with a SKIP: line.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bash scripts/setup.sh
-bash scripts/lint.sh
 export REQUIRE_ORT="${REQUIRE_ORT:-1}"
 export REQUIRE_GPU="${REQUIRE_GPU:-1}"
 export REQUIRE_PLYFILE="${REQUIRE_PLYFILE:-1}"
@@ -22,6 +22,11 @@ export REQUIRE_BROWSER="${REQUIRE_BROWSER:-1}"
 export REQUIRE_STRACE="${REQUIRE_STRACE:-1}"
 export REQUIRE_NATS="${REQUIRE_NATS:-1}"
 export REQUIRE_SCHEMATHESIS="${REQUIRE_SCHEMATHESIS:-1}"
+bash scripts/setup/check.sh
+# The viewer, rebuilt when its sources changed (never `npm ci`: the check above made sure
+# web/node_modules is current where the browser test is required).
+bash scripts/setup/build-web.sh --no-install
+bash scripts/lint.sh
 export WGPU_BACKEND="${WGPU_BACKEND:-vulkan}"
 log=$(mktemp)
 trap 'rm -f "$log"' EXIT

@@ -11,7 +11,7 @@ cd "$(dirname "$0")/../.."
 n=${1:-8}
 gaussians=${2:-40000}
 views=${3:-12}
-command -v nats-server >/dev/null || { echo "nats-throughput: nats-server is not installed (scripts/setup/install-system-packages.sh)" >&2; exit 1; }
+command -v nats-server >/dev/null || { echo "nats-throughput: nats-server is not installed (scripts/setup/install-system-packages.sh test)" >&2; exit 1; }
 cargo build --release --quiet --bin lightsplat
 bin=target/release/lightsplat
 work=$(mktemp -d)

@@ -19,14 +19,13 @@
 #   LIGHTSPLAT_CACHE       cache root (default: $HOME/.cache/lightsplat); the venv is
 #                          $LIGHTSPLAT_CACHE/schemathesis-venv
 #   SCHEMATHESIS_VENV      the venv's folder instead
-#   SCHEMATHESIS_VERSION   override the pinned version
+#   SCHEMATHESIS_VERSION   override the pinned version (scripts/setup/fetch-schemathesis.sh)
 #   REQUIRE_SCHEMATHESIS   1: a schemathesis that cannot be installed is a failure, not a skip
 #   API_CONFORMANCE_EXAMPLES  max examples per operation of the open run (default 20; keyed: 1/4)
 #   API_CONFORMANCE_SEED   schemathesis's seed (default: random; printed in its summary)
 #   LIGHTSPLAT_BIN         the binary (default: target/release/lightsplat)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-SCHEMATHESIS_VERSION="${SCHEMATHESIS_VERSION:-4.32.5}"
 CACHE_ROOT="${LIGHTSPLAT_CACHE:-$HOME/.cache/lightsplat}"
 EXAMPLES="${API_CONFORMANCE_EXAMPLES:-20}"
 BIN="${LIGHTSPLAT_BIN:-target/release/lightsplat}"
@@ -44,20 +43,9 @@ skip_or_fail() {
   exit 0
 }
 
-# ---- The venv, as scripts/setup/fetch-plyfile.sh makes its own.
-if ! { [ -x "$st" ] && "$st" --version 2>/dev/null | grep -qF "version $SCHEMATHESIS_VERSION"; }; then
-  if ! python3 -c "import venv, ensurepip" >/dev/null 2>&1; then
-    skip_or_fail "python3 with venv is needed (apt-get install python3-venv; scripts/setup/install-system-packages.sh build does it)"
-  fi
-  say "creating $venv with schemathesis==$SCHEMATHESIS_VERSION"
-  t0=$(date +%s)
-  rm -rf "$venv"
-  python3 -m venv "$venv"
-  if ! "$py" -m pip install --quiet --timeout 60 "schemathesis==$SCHEMATHESIS_VERSION" >&2; then
-    rm -rf "$venv"
-    skip_or_fail "pip could not install schemathesis==$SCHEMATHESIS_VERSION (is PyPI reachable?)"
-  fi
-  say "venv made in $(($(date +%s) - t0)) s"
+# ---- The venv (scripts/setup.sh --test makes it; here, on first use, when it is not there).
+if ! SCHEMATHESIS_VENV=$venv bash scripts/setup/fetch-schemathesis.sh >/dev/null; then
+  skip_or_fail "no schemathesis venv, and it could not be made (scripts/setup/fetch-schemathesis.sh said why above)"
 fi
 say "$("$st" --version)"
 [ -x "$BIN" ] || { say "no $BIN: run cargo build --release first"; exit 1; }

@@ -10,7 +10,7 @@
 set -euo pipefail
 [ $# -ge 2 ] || { echo "usage: scripts/dev/nats-outage.sh ARCHIVE BIN [BIN...]" >&2; exit 2; }
 archive=$(realpath "$1"); shift
-command -v nats-server >/dev/null || { echo "nats-outage: no nats-server (scripts/setup/install-system-packages.sh)" >&2; exit 1; }
+command -v nats-server >/dev/null || { echo "nats-outage: no nats-server (scripts/setup/install-system-packages.sh test)" >&2; exit 1; }
 one() {
   local bin=$1 w port np ap url
   w=$(mktemp -d); port=$((20000 + RANDOM % 20000))

@@ -7,6 +7,8 @@
 # Prints the library's path on stdout (progress goes to stderr), so
 #   export ORT_DYLIB_PATH="$(bash scripts/setup/fetch-onnxruntime.sh)"
 # works; without ORT_DYLIB_PATH lightsplat looks in the same cache dir (newest version).
+# With --check it downloads nothing: it prints the path and exits 0 when the library is in the
+# cache, else exits 1 (scripts/setup/check.sh).
 #
 # Environment:
 #   LIGHTSPLAT_CACHE   cache root (default: $HOME/.cache/lightsplat)
@@ -30,9 +32,12 @@ case "$(uname -s)" in
 esac
 
 if [ -f "$DEST" ]; then
-  echo "fetch-onnxruntime: already present" >&2
+  [ "${1:-}" = --check ] || echo "fetch-onnxruntime: already present" >&2
   echo "$DEST"
   exit 0
+fi
+if [ "${1:-}" = --check ]; then
+  exit 1
 fi
 
 if ! command -v "$PYTHON" >/dev/null 2>&1; then

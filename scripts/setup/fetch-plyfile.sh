@@ -3,7 +3,8 @@
 # PLYs LightSplat writes are readable outside the project. Idempotent; prints the venv's python
 # on stdout (progress on stderr), so
 #   export LIGHTSPLAT_TEST_PYTHON="$(bash scripts/setup/fetch-plyfile.sh)"
-# works; the tests also look in the same cache without it.
+# works; the tests also look in the same cache without it. With --check it installs nothing:
+# it prints the python and exits 0 when the venv is there, else exits 1 (scripts/setup/check.sh).
 #
 # Environment:
 #   LIGHTSPLAT_CACHE   cache root (default: $HOME/.cache/lightsplat)
@@ -14,9 +15,12 @@ CACHE_ROOT="${LIGHTSPLAT_CACHE:-$HOME/.cache/lightsplat}"
 venv="$CACHE_ROOT/plyfile-venv"
 py="$venv/bin/python"
 if [ -x "$py" ] && "$py" -c "import plyfile" >/dev/null 2>&1; then
-  echo "fetch-plyfile: already present" >&2
+  [ "${1:-}" = --check ] || echo "fetch-plyfile: already present" >&2
   echo "$py"
   exit 0
+fi
+if [ "${1:-}" = --check ]; then
+  exit 1
 fi
 if ! python3 -c "import venv, ensurepip" >/dev/null 2>&1; then
   echo "fetch-plyfile: python3 with venv is needed (apt-get install python3-venv; scripts/setup/install-system-packages.sh build does it)." >&2

@@ -1,14 +1,15 @@
 #!/usr/bin/env bash
 # Debian packages LightSplat needs, installed only when missing (idempotent). The same script
-# runs in CI (through scripts/setup.sh) and in both stages of docker/Dockerfile, so the image
-# is built by the steps CI exercises.
-#   scripts/setup/install-system-packages.sh build     # building and testing: python3 + pip + venv (fetching ONNX Runtime, CLIP),
-#                                                # ca-certificates, Mesa >= 25 lavapipe (software Vulkan),
-#                                                # Node + npm (the web viewer), Chromium + chromedriver (its tests),
-#                                                # strace (the durability test), nats-server (the
-#                                                # distributed mode's integration tests: JetStream)
+# runs in CI (through scripts/setup.sh --test) and in both stages of docker/Dockerfile, so the
+# image is built by the steps CI exercises.
+#   scripts/setup/install-system-packages.sh build     # building and running: python3 + pip + venv (fetching ONNX Runtime, CLIP),
+#                                                      # ca-certificates, Mesa >= 25 lavapipe (software Vulkan),
+#                                                      # Node + npm (the web viewer)
+#   scripts/setup/install-system-packages.sh test      # build's, and what only the tests need: Chromium + chromedriver
+#                                                      # (the viewer's test), strace (the durability test), nats-server
+#                                                      # (the distributed mode's integration tests: JetStream)
 #   scripts/setup/install-system-packages.sh runtime   # running the server image: ca-certificates, curl (health
-#                                                # check), Mesa >= 25 lavapipe for hosts without a GPU
+#                                                      # check), Mesa >= 25 lavapipe for hosts without a GPU
 # Mesa comes from bookworm-backports: bookworm's Mesa 22.3 silently truncates shader loops after
 # 65 535 iterations per invocation, which corrupts long per-tile loops (tests keep a canary).
 set -euo pipefail
@@ -16,7 +17,7 @@ role=${1:-build}
 need=()
 have_cmd() { command -v "$1" >/dev/null 2>&1; }
 case "$role" in
-  build)
+  build|test)
     have_cmd python3 || need+=(python3)
     python3 -m pip --version >/dev/null 2>&1 || need+=(python3-pip)
     # scripts/setup/fetch-clip.sh makes a venv (Debian's python3 needs python3-venv for that).
@@ -25,23 +26,25 @@ case "$role" in
     # The web viewer: built with Node and npm (web/), tested in headless Chromium.
     have_cmd node || need+=(nodejs)
     have_cmd npm || need+=(npm)
-    have_cmd chromium || need+=(chromium)
-    have_cmd chromedriver || need+=(chromium-driver)
-    # The durability test traces the server's fsyncs and renames.
-    have_cmd strace || need+=(strace)
-    # The distributed mode (serve --nats) is tested against a real JetStream server.
-    have_cmd nats-server || need+=(nats-server)
+    if [ "$role" = test ]; then
+      have_cmd chromium || need+=(chromium)
+      have_cmd chromedriver || need+=(chromium-driver)
+      # The durability test traces the server's fsyncs and renames.
+      have_cmd strace || need+=(strace)
+      # The distributed mode (serve --nats) is tested against a real JetStream server.
+      have_cmd nats-server || need+=(nats-server)
+    fi
     ;;
   runtime)
     [ -e /etc/ssl/certs/ca-certificates.crt ] || need+=(ca-certificates)
     have_cmd curl || need+=(curl)
     ;;
   *)
-    echo "install-system-packages: unknown role '$role' (build or runtime)" >&2
+    echo "install-system-packages: unknown role '$role' (build, test or runtime)" >&2
     exit 2
     ;;
 esac
-# Mesa's lavapipe, major version >= 25 (both roles).
+# Mesa's lavapipe, major version >= 25 (every role).
 mesa_major() {
   dpkg-query -W -f='${Version}' mesa-vulkan-drivers 2>/dev/null | sed -E 's/^([0-9]+:)?([0-9]+).*/\2/'
 }

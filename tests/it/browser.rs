@@ -4,7 +4,7 @@
 //! mask, picking, segmentation, edits, uploads, a failed scene's error, the 2D fallback, the API
 //! key) and writes a screenshot of each to `web/test/screenshots/`.
 //!
-//! It needs node, Chromium and `web/node_modules` (`scripts/setup.sh` installs all three); without
+//! It needs node, Chromium and `web/node_modules` (`scripts/setup.sh --test` installs all three); without
 //! them it skips with a message, and under `REQUIRE_BROWSER=1` (`scripts/test.sh`, CI) it fails.
 
 use std::path::{Path, PathBuf};
@@ -27,7 +27,7 @@ fn missing(web: &Path) -> Option<String> {
     }
     if !chromium().is_file() {
         return Some(format!(
-            "no Chromium at {} (scripts/setup.sh installs Debian's chromium; CHROMIUM=path for another)",
+            "no Chromium at {} (scripts/setup.sh --test installs Debian's chromium; CHROMIUM=path for another)",
             chromium().display()
         ));
     }

@@ -1,7 +1,7 @@
 //! The distributed mode end to end: a real `nats-server -js` on a free loopback port with a
 //! temporary store, api replicas and workers as separate `lightsplat serve --nats` processes.
 //! Skipped with a message when nats-server is not installed; `REQUIRE_NATS=1` (CI) makes that a
-//! failure (scripts/setup/install-system-packages.sh installs it).
+//! failure (scripts/setup/install-system-packages.sh test installs it).
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -21,9 +21,9 @@ pub(crate) fn nats_server_or_skip(what: &str) -> Option<PathBuf> {
     if found.is_none() {
         assert!(
             std::env::var_os("REQUIRE_NATS").is_none(),
-            "REQUIRE_NATS is set but nats-server is not on PATH; run scripts/setup/install-system-packages.sh"
+            "REQUIRE_NATS is set but nats-server is not on PATH; run scripts/setup/install-system-packages.sh test"
         );
-        eprintln!("SKIP {what}: nats-server is not installed (scripts/setup/install-system-packages.sh installs it; REQUIRE_NATS=1 makes this a failure)");
+        eprintln!("SKIP {what}: nats-server is not installed (scripts/setup/install-system-packages.sh test installs it; REQUIRE_NATS=1 makes this a failure)");
     }
     found
 }

@@ -15,7 +15,7 @@ fn an_acknowledged_scene_reaches_the_disk_before_its_202() {
         lightsplat_testkit::skip_or_fail::<()>(
             "REQUIRE_STRACE",
             "durability trace",
-            "strace is not installed (scripts/setup.sh installs it)",
+            "strace is not installed (scripts/setup.sh --test installs it)",
         );
         return;
     }

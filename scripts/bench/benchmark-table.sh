@@ -4,11 +4,15 @@
 #   1. the paper's Table 4 (full method and its three ablations, paper method) per seed;
 #   2. paper vs refined, and refined without each refinement (docs/refined-method.md);
 # for the lerf and scannet presets, then paper vs refined on scene_tiny when the shared test data
-# is there. Per-seed JSON reports and the tables (markdown) land in WORK_DIR.
+# is there. Per-seed JSON reports and the tables (markdown) land in WORK_DIR, and each table
+# docs/benchmarks.md has a generated block for (the same set, presets, seeds and view count) is
+# rewritten there in place (scripts/bench/benchmark-summary.py).
 #   scripts/bench/benchmark-table.sh [WORK_DIR] [SEEDS...]
 # Environment: VIEWS (training views per scene; default the preset's own: lerf 150, scannet
-# 120), PRESETS (default "lerf scannet"), SETS (default "table4 refinements"),
-# LIGHTSPLAT_BIN (measure an already-built binary, e.g. a copy while the tree is being edited).
+# 120; one WORK_DIR holds scenes of one view count), PRESETS (default "lerf scannet"), SETS
+# (default "table4 refinements"), LIGHTSPLAT_BIN (measure an already-built binary, e.g. a copy
+# while the tree is being edited), DOC (the page to write the tables into, from the repository
+# root; default docs/benchmarks.md, empty for none).
 # Measured here (2 cores, CPU backend): VIEWS=40 SETS=refinements, 3 seeds of both presets, about
 # an hour; the presets' own view counts take 15-25 min per lerf seed and set, 5-8 per scannet one.
 set -euo pipefail
@@ -27,6 +31,14 @@ fi
 views_arg=()
 [ -n "${VIEWS:-}" ] && views_arg=(--views "$VIEWS")
 mkdir -p "$work"
+# The scenes are made once per WORK_DIR, so a WORK_DIR holds one view count; the tables' names
+# say which (views.txt, read by the summary).
+views_tag=${VIEWS:-preset}
+if [ -f "$work/views.txt" ] && [ "$(cat "$work/views.txt")" != "$views_tag" ]; then
+  echo "benchmark-table: $work holds scenes made with VIEWS=$(cat "$work/views.txt"), not $views_tag; use another WORK_DIR" >&2
+  exit 2
+fi
+echo "$views_tag" >"$work/views.txt"
 for preset in $presets; do
   for s in $seeds; do
     d="$work/$preset$s"
@@ -47,4 +59,5 @@ if [ -f "$tiny/gt/queries.json" ]; then
     --set refinements --json > "$work/tiny-refinements.json"
   rm -rf "$work/tiny-fields"
 fi
-python3 scripts/bench/benchmark-summary.py "$work" | tee "$work/tables.md"
+doc=${DOC-docs/benchmarks.md}
+python3 scripts/bench/benchmark-summary.py "$work" ${doc:+--doc "$doc"} | tee "$work/tables.md"

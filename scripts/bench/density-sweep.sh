@@ -2,10 +2,14 @@
 # The density sweep: one synthetic room (the lerf layout, 12 views at 640x480) re-densified to
 # 0.3M, 1M, 4M and 10M Gaussians, distilled with the preset's thresholds and with
 # `--thresholds auto`, each scored by `eval` (LERF-OVS 2D protocol, 3D IoU). Prints a markdown
-# table and the two ratios docs/thresholds.md quotes. CPU backend; ~8 minutes per seed on 2
+# table and the two ratios docs/thresholds.md quotes, and writes the table in place into
+# docs/thresholds.md where that page has a generated block for this seed and these counts
+# ("seed 0, 0.3M 1M 4M 10M"; scripts/bench/doc_table.py). CPU backend; ~8 minutes per seed on 2
 # cores, ~4 GB of disk in WORK_DIR (the 10M scene is 2.5 GB).
 #   scripts/bench/density-sweep.sh [WORK_DIR] [SEED] [GAUSSIAN_COUNTS...]
 #   LIGHTSPLAT_BIN=path   measure an already-built binary
+#   DOC=page              the page to write the table into, from the repository root (default
+#                         docs/thresholds.md; empty: none)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 work=${1:-/tmp/lightsplat-density}
@@ -61,20 +65,35 @@ EOF
     rm -rf "$field"
   done
 done
-python3 - "$rows" "$seed" <<'EOF'
+python3 - "$rows" "$seed" "${DOC-docs/thresholds.md}" <<'EOF'
 import json, sys
+sys.path.insert(0, "scripts/bench")
+import doc_table
 rows = [json.loads(l) for l in open(sys.argv[1])]
 print(f"\nDensity sweep, seed {sys.argv[2]} (synth --preset lerf --views 12 --size 640x480), CPU\n")
-print("| Gaussians | thresholds | τ_contrib | τ_noise | masks kept / reached | clusters | coverage | 2D mIoU | mAcc@.25 | 3D mIoU | distill | peak RSS |")
-print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+table = ["| Gaussians | thresholds | τ_contrib | τ_noise | masks kept / reached | clusters | coverage | 2D mIoU | mAcc@.25 | 3D mIoU | distill | peak RSS |",
+         "|---|---|---|---|---|---|---|---|---|---|---|---|"]
 for r in rows:
     g = f"{r['gaussians'] / 1e6:g}M"
     if "error" in r:
-        print(f"| {g} | {r['thresholds']} | | | | 0 | | — | — | — | | | ({r['error']})")
+        table.append(f"| {g} | {r['thresholds']} | | | | 0 | | — | — | — | | | ({r['error']})")
         continue
-    print(f"| {g} | {r['thresholds']} | {r['contrib']:.4g} | {r['noise']} | {r['kept']} / {r['reached']} "
-          f"| {r['clusters']} | {r['coverage']:.1f} % | {r['miou2d']:.1f} | {r['macc']:.1f} | {r['miou3d']:.1f} "
-          f"| {r['seconds']:.1f} s | {r['rss_mib']:.0f} MiB |")
+    table.append(f"| {g} | {r['thresholds']} | {r['contrib']:.4g} | {r['noise']} | {r['kept']} / {r['reached']} "
+                 f"| {r['clusters']} | {r['coverage']:.1f} % | {r['miou2d']:.1f} | {r['macc']:.1f} | {r['miou3d']:.1f} "
+                 f"| {r['seconds']:.1f} s | {r['rss_mib']:.0f} MiB |")
+print("\n".join(table))
+doc = sys.argv[3]
+counts = []
+for r in rows:
+    c = f"{r['gaussians'] / 1e6:g}M"
+    if c not in counts:
+        counts.append(c)
+name = f"seed {sys.argv[2]}, {' '.join(counts)}"
+if doc and doc_table.has_block(doc, name):
+    doc_table.write_block(doc, name, "\n".join(table))
+    print(f"density-sweep: wrote '{name}' in {doc}", file=sys.stderr)
+elif doc:
+    print(f"density-sweep: {doc} has no block '{name}'; printed above only", file=sys.stderr)
 by = {(r["gaussians"], r["thresholds"]): r for r in rows}
 def m(g, t):
     return by.get((g, t), {}).get("miou2d")

@@ -29,10 +29,23 @@ fn fixture(delay: Duration, worker: bool) -> Fixture {
 }
 
 fn fixture_with_budget(delay: Duration, worker: bool, resident_budget: usize) -> Fixture {
+    fixture_on(delay, worker, resident_budget, |data| {
+        crate::backing::LocalBacking::open(data, 4).unwrap()
+    })
+}
+
+/// [`fixture_with_budget`] on the backing `backing` makes over the data directory.
+fn fixture_on(
+    delay: Duration,
+    worker: bool,
+    resident_budget: usize,
+    backing: impl FnOnce(&Path) -> Arc<dyn Backing>,
+) -> Fixture {
     let tmp = tempfile::tempdir().unwrap();
-    let service = Service::open(
+    let data = tmp.path().join("data");
+    let service = Service::open_on(
         ServiceConfig {
-            data: tmp.path().join("data"),
+            data: data.clone(),
             queue_capacity: 4,
             max_view_pixels: 1 << 24,
             archive_limits: ArchiveLimits {
@@ -50,6 +63,7 @@ fn fixture_with_budget(delay: Duration, worker: bool, resident_budget: usize) ->
         },
         Err("no encoder in this test".into()),
         Arc::new(CpuBackend),
+        backing(&data),
     )
     .unwrap();
     let worker = worker.then(|| {
@@ -204,9 +218,148 @@ fn overlays_reuse_the_cameras_rgb_render_instead_of_reading_the_ply() {
     assert!(resident.bytes() >= resident.field.resident_bytes() + kept);
 }
 
+/// What [`SpyBacking`] saw at one record write: the record written, and what a reader of the
+/// service saw of that scene while it was being written.
+struct SeenAtWrite {
+    writing: SceneRecord,
+    /// `Service::get` just before the write reached the disk (`None`: no such scene yet).
+    seen_before: Option<SceneRecord>,
+    /// The same just after it had (the write not yet returned).
+    seen_after: Option<SceneRecord>,
+    /// scene.json once the write had reached the disk.
+    on_disk: SceneRecord,
+}
+
+/// The local backing, with every record write observed: what readers of the service could see
+/// of the scene at that moment, before and after the write reached the disk.
+struct SpyBacking {
+    inner: Arc<crate::backing::LocalBacking>,
+    service: std::sync::OnceLock<std::sync::Weak<Service>>,
+    seen: Mutex<Vec<SeenAtWrite>>,
+}
+
+impl SpyBacking {
+    fn reader_sees(&self, id: &str) -> Option<SceneRecord> {
+        // `get` is what every reader goes through (the HTTP routes, the jobs' own checks).
+        self.service.get()?.upgrade()?.get(id).ok()
+    }
+
+    fn observe(
+        &self,
+        record: &SceneRecord,
+        write: impl FnOnce() -> Result<Revision, BackingError>,
+    ) -> Result<Revision, BackingError> {
+        let seen_before = self.reader_sees(&record.id);
+        let revision = write()?;
+        let seen_after = self.reader_sees(&record.id);
+        let bytes = std::fs::read(self.inner.local().scene_dir(&record.id).join("scene.json"))?;
+        let on_disk = serde_json::from_slice(&bytes).map_err(std::io::Error::other)?;
+        self.seen.lock().push(SeenAtWrite {
+            writing: record.clone(),
+            seen_before,
+            seen_after,
+            on_disk,
+        });
+        Ok(revision)
+    }
+}
+
+impl Backing for SpyBacking {
+    fn describe(&self) -> String {
+        format!("spy on {}", self.inner.describe())
+    }
+    fn shared(&self) -> bool {
+        self.inner.shared()
+    }
+    fn local(&self) -> &Store {
+        self.inner.local()
+    }
+    fn kind(&self) -> &'static str {
+        self.inner.kind()
+    }
+    fn available(&self) -> bool {
+        self.inner.available()
+    }
+    fn load_records(&self) -> Result<Vec<(SceneRecord, Revision)>, BackingError> {
+        self.inner.load_records()
+    }
+    fn load_record(&self, id: &str) -> Result<Option<(SceneRecord, Revision)>, BackingError> {
+        self.inner.load_record(id)
+    }
+    fn create_record(&self, record: &SceneRecord) -> Result<Revision, BackingError> {
+        self.observe(record, || self.inner.create_record(record))
+    }
+    fn save_record(&self, record: &SceneRecord, read: Revision) -> Result<Revision, BackingError> {
+        self.observe(record, || self.inner.save_record(record, read))
+    }
+    fn remove_scene(&self, id: &str) -> Result<(), BackingError> {
+        self.inner.remove_scene(id)
+    }
+    fn forget_local(&self, id: &str) {
+        self.inner.forget_local(id)
+    }
+    fn forget_local_field(&self, id: &str) {
+        self.inner.forget_local_field(id)
+    }
+    fn job_over(&self, id: &str) {
+        self.inner.job_over(id)
+    }
+    fn commit_input(&self, id: &str, staged: &Path) -> Result<(), BackingError> {
+        self.inner.commit_input(id, staged)
+    }
+    fn fetch_input(&self, id: &str) -> Result<PathBuf, BackingError> {
+        self.inner.fetch_input(id)
+    }
+    fn commit_field(&self, id: &str, attempt: u32) -> Result<(), BackingError> {
+        self.inner.commit_field(id, attempt)
+    }
+    fn fetch_field(&self, id: &str, attempt: u32) -> Result<PathBuf, BackingError> {
+        self.inner.fetch_field(id, attempt)
+    }
+    fn discard_field(&self, id: &str, attempt: u32) {
+        self.inner.discard_field(id, attempt)
+    }
+    fn enqueue(&self, id: &str, acknowledged: bool) -> Result<(), BackingError> {
+        self.inner.enqueue(id, acknowledged)
+    }
+    fn requeue_on_start(&self) -> bool {
+        self.inner.requeue_on_start()
+    }
+    fn unqueue(&self, id: &str) -> bool {
+        self.inner.unqueue(id)
+    }
+    fn waiting(&self) -> Result<usize, BackingError> {
+        self.inner.waiting()
+    }
+    fn capacity(&self) -> usize {
+        self.inner.capacity()
+    }
+    fn jobs(&self) -> &dyn crate::jobs::JobSource {
+        self.inner.jobs()
+    }
+    fn close(&self) {
+        self.inner.close()
+    }
+}
+
+/// Every record write of a scene's life (created, started, ready; created, started,
+/// canceled) reaches the disk while readers still see the record as it was, so whatever a
+/// reader has seen is on disk already: checked at the moment of each write by a spy backing,
+/// which would see the new record if `update` published it before saving it.
 #[test]
 fn a_record_change_is_on_disk_before_anyone_can_see_it() {
-    let f = fixture(Duration::ZERO, false);
+    let mut spy = None;
+    let f = fixture_on(Duration::ZERO, false, 0, |data| {
+        let backing = Arc::new(SpyBacking {
+            inner: crate::backing::LocalBacking::open(data, 4).unwrap(),
+            service: std::sync::OnceLock::new(),
+            seen: Mutex::new(Vec::new()),
+        });
+        spy = Some(backing.clone());
+        backing
+    });
+    let spy = spy.unwrap();
+    let _ = spy.service.set(Arc::downgrade(&f.service));
     submit_toy(&f, "d");
     // No worker: start the job by hand and look at the disk at once.
     let started = f.service.start_job("d");
@@ -216,6 +369,43 @@ fn a_record_change_is_on_disk_before_anyone_can_see_it() {
     assert_eq!(disk["status"], "running");
     assert_eq!(disk["attempts"], 1);
     assert_eq!(disk["stage"], "loading");
+    f.service.cancel("d").unwrap();
+    // A second scene's job run to its end.
+    submit_toy(&f, "r");
+    let end = f
+        .service
+        .run_job_to_its_end(&crate::jobs::LocalTicket("r".into()));
+    assert_eq!(end, crate::jobs::JobEnd::Done);
+    assert_eq!(status(&f, "r"), "ready");
+
+    let name = |r: &Option<SceneRecord>| r.as_ref().map(|r| r.state.name());
+    let seen = spy.seen.lock();
+    let writes: Vec<_> = seen
+        .iter()
+        .map(|w| {
+            assert_eq!(w.on_disk, w.writing, "scene.json is the record written");
+            (
+                w.writing.id.as_str(),
+                name(&w.seen_before),
+                w.writing.state.name(),
+                name(&w.seen_after),
+            )
+        })
+        .collect();
+    // (scene, what readers saw before the write reached the disk, the record written, what
+    // they saw once it had): never the new state before it is on disk.
+    assert_eq!(
+        writes,
+        [
+            ("d", None, "queued", None),
+            ("d", Some("queued"), "running", Some("queued")),
+            ("d", Some("running"), "canceled", Some("running")),
+            ("r", None, "queued", None),
+            ("r", Some("queued"), "running", Some("queued")),
+            ("r", Some("running"), "ready", Some("running")),
+        ]
+    );
+    assert_eq!(seen[1].seen_before.as_ref().unwrap().attempts, 0);
 }
 
 #[test]

@@ -15,7 +15,7 @@ use lightsplat_core::scene::ply::PlyStream;
 use lightsplat_core::scene::SceneInputs;
 use lightsplat_core::stats::peak_rss_text;
 
-use super::{check_text_query, feature_encoder, open_encoder, QueryArgs};
+use super::{segment_text, text_embedding, QueryArgs};
 
 /// Where the scene's PLY is: a folder, LangSplat's two, or the file.
 #[derive(Args, Clone, Debug)]
@@ -139,13 +139,11 @@ impl SelectionArgs {
     ) -> Result<Vec<bool>> {
         let selector = match (&self.text, &self.embedding, &self.clusters, &self.indices) {
             (Some(text), _, _, _) => {
-                let encoder = open_encoder(self.model.as_deref())?;
-                encoder.check_dim(field.dim)?;
-                let embedding = encoder.encode(text)?;
-                check_text_query(
-                    Some(&feature_encoder(&encoder)),
+                let embedding = text_embedding(
+                    field,
                     meta.feature_encoder.as_ref(),
-                    || Ok(query::score_summary(field, &embedding)?),
+                    text,
+                    self.model.as_deref(),
                     self.strict,
                     quiet,
                 )?;
@@ -289,20 +287,15 @@ pub fn export(a: ExportArgs, quiet: bool) -> Result<()> {
     let ply = a.scene.ply()?;
     let labels: Option<Vec<u16>> = match (&a.classes, &a.class_embeddings) {
         (Some(names), _) => {
-            let encoder = open_encoder(a.selection.model.as_deref())?;
-            encoder.check_dim(field.dim)?;
-            let mut rows = Vec::new();
-            for n in names {
-                rows.extend(encoder.encode(n.trim())?);
-            }
-            check_text_query(
-                Some(&feature_encoder(&encoder)),
+            let labels = segment_text(
+                &field,
                 meta.feature_encoder.as_ref(),
-                || Ok(query::score_summary(&field, &rows)?),
+                names,
+                a.selection.model.as_deref(),
                 a.selection.strict,
                 quiet,
             )?;
-            Some(labels_u16(&query::segment(&field, &rows, names.len())?))
+            Some(labels_u16(&labels))
         }
         (None, Some(p)) => {
             let (rows, k) = query::read_embeddings(p)?;

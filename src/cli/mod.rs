@@ -18,7 +18,11 @@ use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use lightsplat_core::distill::{Progress, Stage};
-use lightsplat_core::query::{read_embeddings, SelectMode, DEFAULT_MULTI_DELTA};
+use lightsplat_core::field::Field;
+use lightsplat_core::query::{
+    self as core_query, read_embeddings, Answer, Asked, Question, SelectMode, Selection,
+    TextEmbedder, DEFAULT_MULTI_DELTA,
+};
 use lightsplat_core::scene::{FeatureEncoder, SceneInputs, SceneSource};
 use lightsplat_text::TextEncoder;
 
@@ -116,94 +120,98 @@ pub struct QuerySource {
     pub strict: bool,
 }
 
-/// A query embedding and, for text, the encoder that made it.
-pub struct Query {
-    pub embedding: Vec<f32>,
-    pub encoder: Option<FeatureEncoder>,
-}
-
 impl QuerySource {
-    /// The query embedding, checked against the scene's feature dimension.
-    pub fn query(&self, scene_dim: usize) -> Result<Query> {
-        match (&self.embedding, &self.text) {
-            (Some(path), _) => Ok(Query {
-                embedding: load_query(path)?,
-                encoder: None,
-            }),
-            (None, Some(text)) => {
-                let encoder = open_encoder(self.model.as_deref())?;
-                encoder.check_dim(scene_dim)?;
-                Ok(Query {
-                    embedding: encoder.encode(text)?,
-                    encoder: Some(feature_encoder(&encoder)),
-                })
-            }
-            (None, None) => bail!("give --embedding FILE or --text TEXT"),
-        }
-    }
-}
-
-impl QuerySource {
-    /// [`QuerySource::query`] and the negatives asked for, through one opening of the encoder
-    /// (an ONNX session is not free to open twice).
-    pub fn query_and_negatives(
+    /// Answers a selection on `field` through the one query pipeline
+    /// ([`core_query::answer`]) and reports it ([`report`]). `scene` is the encoder the field
+    /// records.
+    pub fn select(
         &self,
-        scene_dim: usize,
+        field: &Field,
+        scene: Option<&FeatureEncoder>,
+        mode: SelectMode,
         negatives: &NegativesArgs,
-    ) -> Result<(Query, Option<lightsplat_core::query::Negatives>)> {
-        let Some(phrases) = negatives.phrases()? else {
-            return Ok((self.query(scene_dim)?, None));
-        };
-        let encoder = open_encoder(self.model.as_deref())?;
-        encoder.check_dim(scene_dim)?;
-        let query = match (&self.embedding, &self.text) {
-            (Some(path), _) => Query {
-                embedding: load_query(path)?,
-                encoder: None,
-            },
-            (None, Some(text)) => Query {
-                embedding: encoder.encode(text)?,
-                encoder: Some(feature_encoder(&encoder)),
-            },
+        quiet: bool,
+    ) -> Result<Answer<Selection>> {
+        let phrases = negatives.phrases()?;
+        let file = self.embedding.as_deref().map(load_query).transpose()?;
+        let asked = match (&file, &self.text) {
+            (Some(e), _) => Asked::Embedding(e),
+            (None, Some(t)) => Asked::Text(t),
             (None, None) => bail!("give --embedding FILE or --text TEXT"),
         };
-        let negatives = encode_negatives(&encoder, phrases, scene_dim)?;
-        Ok((query, Some(negatives)))
+        let question = Question {
+            asked,
+            mode,
+            negatives: phrases.as_deref(),
+        };
+        let encoder = match question.needs_encoder() {
+            true => Some(open_encoder(self.model.as_deref())?),
+            false => None,
+        };
+        let answer = core_query::answer(field, None, scene, &question, encoder.as_ref())?;
+        report(&answer, self.strict, quiet)?;
+        Ok(answer)
     }
 }
 
-/// A text encoder as a scene records it.
-pub fn feature_encoder(e: &TextEncoder) -> FeatureEncoder {
-    let id = e.identity();
-    FeatureEncoder {
-        name: id.name.clone(),
-        dim: id.dim,
-        xxh3: Some(id.xxh3.clone()),
-    }
-}
-
-/// Says on stderr which encoder made a text query, and warns (or with `strict`, fails) when it
-/// is not the scene's or the best score is implausible.
-pub fn check_text_query(
-    encoder: Option<&FeatureEncoder>,
-    scene: Option<&FeatureEncoder>,
-    scores: impl FnOnce() -> Result<lightsplat_core::query::ScoreSummary>,
-    strict: bool,
-    quiet: bool,
-) -> Result<()> {
-    let Some(encoder) = encoder else {
-        return Ok(()); // an embedding: nothing to check
+/// Says on stderr which encoder made a text query, and warns (or with `strict`, fails) when
+/// the answer deserves it (the query's encoder is not the scene's, or its best score is
+/// implausible). Nothing for an embedding.
+pub fn report<T>(answer: &Answer<T>, strict: bool, quiet: bool) -> Result<()> {
+    let Some(encoder) = &answer.encoder else {
+        return Ok(());
     };
     if !quiet {
         eprintln!("query encoded by {} (dim {})", encoder.name, encoder.dim);
     }
-    if let Some(w) = lightsplat_core::query::encoder_warning(scores()?, scene, encoder) {
+    if let Some(w) = &answer.warning {
         if strict {
             bail!("{w} (--strict)");
         }
         eprintln!("warning: {w}");
     }
     Ok(())
+}
+
+/// Labels per Gaussian for class names encoded with the encoder at `model`, through the query
+/// pipeline ([`core_query::answer_segment`]), reported ([`report`]).
+pub fn segment_text(
+    field: &Field,
+    scene: Option<&FeatureEncoder>,
+    names: &[String],
+    model: Option<&Path>,
+    strict: bool,
+    quiet: bool,
+) -> Result<Vec<i32>> {
+    let encoder = open_encoder(model)?;
+    let classes: Vec<Asked> = names.iter().map(|n| Asked::Text(n.trim())).collect();
+    let answer = core_query::answer_segment(field, scene, &classes, Some(&encoder))?;
+    report(&answer, strict, quiet)?;
+    Ok(answer.value)
+}
+
+/// A text's embedding for `field`, reported with the warning it deserves (for a caller that
+/// selects later, as an edit does).
+pub fn text_embedding(
+    field: &Field,
+    scene: Option<&FeatureEncoder>,
+    text: &str,
+    model: Option<&Path>,
+    strict: bool,
+    quiet: bool,
+) -> Result<Vec<f32>> {
+    let encoder = open_encoder(model)?;
+    let (embedding, _) = core_query::embed(Asked::Text(text), field.dim, Some(&encoder))?;
+    let encoder = encoder.feature_encoder();
+    let warning = core_query::text_warning(field, scene, &encoder, &embedding)?;
+    let answer = Answer {
+        value: (),
+        summary: None,
+        encoder: Some(encoder),
+        warning,
+    };
+    report(&answer, strict, quiet)?;
+    Ok(embedding)
 }
 
 fn load_query(path: &Path) -> Result<Vec<f32>> {

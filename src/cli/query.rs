@@ -11,8 +11,7 @@ use lightsplat_core::render::{Backend, CpuBackend};
 use lightsplat_core::scene::{cameras, Camera, SceneInputs, SceneSource};
 
 use super::{
-    check_text_query, emit, emit_bytes, feature_encoder, open_encoder, NegativesArgs, QueryArgs,
-    QuerySource,
+    emit, emit_bytes, open_encoder, segment_text, NegativesArgs, QueryArgs, QuerySource,
 };
 
 #[derive(Args)]
@@ -37,18 +36,14 @@ pub struct SelectArgs {
 
 pub fn select(a: SelectArgs, quiet: bool) -> Result<()> {
     let (field, meta) = Field::load(&a.field)?;
-    let (q, negatives) = a.source.query_and_negatives(field.dim, &a.negatives)?;
-    let selection = match &negatives {
-        Some(n) => query::select_relevant(&field, None, &q.embedding, a.query.mode(), n)?,
-        None => query::select(&field, &q.embedding, a.query.mode())?,
-    };
-    check_text_query(
-        q.encoder.as_ref(),
+    let answer = a.source.select(
+        &field,
         meta.feature_encoder.as_ref(),
-        || Ok(query::score_summary(&field, &q.embedding)?),
-        a.source.strict,
+        a.query.mode(),
+        &a.negatives,
         quiet,
     )?;
+    let selection = &answer.value;
     let bytes = match a.format {
         SelectionFormat::Json => {
             let mut text = serde_json::json!({
@@ -56,7 +51,7 @@ pub fn select(a: SelectArgs, quiet: bool) -> Result<()> {
                 "count": selection.indices.len(),
                 "gaussians": field.n_gaussians(),
                 "indices": selection.indices,
-                "encoder": q.encoder.as_ref().map(|e| serde_json::json!({"name": e.name, "dim": e.dim})),
+                "encoder": answer.encoder.as_ref().map(|e| serde_json::json!({"name": e.name, "dim": e.dim})),
             })
             .to_string();
             text.push('\n');
@@ -123,32 +118,20 @@ pub struct SegmentArgs {
 
 pub fn segment(a: SegmentArgs, quiet: bool) -> Result<()> {
     let (field, meta) = Field::load(&a.field)?;
-    let (classes, k, encoder) = match (&a.embeddings, &a.classes) {
+    let (labels, k) = match (&a.embeddings, &a.classes) {
         (Some(p), _) => {
             let (rows, k) = query::read_embeddings(p)?;
-            (rows, k, None)
+            (query::segment(&field, &rows, k)?, k)
         }
         (None, Some(names)) => {
-            let encoder = open_encoder(a.model.as_deref())?;
-            encoder.check_dim(field.dim)?;
-            let mut rows = Vec::new();
-            for n in names {
-                rows.extend(encoder.encode(n.trim())?);
-            }
-            (rows, names.len(), Some(feature_encoder(&encoder)))
+            let scene = meta.feature_encoder.as_ref();
+            let model = a.model.as_deref();
+            let labels = segment_text(&field, scene, names, model, a.strict, quiet)?;
+            (labels, names.len())
         }
         (None, None) => bail!("give --embeddings FILE or --classes a,b,c"),
     };
-    let labels = query::labels_u16(&query::segment(&field, &classes, k)?);
-    if encoder.is_some() {
-        check_text_query(
-            encoder.as_ref(),
-            meta.feature_encoder.as_ref(),
-            || Ok(query::score_summary(&field, &classes)?),
-            a.strict,
-            quiet,
-        )?;
-    }
+    let labels = query::labels_u16(&labels);
     lightsplat_core::npy::write(&a.out, &[labels.len() as u64], &labels)?;
     if !quiet {
         let mut counts = vec![0usize; k];
@@ -296,18 +279,15 @@ pub fn render(a: RenderArgs, quiet: bool) -> Result<()> {
         model: a.model.clone(),
         strict: a.strict,
     };
-    let (q, negatives) = query_source.query_and_negatives(field.dim, &a.negatives)?;
-    let selection = match &negatives {
-        Some(n) => query::select_relevant(&field, None, &q.embedding, a.query.mode(), n)?,
-        None => query::select(&field, &q.embedding, a.query.mode())?,
-    };
-    check_text_query(
-        q.encoder.as_ref(),
-        meta.feature_encoder.as_ref(),
-        || Ok(query::score_summary(&field, &q.embedding)?),
-        a.strict,
-        quiet,
-    )?;
+    let selection = query_source
+        .select(
+            &field,
+            meta.feature_encoder.as_ref(),
+            a.query.mode(),
+            &a.negatives,
+            quiet,
+        )?
+        .value;
     let alpha = query::render_selection(&CpuBackend, &gaussians, &camera, &selection)?;
     if a.overlay {
         let coloured = source.load_gaussians(true)?;

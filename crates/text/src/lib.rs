@@ -17,6 +17,8 @@
 
 pub mod encoder;
 mod html_entities;
+#[cfg(feature = "query")]
+mod query;
 pub mod tokenizer;
 
 pub use encoder::{

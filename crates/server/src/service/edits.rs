@@ -139,8 +139,7 @@ impl Service {
         };
         let (selector, warning) = match &selection.what {
             SelectionInput::Query { input, mode } => {
-                let (embedding, encoder) = self.embedding(resident, input, text)?;
-                let warning = Service::check_text(resident, encoder, &embedding, text)?;
+                let (embedding, warning) = self.checked_embedding(resident, input, text)?;
                 (
                     Selector::Query {
                         embedding,

@@ -162,13 +162,26 @@ impl From<lightsplat_core::query::QueryError> for ServiceError {
     fn from(e: lightsplat_core::query::QueryError) -> Self {
         use lightsplat_core::query::QueryError as Q;
         match e {
-            Q::Dimension { .. } => ServiceError::DimensionMismatch(e.to_string()),
+            Q::Dimension { .. } | Q::ClassDimension { .. } => {
+                ServiceError::DimensionMismatch(e.to_string())
+            }
             Q::BadEmbedding(_) | Q::BadDelta(_) | Q::BadNegative { .. } => {
                 ServiceError::InvalidInput(e.to_string())
             }
             Q::EmptyField => ServiceError::EmptyField(e.to_string()),
             // Reading a file or rendering on the server's side: not the request's fault.
             Q::File { .. } | Q::Render(_) => ServiceError::Internal(e.to_string()),
+        }
+    }
+}
+
+impl From<lightsplat_core::query::AnswerError<lightsplat_text::TextError>> for ServiceError {
+    fn from(e: lightsplat_core::query::AnswerError<lightsplat_text::TextError>) -> Self {
+        use lightsplat_core::query::AnswerError as A;
+        match e {
+            A::Query(e) => e.into(),
+            A::Encoder(e) => e.into(),
+            A::NoEncoder => ServiceError::Internal(e.to_string()),
         }
     }
 }

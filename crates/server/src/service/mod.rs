@@ -27,6 +27,7 @@ use parking_lot::{Mutex, RwLock};
 
 use lightsplat_core::distill::{DistillError, DistillParams};
 use lightsplat_core::field::Field;
+use lightsplat_core::query::{self, TextEmbedder};
 use lightsplat_core::render::Backend;
 use lightsplat_core::scene::{FeatureEncoder, SceneError, SceneInputs, SceneSource};
 use lightsplat_text::TextEncoder;
@@ -118,14 +119,9 @@ pub struct NamedEncoder {
 
 impl NamedEncoder {
     pub fn new(name: Option<String>, encoder: Arc<TextEncoder>) -> Self {
-        let id = encoder.identity();
-        let identity = FeatureEncoder {
-            name: id.name.clone(),
-            dim: id.dim,
-            xxh3: Some(id.xxh3.clone()),
-        };
+        let identity = encoder.feature_encoder();
         NamedEncoder {
-            name: name.unwrap_or_else(|| id.name.clone()),
+            name: name.unwrap_or_else(|| identity.name.clone()),
             encoder,
             identity,
         }
@@ -155,6 +151,16 @@ pub struct Answer<T> {
 pub enum QueryInput {
     Text(String),
     Embedding(Vec<f32>),
+}
+
+impl QueryInput {
+    /// The input as the query pipeline takes it.
+    pub fn asked(&self) -> query::Asked<'_> {
+        match self {
+            QueryInput::Text(t) => query::Asked::Text(t),
+            QueryInput::Embedding(e) => query::Asked::Embedding(e),
+        }
+    }
 }
 
 pub struct Service {

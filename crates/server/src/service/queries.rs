@@ -92,38 +92,50 @@ impl Service {
         Ok(&list[0])
     }
 
-    /// The query embedding for `resident`, and for text the encoder that made it.
-    pub(crate) fn embedding(
+    /// The encoder a question needs, if it needs one ([`query::Question::needs_encoder`]):
+    /// a server without encoders still answers embeddings.
+    fn encoder_if(
+        &self,
+        needed: bool,
+        resident: &Resident,
+        text: &TextOptions,
+    ) -> Result<Option<&TextEncoder>, ServiceError> {
+        if !needed {
+            return Ok(None);
+        }
+        let named = self.encoder_for(resident, text.model.as_deref())?;
+        Ok(Some(&*named.encoder))
+    }
+
+    /// The query embedding for `resident`, and for text the encoder that made it, with the
+    /// warning a text's answer carries (or under `strict` its refusal): for an edit, which
+    /// selects when it is applied.
+    pub(crate) fn checked_embedding(
         &self,
         resident: &Resident,
         input: &QueryInput,
         text: &TextOptions,
-    ) -> Result<(Vec<f32>, Option<&NamedEncoder>), ServiceError> {
-        match input {
-            QueryInput::Embedding(e) => Ok((e.clone(), None)),
-            QueryInput::Text(t) => {
-                let named = self.encoder_for(resident, text.model.as_deref())?;
-                named.encoder.check_dim(resident.field.dim)?;
-                Ok((named.encoder.encode(t)?, Some(named)))
-            }
-        }
+    ) -> Result<(Vec<f32>, Option<String>), ServiceError> {
+        let asked = input.asked();
+        let encoder = self.encoder_if(matches!(asked, query::Asked::Text(_)), resident, text)?;
+        let (embedding, used) = query::embed(asked, resident.field.dim, encoder)?;
+        let warning = match &used {
+            Some(e) => query::text_warning(
+                &resident.field,
+                resident.meta.feature_encoder.as_ref(),
+                e,
+                &embedding,
+            )?,
+            None => None,
+        };
+        Ok((embedding, Self::refuse_if_strict(warning, text)?))
     }
 
-    /// The warning a text query's answer carries, or under `strict` the refusal.
-    pub(crate) fn check_text(
-        resident: &Resident,
-        encoder: Option<&NamedEncoder>,
-        queries: &[f32],
+    /// A warning, or under `strict` the refusal it becomes.
+    fn refuse_if_strict(
+        warning: Option<String>,
         text: &TextOptions,
     ) -> Result<Option<String>, ServiceError> {
-        let Some(encoder) = encoder else {
-            return Ok(None);
-        };
-        let warning = query::encoder_warning(
-            query::score_summary(&resident.field, queries)?,
-            resident.meta.feature_encoder.as_ref(),
-            &encoder.identity,
-        );
         match warning {
             Some(w) if text.strict => Err(ServiceError::EncoderMismatch(w)),
             w => Ok(w),
@@ -141,8 +153,9 @@ impl Service {
         self.select_in(self.resident(id)?, input, mode, negatives, text)
     }
 
-    /// [`Service::select`] on a resident scene or edit; ranked by relevancy against
-    /// `negatives` (phrases, encoded with the query's encoder) when given.
+    /// [`Service::select`] on a resident scene or edit, through the one query pipeline
+    /// ([`query::answer`]); ranked by relevancy against `negatives` (phrases, encoded with
+    /// the query's encoder) when given.
     pub fn select_in(
         &self,
         resident: Arc<Resident>,
@@ -151,28 +164,25 @@ impl Service {
         negatives: Option<&[String]>,
         text: &TextOptions,
     ) -> Result<Answer<Selection>, ServiceError> {
-        if let Some(phrases) = negatives {
-            query::check_negative_phrases(phrases)?;
-        }
-        let (q, encoder) = self.embedding(&resident, input, text)?;
-        let index = resident.cluster_index();
-        let selection = match negatives {
-            Some(phrases) => {
-                let named = self.encoder_for(&resident, text.model.as_deref())?;
-                let dim = resident.field.dim;
-                named.encoder.check_dim(dim)?;
-                let embeddings = named.encoder.encode_batch(phrases)?;
-                let negatives = query::Negatives::new(phrases.to_vec(), &embeddings, dim)?;
-                query::select_relevant(&resident.field, Some(index), &q, mode, &negatives)?
-            }
-            None => query::select_indexed(&resident.field, index, &q, mode)?,
+        let question = query::Question {
+            asked: input.asked(),
+            mode,
+            negatives,
         };
-        let warning = Self::check_text(&resident, encoder, &q, text)?;
+        question.check()?;
+        let encoder = self.encoder_if(question.needs_encoder(), &resident, text)?;
+        let answer = query::answer(
+            &resident.field,
+            Some(resident.cluster_index()),
+            resident.meta.feature_encoder.as_ref(),
+            &question,
+            encoder,
+        )?;
         Ok(Answer {
-            encoder: encoder.map(|e| e.identity.clone()),
+            warning: Self::refuse_if_strict(answer.warning, text)?,
+            encoder: answer.encoder,
             resident,
-            value: selection,
-            warning,
+            value: answer.value,
         })
     }
 
@@ -186,7 +196,7 @@ impl Service {
         self.segment_in(self.resident(id)?, classes, text)
     }
 
-    /// [`Service::segment`] on a resident scene or edit.
+    /// [`Service::segment`] on a resident scene or edit ([`query::answer_segment`]).
     pub fn segment_in(
         &self,
         resident: Arc<Resident>,
@@ -203,30 +213,20 @@ impl Service {
                 classes.len()
             )));
         }
-        let dim = resident.field.dim;
-        let mut rows = Vec::with_capacity(classes.len() * dim);
-        let mut text_encoder = None;
-        for (i, c) in classes.iter().enumerate() {
-            let (e, encoder) = self.embedding(&resident, c, text)?;
-            if e.len() != dim {
-                return Err(ServiceError::DimensionMismatch(format!(
-                    "class {i} has dimension {}, the scene's features have dimension {dim}",
-                    e.len()
-                )));
-            }
-            text_encoder = text_encoder.or(encoder);
-            rows.extend(e);
-        }
-        let labels = query::segment(&resident.field, &rows, classes.len())?;
-        let warning = match text_encoder {
-            Some(_) => Self::check_text(&resident, text_encoder, &rows, text)?,
-            None => None,
-        };
+        let asked: Vec<query::Asked> = classes.iter().map(QueryInput::asked).collect();
+        let needs = asked.iter().any(|a| matches!(a, query::Asked::Text(_)));
+        let encoder = self.encoder_if(needs, &resident, text)?;
+        let answer = query::answer_segment(
+            &resident.field,
+            resident.meta.feature_encoder.as_ref(),
+            &asked,
+            encoder,
+        )?;
         Ok(Answer {
-            encoder: text_encoder.map(|e| e.identity.clone()),
+            warning: Self::refuse_if_strict(answer.warning, text)?,
+            encoder: answer.encoder,
             resident,
-            value: labels,
-            warning,
+            value: answer.value,
         })
     }
 }

@@ -3,6 +3,11 @@
 
 use std::path::Path;
 
+mod answer;
+pub use answer::{
+    answer, answer_segment, embed, text_warning, Answer, AnswerError, Asked, Question, TextEmbedder,
+};
+
 use serde::{Deserialize, Serialize};
 
 use crate::field::{Field, NO_CLUSTER};
@@ -107,6 +112,12 @@ pub enum QueryError {
     Dimension { expected: usize, found: usize },
     #[error("query embedding {0}")]
     BadEmbedding(String),
+    #[error("class {index} has dimension {found}, the scene's features have dimension {expected}")]
+    ClassDimension {
+        index: usize,
+        expected: usize,
+        found: usize,
+    },
     #[error("the field has no clusters (nothing was distilled)")]
     EmptyField,
     #[error("multi-mode delta must be a finite number ≥ 0, got {0}")]
@@ -275,13 +286,21 @@ pub fn relevancy_scores(
     query: &[f32],
     negatives: &Negatives,
 ) -> Result<Vec<f32>, QueryError> {
+    relevancy_from_cosines(field, &cluster_scores(field, query)?, negatives)
+}
+
+/// [`relevancy_scores`] from the query's cosines ([`cluster_scores`]), already computed.
+pub(crate) fn relevancy_from_cosines(
+    field: &Field,
+    positive: &[f32],
+    negatives: &Negatives,
+) -> Result<Vec<f32>, QueryError> {
     if negatives.dim != field.dim {
         return Err(QueryError::Dimension {
             expected: field.dim,
             found: negatives.dim,
         });
     }
-    let positive = cluster_scores(field, query)?;
     Ok(positive
         .iter()
         .enumerate()
@@ -390,15 +409,32 @@ fn select_with(
     mode: SelectMode,
     negatives: Option<&Negatives>,
 ) -> Result<Selection, QueryError> {
-    if let SelectMode::Multi { delta } = mode {
-        if !(delta.is_finite() && delta >= 0.0) {
-            return Err(QueryError::BadDelta(delta));
-        }
-    }
+    check_mode(mode)?;
     let scores = match negatives {
         Some(n) => relevancy_scores(field, query, n)?,
         None => cluster_scores(field, query)?,
     };
+    select_scored(field, index, &scores, mode)
+}
+
+/// Refuses a multi mode whose δ is not a finite number ≥ 0.
+pub(crate) fn check_mode(mode: SelectMode) -> Result<(), QueryError> {
+    match mode {
+        SelectMode::Multi { delta } if !(delta.is_finite() && delta >= 0.0) => {
+            Err(QueryError::BadDelta(delta))
+        }
+        _ => Ok(()),
+    }
+}
+
+/// The selection `mode` makes from every cluster's score (a cosine or a relevancy).
+pub(crate) fn select_scored(
+    field: &Field,
+    index: Option<&ClusterIndex>,
+    scores: &[f32],
+    mode: SelectMode,
+) -> Result<Selection, QueryError> {
+    check_mode(mode)?;
     // Clusters that own no Gaussian cannot be selected: they would return nothing.
     let mut ranked: Vec<(usize, f32)> = scores
         .iter()
@@ -501,29 +537,38 @@ impl ScoreSummary {
     }
 }
 
-/// The [`ScoreSummary`] of the most confident of `queries` (K × dim).
-pub fn score_summary(field: &Field, queries: &[f32]) -> Result<ScoreSummary, QueryError> {
-    let mut out: Option<ScoreSummary> = None;
-    for q in queries.chunks(field.dim.max(1)) {
-        let mut scores: Vec<f32> = cluster_scores(field, q)?
-            .into_iter()
+impl ScoreSummary {
+    /// The summary of one query's cosines ([`cluster_scores`]); `None` when no cluster owns a
+    /// Gaussian.
+    pub fn of(field: &Field, cosines: &[f32]) -> Option<ScoreSummary> {
+        let mut scores: Vec<f32> = cosines
+            .iter()
             .enumerate()
-            .filter(|&(c, _)| field.cluster_sizes[c] > 0)
-            .map(|(_, s)| s)
+            .filter(|&(c, _)| field.cluster_sizes.get(c).is_some_and(|&n| n > 0))
+            .map(|(_, &s)| s)
             .collect();
         if scores.is_empty() {
-            return Err(QueryError::EmptyField);
+            return None;
         }
         scores.sort_by(|a, b| b.total_cmp(a));
-        let summary = ScoreSummary {
+        Some(ScoreSummary {
             best: scores[0],
             median: scores[scores.len() / 2],
-        };
-        if out.is_none_or(|o| summary.best > o.best) {
-            out = Some(summary);
-        }
+        })
     }
-    out.ok_or(QueryError::BadEmbedding("list is empty".into()))
+
+    /// The summary of the most confident of several queries (one cosine row each; the first
+    /// of equally confident ones).
+    pub fn most_confident(field: &Field, cosines: &[Vec<f32>]) -> Option<ScoreSummary> {
+        let mut out: Option<ScoreSummary> = None;
+        for row in cosines {
+            let summary = ScoreSummary::of(field, row)?;
+            if out.is_none_or(|o| summary.best > o.best) {
+                out = Some(summary);
+            }
+        }
+        out
+    }
 }
 
 /// Why a text query's answer deserves a warning: the scene records another encoder than the
@@ -578,6 +623,19 @@ pub fn labels_u16(labels: &[i32]) -> Vec<u16> {
 /// feature; each Gaussian takes its cluster's class ([`NO_LABEL`] for none).
 /// `classes` is K × dim, row-major.
 pub fn segment(field: &Field, classes: &[f32], k: usize) -> Result<Vec<i32>, QueryError> {
+    Ok(labels_from_cosines(
+        field,
+        &class_cosines(field, classes, k)?,
+    ))
+}
+
+/// Every class's cosine against every cluster (`classes` is K × dim, row-major): one row per
+/// class.
+pub(crate) fn class_cosines(
+    field: &Field,
+    classes: &[f32],
+    k: usize,
+) -> Result<Vec<Vec<f32>>, QueryError> {
     if k == 0 {
         return Err(QueryError::BadEmbedding("list is empty".into()));
     }
@@ -593,16 +651,20 @@ pub fn segment(field: &Field, classes: &[f32], k: usize) -> Result<Vec<i32>, Que
             found: classes.len() / k,
         });
     }
-    let mut normalized = Vec::with_capacity(classes.len());
-    for row in classes.chunks(field.dim) {
-        normalized.extend(normalize_query(row, field.dim)?);
-    }
+    classes
+        .chunks(field.dim)
+        .map(|row| cluster_scores(field, row))
+        .collect()
+}
+
+/// Each Gaussian's class from the classes' cosines ([`class_cosines`]): its cluster's most
+/// similar class (the first of equals), [`NO_LABEL`] for none.
+pub(crate) fn labels_from_cosines(field: &Field, cosines: &[Vec<f32>]) -> Vec<i32> {
     let cluster_label: Vec<i32> = (0..field.n_clusters())
         .map(|c| {
-            let f = field.cluster_feature(c);
             let mut best = (NO_LABEL, f32::NEG_INFINITY);
-            for (j, row) in normalized.chunks(field.dim).enumerate() {
-                let s: f32 = f.iter().zip(row).map(|(a, b)| a * b).sum();
+            for (j, row) in cosines.iter().enumerate() {
+                let s = row[c];
                 if s > best.1 {
                     best = (j as i32, s);
                 }
@@ -610,7 +672,7 @@ pub fn segment(field: &Field, classes: &[f32], k: usize) -> Result<Vec<i32>, Que
             best.0
         })
         .collect();
-    Ok(field
+    field
         .cluster_ids
         .iter()
         .map(|&id| {
@@ -620,7 +682,7 @@ pub fn segment(field: &Field, classes: &[f32], k: usize) -> Result<Vec<i32>, Que
                 cluster_label[id as usize]
             }
         })
-        .collect())
+        .collect()
 }
 
 /// An RGB render with a selection's alpha tinted red over it (60 % at full alpha): the
@@ -735,7 +797,7 @@ mod tests {
     }
 
     /// A field of `n` Gaussians over `clusters` random unit features, about a fifth unassigned.
-    fn random_field(n: usize, clusters: usize, dim: usize, seed: u64) -> Field {
+    pub(super) fn random_field(n: usize, clusters: usize, dim: usize, seed: u64) -> Field {
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let cluster_ids: Vec<u16> = (0..n)

@@ -135,8 +135,8 @@ fn matches_independent_conformance_vectors() {
     }
 }
 
-/// An independent reference, written from FORMATS.md and nothing of the renderer: the INRIA /
-/// gsplat forward pass in plain f64, every pixel walking every Gaussian whose tile rectangle
+/// An independent reference, written from the conventions in docs/design.md ("Rasterization")
+/// and nothing of the renderer: the INRIA / gsplat forward pass in plain f64, every pixel walking every Gaussian whose tile rectangle
 /// covers it, front to back. Returns per pixel the blended (Gaussian, w) list and the final T,
 /// and whether a decision at that pixel sat within a hair of a threshold (α at 1/255, or T
 /// crossing 1e-4), where f32 and f64 arithmetic may legitimately decide differently.

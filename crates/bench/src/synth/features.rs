@@ -1,9 +1,10 @@
 //! The synthetic CLIP-like feature space, anchored to a real text encoder: a class's image
 //! direction comes from the encoder's embedding of its name, and text queries are the encoder's
 //! own output, so `select --text "chair"` works on a synthetic scene. Measured facts it
-//! reproduces (DESIGN.md): crops of unrelated objects have cosine ~0.6–0.8 (a shared direction
-//! plus "crop style"), one object across views 0.85–0.98, text–image cosine below image–image,
-//! and some classes are confusable ("apple" / "green apple", through the encoder).
+//! reproduces (docs/synthetic-benchmark.md, "Realism targets"): crops of unrelated objects have
+//! cosine ~0.6–0.8 (a shared direction plus "crop style"), one object across views 0.85–0.98,
+//! text–image cosine below image–image, and some classes are confusable ("apple" / "green
+//! apple", through the encoder).
 
 use std::collections::HashMap;
 
@@ -274,8 +275,8 @@ mod tests {
         a.iter().zip(b).map(|(x, y)| x * y).sum()
     }
 
-    /// The realism targets of DESIGN.md, averaged over many crops: unrelated classes 0.6–0.8,
-    /// one object across views 0.85–0.98, text below image–image.
+    /// The realism targets (docs/synthetic-benchmark.md), averaged over many crops: unrelated
+    /// classes 0.6–0.8, one object across views 0.85–0.98, text below image–image.
     #[test]
     fn cosines_look_like_clip() {
         let Some(encoder) = lightsplat_text::test_encoder_or_skip("cosines_look_like_clip") else {

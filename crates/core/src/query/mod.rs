@@ -18,7 +18,7 @@ use crate::scene::{Camera, FeatureEncoder, Gaussians};
 /// is selected too. Chosen on a synthetic `lerf` scene kept out of the reported results (seed 3):
 /// LERF-OVS mIoU 53.2 / 71.0 / 81.7 / 73.2 at δ = 0.01 / 0.02 / 0.05 / 0.10 (top1: 23.4) with
 /// the first generator; the current one (class directions from the test encoder) prefers 0.10
-/// (83.3 vs 76.2), kept at 0.05 for the reasons in README "Selection modes".
+/// (83.3 vs 76.2), kept at 0.05 for the reasons in docs/cli.md "Selection modes".
 pub const DEFAULT_MULTI_DELTA: f32 = 0.05;
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -510,7 +510,7 @@ fn gather(index: &ClusterIndex, chosen: &[(usize, f32)], n_gaussians: usize) -> 
 
 /// A text query is implausible for the scene's feature space when its best cluster scores
 /// below this **and** stands out from the scene's median cluster by less than
-/// [`IMPLAUSIBLE_MARGIN`]. Measured (README "Text encoders and their scenes"; 60 class queries
+/// [`IMPLAUSIBLE_MARGIN`]. Measured (docs/cli.md "Text encoders and their scenes"; 60 class queries
 /// of four synthetic scenes in the test encoder's space, 17 queries of `scene_tiny`, whose
 /// features are in another space): same-space queries scored 0.085–0.31 best and 0.18–0.22
 /// above the median cluster; other-space queries 0.04–0.15 best and at most 0.079 above the

@@ -1,5 +1,6 @@
-//! Projection of 3D Gaussians into a view: the INRIA / gsplat forward conventions of FORMATS.md,
-//! shared by every backend (the GPU shaders mirror this file line by line).
+//! Projection of 3D Gaussians into a view: the INRIA / gsplat forward conventions
+//! (docs/design.md, "Rasterization"), shared by every backend (the GPU shaders mirror this
+//! file line by line).
 //!
 //! Computed in f64 so that the CPU path is a reference, then stored as f32 for the per-pixel loop.
 

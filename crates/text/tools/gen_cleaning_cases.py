@@ -7,8 +7,8 @@ tokenizer only uses it to build the output tensor, so a numpy stand-in is inject
 
     pip install ftfy regex numpy
     pip download --no-deps open_clip_torch -d /tmp/oc && unzip -o /tmp/oc/open_clip_torch-*.whl -d /tmp/oc/src
-    python3 src/text/testdata/gen_cleaning_cases.py /tmp/oc/src/open_clip/tokenizer.py \
-        > src/text/testdata/clip_tokens_cleaning.json
+    python3 crates/text/tools/gen_cleaning_cases.py /tmp/oc/src/open_clip/tokenizer.py \
+        > crates/text/src/testdata/clip_tokens_cleaning.json
 """
 import importlib.util
 import json

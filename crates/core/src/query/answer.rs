@@ -4,11 +4,11 @@
 //! a text the warning its encoder deserves. Whether a warning refuses the answer (`--strict`,
 //! `strict=true`) and how it is shown is the caller's.
 
-use super::{
-    check_mode, check_negative_phrases, cluster_scores, encoder_warning, labels_from_cosines,
-    relevancy_from_cosines, select_scored, ClusterIndex, Negatives, QueryError, ScoreSummary,
-    SelectMode, Selection,
-};
+use super::error::QueryError;
+use super::relevancy::{check_negative_phrases, relevancy_from_cosines, Negatives};
+use super::score::{class_cosines, cluster_scores, encoder_warning, ScoreSummary};
+use super::segment::labels_from_cosines;
+use super::select::{check_mode, select_scored, ClusterIndex, SelectMode, Selection};
 use crate::field::Field;
 use crate::scene::FeatureEncoder;
 
@@ -162,7 +162,7 @@ pub fn answer_segment<E: TextEmbedder>(
         used = used.or(encoder);
         rows.extend(embedding);
     }
-    let cosines = super::class_cosines(field, &rows, classes.len())?;
+    let cosines = class_cosines(field, &rows, classes.len())?;
     let labels = labels_from_cosines(field, &cosines);
     let summary = ScoreSummary::most_confident(field, &cosines);
     finish(labels, summary, scene, used)
@@ -200,7 +200,7 @@ pub fn text_warning(
     rows: &[f32],
 ) -> Result<Option<String>, QueryError> {
     let k = rows.len() / field.dim.max(1);
-    let cosines = super::class_cosines(field, rows, k)?;
+    let cosines = class_cosines(field, rows, k)?;
     let summary = ScoreSummary::most_confident(field, &cosines).ok_or(QueryError::EmptyField)?;
     Ok(encoder_warning(summary, scene, encoder))
 }

@@ -1,0 +1,29 @@
+//! The query core's one error type.
+
+use crate::render::RenderError;
+
+#[derive(Debug, thiserror::Error)]
+pub enum QueryError {
+    #[error(
+        "query embedding has dimension {found}, the scene's features have dimension {expected}"
+    )]
+    Dimension { expected: usize, found: usize },
+    #[error("query embedding {0}")]
+    BadEmbedding(String),
+    #[error("class {index} has dimension {found}, the scene's features have dimension {expected}")]
+    ClassDimension {
+        index: usize,
+        expected: usize,
+        found: usize,
+    },
+    #[error("the field has no clusters (nothing was distilled)")]
+    EmptyField,
+    #[error("multi-mode delta must be a finite number ≥ 0, got {0}")]
+    BadDelta(f32),
+    #[error("negative {index}: {message}")]
+    BadNegative { index: usize, message: String },
+    #[error("{path}: {message}")]
+    File { path: String, message: String },
+    #[error(transparent)]
+    Render(#[from] RenderError),
+}

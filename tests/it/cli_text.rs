@@ -16,13 +16,17 @@ fn lightsplat(args: &[&str]) -> std::process::Output {
         .expect("run lightsplat")
 }
 
+/// Whether `stderr` says ONNX Runtime is missing (after a SKIP line; a failure under
+/// `REQUIRE_ORT`).
 fn runtime_missing(stderr: &str) -> bool {
     let missing = stderr.contains("ONNX Runtime") || stderr.contains("ORT_DYLIB_PATH");
-    if missing && std::env::var_os("REQUIRE_ORT").is_none() {
-        eprintln!("SKIP: ONNX Runtime library not available ({stderr})");
-        return true;
-    }
-    false
+    missing
+        && lightsplat_testkit::skip_or_fail::<()>(
+            "REQUIRE_ORT",
+            "text query through the CLI",
+            format_args!("ONNX Runtime library not available ({stderr})"),
+        )
+        .is_none()
 }
 
 #[test]

@@ -163,12 +163,11 @@ pub fn python_with_plyfile() -> Option<PathBuf> {
             return Some(p.clone());
         }
     }
-    assert!(
-        std::env::var_os("REQUIRE_PLYFILE").is_none(),
-        "REQUIRE_PLYFILE is set but no Python with plyfile was found (tried {candidates:?}); run scripts/setup/fetch-plyfile.sh"
-    );
-    println!("SKIP: no Python with plyfile (scripts/setup/fetch-plyfile.sh makes one); checked with the project's reader only");
-    None
+    lightsplat_testkit::skip_or_fail(
+        "REQUIRE_PLYFILE",
+        "the PLY check with plyfile",
+        format_args!("no Python with plyfile was found (tried {candidates:?}; scripts/setup/fetch-plyfile.sh makes one); checked with the project's reader only"),
+    )
 }
 
 /// What `select --text TEXT --mode multi --negatives canonical` (and the API's

@@ -19,11 +19,11 @@ pub(crate) fn nats_server_or_skip(what: &str) -> Option<PathBuf> {
             .find(|p| p.is_file())
     });
     if found.is_none() {
-        assert!(
-            std::env::var_os("REQUIRE_NATS").is_none(),
-            "REQUIRE_NATS is set but nats-server is not on PATH; run scripts/setup/install-system-packages.sh test"
+        return lightsplat_testkit::skip_or_fail(
+            "REQUIRE_NATS",
+            what,
+            "nats-server is not on PATH (scripts/setup/install-system-packages.sh test installs it; REQUIRE_NATS=1 makes this a failure)",
         );
-        eprintln!("SKIP {what}: nats-server is not installed (scripts/setup/install-system-packages.sh test installs it; REQUIRE_NATS=1 makes this a failure)");
     }
     found
 }

@@ -395,14 +395,19 @@ fn segment_labels_each_gaussian_with_its_cluster_class() {
     );
 }
 
-/// The field opens in Python with `safetensors.numpy.load_file`, where Python has safetensors.
+/// The field opens in Python with `safetensors.numpy.load_file`, where Python has safetensors
+/// (a SKIP line otherwise; a failure under `REQUIRE_SAFETENSORS`).
 #[test]
 fn field_loads_in_python_safetensors() {
     let probe = std::process::Command::new("python3")
         .args(["-c", "import safetensors.numpy, numpy"])
         .output();
     if !probe.map(|o| o.status.success()).unwrap_or(false) {
-        eprintln!("SKIP: python3 with safetensors and numpy not available");
+        lightsplat_testkit::skip_or_fail::<()>(
+            "REQUIRE_SAFETENSORS",
+            "field_loads_in_python_safetensors",
+            "python3 with safetensors and numpy is not available",
+        );
         return;
     }
     let spec = tiny_spec();

@@ -32,17 +32,14 @@ pub use tokenizer::{
     VOCAB_SIZE,
 };
 
-/// For tests (ours and downstream): the bundled test encoder, or `None` with a SKIP line when
-/// ONNX Runtime is missing — unless `REQUIRE_ORT=1`, where a missing runtime fails the test.
+/// For tests (ours and downstream, with the `test-support` feature): the bundled test encoder,
+/// or `None` with a SKIP line when ONNX Runtime is missing — unless `REQUIRE_ORT` is set
+/// (`lightsplat_testkit::required`), where a missing runtime fails the test.
+#[cfg(feature = "test-support")]
 #[doc(hidden)]
 pub fn test_encoder_or_skip(test: &str) -> Option<TextEncoder> {
-    let required = std::env::var_os("REQUIRE_ORT").is_some_and(|v| !v.is_empty() && v != "0");
     if let Err(e) = find_runtime_library() {
-        if required {
-            panic!("REQUIRE_ORT is set but {e}");
-        }
-        println!("SKIP: {test}: {e}");
-        return None;
+        return lightsplat_testkit::skip_or_fail("REQUIRE_ORT", test, e);
     }
     let model = std::path::Path::new(BUNDLED_TEST_ENCODER);
     match TextEncoder::open(model) {

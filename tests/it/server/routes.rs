@@ -98,7 +98,7 @@ fn api_key_unknown_scene_dimension_mismatch_and_every_documented_route() {
         .send()
         .unwrap();
     let (status, code, msg) = error_code(r);
-    if code != "encoder_unavailable" || std::env::var_os("REQUIRE_ORT").is_some() {
+    if code != "encoder_unavailable" || lightsplat_testkit::required("REQUIRE_ORT") {
         assert_eq!(
             (status, code.as_str()),
             (422, "dimension_mismatch"),
@@ -210,11 +210,11 @@ fn text_answers_carry_their_encoder_and_warnings_and_uploads_take_forms() {
     wait_status(&c, &s, &id, "ready");
     let ready: Value = c.get(s.url("/readyz")).send().unwrap().json().unwrap();
     if ready["text_encoder"]["available"] != true {
-        assert!(
-            std::env::var_os("REQUIRE_ORT").is_none(),
-            "REQUIRE_ORT is set but the server has no text encoder: {ready}"
+        lightsplat_testkit::skip_or_fail::<()>(
+            "REQUIRE_ORT",
+            "text select on the server",
+            format_args!("the server has no text encoder: {ready}"),
         );
-        eprintln!("SKIP: text encoder unavailable: {ready}");
         return;
     }
     let r = c

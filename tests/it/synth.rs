@@ -9,6 +9,7 @@ use std::path::Path;
 use lightsplat_bench::eval::{self, Frames};
 use lightsplat_bench::synth::{generate, SynthPreset, SynthSpec};
 use lightsplat_core::distill::{self, DistillParams, Preset, Silent};
+use lightsplat_core::field::Counts;
 use lightsplat_core::query::SelectMode;
 use lightsplat_core::render::CpuBackend;
 use lightsplat_core::scene::{colmap, SceneSource};
@@ -65,6 +66,8 @@ fn same_seed_same_bytes_other_seed_other_scene() {
     }
 }
 
+/// A synthetic scene reads through our readers (COLMAP and cameras.json agree), distills, and
+/// evaluates to the figures measured for its seed.
 #[test]
 fn synthetic_scene_reads_distills_and_evaluates() {
     let Some(encoder) = lightsplat_text::test_encoder_or_skip("synthetic_scene_reads") else {
@@ -106,12 +109,67 @@ fn synthetic_scene_reads_distills_and_evaluates() {
         SelectMode::Multi { delta: 0.05 },
     )
     .unwrap();
-    assert!(ev.selection_2d.pairs > 0);
-    assert!(ev.selection_2d.miou > 0.0 && ev.selection_2d.miou <= 100.0);
+    // The figures this seed gives, measured (the pipeline is deterministic: the same on
+    // repeated runs and with RAYON_NUM_THREADS=1). Counts exactly; the percentages within
+    // 1e-6 (room for a different summation order, none for a different answer).
+    assert_eq!(
+        report.counts,
+        Counts {
+            gaussians: 60_000,
+            views: 24,
+            masks_in_tables: 290,
+            masks_visible: 290,
+            masks_with_gaussians: 290,
+            masks_kept: 239,
+            kept_memberships: 204_338,
+            graph_edges: 245,
+            overlapping_mask_pairs: 12_535,
+            clusters: 93,
+            clusters_nonempty: 92,
+            gaussians_assigned: 22_940,
+            masks_composite: None,
+            clusters_before_merge: None,
+            gaussians_filled: None,
+        }
+    );
+    let close = |what: &str, got: f64, want: f64| {
+        assert!((got - want).abs() < 1e-6, "{what}: {got}, measured {want}");
+    };
+    assert_eq!(ev.selection_2d.pairs, 23);
+    close("2D mIoU", ev.selection_2d.miou, 61.247_679_036_926_95);
+    close("2D mAcc@0.25", ev.selection_2d.macc_25, 100.0 * 20.0 / 23.0);
+    close("3D mIoU", ev.miou_3d.unwrap(), 32.079_212_898_908_01);
+    // Per query: how many clusters and Gaussians its selection took.
+    let picked: Vec<(&str, usize, usize)> = ev
+        .queries
+        .iter()
+        .map(|q| (q.text.as_str(), q.clusters, q.selected))
+        .collect();
+    assert_eq!(
+        picked,
+        [
+            ("apple", 5, 128),
+            ("book", 6, 441),
+            ("bottle", 3, 302),
+            ("bowl", 1, 367),
+            ("cabinet", 2, 77),
+            ("chair", 2, 63),
+            ("cup", 5, 367),
+            ("door", 2, 2089),
+            ("floor", 8, 2282),
+            ("green apple", 7, 138),
+            ("lamp", 6, 361),
+            ("potted plant", 2, 323),
+            ("sofa", 7, 5172),
+            ("table", 5, 2314),
+            ("wall", 27, 5183),
+        ]
+    );
     let sem = ev.semseg.expect("semseg from gt/objects.json");
     assert_eq!(sem.per_class.len(), summary.classes);
-    assert!(sem.miou > 0.0);
-    assert!(ev.miou_3d.unwrap() > 0.0);
+    assert_eq!(summary.classes, 15);
+    close("semseg mIoU", sem.miou, 35.399_684_664_475_77);
+    close("semseg mAcc", sem.macc, 37.015_151_467_269_38);
 }
 
 /// Each SAM failure mode does what docs/synthetic-benchmark.md says, alone, on one scene; and

@@ -1,4 +1,4 @@
-//! Filesystem helpers: atomic replacement and content hashes.
+//! Filesystem helpers: atomic replacement, and (from `lightsplat-hash`) content hashes.
 
 use std::io::Write;
 use std::path::Path;
@@ -103,21 +103,9 @@ pub fn sync_tree(dir: &Path) -> std::io::Result<()> {
     }
 }
 
-/// xxh3-64 of a file, streamed, as 16 hex digits.
-pub fn file_xxh3(path: &Path) -> std::io::Result<String> {
-    use std::io::Read;
-    let mut f = std::fs::File::open(path)?;
-    let mut hasher = xxhash_rust::xxh3::Xxh3::new();
-    let mut buf = vec![0u8; 1 << 20];
-    loop {
-        let n = f.read(&mut buf)?;
-        if n == 0 {
-            break;
-        }
-        hasher.update(&buf[..n]);
-    }
-    Ok(format!("{:016x}", hasher.digest()))
-}
+/// xxh3-64 of a file, streamed, as 16 hex digits: the one implementation, in the leaf crate
+/// `lightsplat-hash` that `lightsplat-text` hashes its models with too.
+pub use lightsplat_hash::file_xxh3;
 
 #[cfg(test)]
 mod tests {

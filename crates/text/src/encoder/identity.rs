@@ -3,6 +3,8 @@
 
 use std::path::Path;
 
+use lightsplat_hash::{bytes_xxh3, file_xxh3};
+
 use super::models::{ModelSource, BUNDLED_TEST_ENCODER_NAME};
 use super::TextError;
 
@@ -58,25 +60,4 @@ pub(super) fn model_name(model: &Path) -> String {
         Some(dir) if stem == "model" => dir.to_string(),
         _ => stem.to_string(),
     }
-}
-
-/// Hashed in 1 MiB reads: a real CLIP tower is hundreds of MB.
-pub(super) fn file_xxh3(path: &Path) -> std::io::Result<String> {
-    use std::io::Read;
-    let mut f = std::fs::File::open(path)?;
-    let mut hasher = xxhash_rust::xxh3::Xxh3::new();
-    let mut buf = vec![0u8; 1 << 20];
-    loop {
-        let n = f.read(&mut buf)?;
-        if n == 0 {
-            break;
-        }
-        hasher.update(&buf[..n]);
-    }
-    Ok(format!("{:016x}", hasher.digest()))
-}
-
-/// The same digest as [`file_xxh3`] of a file holding `bytes`.
-pub(super) fn bytes_xxh3(bytes: &[u8]) -> String {
-    format!("{:016x}", xxhash_rust::xxh3::xxh3_64(bytes))
 }

@@ -265,8 +265,8 @@ fn bundled_test_encoder_bytes_name_and_hash_match_its_file() {
         identity::model_name(bundled)
     );
     assert_eq!(
-        identity::bytes_xxh3(bytes),
-        identity::file_xxh3(&file).unwrap()
+        lightsplat_hash::bytes_xxh3(bytes),
+        lightsplat_hash::file_xxh3(&file).unwrap()
     );
     // Another spelling of the same file is read from disk like any other model.
     let canonical = file.canonicalize().unwrap();

@@ -59,10 +59,12 @@ pub struct Resident {
     /// Each cluster's Gaussians, built on the first selection (4 bytes per assigned Gaussian):
     /// a selection then copies its clusters' rows instead of scanning every id.
     cluster_index: OnceLock<query::ClusterIndex>,
-    /// The RGB renders from training cameras, most recent last: an overlay is the render tinted
-    /// by the selection's alpha, so only the first overlay from a camera reads the PLY's colours
-    /// and renders them (at most [`RGB_CACHE_BYTES`] kept per scene).
-    rgb_renders: Mutex<Vec<(String, RgbImage)>>,
+    /// The RGB renders from training cameras by camera name, least recently used first (the
+    /// `lru` crate's map, unbounded by count: [`Resident::keep_rgb`] bounds it by bytes): an
+    /// overlay is the render tinted by the selection's alpha, so only the first overlay from a
+    /// camera reads the PLY's colours and renders them (at most [`RGB_CACHE_BYTES`] kept per
+    /// scene).
+    rgb_renders: Mutex<lru::LruCache<String, RgbImage>>,
     /// When a request last used this resident (for dropping the least recently used).
     last_used: AtomicU64,
 }
@@ -76,7 +78,7 @@ impl Resident {
             render: Mutex::new(None),
             loading: Mutex::new(()),
             cluster_index: OnceLock::new(),
-            rgb_renders: Mutex::new(Vec::new()),
+            rgb_renders: Mutex::new(lru::LruCache::unbounded()),
             last_used: AtomicU64::new(tick()),
         }
     }
@@ -128,12 +130,7 @@ impl Resident {
 
     /// The kept RGB render from camera `name`, made the most recent.
     fn cached_rgb(&self, name: &str) -> Option<RgbImage> {
-        let mut kept = self.rgb_renders.lock();
-        let at = kept.iter().position(|(n, _)| n == name)?;
-        let entry = kept.remove(at);
-        let rgb = entry.1.clone();
-        kept.push(entry);
-        Some(rgb)
+        self.rgb_renders.lock().get(name).cloned()
     }
 
     /// The RGB render from camera `name`: kept from an earlier request, or made by `render`
@@ -155,24 +152,20 @@ impl Resident {
         Ok(rgb)
     }
 
-    /// Keeps `rgb` as camera `name`'s render, dropping the least recent past the budget.
+    /// Keeps `rgb` as camera `name`'s render (replacing one kept before, made the most
+    /// recent), then drops the least recently used while they pass [`RGB_CACHE_BYTES`]; the
+    /// newest stays even alone over it.
     fn keep_rgb(&self, name: &str, rgb: RgbImage) {
         let mut kept = self.rgb_renders.lock();
-        kept.retain(|(n, _)| n != name);
-        kept.push((name.to_string(), rgb));
-        let bytes = |k: &[(String, RgbImage)]| k.iter().map(|(_, r)| r.len() * 12).sum::<usize>();
-        while kept.len() > 1 && bytes(&kept) > RGB_CACHE_BYTES {
-            kept.remove(0);
+        kept.put(name.to_string(), rgb);
+        while kept.len() > 1 && rgb_bytes(&kept) > RGB_CACHE_BYTES {
+            kept.pop_lru();
         }
     }
 
     /// Bytes of the kept RGB renders.
     pub fn rgb_bytes(&self) -> usize {
-        self.rgb_renders
-            .lock()
-            .iter()
-            .map(|(_, r)| r.len() * 12)
-            .sum()
+        rgb_bytes(&self.rgb_renders.lock())
     }
 
     /// Everything this resident holds: field, render data, cluster index, RGB renders.
@@ -182,6 +175,11 @@ impl Resident {
             + self.cluster_index.get().map_or(0, |i| i.bytes())
             + self.rgb_bytes()
     }
+}
+
+/// Bytes of RGB renders (12 per pixel).
+fn rgb_bytes(kept: &lru::LruCache<String, RgbImage>) -> usize {
+    kept.iter().map(|(_, r)| r.len() * 12).sum()
 }
 
 #[cfg(test)]
@@ -227,6 +225,35 @@ mod tests {
             masks: Default::default(),
         };
         Resident::new(field, meta)
+    }
+
+    /// Past [`RGB_CACHE_BYTES`] the least recently used renders go (a kept render asked for
+    /// again counts as a use); the newest stays even alone over the budget.
+    #[test]
+    fn rgb_renders_past_the_budget_drop_the_least_recently_used() {
+        let r = resident();
+        // Zeroed, so the allocator hands out untouched pages: no real 20 MiB per image.
+        let image = |mib: usize| move || Ok::<_, ()>(vec![[0.0f32; 3]; (mib << 20) / 12]);
+        let mib = |bytes: usize| bytes as f64 / (1 << 20) as f64;
+        for cam in ["a", "b", "c"] {
+            r.rgb_or_render(cam, image(20)).unwrap();
+        }
+        assert!((mib(r.rgb_bytes()) - 60.0).abs() < 0.01);
+        // "a" asked for again: kept, not rendered, and now the most recent (b, c, a).
+        r.rgb_or_render("a", || -> Result<Vec<[f32; 3]>, ()> { panic!("a is kept") })
+            .unwrap();
+        r.rgb_or_render("d", image(20)).unwrap(); // 80 MiB: b goes
+        {
+            let kept = r.rgb_renders.lock();
+            let names: Vec<&str> = kept.iter().rev().map(|(n, _)| n.as_str()).collect();
+            assert_eq!(names, ["c", "a", "d"], "least recently used first");
+        }
+        assert!(r.rgb_bytes() <= RGB_CACHE_BYTES);
+        // One render over the budget by itself is kept alone.
+        r.rgb_or_render("e", image(70)).unwrap();
+        let kept = r.rgb_renders.lock();
+        assert_eq!(kept.len(), 1);
+        assert!(kept.contains("e"));
     }
 
     /// Concurrent requests for a cold resident's render data share one load, and reading the

@@ -67,6 +67,13 @@ impl Service {
     /// render data; never `keep`, the one a request is using) while together they hold more
     /// than the budget. Called whenever a resident grew: a field loaded, render data loaded,
     /// an RGB render kept.
+    ///
+    /// Hand-written on purpose, unlike the embedding and RGB caches (the `lru` crate): the
+    /// entries are the scene registry's and the edit store's, which keep their record and state
+    /// when their resident goes; the recency is each resident's own `last_used` tick (touched by
+    /// requests without a lock); a resident grows after it is loaded (render data, RGB renders,
+    /// a cluster index); and the one a request is using is never the victim. A cache crate
+    /// would be a second copy of that state to keep in step.
     pub(crate) fn enforce_resident_budget(&self, keep: Option<&Arc<Resident>>) {
         let budget = self.config.resident_budget;
         if budget == 0 {

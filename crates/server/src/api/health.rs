@@ -78,14 +78,7 @@ pub(super) async fn metrics(State(st): St) -> Response {
         work_pending: st.work.pending(),
         stale_jobs_removed: s.backing.stale_jobs_removed(),
     });
-    (
-        [(
-            header::CONTENT_TYPE,
-            "text/plain; version=0.0.4; charset=utf-8",
-        )],
-        body,
-    )
-        .into_response()
+    ([(header::CONTENT_TYPE, crate::metrics::CONTENT_TYPE)], body).into_response()
 }
 
 pub(super) async fn openapi() -> Response {

@@ -123,15 +123,14 @@ pub(super) async fn upload_scene(
     RawQuery(raw): RawQuery,
     body: Body,
 ) -> Response {
-    use std::sync::atomic::Ordering::Relaxed;
     let mut stream = body.into_data_stream();
     match receive_upload(&st, &headers, raw, &mut stream).await {
         Ok(r) => {
-            st.service.metrics.uploads_accepted.fetch_add(1, Relaxed);
+            st.service.metrics.uploads_accepted.inc();
             r
         }
         Err(e) => {
-            st.service.metrics.uploads_refused.fetch_add(1, Relaxed);
+            st.service.metrics.uploads_refused.inc();
             // A refusal can come before the body is read. Read (and drop) a bounded rest of it
             // so an ordinary client, still sending, gets the answer instead of a broken pipe;
             // beyond the bound, or after 10 s, the connection is closed.

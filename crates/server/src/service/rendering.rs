@@ -30,9 +30,7 @@ impl Service {
             return Ok(data);
         }
         let data = resident.render_data_or_load(|| {
-            self.metrics
-                .render_data_loads
-                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            self.metrics.render_data_loads.inc();
             let input = self.backing.fetch_input(id)?;
             let load = || -> Result<RenderData, String> {
                 let source = self.scene_source(id, resident).map_err(|e| e.to_string())?;
@@ -117,9 +115,7 @@ impl Service {
         cam: &Camera,
     ) -> Result<RgbImage, ServiceError> {
         let rgb = resident.rgb_or_render(&cam.name, || {
-            self.metrics
-                .rgb_renders
-                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            self.metrics.rgb_renders.inc();
             let coloured = self
                 .scene_source(id, resident)
                 .and_then(|s| s.load_gaussians(true))

@@ -136,12 +136,9 @@ impl Service {
             match self.backing.sweep_orphans(age) {
                 Ok(swept) => {
                     let m = &self.metrics;
-                    m.orphan_objects
-                        .fetch_add(swept.objects as u64, Ordering::Relaxed);
-                    m.orphan_bytes
-                        .fetch_add(swept.object_bytes, Ordering::Relaxed);
-                    m.orphan_chunks
-                        .fetch_add(swept.chunks as u64, Ordering::Relaxed);
+                    m.orphan_objects.inc_by(swept.objects as u64);
+                    m.orphan_bytes.inc_by(swept.object_bytes);
+                    m.orphan_chunks.inc_by(swept.chunks as u64);
                 }
                 Err(e) => tracing::warn!("orphan sweep not done: {e}"),
             }

@@ -425,13 +425,13 @@ fn past_the_resident_budget_the_least_recently_queried_field_is_dropped_and_relo
     submit_toy(&f, "b");
     wait_for("b ready", || status(&f, "b") == "ready");
     assert!(resident_here("b") && !resident_here("a"));
-    assert_eq!(f.service.metrics.field_evictions.load(Ordering::Relaxed), 1);
+    assert_eq!(f.service.metrics.field_evictions.get(), 1);
     // Asked for again: loaded from the data directory, the same field; b goes instead.
     let again = f.service.resident("a").unwrap();
     assert_eq!(again.field.cluster_ids, first);
     assert!(resident_here("a") && !resident_here("b"));
-    assert_eq!(f.service.metrics.field_loads.load(Ordering::Relaxed), 1);
-    assert_eq!(f.service.metrics.field_evictions.load(Ordering::Relaxed), 2);
+    assert_eq!(f.service.metrics.field_loads.get(), 1);
+    assert_eq!(f.service.metrics.field_evictions.get(), 2);
     // Still ready, whatever is resident.
     assert_eq!(status(&f, "b"), "ready");
     // Without a budget nothing is dropped.
@@ -441,5 +441,5 @@ fn past_the_resident_budget_the_least_recently_queried_field_is_dropped_and_relo
     wait_for("both ready", || {
         status(&g, "a") == "ready" && status(&g, "b") == "ready"
     });
-    assert_eq!(g.service.metrics.field_evictions.load(Ordering::Relaxed), 0);
+    assert_eq!(g.service.metrics.field_evictions.get(), 0);
 }

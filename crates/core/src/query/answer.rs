@@ -83,13 +83,16 @@ pub struct Answer<T> {
     pub warning: Option<String>,
 }
 
+/// A query's embedding, and for a text the encoder that made it.
+pub type Embedded = (Vec<f32>, Option<FeatureEncoder>);
+
 /// The embedding of `asked` for a scene of dimension `dim`, and for a text the encoder that
 /// made it. An embedding is returned as given (it is checked where it is scored).
 pub fn embed<E: TextEmbedder>(
     asked: Asked<'_>,
     dim: usize,
     encoder: Option<&E>,
-) -> Result<(Vec<f32>, Option<FeatureEncoder>), AnswerError<E::Error>> {
+) -> Result<Embedded, AnswerError<E::Error>> {
     match asked {
         Asked::Embedding(e) => Ok((e.to_vec(), None)),
         Asked::Text(t) => {
@@ -235,7 +238,9 @@ mod tests {
         }
         fn embed(&self, text: &str) -> Result<Vec<f32>, String> {
             self.calls.set(self.calls.get() + 1);
-            let mut state = text.bytes().fold(7u64, |h, b| h.wrapping_mul(31) ^ b as u64);
+            let mut state = text
+                .bytes()
+                .fold(7u64, |h, b| h.wrapping_mul(31) ^ b as u64);
             Ok((0..self.dim)
                 .map(|_| {
                     state = state.wrapping_mul(6364136223846793005).wrapping_add(1);
@@ -276,8 +281,12 @@ mod tests {
             let summary = ScoreSummary::of(&field, &cluster_scores(&field, &embedding).unwrap());
             assert_eq!(got.summary, summary);
             assert_eq!(got.encoder, Some(encoder.feature_encoder()));
-            let warning = encoder_warning(summary.unwrap(), Some(&scene), &encoder.feature_encoder());
-            assert!(warning.is_some(), "another encoder than the scene's is warned of");
+            let warning =
+                encoder_warning(summary.unwrap(), Some(&scene), &encoder.feature_encoder());
+            assert!(
+                warning.is_some(),
+                "another encoder than the scene's is warned of"
+            );
             assert_eq!(got.warning, warning);
         }
     }
@@ -327,7 +336,10 @@ mod tests {
         let classes: Vec<Asked> = names.iter().map(|n| Asked::Text(n)).collect();
         let got = answer_segment(&field, None, &classes, Some(&encoder)).unwrap();
         assert_eq!(encoder.calls.get(), 3, "each class is embedded once");
-        let rows: Vec<f32> = names.iter().flat_map(|n| encoder.embed(n).unwrap()).collect();
+        let rows: Vec<f32> = names
+            .iter()
+            .flat_map(|n| encoder.embed(n).unwrap())
+            .collect();
         assert_eq!(got.value, segment(&field, &rows, 3).unwrap());
         let best = names
             .iter()

@@ -12,7 +12,7 @@ mod segment;
 mod select;
 
 pub use answer::{
-    answer, answer_segment, embed, text_warning, Answer, AnswerError, Asked, Question,
+    answer, answer_segment, embed, text_warning, Answer, AnswerError, Asked, Embedded, Question,
     TextEmbedder,
 };
 pub use error::QueryError;

@@ -49,15 +49,22 @@ pub enum Op {
     /// Multiply the opacity by `factor` (≥ 0; the result is clamped below 1).
     Opacity { factor: f32 },
     /// Set the colour to `color` (sRGB `#rrggbb`): the SH DC term, with the higher bands
-    /// multiplied by `bands` (default 0: the colour is the same from every view).
+    /// multiplied by `bands` (default 0: the colour is the same from every view). The British
+    /// `recolour` and `colour` are read too.
+    #[serde(alias = "recolour")]
     Recolor {
+        #[serde(alias = "colour")]
         color: String,
         #[serde(default)]
         bands: f32,
     },
     /// Blend the colour towards `color` by `amount` in [0, 1] (the higher bands fade by the
-    /// same amount).
-    Tint { color: String, amount: f32 },
+    /// same amount). `colour` is read too.
+    Tint {
+        #[serde(alias = "colour")]
+        color: String,
+        amount: f32,
+    },
     /// Move by `offset` (world units).
     Translate { offset: [f32; 3] },
     /// Rotate about the selection's centroid by a unit quaternion (w, x, y, z), or by
@@ -699,6 +706,42 @@ mod tests {
             serde_json::to_string(&Op::Remove {}).unwrap(),
             r#"{"op":"remove"}"#
         );
+    }
+
+    /// The British spellings are aliases, in JSON as on the command line: they read as the US
+    /// form, and an edit is written back with the US names.
+    #[test]
+    fn british_spellings_read_as_the_us_ones() {
+        let us = Op::Recolor {
+            color: "#102030".into(),
+            bands: 0.0,
+        };
+        for json in [
+            r##"{"op":"recolor","color":"#102030"}"##,
+            r##"{"op":"recolour","colour":"#102030"}"##,
+            r##"{"op":"recolour","color":"#102030"}"##,
+            r##"{"op":"recolor","colour":"#102030"}"##,
+        ] {
+            assert_eq!(serde_json::from_str::<Op>(json).unwrap(), us, "{json}");
+        }
+        assert_eq!("recolour=#102030".parse::<Op>().unwrap(), us);
+        assert_eq!(
+            serde_json::to_string(&us).unwrap(),
+            r##"{"op":"recolor","color":"#102030","bands":0.0}"##
+        );
+        assert_eq!(
+            serde_json::from_str::<Op>(r##"{"op":"tint","colour":"#102030","amount":0.5}"##)
+                .unwrap(),
+            Op::Tint {
+                color: "#102030".into(),
+                amount: 0.5
+            }
+        );
+        // Both names at once are one field given twice: refused, not one of them dropped.
+        assert!(serde_json::from_str::<Op>(
+            r##"{"op":"recolor","color":"#102030","colour":"#ffffff"}"##
+        )
+        .is_err());
     }
 
     #[test]

@@ -43,12 +43,25 @@ pub use service::{Service, ServiceConfig, ServiceError};
 #[derive(Debug, Clone)]
 #[cfg_attr(feature = "clap", derive(clap::Args))]
 pub struct ServeConfig {
-    /// Address to listen on (port 0: any free port; the bound address is printed).
+    /// Address to listen on: HOST:PORT, or HOST alone (port 7878); HOST is an IP address or a
+    /// name, resolved (the first of its addresses that binds is taken). Port 0: any free port
+    /// (the bound address is printed). Default: LIGHTSPLAT_ADDR, else 127.0.0.1:7878.
+    #[cfg_attr(feature = "clap", arg(long, value_name = "HOST[:PORT]"))]
+    pub addr: Option<String>,
+    /// Host to listen on (an IP address or a name), on the port of --port, else of
+    /// LIGHTSPLAT_ADDR, else 7878.
     #[cfg_attr(
         feature = "clap",
-        arg(long, env = "LIGHTSPLAT_ADDR", default_value = "127.0.0.1:7878")
+        arg(long, value_name = "HOST", conflicts_with = "addr")
     )]
-    pub addr: String,
+    pub host: Option<String>,
+    /// Port to listen on (0: any free port), on the host of --host, else of LIGHTSPLAT_ADDR,
+    /// else 127.0.0.1.
+    #[cfg_attr(
+        feature = "clap",
+        arg(long, value_name = "PORT", conflicts_with = "addr")
+    )]
+    pub port: Option<u16>,
     /// Data directory: uploaded scenes, fields, job state.
     #[cfg_attr(
         feature = "clap",
@@ -59,8 +72,11 @@ pub struct ServeConfig {
     /// model=NAME; by default the one the scene's features record, else the first). Without
     /// any: LIGHTSPLAT_MODEL, an installed CLIP (scripts/setup/fetch-clip.sh), or the bundled test
     /// encoder.
-    #[cfg_attr(feature = "clap", arg(long = "model", value_name = "[NAME=]PATH"))]
-    pub models: Vec<String>,
+    #[cfg_attr(
+        feature = "clap",
+        arg(long = "encoder", alias = "model", value_name = "[NAME=]PATH")
+    )]
+    pub encoders: Vec<String>,
     /// Distillation worker threads.
     #[cfg_attr(
         feature = "clap",
@@ -272,9 +288,11 @@ pub struct ServeConfig {
 impl Default for ServeConfig {
     fn default() -> Self {
         ServeConfig {
-            addr: "127.0.0.1:7878".into(),
+            addr: None,
+            host: None,
+            port: None,
             data: PathBuf::from("lightsplat-data"),
-            models: Vec::new(),
+            encoders: Vec::new(),
             workers: 1,
             queue: 16,
             max_upload: 8 << 30,
@@ -307,6 +325,35 @@ impl Default for ServeConfig {
     }
 }
 
+impl ServeConfig {
+    /// Where to listen: `--addr`, else `LIGHTSPLAT_ADDR`, else 127.0.0.1:7878, with `--host` and
+    /// `--port` in place of their part; every address its host resolves to, in order.
+    pub fn listen_addresses(&self) -> Result<Vec<SocketAddr>> {
+        let env = std::env::var("LIGHTSPLAT_ADDR")
+            .ok()
+            .filter(|v| !v.trim().is_empty());
+        let (what, spec) = match (&self.addr, env) {
+            (Some(a), _) => (format!("--addr {a}"), a.clone()),
+            (None, Some(e)) => (format!("LIGHTSPLAT_ADDR={e}"), e),
+            (None, None) => (
+                "the default address".to_string(),
+                format!("{}:{}", listen::DEFAULT_HOST, listen::DEFAULT_PORT),
+            ),
+        };
+        let base = listen::parse_address(&spec).map_err(|e| anyhow::anyhow!("{what}: {e}"))?;
+        let host = match &self.host {
+            Some(h) => listen::parse_host(h).map_err(|e| anyhow::anyhow!("--host: {e}"))?,
+            None => base.host,
+        };
+        let port = self.port.or(base.port).unwrap_or(listen::DEFAULT_PORT);
+        let what = match (&self.host, self.port) {
+            (None, None) => what,
+            _ => format!("--host/--port {host}:{port}"),
+        };
+        listen::resolve(&host, port).map_err(|e| anyhow::anyhow!("{what}: {e}"))
+    }
+}
+
 /// What a process of the distributed mode does.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
@@ -328,7 +375,7 @@ impl Role {
     }
 }
 
-/// The encoders `--model [NAME=]PATH` names (each name once), or the default one.
+/// The encoders `--encoder [NAME=]PATH` names (each name once), or the default one.
 fn open_encoders(specs: &[String]) -> Result<Vec<service::NamedEncoder>, String> {
     if specs.is_empty() {
         let e = TextEncoder::open_default().map_err(|e| e.to_string())?;
@@ -344,7 +391,7 @@ fn open_encoders(specs: &[String]) -> Result<Vec<service::NamedEncoder>, String>
         let named = service::NamedEncoder::new(name, Arc::new(e));
         if out.iter().any(|o| o.name == named.name) {
             return Err(format!(
-                "two text encoders are named {:?}; name them with --model NAME=PATH",
+                "two text encoders are named {:?}; name them with --encoder NAME=PATH",
                 named.name
             ));
         }
@@ -398,6 +445,8 @@ pub struct Server {
     config: ServeConfig,
     service: Arc<Service>,
     api_key: Option<Vec<u8>>,
+    /// What `--addr` (or `--host`, `--port`) resolved to.
+    addresses: Vec<SocketAddr>,
 }
 
 impl Server {
@@ -408,11 +457,13 @@ impl Server {
         if config.queue == 0 {
             bail!("--queue must be at least 1");
         }
+        // Before the data directory is read: a bad address fails at once.
+        let addresses = config.listen_addresses()?;
         let api_key = match &config.api_key_file {
             Some(p) => Some(read_api_key(p)?),
             None => None,
         };
-        let encoders = open_encoders(&config.models);
+        let encoders = open_encoders(&config.encoders);
         match &encoders {
             Ok(list) => {
                 for e in list {
@@ -481,6 +532,7 @@ impl Server {
             config,
             service,
             api_key,
+            addresses,
         })
     }
 
@@ -495,6 +547,7 @@ impl Server {
             config,
             service,
             api_key,
+            addresses,
         } = self;
         let threads = if config.role.runs_jobs() {
             config.workers
@@ -532,9 +585,10 @@ impl Server {
             unpacking: Arc::new(tokio::sync::Semaphore::new(api::UNPACK_AT_ONCE)),
         });
         let served = runtime.block_on(async {
-            let listener = tokio::net::TcpListener::bind(&config.addr)
-                .await
-                .with_context(|| format!("binding {}", config.addr))?;
+            let listener = listen::bind_first(&addresses).await.with_context(|| {
+                let list: Vec<String> = addresses.iter().map(|a| a.to_string()).collect();
+                format!("binding {}", list.join(" or "))
+            })?;
             let addr: SocketAddr = listener.local_addr()?;
             let routes = if config.role.serves_api() {
                 api::router(state)

@@ -9,8 +9,13 @@
 //! - **Shutdown deadline**: on SIGTERM/Ctrl-C the listener closes, in-flight requests may finish
 //!   for `shutdown_grace`, and the connections still open after that are dropped, so one slow
 //!   client cannot keep the process alive.
+//!
+//! And where to listen: `--addr HOST[:PORT]` (or `--host`, `--port`) read ([`parse_address`]),
+//! the host resolved ([`resolve`]) and the first of its addresses that binds bound
+//! ([`bind_first`]).
 
 use std::future::Future;
+use std::net::{IpAddr, SocketAddr};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -21,6 +26,127 @@ use hyper_util::server::graceful::GracefulShutdown;
 use hyper_util::service::TowerToHyperService;
 use tokio::net::TcpListener;
 use tokio::sync::Semaphore;
+
+/// The host `serve` listens on when none is given.
+pub const DEFAULT_HOST: &str = "127.0.0.1";
+/// The port `serve` listens on when none is given.
+pub const DEFAULT_PORT: u16 = 7878;
+
+/// A listen address as written: a host (an IP address or a name) and maybe a port.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct HostPort {
+    pub host: String,
+    pub port: Option<u16>,
+}
+
+/// Reads `HOST:PORT`, `HOST` (no port), `[IPV6]:PORT`, `[IPV6]` or a bare IPv6 address; HOST is
+/// an IP address or a name (resolved later).
+pub fn parse_address(spec: &str) -> Result<HostPort, String> {
+    let s = spec.trim();
+    if s.is_empty() {
+        return Err("no address: give HOST[:PORT]".into());
+    }
+    if let Ok(a) = s.parse::<SocketAddr>() {
+        return Ok(HostPort {
+            host: a.ip().to_string(),
+            port: Some(a.port()),
+        });
+    }
+    if let Ok(ip) = s.parse::<IpAddr>() {
+        return Ok(HostPort {
+            host: ip.to_string(),
+            port: None,
+        });
+    }
+    if let Some(bracketed) = s.strip_prefix('[') {
+        let (inner, rest) = bracketed
+            .split_once(']')
+            .ok_or_else(|| format!("{s:?}: an unclosed ["))?;
+        let host = parse_host(inner)?;
+        let port = match rest {
+            "" => None,
+            _ => Some(parse_port(
+                rest.strip_prefix(':')
+                    .ok_or_else(|| format!("{s:?}: expected [ADDRESS]:PORT"))?,
+            )?),
+        };
+        return Ok(HostPort { host, port });
+    }
+    match s.rsplit_once(':') {
+        Some((host, _)) if host.contains(':') => Err(format!(
+            "{s:?}: an IPv6 address with a port is written [ADDRESS]:PORT"
+        )),
+        Some(("", _)) => Err(format!(
+            "{s:?}: no host before the port (0.0.0.0 listens on every interface)"
+        )),
+        Some((host, port)) => Ok(HostPort {
+            host: parse_host(host)?,
+            port: Some(parse_port(port)?),
+        }),
+        None => Ok(HostPort {
+            host: parse_host(s)?,
+            port: None,
+        }),
+    }
+}
+
+/// A host alone: an IP address (an IPv6 one with or without brackets) or a name.
+pub fn parse_host(host: &str) -> Result<String, String> {
+    let h = host.trim();
+    let h = h
+        .strip_prefix('[')
+        .and_then(|v| v.strip_suffix(']'))
+        .unwrap_or(h);
+    if h.is_empty() {
+        return Err("no host: give an IP address or a name".into());
+    }
+    if h.contains(':') && h.parse::<IpAddr>().is_err() {
+        return Err(format!(
+            "{host:?} is not a host (an IP address or a name; the port goes apart)"
+        ));
+    }
+    if h.contains(['/', ' ', '[', ']']) {
+        return Err(format!("{host:?} is not a host (an IP address or a name)"));
+    }
+    Ok(h.to_string())
+}
+
+fn parse_port(port: &str) -> Result<u16, String> {
+    port.trim()
+        .parse::<u16>()
+        .map_err(|_| format!("{port:?} is not a port (0 to 65535)"))
+}
+
+/// Every address `host` resolves to with `port`, in the resolver's order (an IP address is
+/// itself); an error that says so when there is none.
+pub fn resolve(host: &str, port: u16) -> Result<Vec<SocketAddr>, String> {
+    use std::net::ToSocketAddrs;
+    let addrs: Vec<SocketAddr> = (host, port)
+        .to_socket_addrs()
+        .map_err(|e| format!("cannot resolve {host:?}: {e}"))?
+        .collect();
+    if addrs.is_empty() {
+        return Err(format!("{host:?} resolves to no address"));
+    }
+    Ok(addrs)
+}
+
+/// Binds the first of `addrs` that can be bound (`localhost` may name `::1` first on a host
+/// without IPv6); the first failure when none can.
+pub async fn bind_first(addrs: &[SocketAddr]) -> std::io::Result<TcpListener> {
+    let mut first_error = None;
+    for a in addrs {
+        match TcpListener::bind(a).await {
+            Ok(l) => return Ok(l),
+            Err(e) => {
+                first_error.get_or_insert(std::io::Error::new(e.kind(), format!("{a}: {e}")));
+            }
+        }
+    }
+    Err(first_error.unwrap_or_else(|| {
+        std::io::Error::new(std::io::ErrorKind::InvalidInput, "no address to bind")
+    }))
+}
 
 /// The limits of [`serve`].
 #[derive(Debug, Clone, Copy)]
@@ -110,6 +236,57 @@ pub async fn serve(
         tracing::warn!(
             "connections still open after the {:.0} s shutdown grace are dropped",
             limits.shutdown_grace.as_secs_f64()
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hp(host: &str, port: Option<u16>) -> HostPort {
+        HostPort {
+            host: host.into(),
+            port,
+        }
+    }
+
+    #[test]
+    fn addresses_are_read_with_or_without_a_port() {
+        let ok = |s: &str| parse_address(s).unwrap();
+        assert_eq!(ok("127.0.0.1:0"), hp("127.0.0.1", Some(0)));
+        assert_eq!(ok("0.0.0.0"), hp("0.0.0.0", None));
+        assert_eq!(ok("localhost"), hp("localhost", None));
+        assert_eq!(ok("localhost:7000"), hp("localhost", Some(7000)));
+        assert_eq!(ok(" api-1.internal:80 "), hp("api-1.internal", Some(80)));
+        assert_eq!(ok("[::1]:8080"), hp("::1", Some(8080)));
+        assert_eq!(ok("[::1]"), hp("::1", None));
+        assert_eq!(ok("::1"), hp("::1", None));
+        for bad in [
+            "",
+            ":7878",
+            "localhost:http",
+            "localhost:70000",
+            "::1:80x",
+            "[::1",
+            "a b",
+        ] {
+            assert!(parse_address(bad).is_err(), "{bad:?}");
+        }
+        assert_eq!(parse_host("[::1]").unwrap(), "::1");
+        assert!(parse_host("localhost:80").is_err());
+    }
+
+    #[test]
+    fn names_resolve_and_ip_addresses_are_themselves() {
+        assert_eq!(
+            resolve("127.0.0.1", 0).unwrap(),
+            vec!["127.0.0.1:0".parse::<SocketAddr>().unwrap()]
+        );
+        let local = resolve("localhost", 9).unwrap();
+        assert!(
+            local.iter().all(|a| a.ip().is_loopback() && a.port() == 9),
+            "{local:?}"
         );
     }
 }

@@ -427,7 +427,7 @@ paths:
       description: "The POST's export; lists are comma-separated. Class names with commas, embeddings and indices: POST."
       parameters:
         - {$ref: "#/components/parameters/ExportAs"}
-        - {name: classes, in: query, schema: {type: string}, description: "Class names, comma-separated (labels, colours).", example: "chair,table,sofa"}
+        - {name: classes, in: query, schema: {type: string}, description: "Class names, comma-separated (labels, colors).", example: "chair,table,sofa"}
         - {name: q, in: query, schema: {type: string}, description: "as=selection: select by this text."}
         - {name: clusters, in: query, schema: {type: string}, description: "as=selection: these cluster ids, comma-separated.", example: "3,7"}
         - {$ref: "#/components/parameters/Mode"}
@@ -711,8 +711,8 @@ components:
       name: as
       in: query
       required: true
-      schema: {type: string, enum: [labels, colours, colors, selection]}
-      description: "labels: cluster_id and label properties; colours: a palette colour per class or cluster; selection: the selected Gaussians alone."
+      schema: {type: string, enum: [labels, colors, colours, selection]}
+      description: "labels: cluster_id and label properties; colors (colours accepted): a palette colour per class or cluster; selection: the selected Gaussians alone."
     Camera:
       name: camera
       in: query
@@ -846,15 +846,16 @@ components:
             properties:
               as:
                 type: string
-                enum: [labels, colours, colors, selection]
+                enum: [labels, colors, colours, selection]
                 description: |
                   labels: every Gaussian with two more ushort properties, cluster_id and label
-                  (the class index, 65535 = none; all 65535 without classes); colours: the SH
+                  (the class index, 65535 = none; all 65535 without classes); colors (the name;
+                  colours is accepted too): the SH
                   DC term set to a palette colour per class (with classes) or per cluster, the
                   higher bands zeroed, for any 3DGS viewer; selection: the selected Gaussians
                   alone.
-              classes: {type: array, items: {type: string}, description: Class names (labels, colours).}
-              embeddings: {type: array, items: {type: array, items: {type: number}}, description: Class embeddings (labels, colours).}
+              classes: {type: array, items: {type: string}, description: Class names (labels, colors).}
+              embeddings: {type: array, items: {type: array, items: {type: number}}, description: Class embeddings (labels, colors).}
               selection: {$ref: "#/components/schemas/EditSelection"}
               model: {type: string}
               strict: {type: boolean}
@@ -862,9 +863,9 @@ components:
             labels:
               summary: Every Gaussian with its cluster and class (cluster_id, label)
               value: {as: labels, classes: [chair, table, sofa, floor]}
-            colours:
+            colors:
               summary: One colour per cluster, for any splat viewer
-              value: {as: colours}
+              value: {as: colors}
             selection:
               summary: The sofa alone
               value: {as: selection, selection: {text: sofa, mode: multi}}
@@ -998,12 +999,14 @@ components:
         {color "#rrggbb", bands (the higher SH bands' factor, default 0)}; tint {color,
         amount in [0, 1]}; translate {offset [x, y, z]}; rotate {quaternion [w, x, y, z]
         or axis [x, y, z] and degrees} about the selection's centroid; scale (alias
-        enlarge) {factor > 0} about the centroid. A bad value is a 422 invalid_edit; an
-        unknown op or field a 400.
+        enlarge) {factor > 0} about the centroid. The British recolour (for recolor) and
+        colour (for color) are accepted too. A bad value is a 422 invalid_edit; an unknown op
+        or field a 400.
       properties:
-        op: {type: string, enum: [remove, extract, opacity, recolor, tint, translate, rotate, scale, enlarge]}
+        op: {type: string, enum: [remove, extract, opacity, recolor, recolour, tint, translate, rotate, scale, enlarge]}
         factor: {type: number}
         color: {type: string, pattern: "^#?[0-9a-fA-F]{6}$"}
+        colour: {type: string, pattern: "^#?[0-9a-fA-F]{6}$", description: The same as color.}
         bands: {type: number}
         amount: {type: number}
         offset: {type: array, items: {type: number}, minItems: 3, maxItems: 3}

@@ -63,7 +63,7 @@ pub(super) async fn export_get(
     let q: ExportQuery = parse_query(raw)?;
     let kind = q
         .kind
-        .ok_or_else(|| ApiError::BadRequest("missing as=labels|colours|selection".into()))?;
+        .ok_or_else(|| ApiError::BadRequest("missing as=labels|colors|selection".into()))?;
     let clusters = match &q.clusters {
         None => None,
         Some(c) => Some(
@@ -156,7 +156,7 @@ pub(super) async fn run_export(
     };
     if b.kind == ExportKind::Selection && !classes.is_empty() {
         return Err(ApiError::BadRequest(
-            "classes apply to as=labels and as=colours".into(),
+            "classes apply to as=labels and as=colors".into(),
         ));
     }
     let request = ExportRequest {
@@ -172,7 +172,8 @@ pub(super) async fn run_export(
     target_ply(&st, &t).await?;
     let kind_name = match b.kind {
         ExportKind::Labels => "labels",
-        ExportKind::Colours => "colours",
+        // The file's name as it always was (colors is the value's name, colours read too).
+        ExportKind::Colors => "colours",
         ExportKind::Selection => "selection",
     };
     let filename = format!("{}-{kind_name}.ply", t.stem());

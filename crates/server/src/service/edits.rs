@@ -95,8 +95,8 @@ pub struct EditOutcome {
 #[serde(rename_all = "lowercase")]
 pub enum ExportKind {
     Labels,
-    #[serde(alias = "colors")]
-    Colours,
+    #[serde(alias = "colours")]
+    Colors,
     Selection,
 }
 
@@ -425,7 +425,7 @@ impl Service {
                     .unwrap_or_else(|| vec![query::NO_LABEL_U16; n]);
                 edit::write_labelled(&ply_path, &resident.field.cluster_ids, &labels, out, cancel)?
             }
-            ExportKind::Colours => {
+            ExportKind::Colors => {
                 let groups = labels
                     .map(|a| labels_u16(&a.value))
                     .unwrap_or_else(|| resident.field.cluster_ids.clone());

@@ -21,31 +21,38 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Distill a scene directory into a cluster-id field (field.safetensors + meta.json).
+    /// Distill a scene into a cluster-id field (field.safetensors + meta.json in --out).
     Distill(cli::distill::DistillArgs),
-    /// Select the Gaussians matching a query embedding.
+    /// Select the Gaussians a query (an embedding or a text) picks in a field: JSON, indices,
+    /// u32 or a bitmask.
     Select(cli::query::SelectArgs),
-    /// Label every Gaussian with the most similar of K class embeddings; writes an int32 .npy.
+    /// Label every Gaussian with the most similar of K classes (embeddings or names); writes a
+    /// uint16 .npy (65535 = none).
     Segment(cli::query::SegmentArgs),
-    /// Render a selection's mask (accumulated alpha) from a camera to PNG.
+    /// Render from a scene's camera to PNG: a selection's mask (accumulated alpha, or
+    /// thresholded), the RGB render with the selection tinted, or the plain RGB render.
     Render(cli::query::RenderArgs),
-    /// Edit a selection (remove, extract, recolor, tint, move, rotate, scale) → a PLY.
+    /// Edit a selection (remove, extract, opacity, recolor, tint, translate, rotate, scale) →
+    /// a PLY and its field.
     Edit(cli::edit::EditArgs),
-    /// Write the scene with labels, in segmentation colours, or the selection alone, as PLY.
+    /// Write the scene as PLY with labels, in segmentation colors, or the selection alone (and
+    /// its field).
     Export(cli::edit::ExportArgs),
-    /// Build a small synthetic scene, distill it, and answer a query per object.
+    /// Build a small synthetic scene, distill it, answer a text query per class and score them.
     Demo(cli::synth::DemoArgs),
     /// Write a synthetic benchmark scene with ground truth (upstream formats + gt/).
     Synth(cli::synth::SynthArgs),
-    /// Score a field against a scene's ground truth (LERF-OVS 2D protocol, 3D IoU, semseg).
+    /// Score a field against its scene's ground truth (LERF-OVS 2D protocol, 3D IoU, semseg).
     Eval(cli::eval::EvalArgs),
-    /// Distill with the full method and the paper's three ablations, evaluate each, compare.
+    /// Distill variants (the paper's Table 4 ablations, or the refinements), score each,
+    /// compare.
     Ablate(cli::eval::AblateArgs),
-    /// Measure distillation per stage, plain rendering, memory and select latency.
+    /// Measure distillation per stage and backend, plain rendering, memory, and select and
+    /// text-query latency.
     Bench(cli::bench::BenchArgs),
-    /// Encode text with the ONNX CLIP text encoder (prints JSON, or writes float32 .npy).
+    /// Encode a text with the ONNX text tower (prints JSON, or writes a float32 .npy).
     Embed(cli::query::EmbedArgs),
-    /// Run the HTTP query server (scene upload, distillation job queue, text queries).
+    /// Run the HTTP query server (scene upload, distillation job queue, text queries, viewer).
     Serve(cli::serve::ServeArgs),
 }
 

@@ -23,10 +23,10 @@ pub struct BenchArgs {
     /// Distillations per backend (the figures are medians).
     #[arg(long, default_value_t = 3)]
     pub runs: usize,
-    /// ONNX text tower for the text-query latency lines (default: LIGHTSPLAT_MODEL or the
-    /// bundled test encoder).
-    #[arg(long)]
-    pub model: Option<PathBuf>,
+    /// ONNX text tower for the text-query latency lines (default: LIGHTSPLAT_MODEL, an
+    /// installed CLIP, or the bundled test encoder).
+    #[arg(long, value_name = "FILE", alias = "model")]
+    pub encoder: Option<PathBuf>,
     /// The short query whose encoding latency is measured.
     #[arg(long, default_value = "a red coffee mug")]
     pub query: String,
@@ -116,12 +116,9 @@ fn bench_text(model: Option<&Path>, query: &str, runs: usize) -> Result<()> {
 
 pub fn run(a: BenchArgs, quiet: bool) -> Result<()> {
     if a.text_only {
-        return bench_text(a.model.as_deref(), &a.query, a.text_runs);
+        return bench_text(a.encoder.as_deref(), &a.query, a.text_runs);
     }
-    let given = a.scene.scene.is_some()
-        || a.scene.source.is_some()
-        || a.scene.model_path.is_some()
-        || a.scene.ply.is_some();
+    let given = a.scene.given();
     let mut scene_args = a.scene.clone();
     let scene = match given {
         true => scene_args
@@ -342,5 +339,5 @@ pub fn run(a: BenchArgs, quiet: bool) -> Result<()> {
         index_ms,
         index.bytes()
     );
-    bench_text(a.model.as_deref(), &a.query, a.text_runs)
+    bench_text(a.encoder.as_deref(), &a.query, a.text_runs)
 }

@@ -17,12 +17,21 @@ use lightsplat_core::stats::peak_rss_text;
 
 use super::{segment_text, text_embedding, QueryArgs};
 
-/// Where the scene's PLY is: a folder, LangSplat's two, or the file.
+/// Where the scene's PLY is: a folder, LangSplat's two, or the file. The scene arguments of
+/// [`super::SceneArgs`], spelled the same, less the cameras and features an edit does not read.
 #[derive(Args, Clone, Debug)]
 pub struct PlyArgs {
-    /// The scene folder the field was distilled from.
-    #[arg(long, conflicts_with_all = ["source", "model_path", "ply"])]
+    /// The scene folder the field was distilled from (its point cloud is what is written).
+    #[arg(value_name = "SCENE", conflicts_with_all = ["scene_flag", "source", "model_path", "ply"])]
     pub scene: Option<PathBuf>,
+    /// The scene folder, the older spelling of the positional SCENE.
+    #[arg(
+        long = "scene",
+        value_name = "DIR",
+        hide = true,
+        conflicts_with_all = ["source", "model_path", "ply"]
+    )]
+    pub scene_flag: Option<PathBuf>,
     /// The scene's data folder (LangSplat -s), with --model-path.
     #[arg(
         short = 's',
@@ -44,14 +53,19 @@ impl PlyArgs {
         if let Some(p) = &self.ply {
             return Ok(p.clone());
         }
-        let inputs = match (&self.scene, &self.model_path) {
+        let inputs = match (
+            self.scene.as_ref().or(self.scene_flag.as_ref()),
+            &self.model_path,
+        ) {
             (Some(dir), _) => SceneInputs::folder(dir),
             (None, Some(_)) => SceneInputs {
                 source: self.source.clone(),
                 model: self.model_path.clone(),
                 ..Default::default()
             },
-            (None, None) => bail!("give the scene: --scene DIR, -s DATA -m MODEL, or --ply FILE"),
+            (None, None) => {
+                bail!("give the scene: SCENE (after FIELD), -s DATA -m MODEL, or --ply FILE")
+            }
         };
         // Only the PLY is needed: find it the way distill does, without joining the views.
         let folders: Vec<&PathBuf> = [&inputs.model, &inputs.source]
@@ -71,7 +85,7 @@ impl PlyArgs {
 /// Gaussian indices; optionally dilated.
 #[derive(Args, Clone, Debug)]
 pub struct SelectionArgs {
-    /// Select by text (encoded with --model).
+    /// Select by text (encoded with --encoder).
     #[arg(long, conflicts_with_all = ["embedding", "clusters", "indices"])]
     pub text: Option<String>,
     /// Select by an embedding: .npy (D,) / (1, D) or .json list.
@@ -80,13 +94,14 @@ pub struct SelectionArgs {
     /// Select these cluster ids (comma-separated).
     #[arg(long, value_delimiter = ',', conflicts_with = "indices")]
     pub clusters: Option<Vec<u16>>,
-    /// Select the Gaussian indices in this file: whitespace-separated text (select --format
-    /// indices) or little-endian u32 (.u32).
+    /// Select the Gaussian indices in this file: whitespace-separated text (`lightsplat select
+    /// --format indices`) or little-endian u32 (.u32).
     #[arg(long, value_name = "FILE")]
     pub indices: Option<PathBuf>,
-    /// ONNX text tower for --text.
-    #[arg(long)]
-    pub model: Option<PathBuf>,
+    /// ONNX text tower for the texts given, queries and class names (default:
+    /// LIGHTSPLAT_MODEL, an installed CLIP, or the bundled test encoder).
+    #[arg(long, value_name = "FILE", alias = "model")]
+    pub encoder: Option<PathBuf>,
     #[command(flatten)]
     pub query: QueryArgs,
     /// Add every Gaussian within this distance (world units) of a selected one.
@@ -143,7 +158,7 @@ impl SelectionArgs {
                     field,
                     meta.feature_encoder.as_ref(),
                     text,
-                    self.model.as_deref(),
+                    self.encoder.as_deref(),
                     self.strict,
                     quiet,
                 )?;
@@ -192,7 +207,8 @@ pub struct EditArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Where the edited scene's field goes (ids follow the surviving Gaussians), for render
-    /// and select on the edit (default: OUT with .field instead of .ply).
+    /// (`lightsplat render FIELD_OUT SCENE --ply OUT`), select and edit on the edit (default:
+    /// OUT with .field instead of .ply).
     #[arg(long, value_name = "DIR")]
     pub field_out: Option<PathBuf>,
 }
@@ -249,8 +265,10 @@ pub fn edit_scene(a: EditArgs, quiet: bool) -> Result<()> {
 pub enum ExportKind {
     /// The scene with `cluster_id` and `label` vertex properties (ushort, 65535 = none).
     Labels,
-    /// The scene painted one colour per class (with --classes/--embeddings) or per cluster.
-    Colours,
+    /// The scene painted one colour per class (with --classes/--class-embeddings) or per
+    /// cluster.
+    #[value(alias = "colours")]
+    Colors,
     /// The selected Gaussians alone.
     Selection,
 }
@@ -264,10 +282,10 @@ pub struct ExportArgs {
     /// What to write.
     #[arg(long = "as", value_enum)]
     pub kind: ExportKind,
-    /// Class names for labels/colours (comma-separated; encoded with --selection's --model).
+    /// Class names for labels/colors (comma-separated; encoded with --encoder).
     #[arg(long, value_delimiter = ',', conflicts_with = "class_embeddings")]
     pub classes: Option<Vec<String>>,
-    /// Class embeddings for labels/colours: .npy (K, D) or .json list of lists.
+    /// Class embeddings for labels/colors: .npy (K, D) or .json list of lists.
     #[arg(long, value_name = "FILE")]
     pub class_embeddings: Option<PathBuf>,
     #[command(flatten)]
@@ -275,8 +293,8 @@ pub struct ExportArgs {
     /// The PLY to write.
     #[arg(long)]
     pub out: PathBuf,
-    /// Where the exported PLY's field goes, so `render --ply OUT` and `select` work on it
-    /// (default: OUT with .field instead of .ply).
+    /// Where the exported PLY's field goes, so `lightsplat render FIELD_OUT SCENE --ply OUT`
+    /// and `lightsplat select FIELD_OUT` work on it (default: OUT with .field instead of .ply).
     #[arg(long, value_name = "DIR")]
     pub field_out: Option<PathBuf>,
 }
@@ -291,7 +309,7 @@ pub fn export(a: ExportArgs, quiet: bool) -> Result<()> {
                 &field,
                 meta.feature_encoder.as_ref(),
                 names,
-                a.selection.model.as_deref(),
+                a.selection.encoder.as_deref(),
                 a.selection.strict,
                 quiet,
             )?;
@@ -312,7 +330,7 @@ pub fn export(a: ExportArgs, quiet: bool) -> Result<()> {
             let labels = labels.unwrap_or_else(|| vec![u16::MAX; n]);
             edit::write_labelled(&ply, &field.cluster_ids, &labels, &a.out, &Cancel::never())?
         }
-        ExportKind::Colours => {
+        ExportKind::Colors => {
             meta.check_scene(&ply, field.n_gaussians())?;
             let groups = labels.unwrap_or_else(|| field.cluster_ids.clone());
             edit::write_segmentation_colours(&ply, &groups, &a.out, &Cancel::never())?

@@ -18,11 +18,19 @@ use super::{Meter, NegativesArgs, QueryArgs, SceneArgs};
 
 #[derive(Args)]
 pub struct EvalArgs {
+    /// Field directory written by `distill`.
+    pub field: PathBuf,
+    /// The scene the field was distilled from, with its ground truth (gt/).
     #[command(flatten)]
     pub scene: SceneArgs,
-    /// Field directory written by `distill`.
-    #[arg(long)]
-    pub field: PathBuf,
+    /// The older spelling `eval SCENE --field FIELD`, refused: the field comes first.
+    #[arg(
+        long = "field",
+        value_name = "FIELD",
+        hide = true,
+        value_parser = field_comes_first
+    )]
+    pub old_field: Option<PathBuf>,
     /// Queries: JSON list of {text, embedding[, gt_objects]} (default: gt/queries.json of the
     /// scene or data folder).
     #[arg(long)]
@@ -40,8 +48,8 @@ pub struct EvalArgs {
     pub negatives: NegativesArgs,
     /// ONNX text tower for --negatives (default: LIGHTSPLAT_MODEL, an installed CLIP, or the
     /// bundled test encoder: the one `synth` uses by default).
-    #[arg(long)]
-    pub model: Option<PathBuf>,
+    #[arg(long, value_name = "FILE", alias = "model")]
+    pub encoder: Option<PathBuf>,
     /// Print the full report as JSON on stdout (the tables go to stderr).
     #[arg(long)]
     pub json: bool,
@@ -73,12 +81,18 @@ pub struct AblateArgs {
     pub negatives: NegativesArgs,
     /// ONNX text tower for --negatives (default: LIGHTSPLAT_MODEL, an installed CLIP, or the
     /// bundled test encoder).
-    #[arg(long)]
-    pub model: Option<PathBuf>,
+    #[arg(long, value_name = "FILE", alias = "model")]
+    pub encoder: Option<PathBuf>,
     /// Print every variant's distillation report and evaluations as JSON on stdout (the table
     /// goes to stderr).
     #[arg(long)]
     pub json: bool,
+}
+
+/// `eval SCENE --field FIELD` (the older order) cannot be read as the new one, so it is refused
+/// with the new form rather than taking the scene for the field.
+fn field_comes_first(_: &str) -> Result<PathBuf, String> {
+    Err("eval takes the field first: lightsplat eval FIELD SCENE".into())
 }
 
 /// The variants `ablate` distills.
@@ -148,7 +162,7 @@ pub fn run(a: EvalArgs, quiet: bool) -> Result<()> {
         },
         None => Frames::SceneTest,
     };
-    let negatives = a.negatives.encode(a.model.as_deref(), field.dim)?;
+    let negatives = a.negatives.encode(a.encoder.as_deref(), field.dim)?;
     let meter = Meter::new(0, "frames", quiet);
     meter.stage("evaluate");
     let report = eval::evaluate_with_progress(
@@ -252,7 +266,9 @@ pub fn ablate(a: AblateArgs, quiet: bool) -> Result<()> {
             v
         }
     };
-    let negatives = a.negatives.encode(a.model.as_deref(), source.feature_dim)?;
+    let negatives = a
+        .negatives
+        .encode(a.encoder.as_deref(), source.feature_dim)?;
     let mut rows = Vec::new();
     let backend = lightsplat_gpu::open_backend(a.backend.choice)?;
     for (name, params) in &variants {

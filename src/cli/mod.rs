@@ -31,8 +31,16 @@ use lightsplat_text::TextEncoder;
 pub struct SceneArgs {
     /// Scene folder with everything in it: point_cloud.ply (or point_cloud/iteration_N/),
     /// cameras.json or sparse/0, language_features/.
-    #[arg(value_name = "SCENE", conflicts_with_all = ["source", "model_path"])]
+    #[arg(value_name = "SCENE", conflicts_with_all = ["scene_flag", "source", "model_path"])]
     pub scene: Option<PathBuf>,
+    /// The scene folder, the older spelling of the positional SCENE.
+    #[arg(
+        long = "scene",
+        value_name = "DIR",
+        hide = true,
+        conflicts_with_all = ["source", "model_path"]
+    )]
+    pub scene_flag: Option<PathBuf>,
     /// The data folder, as LangSplat's -s: images/, sparse/0/, language_features/.
     #[arg(short = 's', long = "source", value_name = "DATA")]
     pub source: Option<PathBuf>,
@@ -40,7 +48,8 @@ pub struct SceneArgs {
     /// (the highest N is taken), cameras.json.
     #[arg(short = 'm', long = "model-path", value_name = "MODEL")]
     pub model_path: Option<PathBuf>,
-    /// Use this PLY instead of the one found in the folders.
+    /// Use this PLY instead of the one found in the folders (e.g. an `edit`'s output, whose
+    /// field `edit` wrote beside it).
     #[arg(long, value_name = "FILE")]
     pub ply: Option<PathBuf>,
     /// Use these cameras: a cameras.json file, or a COLMAP sparse folder.
@@ -52,8 +61,21 @@ pub struct SceneArgs {
 }
 
 impl SceneArgs {
+    /// The scene folder, however it was spelled.
+    pub fn folder(&self) -> Option<&PathBuf> {
+        self.scene.as_ref().or(self.scene_flag.as_ref())
+    }
+
+    /// Whether any scene input was given.
+    pub fn given(&self) -> bool {
+        self.folder().is_some()
+            || self.source.is_some()
+            || self.model_path.is_some()
+            || self.ply.is_some()
+    }
+
     pub fn inputs(&self) -> SceneInputs {
-        let mut inputs = match &self.scene {
+        let mut inputs = match self.folder() {
             Some(dir) => SceneInputs::folder(dir),
             None => SceneInputs {
                 source: self.source.clone(),
@@ -81,8 +103,8 @@ impl SceneArgs {
     /// Where the ground truth (`gt/`) of a synthetic or `scene_tiny`-style scene is: the scene
     /// folder, else the data folder.
     pub fn truth_root(&self) -> Result<PathBuf> {
-        self.scene
-            .clone()
+        self.folder()
+            .cloned()
             .or_else(|| self.source.clone())
             .ok_or_else(|| {
                 anyhow::anyhow!(
@@ -92,8 +114,8 @@ impl SceneArgs {
     }
 }
 
-/// Opens the ONNX text tower at `model`, or the default one (`LIGHTSPLAT_MODEL` or the bundled
-/// test encoder).
+/// Opens the ONNX text tower at `model` (a command's `--encoder`), or the default one
+/// (`LIGHTSPLAT_MODEL` or the bundled test encoder).
 pub fn open_encoder(model: Option<&Path>) -> Result<TextEncoder> {
     Ok(match model {
         Some(p) => TextEncoder::open(p)?,
@@ -107,13 +129,13 @@ pub struct QuerySource {
     /// Query embedding: .npy float32/float64 (D,) or (1, D), or .json list of numbers.
     #[arg(long, required_unless_present = "text", conflicts_with = "text")]
     pub embedding: Option<PathBuf>,
-    /// Query text, encoded with the ONNX text encoder (--model).
+    /// Query text, encoded with the ONNX text encoder (--encoder).
     #[arg(long)]
     pub text: Option<String>,
     /// ONNX text tower for --text (default: LIGHTSPLAT_MODEL, an installed CLIP, or the
     /// bundled test encoder).
-    #[arg(long)]
-    pub model: Option<PathBuf>,
+    #[arg(long, value_name = "FILE", alias = "model")]
+    pub encoder: Option<PathBuf>,
     /// Refuse (exit 1) instead of warning when the query's encoder is not the scene's, or the
     /// best cluster's score is implausibly low for a query in the features' own space.
     #[arg(long)]
@@ -145,7 +167,7 @@ impl QuerySource {
             negatives: phrases.as_deref(),
         };
         let encoder = match question.needs_encoder() {
-            true => Some(open_encoder(self.model.as_deref())?),
+            true => Some(open_encoder(self.encoder.as_deref())?),
             false => None,
         };
         let answer = core_query::answer(field, None, scene, &question, encoder.as_ref())?;
@@ -234,7 +256,8 @@ pub struct QueryArgs {
     /// Selection rule: the best cluster (top1) or every cluster within --delta of it (multi).
     #[arg(long, value_enum, default_value = "top1")]
     pub mode: ModeArg,
-    /// δ of the multi mode (cosine below the best cluster's; relevancy with --negatives).
+    /// δ of the multi mode: how far below the best cluster's score another cluster may score
+    /// and still be selected.
     #[arg(long, default_value_t = DEFAULT_MULTI_DELTA)]
     pub delta: f32,
 }
@@ -253,7 +276,7 @@ impl QueryArgs {
 pub struct NegativesArgs {
     /// Rank clusters by relevancy against these phrases (comma-separated), or `canonical` for
     /// LERF's "object,things,stuff,texture": a cluster one of them explains as well as the
-    /// query loses. With it, --delta is in relevancy units (0 to 1). Encoded with --model.
+    /// query loses. With it, --delta is in relevancy units (0 to 1). Encoded with --encoder.
     #[arg(long, value_name = "canonical|PHRASES")]
     pub negatives: Option<String>,
 }

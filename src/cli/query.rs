@@ -3,16 +3,26 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
-use clap::Args;
+use clap::{Args, ValueEnum};
 
 use lightsplat_core::field::Field;
-use lightsplat_core::query::{self, SelectionFormat};
+use lightsplat_core::query;
 use lightsplat_core::render::{Backend, CpuBackend};
-use lightsplat_core::scene::{cameras, Camera, SceneInputs, SceneSource};
+use lightsplat_core::scene::{cameras, Camera, SceneSource};
 
 use super::{
-    emit, emit_bytes, open_encoder, segment_text, NegativesArgs, QueryArgs, QuerySource,
+    emit, emit_bytes, open_encoder, segment_text, NegativesArgs, QueryArgs, QuerySource, SceneArgs,
 };
+
+/// What `select` writes: the HTTP API's selection formats less the two that need the scene
+/// (png is `render`, ply is `export --as selection`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum SelectFormat {
+    Json,
+    Indices,
+    U32,
+    Bitmask,
+}
 
 #[derive(Args)]
 pub struct SelectArgs {
@@ -24,11 +34,13 @@ pub struct SelectArgs {
     pub query: QueryArgs,
     #[command(flatten)]
     pub negatives: NegativesArgs,
-    /// json: {clusters, count, indices}; indices: whitespace-separated Gaussian indices; u32:
-    /// little-endian u32 per index; bitmask: one bit per Gaussian (bit i%8 of byte i/8). The
-    /// HTTP API's formats, with png (the rendered mask) under `lightsplat render`.
-    #[arg(long, value_enum, default_value_t = SelectionFormat::Json)]
-    pub format: SelectionFormat,
+    /// json: {clusters, count, gaussians, indices, encoder}; indices: whitespace-separated
+    /// Gaussian indices; u32: little-endian u32 per index; bitmask: one bit per Gaussian (bit
+    /// i%8 of byte i/8). The HTTP API's formats; its other two need the scene: the rendered
+    /// mask (png) is `lightsplat render`, the selection as PLY `lightsplat export --as
+    /// selection`, with the same selection options.
+    #[arg(long, value_enum, default_value_t = SelectFormat::Json)]
+    pub format: SelectFormat,
     /// Write the answer here instead of stdout (binary formats need a file or a pipe).
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
@@ -45,7 +57,7 @@ pub fn select(a: SelectArgs, quiet: bool) -> Result<()> {
     )?;
     let selection = &answer.value;
     let bytes = match a.format {
-        SelectionFormat::Json => {
+        SelectFormat::Json => {
             let mut text = serde_json::json!({
                 "clusters": selection.clusters,
                 "count": selection.indices.len(),
@@ -57,33 +69,28 @@ pub fn select(a: SelectArgs, quiet: bool) -> Result<()> {
             text.push('\n');
             text.into_bytes()
         }
-        SelectionFormat::Indices => {
+        SelectFormat::Indices => {
             let mut text = selection.indices_text();
             text.push('\n');
             text.into_bytes()
         }
-        SelectionFormat::U32 => selection.u32_le(),
-        SelectionFormat::Bitmask => selection.bitmask(field.n_gaussians()),
-        SelectionFormat::Ply => bail!(
-            "the selection as PLY: use `lightsplat export FIELD --scene SCENE --as selection \
-             ...` (the same selection options)"
-        ),
-        SelectionFormat::Png => bail!(
-            "the png format renders from a camera: use `lightsplat render FIELD --scene SCENE \
-             --camera NAME ...` (the same selection options)"
-        ),
+        SelectFormat::U32 => selection.u32_le(),
+        SelectFormat::Bitmask => selection.bitmask(field.n_gaussians()),
     };
     match &a.out {
         Some(path) => {
             std::fs::write(path, &bytes).with_context(|| format!("writing {}", path.display()))?
         }
         None => {
-            if matches!(a.format, SelectionFormat::U32 | SelectionFormat::Bitmask)
+            if matches!(a.format, SelectFormat::U32 | SelectFormat::Bitmask)
                 && std::io::IsTerminal::is_terminal(&std::io::stdout())
             {
                 bail!(
-                    "--format {:?} is binary: give --out FILE or pipe stdout",
+                    "--format {} is binary: give --out FILE or pipe stdout",
                     a.format
+                        .to_possible_value()
+                        .map(|v| v.get_name().to_string())
+                        .unwrap_or_default()
                 );
             }
             emit_bytes(&bytes)?
@@ -97,15 +104,21 @@ pub struct SegmentArgs {
     /// Field directory written by `distill`.
     pub field: PathBuf,
     /// Class embeddings: .npy float32/float64 (K, D) or .json list of lists.
-    #[arg(long, required_unless_present = "classes", conflicts_with = "classes")]
-    pub embeddings: Option<PathBuf>,
-    /// Class names, comma-separated, encoded with the ONNX text encoder (--model).
+    #[arg(
+        long,
+        value_name = "FILE",
+        alias = "embeddings",
+        required_unless_present = "classes",
+        conflicts_with = "classes"
+    )]
+    pub class_embeddings: Option<PathBuf>,
+    /// Class names, comma-separated, encoded with the ONNX text encoder (--encoder).
     #[arg(long, value_delimiter = ',')]
     pub classes: Option<Vec<String>>,
     /// ONNX text tower for --classes (default: LIGHTSPLAT_MODEL, an installed CLIP, or the
     /// bundled test encoder).
-    #[arg(long)]
-    pub model: Option<PathBuf>,
+    #[arg(long, value_name = "FILE", alias = "model")]
+    pub encoder: Option<PathBuf>,
     /// Refuse instead of warning when the encoder is not the scene's or no class scores
     /// plausibly (see select --strict).
     #[arg(long)]
@@ -118,18 +131,18 @@ pub struct SegmentArgs {
 
 pub fn segment(a: SegmentArgs, quiet: bool) -> Result<()> {
     let (field, meta) = Field::load(&a.field)?;
-    let (labels, k) = match (&a.embeddings, &a.classes) {
+    let (labels, k) = match (&a.class_embeddings, &a.classes) {
         (Some(p), _) => {
             let (rows, k) = query::read_embeddings(p)?;
             (query::segment(&field, &rows, k)?, k)
         }
         (None, Some(names)) => {
             let scene = meta.feature_encoder.as_ref();
-            let model = a.model.as_deref();
+            let model = a.encoder.as_deref();
             let labels = segment_text(&field, scene, names, model, a.strict, quiet)?;
             (labels, names.len())
         }
-        (None, None) => bail!("give --embeddings FILE or --classes a,b,c"),
+        (None, None) => bail!("give --class-embeddings FILE or --classes a,b,c"),
     };
     let labels = query::labels_u16(&labels);
     lightsplat_core::npy::write(&a.out, &[labels.len() as u64], &labels)?;
@@ -150,38 +163,28 @@ pub fn segment(a: SegmentArgs, quiet: bool) -> Result<()> {
 }
 
 #[derive(Args)]
+#[command(mut_arg("cameras", |a| {
+    a.value_name("FILE").help(
+        "Take --camera from this cameras.json instead of the scene's cameras (e.g. the \
+         held-out views of gt/test_cameras.json)",
+    )
+}))]
 pub struct RenderArgs {
-    /// Field directory written by `distill`.
+    /// Field directory written by `distill` (or by an `edit`, whose PLY is then --ply).
     pub field: PathBuf,
-    /// The scene the field was distilled from (its PLY and cameras), as one folder.
-    #[arg(long, required_unless_present_any = ["source", "model_path"], conflicts_with_all = ["source", "model_path"])]
-    pub scene: Option<PathBuf>,
-    /// The scene's data folder (LangSplat -s), with --model-path.
-    #[arg(
-        short = 's',
-        long = "source",
-        value_name = "DATA",
-        requires = "model_path"
-    )]
-    pub source: Option<PathBuf>,
-    /// The scene's 3DGS model folder (LangSplat -m), with --source.
-    #[arg(
-        short = 'm',
-        long = "model-path",
-        value_name = "MODEL",
-        requires = "source"
-    )]
-    pub model_path: Option<PathBuf>,
+    /// The scene the field was distilled from (its PLY and cameras).
+    #[command(flatten)]
+    pub scene: SceneArgs,
     /// Query embedding: .npy float32/float64 (D,) or (1, D), or .json list of numbers.
     #[arg(long, required_unless_present_any = ["text", "rgb"], conflicts_with_all = ["text", "rgb"])]
     pub embedding: Option<PathBuf>,
-    /// Query text, encoded with the ONNX text encoder (--model).
+    /// Query text, encoded with the ONNX text encoder (--encoder).
     #[arg(long, conflicts_with = "rgb")]
     pub text: Option<String>,
     /// ONNX text tower for --text (default: LIGHTSPLAT_MODEL, an installed CLIP, or the
     /// bundled test encoder).
-    #[arg(long)]
-    pub model: Option<PathBuf>,
+    #[arg(long, value_name = "FILE", alias = "model")]
+    pub encoder: Option<PathBuf>,
     /// Refuse instead of warning when the query's encoder is not the scene's (see select).
     #[arg(long)]
     pub strict: bool,
@@ -191,9 +194,6 @@ pub struct RenderArgs {
     /// Camera name (image name without extension).
     #[arg(long)]
     pub camera: String,
-    /// Take the camera from this cameras.json instead of the scene's (e.g. held-out test views).
-    #[arg(long)]
-    pub cameras: Option<PathBuf>,
     /// Render at this fraction of the camera's resolution (e.g. 0.25 for a preview).
     #[arg(long, default_value_t = 1.0)]
     pub scale: f64,
@@ -207,17 +207,13 @@ pub struct RenderArgs {
     /// Write the RGB render with the selection tinted red instead of the mask.
     #[arg(long)]
     pub overlay: bool,
-    /// Render this PLY (e.g. `edit`'s output, with the field `edit` wrote beside it) with the
-    /// scene's cameras.
-    #[arg(long, value_name = "FILE")]
-    pub ply: Option<PathBuf>,
     /// Output PNG.
     #[arg(long)]
     pub out: PathBuf,
 }
 
 fn find_camera(a: &RenderArgs, source: &SceneSource) -> Result<Camera> {
-    let list: Vec<Camera> = match &a.cameras {
+    let list: Vec<Camera> = match &a.scene.cameras {
         Some(p) => cameras::read_cameras_json(p)?,
         None => source.views.iter().map(|v| v.camera.clone()).collect(),
     };
@@ -243,15 +239,15 @@ fn find_camera(a: &RenderArgs, source: &SceneSource) -> Result<Camera> {
 
 pub fn render(a: RenderArgs, quiet: bool) -> Result<()> {
     let (field, meta) = Field::load(&a.field)?;
-    let mut inputs = match &a.scene {
-        Some(dir) => SceneInputs::folder(dir),
-        None => SceneInputs {
-            source: a.source.clone(),
-            model: a.model_path.clone(),
-            ..Default::default()
-        },
-    };
-    inputs.ply = a.ply.clone();
+    if a.scene.folder().is_none() && a.scene.source.is_none() && a.scene.model_path.is_none() {
+        bail!(
+            "render needs the scene the field was distilled from: SCENE (after FIELD) or -s DATA \
+             -m MODEL, with --ply FILE to render another PLY (an edit's)"
+        );
+    }
+    // --cameras names where --camera is looked up, not the cameras the scene is joined with.
+    let mut inputs = a.scene.inputs();
+    inputs.cameras = None;
     let source = SceneSource::open_inputs(&inputs)?;
     let gaussians = source.load_gaussians(false)?;
     meta.check_scene(&source.ply_path, gaussians.len())?;
@@ -276,7 +272,7 @@ pub fn render(a: RenderArgs, quiet: bool) -> Result<()> {
     let query_source = QuerySource {
         embedding: a.embedding.clone(),
         text: a.text.clone(),
-        model: a.model.clone(),
+        encoder: a.encoder.clone(),
         strict: a.strict,
     };
     let selection = query_source
@@ -329,16 +325,17 @@ pub fn render(a: RenderArgs, quiet: bool) -> Result<()> {
 pub struct EmbedArgs {
     /// The text to encode.
     pub text: String,
-    /// ONNX text tower (default: LIGHTSPLAT_MODEL or the bundled test encoder).
-    #[arg(long)]
-    pub model: Option<PathBuf>,
+    /// ONNX text tower (default: LIGHTSPLAT_MODEL, an installed CLIP, or the bundled test
+    /// encoder).
+    #[arg(long, value_name = "FILE", alias = "model")]
+    pub encoder: Option<PathBuf>,
     /// Write a float32 .npy of shape (D,) instead of printing JSON.
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
 
 pub fn embed(a: EmbedArgs) -> Result<()> {
-    let encoder = open_encoder(a.model.as_deref())?;
+    let encoder = open_encoder(a.encoder.as_deref())?;
     let v = encoder.encode(&a.text)?;
     match &a.out {
         Some(path) => lightsplat_core::npy::write(path, &[v.len() as u64], &v)?,

@@ -18,7 +18,8 @@ use super::{open_encoder, Meter};
 
 #[derive(Args)]
 pub struct SynthArgs {
-    /// Output scene directory.
+    /// The scene folder to write (what the other commands then take as SCENE).
+    #[arg(value_name = "SCENE")]
     pub out: PathBuf,
     /// Seed of everything random (the same seed writes the same bytes).
     #[arg(long, default_value_t = 0)]
@@ -40,8 +41,8 @@ pub struct SynthArgs {
     pub no_images: bool,
     /// ONNX text tower whose embedding space the features speak (default: LIGHTSPLAT_MODEL, an
     /// installed CLIP, or the bundled test encoder); recorded in language_features/encoder.json.
-    #[arg(long)]
-    pub model: Option<PathBuf>,
+    #[arg(long, value_name = "FILE", alias = "model")]
+    pub encoder: Option<PathBuf>,
     /// SAM's failure modes beyond the base model: none (the default) or realistic (all of
     /// them at the strengths of docs/synthetic-benchmark.md); the --sam-* options set each.
     #[arg(long, value_enum, default_value_t = SamModel::None)]
@@ -111,10 +112,10 @@ pub struct DemoArgs {
     /// Seed of the synthetic room.
     #[arg(long, default_value_t = DEMO_SEED)]
     pub seed: u64,
-    /// ONNX text tower for the scene's features and the queries (default: LIGHTSPLAT_MODEL or
-    /// the bundled test encoder).
-    #[arg(long)]
-    pub model: Option<PathBuf>,
+    /// ONNX text tower for the scene's features and the queries (default: LIGHTSPLAT_MODEL, an
+    /// installed CLIP, or the bundled test encoder).
+    #[arg(long, value_name = "FILE", alias = "model")]
+    pub encoder: Option<PathBuf>,
 }
 
 pub fn run(a: SynthArgs, quiet: bool) -> Result<()> {
@@ -161,7 +162,7 @@ pub fn run(a: SynthArgs, quiet: bool) -> Result<()> {
     if let Some(p) = a.sam_merge_adjacent {
         spec.sam.merge_adjacent = p;
     }
-    let encoder = open_encoder(a.model.as_deref())?;
+    let encoder = open_encoder(a.encoder.as_deref())?;
     spec.dim = encoder.dim();
     // The long stages go view by view (masks, then images); the short ones count as one step.
     let bar = Meter::new(spec.views, "views", quiet);
@@ -196,7 +197,7 @@ pub fn demo(a: DemoArgs) -> Result<()> {
     };
     let scene_dir = root.join("scene");
     let field_dir = root.join("field");
-    let encoder = open_encoder(a.model.as_deref())?;
+    let encoder = open_encoder(a.encoder.as_deref())?;
     let spec = demo_spec(encoder.dim(), a.seed);
     println!(
         "1. writing a synthetic room ({} Gaussians, {} views at {}x{}, SAM-like masks, CLIP-like features) to {}",

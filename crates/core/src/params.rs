@@ -195,7 +195,8 @@ pub struct DistillParams {
     pub iou: f32,
     /// τ_feat: minimum cosine of two masks' CLIP features for an edge.
     pub feat: f32,
-    /// LangSplat mask level (0 default, 1 small, 2 medium, 3 large).
+    /// LangSplat mask level, the plane of `_s.npy` read: 0 (LangSplat's "default" masks),
+    /// 1 small, 2 medium, 3 large.
     pub level: usize,
     pub ablation: Ablation,
     /// `auto`: τ_contrib and τ_noise above are the preset's and are replaced by values derived
@@ -286,8 +287,9 @@ pub struct DistillOverrides {
     /// τ_feat: minimum CLIP cosine for an edge between two masks (default: the preset's).
     #[cfg_attr(feature = "clap", arg(long))]
     pub feat: Option<f32>,
-    /// LangSplat mask level: 0 default, 1 small, 2 medium, 3 large (default 3).
-    #[cfg_attr(feature = "clap", arg(long))]
+    /// LangSplat mask level, the plane of each view's _s.npy that is read: 0 (LangSplat's
+    /// "default" SAM masks), 1 small, 2 medium or 3 large; 3 when not given.
+    #[cfg_attr(feature = "clap", arg(long, value_name = "0..3"))]
     pub level: Option<usize>,
     /// preset: the preset's τ_contrib and τ_noise as they are; auto: derived from the scene's
     /// density by a probe of a few views (scaled from the preset's; see docs/thresholds.md).

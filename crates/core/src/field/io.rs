@@ -112,8 +112,8 @@ impl Field {
                 dir,
                 if scene_like {
                     "this is a scene folder, not a field: distill it first \
-                     (`lightsplat distill SCENE --out FIELD`), then pass FIELD here and the scene \
-                     where a command asks for --scene"
+                     (`lightsplat distill SCENE --out FIELD`), then pass FIELD first and the \
+                     scene after it (`lightsplat render FIELD SCENE ...`)"
                 } else {
                     "not a field folder: no meta.json or field.safetensors (distill writes them)"
                 },

@@ -358,7 +358,7 @@ impl SceneInputs {
         let hint = match (&self.source, &self.model) {
             (Some(s), _) if s.join("field.safetensors").is_file() => format!(
                 "; {} is a field written by distill, not a scene folder (commands that read \
-                 a field take it first, and the scene after --scene)",
+                 a field take it first, and the scene after it: FIELD SCENE)",
                 s.display()
             ),
             (Some(s), Some(m)) if s == m && looks_like_data(s) => format!(

@@ -98,7 +98,7 @@ impl TextEncoder {
             ),
             DefaultModel::TestEncoder => tracing::info!(
                 "text encoder: the bundled test encoder (random weights: it speaks only the \
-                 synthetic scenes' space; for real scenes run scripts/setup/fetch-clip.sh or pass --model)"
+                 synthetic scenes' space; for real scenes run scripts/setup/fetch-clip.sh or pass --encoder)"
             ),
         }
         Ok(encoder)

@@ -340,7 +340,7 @@ fn write_errors_name_their_path() {
         vec![
             "segment".into(),
             field.display().to_string(),
-            "--embeddings".into(),
+            "--class-embeddings".into(),
             e.display().to_string(),
             "--out".into(),
             under_file.join("labels.npy").display().to_string(),

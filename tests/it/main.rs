@@ -7,6 +7,7 @@
 //! targets' checks.
 
 mod browser;
+mod cli_grammar;
 mod cli_text;
 mod common;
 mod copied_binary;

@@ -139,7 +139,6 @@ fn distill_then_select_finds_the_right_objects() {
     let o = lightsplat(&[
         "render",
         field.to_str().unwrap(),
-        "--scene",
         scene.to_str().unwrap(),
         "--embedding",
         q0.to_str().unwrap(),

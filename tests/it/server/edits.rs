@@ -300,7 +300,7 @@ fn edits_and_exports_over_http_match_the_cli_and_kept_edits_persist() {
         .contains("-selection.ply"));
     assert_eq!(r.bytes().unwrap().to_vec(), alone);
     let r = c
-        .get(s.url(&format!("{location}/export?as=colours")))
+        .get(s.url(&format!("{location}/export?as=colors")))
         .send()
         .unwrap();
     assert_eq!(r.bytes().unwrap().to_vec(), colours);

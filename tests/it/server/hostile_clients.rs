@@ -108,7 +108,7 @@ fn readyz_hides_the_model_path_without_the_key_and_a_refused_upload_gets_a_json_
         &[
             "--api-key-file",
             key_file.to_str().unwrap(),
-            "--model",
+            "--encoder",
             model.to_str().unwrap(),
         ],
         &[],

@@ -38,7 +38,7 @@ for g in $counts; do
     echo "density-sweep: $g Gaussians, thresholds $t" >&2
     # A field with no clusters is refused (exit 1): that is a row too, with nothing to score.
     if $bin distill "$scene" --out "$field" --thresholds "$t" > "$log" 2>&1; then
-      $bin -q eval "$scene" --field "$field" --json > "$field.eval.json"
+      $bin -q eval "$field" "$scene" --json > "$field.eval.json"
     else
       echo '{}' > "$field.eval.json"
     fi

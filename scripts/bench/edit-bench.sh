@@ -59,11 +59,11 @@ run "edit recolor" "$bin" edit "$field" --ply "$ply" "${sel[@]}" --op recolor=#f
 run "edit remove" "$bin" edit "$field" --ply "$ply" "${sel[@]}" --op remove --out "$out/e.ply"
 run "edit rotate+scale" "$bin" edit "$field" --ply "$ply" "${sel[@]}" --op rotate=0,0,1,30 --op scale=1.5 --out "$out/e.ply"
 run "export labels" "$bin" export "$field" --ply "$ply" --as labels --out "$out/e.ply"
-run "export colours" "$bin" export "$field" --ply "$ply" --as colours --out "$out/e.ply"
+run "export colors" "$bin" export "$field" --ply "$ply" --as colors --out "$out/e.ply"
 n=$(head -c 4096 "$ply" | tr -c '[:print:]\n' '\n' | sed -n 's/^element vertex //p' | head -1)
 printf 'edit-bench: %s (%s Gaussians, %.1f MB), median of %s runs, page cache warm\n' "$ply" "$n" "$(echo "$size / 1000000" | bc -l)" "$runs"
 printf '%-20s %8s %8s %10s %10s\n' command seconds "vs dd" "RSS MiB" "RSS/PLY"
-for name in "dd" "cp" "edit recolor" "edit remove" "edit rotate+scale" "export labels" "export colours"; do
+for name in "dd" "cp" "edit recolor" "edit remove" "edit rotate+scale" "export labels" "export colors"; do
   s=${secs[$name]} r=${rss[$name]}
   ratio=$(echo "$s / ${secs[dd]}" | bc -l)
   if [ "$r" = "-" ]; then frac="-"; else frac=$(printf '%.2f' "$(echo "$r * 1048576 / $size" | bc -l)"); fi

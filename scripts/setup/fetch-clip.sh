@@ -6,7 +6,7 @@
 # index is unreachable), open_clip_torch, onnx, onnxruntime; models/export_openclip.py exports
 # the text tower (variable length) and checks ONNX Runtime's output against open_clip's own
 # encode_text on several strings (max |diff| <= 1e-4, else it fails); finally, if a lightsplat
-# binary is at hand, `lightsplat embed --model` must encode with it.
+# binary is at hand, `lightsplat embed --encoder` must encode with it.
 # Needs the internet (PyPI, and the Hugging Face hub for the weights).
 #
 #   scripts/setup/fetch-clip.sh                          # ViT-B-16 / laion2b_s34b_b88k
@@ -67,14 +67,14 @@ log "exporting $name to $out"
 "$py" models/export_openclip.py "${export_args[@]}" --out "$out"
 for bin in target/release/lightsplat "$(command -v lightsplat || true)"; do
   if [ -n "$bin" ] && [ -x "$bin" ]; then
-    log "checking with $bin embed --model $out"
-    dim=$("$bin" -q embed "a photo of a cat" --model "$out" | "$py" -c "import json,sys; print(len(json.load(sys.stdin)))")
+    log "checking with $bin embed --encoder $out"
+    dim=$("$bin" -q embed "a photo of a cat" --encoder "$out" | "$py" -c "import json,sys; print(len(json.load(sys.stdin)))")
     log "lightsplat encodes with it: dimension $dim"
     break
   fi
 done
 log "installed $out"
 if [ $random -eq 0 ] && [ "$dest" = "$cache/models" ]; then
-  log "lightsplat now uses it by default (it says so in its log); LIGHTSPLAT_MODEL or --model override"
+  log "lightsplat now uses it by default (it says so in its log); LIGHTSPLAT_MODEL or --encoder override"
 fi
 echo "$out"

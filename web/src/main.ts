@@ -541,7 +541,7 @@ function applyEditUniforms(): void {
   ops.replaceChildren(
     ...state.edits.map((o) => {
       const li = document.createElement("li");
-      li.textContent = o.op === "recolor" ? `recolour to ${o.color}` : o.op === "scale" ? `enlarge ×${o.factor}` : "remove";
+      li.textContent = o.op === "recolor" ? `recolor to ${o.color}` : o.op === "scale" ? `enlarge ×${o.factor}` : "remove";
       return li;
     }),
   );
@@ -766,7 +766,7 @@ $("edit-download").addEventListener("click", () => void downloadEdited());
 async function downloadEdited(): Promise<void> {
   if (!state.open) return;
   if (!state.edits.length || !needSelection()) {
-    say("add an edit (remove, recolour, enlarge) to the selection first", "info");
+    say("add an edit (remove, recolor, enlarge) to the selection first", "info");
     return;
   }
   const ops = state.edits.map((o) =>

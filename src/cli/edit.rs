@@ -98,7 +98,7 @@ pub struct SelectionArgs {
     /// --format indices`) or little-endian u32 (.u32).
     #[arg(long, value_name = "FILE")]
     pub indices: Option<PathBuf>,
-    /// ONNX text tower for the texts given, queries and class names (default:
+    /// ONNX text tower for --text (and, on export, for the class names; default:
     /// LIGHTSPLAT_MODEL, an installed CLIP, or the bundled test encoder).
     #[arg(long, value_name = "FILE", alias = "model")]
     pub encoder: Option<PathBuf>,

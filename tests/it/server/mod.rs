@@ -142,6 +142,67 @@ pub(crate) fn small_toy(dir: &Path) {
     write_toy_scene(dir, &spec).unwrap();
 }
 
+/// A fixture the tests running at the same time share: made by the first test that asks
+/// while no other test holds it, dropped (its server killed, its directory removed) when the
+/// last holder is done, so nothing outlives the tests and a test run alone makes its own. For
+/// an expensive setup (a distillation) that several tests only read.
+pub(crate) struct Shared<T>(std::sync::Mutex<std::sync::Weak<T>>);
+
+impl<T> Shared<T> {
+    pub(crate) const fn new() -> Self {
+        Shared(std::sync::Mutex::new(std::sync::Weak::new()))
+    }
+
+    /// The fixture held now, or a new one from `make` (tests asking meanwhile wait for it).
+    pub(crate) fn get(&self, make: impl FnOnce() -> T) -> std::sync::Arc<T> {
+        let mut held = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(fixture) = held.upgrade() {
+            return fixture;
+        }
+        let fixture = std::sync::Arc::new(make());
+        *held = std::sync::Arc::downgrade(&fixture);
+        fixture
+    }
+}
+
+/// A server on a fresh data directory (started with `args`) with the small toy scene
+/// uploaded (`query`, e.g. `?noise=20`) and distilled: where most route tests start.
+pub(crate) struct ReadyToy {
+    // Declared first, dropped first: the server is gone before its directory is.
+    pub(crate) s: Server,
+    pub(crate) c: Client,
+    /// The scene's id.
+    pub(crate) id: String,
+    /// Its Gaussians.
+    pub(crate) n: usize,
+    /// The uploaded scene's folder.
+    pub(crate) toy: PathBuf,
+    /// The server's data directory.
+    pub(crate) data: PathBuf,
+    pub(crate) tmp: tempfile::TempDir,
+}
+
+pub(crate) fn ready_toy(args: &[&str], query: &str) -> ReadyToy {
+    let tmp = tempfile::tempdir().unwrap();
+    let toy = tmp.path().join("toy");
+    small_toy(&toy);
+    let data = tmp.path().join("data");
+    let c = client();
+    let s = Server::start(&data, args, &[]);
+    let id = accepted_id(upload(&c, &s, tar_gz(&toy), query));
+    let status = wait_status(&c, &s, &id, "ready");
+    let n = status["counts"]["gaussians"].as_u64().unwrap() as usize;
+    ReadyToy {
+        s,
+        c,
+        id,
+        n,
+        toy,
+        data,
+        tmp,
+    }
+}
+
 /// A toy scene whose upload is accepted but whose distillation fails: one view's mask ids
 /// break the LangSplat level ranges (level 0's first pixel takes an id far above the rest).
 pub(crate) fn broken_toy(dir: &Path) {

@@ -2,17 +2,58 @@
 
 use super::*;
 
-#[test]
-fn api_key_unknown_scene_dimension_mismatch_and_every_documented_route() {
-    let tmp = tempfile::tempdir().unwrap();
-    small_toy(&tmp.path().join("toy"));
-    let key_file = tmp.path().join("key");
-    std::fs::write(&key_file, "correct-horse-battery-staple\n").unwrap();
-    let data = tmp.path().join("data");
-    let c = client();
-    let s = Server::start(&data, &["--api-key-file", key_file.to_str().unwrap()], &[]);
-    let auth = "Bearer correct-horse-battery-staple";
+const API_KEY: &str = "correct-horse-battery-staple";
+const AUTH: &str = "Bearer correct-horse-battery-staple";
 
+/// A server that wants the API key [`API_KEY`] (from a file, with its newline).
+fn keyed_server(tmp: &Path) -> Server {
+    let key_file = tmp.join("key");
+    std::fs::write(&key_file, format!("{API_KEY}\n")).unwrap();
+    Server::start(
+        &tmp.join("data"),
+        &["--api-key-file", key_file.to_str().unwrap()],
+        &[],
+    )
+}
+
+/// [`keyed_server`] with the 64-dimensional small toy scene uploaded with the key and
+/// distilled; its id.
+fn keyed_toy(tmp: &Path, c: &Client) -> (Server, String) {
+    small_toy(&tmp.join("toy"));
+    let s = keyed_server(tmp);
+    let r = c
+        .post(s.url("/scenes?noise=20"))
+        .header("authorization", AUTH)
+        .header("content-type", "application/gzip")
+        .body(tar_gz(&tmp.join("toy")))
+        .send()
+        .unwrap();
+    let id = accepted_id(r);
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        let v: Value = c
+            .get(s.url(&format!("/scenes/{id}")))
+            .header("authorization", AUTH)
+            .send()
+            .unwrap()
+            .json()
+            .unwrap();
+        if v["status"] == "ready" {
+            break;
+        }
+        assert!(v["status"] != "failed" && Instant::now() < deadline, "{v}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    (s, id)
+}
+
+/// With an API key, health and readiness stay open; the API wants the key: none or a wrong
+/// one is 401 (with `WWW-Authenticate: Bearer`), the right one is let in.
+#[test]
+fn the_api_key_guards_the_api_but_not_health() {
+    let tmp = tempfile::tempdir().unwrap();
+    let c = client();
+    let s = keyed_server(tmp.path());
     assert_eq!(
         c.get(s.url("/healthz")).send().unwrap().status().as_u16(),
         200
@@ -32,56 +73,49 @@ fn api_key_unknown_scene_dimension_mismatch_and_every_documented_route() {
     assert_eq!(r.headers()["www-authenticate"], "Bearer");
     assert_eq!(
         c.get(s.url("/scenes"))
-            .header("authorization", auth)
+            .header("authorization", AUTH)
             .send()
             .unwrap()
             .status()
             .as_u16(),
         200
     );
+    s.stop();
+}
 
+/// An unknown scene id is a 404 `not_found`, and so is an id that tries to climb out.
+#[test]
+fn unknown_scenes_and_ids_with_paths_in_them_are_404() {
+    let tmp = tempfile::tempdir().unwrap();
+    let c = client();
+    let s = keyed_server(tmp.path());
     let (status, code, _) = error_code(
         c.get(s.url("/scenes/0123456789abcdef"))
-            .header("authorization", auth)
+            .header("authorization", AUTH)
             .send()
             .unwrap(),
     );
     assert_eq!((status, code.as_str()), (404, "not_found"));
     let (status, code, _) = error_code(
         c.get(s.url("/scenes/..%2F..%2Fetc/select?q=x"))
-            .header("authorization", auth)
+            .header("authorization", AUTH)
             .send()
             .unwrap(),
     );
     assert_eq!(status, 404, "{code}");
+    s.stop();
+}
 
-    // A 64-dimensional scene: text through the 512-d encoder and a 512-d embedding are 422.
-    let r = c
-        .post(s.url("/scenes?noise=20"))
-        .header("authorization", auth)
-        .header("content-type", "application/gzip")
-        .body(tar_gz(&tmp.path().join("toy")))
-        .send()
-        .unwrap();
-    let id = accepted_id(r);
-    let deadline = Instant::now() + Duration::from_secs(120);
-    loop {
-        let v: Value = c
-            .get(s.url(&format!("/scenes/{id}")))
-            .header("authorization", auth)
-            .send()
-            .unwrap()
-            .json()
-            .unwrap();
-        if v["status"] == "ready" {
-            break;
-        }
-        assert!(v["status"] != "failed" && Instant::now() < deadline, "{v}");
-        std::thread::sleep(Duration::from_millis(100));
-    }
+/// A 64-dimensional scene: text through the 512-d encoder and a 512-d embedding are 422
+/// `dimension_mismatch` naming both sizes; `mode=top1` with a `delta` is a 400.
+#[test]
+fn a_64_dimensional_scene_refuses_512_dimensional_queries() {
+    let tmp = tempfile::tempdir().unwrap();
+    let c = client();
+    let (s, id) = keyed_toy(tmp.path(), &c);
     let r = c
         .post(s.url(&format!("/scenes/{id}/select")))
-        .header("authorization", auth)
+        .header("authorization", AUTH)
         .json(&json!({"embedding": vec![0.1f32; 512]}))
         .send()
         .unwrap();
@@ -94,7 +128,7 @@ fn api_key_unknown_scene_dimension_mismatch_and_every_documented_route() {
     assert!(msg.contains("512") && msg.contains("64"), "{msg}");
     let r = c
         .get(s.url(&format!("/scenes/{id}/select?q=chair")))
-        .header("authorization", auth)
+        .header("authorization", AUTH)
         .send()
         .unwrap();
     let (status, code, msg) = error_code(r);
@@ -108,17 +142,24 @@ fn api_key_unknown_scene_dimension_mismatch_and_every_documented_route() {
     }
     let (status, code, _) = error_code(
         c.get(s.url(&format!("/scenes/{id}/select?q=chair&mode=top1&delta=0.1")))
-            .header("authorization", auth)
+            .header("authorization", AUTH)
             .send()
             .unwrap(),
     );
     assert_eq!((status, code.as_str()), (400, "bad_request"));
+    s.stop();
+}
 
-    // Every operation in openapi.yaml reaches a handler (no 404 no_route, no 405), the edit
-    // routes with a kept edit.
+/// Every operation in openapi.yaml (served by the server) reaches a handler: no 404
+/// `no_route`, no 405; the edit routes with a kept edit.
+#[test]
+fn every_documented_operation_reaches_a_handler() {
+    let tmp = tempfile::tempdir().unwrap();
+    let c = client();
+    let (s, id) = keyed_toy(tmp.path(), &c);
     let r = c
         .post(s.url(&format!("/scenes/{id}/edits")))
-        .header("authorization", auth)
+        .header("authorization", AUTH)
         .json(&json!({"selection": {"clusters": [0]}, "ops": [{"op": "remove"}], "store": true}))
         .send()
         .unwrap();
@@ -129,7 +170,7 @@ fn api_key_unknown_scene_dimension_mismatch_and_every_documented_route() {
         .to_string();
     let yaml = c
         .get(s.url("/openapi.yaml"))
-        .header("authorization", auth)
+        .header("authorization", AUTH)
         .send()
         .unwrap()
         .text()
@@ -157,7 +198,7 @@ fn api_key_unknown_scene_dimension_mismatch_and_every_documented_route() {
             };
             let r = c
                 .request(method, s.url(p))
-                .header("authorization", auth)
+                .header("authorization", AUTH)
                 .header("content-type", "application/json")
                 .body("{}")
                 .send()
@@ -308,200 +349,253 @@ fn text_answers_carry_their_encoder_and_warnings_and_uploads_take_forms() {
     s.stop();
 }
 
-#[test]
-fn viewer_pages_cameras_cluster_ids_and_ranged_ply() {
-    let tmp = tempfile::tempdir().unwrap();
-    let s = Server::start(&tmp.path().join("data"), &["--demo"], &[]);
-    let c = client();
-    wait_status(&c, &s, "demo", "ready");
+/// What the viewer reads from the demo scene, the tests sharing one `--demo` server: in a
+/// module of their own, so that the test runner (which goes by name) runs them one after
+/// another and the server outlives each.
+mod viewer {
+    use super::*;
 
-    // The pages: the app when it was built into the binary, else how to build it.
-    for path in ["/", "/scenes/demo/view"] {
-        let r = c.get(s.url(path)).send().unwrap();
-        assert_eq!(r.status().as_u16(), 200, "{path}");
-        assert_eq!(r.headers()["content-type"], "text/html; charset=utf-8");
-        assert_eq!(r.headers()["cache-control"], "no-cache");
-        let page = r.text().unwrap();
-        if let Some(at) = page.find("src=\"/assets/app-").map(|at| at + 5) {
-            let end = page[at..].find(".js").expect("the script's name") + at + 3;
-            let r = c.get(s.url(&page[at..end])).send().unwrap();
-            assert_eq!(r.status().as_u16(), 200);
-            assert_eq!(
-                r.headers()["content-type"],
-                "text/javascript; charset=utf-8"
-            );
-            assert_eq!(
-                r.headers()["cache-control"],
-                "public, max-age=31536000, immutable"
-            );
-            let plain = r.bytes().unwrap().len();
-            assert!(plain > 100_000);
-            let gz = c
-                .get(s.url(&page[at..end]))
-                .header("accept-encoding", "gzip")
-                .send()
-                .unwrap();
-            assert_eq!(gz.headers()["content-encoding"], "gzip");
-            let packed = gz.bytes().unwrap().len();
-            assert!(packed < plain / 2, "gzip {packed} of {plain} bytes");
-        } else {
-            assert!(page.contains("npm run build"), "{page}");
-        }
+    /// A `--demo` server (its scene `demo`, 60000 Gaussians seen by 24 cameras of 200×150,
+    /// distilled at start) once the demo is ready; the tests that only read it share one.
+    struct Demo {
+        s: Server,
+        c: Client,
+        _tmp: tempfile::TempDir,
     }
-    let r = c.get(s.url("/assets/app-missing.js")).send().unwrap();
-    assert_eq!(r.status().as_u16(), 404);
 
-    // Cameras: intrinsics, world-to-camera pose, and the centre −Rᵀt.
-    let v: Value = c
-        .get(s.url("/scenes/demo/cameras"))
-        .send()
-        .unwrap()
-        .json()
-        .unwrap();
-    let cams = v["cameras"].as_array().unwrap();
-    assert_eq!(cams.len(), 24);
-    for cam in cams {
-        assert_eq!(
-            (cam["width"].as_u64(), cam["height"].as_u64()),
-            (Some(200), Some(150))
-        );
-        assert!(cam["fx"].as_f64().unwrap() > 0.0);
-        let r: Vec<Vec<f64>> = serde_json::from_value(cam["rotation"].clone()).unwrap();
-        let t: Vec<f64> = serde_json::from_value(cam["translation"].clone()).unwrap();
-        let p: Vec<f64> = serde_json::from_value(cam["position"].clone()).unwrap();
-        for i in 0..3 {
-            let centre = -(r[0][i] * t[0] + r[1][i] * t[1] + r[2][i] * t[2]);
-            assert!((centre - p[i]).abs() < 1e-9, "{cam}");
-        }
+    static DEMO: Shared<Demo> = Shared::new();
+
+    fn demo_server() -> std::sync::Arc<Demo> {
+        DEMO.get(|| {
+            let tmp = tempfile::tempdir().unwrap();
+            let c = client();
+            let s = Server::start(&tmp.path().join("data"), &["--demo"], &[]);
+            wait_status(&c, &s, "demo", "ready");
+            Demo { s, c, _tmp: tmp }
+        })
     }
-    let (status, code, _) = error_code(
-        c.get(s.url("/scenes/0123456789abcdef/cameras"))
+
+    /// The viewer's pages: the app when it was built into the binary (its script immutable and
+    /// gzipped on request), else how to build it; a missing asset is a 404.
+    #[test]
+    fn the_viewer_pages_and_their_assets_are_served() {
+        let demo = demo_server();
+        let Demo { s, c, .. } = &*demo;
+        for path in ["/", "/scenes/demo/view"] {
+            let r = c.get(s.url(path)).send().unwrap();
+            assert_eq!(r.status().as_u16(), 200, "{path}");
+            assert_eq!(r.headers()["content-type"], "text/html; charset=utf-8");
+            assert_eq!(r.headers()["cache-control"], "no-cache");
+            let page = r.text().unwrap();
+            if let Some(at) = page.find("src=\"/assets/app-").map(|at| at + 5) {
+                let end = page[at..].find(".js").expect("the script's name") + at + 3;
+                let r = c.get(s.url(&page[at..end])).send().unwrap();
+                assert_eq!(r.status().as_u16(), 200);
+                assert_eq!(
+                    r.headers()["content-type"],
+                    "text/javascript; charset=utf-8"
+                );
+                assert_eq!(
+                    r.headers()["cache-control"],
+                    "public, max-age=31536000, immutable"
+                );
+                let plain = r.bytes().unwrap().len();
+                assert!(plain > 100_000);
+                let gz = c
+                    .get(s.url(&page[at..end]))
+                    .header("accept-encoding", "gzip")
+                    .send()
+                    .unwrap();
+                assert_eq!(gz.headers()["content-encoding"], "gzip");
+                let packed = gz.bytes().unwrap().len();
+                assert!(packed < plain / 2, "gzip {packed} of {plain} bytes");
+            } else {
+                assert!(page.contains("npm run build"), "{page}");
+            }
+        }
+        let r = c.get(s.url("/assets/app-missing.js")).send().unwrap();
+        assert_eq!(r.status().as_u16(), 404);
+    }
+
+    /// Cameras: intrinsics, world-to-camera pose, and the centre −Rᵀt; an unknown scene's are 404.
+    #[test]
+    fn cameras_give_intrinsics_pose_and_centre() {
+        let demo = demo_server();
+        let Demo { s, c, .. } = &*demo;
+        let v: Value = c
+            .get(s.url("/scenes/demo/cameras"))
             .send()
-            .unwrap(),
-    );
-    assert_eq!((status, code.as_str()), (404, "not_found"));
-
-    // Cluster ids: one u16 per Gaussian; a query's selection is exactly its clusters' members.
-    let r = c.get(s.url("/scenes/demo/cluster-ids")).send().unwrap();
-    assert_eq!(r.headers()["content-type"], "application/octet-stream");
-    assert_eq!(r.headers()["x-lightsplat-gaussians"], "60000");
-    let clusters: usize = r.headers()["x-lightsplat-clusters"]
-        .to_str()
-        .unwrap()
-        .parse()
-        .unwrap();
-    let bytes = r.bytes().unwrap();
-    assert_eq!(bytes.len(), 2 * 60000);
-    let ids: Vec<u16> = bytes
-        .chunks(2)
-        .map(|b| u16::from_le_bytes([b[0], b[1]]))
-        .collect();
-    assert!(ids
-        .iter()
-        .all(|&i| i == u16::MAX || (i as usize) < clusters));
-    let full: Value = c
-        .get(s.url("/scenes/demo/select?q=sofa&mode=multi"))
-        .send()
-        .unwrap()
-        .json()
-        .unwrap();
-    let chosen: Vec<u16> = full["clusters"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|k| k["id"].as_u64().unwrap() as u16)
-        .collect();
-    let members: Vec<u64> = (0..ids.len() as u64)
-        .filter(|&i| chosen.contains(&ids[i as usize]))
-        .collect();
-    let indices: Vec<u64> = serde_json::from_value(full["indices"].clone()).unwrap();
-    assert_eq!(indices, members);
-    let lean: Value = c
-        .get(s.url("/scenes/demo/select?q=sofa&mode=multi&indices=false"))
-        .send()
-        .unwrap()
-        .json()
-        .unwrap();
-    assert_eq!(lean["indices"], Value::Null);
-    assert_eq!(lean["count"], full["count"]);
-    assert_eq!(lean["clusters"], full["clusters"]);
-
-    // The PLY, whole and by range.
-    let whole = c.get(s.url("/scenes/demo/ply")).send().unwrap();
-    assert_eq!(whole.headers()["accept-ranges"], "bytes");
-    let len: usize = whole.headers()["content-length"]
-        .to_str()
-        .unwrap()
-        .parse()
-        .unwrap();
-    let body = whole.bytes().unwrap();
-    assert_eq!(body.len(), len);
-    let part = c
-        .get(s.url("/scenes/demo/ply"))
-        .header("range", "bytes=0-3")
-        .send()
-        .unwrap();
-    assert_eq!(part.status().as_u16(), 206);
-    assert_eq!(
-        part.headers()["content-range"].to_str().unwrap(),
-        format!("bytes 0-3/{len}")
-    );
-    assert_eq!(&part.bytes().unwrap()[..], b"ply\n");
-    let tail = c
-        .get(s.url("/scenes/demo/ply"))
-        .header("range", format!("bytes={}-", len - 10))
-        .send()
-        .unwrap();
-    assert_eq!(&tail.bytes().unwrap()[..], &body[len - 10..]);
-
-    // The compact .splat: 32 bytes per Gaussian in PLY order, the PLY's values quantized.
-    let ply_path = tmp.path().join("demo.ply");
-    std::fs::write(&ply_path, &body).unwrap();
-    let g = lightsplat_core::scene::ply::read_gaussians(&ply_path, true).unwrap();
-    let r = c.get(s.url("/scenes/demo/splat")).send().unwrap();
-    assert_eq!(r.status().as_u16(), 200);
-    let modified = r.headers()["last-modified"].clone();
-    let splat = r.bytes().unwrap();
-    assert_eq!(splat.len(), 32 * g.len());
-    let f = |b: &[u8], k: usize| {
-        f32::from_le_bytes([b[4 * k], b[4 * k + 1], b[4 * k + 2], b[4 * k + 3]])
-    };
-    let nc = g.sh_coeffs();
-    for (i, rec) in splat.chunks(32).enumerate() {
-        assert_eq!(
-            [f(rec, 0), f(rec, 1), f(rec, 2)],
-            g.positions[i],
-            "position {i}"
-        );
-        for k in 0..3 {
-            let want = g.scales[i][k];
-            assert!((f(rec, 3 + k) - want).abs() <= want * 1e-6, "scale {i}");
-            let colour = (0.5 + 0.282_094_8 * g.sh[i * nc * 3 + k]).clamp(0.0, 1.0) * 255.0;
-            assert!(
-                (rec[24 + k] as f32 - colour).abs() <= 0.51,
-                "colour {i}: {} vs {colour}",
-                rec[24 + k]
+            .unwrap()
+            .json()
+            .unwrap();
+        let cams = v["cameras"].as_array().unwrap();
+        assert_eq!(cams.len(), 24);
+        for cam in cams {
+            assert_eq!(
+                (cam["width"].as_u64(), cam["height"].as_u64()),
+                (Some(200), Some(150))
             );
+            assert!(cam["fx"].as_f64().unwrap() > 0.0);
+            let r: Vec<Vec<f64>> = serde_json::from_value(cam["rotation"].clone()).unwrap();
+            let t: Vec<f64> = serde_json::from_value(cam["translation"].clone()).unwrap();
+            let p: Vec<f64> = serde_json::from_value(cam["position"].clone()).unwrap();
+            for i in 0..3 {
+                let centre = -(r[0][i] * t[0] + r[1][i] * t[1] + r[2][i] * t[2]);
+                assert!((centre - p[i]).abs() < 1e-9, "{cam}");
+            }
         }
-        assert!(
-            (rec[27] as f32 - g.opacities[i] * 255.0).abs() <= 0.51,
-            "alpha {i}"
+        let (status, code, _) = error_code(
+            c.get(s.url("/scenes/0123456789abcdef/cameras"))
+                .send()
+                .unwrap(),
         );
-        let q = g.rotations[i];
-        for k in 0..4 {
-            let want = (q[k] * 128.0 + 128.0).clamp(0.0, 255.0);
-            assert!((rec[28 + k] as f32 - want).abs() <= 0.51, "rotation {i}");
-        }
+        assert_eq!((status, code.as_str()), (404, "not_found"));
     }
-    // Kept after the first request (the same file again), and served by range.
-    let again = c.get(s.url("/scenes/demo/splat")).send().unwrap();
-    assert_eq!(again.headers()["last-modified"], modified);
-    let part = c
-        .get(s.url("/scenes/demo/splat"))
-        .header("range", "bytes=32-63")
-        .send()
-        .unwrap();
-    assert_eq!(part.status().as_u16(), 206);
-    assert_eq!(&part.bytes().unwrap()[..], &splat[32..64]);
-    s.stop();
+
+    /// Cluster ids: one u16 per Gaussian; a query's selection is exactly its clusters' members,
+    /// and `indices=false` answers the same without them.
+    #[test]
+    fn cluster_ids_are_one_u16_per_gaussian_and_a_selection_is_its_clusters_members() {
+        let demo = demo_server();
+        let Demo { s, c, .. } = &*demo;
+        let r = c.get(s.url("/scenes/demo/cluster-ids")).send().unwrap();
+        assert_eq!(r.headers()["content-type"], "application/octet-stream");
+        assert_eq!(r.headers()["x-lightsplat-gaussians"], "60000");
+        let clusters: usize = r.headers()["x-lightsplat-clusters"]
+            .to_str()
+            .unwrap()
+            .parse()
+            .unwrap();
+        let bytes = r.bytes().unwrap();
+        assert_eq!(bytes.len(), 2 * 60000);
+        let ids: Vec<u16> = bytes
+            .chunks(2)
+            .map(|b| u16::from_le_bytes([b[0], b[1]]))
+            .collect();
+        assert!(ids
+            .iter()
+            .all(|&i| i == u16::MAX || (i as usize) < clusters));
+        let full: Value = c
+            .get(s.url("/scenes/demo/select?q=sofa&mode=multi"))
+            .send()
+            .unwrap()
+            .json()
+            .unwrap();
+        let chosen: Vec<u16> = full["clusters"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|k| k["id"].as_u64().unwrap() as u16)
+            .collect();
+        let members: Vec<u64> = (0..ids.len() as u64)
+            .filter(|&i| chosen.contains(&ids[i as usize]))
+            .collect();
+        let indices: Vec<u64> = serde_json::from_value(full["indices"].clone()).unwrap();
+        assert_eq!(indices, members);
+        let lean: Value = c
+            .get(s.url("/scenes/demo/select?q=sofa&mode=multi&indices=false"))
+            .send()
+            .unwrap()
+            .json()
+            .unwrap();
+        assert_eq!(lean["indices"], Value::Null);
+        assert_eq!(lean["count"], full["count"]);
+        assert_eq!(lean["clusters"], full["clusters"]);
+    }
+
+    /// The PLY, whole and by range.
+    #[test]
+    fn the_ply_is_served_whole_and_by_range() {
+        let demo = demo_server();
+        let Demo { s, c, .. } = &*demo;
+        let whole = c.get(s.url("/scenes/demo/ply")).send().unwrap();
+        assert_eq!(whole.headers()["accept-ranges"], "bytes");
+        let len: usize = whole.headers()["content-length"]
+            .to_str()
+            .unwrap()
+            .parse()
+            .unwrap();
+        let body = whole.bytes().unwrap();
+        assert_eq!(body.len(), len);
+        let part = c
+            .get(s.url("/scenes/demo/ply"))
+            .header("range", "bytes=0-3")
+            .send()
+            .unwrap();
+        assert_eq!(part.status().as_u16(), 206);
+        assert_eq!(
+            part.headers()["content-range"].to_str().unwrap(),
+            format!("bytes 0-3/{len}")
+        );
+        assert_eq!(&part.bytes().unwrap()[..], b"ply\n");
+        let tail = c
+            .get(s.url("/scenes/demo/ply"))
+            .header("range", format!("bytes={}-", len - 10))
+            .send()
+            .unwrap();
+        assert_eq!(&tail.bytes().unwrap()[..], &body[len - 10..]);
+    }
+
+    /// The compact .splat: 32 bytes per Gaussian in PLY order, the PLY's values quantized; kept
+    /// after the first request (the same file again), and served by range.
+    #[test]
+    fn the_splat_is_the_plys_values_quantized_and_kept() {
+        let demo = demo_server();
+        let Demo { s, c, .. } = &*demo;
+        let body = c
+            .get(s.url("/scenes/demo/ply"))
+            .send()
+            .unwrap()
+            .bytes()
+            .unwrap();
+        let tmp = tempfile::tempdir().unwrap();
+        let ply_path = tmp.path().join("demo.ply");
+        std::fs::write(&ply_path, &body).unwrap();
+        let g = lightsplat_core::scene::ply::read_gaussians(&ply_path, true).unwrap();
+        let r = c.get(s.url("/scenes/demo/splat")).send().unwrap();
+        assert_eq!(r.status().as_u16(), 200);
+        let modified = r.headers()["last-modified"].clone();
+        let splat = r.bytes().unwrap();
+        assert_eq!(splat.len(), 32 * g.len());
+        let f = |b: &[u8], k: usize| {
+            f32::from_le_bytes([b[4 * k], b[4 * k + 1], b[4 * k + 2], b[4 * k + 3]])
+        };
+        let nc = g.sh_coeffs();
+        for (i, rec) in splat.chunks(32).enumerate() {
+            assert_eq!(
+                [f(rec, 0), f(rec, 1), f(rec, 2)],
+                g.positions[i],
+                "position {i}"
+            );
+            for k in 0..3 {
+                let want = g.scales[i][k];
+                assert!((f(rec, 3 + k) - want).abs() <= want * 1e-6, "scale {i}");
+                let colour = (0.5 + 0.282_094_8 * g.sh[i * nc * 3 + k]).clamp(0.0, 1.0) * 255.0;
+                assert!(
+                    (rec[24 + k] as f32 - colour).abs() <= 0.51,
+                    "colour {i}: {} vs {colour}",
+                    rec[24 + k]
+                );
+            }
+            assert!(
+                (rec[27] as f32 - g.opacities[i] * 255.0).abs() <= 0.51,
+                "alpha {i}"
+            );
+            let q = g.rotations[i];
+            for k in 0..4 {
+                let want = (q[k] * 128.0 + 128.0).clamp(0.0, 255.0);
+                assert!((rec[28 + k] as f32 - want).abs() <= 0.51, "rotation {i}");
+            }
+        }
+        // Kept after the first request (the same file again), and served by range.
+        let again = c.get(s.url("/scenes/demo/splat")).send().unwrap();
+        assert_eq!(again.headers()["last-modified"], modified);
+        let part = c
+            .get(s.url("/scenes/demo/splat"))
+            .header("range", "bytes=32-63")
+            .send()
+            .unwrap();
+        assert_eq!(part.status().as_u16(), 206);
+        assert_eq!(&part.bytes().unwrap()[..], &splat[32..64]);
+    }
 }

@@ -2,8 +2,12 @@
 
 use super::*;
 
+/// Bad archives (paths that climb out or are absolute, links, devices, a gzip bomb, missing
+/// files, garbage, empty, too large, the wrong type) get a 4xx naming only the upload's files;
+/// the server stays healthy after each, registers nothing, leaves nothing staged and writes
+/// nothing outside.
 #[test]
-fn bad_uploads_get_4xx_and_the_server_stays_healthy() {
+fn bad_archives_get_4xx_and_the_server_stays_healthy() {
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("data");
     let c = client();
@@ -114,6 +118,26 @@ fn bad_uploads_get_4xx_and_the_server_stays_healthy() {
         let h = c.get(s.url("/healthz")).send().unwrap();
         assert_eq!(h.status().as_u16(), 200, "after {what}");
     }
+    assert!(
+        entries(&data.join("scenes")).is_empty(),
+        "nothing was registered"
+    );
+    assert!(
+        entries(&data.join("staging")).is_empty(),
+        "staging cleaned up"
+    );
+    assert!(!tmp.path().join("evil.txt").exists() && !Path::new("/tmp/evil.txt").exists());
+    s.stop();
+}
+
+/// Bad upload parameters (a negative noise, an unknown one, a refinement the method does not
+/// have) are a 400 naming what is wrong; nothing is registered or left staged.
+#[test]
+fn bad_upload_parameters_are_400_naming_them() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    let c = client();
+    let s = Server::start(&data, &[], &[]);
     let (status, code, msg) = error_code(
         c.post(s.url("/scenes?noise=-3"))
             .body(vec![1])
@@ -154,7 +178,6 @@ fn bad_uploads_get_4xx_and_the_server_stays_healthy() {
         entries(&data.join("staging")).is_empty(),
         "staging cleaned up"
     );
-    assert!(!tmp.path().join("evil.txt").exists() && !Path::new("/tmp/evil.txt").exists());
     s.stop();
 }
 

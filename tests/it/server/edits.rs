@@ -9,7 +9,6 @@ fn cli_edit(f: &ReadyToy, cli_ops: &[&str]) -> Vec<u8> {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_lightsplat"));
     cmd.arg("edit")
         .arg(&field_dir)
-        .arg("--scene")
         .arg(&f.toy)
         .args(["--clusters", "0", "--out"])
         .arg(&out);

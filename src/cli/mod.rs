@@ -21,7 +21,7 @@ use lightsplat_core::distill::{Progress, Stage};
 use lightsplat_core::field::Field;
 use lightsplat_core::query::{
     self as core_query, read_embeddings, Answer, Asked, Question, SelectMode, Selection,
-    TextEmbedder, DEFAULT_MULTI_DELTA,
+    DEFAULT_MULTI_DELTA,
 };
 use lightsplat_core::scene::{FeatureEncoder, SceneInputs, SceneSource};
 use lightsplat_text::TextEncoder;
@@ -223,17 +223,9 @@ pub fn text_embedding(
     quiet: bool,
 ) -> Result<Vec<f32>> {
     let encoder = open_encoder(model)?;
-    let (embedding, _) = core_query::embed(Asked::Text(text), field.dim, Some(&encoder))?;
-    let encoder = encoder.feature_encoder();
-    let warning = core_query::text_warning(field, scene, &encoder, &embedding)?;
-    let answer = Answer {
-        value: (),
-        summary: None,
-        encoder: Some(encoder),
-        warning,
-    };
+    let answer = core_query::answer_embedding(field, scene, Asked::Text(text), Some(&encoder))?;
     report(&answer, strict, quiet)?;
-    Ok(embedding)
+    Ok(answer.value)
 }
 
 fn load_query(path: &Path) -> Result<Vec<f32>> {

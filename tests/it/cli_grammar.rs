@@ -7,12 +7,13 @@
 //! fails naming the new form; `serve` listens on a host name and on `--host`/`--port`.
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Command, Output};
 use std::time::Duration;
 
 use lightsplat_bench::toy::{write_toy_scene, ToySpec};
+
+use crate::server::Server;
 
 fn lightsplat(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_lightsplat"))
@@ -411,32 +412,15 @@ fn the_older_spellings_do_what_they_did_or_name_the_new_form() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("json, indices, u32, bitmask"));
 }
 
-/// `serve` with `args` (and a temporary data directory): the address it prints, once bound.
-fn serve(data: &Path, args: &[&str]) -> (Child, String) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_lightsplat"))
-        .arg("serve")
+/// `serve` with `args` (and a temporary data directory), once it has printed its address.
+fn serve(data: &Path, args: &[&str]) -> Server {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_lightsplat"));
+    cmd.arg("serve")
         .args(args)
         .arg("--data")
         .arg(data)
-        .env("RUST_LOG", "warn")
-        .env_remove("LIGHTSPLAT_ADDR")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("start lightsplat serve");
-    let stdout = child.stdout.take().unwrap();
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-            if let Some(addr) = line.strip_prefix("listening on ") {
-                let _ = tx.send(addr.to_string());
-            }
-        }
-    });
-    let base = rx
-        .recv_timeout(Duration::from_secs(120))
-        .unwrap_or_else(|_| panic!("serve {args:?} printed no address"));
-    (child, base)
+        .env_remove("LIGHTSPLAT_ADDR");
+    Server::spawn(cmd)
 }
 
 #[test]
@@ -451,10 +435,10 @@ fn serve_listens_on_a_host_name_and_on_host_and_port() {
         vec!["--port", "0"],
     ] {
         let data = tempfile::tempdir().unwrap();
-        let (mut child, base) = serve(data.path(), &args);
-        let r = client.get(format!("{base}/readyz")).send();
-        let _ = child.kill();
-        let _ = child.wait();
+        let server = serve(data.path(), &args);
+        let base = server.base.clone();
+        let r = client.get(server.url("/readyz")).send();
+        server.kill();
         let r = r.unwrap_or_else(|e| panic!("{args:?}: /readyz at {base}: {e}"));
         assert_eq!(r.status().as_u16(), 200, "{args:?}");
         if args.contains(&"--host") || args == ["--port", "0"] {

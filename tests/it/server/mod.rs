@@ -45,7 +45,7 @@ impl Server {
 
     /// Runs `cmd` (a `serve` command line, possibly under a wrapper such as strace) and waits
     /// for the address it prints.
-    fn spawn(mut cmd: Command) -> Server {
+    pub(crate) fn spawn(mut cmd: Command) -> Server {
         // LIGHTSPLAT_TEST_LOG (e.g. info): the servers' log filter when chasing a failure.
         let log = std::env::var("LIGHTSPLAT_TEST_LOG").unwrap_or_else(|_| "warn".into());
         cmd.env("RUST_LOG", log)

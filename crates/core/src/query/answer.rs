@@ -74,8 +74,9 @@ impl Question<'_> {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Answer<T> {
     pub value: T,
-    /// How the query (for a segmentation: its most confident class) scored by cosine; `None`
-    /// when no cluster owns a Gaussian.
+    /// For a text, how the query (for a segmentation: its most confident class) scored by
+    /// cosine, which its warning is judged on; `None` for an embedding (nothing is judged, so
+    /// nothing is summed up) and when no cluster owns a Gaussian.
     pub summary: Option<ScoreSummary>,
     /// The encoder that made a text query's embedding; `None` for an embedding.
     pub encoder: Option<FeatureEncoder>,
@@ -135,7 +136,9 @@ pub fn answer<E: TextEmbedder>(
         }
         None => select_scored(field, index, &cosines, question.mode)?,
     };
-    let summary = ScoreSummary::of(field, &cosines);
+    let summary = used
+        .as_ref()
+        .and_then(|_| ScoreSummary::of(field, &cosines));
     finish(selection, summary, scene, used)
 }
 
@@ -167,7 +170,9 @@ pub fn answer_segment<E: TextEmbedder>(
     }
     let cosines = class_cosines(field, &rows, classes.len())?;
     let labels = labels_from_cosines(field, &cosines);
-    let summary = ScoreSummary::most_confident(field, &cosines);
+    let summary = used
+        .as_ref()
+        .and_then(|_| ScoreSummary::most_confident(field, &cosines));
     finish(labels, summary, scene, used)
 }
 
@@ -193,19 +198,20 @@ fn finish<T, E>(
     })
 }
 
-/// The warning a text query's embeddings (`rows`, K × dim: the most confident counts) deserve
-/// on `field`, for a caller that selects later (an edit records its selector and selects when
-/// it is applied).
-pub fn text_warning(
+/// The embedding of `asked` with, for a text, the warning it deserves on `field`: for a caller
+/// that selects later (an edit records its selector and selects when it is applied).
+pub fn answer_embedding<E: TextEmbedder>(
     field: &Field,
     scene: Option<&FeatureEncoder>,
-    encoder: &FeatureEncoder,
-    rows: &[f32],
-) -> Result<Option<String>, QueryError> {
-    let k = rows.len() / field.dim.max(1);
-    let cosines = class_cosines(field, rows, k)?;
-    let summary = ScoreSummary::most_confident(field, &cosines).ok_or(QueryError::EmptyField)?;
-    Ok(encoder_warning(summary, scene, encoder))
+    asked: Asked<'_>,
+    encoder: Option<&E>,
+) -> Result<Answer<Vec<f32>>, AnswerError<E::Error>> {
+    let (embedding, used) = embed(asked, field.dim, encoder)?;
+    let summary = match &used {
+        Some(_) => ScoreSummary::of(field, &cluster_scores(field, &embedding)?),
+        None => None,
+    };
+    finish(embedding, summary, scene, used)
 }
 
 #[cfg(test)]

@@ -12,8 +12,8 @@ mod segment;
 mod select;
 
 pub use answer::{
-    answer, answer_segment, embed, text_warning, Answer, AnswerError, Asked, Embedded, Question,
-    TextEmbedder,
+    answer, answer_embedding, answer_segment, embed, Answer, AnswerError, Asked, Embedded,
+    Question, TextEmbedder,
 };
 pub use error::QueryError;
 pub use relevancy::{

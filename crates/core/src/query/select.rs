@@ -206,14 +206,14 @@ pub(crate) fn check_mode(mode: SelectMode) -> Result<(), QueryError> {
     }
 }
 
-/// The selection `mode` makes from every cluster's score (a cosine or a relevancy).
+/// The selection `mode` makes from every cluster's score (a cosine or a relevancy); `mode`
+/// is checked by the caller ([`check_mode`]), before anything is scored.
 pub(crate) fn select_scored(
     field: &Field,
     index: Option<&ClusterIndex>,
     scores: &[f32],
     mode: SelectMode,
 ) -> Result<Selection, QueryError> {
-    check_mode(mode)?;
     // Clusters that own no Gaussian cannot be selected: they would return nothing.
     let mut ranked: Vec<(usize, f32)> = scores
         .iter()

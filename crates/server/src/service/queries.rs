@@ -107,9 +107,8 @@ impl Service {
         Ok(Some(&*named.encoder))
     }
 
-    /// The query embedding for `resident`, and for text the encoder that made it, with the
-    /// warning a text's answer carries (or under `strict` its refusal): for an edit, which
-    /// selects when it is applied.
+    /// The query embedding for `resident` with the warning a text's answer carries (or under
+    /// `strict` its refusal): for an edit, which selects when it is applied.
     pub(crate) fn checked_embedding(
         &self,
         resident: &Resident,
@@ -118,17 +117,28 @@ impl Service {
     ) -> Result<(Vec<f32>, Option<String>), ServiceError> {
         let asked = input.asked();
         let encoder = self.encoder_if(matches!(asked, query::Asked::Text(_)), resident, text)?;
-        let (embedding, used) = query::embed(asked, resident.field.dim, encoder)?;
-        let warning = match &used {
-            Some(e) => query::text_warning(
-                &resident.field,
-                resident.meta.feature_encoder.as_ref(),
-                e,
-                &embedding,
-            )?,
-            None => None,
-        };
-        Ok((embedding, Self::refuse_if_strict(warning, text)?))
+        let answer = query::answer_embedding(
+            &resident.field,
+            resident.meta.feature_encoder.as_ref(),
+            asked,
+            encoder,
+        )?;
+        Ok((answer.value, Self::refuse_if_strict(answer.warning, text)?))
+    }
+
+    /// The pipeline's answer on `resident` as the service gives it: its warning, or under
+    /// `strict` the refusal it becomes.
+    fn served<T>(
+        resident: Arc<Resident>,
+        answer: query::Answer<T>,
+        text: &TextOptions,
+    ) -> Result<Answer<T>, ServiceError> {
+        Ok(Answer {
+            warning: Self::refuse_if_strict(answer.warning, text)?,
+            encoder: answer.encoder,
+            resident,
+            value: answer.value,
+        })
     }
 
     /// A warning, or under `strict` the refusal it becomes.
@@ -178,12 +188,7 @@ impl Service {
             &question,
             encoder,
         )?;
-        Ok(Answer {
-            warning: Self::refuse_if_strict(answer.warning, text)?,
-            encoder: answer.encoder,
-            resident,
-            value: answer.value,
-        })
+        Self::served(resident, answer, text)
     }
 
     /// Labels per Gaussian for `classes` (each a text or an embedding).
@@ -222,11 +227,6 @@ impl Service {
             &asked,
             encoder,
         )?;
-        Ok(Answer {
-            warning: Self::refuse_if_strict(answer.warning, text)?,
-            encoder: answer.encoder,
-            resident,
-            value: answer.value,
-        })
+        Self::served(resident, answer, text)
     }
 }

@@ -13,6 +13,7 @@
 //! and segmentation maps, `models` the ONNX sessions (SAM encoder/decoder, CLIP image tower),
 //! `pipeline` a whole scene's images with progress and resumption.
 
+pub mod crops;
 pub mod error;
 pub mod image;
 pub mod levels;

@@ -4,14 +4,8 @@
 
 use std::path::PathBuf;
 
-// The two versions live here, not in runtime.rs, because the messages below say them and
-// runtime.rs already depends on this file.
-
-/// Minimum ONNX Runtime minor version (the crate's `api-N` feature).
-pub const REQUIRED_ORT_MINOR: u32 = ort::MINOR_VERSION;
-
-/// What the fetch script installs (`scripts/setup/fetch-onnxruntime.sh`).
-pub const PINNED_ORT_VERSION: &str = "1.32.0";
+// The two versions live in lightsplat-onnx, the workspace's one ONNX Runtime loader.
+pub use lightsplat_onnx::{PINNED_ORT_VERSION, REQUIRED_ORT_MINOR};
 
 #[derive(Debug, thiserror::Error)]
 pub enum TextError {
@@ -64,4 +58,25 @@ pub enum TextError {
     Dimension { model: usize, scene: usize },
     #[error("ONNX Runtime: {0}")]
     Ort(#[from] ort::Error),
+}
+
+/// The loader's errors as the variants (and messages) this crate has always had.
+impl From<lightsplat_onnx::OnnxError> for TextError {
+    fn from(e: lightsplat_onnx::OnnxError) -> Self {
+        use lightsplat_onnx::OnnxError as O;
+        match e {
+            O::RuntimeMissing { searched } => Self::RuntimeMissing { searched },
+            O::RuntimeLoad { path, reason } => Self::RuntimeLoad { path, reason },
+            O::RuntimeVersion {
+                path,
+                found,
+                required,
+            } => Self::RuntimeVersion {
+                path,
+                found,
+                required,
+            },
+            O::Ort(e) => Self::Ort(e),
+        }
+    }
 }

@@ -181,7 +181,7 @@ impl TextEncoder {
 
     /// The ONNX Runtime library in use.
     pub fn runtime_library(&self) -> &Path {
-        &self.runtime.library
+        self.runtime.library()
     }
 
     pub fn tokenizer(&self) -> &ClipTokenizer {

@@ -65,16 +65,8 @@ impl<'a> ModelSource<'a> {
 /// The CLIP that LangSplat's features speak, under the name `scripts/setup/fetch-clip.sh` installs it.
 pub const DEFAULT_CLIP: &str = "ViT-B-16-laion2b_s34b_b88k";
 
-/// `${LIGHTSPLAT_CACHE:-$HOME/.cache/lightsplat}`.
-pub fn cache_root() -> PathBuf {
-    match std::env::var_os("LIGHTSPLAT_CACHE") {
-        Some(p) if !p.is_empty() => PathBuf::from(p),
-        _ => match std::env::var_os("HOME") {
-            Some(h) if !h.is_empty() => PathBuf::from(h).join(".cache").join("lightsplat"),
-            _ => PathBuf::from(".cache").join("lightsplat"),
-        },
-    }
-}
+/// `${LIGHTSPLAT_CACHE:-$HOME/.cache/lightsplat}` (lightsplat-onnx's, where the runtime lives too).
+pub use lightsplat_onnx::cache_root;
 
 /// Where `scripts/setup/fetch-clip.sh` installs text towers: `<cache>/models/<name>/model.onnx`.
 pub fn installed_models_dir() -> PathBuf {

@@ -28,7 +28,7 @@ pub(super) fn build_session(
     options: &TextEncoderOptions,
     source: &ModelSource,
 ) -> Result<Session, TextError> {
-    let mut builder = Session::builder(&runtime.env)?
+    let mut builder = Session::builder(runtime.env())?
         .with_intra_threads(options.intra_threads.max(1))
         .map_err(ort::Error::from)?
         .with_intra_op_spinning(options.intra_op_spinning)

@@ -16,6 +16,7 @@ impl TextEmbedder for TextEncoder {
             name: id.name.clone(),
             dim: id.dim,
             xxh3: Some(id.xxh3.clone()),
+            image: None,
         }
     }
 

@@ -51,6 +51,7 @@ impl TextSpace for lightsplat_text::TextEncoder {
             name: id.name.clone(),
             dim: id.dim,
             xxh3: Some(id.xxh3.clone()),
+            image: None,
         })
     }
 }

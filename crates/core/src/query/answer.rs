@@ -235,6 +235,7 @@ mod tests {
                 name: "fake".into(),
                 dim: self.dim,
                 xxh3: Some("f00".into()),
+                image: None,
             }
         }
         fn check_dim(&self, dim: usize) -> Result<(), String> {
@@ -274,6 +275,7 @@ mod tests {
             name: "other".into(),
             dim: 16,
             xxh3: Some("0ther".into()),
+            image: None,
         };
         for mode in [SelectMode::Top1, SelectMode::Multi { delta: 0.1 }] {
             let question = Question {

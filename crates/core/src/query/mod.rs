@@ -139,6 +139,7 @@ mod tests {
             name: name.into(),
             dim: 8,
             xxh3: xxh3.map(str::to_string),
+            image: None,
         }
     }
 

@@ -13,10 +13,20 @@ use std::path::{Path, PathBuf};
 use super::inputs::{CameraSource, SceneInputs, SceneLayout};
 use super::language::{read_feature_encoder, FeatureEncoder, ENCODER_FILE};
 use super::ply::read_gaussians;
-use super::{Gaussians, SceneError};
+use super::{Camera, Gaussians, SceneError};
 
 pub use join::JoinReport;
 pub use view::{LoadedView, ViewSource};
+
+/// The cameras of `source`, and what reading them warned about (COLMAP's skipped images).
+pub fn read_cameras(source: &CameraSource) -> Result<(Vec<Camera>, Vec<String>), SceneError> {
+    Ok(match source {
+        CameraSource::CamerasJson { file } => {
+            (super::cameras::read_cameras_json(file)?, Vec::new())
+        }
+        CameraSource::Colmap { dir, .. } => super::colmap::read_colmap(dir)?,
+    })
+}
 
 /// A scene, joined and header-checked.
 #[derive(Debug, Clone)]
@@ -42,12 +52,7 @@ impl SceneSource {
     /// pair and joins them with the cameras by name.
     pub fn open_inputs(inputs: &SceneInputs) -> Result<SceneSource, SceneError> {
         let layout = inputs.resolve()?;
-        let (cameras, warnings) = match &layout.cameras {
-            CameraSource::CamerasJson { file } => {
-                (super::cameras::read_cameras_json(file)?, Vec::new())
-            }
-            CameraSource::Colmap { dir, .. } => super::colmap::read_colmap(dir)?,
-        };
+        let (cameras, warnings) = read_cameras(&layout.cameras)?;
         let joined = join::join(
             &layout.language_features,
             cameras,

@@ -274,7 +274,52 @@ impl SceneInputs {
                 .ok_or_else(|| self.missing_ply(&folders))?,
         };
 
-        let cameras = match &self.cameras {
+        let cameras = self.resolve_cameras(&folders)?.ok_or_else(|| {
+            SceneError::Missing(format!(
+                "no cameras: no cameras.json and no sparse/0 in {}",
+                folders
+                    .iter()
+                    .map(|d| d.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(" or ")
+            ))
+        })?;
+
+        let language_features = match &self.language_features {
+            Some(p) => {
+                check_folder(p, "language features folder")?;
+                p.clone()
+            }
+            None => [&self.source, &self.model]
+                .into_iter()
+                .flatten()
+                .map(|d| d.join("language_features"))
+                .find(|d| d.is_dir())
+                .ok_or_else(|| self.missing_features())?,
+        };
+        Ok(SceneLayout {
+            source: self.source.clone(),
+            model: self.model.clone(),
+            ply,
+            ply_iteration,
+            iterations,
+            cameras,
+            language_features,
+        })
+    }
+
+    /// The cameras alone (for preprocessing, which needs neither the point cloud nor
+    /// features): the explicit `--cameras`, else `cameras.json` in either folder, else the
+    /// data folder's COLMAP model; `None` when there is none.
+    pub fn cameras_only(&self) -> Result<Option<CameraSource>, SceneError> {
+        let mut folders: Vec<&PathBuf> =
+            [&self.model, &self.source].into_iter().flatten().collect();
+        folders.dedup();
+        self.resolve_cameras(&folders)
+    }
+
+    fn resolve_cameras(&self, folders: &[&PathBuf]) -> Result<Option<CameraSource>, SceneError> {
+        Ok(Some(match &self.cameras {
             Some(p) if p.is_file() => CameraSource::CamerasJson { file: p.clone() },
             Some(p) if p.is_dir() => {
                 if find_colmap_files(p).is_ok() {
@@ -298,55 +343,19 @@ impl SceneInputs {
             None => {
                 // cameras.json anywhere first (it is what the 3DGS trainer actually used), then
                 // the data folder's COLMAP model.
-                let mut found = None;
-                for d in &folders {
+                for d in folders {
                     if let Some(c) = find_cameras(d, true)? {
-                        found = Some(c);
-                        break;
+                        return Ok(Some(c));
                     }
                 }
-                if found.is_none() {
-                    for d in [&self.source, &self.model].into_iter().flatten() {
-                        if let Some(c) = find_cameras(d, false)? {
-                            found = Some(c);
-                            break;
-                        }
+                for d in [&self.source, &self.model].into_iter().flatten() {
+                    if let Some(c) = find_cameras(d, false)? {
+                        return Ok(Some(c));
                     }
                 }
-                found.ok_or_else(|| {
-                    SceneError::Missing(format!(
-                        "no cameras: no cameras.json and no sparse/0 in {}",
-                        folders
-                            .iter()
-                            .map(|d| d.display().to_string())
-                            .collect::<Vec<_>>()
-                            .join(" or ")
-                    ))
-                })?
+                return Ok(None);
             }
-        };
-
-        let language_features = match &self.language_features {
-            Some(p) => {
-                check_folder(p, "language features folder")?;
-                p.clone()
-            }
-            None => [&self.source, &self.model]
-                .into_iter()
-                .flatten()
-                .map(|d| d.join("language_features"))
-                .find(|d| d.is_dir())
-                .ok_or_else(|| self.missing_features())?,
-        };
-        Ok(SceneLayout {
-            source: self.source.clone(),
-            model: self.model.clone(),
-            ply,
-            ply_iteration,
-            iterations,
-            cameras,
-            language_features,
-        })
+        }))
     }
 
     fn missing_ply(&self, folders: &[&PathBuf]) -> SceneError {

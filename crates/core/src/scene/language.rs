@@ -26,6 +26,18 @@ pub struct FeatureEncoder {
     pub dim: usize,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub xxh3: Option<String>,
+    /// The image tower that computed the features, when lightsplat's preprocessing did
+    /// (`lightsplat preprocess`); LangSplat's own preprocessing records none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub image: Option<TowerIdentity>,
+}
+
+/// A model file by name and the xxh3-64 of its bytes.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct TowerIdentity {
+    pub name: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub xxh3: Option<String>,
 }
 
 /// `language_features/encoder.json`, when present.
@@ -41,7 +53,7 @@ pub fn read_feature_encoder(dir: &Path) -> Result<Option<FeatureEncoder>, SceneE
     serde_json::from_slice(&bytes).map(Some).map_err(|e| {
         SceneError::malformed(
             &path,
-            format!("expected {{\"name\", \"dim\"[, \"xxh3\"]}}: {e}"),
+            format!("expected {{\"name\", \"dim\"[, \"xxh3\", \"image\"]}}: {e}"),
         )
     })
 }

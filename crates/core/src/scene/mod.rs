@@ -15,9 +15,9 @@ mod test_util;
 
 use std::path::PathBuf;
 
-pub use dataset::{JoinReport, LoadedView, SceneSource, ViewSource};
+pub use dataset::{read_cameras, JoinReport, LoadedView, SceneSource, ViewSource};
 pub use inputs::{CameraSource, SceneInputs, SceneLayout};
-pub use language::FeatureEncoder;
+pub use language::{FeatureEncoder, TowerIdentity};
 
 /// Activated 3DGS parameters, structure-of-arrays (one entry per Gaussian).
 #[derive(Debug, Clone, Default)]

@@ -1,10 +1,11 @@
 #!/usr/bin/env python3
-"""Exports an OpenCLIP text tower to ONNX for lightsplat (`LIGHTSPLAT_MODEL=... lightsplat ...`).
+"""Exports an OpenCLIP text tower (or, with --tower image, its image tower) to ONNX for lightsplat.
 
     pip install torch open_clip_torch onnx onnxruntime
     python3 models/export_openclip.py                       # ViT-B-16 / laion2b_s34b_b88k (LangSplat's)
     python3 models/export_openclip.py --model ViT-B-32 --pretrained laion2b_s34b_b79k --out b32.onnx
     python3 models/export_openclip.py --pretrained none --tiny --out /tmp/tiny.onnx   # logic check only
+    python3 models/export_openclip.py --tower image         # the image tower -> .../image.onnx
 
 The exported graph takes int64 token ids [batch, sequence] (input `input_ids`) and returns the
 L2-normalised text embedding [batch, embed_dim] (output `text_embeds`), exactly
@@ -17,6 +18,14 @@ exported with a fixed 77-token axis instead, and lightsplat then pads.
 After exporting, the script checks with onnxruntime (when installed) that the ONNX output for
 the unpadded ids and for the 77-padded ids matches PyTorch's encode_text on the padded ids.
 
+With `--tower image` it exports the image tower instead (default output image.onnx beside the
+text tower's model.onnx): input `pixel_values` float32 [batch, 3, 224, 224], already resized and
+CLIP-normalised (LangSplat's mean/std), output `image_embeds` float32 [batch, embed_dim] =
+`model.encode_image(x)` **not** normalised (LangSplat divides by the norm afterwards; lightsplat
+L2-normalises). The batch axis is dynamic. The check compares onnxruntime with encode_image on
+random inputs (batch 1 and 3). If the output folder has an encoder.json (the text tower's), an
+"image_tower" entry is added to it; otherwise a new one is written.
+
 Downloading pretrained weights needs network access to the Hugging Face hub (open_clip fetches
 them); `--pretrained none` exports randomly initialised weights, which is enough to test the
 export and the Rust side's plumbing but gives meaningless embeddings.
@@ -25,6 +34,13 @@ import argparse
 import json
 import os
 import sys
+
+# The tiny image tower (--tiny --tower image): OpenCLIP's VisionTransformer at CLIP's 224 input,
+# 49 patches of 32, width 32 (1 head), 2 layers, projected to 512; about 0.6 MB as float32.
+TINY_VISION = dict(image_size=224, layers=2, width=32, head_width=32, patch_size=32)
+# CLIP's normalisation, as LangSplat's preprocess.py writes it.
+CLIP_MEAN = [0.48145466, 0.4578275, 0.40821073]
+CLIP_STD = [0.26862954, 0.26130258, 0.27577711]
 
 CHECK_TEXTS = [
     "a photo of a cat",
@@ -44,7 +60,17 @@ def parse_args():
         help="open_clip pretrained tag or checkpoint path; 'none' for random weights "
         "(default laion2b_s34b_b88k, the weights LangSplat's features use)",
     )
-    ap.add_argument("--out", default=None, help="output .onnx (default models/<model>-<pretrained>/model.onnx)")
+    ap.add_argument(
+        "--tower",
+        default="text",
+        choices=("text", "image"),
+        help="which tower to export (default text)",
+    )
+    ap.add_argument(
+        "--out",
+        default=None,
+        help="output .onnx (default models/<model>-<pretrained>/model.onnx, image.onnx for --tower image)",
+    )
     ap.add_argument("--opset", type=int, default=17)
     ap.add_argument(
         "--fixed-length",
@@ -79,12 +105,12 @@ def main():
         kwargs = dict(
             embed_dim=512,
             text_cfg=dict(context_length=77, vocab_size=49408, width=64, heads=2, layers=2),
-            vision_cfg=dict(image_size=32, layers=1, width=64, patch_size=16),
+            vision_cfg=TINY_VISION if args.tower == "image" else dict(image_size=32, layers=1, width=64, patch_size=16),
         )
     out = args.out or os.path.join(
         os.path.dirname(os.path.abspath(__file__)),
         "%s-%s" % (args.model, pretrained or "random"),
-        "model.onnx",
+        "model.onnx" if args.tower == "text" else "image.onnx",
     )
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
 
@@ -100,6 +126,10 @@ def main():
         )
     if hasattr(torch.backends, "mha") and hasattr(torch.backends.mha, "set_fastpath_enabled"):
         torch.backends.mha.set_fastpath_enabled(False)  # the fused MHA kernel does not export
+    if args.tower == "image":
+        name = "%s/%s" % (args.model, pretrained or ("random-tiny" if args.tiny else "random"))
+        export_image_tower(model, out, name, pretrained, args, torch)
+        return
 
     tower, causal = text_tower(model, torch, F)
     variable = causal and not args.fixed_length
@@ -144,6 +174,96 @@ def main():
 
     if not args.no_check:
         check(out, model, tokenizer, variable, torch)
+
+
+def image_tower(model, torch):
+    """A module computing model.encode_image(x) (not normalised) for [batch, 3, S, S]."""
+
+    class ImageTower(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.model = model
+
+        def forward(self, pixel_values):
+            return self.model.encode_image(pixel_values, normalize=False)
+
+    return ImageTower().eval()
+
+
+def image_size_of(model):
+    size = model.visual.image_size
+    return int(size[0] if isinstance(size, (tuple, list)) else size)
+
+
+def export_image_tower(model, out, name, pretrained, args, torch):
+    side = image_size_of(model)
+    tower = image_tower(model, torch)
+    export_kwargs = dict(
+        input_names=["pixel_values"],
+        output_names=["image_embeds"],
+        dynamic_axes={"pixel_values": {0: "batch"}, "image_embeds": {0: "batch"}},
+        opset_version=args.opset,
+        do_constant_folding=True,
+    )
+    sample = torch.zeros(2, 3, side, side)
+    with torch.no_grad():
+        try:
+            torch.onnx.export(tower, (sample,), out, dynamo=False, **export_kwargs)
+        except TypeError:  # torch < 2.5 has no `dynamo` argument
+            torch.onnx.export(tower, (sample,), out, **export_kwargs)
+    print("wrote %s (%.1f MB, image tower, input %dx%d)" % (out, os.path.getsize(out) / 1e6, side, side))
+    with torch.no_grad():
+        dim = int(tower(sample[:1]).shape[-1])
+    cfg = getattr(model.visual, "preprocess_cfg", None) or {}
+    entry = {
+        "file": os.path.basename(out),
+        "input": "pixel_values",
+        "output": "image_embeds",
+        "image_size": side,
+        "mean": list(cfg.get("mean", CLIP_MEAN)),
+        "std": list(cfg.get("std", CLIP_STD)),
+        "dim": dim,
+        "normalized": False,
+    }
+    # Beside the text tower its encoder.json gains an entry (readers look only at "name");
+    # alone, the image tower gets a sidecar of its own.
+    sidecar = os.path.join(os.path.dirname(os.path.abspath(out)), "encoder.json")
+    meta = {}
+    if os.path.exists(sidecar):
+        with open(sidecar) as f:
+            meta = json.load(f)
+    else:
+        meta = {"name": name, "model": args.model, "pretrained": pretrained, "exported_by": "models/export_openclip.py"}
+    meta["image_tower"] = entry
+    with open(sidecar, "w") as f:
+        json.dump(meta, f, indent=2)
+    print("wrote %s" % sidecar)
+    if not args.no_check:
+        check_image(out, tower, side, torch)
+
+
+def check_image(path, tower, side, torch):
+    try:
+        import numpy as np
+        import onnxruntime as ort
+    except ImportError:
+        print("export_openclip: onnxruntime not installed; skipped the comparison")
+        return None
+    session = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
+    g = torch.Generator().manual_seed(0)
+    worst = 0.0
+    scale = 1.0
+    for batch in (1, 3):
+        x = torch.randn(batch, 3, side, side, generator=g)
+        with torch.no_grad():
+            want = tower(x).numpy()
+        got = session.run(None, {"pixel_values": x.numpy()})[0]
+        worst = max(worst, float(np.abs(got - want).max()))
+        scale = max(scale, float(np.abs(want).max()))
+    print("check vs torch encode_image (batch 1 and 3): max |diff| %.2e (max |embedding| %.2f)" % (worst, scale))
+    if worst > 1e-4 * scale:
+        sys.exit("export_openclip: ONNX output differs from PyTorch by more than 1e-4 (relative)")
+    return worst
 
 
 def text_tower(model, torch, F):

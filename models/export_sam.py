@@ -54,6 +54,8 @@ CHECKPOINTS = {
 ENCODER_REL_TOL = 1e-4
 DECODER_REL_TOL = 1e-4
 PROTOBUF_LIMIT = 2_000_000_000
+# How much --random scales the mask hypernetworks' outputs (see make_random_usable).
+RANDOM_LOGIT_GAIN = 700.0
 
 
 def parse_args():
@@ -130,9 +132,11 @@ def build_tiny_sam(sa, torch):
 def make_random_usable(sam, torch):
     """Random weights, adjusted so LangSplat's automatic mask generator keeps some masks:
     SAM zero-initialises the absolute and relative position embeddings (made small random
-    here, so the embedding depends on where things are), and the IoU head's last bias is set
-    to 0.9 with its weights scaled down, so iou_predictions sit near 0.9 and pass
-    pred_iou_thresh 0.7 for some prompts and not all. The masks still mean nothing."""
+    here, so the embedding depends on where things are); the IoU head's last bias is set to
+    0.74, so iou_predictions spread over about 0.68-0.82 and pred_iou_thresh 0.7 keeps most
+    masks, not all; the hypernetwork MLPs' last layers are scaled by RANDOM_LOGIT_GAIN so the
+    mask logits reach about +-100 and stability scores (thresholds +-1) spread around 0.85
+    (for the tiny SAM on a photo). The masks still mean nothing."""
     g = torch.Generator().manual_seed(1234)
     with torch.no_grad():
         enc = sam.image_encoder
@@ -141,9 +145,10 @@ def make_random_usable(sam, torch):
         for name, p in enc.named_parameters():
             if "rel_pos" in name:
                 p.copy_(0.1 * torch.randn(p.shape, generator=g))
-        last = sam.mask_decoder.iou_prediction_head.layers[-1]
-        last.weight.mul_(0.05)
-        last.bias.fill_(0.9)
+        sam.mask_decoder.iou_prediction_head.layers[-1].bias.fill_(0.74)
+        for mlp in sam.mask_decoder.output_hypernetworks_mlps:
+            mlp.layers[-1].weight.mul_(RANDOM_LOGIT_GAIN)
+            mlp.layers[-1].bias.mul_(RANDOM_LOGIT_GAIN)
 
 
 def build_sam(args, sa, torch):

@@ -258,21 +258,7 @@ impl SceneInputs {
             ));
         }
 
-        let (ply, ply_iteration, iterations) = match &self.ply {
-            Some(p) => {
-                if !p.is_file() {
-                    return Err(SceneError::Missing(format!(
-                        "the point cloud {} does not exist",
-                        p.display()
-                    )));
-                }
-                (p.clone(), iteration_of(p), Vec::new())
-            }
-            None => folders
-                .iter()
-                .find_map(|d| find_ply(d))
-                .ok_or_else(|| self.missing_ply(&folders))?,
-        };
+        let (ply, ply_iteration, iterations) = self.resolve_ply(&folders)?;
 
         let cameras = self.resolve_cameras(&folders)?.ok_or_else(|| {
             SceneError::Missing(format!(
@@ -305,6 +291,36 @@ impl SceneInputs {
             iterations,
             cameras,
             language_features,
+        })
+    }
+
+    /// The point cloud alone (preprocessing needs neither cameras nor features): the explicit
+    /// `--ply`, else the highest `point_cloud/iteration_N/` (or `point_cloud.ply`) in the folders.
+    pub fn point_cloud(&self) -> Result<PathBuf, SceneError> {
+        let mut folders: Vec<&PathBuf> =
+            [&self.model, &self.source].into_iter().flatten().collect();
+        folders.dedup();
+        Ok(self.resolve_ply(&folders)?.0)
+    }
+
+    fn resolve_ply(
+        &self,
+        folders: &[&PathBuf],
+    ) -> Result<(PathBuf, Option<u64>, Vec<u64>), SceneError> {
+        Ok(match &self.ply {
+            Some(p) => {
+                if !p.is_file() {
+                    return Err(SceneError::Missing(format!(
+                        "the point cloud {} does not exist",
+                        p.display()
+                    )));
+                }
+                (p.clone(), iteration_of(p), Vec::new())
+            }
+            None => folders
+                .iter()
+                .find_map(|d| find_ply(d))
+                .ok_or_else(|| self.missing_ply(folders))?,
         })
     }
 
@@ -429,10 +445,17 @@ impl SceneInputs {
             return Ok(merged);
         }
         let children: Vec<PathBuf> = list_dir(&dir)?.into_iter().filter(|p| p.is_dir()).collect();
-        let data: Vec<&PathBuf> = children
+        let mut data: Vec<&PathBuf> = children
             .iter()
             .filter(|c| c.join("language_features").is_dir())
             .collect();
+        // Photos to be preprocessed: the data folder is the one with images/ (and no PLY).
+        if data.is_empty() {
+            data = children
+                .iter()
+                .filter(|c| c.join("images").is_dir() && find_ply(c).is_none())
+                .collect();
+        }
         let models: Vec<&PathBuf> = children.iter().filter(|c| find_ply(c).is_some()).collect();
         match (data.as_slice(), models.as_slice()) {
             ([d], [m]) if d != m => Ok(SceneInputs {

@@ -190,6 +190,9 @@ def sam_notes():
         "image_embeddings.npy.",
         "Logits reach |value| ~100 with these weights (their last layers are scaled so stability "
         "scores are not all 0): compare masks with a tolerance relative to max |value|.",
+        "Suggested tolerances for ONNX Runtime against these files (10-100x what was measured, "
+        "below): image_embeddings 1e-4 absolute, iou_predictions 1e-5 absolute, low_res_masks "
+        "1e-5 x max |value| (about 1.2e-3 absolute).",
     ]
 
 
@@ -275,6 +278,7 @@ def make_image_encoder(args, torch, open_clip, cv2):
         "model.onnx: input `pixel_values` float32 [batch,3,224,224] (CLIP-normalised), output "
         "`image_embeds` float32 [batch,512], not L2-normalised; batch is dynamic.",
         "CLIP mean = %s, std = %s (encoder.json's image_tower)." % (export_openclip.CLIP_MEAN, export_openclip.CLIP_STD),
+        "Suggested tolerance for ONNX Runtime against image_embeds.npy: 1e-4 absolute (measured below).",
     ]
     write_readme(ref, "test-image-encoder", rows, stats, None, notes)
 

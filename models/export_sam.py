@@ -341,7 +341,6 @@ def max_rel(got, want):
 def check(sam, sa, torch, enc_path, dec_path, seed=0):
     """onnxruntime vs PyTorch on random inputs; returns the max |diff| of each output."""
     try:
-        import numpy as np
         import onnxruntime as ort
     except ImportError:
         print("export_sam: onnxruntime not installed; skipped the comparison")

@@ -1,0 +1,513 @@
+//! SAM's image encoder and prompt decoder in ONNX Runtime, as a [`PromptSegmenter`]: what
+//! `SamPredictor.set_image` and `predict_torch(..., multimask_output=True)` compute, up to the
+//! low-resolution logits (the mask generator upsamples them itself).
+
+use std::borrow::Cow;
+use std::path::Path;
+use std::sync::Arc;
+
+use ort::session::{Session, SessionInputValue};
+use ort::value::{Tensor, TensorRef};
+use parking_lot::Mutex;
+
+use super::backend::{build_session, Backend, ModelSource};
+use super::sam_spec::{SamInterface, SamSpec};
+use super::signature::{admits, mismatch, require, single_float, Needed, Side};
+use crate::resize::{pil_bilinear, sam_input_size};
+use crate::segmenter::{LowResMasks, PromptSegmenter, LOW_RES_SIDE};
+use crate::{PreprocessError, RgbImage};
+
+/// Prompts per decoder run when its batch axis is dynamic: SAM's `points_per_batch` default,
+/// which bounds the run's memory (a prompt's 3 masks of 256x256 logits are 768 KiB).
+const DECODER_BATCH: usize = 64;
+
+struct Encoder {
+    session: Session,
+    input: String,
+    output: String,
+    provider: &'static str,
+}
+
+struct Decoder {
+    session: Session,
+    /// 1 when the prompt axis is fixed at 1 (and always for SAM's official interface).
+    batch: usize,
+    /// `mask_input` for the official interface: zeros, as `predict_torch` with no mask gives.
+    zero_mask: Vec<f32>,
+    provider: &'static str,
+}
+
+/// The current image's embedding, `[1, C, H, W]`.
+struct Embedding {
+    dims: [usize; 4],
+    values: Vec<f32>,
+}
+
+/// A SAM encoder/decoder pair ([`SamSpec`]) on ONNX Runtime. Runs of each session are
+/// serialised; [`share`](Self::share) gives another handle on the same sessions with its own
+/// image, so one image's encoder run can overlap another's decoder runs.
+pub struct SamOnnx {
+    spec: Arc<SamSpec>,
+    encoder: Arc<Mutex<Encoder>>,
+    decoder: Arc<Mutex<Decoder>>,
+    encoder_provider: &'static str,
+    decoder_provider: &'static str,
+    embedding: Option<Embedding>,
+}
+
+impl std::fmt::Debug for SamOnnx {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SamOnnx")
+            .field("spec", &self.spec)
+            .field("encoder_provider", &self.encoder_provider)
+            .field("decoder_provider", &self.decoder_provider)
+            .finish_non_exhaustive()
+    }
+}
+
+impl SamOnnx {
+    /// Opens both models on `backend`, refusing (naming the tensor) a model whose inputs or
+    /// outputs are not what `spec.interface` needs.
+    pub fn open(spec: &SamSpec, backend: Backend) -> Result<Self, PreprocessError> {
+        for (file, role) in [
+            (&spec.encoder, "SAM encoder"),
+            (&spec.decoder, "SAM decoder"),
+        ] {
+            if !file.is_file() {
+                return Err(mismatch(file, format!("{role} not found")));
+            }
+        }
+        let encoder = open_encoder(&spec.encoder, spec.input_side, backend)?;
+        let (decoder, embed_dims) = open_decoder(spec, backend)?;
+        let encoder_dims = encoder
+            .session
+            .outputs()
+            .iter()
+            .find(|o| o.name() == encoder.output)
+            .and_then(super::signature::tensor_dims)
+            .map(|(_, d)| d)
+            .unwrap_or_default();
+        for (axis, (&e, &d)) in encoder_dims.iter().zip(&embed_dims).enumerate().skip(1) {
+            if e > 0 && d > 0 && e != d {
+                return Err(mismatch(
+                    &spec.decoder,
+                    format!(
+                        "its image_embeddings axis {axis} is {d} but the encoder {} gives {e}",
+                        spec.encoder.display()
+                    ),
+                ));
+            }
+        }
+        Ok(Self {
+            spec: Arc::new(spec.clone()),
+            encoder_provider: encoder.provider,
+            decoder_provider: decoder.provider,
+            encoder: Arc::new(Mutex::new(encoder)),
+            decoder: Arc::new(Mutex::new(decoder)),
+            embedding: None,
+        })
+    }
+
+    /// Another handle on the same sessions, with no image set.
+    pub fn share(&self) -> Self {
+        Self {
+            spec: self.spec.clone(),
+            encoder: self.encoder.clone(),
+            decoder: self.decoder.clone(),
+            encoder_provider: self.encoder_provider,
+            decoder_provider: self.decoder_provider,
+            embedding: None,
+        }
+    }
+
+    pub fn spec(&self) -> &SamSpec {
+        &self.spec
+    }
+
+    /// The provider the encoder runs on (`CPUExecutionProvider` or `CUDAExecutionProvider`).
+    pub fn execution_provider(&self) -> &'static str {
+        self.encoder_provider
+    }
+
+    /// The provider the decoder runs on (the same as the encoder's unless `Auto` found CUDA
+    /// for one and not the other).
+    pub fn decoder_execution_provider(&self) -> &'static str {
+        self.decoder_provider
+    }
+
+    /// SAM's encoder input for `image`, `[1, 3, side, side]`: the longest side resized to
+    /// `side` with PIL's bilinear filter (`ResizeLongestSide.apply_image`), `(x - mean) / std`
+    /// per channel in float32 (`Sam.preprocess`), zero-padded bottom and right.
+    pub fn encoder_input(&self, image: &RgbImage) -> Result<Vec<f32>, PreprocessError> {
+        if image.width == 0 || image.height == 0 {
+            return Err(PreprocessError::Invalid(format!(
+                "SAM cannot embed an empty {}x{} image",
+                image.width, image.height
+            )));
+        }
+        let side = self.spec.input_side;
+        let (new_h, new_w) = sam_input_size(image.height, image.width, side);
+        let resized = pil_bilinear(image, new_w, new_h);
+        let (mean, std) = (self.spec.pixel_mean, self.spec.pixel_std);
+        let mut input = vec![0f32; 3 * side * side];
+        for (c, plane) in input.chunks_exact_mut(side * side).enumerate() {
+            for y in 0..resized.height.min(side) {
+                let row = &resized.data[y * resized.width * 3..(y + 1) * resized.width * 3];
+                for (x, px) in row.chunks_exact(3).take(side).enumerate() {
+                    plane[y * side + x] = (f32::from(px[c]) - mean[c]) / std[c];
+                }
+            }
+        }
+        Ok(input)
+    }
+
+    /// Runs the encoder on an input made by [`encoder_input`](Self::encoder_input) and keeps
+    /// the embedding for [`decode`](PromptSegmenter::decode).
+    pub fn set_encoder_input(&mut self, input: Vec<f32>) -> Result<(), PreprocessError> {
+        let side = self.spec.input_side;
+        if input.len() != 3 * side * side {
+            return Err(PreprocessError::Invalid(format!(
+                "a SAM encoder input is 3x{side}x{side} floats, got {}",
+                input.len()
+            )));
+        }
+        self.embedding = None;
+        let spec = self.spec.clone();
+        let run_err = |e: ort::Error| inference_err(&spec.encoder, e.to_string());
+        let tensor = Tensor::from_array(([1usize, 3, side, side], input)).map_err(run_err)?;
+        let embedding = {
+            let mut encoder = self.encoder.lock();
+            let Encoder {
+                session,
+                input: input_name,
+                output,
+                ..
+            } = &mut *encoder;
+            let outputs = session
+                .run(ort::inputs![input_name.as_str() => tensor])
+                .map_err(run_err)?;
+            let (shape, values) = outputs[output.as_str()]
+                .try_extract_tensor::<f32>()
+                .map_err(run_err)?;
+            let dims: Vec<usize> = shape.iter().map(|&d| d.max(0) as usize).collect();
+            match dims.as_slice() {
+                &[1, c, h, w] if c > 0 && c * h * w == values.len() => Embedding {
+                    dims: [1, c, h, w],
+                    values: values.to_vec(),
+                },
+                _ => {
+                    return Err(inference_err(
+                        &spec.encoder,
+                        format!("{output} has shape {shape}, expected [1, C, H, W]"),
+                    ))
+                }
+            }
+        };
+        self.embedding = Some(embedding);
+        Ok(())
+    }
+
+    /// Sets the current image's embedding directly (one computed earlier, or a reference's),
+    /// `[1, C, H, W]` row-major.
+    pub fn set_embedding(
+        &mut self,
+        dims: [usize; 4],
+        values: Vec<f32>,
+    ) -> Result<(), PreprocessError> {
+        let [one, c, h, w] = dims;
+        if one != 1 || c * h * w == 0 || c * h * w != values.len() {
+            return Err(PreprocessError::Invalid(format!(
+                "an embedding of shape {dims:?} cannot hold {} values",
+                values.len()
+            )));
+        }
+        self.embedding = Some(Embedding { dims, values });
+        Ok(())
+    }
+
+    /// The current image's embedding `[1, C, H, W]` and its values, if an image is set.
+    pub fn embedding(&self) -> Option<([usize; 4], &[f32])> {
+        self.embedding
+            .as_ref()
+            .map(|e| (e.dims, e.values.as_slice()))
+    }
+
+    /// Decodes `points` (one prompt each) into `out`.
+    fn decode_chunk(
+        &self,
+        embedding: &Embedding,
+        points: &[[f32; 2]],
+        out: &mut LowResMasks,
+    ) -> Result<(), PreprocessError> {
+        let spec = &self.spec;
+        let run_err = |e: ort::Error| inference_err(&spec.decoder, e.to_string());
+        let b = points.len();
+        // Each prompt is its point plus SAM's padding point (0, 0) labelled -1, which
+        // `SamPredictor._embed_points` adds when no box is given.
+        let coords: Vec<f32> = points.iter().flat_map(|p| [p[0], p[1], 0.0, 0.0]).collect();
+        let labels: Vec<f32> = points.iter().flat_map(|_| [1.0, -1.0]).collect();
+        let mut decoder = self.decoder.lock();
+        let Decoder {
+            session, zero_mask, ..
+        } = &mut *decoder;
+        let mut inputs: Vec<(Cow<'_, str>, SessionInputValue<'_>)> = vec![
+            (
+                "image_embeddings".into(),
+                TensorRef::from_array_view((embedding.dims, embedding.values.as_slice()))
+                    .map_err(run_err)?
+                    .into(),
+            ),
+            (
+                "point_coords".into(),
+                Tensor::from_array(([b, 2, 2], coords))
+                    .map_err(run_err)?
+                    .into(),
+            ),
+            (
+                "point_labels".into(),
+                Tensor::from_array(([b, 2], labels))
+                    .map_err(run_err)?
+                    .into(),
+            ),
+        ];
+        if spec.interface == SamInterface::SamOnnx {
+            let side = LOW_RES_SIDE;
+            inputs.push((
+                "mask_input".into(),
+                TensorRef::from_array_view(([1usize, 1, side, side], zero_mask.as_slice()))
+                    .map_err(run_err)?
+                    .into(),
+            ));
+            inputs.push((
+                "has_mask_input".into(),
+                Tensor::from_array(([1usize], vec![0f32]))
+                    .map_err(run_err)?
+                    .into(),
+            ));
+            // Only the full-size `masks` output depends on this: the smallest image keeps that
+            // output (which is not used) cheap; `low_res_masks` and `iou_predictions` are the
+            // same for any size.
+            inputs.push((
+                "orig_im_size".into(),
+                Tensor::from_array(([2usize], vec![1f32, 1.0]))
+                    .map_err(run_err)?
+                    .into(),
+            ));
+        }
+        let outputs = session.run(inputs).map_err(run_err)?;
+        let (iou_shape, iou) = outputs["iou_predictions"]
+            .try_extract_tensor::<f32>()
+            .map_err(run_err)?;
+        let (mask_shape, logits) = outputs["low_res_masks"]
+            .try_extract_tensor::<f32>()
+            .map_err(run_err)?;
+        let plane = LOW_RES_SIDE * LOW_RES_SIDE;
+        let m = match (&iou_shape[..], &mask_shape[..]) {
+            (&[ib, im], &[lb, lm, h, w])
+                if ib == b as i64
+                    && lb == b as i64
+                    && im == lm
+                    && im > 0
+                    && h == LOW_RES_SIDE as i64
+                    && w == LOW_RES_SIDE as i64 =>
+            {
+                im as usize
+            }
+            _ => {
+                return Err(inference_err(
+                    &spec.decoder,
+                    format!(
+                        "for {b} prompts it gave iou_predictions {iou_shape} and low_res_masks \
+                         {mask_shape}; expected [{b}, M] and [{b}, M, {LOW_RES_SIDE}, {LOW_RES_SIDE}]"
+                    ),
+                ))
+            }
+        };
+        let per = spec.masks_per_prompt;
+        // An official export with return_single_mask=False gives SAM's single-mask output
+        // first; SAM's multimask output is masks 1..4 (`Sam.mask_decoder`'s slice).
+        let first = match (spec.interface, m) {
+            (_, m) if m == per => 0,
+            (SamInterface::SamOnnx, 4) if per == 3 => 1,
+            _ => {
+                return Err(inference_err(
+                    &spec.decoder,
+                    format!("it gave {m} masks per prompt; sam.json says {per}"),
+                ))
+            }
+        };
+        for prompt in 0..b {
+            let base = prompt * m;
+            out.iou
+                .extend_from_slice(&iou[base + first..base + first + per]);
+            out.logits
+                .extend_from_slice(&logits[(base + first) * plane..(base + first + per) * plane]);
+        }
+        out.prompts += b;
+        Ok(())
+    }
+}
+
+impl PromptSegmenter for SamOnnx {
+    fn set_image(&mut self, image: &RgbImage) -> Result<(), PreprocessError> {
+        let input = self.encoder_input(image)?;
+        self.set_encoder_input(input)
+    }
+
+    fn decode(&mut self, points: &[[f32; 2]]) -> Result<LowResMasks, PreprocessError> {
+        let Some(embedding) = self.embedding.as_ref() else {
+            return Err(PreprocessError::Invalid(
+                "SAM decode before set_image".into(),
+            ));
+        };
+        let per = self.spec.masks_per_prompt;
+        let plane = LOW_RES_SIDE * LOW_RES_SIDE;
+        let mut out = LowResMasks {
+            prompts: 0,
+            per_prompt: per,
+            logits: Vec::with_capacity(points.len() * per * plane),
+            iou: Vec::with_capacity(points.len() * per),
+        };
+        let batch = self.decoder.lock().batch;
+        for chunk in points.chunks(batch) {
+            self.decode_chunk(embedding, chunk, &mut out)?;
+        }
+        Ok(out)
+    }
+
+    fn masks_per_prompt(&self) -> usize {
+        self.spec.masks_per_prompt
+    }
+}
+
+fn inference_err(model: &Path, reason: String) -> PreprocessError {
+    PreprocessError::Inference {
+        model: model.display().to_string(),
+        reason,
+    }
+}
+
+fn open_encoder(path: &Path, side: usize, backend: Backend) -> Result<Encoder, PreprocessError> {
+    let built = build_session(ModelSource::File(path), path, backend)?;
+    let role = "a SAM image encoder";
+    let (input, dims) = single_float(
+        built.session.inputs(),
+        Side::Input,
+        4,
+        "the normalised, padded image [1, 3, side, side]",
+        path,
+        role,
+    )?;
+    if !(admits(dims[0], 1) && admits(dims[1], 3) && admits(dims[2], side) && admits(dims[3], side))
+    {
+        return Err(mismatch(
+            path,
+            format!(
+                "as {role} its input `{input}` must admit [1, 3, {side}, {side}]; it is {dims:?}"
+            ),
+        ));
+    }
+    let (output, _) = single_float(
+        built.session.outputs(),
+        Side::Output,
+        4,
+        "the image embedding [1, C, H, W]",
+        path,
+        role,
+    )?;
+    Ok(Encoder {
+        session: built.session,
+        input,
+        output,
+        provider: built.provider,
+    })
+}
+
+/// The decoder and its declared `image_embeddings` dims.
+fn open_decoder(spec: &SamSpec, backend: Backend) -> Result<(Decoder, Vec<i64>), PreprocessError> {
+    let path = spec.decoder.as_path();
+    let built = build_session(ModelSource::File(path), path, backend)?;
+    let role = format!("a SAM decoder (interface {})", spec.interface);
+    let mut inputs = vec![
+        Needed {
+            name: "image_embeddings",
+            rank: 4,
+            what: "[1, C, H, W]",
+        },
+        Needed {
+            name: "point_coords",
+            rank: 3,
+            what: "[B, N, 2] in the 1024 frame",
+        },
+        Needed {
+            name: "point_labels",
+            rank: 2,
+            what: "[B, N]",
+        },
+    ];
+    if spec.interface == SamInterface::SamOnnx {
+        inputs.extend([
+            Needed {
+                name: "mask_input",
+                rank: 4,
+                what: "[1, 1, 256, 256]",
+            },
+            Needed {
+                name: "has_mask_input",
+                rank: 1,
+                what: "[1]",
+            },
+            Needed {
+                name: "orig_im_size",
+                rank: 1,
+                what: "[2]",
+            },
+        ]);
+    }
+    let dims = require(built.session.inputs(), Side::Input, &inputs, path, &role)?;
+    let outputs = [
+        Needed {
+            name: "iou_predictions",
+            rank: 2,
+            what: "[B, M]",
+        },
+        Needed {
+            name: "low_res_masks",
+            rank: 4,
+            what: "[B, M, 256, 256]",
+        },
+    ];
+    let out_dims = require(built.session.outputs(), Side::Output, &outputs, path, &role)?;
+    let declared_masks = out_dims[0][1];
+    let per = spec.masks_per_prompt;
+    let usable = declared_masks < 0
+        || declared_masks as usize == per
+        || (spec.interface == SamInterface::SamOnnx && declared_masks == 4 && per == 3);
+    if !usable {
+        return Err(mismatch(
+            path,
+            format!("it gives {declared_masks} masks per prompt; the spec says {per}"),
+        ));
+    }
+    let prompt_axis = dims[1][0];
+    let batch = match (spec.interface, prompt_axis) {
+        // SAM's official interface is one prompt per run (its export fixes the axis at 1).
+        (SamInterface::SamOnnx, _) | (_, 1) => 1,
+        (_, d) if d < 0 => DECODER_BATCH,
+        (_, d) => {
+            return Err(mismatch(
+                path,
+                format!("its point_coords batch axis is fixed at {d}; expected dynamic or 1"),
+            ))
+        }
+    };
+    Ok((
+        Decoder {
+            session: built.session,
+            batch,
+            zero_mask: vec![0.0; LOW_RES_SIDE * LOW_RES_SIDE],
+            provider: built.provider,
+        },
+        dims[0].clone(),
+    ))
+}

@@ -53,7 +53,6 @@ CHECKPOINTS = {
 # produced (random-weight and real encoders reach very different magnitudes).
 ENCODER_REL_TOL = 1e-4
 DECODER_REL_TOL = 1e-4
-PROTOBUF_LIMIT = 2_000_000_000
 # How much --random scales the mask hypernetworks' outputs (see make_random_usable).
 RANDOM_LOGIT_GAIN = 700.0
 
@@ -230,24 +229,28 @@ def onnx_export(torch, module, inputs, path, input_names, output_names, dynamic_
 
 
 def store_weights_externally(path, always):
-    """Rewrites `path` with all weights in one `<file>.data` beside it when the model is over
-    protobuf's 2 GB (torch then writes one file per tensor) or when asked to."""
+    """Rewrites `path` with all weights in one `<file>.data` beside it when torch stored them
+    outside the graph (it does for models over protobuf's 2 GB, one file per tensor) or when
+    asked to."""
     import onnx
+
+    from onnx.external_data_helper import load_external_data_for_model
 
     folder = os.path.dirname(os.path.abspath(path))
     before = set(os.listdir(folder))
-    model = onnx.load(path, load_external_data=True)
-    size = sum(t.ByteSize() for t in model.graph.initializer)
-    if not always and size < PROTOBUF_LIMIT and not any(
-        t.data_location == onnx.TensorProto.EXTERNAL for t in model.graph.initializer
-    ):
-        return
-    data = os.path.basename(path) + ".data"
+    model = onnx.load(path, load_external_data=False)
+    # The files torch wrote, one per tensor (read before loading them clears the locations).
     loose = [
-        t.external_data[0].value
+        entry.value
         for t in model.graph.initializer
-        if t.data_location == onnx.TensorProto.EXTERNAL and t.external_data
+        if t.data_location == onnx.TensorProto.EXTERNAL
+        for entry in t.external_data
+        if entry.key == "location"
     ]
+    if not always and not loose:
+        return
+    load_external_data_for_model(model, folder)
+    data = os.path.basename(path) + ".data"
     onnx.save_model(
         model, path, save_as_external_data=True, all_tensors_to_one_file=True, location=data, size_threshold=1024
     )

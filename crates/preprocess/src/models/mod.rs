@@ -5,11 +5,13 @@
 //!
 //! The parts: `backend` picks the execution provider and builds sessions, `signature` checks a
 //! model's inputs and outputs against its role, `sam_spec` reads `sam.json`, `sam` runs the SAM
-//! pair, `clip` the image tower (and picks the default one).
+//! pair (`sam_sessions` opens and checks its two sessions), `clip` the image tower (and picks
+//! the default one).
 
 mod backend;
 mod clip;
 mod sam;
+mod sam_sessions;
 mod sam_spec;
 mod signature;
 #[cfg(test)]

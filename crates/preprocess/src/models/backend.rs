@@ -118,9 +118,10 @@ fn cuda_unavailable_reason(library: &Path) -> Option<String> {
         Ok(true) => None,
         Ok(false) => Some(format!(
             "the ONNX Runtime at {} was built without the CUDA execution provider (a CPU-only \
-             build, such as PyPI's onnxruntime or the fetch script's default); point \
-             ORT_DYLIB_PATH at a CUDA build of libonnxruntime (onnxruntime-gpu, with its \
-             libonnxruntime_providers_cuda and CUDA 12 + cuDNN 9 beside it) or use --backend cpu",
+             build, such as PyPI's onnxruntime, which scripts/setup/fetch-onnxruntime.sh \
+             installs); point ORT_DYLIB_PATH at the libonnxruntime of a CUDA build \
+             (onnxruntime-gpu: libonnxruntime_providers_shared and _cuda beside it, the CUDA \
+             and cuDNN libraries it was built for on the loader's path) or use the cpu backend",
             library.display()
         )),
         Err(e) => Some(format!(

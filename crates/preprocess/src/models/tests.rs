@@ -151,3 +151,10 @@ fn an_image_tower_is_named_by_encoder_json_else_its_folder() {
     assert_eq!(clip::model_name(&image), "image");
     assert_eq!(clip::model_name(&dir.path().join("tower.onnx")), "tower");
 }
+
+#[test]
+fn sessions_can_move_to_worker_threads() {
+    fn send<T: Send>() {}
+    send::<SamOnnx>();
+    send::<ClipImageTower>();
+}

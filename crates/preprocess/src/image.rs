@@ -116,15 +116,24 @@ mod tests {
         assert!(e.contains("frame_1.png"), "{e}");
         let text = dir.path().join("notes.jpg");
         std::fs::write(&text, b"hello").expect("write");
-        assert!(load(&text, 1 << 20).unwrap_err().to_string().contains("notes.jpg"));
+        assert!(load(&text, 1 << 20)
+            .unwrap_err()
+            .to_string()
+            .contains("notes.jpg"));
         // A real 8x4 PNG over a budget of 16 pixels: refused from the header.
         let png_path = dir.path().join("big.png");
         let file = std::fs::File::create(&png_path).expect("create");
         let mut enc = png::Encoder::new(file, 8, 4);
         enc.set_color(png::ColorType::Rgb);
-        enc.write_header().expect("header").write_image_data(&[7u8; 8 * 4 * 3]).expect("data");
+        enc.write_header()
+            .expect("header")
+            .write_image_data(&[7u8; 8 * 4 * 3])
+            .expect("data");
         let e = load(&png_path, 16).unwrap_err().to_string();
-        assert!(e.contains("big.png") && e.contains("8x4") && e.contains("budget"), "{e}");
+        assert!(
+            e.contains("big.png") && e.contains("8x4") && e.contains("budget"),
+            "{e}"
+        );
         let ok = load(&png_path, 1 << 20).expect("loads");
         assert_eq!((ok.width, ok.height, ok.pixel(7, 3)), (8, 4, [7, 7, 7]));
         assert_eq!(dimensions(&png_path).expect("dims"), (8, 4));

@@ -11,7 +11,8 @@
 //! bilinear interpolation for the masks), `segmenter` is what the mask generator asks of a
 //! SAM-family model, `masks` the automatic mask generator, `levels` LangSplat's post-processing
 //! and segmentation maps, `models` the ONNX sessions (SAM encoder/decoder, CLIP image tower),
-//! `pipeline` a whole scene's images with progress and resumption.
+//! `pipeline` a whole scene's images with progress and resumption, `scene` where a scene's
+//! photos, cameras and features are and which models a run uses.
 
 pub mod crops;
 pub mod error;
@@ -21,6 +22,7 @@ pub mod masks;
 pub mod models;
 pub mod pipeline;
 pub mod resize;
+pub mod scene;
 pub mod segmenter;
 
 pub use error::PreprocessError;

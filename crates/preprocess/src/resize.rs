@@ -337,9 +337,18 @@ pub fn torch_linear_taps(src: usize, dst: usize) -> Vec<LinearTap> {
 pub fn torch_bilinear_at(src: &[f32], src_w: usize, ty: &LinearTap, tx: &LinearTap) -> f32 {
     let r0 = ty.i0 * src_w;
     let r1 = ty.i1 * src_w;
-    let t0 = src[r0 + tx.i0].mul_add(tx.w0, src[r0 + tx.i1] * tx.w1);
-    let t1 = src[r1 + tx.i0].mul_add(tx.w0, src[r1 + tx.i1] * tx.w1);
-    t0.mul_add(ty.w0, t1 * ty.w1)
+    let t0 = lerp_fused(src[r0 + tx.i0], tx.w0, src[r0 + tx.i1], tx.w1);
+    let t1 = lerp_fused(src[r1 + tx.i0], tx.w0, src[r1 + tx.i1], tx.w1);
+    lerp_fused(t0, ty.w0, t1, ty.w1)
+}
+
+/// `fma(a, wa, b * wb)` in float32, the fused multiply-add done in float64 (the product of two
+/// floats is exact there; `f32::mul_add` is a slow libm call without a target feature, and
+/// `unsafe` target-feature code is not allowed here). The double rounding differs from a true
+/// fused operation only when the float64 sum lands on a float32 halfway point (about 1 in 2^29).
+#[inline]
+pub fn lerp_fused(a: f32, wa: f32, b: f32, wb: f32) -> f32 {
+    (f64::from(a) * f64::from(wa) + f64::from(b * wb)) as f32
 }
 
 /// `F.interpolate(x[None, None], (dst_h, dst_w), mode="bilinear", align_corners=False)` on one

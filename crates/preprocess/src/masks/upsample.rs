@@ -9,11 +9,12 @@
 //! boundary are computed, exactly as PyTorch would compute them.
 
 use super::bitmask::{words_per_row, BitMask, BitMaskBuilder};
-use crate::resize::{sam_input_size, torch_linear_taps, LinearTap};
+use crate::resize::{lerp_fused, sam_input_size, torch_bilinear_at, torch_linear_taps, LinearTap};
 use crate::segmenter::{LOW_RES_SIDE, SAM_INPUT_SIDE};
 
-const BAND_ROWS: usize = 8;
-const CHUNK_COLS: usize = 64;
+/// The first tiles' side, and the side below which an undecided region is computed.
+const TILE: usize = 32;
+const LEAF: usize = 4;
 
 /// The interpolation tables of one crop, shared by all its masks.
 pub struct CropUpsampler {
@@ -62,77 +63,121 @@ impl CropUpsampler {
         height: usize,
     ) -> Upsampled {
         let wpr = words_per_row(width);
+        let mut work = Work {
+            logits,
+            thresholds,
+            x0,
+            wpr,
+            rows: vec![0u64; self.crop_h * wpr],
+            above_high: 0,
+            above_low: 0,
+            patch: Vec::new(),
+        };
+        for ya in (0..self.crop_h).step_by(TILE) {
+            for xa in (0..self.crop_w).step_by(TILE) {
+                self.region(
+                    &mut work,
+                    ya,
+                    (ya + TILE).min(self.crop_h),
+                    xa,
+                    (xa + TILE).min(self.crop_w),
+                );
+            }
+        }
         let mut builder = BitMaskBuilder::new(width, height);
-        let (mut above_high, mut above_low) = (0u64, 0u64);
-        let mut band = vec![0u64; BAND_ROWS * wpr];
-        let mut patch: Vec<f32> = Vec::new();
-        for ya in (0..self.crop_h).step_by(BAND_ROWS) {
-            let yb = (ya + BAND_ROWS).min(self.crop_h);
-            band.fill(0);
-            let (f1r_lo, f1r_hi) = (self.stage2_y[ya].i0, self.stage2_y[yb - 1].i1);
-            let (lr_lo, lr_hi) = (self.stage1_y[f1r_lo].i0, self.stage1_y[f1r_hi].i1);
-            for xa in (0..self.crop_w).step_by(CHUNK_COLS) {
-                let xb = (xa + CHUNK_COLS).min(self.crop_w);
-                let (f1c_lo, f1c_hi) = (self.stage2_x[xa].i0, self.stage2_x[xb - 1].i1);
-                let (lc_lo, lc_hi) = (self.stage1_x[f1c_lo].i0, self.stage1_x[f1c_hi].i1);
-                let pixels = ((yb - ya) * (xb - xa)) as u64;
-                if let Some(decided) = decide(logits, lr_lo..=lr_hi, lc_lo..=lc_hi, thresholds) {
-                    above_high += pixels * u64::from(decided.high);
-                    above_low += pixels * u64::from(decided.low);
-                    if decided.mask {
-                        for y in ya..yb {
-                            set_range(
-                                &mut band[(y - ya) * wpr..(y - ya + 1) * wpr],
-                                x0 + xa,
-                                x0 + xb,
-                            );
-                        }
-                    }
-                    continue;
-                }
-                // The first-stage values this tile reads, computed once each.
-                let (pr, pc) = (f1r_hi - f1r_lo + 1, f1c_hi - f1c_lo + 1);
-                patch.clear();
-                for r in f1r_lo..=f1r_hi {
-                    for c in f1c_lo..=f1c_hi {
-                        patch.push(crate::resize::torch_bilinear_at(
-                            logits,
-                            LOW_RES_SIDE,
-                            &self.stage1_y[r],
-                            &self.stage1_x[c],
-                        ));
-                    }
-                }
-                debug_assert_eq!(patch.len(), pr * pc);
-                for y in ya..yb {
-                    let ty = &self.stage2_y[y];
-                    let (r0, r1) = ((ty.i0 - f1r_lo) * pc, (ty.i1 - f1r_lo) * pc);
-                    let row = &mut band[(y - ya) * wpr..(y - ya + 1) * wpr];
-                    for x in xa..xb {
-                        let tx = &self.stage2_x[x];
-                        let (c0, c1) = (tx.i0 - f1c_lo, tx.i1 - f1c_lo);
-                        let t0 = patch[r0 + c0].mul_add(tx.w0, patch[r0 + c1] * tx.w1);
-                        let t1 = patch[r1 + c0].mul_add(tx.w0, patch[r1 + c1] * tx.w1);
-                        let value = t0.mul_add(ty.w0, t1 * ty.w1);
-                        above_high += u64::from(value > thresholds.high);
-                        above_low += u64::from(value > thresholds.low);
-                        if value > thresholds.mask {
-                            let gx = x0 + x;
-                            row[gx / 64] |= 1 << (gx % 64);
-                        }
-                    }
-                }
-            }
-            for y in ya..yb {
-                builder.push_row(y0 + y, &band[(y - ya) * wpr..(y - ya + 1) * wpr]);
-            }
+        for y in 0..self.crop_h {
+            builder.push_row(y0 + y, &work.rows[y * wpr..(y + 1) * wpr]);
         }
         Upsampled {
             mask: builder.finish(),
-            above_high,
-            above_low,
+            above_high: work.above_high,
+            above_low: work.above_low,
         }
     }
+
+    /// Output rows `ya..yb` x columns `xa..xb`: decided from the low-res cells they read when
+    /// those are all clearly on one side of each threshold, else split in four, down to leaves
+    /// computed exactly.
+    fn region(&self, work: &mut Work, ya: usize, yb: usize, xa: usize, xb: usize) {
+        let (f1r_lo, f1r_hi) = (self.stage2_y[ya].i0, self.stage2_y[yb - 1].i1);
+        let (f1c_lo, f1c_hi) = (self.stage2_x[xa].i0, self.stage2_x[xb - 1].i1);
+        let rows = self.stage1_y[f1r_lo].i0..=self.stage1_y[f1r_hi].i1;
+        let cols = self.stage1_x[f1c_lo].i0..=self.stage1_x[f1c_hi].i1;
+        if let Some(decided) = decide(work.logits, rows, cols, work.thresholds) {
+            let pixels = ((yb - ya) * (xb - xa)) as u64;
+            work.above_high += pixels * u64::from(decided.high);
+            work.above_low += pixels * u64::from(decided.low);
+            if decided.mask {
+                for y in ya..yb {
+                    set_range(
+                        &mut work.rows[y * work.wpr..(y + 1) * work.wpr],
+                        work.x0 + xa,
+                        work.x0 + xb,
+                    );
+                }
+            }
+            return;
+        }
+        let (h, w) = (yb - ya, xb - xa);
+        if h > LEAF || w > LEAF {
+            let ym = if h > LEAF { ya + h / 2 } else { yb };
+            let xm = if w > LEAF { xa + w / 2 } else { xb };
+            for (r0, r1) in [(ya, ym), (ym, yb)] {
+                for (c0, c1) in [(xa, xm), (xm, xb)] {
+                    if r0 < r1 && c0 < c1 {
+                        self.region(work, r0, r1, c0, c1);
+                    }
+                }
+            }
+            return;
+        }
+        // A leaf: the first-stage values it reads, computed once each, then PyTorch's formula.
+        let pc = f1c_hi - f1c_lo + 1;
+        work.patch.clear();
+        for r in f1r_lo..=f1r_hi {
+            for c in f1c_lo..=f1c_hi {
+                let v = torch_bilinear_at(
+                    work.logits,
+                    LOW_RES_SIDE,
+                    &self.stage1_y[r],
+                    &self.stage1_x[c],
+                );
+                work.patch.push(v);
+            }
+        }
+        let t = work.thresholds;
+        for y in ya..yb {
+            let ty = &self.stage2_y[y];
+            let (r0, r1) = ((ty.i0 - f1r_lo) * pc, (ty.i1 - f1r_lo) * pc);
+            for x in xa..xb {
+                let tx = &self.stage2_x[x];
+                let (c0, c1) = (tx.i0 - f1c_lo, tx.i1 - f1c_lo);
+                let p = &work.patch;
+                let t0 = lerp_fused(p[r0 + c0], tx.w0, p[r0 + c1], tx.w1);
+                let t1 = lerp_fused(p[r1 + c0], tx.w0, p[r1 + c1], tx.w1);
+                let value = lerp_fused(t0, ty.w0, t1, ty.w1);
+                work.above_high += u64::from(value > t.high);
+                work.above_low += u64::from(value > t.low);
+                if value > t.mask {
+                    let gx = work.x0 + x;
+                    work.rows[y * work.wpr + gx / 64] |= 1 << (gx % 64);
+                }
+            }
+        }
+    }
+}
+
+/// One mask's state while it is upsampled.
+struct Work<'a> {
+    logits: &'a [f32],
+    thresholds: Thresholds,
+    x0: usize,
+    wpr: usize,
+    /// The crop's rows, each the full image row's words.
+    rows: Vec<u64>,
+    above_high: u64,
+    above_low: u64,
+    patch: Vec<f32>,
 }
 
 /// The three cut-offs: the mask threshold and it plus and minus the stability offset, as

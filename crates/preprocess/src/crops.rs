@@ -73,3 +73,6 @@ pub fn clip_input(image: &RgbImage, record: &MaskRecord, side: usize) -> Vec<f32
     }
     out
 }
+
+#[cfg(test)]
+mod tests;

@@ -175,3 +175,6 @@ pub fn seg_maps(levels: &Levels, height: usize, width: usize) -> Vec<i32> {
     }
     out
 }
+
+#[cfg(test)]
+pub(crate) mod tests;

@@ -11,8 +11,11 @@ use crate::masks::MaskRecord;
 use crate::resize::cv2_linear;
 use crate::RgbImage;
 
-/// OpenCLIP's image mean and std (LangSplat's `Normalize`).
+/// OpenCLIP's image mean and std (LangSplat's `Normalize`), written as LangSplat writes them
+/// (torchvision makes float32 tensors of them).
+#[allow(clippy::excessive_precision)]
 pub const CLIP_MEAN: [f32; 3] = [0.481_454_66, 0.457_827_5, 0.408_210_73];
+#[allow(clippy::excessive_precision)]
 pub const CLIP_STD: [f32; 3] = [0.268_629_54, 0.261_302_58, 0.275_777_11];
 
 /// The padded square crop of `record` before resizing (`pad_img(get_seg_img(..))`), RGB.

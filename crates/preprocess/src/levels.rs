@@ -48,6 +48,10 @@ fn nan_max(a: f32, b: f32) -> f32 {
     }
 }
 
+/// One (i, j >= i) pair of `mask_nms`'s loop: j, the IoU, and the inner-overlap value with
+/// whether it goes to [i, j] (true) or [j, i] (false).
+type PairEntry = (usize, f32, Option<(bool, f32)>);
+
 /// LangSplat's `mask_nms` on one level: which masks it keeps (by position in `masks`).
 ///
 /// Scores are `stability * predicted_iou` in float64 (numpy stacks the records' Python floats),
@@ -69,7 +73,7 @@ pub fn mask_nms(masks: &[MaskRecord], params: &MaskNmsParams) -> Vec<bool> {
     let sorted: Vec<&MaskRecord> = order.iter().map(|&i| &masks[i]).collect();
     let areas: Vec<f32> = sorted.iter().map(|m| m.mask.area() as f32).collect();
     // Row i of the pairwise loop (j >= i): the IoU entries [i, j] and the inner entries it writes.
-    let rows: Vec<Vec<(usize, f32, Option<(bool, f32)>)>> = (0..n)
+    let rows: Vec<Vec<PairEntry>> = (0..n)
         .into_par_iter()
         .map(|i| {
             (i..n)

@@ -150,7 +150,7 @@ fn adjust_heap(
         items[first + hole] = items[first + child];
         hole = child;
     }
-    if len % 2 == 0 && child == (len - 2) / 2 {
+    if len.is_multiple_of(2) && child == (len - 2) / 2 {
         child = 2 * (child + 1);
         items[first + hole] = items[first + child - 1];
         hole = child - 1;

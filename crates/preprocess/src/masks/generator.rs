@@ -1,6 +1,8 @@
 //! The fork's `_generate_masks` / `_process_crop` / `_process_batch` / `postprocess_small_regions`
 //! loop over a [`PromptSegmenter`].
 
+use std::sync::Arc;
+
 use rayon::prelude::*;
 
 use super::bitmask::BitMask;
@@ -19,7 +21,8 @@ const EDGE_ATOL: f32 = 20.0;
 /// A mask on its way through the filters.
 #[derive(Clone)]
 struct Candidate {
-    mask: BitMask,
+    /// Shared by the default level and the s/m/l level holding the same output.
+    mask: Arc<BitMask>,
     box_xyxy: [i64; 4],
     iou: f32,
     stability: f32,
@@ -109,7 +112,7 @@ fn record(c: Candidate) -> MaskRecord {
     let b = c.box_xyxy;
     MaskRecord {
         area: c.mask.area(),
-        mask: c.mask,
+        mask: Arc::try_unwrap(c.mask).unwrap_or_else(|shared| (*shared).clone()),
         bbox: [
             b[0] as f32,
             b[1] as f32,
@@ -281,7 +284,7 @@ fn filter_mask(
         return None;
     }
     Some(Candidate {
-        mask: up.mask,
+        mask: Arc::new(up.mask),
         box_xyxy: box_full,
         iou,
         stability,
@@ -317,7 +320,7 @@ fn postprocess_small_regions(
             let new = cleaned[i].take()?;
             if new.changed {
                 c.box_xyxy = new.mask.box_xyxy();
-                c.mask = new.mask;
+                c.mask = Arc::new(new.mask);
             }
             Some(c)
         })

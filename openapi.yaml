@@ -75,6 +75,19 @@ paths:
                             dim: {type: integer}
                       error: {type: string, description: "When not available: why. On a server with an API key, the cause (which names the model file) is given only with the key; without it, a sentence pointing to the log."}
                       error: {type: string}
+                  preprocess:
+                    type: object
+                    description: "Uploads of photos without language_features/ (see POST /scenes, preprocess=): the SAM the server found (serve --sam, LIGHTSPLAT_SAM or the best installed one), the backend asked for, and once the first such job opened the models, where they run and the CLIP image tower."
+                    properties:
+                      available: {type: boolean}
+                      sam: {type: string}
+                      masks_per_prompt: {type: integer}
+                      backend: {type: string, enum: [auto, cpu, gpu]}
+                      execution_provider: {type: [string, "null"], description: "cpu or cuda; null until the first preprocess job opened the sessions."}
+                      clip_image: {type: [string, "null"]}
+                      points_per_side: {type: integer}
+                      crop_layers: {type: integer}
+                      error: {type: string, description: "When not available: why (uploads without language features are then a 422 preprocess_unavailable). With an API key, the cause only with the key."}
                   queue:
                     type: object
                     properties:
@@ -147,8 +160,16 @@ paths:
         absolute paths, no links or devices); the entry count and unpacked size are bounded.
         The scene is checked (headers of every file, camera/feature join) and staged on disk
         before the 202 is sent. Error messages name files relative to the upload.
+        An upload without language_features/ but with its photos (the data folder's images/,
+        PNG or JPEG, one per camera) is accepted on a server that has a SAM model (/readyz
+        says preprocess.available): its job first runs a `preprocess` stage (SAM masks and
+        CLIP features per photo, as LangSplat's preprocess.py; views_done/views_total count
+        photos meanwhile), writes the features into the stored scene and then distills. The
+        PLY header, the photos' readability, the cameras' photos and the photos' size
+        (--max-view-pixels after LangSplat's 1080-pixel rule) are checked before the 202.
       parameters:
         - {name: name, in: query, schema: {type: string, maxLength: 256}, description: "Display name (default the archive's top folder); at most 256 characters, no control characters (else 400)."}
+        - {name: preprocess, in: query, schema: {type: string, enum: [auto, always, never]}, description: "auto (default): preprocess the photos only when the upload has no language_features/; always: preprocess even so (the uploaded features are replaced); never: an upload without features is a 400. Without a SAM model on the server, preprocessing is a 422 preprocess_unavailable."}
         - {name: preset, in: query, schema: {type: string, enum: [lerf, scannet, dl3dv]}, description: Distillation preset (default lerf).}
         - {name: contrib, in: query, schema: {type: number}, description: τ_contrib override.}
         - {name: noise, in: query, schema: {type: integer}, description: τ_noise override.}
@@ -191,6 +212,7 @@ paths:
         "401": {$ref: "#/components/responses/Error"}
         "413": {$ref: "#/components/responses/Error"}
         "415": {$ref: "#/components/responses/Error"}
+        "422": {description: "An upload of photos without language features on a server that cannot preprocess (preprocess_unavailable).", content: {application/json: {schema: {$ref: "#/components/schemas/Error"}}}}
         "429":
           description: "The job queue is full (queue_full), or the uploads in flight hold the whole staging budget (staging_full, --max-staging)."
           headers:
@@ -1037,7 +1059,7 @@ components:
           properties:
             code:
               type: string
-              enum: [bad_request, bad_archive, unauthorized, not_found, no_route, method_not_allowed, not_ready, conflict, empty_field, too_large, uri_too_long, headers_too_large, timeout, unsupported_media_type, dimension_mismatch, encoder_mismatch, invalid_edit, too_many_edits, queue_full, busy, staging_full, encoder_unavailable, shutting_down, store_unavailable, store_outcome_unknown, internal, http_error]
+              enum: [bad_request, bad_archive, unauthorized, not_found, no_route, method_not_allowed, not_ready, conflict, empty_field, too_large, uri_too_long, headers_too_large, timeout, unsupported_media_type, dimension_mismatch, encoder_mismatch, invalid_edit, too_many_edits, preprocess_unavailable, queue_full, busy, staging_full, encoder_unavailable, shutting_down, store_unavailable, store_outcome_unknown, internal, http_error]
             message: {type: string}
     Encoder:
       type: [object, "null"]
@@ -1074,9 +1096,10 @@ components:
         started: {type: integer, description: Unix seconds when a worker last started the job (absent before).}
         finished: {type: integer, description: "Unix seconds when the job became ready, failed or canceled (absent before)."}
         attempts: {type: integer, description: Times a worker started the job.}
-        stage: {type: string, enum: [loading, calibrate, inject, cluster, saving], description: "running: what the job is doing."}
-        views_done: {type: integer}
+        stage: {type: string, enum: [loading, preprocess, calibrate, inject, cluster, saving], description: "running: what the job is doing (preprocess: SAM and CLIP over the photos, for an upload without language features)."}
+        views_done: {type: integer, description: "running: views injected; in the preprocess stage, photos preprocessed."}
         views_total: {type: integer}
+        preprocess: {type: string, enum: [always, never], description: "The upload's preprocess= when not auto."}
         counts: {type: object, description: "ready: masks, clusters, Gaussians assigned."}
         timings: {type: object, description: "ready: seconds per stage."}
         resident_bytes: {type: integer, description: "ready: bytes held in memory for this scene."}
@@ -1100,6 +1123,6 @@ components:
           properties:
             code:
               type: string
-              enum: [invalid_scene, invalid_parameters, too_large, render_failed, storage, internal]
+              enum: [invalid_scene, invalid_parameters, too_large, render_failed, storage, preprocess_failed, internal]
             message: {type: string}
         links: {$ref: "#/components/schemas/Links"}

@@ -21,6 +21,9 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Compute a scene's language features from its photos (SAM masks and CLIP image features
+    /// per photo, as LangSplat's preprocess.py writes them into language_features/).
+    Preprocess(cli::preprocess::PreprocessArgs),
     /// Distill a scene into a cluster-id field (field.safetensors + meta.json in --out).
     Distill(cli::distill::DistillArgs),
     /// Select the Gaussians a query (an embedding or a text) picks in a field: JSON, indices,
@@ -77,6 +80,7 @@ fn main() {
     }
     let quiet = cli.quiet;
     let result = match cli.command {
+        Command::Preprocess(a) => cli::preprocess::run(a, quiet),
         Command::Distill(a) => cli::distill::run(a, quiet),
         Command::Select(a) => cli::query::select(a, quiet),
         Command::Segment(a) => cli::query::segment(a, quiet),

@@ -642,6 +642,12 @@ def main():
     parser.add_argument("--out", help="fixture folder to write (params.json, amg.json.gz, updated.json.gz, seg.npy, features.npy)")
     parser.add_argument("--time-only", action="store_true", help="run, print the JSON timings, write nothing")
     parser.add_argument("--threads", type=int, default=2, help="onnxruntime and torch intra-op threads")
+    parser.add_argument(
+        "--points-per-side",
+        type=int,
+        help="override LangSplat's points_per_side (32): fewer prompts, for fixtures CI can afford to rerun",
+    )
+    parser.add_argument("--crop-n-layers", type=int, help="override LangSplat's crop_n_layers (1)")
     args = parser.parse_args()
     if not args.time_only and not args.out:
         parser.error("--out is required unless --time-only")
@@ -669,6 +675,10 @@ def main():
         image_chw = langsplat_read_image(image_path, cv2, torch)
 
         generator_params = langsplat_generator_parameters(args.langsplat)
+        if args.points_per_side is not None:
+            generator_params["points_per_side"] = args.points_per_side
+        if args.crop_n_layers is not None:
+            generator_params["crop_n_layers"] = args.crop_n_layers
         encoder, decoder, model_files = build_decoder(args, ort, torch)
         generator = build_mask_generator(segment_anything, torch, encoder, decoder, generator_params)
         if synthetic and not args.clip:

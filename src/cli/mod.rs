@@ -6,6 +6,7 @@ pub mod bench;
 pub mod distill;
 pub mod edit;
 pub mod eval;
+pub mod preprocess;
 pub mod query;
 pub mod serve;
 pub mod synth;

@@ -22,6 +22,7 @@ mod hostile_edits;
 mod nats;
 mod nats_faults;
 mod pipeline;
+mod preprocess;
 mod raster;
 mod scene_tiny;
 mod server;

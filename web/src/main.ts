@@ -165,7 +165,8 @@ function renderScenes(): void {
     let text = s.status;
     if (s.status === "running") {
       text += ` · ${s.stage ?? ""}`;
-      if (s.views_total) text += ` · views ${s.views_done ?? 0}/${s.views_total}`;
+      const unit = s.stage === "preprocess" ? "photos" : "views";
+      if (s.views_total) text += ` · ${unit} ${s.views_done ?? 0}/${s.views_total}`;
     }
     if (s.status === "ready" && s.counts) {
       text += ` · ${s.counts.gaussians.toLocaleString()} Gaussians · ${s.counts.clusters} clusters`;

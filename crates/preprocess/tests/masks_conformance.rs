@@ -10,14 +10,12 @@ use masks_support::*;
 
 fn conformance(case: &str, single: bool, test: &str) {
     let dir = fixtures_dir().join(case);
-    if !dir.join("amg.json.gz").exists() {
-        let _: Option<()> = lightsplat_testkit::skip_or_fail(
-            "REQUIRE_MASK_FIXTURES",
-            test,
-            format!("{} has no amg.json.gz", dir.display()),
-        );
-        return;
-    }
+    // The fixtures are committed: their absence is a broken checkout, not a skip.
+    assert!(
+        dir.join("amg.json.gz").exists(),
+        "{test}: {} has no amg.json.gz",
+        dir.display()
+    );
     let image = load_png(&dir.join("image.png"));
     let mut decoder = SyntheticDecoder::new(single);
     let mut batches = 0;

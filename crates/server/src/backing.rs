@@ -98,6 +98,12 @@ pub trait Backing: Send + Sync {
     /// A job this process ran is over: a process that does not serve queries (a worker) drops
     /// its working copy of the scene.
     fn job_over(&self, _id: &str) {}
+    /// The job wrote language features into the scene's input (its preprocess stage): a shared
+    /// store takes the input again, so a later attempt or another worker finds them. The local
+    /// copy is the input already.
+    fn commit_preprocessed_input(&self, _id: &str) -> Result<(), BackingError> {
+        Ok(())
+    }
 
     /// The checked upload staged at `staged` becomes scene `id`'s input (moved into the local
     /// copy; uploaded too when shared). Durable when this returns.

@@ -71,6 +71,9 @@ pub enum ApiError {
     /// Text queries need the ONNX text encoder, which did not load.
     #[error("text queries are unavailable: {0}")]
     EncoderUnavailable(String),
+    /// An upload of photos to a server that cannot preprocess them.
+    #[error("{0}")]
+    PreprocessUnavailable(String),
     #[error("the server is shutting down")]
     ShuttingDown,
     /// The shared store (NATS, in the distributed mode) cannot be reached: writes are refused,
@@ -144,7 +147,8 @@ impl ApiError {
             ApiError::DimensionMismatch(_)
             | ApiError::EncoderMismatch(_)
             | ApiError::InvalidEdit(_)
-            | ApiError::TooManyEdits(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            | ApiError::TooManyEdits(_)
+            | ApiError::PreprocessUnavailable(_) => StatusCode::UNPROCESSABLE_ENTITY,
             ApiError::QueueFull { .. } | ApiError::Busy { .. } | ApiError::StagingFull { .. } => {
                 StatusCode::TOO_MANY_REQUESTS
             }
@@ -182,6 +186,7 @@ impl ApiError {
             ApiError::Busy { .. } => "busy",
             ApiError::StagingFull { .. } => "staging_full",
             ApiError::EncoderUnavailable(_) => "encoder_unavailable",
+            ApiError::PreprocessUnavailable(_) => "preprocess_unavailable",
             ApiError::ShuttingDown => "shutting_down",
             ApiError::StoreUnavailable(_) => "store_unavailable",
             ApiError::StoreOutcomeUnknown(_) => "store_outcome_unknown",
@@ -294,6 +299,7 @@ impl From<ServiceError> for ApiError {
                 retry_after_s,
             },
             S::EncoderUnavailable(m) => ApiError::EncoderUnavailable(m),
+            S::PreprocessUnavailable(m) => ApiError::PreprocessUnavailable(m),
             S::ShuttingDown => ApiError::ShuttingDown,
             S::StoreUnavailable(m) => ApiError::StoreUnavailable(m),
             S::StoreOutcomeUnknown(m) => ApiError::StoreOutcomeUnknown(m),

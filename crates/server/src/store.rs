@@ -11,6 +11,7 @@
 //! A record is written before the 202 is sent, so a scene the client heard about survives a
 //! kill -9; a job found `queued` or `running` on start is queued again.
 
+use crate::preprocessing::PreprocessMode;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -25,6 +26,9 @@ pub enum JobStage {
     /// Opening the scene and reading the Gaussians.
     #[default]
     Loading,
+    /// Computing the language features from the photos (SAM masks, CLIP features); the
+    /// record's `views_done`/`views_total` count photos meanwhile.
+    Preprocess,
     /// Probing a few views for `thresholds=auto`.
     Calibrate,
     /// Rendering the views with fused feature injection.
@@ -49,6 +53,8 @@ pub enum JobErrorCode {
     RenderFailed,
     /// Writing or loading the field failed on the server's side.
     Storage,
+    /// Preprocessing the photos failed in its models (ONNX Runtime, SAM, CLIP).
+    PreprocessFailed,
     /// A bug: the job panicked.
     Internal,
 }
@@ -153,6 +159,9 @@ pub struct SceneRecord {
     pub finished: Option<u64>,
     /// How many times a worker has started this job (a restart after a crash adds one).
     pub attempts: u32,
+    /// The upload's `preprocess=`: whether the job computes the language features first.
+    #[serde(default, skip_serializing_if = "PreprocessMode::is_auto")]
+    pub preprocess: PreprocessMode,
     #[serde(flatten)]
     pub state: JobState,
 }
@@ -287,6 +296,7 @@ mod tests {
             started: Some(2),
             finished: None,
             attempts: 1,
+            preprocess: PreprocessMode::Auto,
             state: JobState::Running {
                 stage: JobStage::Inject,
                 views_done: 3,

@@ -18,6 +18,7 @@ mod durability;
 mod edits;
 mod hostile_clients;
 mod lifecycle;
+mod photos;
 mod routes;
 mod uploads;
 

@@ -85,7 +85,7 @@ const CLIP_BATCH: usize = 32;
 /// One feature per mask, levels in order (default, s, m, l), as LangSplat concatenates them:
 /// L2-normalised, then rounded to float16 (LangSplat keeps `clip_embed.half()`; its `_f.npy`
 /// holds those values as float32).
-fn embed_masks(
+pub fn embed_masks(
     image: &RgbImage,
     levels: &Levels,
     clip: &mut ClipImageTower,

@@ -16,7 +16,7 @@ use lightsplat_core::scene::language::{
 };
 use lightsplat_core::scene::TowerIdentity;
 
-pub use image::{preprocess_image, ImageFeatures, ImageTimings, LevelMask, CLIP_SIDE};
+pub use image::{embed_masks, preprocess_image, ImageFeatures, ImageTimings, LevelMask, CLIP_SIDE};
 pub use photos::{list_photos, match_cameras, CameraMatch, Photo};
 pub use resolution::{Resolution, DEFAULT_MAX_HEIGHT};
 
@@ -62,6 +62,8 @@ pub enum PhotoOutcome {
 
 /// Told of each photo as it finishes, and asked whether to stop.
 pub trait PreprocessProgress: Sync {
+    /// The run starts on `total` photos.
+    fn begin(&self, _total: usize) {}
     /// `done` of `total` photos are finished; `name` just was.
     fn photo(&self, done: usize, total: usize, name: &str, outcome: PhotoOutcome);
     /// Within a photo: the mask generator's crops and prompt batches.
@@ -170,6 +172,7 @@ pub fn preprocess_photos(
         out: out.to_path_buf(),
         ..Default::default()
     };
+    progress.begin(photos.len());
     for (i, photo) in photos.iter().enumerate() {
         if progress.canceled() {
             return Err(PreprocessError::Cancelled);

@@ -53,6 +53,14 @@ pub(super) async fn readyz(
                 "error": "the text encoder did not open; the cause is in the server log and in /readyz with the API key",
             }),
         },
+        "preprocess": match s.preprocess_status() {
+            Ok(p) => json!({"available": true, "sam": p.sam, "masks_per_prompt": p.masks_per_prompt,
+                "backend": p.backend, "execution_provider": p.execution_provider,
+                "clip_image": p.clip_image, "points_per_side": p.points_per_side,
+                "crop_layers": p.crop_layers}),
+            Err(e) if details => json!({"available": false, "error": e}),
+            Err(_) => json!({"available": false, "error": "preprocessing is unavailable; the cause is in the server log and in /readyz with the API key"}),
+        },
         "queue": {"waiting": waiting, "capacity": capacity},
         "store": {"kind": s.backing.kind(), "available": s.backing.available()},
     })))

@@ -1,5 +1,6 @@
 //! Scenes: list, status, cancel, delete, and uploads (streamed to disk, unpacked on the blocking pool).
 
+use crate::preprocessing::PreprocessMode;
 use axum::body::{Body, Bytes};
 use axum::extract::{Path, RawQuery, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
@@ -61,19 +62,28 @@ pub(super) async fn delete_scene(
 pub(super) struct UploadQuery {
     pub(super) name: Option<String>,
     pub(super) params: DistillParams,
+    pub(super) preprocess: PreprocessMode,
 }
 
 pub(super) fn parse_upload_query(raw: Option<String>) -> Result<UploadQuery, ApiError> {
     let mut pairs: Vec<(String, String)> = parse_query(raw)?;
     let mut name = None;
-    pairs.retain(|(k, v)| {
-        if k == "name" {
+    let mut preprocess = None;
+    pairs.retain(|(k, v)| match k.as_str() {
+        "name" => {
             name = Some(v.clone());
             false
-        } else {
-            true
         }
+        "preprocess" => {
+            preprocess = Some(v.clone());
+            false
+        }
+        _ => true,
     });
+    let preprocess: PreprocessMode = match preprocess {
+        Some(v) => v.parse().map_err(ApiError::BadRequest)?,
+        None => PreprocessMode::Auto,
+    };
     // The rest is the overrides; re-encoded so serde checks names and values in one place.
     let rest = serde_urlencoded::to_string(&pairs)
         .map_err(|e| ApiError::BadRequest(format!("query string: {e}")))?;
@@ -82,7 +92,11 @@ pub(super) fn parse_upload_query(raw: Option<String>) -> Result<UploadQuery, Api
     if let Some(n) = &name {
         check_scene_name(n)?;
     }
-    Ok(UploadQuery { name, params })
+    Ok(UploadQuery {
+        name,
+        params,
+        preprocess,
+    })
 }
 
 /// Longest scene name accepted, in characters.
@@ -160,6 +174,7 @@ pub(super) async fn receive_upload(
 ) -> Result<Response, ApiError> {
     let q = parse_upload_query(raw)?;
     let params = q.params;
+    let preprocess = q.preprocess;
     // A form upload (curl -F scene=@room.tgz, Python requests files=): the archive is its file
     // part. Otherwise the body is the archive.
     let mut boundary = None;
@@ -297,7 +312,7 @@ pub(super) async fn receive_upload(
     let name = q.name.clone();
     let record = blocking(move || {
         let _turn = turn;
-        service.submit_archive(&path, name, params)
+        service.submit_archive(&path, name, params, preprocess)
     })
     .await?;
     let location = format!("/scenes/{}", record.id);

@@ -569,6 +569,10 @@ impl Backing for NatsBacking {
         Ok(())
     }
 
+    fn commit_preprocessed_input(&self, id: &str) -> Result<(), BackingError> {
+        self.put_dir(input_object(id), &self.store.input_dir(id))
+    }
+
     fn fetch_input(&self, id: &str) -> Result<PathBuf, BackingError> {
         let dir = self.store.input_dir(id);
         let present = dir.is_dir();

@@ -49,6 +49,9 @@ pub enum ServiceError {
     StagingFull { message: String, retry_after_s: u64 },
     #[error("the job queue is full ({capacity} jobs waiting); retry in {retry_after_s} s")]
     QueueFull { capacity: usize, retry_after_s: u64 },
+    /// An upload of photos without language features, on a server without SAM and CLIP.
+    #[error("{0}")]
+    PreprocessUnavailable(String),
     /// Text queries need the ONNX text encoder, which did not load.
     #[error("text queries are unavailable: {0}")]
     EncoderUnavailable(String),

@@ -6,6 +6,7 @@ use super::{
 };
 use crate::backing::BackingError;
 use crate::jobs::{JobEnd, JobProgress, JobRunner, JobTicket, LiveProgress};
+use crate::preprocessing::PreprocessMode;
 use crate::store::{self, JobErrorCode, JobFailure, JobStage, JobState, SceneRecord};
 use lightsplat_core::distill::{self, DistillParams};
 use lightsplat_core::field::FieldMeta;
@@ -148,6 +149,7 @@ impl Service {
                         cancel: e.cancel.clone(),
                         live: e.live.clone(),
                         attempt: e.record.attempts,
+                        preprocess: e.record.preprocess,
                     });
                 },
             );
@@ -206,6 +208,7 @@ impl Service {
         id: &str,
         attempt: u32,
         params: &DistillParams,
+        preprocess: PreprocessMode,
         progress: &JobProgress,
     ) -> Result<Arc<Resident>, JobError> {
         let scene_failure = |e: &dyn std::fmt::Display| {
@@ -215,6 +218,8 @@ impl Service {
             BackingError::Unavailable(m) => JobError::Unavailable(m),
             e => scene_failure(&format!("the scene's input: {e}")),
         })?;
+        self.preprocess_input(id, &input, preprocess, progress)?;
+        progress.set_stage(JobStage::Loading);
         let source = open_scene(&input).map_err(|e| scene_failure(&client_message(&input, &e)))?;
         let gaussians = source
             .load_gaussians(false)
@@ -273,13 +278,14 @@ impl Service {
                 }
             }
         }
-        let (params, cancel, live, attempt) = match self.start_job(id) {
+        let (params, cancel, live, attempt, preprocess) = match self.start_job(id) {
             StartJob::Started {
                 params,
                 cancel,
                 live,
                 attempt,
-            } => (params, cancel, live, attempt),
+                preprocess,
+            } => (params, cancel, live, attempt, preprocess),
             StartJob::Skip => return JobEnd::Done,
             StartJob::Retry => {
                 std::thread::sleep(Duration::from_secs(1));
@@ -318,7 +324,7 @@ impl Service {
             let outcome = if stop() {
                 Err(JobError::Stopped)
             } else {
-                self.distill_into_store(id, attempt, &params, &progress)
+                self.distill_into_store(id, attempt, &params, preprocess, &progress)
             };
             finished.store(true, Ordering::SeqCst);
             outcome

@@ -8,6 +8,7 @@
 
 mod edits;
 mod jobs;
+mod preprocess;
 mod queries;
 mod records;
 mod residency;
@@ -178,6 +179,8 @@ pub struct Service {
     pub(crate) config: ServiceConfig,
     /// The rasterizer the workers distill with and PNGs are rendered by.
     pub(crate) backend: Arc<dyn Backend>,
+    /// The models uploads of photos are preprocessed with, or why there are none.
+    preprocessor: RwLock<preprocess::PreprocessorSlot>,
 }
 
 /// A stored scene: a merged folder, or a data and a model folder side by side.
@@ -219,6 +222,7 @@ enum StartJob {
         live: Arc<Mutex<LiveProgress>>,
         /// The record's attempt count with this start.
         attempt: u32,
+        preprocess: crate::preprocessing::PreprocessMode,
     },
     /// Deleted, canceled or over: nothing to run.
     Skip,
@@ -275,6 +279,7 @@ impl Service {
             backing,
             config,
             backend,
+            preprocessor: RwLock::new(Err("preprocessing is not configured on this server".into())),
         });
         let mut requeued = 0;
         let shared = service.backing.shared();

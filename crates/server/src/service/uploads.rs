@@ -3,6 +3,7 @@
 use super::{client_message, internal, open_scene, scene_error, Service, ServiceError};
 use crate::archive::{self};
 use crate::backing::BackingError;
+use crate::preprocessing::PreprocessMode;
 use crate::store::{self, JobState, SceneRecord};
 use lightsplat_core::distill::DistillParams;
 use lightsplat_core::scene::{SceneInputs, SceneSource};
@@ -43,12 +44,13 @@ impl Service {
         upload: &Path,
         name: Option<String>,
         params: DistillParams,
+        preprocess: PreprocessMode,
     ) -> Result<SceneRecord, ServiceError> {
         let result = self.check_accepting().and_then(|_| {
             let id = store::new_id();
             let staging = self.store().staging_dir().join(&id);
             std::fs::create_dir_all(&staging).map_err(|e| internal("staging", e))?;
-            let r = self.stage_archive(upload, &staging, &id, name, params);
+            let r = self.stage_archive(upload, &staging, &id, name, params, preprocess);
             if staging.exists() {
                 let _ = std::fs::remove_dir_all(&staging);
             }
@@ -66,6 +68,7 @@ impl Service {
         input: &Path,
         name: String,
         params: DistillParams,
+        preprocess: PreprocessMode,
         acknowledged: bool,
     ) -> Result<SceneRecord, ServiceError> {
         self.backing.commit_input(id, input).map_err(|e| match e {
@@ -82,6 +85,7 @@ impl Service {
             started: None,
             finished: None,
             attempts: 0,
+            preprocess,
             state: JobState::Queued,
         };
         let revision = match self.backing.create_record(&record) {
@@ -120,6 +124,7 @@ impl Service {
         id: &str,
         name: Option<String>,
         params: DistillParams,
+        preprocess: PreprocessMode,
     ) -> Result<SceneRecord, ServiceError> {
         let (entries, bytes) = archive::unpack_within(
             archive_path,
@@ -129,6 +134,15 @@ impl Service {
         )?;
         // One merged scene folder, or a data folder and a model folder side by side.
         let inputs = SceneInputs::discover(staging).map_err(|e| scene_error(staging, e))?;
+        if self.needs_preprocessing(&inputs, preprocess)? {
+            let summary = self.check_photos(staging, &inputs)?;
+            let name = name.unwrap_or_else(|| archive_name(&inputs, staging, id));
+            tracing::info!(
+                "scene {id} ({name}): {entries} entries, {bytes} bytes unpacked; {summary}; \
+                 its job preprocesses the photos first"
+            );
+            return self.register(id, staging, name, params, preprocess, false);
+        }
         let source = SceneSource::open_inputs(&inputs).map_err(|e| scene_error(staging, e))?;
         // The PLY's header and size too, before the 202: a truncated or foreign PLY is the
         // uploader's error now, not a failed job later; an empty one is no scene.
@@ -158,19 +172,7 @@ impl Service {
         }
         // A name from the archive's folder: control characters replaced, length bounded (the
         // query's `name` was checked by the API).
-        let name = name.unwrap_or_else(|| {
-            inputs
-                .source
-                .as_deref()
-                .filter(|d| *d != staging)
-                .and_then(|d| d.file_name())
-                .and_then(|n| n.to_str())
-                .unwrap_or(id)
-                .chars()
-                .take(256)
-                .map(|c| if c.is_control() { '?' } else { c })
-                .collect()
-        });
+        let name = name.unwrap_or_else(|| archive_name(&inputs, staging, id));
         tracing::info!(
             "scene {id} ({name}): {entries} entries, {bytes} bytes unpacked; {}; {}",
             source
@@ -179,7 +181,7 @@ impl Service {
                 .replace(&staging.display().to_string(), "<upload>"),
             source.report.summary()
         );
-        self.register(id, staging, name, params, false)
+        self.register(id, staging, name, params, preprocess, false)
     }
 
     /// A scene from a directory on this machine (the demo): moved into the store and queued.
@@ -191,6 +193,22 @@ impl Service {
         params: DistillParams,
     ) -> Result<SceneRecord, ServiceError> {
         open_scene(dir).map_err(|e| scene_error(dir, e))?;
-        self.register(id, dir, name, params, true)
+        self.register(id, dir, name, params, PreprocessMode::Auto, true)
     }
+}
+
+/// A name from the archive's folder: control characters replaced, length bounded (the query's
+/// `name` was checked by the API).
+fn archive_name(inputs: &SceneInputs, staging: &Path, id: &str) -> String {
+    inputs
+        .source
+        .as_deref()
+        .filter(|d| *d != staging)
+        .and_then(|d| d.file_name())
+        .and_then(|n| n.to_str())
+        .unwrap_or(id)
+        .chars()
+        .take(256)
+        .map(|c| if c.is_control() { '?' } else { c })
+        .collect()
 }

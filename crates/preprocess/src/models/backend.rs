@@ -72,16 +72,28 @@ pub(crate) struct BuiltSession {
     pub(crate) provider: &'static str,
 }
 
-/// A session for `source` (opened as `path`, which errors name) on `backend`.
+/// A session for `source` (opened as `path`, which errors name) on `backend`, with ONNX
+/// Runtime's own intra-op thread count.
 pub(crate) fn build_session(
     source: ModelSource<'_>,
     path: &Path,
     backend: Backend,
 ) -> Result<BuiltSession, PreprocessError> {
+    build_session_threads(source, path, backend, None)
+}
+
+/// [`build_session`] with `threads` intra-op threads when given (a pool of one-thread
+/// sessions runs small models in parallel far better than one session's threads do).
+pub(crate) fn build_session_threads(
+    source: ModelSource<'_>,
+    path: &Path,
+    backend: Backend,
+    threads: Option<usize>,
+) -> Result<BuiltSession, PreprocessError> {
     let runtime =
         lightsplat_onnx::runtime(None).map_err(|e| PreprocessError::Runtime(e.to_string()))?;
     match backend {
-        Backend::Cpu => commit(runtime.env(), source, path, false),
+        Backend::Cpu => commit(runtime.env(), source, path, false, threads),
         Backend::Gpu => {
             cuda_unavailable_reason(runtime.library()).map_or(Ok(()), |why| {
                 Err(PreprocessError::Runtime(format!(
@@ -89,11 +101,11 @@ pub(crate) fn build_session(
                     path.display()
                 )))
             })?;
-            commit(runtime.env(), source, path, true)
+            commit(runtime.env(), source, path, true, threads)
         }
         Backend::Auto => {
             let cuda = match cuda_unavailable_reason(runtime.library()) {
-                None => commit(runtime.env(), source, path, true),
+                None => commit(runtime.env(), source, path, true, threads),
                 Some(why) => Err(PreprocessError::Runtime(why)),
             };
             match cuda {
@@ -104,7 +116,7 @@ pub(crate) fn build_session(
                         "{}: running on the CPU (backend auto; CUDA: {why})",
                         path.display()
                     );
-                    commit(runtime.env(), source, path, false)
+                    commit(runtime.env(), source, path, false, threads)
                 }
             }
         }
@@ -136,12 +148,18 @@ fn commit(
     source: ModelSource<'_>,
     path: &Path,
     cuda: bool,
+    threads: Option<usize>,
 ) -> Result<BuiltSession, PreprocessError> {
     let model_err = |reason: String| PreprocessError::Model {
         path: path.to_path_buf(),
         reason,
     };
     let mut builder = Session::builder(env).map_err(|e| model_err(e.to_string()))?;
+    if let Some(n) = threads {
+        builder = builder
+            .with_intra_threads(n)
+            .map_err(|e| model_err(e.to_string()))?;
+    }
     if cuda {
         builder = builder
             .with_execution_providers([ort::ep::CUDA::default().build().error_on_failure()])

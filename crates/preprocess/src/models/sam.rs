@@ -10,7 +10,7 @@ use ort::session::SessionInputValue;
 use ort::value::{Tensor, TensorRef};
 use parking_lot::Mutex;
 
-use super::backend::Backend;
+use super::backend::{Backend, CPU_PROVIDER};
 use super::sam_sessions::{open_decoder, open_encoder, Decoder, Encoder};
 use super::sam_spec::{SamInterface, SamSpec};
 use super::signature::mismatch;
@@ -30,7 +30,9 @@ struct Embedding {
 pub struct SamOnnx {
     spec: Arc<SamSpec>,
     encoder: Arc<Mutex<Encoder>>,
-    decoder: Arc<Mutex<Decoder>>,
+    /// One session, or for a one-prompt decoder on the CPU a pool of one-thread sessions
+    /// (one per core) that decode a batch's prompts in parallel.
+    decoders: Arc<Vec<Mutex<Decoder>>>,
     encoder_provider: &'static str,
     decoder_provider: &'static str,
     embedding: Option<Embedding>,
@@ -59,7 +61,7 @@ impl SamOnnx {
             }
         }
         let encoder = open_encoder(&spec.encoder, spec.input_side, backend)?;
-        let (decoder, embed_dims) = open_decoder(spec, backend)?;
+        let (decoder, embed_dims) = open_decoder(spec, backend, None)?;
         let encoder_dims = encoder
             .session
             .outputs()
@@ -79,12 +81,18 @@ impl SamOnnx {
                 ));
             }
         }
+        let decoder_provider = decoder.provider;
+        let decoders = if decoder.batch == 1 && decoder_provider == CPU_PROVIDER {
+            decoder_pool(spec, backend)?
+        } else {
+            vec![Mutex::new(decoder)]
+        };
         Ok(Self {
             spec: Arc::new(spec.clone()),
             encoder_provider: encoder.provider,
-            decoder_provider: decoder.provider,
+            decoder_provider,
             encoder: Arc::new(Mutex::new(encoder)),
-            decoder: Arc::new(Mutex::new(decoder)),
+            decoders: Arc::new(decoders),
             embedding: None,
         })
     }
@@ -94,7 +102,7 @@ impl SamOnnx {
         Self {
             spec: self.spec.clone(),
             encoder: self.encoder.clone(),
-            decoder: self.decoder.clone(),
+            decoders: self.decoders.clone(),
             encoder_provider: self.encoder_provider,
             decoder_provider: self.decoder_provider,
             embedding: None,
@@ -216,6 +224,7 @@ impl SamOnnx {
     /// Decodes `points` (one prompt each) into `out`.
     fn decode_chunk(
         &self,
+        decoder: &Mutex<Decoder>,
         embedding: &Embedding,
         points: &[[f32; 2]],
         out: &mut LowResMasks,
@@ -227,7 +236,7 @@ impl SamOnnx {
         // `SamPredictor._embed_points` adds when no box is given.
         let coords: Vec<f32> = points.iter().flat_map(|p| [p[0], p[1], 0.0, 0.0]).collect();
         let labels: Vec<f32> = points.iter().flat_map(|_| [1.0, -1.0]).collect();
-        let mut decoder = self.decoder.lock();
+        let mut decoder = decoder.lock();
         let Decoder {
             session, zero_mask, ..
         } = &mut *decoder;
@@ -349,9 +358,49 @@ impl PromptSegmenter for SamOnnx {
             logits: Vec::with_capacity(points.len() * per * plane),
             iou: Vec::with_capacity(points.len() * per),
         };
-        let batch = self.decoder.lock().batch;
-        for chunk in points.chunks(batch) {
-            self.decode_chunk(embedding, chunk, &mut out)?;
+        let batch = self.decoders[0].lock().batch;
+        if self.decoders.len() == 1 || points.len() < 2 {
+            for chunk in points.chunks(batch) {
+                self.decode_chunk(&self.decoders[0], embedding, chunk, &mut out)?;
+            }
+            return Ok(out);
+        }
+        // The pool: contiguous runs of prompts, one per session, put back in order.
+        let this: &SamOnnx = self;
+        let per_session = points.len().div_ceil(this.decoders.len());
+        let parts: Vec<Result<LowResMasks, PreprocessError>> = std::thread::scope(|scope| {
+            let handles: Vec<_> = points
+                .chunks(per_session)
+                .zip(this.decoders.iter())
+                .map(|(run, decoder)| {
+                    scope.spawn(move || {
+                        let mut part = LowResMasks {
+                            prompts: 0,
+                            per_prompt: per,
+                            logits: Vec::with_capacity(run.len() * per * plane),
+                            iou: Vec::with_capacity(run.len() * per),
+                        };
+                        for chunk in run.chunks(batch) {
+                            this.decode_chunk(decoder, embedding, chunk, &mut part)?;
+                        }
+                        Ok(part)
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| {
+                    h.join().unwrap_or_else(|_| {
+                        Err(PreprocessError::Invalid("a decoder thread panicked".into()))
+                    })
+                })
+                .collect()
+        });
+        for part in parts {
+            let part = part?;
+            out.prompts += part.prompts;
+            out.logits.extend_from_slice(&part.logits);
+            out.iou.extend_from_slice(&part.iou);
         }
         Ok(out)
     }
@@ -359,6 +408,19 @@ impl PromptSegmenter for SamOnnx {
     fn masks_per_prompt(&self) -> usize {
         self.spec.masks_per_prompt
     }
+}
+
+/// One-thread sessions of a one-prompt decoder, one per core (`LIGHTSPLAT_DECODER_SESSIONS`
+/// overrides the count).
+fn decoder_pool(spec: &SamSpec, backend: Backend) -> Result<Vec<Mutex<Decoder>>, PreprocessError> {
+    let n = std::env::var("LIGHTSPLAT_DECODER_SESSIONS")
+        .ok()
+        .and_then(|v| v.parse::<usize>().ok())
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .clamp(1, 64);
+    (0..n)
+        .map(|_| open_decoder(spec, backend, Some(1)).map(|(d, _)| Mutex::new(d)))
+        .collect()
 }
 
 fn inference_err(model: &Path, reason: String) -> PreprocessError {

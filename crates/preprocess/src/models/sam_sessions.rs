@@ -5,7 +5,7 @@ use std::path::Path;
 
 use ort::session::Session;
 
-use super::backend::{build_session, Backend, ModelSource};
+use super::backend::{build_session, build_session_threads, Backend, ModelSource};
 use super::sam_spec::{SamInterface, SamSpec};
 use super::signature::{admits, mismatch, require, single_float, Needed, Side};
 use crate::segmenter::LOW_RES_SIDE;
@@ -76,9 +76,10 @@ pub(super) fn open_encoder(
 pub(super) fn open_decoder(
     spec: &SamSpec,
     backend: Backend,
+    threads: Option<usize>,
 ) -> Result<(Decoder, Vec<i64>), PreprocessError> {
     let path = spec.decoder.as_path();
-    let built = build_session(ModelSource::File(path), path, backend)?;
+    let built = build_session_threads(ModelSource::File(path), path, backend, threads)?;
     let role = format!("a SAM decoder (interface {})", spec.interface);
     let mut inputs = vec![
         Needed {

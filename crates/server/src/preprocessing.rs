@@ -44,7 +44,7 @@ pub struct PreprocessConfig {
         feature = "clap",
         arg(
             long = "preprocess-points-per-side",
-            env = "LIGHTSPLAT_PREPROCESS_POINTS",
+            env = "LIGHTSPLAT_PREPROCESS_POINTS_PER_SIDE",
             default_value_t = 32
         )
     )]
@@ -53,13 +53,21 @@ pub struct PreprocessConfig {
     /// encoder runs).
     #[cfg_attr(
         feature = "clap",
-        arg(long = "preprocess-crop-layers", default_value_t = 1)
+        arg(
+            long = "preprocess-crop-layers",
+            env = "LIGHTSPLAT_PREPROCESS_CROP_LAYERS",
+            default_value_t = 1
+        )
     )]
     pub crop_layers: usize,
     /// Photo size: auto (LangSplat's: taller than 1080 → 1080 high), full, or a width.
     #[cfg_attr(
         feature = "clap",
-        arg(long = "preprocess-resolution", default_value = "auto")
+        arg(
+            long = "preprocess-resolution",
+            env = "LIGHTSPLAT_PREPROCESS_RESOLUTION",
+            default_value = "auto"
+        )
     )]
     pub resolution: Resolution,
 }
@@ -110,6 +118,9 @@ impl std::str::FromStr for PreprocessMode {
         }
     }
 }
+
+/// The server's models for preprocessing, or why there are none.
+pub type PreprocessorSlot = Result<std::sync::Arc<Preprocessor>, String>;
 
 /// What /readyz says about preprocessing.
 #[derive(Debug, Clone, Serialize)]

@@ -12,7 +12,7 @@ use super::regions::remove_small_regions;
 use super::upsample::{CropUpsampler, Thresholds, Upsampled};
 use super::{GeneratorParams, GeneratorProgress, Levels, MaskRecord};
 use crate::resize::sam_input_size;
-use crate::segmenter::{LOW_RES_SIDE, SAM_INPUT_SIDE};
+use crate::segmenter::{LowResMasks, LOW_RES_SIDE, SAM_INPUT_SIDE};
 use crate::{PreprocessError, PromptSegmenter, RgbImage};
 
 /// `is_box_near_crop_edge`'s tolerance.
@@ -153,79 +153,47 @@ fn process_crop(
         .collect();
     let batches = points.len().div_ceil(params.points_per_batch);
     let mut levels: [Vec<Candidate>; 4] = Default::default();
-    for (batch_index, batch) in points.chunks(params.points_per_batch).enumerate() {
-        // ResizeLongestSide.apply_coords, in double precision like numpy.
-        let transformed: Vec<[f32; 2]> = batch
-            .iter()
-            .map(|p| {
-                [
-                    (p[0] * (new_w as f64 / w as f64)) as f32,
-                    (p[1] * (new_h as f64 / h as f64)) as f32,
-                ]
-            })
-            .collect();
-        let decoded = sam.decode(&transformed)?;
-        let per = decoded.per_prompt;
-        let cell = LOW_RES_SIDE * LOW_RES_SIDE;
-        if decoded.prompts != batch.len()
-            || !(per == 1 || per == 3)
-            || decoded.logits.len() != batch.len() * per * cell
-            || decoded.iou.len() != batch.len() * per
-        {
-            return Err(PreprocessError::Invalid(format!(
-                "the decoder answered {} prompts x {} masks ({} logits, {} IoUs) for {} points; it must give 1 or 3 masks of 256x256 per point",
-                decoded.prompts,
-                per,
-                decoded.logits.len(),
-                decoded.iou.len(),
-                batch.len()
-            )));
-        }
-        // A single-mask decoder's one mask stands for all three sizes: output k reads source
-        // mask 0, so default holds it three times and s, m, l once each.
-        let source = |k: usize| if per == 1 { 0 } else { k };
-        let iou_thresh = params.pred_iou_thresh as f32;
-        let wanted: Vec<(usize, usize)> = (0..batch.len())
-            .flat_map(|p| (0..per).map(move |s| (p, s)))
-            .filter(|&(p, s)| {
-                params.pred_iou_thresh <= 0.0 || decoded.iou[p * per + s] > iou_thresh
-            })
-            .collect();
-        let computed: Vec<((usize, usize), Upsampled)> = wanted
-            .par_iter()
-            .map(|&(p, s)| {
-                let logits = &decoded.logits[(p * per + s) * cell..(p * per + s + 1) * cell];
-                (
-                    (p, s),
-                    upsampler.upsample(
-                        logits,
-                        thresholds,
-                        crop.x0,
-                        crop.y0,
-                        image.width,
-                        image.height,
-                    ),
-                )
-            })
-            .collect();
-        let mut candidates: Vec<Option<Candidate>> = vec![None; batch.len() * per];
-        for ((p, s), up) in computed {
-            if let Some(c) =
-                filter_mask(up, decoded.iou[p * per + s], params, crop, image, batch[p])
-            {
-                candidates[p * per + s] = Some(c);
+    let post = BatchPost {
+        upsampler: &upsampler,
+        thresholds,
+        params,
+        crop,
+        image,
+    };
+    // A batch's post-processing (upsampling, filters) runs beside the decoding of the next
+    // batch: the decoder and the CPU work overlap, in batch order.
+    std::thread::scope(|scope| -> Result<(), PreprocessError> {
+        let mut pending: Option<std::thread::ScopedJoinHandle<'_, [Vec<Candidate>; 4]>> = None;
+        let merge = |found: [Vec<Candidate>; 4], levels: &mut [Vec<Candidate>; 4]| {
+            for (level, found) in levels.iter_mut().zip(found) {
+                level.extend(found);
             }
-        }
-        for p in 0..batch.len() {
-            for k in 0..3 {
-                if let Some(c) = &candidates[p * per + source(k)] {
-                    levels[0].push(c.clone());
-                    levels[k + 1].push(c.clone());
-                }
+        };
+        for (batch_index, batch) in points.chunks(params.points_per_batch).enumerate() {
+            // ResizeLongestSide.apply_coords, in double precision like numpy.
+            let transformed: Vec<[f32; 2]> = batch
+                .iter()
+                .map(|p| {
+                    [
+                        (p[0] * (new_w as f64 / w as f64)) as f32,
+                        (p[1] * (new_h as f64 / h as f64)) as f32,
+                    ]
+                })
+                .collect();
+            let decoded = sam.decode(&transformed)?;
+            check_decoded(&decoded, batch.len())?;
+            if let Some(done) = pending.take() {
+                merge(join_post(done)?, &mut levels);
             }
+            let post = &post;
+            pending = Some(scope.spawn(move || post.run(decoded, batch)));
+            on_batch(batch_index + 1, batches);
         }
-        on_batch(batch_index + 1, batches);
-    }
+        if let Some(done) = pending.take() {
+            merge(join_post(done)?, &mut levels);
+        }
+        Ok(())
+    })?;
     // Remove duplicates within this crop (boxes in the crop frame, scored by predicted IoU).
     for level in levels.iter_mut() {
         let boxes: Vec<[f32; 4]> = level
@@ -245,6 +213,98 @@ fn process_crop(
         *level = keep.into_iter().map(|i| level[i].clone()).collect();
     }
     Ok(levels)
+}
+
+/// What a batch's post-processing reads (shared with its thread).
+struct BatchPost<'a> {
+    upsampler: &'a CropUpsampler,
+    thresholds: Thresholds,
+    params: &'a GeneratorParams,
+    crop: &'a CropBox,
+    image: &'a RgbImage,
+}
+
+impl BatchPost<'_> {
+    /// `_process_batch` after the decoder: each mask that passes the predicted-IoU filter is
+    /// upsampled, scored and filtered; the survivors go to their levels.
+    fn run(&self, decoded: LowResMasks, batch: &[[f64; 2]]) -> [Vec<Candidate>; 4] {
+        let (params, crop, image) = (self.params, self.crop, self.image);
+        let per = decoded.per_prompt;
+        let cell = LOW_RES_SIDE * LOW_RES_SIDE;
+        // A single-mask decoder's one mask stands for all three sizes: output k reads source
+        // mask 0, so default holds it three times and s, m, l once each.
+        let source = |k: usize| if per == 1 { 0 } else { k };
+        let iou_thresh = params.pred_iou_thresh as f32;
+        let wanted: Vec<(usize, usize)> = (0..batch.len())
+            .flat_map(|p| (0..per).map(move |s| (p, s)))
+            .filter(|&(p, s)| {
+                params.pred_iou_thresh <= 0.0 || decoded.iou[p * per + s] > iou_thresh
+            })
+            .collect();
+        let computed: Vec<((usize, usize), Upsampled)> = wanted
+            .par_iter()
+            .map(|&(p, s)| {
+                let logits = &decoded.logits[(p * per + s) * cell..(p * per + s + 1) * cell];
+                (
+                    (p, s),
+                    self.upsampler.upsample(
+                        logits,
+                        self.thresholds,
+                        crop.x0,
+                        crop.y0,
+                        image.width,
+                        image.height,
+                    ),
+                )
+            })
+            .collect();
+        let mut candidates: Vec<Option<Candidate>> = vec![None; batch.len() * per];
+        for ((p, s), up) in computed {
+            if let Some(c) =
+                filter_mask(up, decoded.iou[p * per + s], params, crop, image, batch[p])
+            {
+                candidates[p * per + s] = Some(c);
+            }
+        }
+        let mut levels: [Vec<Candidate>; 4] = Default::default();
+        for p in 0..batch.len() {
+            for k in 0..3 {
+                if let Some(c) = &candidates[p * per + source(k)] {
+                    levels[0].push(c.clone());
+                    levels[k + 1].push(c.clone());
+                }
+            }
+        }
+        levels
+    }
+}
+
+fn join_post(
+    handle: std::thread::ScopedJoinHandle<'_, [Vec<Candidate>; 4]>,
+) -> Result<[Vec<Candidate>; 4], PreprocessError> {
+    handle
+        .join()
+        .map_err(|_| PreprocessError::Invalid("a mask post-processing thread panicked".into()))
+}
+
+/// The decoder's answer must be 1 or 3 masks of 256x256 (and an IoU each) per point asked.
+fn check_decoded(decoded: &LowResMasks, points: usize) -> Result<(), PreprocessError> {
+    let per = decoded.per_prompt;
+    let cell = LOW_RES_SIDE * LOW_RES_SIDE;
+    if decoded.prompts != points
+        || !(per == 1 || per == 3)
+        || decoded.logits.len() != points * per * cell
+        || decoded.iou.len() != points * per
+    {
+        return Err(PreprocessError::Invalid(format!(
+            "the decoder answered {} prompts x {} masks ({} logits, {} IoUs) for {points} points; it must give 1 or 3 masks of 256x256 per point",
+            decoded.prompts,
+            per,
+            decoded.logits.len(),
+            decoded.iou.len(),
+        )));
+    }
+    Ok(())
 }
 
 /// `_process_batch_data` for one mask that passed the predicted-IoU filter: stability score,

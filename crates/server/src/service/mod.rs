@@ -180,7 +180,7 @@ pub struct Service {
     /// The rasterizer the workers distill with and PNGs are rendered by.
     pub(crate) backend: Arc<dyn Backend>,
     /// The models uploads of photos are preprocessed with, or why there are none.
-    preprocessor: RwLock<preprocess::PreprocessorSlot>,
+    preprocessor: RwLock<crate::preprocessing::PreprocessorSlot>,
 }
 
 /// A stored scene: a merged folder, or a data and a model folder side by side.

@@ -13,7 +13,7 @@ use lightsplat_preprocess::PreprocessError;
 
 use super::{client_message, scene_error, JobError, Service, ServiceError};
 use crate::jobs::JobProgress;
-use crate::preprocessing::{PreprocessMode, Preprocessor};
+use crate::preprocessing::{PreprocessMode, Preprocessor, PreprocessorSlot};
 use crate::store::{JobErrorCode, JobFailure, JobStage};
 
 /// Whether the folders hold a `language_features/` (the upload brought its features).
@@ -27,9 +27,6 @@ fn has_features(inputs: &SceneInputs) -> bool {
             .flatten()
             .any(|d| d.join("language_features").is_dir())
 }
-
-/// The server's models for preprocessing, or why there are none.
-pub(crate) type PreprocessorSlot = Result<Arc<Preprocessor>, String>;
 
 impl Service {
     /// Sets the models preprocessing jobs use (the server opens them at start).

@@ -29,7 +29,8 @@ fn has_features(inputs: &SceneInputs) -> bool {
 }
 
 impl Service {
-    /// Sets the models preprocessing jobs use (the server opens them at start).
+    /// Sets the models preprocessing jobs use (the server finds them at start; their sessions
+    /// open at the first preprocess job).
     pub fn set_preprocessor(&self, preprocessor: PreprocessorSlot) {
         *self.preprocessor.write() = preprocessor;
     }
@@ -44,12 +45,15 @@ impl Service {
     }
 
     fn preprocessor(&self) -> Result<Arc<Preprocessor>, ServiceError> {
-        self.preprocessor.read().clone().map_err(|why| {
-            ServiceError::PreprocessUnavailable(format!(
-                "this upload has no language_features/ and this server cannot compute them: \
-                 {why}. Start the server with --sam DIR (scripts/setup/fetch-sam.sh installs \
-                 one), or upload the scene with LangSplat's language_features/"
-            ))
+        // Why not (it names server paths) is in the log and in /readyz for the key holder.
+        self.preprocessor.read().clone().map_err(|_| {
+            ServiceError::PreprocessUnavailable(
+                "this upload has no language_features/ and this server has no SAM model to \
+                 compute them (/readyz says why): start it with --sam DIR \
+                 (scripts/setup/fetch-sam.sh installs one), or upload the scene with LangSplat's \
+                 language_features/"
+                    .into(),
+            )
         })
     }
 

@@ -22,28 +22,47 @@ pub const REQUIRED_ORT_MINOR: u32 = ort::MINOR_VERSION;
 /// What the fetch script installs (`scripts/setup/fetch-onnxruntime.sh`).
 pub const PINNED_ORT_VERSION: &str = "1.32.0";
 
+/// The runtime errors' messages, one wording for every crate that reports them (text's
+/// `TextError` keeps its own variants and says the same).
+pub mod messages {
+    use std::path::Path;
+
+    use super::{PINNED_ORT_VERSION, REQUIRED_ORT_MINOR};
+
+    pub fn missing(searched: &str) -> String {
+        format!(
+            "ONNX Runtime library not found ({searched}); run scripts/setup/fetch-onnxruntime.sh \
+             or set ORT_DYLIB_PATH to a libonnxruntime shared library (>= 1.{REQUIRED_ORT_MINOR})"
+        )
+    }
+
+    pub fn load(path: &Path, reason: &str) -> String {
+        format!(
+            "could not load ONNX Runtime from {}: {reason}; run scripts/setup/fetch-onnxruntime.sh \
+             or set ORT_DYLIB_PATH to a working libonnxruntime",
+            path.display()
+        )
+    }
+
+    pub fn version(path: &Path, found: &str, required: u32) -> String {
+        format!(
+            "ONNX Runtime at {} is version {found}, lightsplat needs >= 1.{required}; \
+             run scripts/setup/fetch-onnxruntime.sh (installs {PINNED_ORT_VERSION}) or point \
+             ORT_DYLIB_PATH at a newer one",
+            path.display()
+        )
+    }
+}
+
 /// Why ONNX Runtime could not be found or loaded. Each message names the fix, because these
 /// reach users of the CLI and the server's logs unchanged.
 #[derive(Debug, thiserror::Error)]
 pub enum OnnxError {
-    #[error(
-        "ONNX Runtime library not found ({searched}); run scripts/setup/fetch-onnxruntime.sh \
-         or set ORT_DYLIB_PATH to a libonnxruntime shared library (>= 1.{required})",
-        required = REQUIRED_ORT_MINOR
-    )]
+    #[error("{}", messages::missing(searched))]
     RuntimeMissing { searched: String },
-    #[error(
-        "could not load ONNX Runtime from {}: {reason}; run scripts/setup/fetch-onnxruntime.sh \
-         or set ORT_DYLIB_PATH to a working libonnxruntime",
-        path.display()
-    )]
+    #[error("{}", messages::load(path, reason))]
     RuntimeLoad { path: PathBuf, reason: String },
-    #[error(
-        "ONNX Runtime at {} is version {found}, lightsplat needs >= 1.{required}; \
-         run scripts/setup/fetch-onnxruntime.sh (installs {pinned}) or point ORT_DYLIB_PATH at a newer one",
-        path.display(),
-        pinned = PINNED_ORT_VERSION
-    )]
+    #[error("{}", messages::version(path, found, *required))]
     RuntimeVersion {
         path: PathBuf,
         found: String,

@@ -9,24 +9,11 @@ pub use lightsplat_onnx::{PINNED_ORT_VERSION, REQUIRED_ORT_MINOR};
 
 #[derive(Debug, thiserror::Error)]
 pub enum TextError {
-    #[error(
-        "ONNX Runtime library not found ({searched}); run scripts/setup/fetch-onnxruntime.sh \
-         or set ORT_DYLIB_PATH to a libonnxruntime shared library (>= 1.{required})",
-        required = REQUIRED_ORT_MINOR
-    )]
+    #[error("{}", lightsplat_onnx::messages::missing(searched))]
     RuntimeMissing { searched: String },
-    #[error(
-        "could not load ONNX Runtime from {}: {reason}; run scripts/setup/fetch-onnxruntime.sh \
-         or set ORT_DYLIB_PATH to a working libonnxruntime",
-        path.display()
-    )]
+    #[error("{}", lightsplat_onnx::messages::load(path, reason))]
     RuntimeLoad { path: PathBuf, reason: String },
-    #[error(
-        "ONNX Runtime at {} is version {found}, lightsplat needs >= 1.{required}; \
-         run scripts/setup/fetch-onnxruntime.sh (installs {pinned}) or point ORT_DYLIB_PATH at a newer one",
-        path.display(),
-        pinned = PINNED_ORT_VERSION
-    )]
+    #[error("{}", lightsplat_onnx::messages::version(path, found, *required))]
     RuntimeVersion {
         path: PathBuf,
         found: String,

@@ -15,6 +15,11 @@ struct Cli {
     /// Only errors on stderr (no progress, no summaries).
     #[arg(short, long, global = true)]
     quiet: bool,
+    /// Let the bundled test encoder (random weights) answer text queries on scenes whose
+    /// features do not record it (real scenes): refused by default, every answer would be
+    /// noise.
+    #[arg(long, global = true)]
+    allow_test_encoder: bool,
     #[command(subcommand)]
     command: Command,
 }
@@ -79,6 +84,7 @@ fn main() {
         logs.without_time().init();
     }
     let quiet = cli.quiet;
+    cli::allow_test_encoder(cli.allow_test_encoder);
     let result = match cli.command {
         Command::Preprocess(a) => cli::preprocess::run(a, quiet),
         Command::Distill(a) => cli::distill::run(a, quiet),
@@ -93,9 +99,13 @@ fn main() {
         Command::Ablate(a) => cli::eval::ablate(a, quiet),
         Command::Bench(a) => cli::bench::run(a, quiet),
         Command::Embed(a) => cli::query::embed(a),
-        Command::Serve(a) => cli::serve::run(a),
+        Command::Serve(a) => cli::serve::run(a, cli.allow_test_encoder),
     };
     if let Err(e) = result {
+        if let Some(no_match) = e.downcast_ref::<cli::NoMatch>() {
+            eprintln!("{no_match}");
+            std::process::exit(cli::NO_MATCH_EXIT);
+        }
         eprintln!("error: {}", cli::error_message(&e));
         std::process::exit(1);
     }

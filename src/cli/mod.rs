@@ -21,8 +21,8 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use lightsplat_core::distill::{Progress, Stage};
 use lightsplat_core::field::Field;
 use lightsplat_core::query::{
-    self as core_query, read_embeddings, Answer, Asked, Question, SelectMode, Selection,
-    DEFAULT_MULTI_DELTA,
+    self as core_query, read_embeddings, Answer, Asked, MatchTest, Question, SelectMode, Selection,
+    DEFAULT_MULTI_DELTA, NO_MATCH_Z,
 };
 use lightsplat_core::scene::{FeatureEncoder, SceneInputs, SceneSource};
 use lightsplat_text::TextEncoder;
@@ -118,10 +118,52 @@ impl SceneArgs {
 /// Opens the ONNX text tower at `model` (a command's `--encoder`), or the default one
 /// (`LIGHTSPLAT_MODEL` or the bundled test encoder).
 pub fn open_encoder(model: Option<&Path>) -> Result<TextEncoder> {
-    Ok(match model {
+    let mut encoder = match model {
         Some(p) => TextEncoder::open(p)?,
         None => TextEncoder::open_default()?,
-    })
+    };
+    encoder.allow_any_scene(ALLOW_TEST_ENCODER.load(std::sync::atomic::Ordering::Relaxed));
+    Ok(encoder)
+}
+
+/// The command line's `--allow-test-encoder` (a global flag, set once by `main` before any
+/// command runs): let the random-weight test encoder answer scenes whose features do not
+/// record it.
+static ALLOW_TEST_ENCODER: std::sync::atomic::AtomicBool =
+    std::sync::atomic::AtomicBool::new(false);
+
+/// Records the global `--allow-test-encoder` for every encoder opened after it.
+pub fn allow_test_encoder(allow: bool) {
+    ALLOW_TEST_ENCODER.store(allow, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// A query that matched nothing in the scene (exit status 3, [`NO_MATCH_EXIT`]): the answer
+/// was written (empty, with `match: false` in JSON) and the command says so.
+#[derive(Debug, thiserror::Error)]
+#[error(
+    "no match: {what} names nothing in this scene (its best cluster scores {best:.3}, z {z:.2} \
+     among the scene's clusters; a match stands out by z ≥ {NO_MATCH_Z}); --always-select takes \
+     the best clusters anyway"
+)]
+pub struct NoMatch {
+    pub what: String,
+    pub best: f32,
+    pub z: f32,
+}
+
+/// Exit status of a command whose query matched nothing ([`NoMatch`]); 1 is an error.
+pub const NO_MATCH_EXIT: i32 = 3;
+
+impl NoMatch {
+    /// The refusal for `verdict` on the query `what`, `None` when it matched.
+    pub fn of(verdict: Option<&MatchTest>, what: &str) -> Option<NoMatch> {
+        let v = verdict?;
+        (!v.matched).then(|| NoMatch {
+            what: what.to_string(),
+            best: v.best_score,
+            z: v.z.unwrap_or(f32::NAN),
+        })
+    }
 }
 
 /// Where a query comes from: an embedding file or text through the encoder.
@@ -141,6 +183,10 @@ pub struct QuerySource {
     /// best cluster's score is implausibly low for a query in the features' own space.
     #[arg(long)]
     pub strict: bool,
+    /// Select the best clusters even when the query matches nothing in the scene (by default
+    /// such a query answers an empty selection with `match: false` and exits with status 3).
+    #[arg(long)]
+    pub always_select: bool,
 }
 
 impl QuerySource {
@@ -166,6 +212,7 @@ impl QuerySource {
             asked,
             mode,
             negatives: phrases.as_deref(),
+            always_select: self.always_select,
         };
         let encoder = match question.needs_encoder() {
             true => Some(open_encoder(self.encoder.as_deref())?),
@@ -197,7 +244,8 @@ pub fn report<T>(answer: &Answer<T>, strict: bool, quiet: bool) -> Result<()> {
 }
 
 /// Labels per Gaussian for class names encoded with the encoder at `model`, through the query
-/// pipeline ([`core_query::answer_segment`]), reported ([`report`]).
+/// pipeline ([`core_query::answer_segment`]), reported ([`report`]); a cluster no class
+/// matches is "none" unless `label_all`.
 pub fn segment_text(
     field: &Field,
     scene: Option<&FeatureEncoder>,
@@ -206,9 +254,26 @@ pub fn segment_text(
     strict: bool,
     quiet: bool,
 ) -> Result<Vec<i32>> {
-    let encoder = open_encoder(model)?;
     let classes: Vec<Asked> = names.iter().map(|n| Asked::Text(n.trim())).collect();
-    let answer = core_query::answer_segment(field, scene, &classes, Some(&encoder))?;
+    segment_classes(field, scene, &classes, model, false, strict, quiet)
+}
+
+/// Labels per Gaussian for classes given as texts or embeddings (the text ones encoded with
+/// the encoder at `model`), through the query pipeline ([`core_query::answer_segment`]).
+pub fn segment_classes(
+    field: &Field,
+    scene: Option<&FeatureEncoder>,
+    classes: &[Asked<'_>],
+    model: Option<&Path>,
+    label_all: bool,
+    strict: bool,
+    quiet: bool,
+) -> Result<Vec<i32>> {
+    let encoder = match classes.iter().any(|c| matches!(c, Asked::Text(_))) {
+        true => Some(open_encoder(model)?),
+        false => None,
+    };
+    let answer = core_query::answer_segment(field, scene, classes, encoder.as_ref(), label_all)?;
     report(&answer, strict, quiet)?;
     Ok(answer.value)
 }

@@ -6,12 +6,13 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 
 use lightsplat_core::field::Field;
-use lightsplat_core::query;
+use lightsplat_core::query::{self, Asked};
 use lightsplat_core::render::{Backend, CpuBackend};
 use lightsplat_core::scene::{cameras, Camera, SceneSource};
 
 use super::{
-    emit, emit_bytes, open_encoder, segment_text, NegativesArgs, QueryArgs, QuerySource, SceneArgs,
+    emit, emit_bytes, open_encoder, segment_classes, NegativesArgs, NoMatch, QueryArgs,
+    QuerySource, SceneArgs,
 };
 
 /// What `select` writes: the HTTP API's selection formats less the two that need the scene
@@ -64,6 +65,9 @@ pub fn select(a: SelectArgs, quiet: bool) -> Result<()> {
                 "gaussians": field.n_gaussians(),
                 "indices": selection.indices,
                 "encoder": answer.encoder.as_ref().map(|e| serde_json::json!({"name": e.name, "dim": e.dim})),
+                "match": answer.match_test.is_none_or(|m| m.matched),
+                "best_score": answer.match_test.map(|m| m.best_score),
+                "match_z": answer.match_test.and_then(|m| m.z),
             })
             .to_string();
             text.push('\n');
@@ -96,7 +100,14 @@ pub fn select(a: SelectArgs, quiet: bool) -> Result<()> {
             emit_bytes(&bytes)?
         }
     }
-    Ok(())
+    let what = match &a.source.text {
+        Some(t) => format!("{t:?}"),
+        None => "the embedding".to_string(),
+    };
+    match NoMatch::of(answer.match_test.as_ref(), &what) {
+        Some(refusal) if !a.source.always_select => Err(refusal.into()),
+        _ => Ok(()),
+    }
 }
 
 #[derive(Args)]
@@ -123,6 +134,12 @@ pub struct SegmentArgs {
     /// plausibly (see select --strict).
     #[arg(long)]
     pub strict: bool,
+    /// Label every clustered Gaussian with its most similar class. By default a cluster keeps
+    /// its class only when it stands out for it as a matching query's best cluster does (the
+    /// "no match" test), and the others are none (65535): `--classes chair,table` does not
+    /// call the floor a chair.
+    #[arg(long)]
+    pub label_all: bool,
     /// Output .npy: one uint16 label per Gaussian, the class index, 65535 for none (the
     /// server's format=u16 type).
     #[arg(long)]
@@ -131,15 +148,23 @@ pub struct SegmentArgs {
 
 pub fn segment(a: SegmentArgs, quiet: bool) -> Result<()> {
     let (field, meta) = Field::load(&a.field)?;
+    let scene = meta.feature_encoder.as_ref();
+    let model = a.encoder.as_deref();
     let (labels, k) = match (&a.class_embeddings, &a.classes) {
         (Some(p), _) => {
             let (rows, k) = query::read_embeddings(p)?;
-            (query::segment(&field, &rows, k)?, k)
+            if k == 0 || rows.len() % k != 0 {
+                bail!("{}: no class embeddings", p.display());
+            }
+            let classes: Vec<Asked> = rows.chunks(rows.len() / k).map(Asked::Embedding).collect();
+            let labels =
+                segment_classes(&field, scene, &classes, model, a.label_all, a.strict, quiet)?;
+            (labels, k)
         }
         (None, Some(names)) => {
-            let scene = meta.feature_encoder.as_ref();
-            let model = a.encoder.as_deref();
-            let labels = segment_text(&field, scene, names, model, a.strict, quiet)?;
+            let classes: Vec<Asked> = names.iter().map(|n| Asked::Text(n.trim())).collect();
+            let labels =
+                segment_classes(&field, scene, &classes, model, a.label_all, a.strict, quiet)?;
             (labels, names.len())
         }
         (None, None) => bail!("give --class-embeddings FILE or --classes a,b,c"),
@@ -188,6 +213,9 @@ pub struct RenderArgs {
     /// Refuse instead of warning when the query's encoder is not the scene's (see select).
     #[arg(long)]
     pub strict: bool,
+    /// Render the best clusters even when the query matches nothing (see select).
+    #[arg(long)]
+    pub always_select: bool,
     /// Write the plain RGB render of the scene (no selection).
     #[arg(long, conflicts_with_all = ["overlay", "threshold"])]
     pub rgb: bool,
@@ -274,16 +302,16 @@ pub fn render(a: RenderArgs, quiet: bool) -> Result<()> {
         text: a.text.clone(),
         encoder: a.encoder.clone(),
         strict: a.strict,
+        always_select: a.always_select,
     };
-    let selection = query_source
-        .select(
-            &field,
-            meta.feature_encoder.as_ref(),
-            a.query.mode(),
-            &a.negatives,
-            quiet,
-        )?
-        .value;
+    let answer = query_source.select(
+        &field,
+        meta.feature_encoder.as_ref(),
+        a.query.mode(),
+        &a.negatives,
+        quiet,
+    )?;
+    let selection = answer.value;
     let alpha = query::render_selection(&CpuBackend, &gaussians, &camera, &selection)?;
     if a.overlay {
         let coloured = source.load_gaussians(true)?;
@@ -318,7 +346,14 @@ pub fn render(a: RenderArgs, quiet: bool) -> Result<()> {
             a.out.display()
         );
     }
-    Ok(())
+    let what = match &a.text {
+        Some(t) => format!("{t:?}"),
+        None => "the embedding".to_string(),
+    };
+    match NoMatch::of(answer.match_test.as_ref(), &what) {
+        Some(refusal) if !a.always_select => Err(refusal.into()),
+        _ => Ok(()),
+    }
 }
 
 #[derive(Args)]

@@ -15,8 +15,11 @@ pub struct ServeArgs {
     pub demo: bool,
 }
 
-pub fn run(a: ServeArgs) -> Result<()> {
-    let server = Server::open(a.config)?;
+pub fn run(a: ServeArgs, allow_test_encoder: bool) -> Result<()> {
+    let server = Server::open(ServeConfig {
+        allow_test_encoder,
+        ..a.config
+    })?;
     if a.demo {
         queue_demo(&server)?;
     }

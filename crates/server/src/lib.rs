@@ -78,6 +78,11 @@ pub struct ServeConfig {
         arg(long = "encoder", alias = "model", value_name = "[NAME=]PATH")
     )]
     pub encoders: Vec<String>,
+    /// Let the bundled test encoder (random weights) answer text queries on scenes whose
+    /// features do not record it; refused (422 encoder_mismatch) by default. Set from the
+    /// command line's global `--allow-test-encoder`.
+    #[cfg_attr(feature = "clap", arg(skip))]
+    pub allow_test_encoder: bool,
     /// Distillation worker threads.
     #[cfg_attr(
         feature = "clap",
@@ -296,6 +301,7 @@ impl Default for ServeConfig {
             port: None,
             data: PathBuf::from("lightsplat-data"),
             encoders: Vec::new(),
+            allow_test_encoder: false,
             workers: 1,
             queue: 16,
             max_upload: 8 << 30,
@@ -380,9 +386,13 @@ impl Role {
 }
 
 /// The encoders `--encoder [NAME=]PATH` names (each name once), or the default one.
-fn open_encoders(specs: &[String]) -> Result<Vec<service::NamedEncoder>, String> {
+fn open_encoders(
+    specs: &[String],
+    allow_test_encoder: bool,
+) -> Result<Vec<service::NamedEncoder>, String> {
     if specs.is_empty() {
-        let e = TextEncoder::open_default().map_err(|e| e.to_string())?;
+        let mut e = TextEncoder::open_default().map_err(|e| e.to_string())?;
+        e.allow_any_scene(allow_test_encoder);
         return Ok(vec![service::NamedEncoder::new(None, Arc::new(e))]);
     }
     let mut out: Vec<service::NamedEncoder> = Vec::new();
@@ -391,7 +401,8 @@ fn open_encoders(specs: &[String]) -> Result<Vec<service::NamedEncoder>, String>
             Some((n, p)) if !n.is_empty() && !n.contains('/') => (Some(n.to_string()), p),
             _ => (None, spec.as_str()),
         };
-        let e = TextEncoder::open(path).map_err(|e| e.to_string())?;
+        let mut e = TextEncoder::open(path).map_err(|e| e.to_string())?;
+        e.allow_any_scene(allow_test_encoder);
         let named = service::NamedEncoder::new(name, Arc::new(e));
         if out.iter().any(|o| o.name == named.name) {
             return Err(format!(
@@ -467,7 +478,7 @@ impl Server {
             Some(p) => Some(read_api_key(p)?),
             None => None,
         };
-        let encoders = open_encoders(&config.encoders);
+        let encoders = open_encoders(&config.encoders, config.allow_test_encoder);
         match &encoders {
             Ok(list) => {
                 for e in list {

@@ -31,4 +31,8 @@ impl TextEmbedder for TextEncoder {
     fn embed_batch(&self, texts: &[String]) -> Result<Vec<Vec<f32>>, TextError> {
         self.encode_batch(texts)
     }
+
+    fn only_its_own_scenes(&self) -> bool {
+        TextEncoder::only_its_own_scenes(self)
+    }
 }

@@ -5,9 +5,12 @@
 //! `strict=true`) and how it is shown is the caller's.
 
 use super::error::QueryError;
+use super::matching::{match_test, MatchTest};
 use super::relevancy::{check_negative_phrases, relevancy_from_cosines, Negatives};
-use super::score::{class_cosines, cluster_scores, encoder_warning, ScoreSummary};
-use super::segment::labels_from_cosines;
+use super::score::{
+    class_cosines, cluster_scores, encoder_warning, scene_encoder_warning, ScoreSummary,
+};
+use super::segment::{labels_from_cosines, labels_of_matching};
 use super::select::{check_mode, select_scored, ClusterIndex, SelectMode, Selection};
 use crate::field::Field;
 use crate::scene::FeatureEncoder;
@@ -30,6 +33,12 @@ pub trait TextEmbedder {
     fn check_dim(&self, dim: usize) -> Result<(), Self::Error>;
     fn embed(&self, text: &str) -> Result<Vec<f32>, Self::Error>;
     fn embed_batch(&self, texts: &[String]) -> Result<Vec<Vec<f32>>, Self::Error>;
+    /// Whether the encoder answers only scenes whose features record it: the random-weight
+    /// test encoder, unless its user allowed it, says yes (a real scene queried with it gets
+    /// noise for every answer).
+    fn only_its_own_scenes(&self) -> bool {
+        false
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -53,6 +62,9 @@ pub struct Question<'a> {
     /// Rank by relevancy against these phrases (encoded with the query's encoder) instead of
     /// by cosine.
     pub negatives: Option<&'a [String]>,
+    /// Select the best clusters even when the query matches nothing ([`match_test`]); else
+    /// such a query's selection is empty.
+    pub always_select: bool,
 }
 
 impl Question<'_> {
@@ -82,26 +94,57 @@ pub struct Answer<T> {
     pub encoder: Option<FeatureEncoder>,
     /// Why the answer deserves a warning ([`encoder_warning`]); only for a text.
     pub warning: Option<String>,
+    /// Whether the query names anything in the scene ([`match_test`]), for a selection or an
+    /// embedding; `None` for a segmentation (each cluster is judged there) and when no
+    /// cluster owns a Gaussian.
+    pub match_test: Option<MatchTest>,
 }
 
 /// A query's embedding, and for a text the encoder that made it.
 pub type Embedded = (Vec<f32>, Option<FeatureEncoder>);
 
-/// The embedding of `asked` for a scene of dimension `dim`, and for a text the encoder that
-/// made it. An embedding is returned as given (it is checked where it is scored).
+/// The embedding of `asked` for a scene of dimension `dim` whose features record `scene`, and
+/// for a text the encoder that made it. An embedding is returned as given (it is checked where
+/// it is scored). A text is refused when the encoder answers only its own scenes and the
+/// scene does not record it ([`TextEmbedder::only_its_own_scenes`]).
 pub fn embed<E: TextEmbedder>(
     asked: Asked<'_>,
     dim: usize,
+    scene: Option<&FeatureEncoder>,
     encoder: Option<&E>,
 ) -> Result<Embedded, AnswerError<E::Error>> {
     match asked {
         Asked::Embedding(e) => Ok((e.to_vec(), None)),
         Asked::Text(t) => {
             let encoder = encoder.ok_or(AnswerError::NoEncoder)?;
+            check_scene_space(scene, encoder)?;
             encoder.check_dim(dim).map_err(AnswerError::Encoder)?;
             let embedding = encoder.embed(t).map_err(AnswerError::Encoder)?;
             Ok((embedding, Some(encoder.feature_encoder())))
         }
+    }
+}
+
+/// Refuses a text for an encoder that answers only its own scenes when the scene's features
+/// record another encoder, or none.
+fn check_scene_space<E: TextEmbedder>(
+    scene: Option<&FeatureEncoder>,
+    encoder: &E,
+) -> Result<(), QueryError> {
+    if !encoder.only_its_own_scenes() {
+        return Ok(());
+    }
+    let own = encoder.feature_encoder();
+    let recorded = scene.is_some_and(|s| match (&s.xxh3, &own.xxh3) {
+        (Some(a), Some(b)) => a == b,
+        _ => s.name == own.name,
+    });
+    if recorded {
+        Ok(())
+    } else {
+        Err(QueryError::TestEncoder {
+            scene: scene.map(|s| s.name.clone()),
+        })
     }
 }
 
@@ -117,7 +160,7 @@ pub fn answer<E: TextEmbedder>(
     encoder: Option<&E>,
 ) -> Result<Answer<Selection>, AnswerError<E::Error>> {
     question.check()?;
-    let (query, used) = embed(question.asked, field.dim, encoder)?;
+    let (query, used) = embed(question.asked, field.dim, scene, encoder)?;
     let negatives = match question.negatives {
         Some(phrases) => {
             let encoder = encoder.ok_or(AnswerError::NoEncoder)?;
@@ -129,34 +172,54 @@ pub fn answer<E: TextEmbedder>(
     };
     check_mode(question.mode)?;
     let cosines = cluster_scores(field, &query)?;
-    let selection = match &negatives {
-        Some(n) => {
-            let relevancy = relevancy_from_cosines(field, &cosines, n)?;
-            select_scored(field, index, &relevancy, question.mode)?
+    let verdict = match_test(field, &cosines);
+    let selection = if verdict.is_some_and(|v| !v.matched) && !question.always_select {
+        Selection::default()
+    } else {
+        match &negatives {
+            Some(n) => {
+                let relevancy = relevancy_from_cosines(field, &cosines, n)?;
+                select_scored(field, index, &relevancy, question.mode)?
+            }
+            None => select_scored(field, index, &cosines, question.mode)?,
         }
-        None => select_scored(field, index, &cosines, question.mode)?,
     };
     let summary = used
         .as_ref()
         .and_then(|_| ScoreSummary::of(field, &cosines));
-    finish(selection, summary, scene, used)
+    let mut answer = finish(selection, summary, scene, used)?;
+    if verdict.is_some_and(|v| !v.matched) {
+        // Matching nothing is said by the verdict; an "implausible score" warning would
+        // blame the encoder for it.
+        answer.warning = answer
+            .encoder
+            .as_ref()
+            .and_then(|e| scene_encoder_warning(scene, e));
+    }
+    Ok(Answer {
+        match_test: verdict,
+        ..answer
+    })
 }
 
 /// Answers a segmentation: each cluster takes the class (an embedding or a text each) whose
 /// embedding is most similar to its feature, each Gaussian its cluster's class
-/// ([`super::NO_LABEL`] for none). One cosine per class and cluster serves the labels and the
-/// summary of the most confident class.
+/// ([`super::NO_LABEL`] for none). Unless `label_all`, a cluster keeps its class only when it
+/// stands out for that class as a matching query's best cluster does (the "no match" test,
+/// [`super::matching`]); the others are "none". One cosine per class and cluster serves the
+/// labels and the summary of the most confident class.
 pub fn answer_segment<E: TextEmbedder>(
     field: &Field,
     scene: Option<&FeatureEncoder>,
     classes: &[Asked<'_>],
     encoder: Option<&E>,
+    label_all: bool,
 ) -> Result<Answer<Vec<i32>>, AnswerError<E::Error>> {
     let dim = field.dim;
     let mut rows = Vec::with_capacity(classes.len() * dim);
     let mut used = None;
     for (index, class) in classes.iter().enumerate() {
-        let (embedding, encoder) = embed(*class, dim, encoder)?;
+        let (embedding, encoder) = embed(*class, dim, scene, encoder)?;
         if embedding.len() != dim {
             return Err(QueryError::ClassDimension {
                 index,
@@ -169,7 +232,11 @@ pub fn answer_segment<E: TextEmbedder>(
         rows.extend(embedding);
     }
     let cosines = class_cosines(field, &rows, classes.len())?;
-    let labels = labels_from_cosines(field, &cosines);
+    let labels = if label_all {
+        labels_from_cosines(field, &cosines)
+    } else {
+        labels_of_matching(field, &cosines)
+    };
     let summary = used
         .as_ref()
         .and_then(|_| ScoreSummary::most_confident(field, &cosines));
@@ -195,6 +262,7 @@ fn finish<T, E>(
         summary,
         encoder,
         warning,
+        match_test: None,
     })
 }
 
@@ -206,18 +274,23 @@ pub fn answer_embedding<E: TextEmbedder>(
     asked: Asked<'_>,
     encoder: Option<&E>,
 ) -> Result<Answer<Vec<f32>>, AnswerError<E::Error>> {
-    let (embedding, used) = embed(asked, field.dim, encoder)?;
-    let summary = match &used {
-        Some(_) => ScoreSummary::of(field, &cluster_scores(field, &embedding)?),
-        None => None,
-    };
-    finish(embedding, summary, scene, used)
+    let (embedding, used) = embed(asked, field.dim, scene, encoder)?;
+    let cosines = cluster_scores(field, &embedding)?;
+    let summary = used
+        .as_ref()
+        .and_then(|_| ScoreSummary::of(field, &cosines));
+    Ok(Answer {
+        match_test: match_test(field, &cosines),
+        ..finish(embedding, summary, scene, used)?
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::super::tests::random_field;
-    use super::super::{cluster_scores, encoder_warning, segment, select, select_relevant};
+    use super::super::{
+        cluster_scores, encoder_warning, segment, select, select_relevant, NO_LABEL,
+    };
     use super::*;
     use std::cell::Cell;
 
@@ -226,6 +299,8 @@ mod tests {
     struct FakeEncoder {
         dim: usize,
         calls: Cell<usize>,
+        /// Answers only scenes that record it (as the test encoder does).
+        own_only: bool,
     }
 
     impl TextEmbedder for FakeEncoder {
@@ -258,12 +333,16 @@ mod tests {
         fn embed_batch(&self, texts: &[String]) -> Result<Vec<Vec<f32>>, String> {
             texts.iter().map(|t| self.embed(t)).collect()
         }
+        fn only_its_own_scenes(&self) -> bool {
+            self.own_only
+        }
     }
 
     fn fake(dim: usize) -> FakeEncoder {
         FakeEncoder {
             dim,
             calls: Cell::new(0),
+            own_only: false,
         }
     }
 
@@ -282,6 +361,7 @@ mod tests {
                 asked: Asked::Text("a red mug"),
                 mode,
                 negatives: None,
+                always_select: true,
             };
             let got = answer(&field, None, Some(&scene), &question, Some(&encoder)).unwrap();
             let embedding = encoder.embed("a red mug").unwrap();
@@ -309,6 +389,7 @@ mod tests {
             asked: Asked::Embedding(&query),
             mode: SelectMode::Multi { delta: 0.05 },
             negatives: Some(&phrases),
+            always_select: true,
         };
         assert!(question.needs_encoder());
         let got = answer(&field, None, None, &question, Some(&encoder)).unwrap();
@@ -342,7 +423,7 @@ mod tests {
         let encoder = fake(16);
         let names = ["cup", "table", "floor"];
         let classes: Vec<Asked> = names.iter().map(|n| Asked::Text(n)).collect();
-        let got = answer_segment(&field, None, &classes, Some(&encoder)).unwrap();
+        let got = answer_segment(&field, None, &classes, Some(&encoder), true).unwrap();
         assert_eq!(encoder.calls.get(), 3, "each class is embedded once");
         let rows: Vec<f32> = names
             .iter()
@@ -363,10 +444,138 @@ mod tests {
 
         let short = [0.5f32; 8];
         let mixed = [Asked::Text("cup"), Asked::Embedding(&short)];
-        let err = answer_segment(&field, None, &mixed, Some(&encoder)).unwrap_err();
+        let err = answer_segment(&field, None, &mixed, Some(&encoder), true).unwrap_err();
         assert_eq!(
             err.to_string(),
             "class 1 has dimension 8, the scene's features have dimension 16"
+        );
+    }
+
+    /// A field of `clusters` clusters (10 Gaussians each, dimension 64): cluster 0's feature is
+    /// `target`, the others random.
+    fn field_with_target(clusters: usize, target: &[f32]) -> Field {
+        let mut field = random_field(10 * clusters, clusters, 64, 21);
+        field.cluster_ids = (0..10 * clusters).map(|i| (i / 10) as u16).collect();
+        field.cluster_sizes = vec![10; clusters];
+        let norm = target.iter().map(|v| v * v).sum::<f32>().sqrt();
+        for (slot, v) in field.cluster_features[..64].iter_mut().zip(target) {
+            *slot = v / norm;
+        }
+        field
+    }
+
+    #[test]
+    fn a_query_that_matches_nothing_selects_nothing_unless_asked_to() {
+        let encoder = fake(64);
+        let chair = encoder.embed("chair").unwrap();
+        let field = field_with_target(40, &chair);
+        let ask = |asked, always_select| {
+            let question = Question {
+                asked,
+                mode: SelectMode::Multi { delta: 0.05 },
+                negatives: None,
+                always_select,
+            };
+            answer(&field, None, None, &question, Some(&encoder)).unwrap()
+        };
+        let hit = ask(Asked::Text("chair"), false);
+        let verdict = hit.match_test.unwrap();
+        assert!(verdict.matched && verdict.z.unwrap() > 4.0, "{verdict:?}");
+        assert_eq!(hit.value.clusters[0].id, 0);
+        assert!(!hit.value.indices.is_empty());
+
+        // A direction orthogonal to the chair's: every cluster scores as chance has it.
+        let norm_sq: f32 = chair.iter().map(|v| v * v).sum();
+        let elsewhere: Vec<f32> = (0..64)
+            .map(|i| f32::from(i == 3) - chair[3] * chair[i] / norm_sq)
+            .collect();
+        let miss = ask(Asked::Embedding(&elsewhere), false);
+        let verdict = miss.match_test.unwrap();
+        assert!(!verdict.matched, "no cluster stands out: {verdict:?}");
+        assert_eq!(miss.value, Selection::default());
+        let forced = ask(Asked::Embedding(&elsewhere), true);
+        assert_eq!(forced.match_test, miss.match_test);
+        assert!(!forced.value.clusters.is_empty());
+    }
+
+    #[test]
+    fn segmentation_leaves_clusters_that_match_no_class_unlabelled() {
+        let encoder = fake(64);
+        let chair = encoder.embed("chair").unwrap();
+        let field = field_with_target(40, &chair);
+        let classes = [Asked::Text("chair"), Asked::Text("table")];
+        let judged = answer_segment(&field, None, &classes, Some(&encoder), false).unwrap();
+        let all = answer_segment(&field, None, &classes, Some(&encoder), true).unwrap();
+        assert!(
+            judged.value[..10].iter().all(|&l| l == 0),
+            "the chair cluster"
+        );
+        assert!(all.value.iter().all(|&l| l == 0 || l == 1));
+        let unlabelled = judged.value.iter().filter(|&&l| l == NO_LABEL).count();
+        assert!(
+            unlabelled >= 10 * 38,
+            "the random clusters are neither chair nor table: {unlabelled} unlabelled"
+        );
+        for (j, a) in judged.value.iter().zip(&all.value) {
+            assert!(*j == NO_LABEL || j == a, "a kept label is the plain one");
+        }
+    }
+
+    #[test]
+    fn the_test_encoder_refuses_a_scene_that_does_not_record_it() {
+        let encoder = FakeEncoder {
+            own_only: true,
+            ..fake(16)
+        };
+        let field = random_field(500, 20, 16, 3);
+        let question = Question {
+            asked: Asked::Text("chair"),
+            mode: SelectMode::Top1,
+            negatives: None,
+            always_select: false,
+        };
+        let other = FeatureEncoder {
+            name: "ViT-B-16".into(),
+            dim: 16,
+            xxh3: Some("0ther".into()),
+            image: None,
+        };
+        for scene in [None, Some(&other)] {
+            let err = answer(&field, None, scene, &question, Some(&encoder)).unwrap_err();
+            assert!(
+                matches!(err, AnswerError::Query(QueryError::TestEncoder { .. })),
+                "{err}"
+            );
+            assert!(err.to_string().contains("fetch-clip.sh"), "{err}");
+            let err =
+                answer_embedding(&field, scene, Asked::Text("chair"), Some(&encoder)).unwrap_err();
+            assert!(matches!(
+                err,
+                AnswerError::Query(QueryError::TestEncoder { .. })
+            ));
+            let err = answer_segment(
+                &field,
+                scene,
+                &[Asked::Text("chair")],
+                Some(&encoder),
+                false,
+            )
+            .unwrap_err();
+            assert!(matches!(
+                err,
+                AnswerError::Query(QueryError::TestEncoder { .. })
+            ));
+        }
+        let own = encoder.feature_encoder();
+        assert!(answer(&field, None, Some(&own), &question, Some(&encoder)).is_ok());
+        let embedding = encoder.embed("chair").unwrap();
+        let by_embedding = Question {
+            asked: Asked::Embedding(&embedding),
+            ..question
+        };
+        assert!(
+            answer(&field, None, None, &by_embedding, Some(&encoder)).is_ok(),
+            "an embedding query is the caller's own numbers: never refused"
         );
     }
 }

@@ -24,6 +24,14 @@ pub enum QueryError {
     BadNegative { index: usize, message: String },
     #[error("{path}: {message}")]
     File { path: String, message: String },
+    #[error(
+        "the scene's features {}, and the query's encoder is the bundled test encoder, whose \
+         random weights speak only the synthetic scenes' space: every answer would be noise. \
+         Install the real CLIP (scripts/setup/fetch-clip.sh) and query with it (--encoder FILE, \
+         or LIGHTSPLAT_MODEL), or allow the test encoder (--allow-test-encoder)",
+        match scene { Some(name) => format!("were made with {name}"), None => "record no encoder".into() }
+    )]
+    TestEncoder { scene: Option<String> },
     #[error(transparent)]
     Render(#[from] RenderError),
 }

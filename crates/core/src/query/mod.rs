@@ -6,6 +6,7 @@ use std::path::Path;
 
 mod answer;
 mod error;
+mod matching;
 mod relevancy;
 mod score;
 mod segment;
@@ -16,6 +17,7 @@ pub use answer::{
     Question, TextEmbedder,
 };
 pub use error::QueryError;
+pub use matching::{match_test, MatchTest, MIN_CLUSTERS_JUDGED, NO_MATCH_Z};
 pub use relevancy::{
     check_negative_phrases, negative_phrases, relevancy_scores, Negatives, CANONICAL_NEGATIVES,
     MAX_NEGATIVES, MAX_NEGATIVE_BYTES, RELEVANCY_TEMPERATURE,

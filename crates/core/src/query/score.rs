@@ -119,6 +119,28 @@ pub fn encoder_warning(
     scene: Option<&FeatureEncoder>,
     query: &FeatureEncoder,
 ) -> Option<String> {
+    if let Some(w) = scene_encoder_warning(scene, query) {
+        return Some(w);
+    }
+    if scores.implausible() {
+        return Some(format!(
+            "the best cluster scores only {:.3}, {:.3} above the median cluster (queries in the \
+             features' own space score above {IMPLAUSIBLE_BEST_COSINE} or stand out by \
+             {IMPLAUSIBLE_MARGIN}): {} is probably not the CLIP these features were made with",
+            scores.best,
+            scores.margin(),
+            query.name
+        ));
+    }
+    None
+}
+
+/// The part of [`encoder_warning`] that needs no scores: the scene records another encoder
+/// than the query's. (A query that matched nothing is told so instead of "implausible".)
+pub(crate) fn scene_encoder_warning(
+    scene: Option<&FeatureEncoder>,
+    query: &FeatureEncoder,
+) -> Option<String> {
     if let Some(s) = scene {
         let differs = match (&s.xxh3, &query.xxh3) {
             (Some(a), Some(b)) => a != b,
@@ -131,16 +153,6 @@ pub fn encoder_warning(
                 s.name, query.name
             ));
         }
-    }
-    if scores.implausible() {
-        return Some(format!(
-            "the best cluster scores only {:.3}, {:.3} above the median cluster (queries in the \
-             features' own space score above {IMPLAUSIBLE_BEST_COSINE} or stand out by \
-             {IMPLAUSIBLE_MARGIN}): {} is probably not the CLIP these features were made with",
-            scores.best,
-            scores.margin(),
-            query.name
-        ));
     }
     None
 }

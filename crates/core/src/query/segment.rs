@@ -2,6 +2,7 @@
 //! Gaussian.
 
 use super::error::QueryError;
+use super::matching::clears;
 use super::score::class_cosines;
 use crate::field::{Field, NO_CLUSTER};
 
@@ -33,7 +34,28 @@ pub fn segment(field: &Field, classes: &[f32], k: usize) -> Result<Vec<i32>, Que
 /// Each Gaussian's class from the classes' cosines ([`class_cosines`]): its cluster's most
 /// similar class (the first of equals), [`NO_LABEL`] for none.
 pub(crate) fn labels_from_cosines(field: &Field, cosines: &[Vec<f32>]) -> Vec<i32> {
-    let cluster_label: Vec<i32> = (0..field.n_clusters())
+    per_gaussian(field, &cluster_labels(field, cosines))
+}
+
+/// [`labels_from_cosines`], keeping a cluster's class only where the cluster clears the "no
+/// match" test for it ([`clears`]): a room segmented into "chair, table" labels the chairs
+/// and tables, not the floor.
+pub(crate) fn labels_of_matching(field: &Field, cosines: &[Vec<f32>]) -> Vec<i32> {
+    let cleared: Vec<Vec<bool>> = cosines.iter().map(|row| clears(field, row)).collect();
+    let labels: Vec<i32> = cluster_labels(field, cosines)
+        .into_iter()
+        .enumerate()
+        .map(|(c, l)| match usize::try_from(l) {
+            Ok(j) if cleared[j][c] => l,
+            _ => NO_LABEL,
+        })
+        .collect();
+    per_gaussian(field, &labels)
+}
+
+/// Each cluster's most similar class (the first of equals), [`NO_LABEL`] for none.
+fn cluster_labels(field: &Field, cosines: &[Vec<f32>]) -> Vec<i32> {
+    (0..field.n_clusters())
         .map(|c| {
             let mut best = (NO_LABEL, f32::NEG_INFINITY);
             for (j, row) in cosines.iter().enumerate() {
@@ -44,7 +66,11 @@ pub(crate) fn labels_from_cosines(field: &Field, cosines: &[Vec<f32>]) -> Vec<i3
             }
             best.0
         })
-        .collect();
+        .collect()
+}
+
+/// Each Gaussian's label from its cluster's.
+fn per_gaussian(field: &Field, cluster_label: &[i32]) -> Vec<i32> {
     field
         .cluster_ids
         .iter()

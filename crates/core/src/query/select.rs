@@ -30,7 +30,7 @@ pub struct ScoredCluster {
     pub gaussians: u32,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Selection {
     /// Selected clusters, best first.
     pub clusters: Vec<ScoredCluster>,

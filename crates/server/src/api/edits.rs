@@ -131,6 +131,7 @@ pub(super) async fn create_edit(
     let text = TextOptions {
         model: b.model,
         strict: b.strict.unwrap_or(false),
+        always_select: false,
     };
     let target = Target {
         id: id.clone(),

@@ -166,6 +166,7 @@ pub(super) async fn run_export(
         text: TextOptions {
             model: b.model,
             strict: b.strict.unwrap_or(false),
+            always_select: false,
         },
     };
     // The scene (or edit) must be there before a place is spent on it.

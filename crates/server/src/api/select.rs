@@ -44,6 +44,7 @@ pub(super) struct SelectGet {
     pub(super) overlay: Option<bool>,
     pub(super) model: Option<String>,
     pub(super) strict: Option<bool>,
+    pub(super) always_select: Option<bool>,
 }
 
 #[derive(Deserialize)]
@@ -60,6 +61,7 @@ pub(super) struct SelectPost {
     pub(super) overlay: Option<bool>,
     pub(super) model: Option<String>,
     pub(super) strict: Option<bool>,
+    pub(super) always_select: Option<bool>,
 }
 
 /// `negatives` in a JSON body: `"canonical"` / `"a,b"` as in the query string, or a list.
@@ -144,6 +146,7 @@ pub(super) async fn select_get(
         text: TextOptions {
             model: q.model,
             strict: q.strict.unwrap_or(false),
+            always_select: q.always_select.unwrap_or(false),
         },
     };
     run_select(st, target, req).await
@@ -191,6 +194,7 @@ pub(super) async fn select_post(
         text: TextOptions {
             model: b.model,
             strict: b.strict.unwrap_or(false),
+            always_select: b.always_select.unwrap_or(false),
         },
     };
     run_select(st, target, req).await
@@ -226,9 +230,11 @@ pub(super) async fn run_select(
         let (resident, sel) = (&answer.resident, &answer.value);
         let n = resident.field.n_gaussians();
         let count = sel.indices.len();
+        let matched = answer.match_test.is_none_or(|m| m.matched);
         let meta = [
             ("x-lightsplat-count", count.to_string()),
             ("x-lightsplat-gaussians", n.to_string()),
+            ("x-lightsplat-match", matched.to_string()),
         ];
         let mut response = match req.format {
             SelectionFormat::Json => Json(json!({
@@ -241,6 +247,9 @@ pub(super) async fn run_select(
                 "indices": if req.with_indices { json!(sel.indices) } else { serde_json::Value::Null },
                 "encoder": encoder_json(answer.encoder.as_ref()),
                 "warning": answer.warning,
+                "match": matched,
+                "best_score": answer.match_test.map(|m| m.best_score),
+                "match_z": answer.match_test.and_then(|m| m.z),
             }))
             .into_response(),
             SelectionFormat::Indices => {
@@ -261,7 +270,9 @@ pub(super) async fn run_select(
             SelectionFormat::Png => {
                 let camera = req.camera.as_deref().unwrap_or_default();
                 let png = service.render_png(&id, resident, sel, camera, req.overlay)?;
-                ([(header::CONTENT_TYPE, "image/png")], png).into_response()
+                let mut r = ([(header::CONTENT_TYPE, "image/png")], png).into_response();
+                set_headers(&mut r, &meta);
+                r
             }
             SelectionFormat::Ply => {
                 return Err(ApiError::Internal(
@@ -298,6 +309,8 @@ pub(super) struct SegmentBody {
     pub(super) format: Option<SegmentFormat>,
     pub(super) model: Option<String>,
     pub(super) strict: Option<bool>,
+    /// Label every clustered Gaussian with its most similar class, matching or not.
+    pub(super) label_all: Option<bool>,
 }
 
 #[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq, Default)]
@@ -343,7 +356,9 @@ pub(super) async fn segment(
     let text = TextOptions {
         model: b.model,
         strict: b.strict.unwrap_or(false),
+        always_select: false,
     };
+    let label_all = b.label_all.unwrap_or(false);
     let service = st.service.clone();
     let started = Instant::now();
     let eid = target.eid.clone();
@@ -352,7 +367,7 @@ pub(super) async fn segment(
         .work
         .run(move |_| {
             let resident = service.target(&id, eid.as_deref())?;
-            let answer = service.segment_in(resident, &inputs, &text)?;
+            let answer = service.segment_in(resident, &inputs, &text, label_all)?;
             let (resident, labels) = (&answer.resident, &answer.value);
             let mut response = match format {
                 SegmentFormat::U16 => {

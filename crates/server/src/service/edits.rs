@@ -413,7 +413,7 @@ impl Service {
         let labels = if classes.is_empty() {
             None
         } else {
-            Some(self.segment_in(resident.clone(), classes, text)?)
+            Some(self.segment_in(resident.clone(), classes, text, false)?)
         };
         cancel.check().map_err(edit::EditError::from)?;
         let warning = labels.as_ref().and_then(|a| a.warning.clone());

@@ -172,6 +172,8 @@ impl From<lightsplat_core::query::QueryError> for ServiceError {
                 ServiceError::InvalidInput(e.to_string())
             }
             Q::EmptyField => ServiceError::EmptyField(e.to_string()),
+            // The query's encoder does not speak the scene's space: as a strict mismatch.
+            Q::TestEncoder { .. } => ServiceError::EncoderMismatch(e.to_string()),
             // Reading a file or rendering on the server's side: not the request's fault.
             Q::File { .. } | Q::Render(_) => ServiceError::Internal(e.to_string()),
         }

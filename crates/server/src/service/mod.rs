@@ -136,6 +136,9 @@ pub struct TextOptions {
     pub model: Option<String>,
     /// Refuse (422) instead of warning.
     pub strict: bool,
+    /// Select the best clusters even when the query matches nothing (else its selection is
+    /// empty, with `match: false`).
+    pub always_select: bool,
 }
 
 /// A selection with what the answer says about its query.
@@ -145,6 +148,8 @@ pub struct Answer<T> {
     /// The encoder that made a text query.
     pub encoder: Option<FeatureEncoder>,
     pub warning: Option<String>,
+    /// Whether a selection's query names anything in the scene; `None` for a segmentation.
+    pub match_test: Option<lightsplat_core::query::MatchTest>,
 }
 
 /// A query: text (through the encoder) or an embedding.

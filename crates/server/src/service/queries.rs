@@ -138,6 +138,7 @@ impl Service {
             encoder: answer.encoder,
             resident,
             value: answer.value,
+            match_test: answer.match_test,
         })
     }
 
@@ -178,6 +179,7 @@ impl Service {
             asked: input.asked(),
             mode,
             negatives,
+            always_select: text.always_select,
         };
         question.check()?;
         let encoder = self.encoder_if(question.needs_encoder(), &resident, text)?;
@@ -191,14 +193,16 @@ impl Service {
         Self::served(resident, answer, text)
     }
 
-    /// Labels per Gaussian for `classes` (each a text or an embedding).
+    /// Labels per Gaussian for `classes` (each a text or an embedding); a cluster that no
+    /// class matches is unlabelled unless `label_all`.
     pub fn segment(
         &self,
         id: &str,
         classes: &[QueryInput],
         text: &TextOptions,
+        label_all: bool,
     ) -> Result<Answer<Vec<i32>>, ServiceError> {
-        self.segment_in(self.resident(id)?, classes, text)
+        self.segment_in(self.resident(id)?, classes, text, label_all)
     }
 
     /// [`Service::segment`] on a resident scene or edit ([`query::answer_segment`]).
@@ -207,6 +211,7 @@ impl Service {
         resident: Arc<Resident>,
         classes: &[QueryInput],
         text: &TextOptions,
+        label_all: bool,
     ) -> Result<Answer<Vec<i32>>, ServiceError> {
         if classes.is_empty() {
             return Err(ServiceError::InvalidInput("the class list is empty".into()));
@@ -226,6 +231,7 @@ impl Service {
             resident.meta.feature_encoder.as_ref(),
             &asked,
             encoder,
+            label_all,
         )?;
         Self::served(resident, answer, text)
     }

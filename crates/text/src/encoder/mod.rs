@@ -68,6 +68,9 @@ pub struct TextEncoder {
     cache: Mutex<LruCache>,
     model_path: PathBuf,
     runtime: Arc<Runtime>,
+    /// Answer scenes whose features do not record this encoder although it is the test
+    /// encoder ([`TextEncoder::is_test_encoder`]); see [`TextEncoder::allow_any_scene`].
+    allow_any_scene: bool,
 }
 
 impl std::fmt::Debug for TextEncoder {
@@ -137,6 +140,7 @@ impl TextEncoder {
             cache: Mutex::new(LruCache::new(options.cache_capacity)),
             model_path,
             runtime,
+            allow_any_scene: false,
         };
         if encoder.dim == 0 {
             // The output's feature axis is symbolic: learn it from one run.
@@ -151,6 +155,25 @@ impl TextEncoder {
     /// Which tower this is (name, dimension, content hash).
     pub fn identity(&self) -> &EncoderIdentity {
         &self.identity
+    }
+
+    /// Whether this is the random-weight test encoder (the bundled copy or its file: the same
+    /// bytes), which speaks only the synthetic scenes' space.
+    pub fn is_test_encoder(&self) -> bool {
+        self.identity.xxh3 == models::bundled_test_encoder_xxh3()
+    }
+
+    /// Lets the test encoder answer scenes whose features do not record it (the user's
+    /// `--allow-test-encoder`): otherwise the query pipeline refuses such a text, because every
+    /// answer would be noise. Does nothing for any other encoder.
+    pub fn allow_any_scene(&mut self, allow: bool) {
+        self.allow_any_scene = allow;
+    }
+
+    /// Whether the query pipeline should refuse this encoder's texts on a scene that does not
+    /// record it: the test encoder, unless allowed.
+    pub fn only_its_own_scenes(&self) -> bool {
+        self.is_test_encoder() && !self.allow_any_scene
     }
 
     /// Embedding dimension (the model's output feature axis).

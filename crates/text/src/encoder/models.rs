@@ -32,6 +32,13 @@ static BUNDLED_TEST_ENCODER_ONNX: &[u8] = include_bytes!(concat!(
 /// `encoder.json`, and the compiled-in copy must not look for one in the source tree).
 pub(super) const BUNDLED_TEST_ENCODER_NAME: &str = "test-encoder";
 
+/// The xxh3 of the bundled test encoder's bytes, as [`EncoderIdentity`](super::EncoderIdentity)
+/// writes it (computed once).
+pub(super) fn bundled_test_encoder_xxh3() -> &'static str {
+    static HASH: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    HASH.get_or_init(|| lightsplat_hash::bytes_xxh3(BUNDLED_TEST_ENCODER_ONNX))
+}
+
 /// The compiled-in model when `path` names the bundled test encoder, `None` for any other path
 /// (even another spelling of the same file, which is read from disk like any model).
 pub(super) fn bundled_model_bytes(path: &Path) -> Option<&'static [u8]> {

@@ -284,6 +284,7 @@ paths:
         - {name: overlay, in: query, schema: {type: boolean}, description: "png: the RGB render with the selection tinted red instead of the alpha mask."}
         - {$ref: "#/components/parameters/Model"}
         - {$ref: "#/components/parameters/Strict"}
+        - {$ref: "#/components/parameters/AlwaysSelect"}
       responses:
         "200": {$ref: "#/components/responses/Selection"}
         "400": {$ref: "#/components/responses/Error"}
@@ -575,6 +576,7 @@ paths:
         - {name: overlay, in: query, schema: {type: boolean}, description: "png: the RGB render with the selection tinted red instead of the alpha mask."}
         - {$ref: "#/components/parameters/Model"}
         - {$ref: "#/components/parameters/Strict"}
+        - {$ref: "#/components/parameters/AlwaysSelect"}
       responses:
         "200": {$ref: "#/components/responses/Selection"}
         "400": {$ref: "#/components/responses/Error"}
@@ -780,6 +782,11 @@ components:
       in: query
       schema: {type: boolean, default: false}
       description: "Refuse with 422 encoder_mismatch instead of answering with a warning."
+    AlwaysSelect:
+      name: always_select
+      in: query
+      schema: {type: boolean, default: false}
+      description: "Select the best clusters even when the query matches nothing in the scene (by default such a query's selection is empty, with match: false)."
   requestBodies:
     Select:
       required: true
@@ -803,6 +810,7 @@ components:
               overlay: {type: boolean}
               model: {type: string, description: "The text encoder by name (see /readyz); default: the one the scene's features record, else the first."}
               strict: {type: boolean, description: "Refuse (422 encoder_mismatch) instead of warning."}
+              always_select: {type: boolean, default: false, description: "Select the best clusters even when the query matches nothing in the scene."}
           examples:
             text:
               summary: Every cluster within 0.05 of the best for "sofa"
@@ -822,6 +830,7 @@ components:
               format: {type: string, enum: [json, u16], description: "json: counts per class; u16: one little-endian label per Gaussian, 65535 = none (the label type of `lightsplat segment` too)."}
               model: {type: string, description: "The text encoder by name (classes)."}
               strict: {type: boolean, description: "Refuse (422 encoder_mismatch) instead of warning."}
+              label_all: {type: boolean, default: false, description: "Label every clustered Gaussian with its most similar class. By default a cluster keeps its class only when it stands out for that class as a matching query's best cluster does (the no-match test), else it is none (65535)."}
           examples:
             classes:
               summary: Counts per class
@@ -899,15 +908,22 @@ components:
           schema: {$ref: "#/components/schemas/Error"}
     Selection:
       description: |
-        The selection. Binary and text formats carry X-Lightsplat-Count and
-        X-Lightsplat-Gaussians. A text query's answer names its encoder
-        (X-LightSplat-Encoder, and `encoder` in JSON) and, when the scene records another
-        encoder or the best cluster scores implausibly for the features' own space (best
-        cosine < 0.15 and < 0.12 above the median cluster), says so in X-LightSplat-Warning
-        and `warning`.
+        The selection. Binary, text and PNG formats carry X-Lightsplat-Count,
+        X-Lightsplat-Gaussians and X-Lightsplat-Match. A query matches when its best
+        cluster stands out above the median cluster at least 1.85 times as far as LERF's
+        canonical negatives do in the same scene (`match_score`; a field of fewer than 8
+        clusters is not judged and always matches); one that matches nothing answers an empty
+        selection with `match: false` (unless always_select). A text
+        query's answer names its encoder (X-LightSplat-Encoder, and `encoder` in JSON) and,
+        when the scene records another encoder or the best cluster scores implausibly for the
+        features' own space (best cosine < 0.15 and < 0.12 above the median cluster), says so
+        in X-LightSplat-Warning and `warning`. A text through the bundled test encoder
+        (random weights) on a scene whose features do not record it is refused with 422
+        encoder_mismatch unless the server runs with --allow-test-encoder.
       headers:
         X-LightSplat-Encoder: {schema: {type: string}, description: The encoder of a text query.}
         X-LightSplat-Warning: {schema: {type: string}, description: Why the answer may be noise.}
+        X-LightSplat-Match: {schema: {type: string, enum: ["true", "false"]}, description: "false: the query names nothing in the scene."}
       content:
         application/json:
           schema:
@@ -929,6 +945,9 @@ components:
               indices: {type: [array, "null"], items: {type: integer}, description: "null with indices=false."}
               encoder: {$ref: "#/components/schemas/Encoder"}
               warning: {type: [string, "null"]}
+              match: {type: boolean, description: "false: the query names nothing in the scene (the selection is then empty unless always_select)."}
+              best_score: {type: [number, "null"], description: "The best cluster's cosine (null when no cluster owns a Gaussian)."}
+              match_score: {type: [number, "null"], description: "How far the best cluster stands out above the median cluster, as a multiple of how far LERF's canonical negatives stand out in the same scene (null: not judged: an embedding on a server without a text encoder, or a field of fewer than 8 clusters)."}
         text/plain:
           schema: {type: string, description: "format=indices"}
         application/octet-stream:

@@ -22,7 +22,7 @@ use lightsplat_core::distill::{Progress, Stage};
 use lightsplat_core::field::Field;
 use lightsplat_core::query::{
     self as core_query, read_embeddings, Answer, Asked, MatchTest, Question, SelectMode, Selection,
-    DEFAULT_MULTI_DELTA, NO_MATCH_Z,
+    DEFAULT_MULTI_DELTA, NO_MATCH_RATIO,
 };
 use lightsplat_core::scene::{FeatureEncoder, SceneInputs, SceneSource};
 use lightsplat_text::TextEncoder;
@@ -141,14 +141,14 @@ pub fn allow_test_encoder(allow: bool) {
 /// was written (empty, with `match: false` in JSON) and the command says so.
 #[derive(Debug, thiserror::Error)]
 #[error(
-    "no match: {what} names nothing in this scene (its best cluster scores {best:.3}, z {z:.2} \
-     among the scene's clusters; a match stands out by z ≥ {NO_MATCH_Z}); --always-select takes \
-     the best clusters anyway"
+    "no match: {what} names nothing in this scene (its best cluster scores {best:.3}, standing \
+     out {ratio:.2}× as far as LERF's canonical negatives do; a match stands out ≥ \
+     {NO_MATCH_RATIO}×); --always-select takes the best clusters anyway"
 )]
 pub struct NoMatch {
     pub what: String,
     pub best: f32,
-    pub z: f32,
+    pub ratio: f32,
 }
 
 /// Exit status of a command whose query matched nothing ([`NoMatch`]); 1 is an error.
@@ -161,7 +161,7 @@ impl NoMatch {
         (!v.matched).then(|| NoMatch {
             what: what.to_string(),
             best: v.best_score,
-            z: v.z.unwrap_or(f32::NAN),
+            ratio: v.score.unwrap_or(f32::NAN),
         })
     }
 }

@@ -67,7 +67,7 @@ pub fn select(a: SelectArgs, quiet: bool) -> Result<()> {
                 "encoder": answer.encoder.as_ref().map(|e| serde_json::json!({"name": e.name, "dim": e.dim})),
                 "match": answer.match_test.is_none_or(|m| m.matched),
                 "best_score": answer.match_test.map(|m| m.best_score),
-                "match_z": answer.match_test.and_then(|m| m.z),
+                "match_score": answer.match_test.and_then(|m| m.score),
             })
             .to_string();
             text.push('\n');

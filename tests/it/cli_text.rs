@@ -98,8 +98,17 @@ fn synth_distill_select_text_picks_the_right_objects() {
     assert!(queries.len() >= 10, "{} classes", queries.len());
     let (mut good, mut lines) = (0, vec![]);
     for q in &queries {
+        // The ranking is what is measured here, not the "no match" test (tests/it/no_match.rs).
         let o = lightsplat(&[
-            "select", field_s, "--text", &q.text, "--mode", "multi", "--format", "indices",
+            "select",
+            field_s,
+            "--text",
+            &q.text,
+            "--mode",
+            "multi",
+            "--format",
+            "indices",
+            "--always-select",
         ]);
         assert!(
             o.status.success(),
@@ -152,6 +161,7 @@ fn synth_distill_select_text_picks_the_right_objects() {
         "multi",
         "--negatives",
         "canonical",
+        "--always-select",
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let answer: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
@@ -219,7 +229,23 @@ fn a_text_query_in_the_wrong_space_warns_and_strict_refuses() {
     }
     let foreign = foreign_512_field(dir.path());
     let f = foreign.to_str().unwrap();
+    // Its features record no encoder: the bundled test encoder refuses it, saying how to get
+    // the real CLIP, unless allowed.
     let o = lightsplat(&["select", f, "--text", "chair"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("record no encoder") && err.contains("scripts/setup/fetch-clip.sh"),
+        "{err}"
+    );
+    let o = lightsplat(&[
+        "select",
+        f,
+        "--text",
+        "chair",
+        "--allow-test-encoder",
+        "--always-select",
+    ]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{err}");
     assert!(err.contains("query encoded by test-encoder"), "{err}");
@@ -227,13 +253,27 @@ fn a_text_query_in_the_wrong_space_warns_and_strict_refuses() {
         err.contains("warning:") && err.contains("probably not the CLIP"),
         "{err}"
     );
-    let o = lightsplat(&["select", f, "--text", "chair", "--strict"]);
+    let o = lightsplat(&[
+        "select",
+        f,
+        "--text",
+        "chair",
+        "--strict",
+        "--allow-test-encoder",
+        "--always-select",
+    ]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("--strict"), "{err}");
     // An embedding carries no encoder: nothing to warn about.
     let e = dir.path().join("e.json");
     std::fs::write(&e, serde_json::to_string(&vec![0.1f32; 512]).unwrap()).unwrap();
-    let o = lightsplat(&["select", f, "--embedding", e.to_str().unwrap()]);
+    let o = lightsplat(&[
+        "select",
+        f,
+        "--embedding",
+        e.to_str().unwrap(),
+        "--always-select",
+    ]);
     assert!(!String::from_utf8_lossy(&o.stderr).contains("warning"));
 
     // The scene's own encoder: no warning, and the encoder is named.
@@ -268,6 +308,7 @@ fn a_text_query_in_the_wrong_space_warns_and_strict_refuses() {
             "--text",
             text,
             "--strict",
+            "--always-select",
         ]);
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(
@@ -281,6 +322,18 @@ fn a_text_query_in_the_wrong_space_warns_and_strict_refuses() {
     m["feature_encoder"]["name"] = serde_json::json!("ViT-B-16/laion2b_s34b_b88k");
     std::fs::write(field.join("meta.json"), serde_json::to_vec(&m).unwrap()).unwrap();
     let o = lightsplat(&["select", field.to_str().unwrap(), "--text", "sofa"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        o.status.code() == Some(1) && err.contains("were made with ViT-B-16/laion2b_s34b_b88k"),
+        "the test encoder refuses a scene in another space: {err}"
+    );
+    let o = lightsplat(&[
+        "select",
+        field.to_str().unwrap(),
+        "--text",
+        "sofa",
+        "--allow-test-encoder",
+    ]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("speak ViT-B-16/laion2b_s34b_b88k"), "{err}");
 }

@@ -21,6 +21,7 @@ mod gpu;
 mod hostile_edits;
 mod nats;
 mod nats_faults;
+mod no_match;
 mod pipeline;
 mod preprocess;
 mod raster;

@@ -110,6 +110,11 @@ export interface SelectAnswer {
   gaussians: number;
   encoder: { name: string; dim: number } | null;
   warning: string | null;
+  /** False when the query names nothing in the scene (its selection is then empty). */
+  match: boolean;
+  best_score: number | null;
+  /** Its margin over the canonical negatives' (null: not judged). */
+  match_score: number | null;
 }
 
 export interface Ready {

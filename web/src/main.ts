@@ -565,16 +565,20 @@ for (const r of document.querySelectorAll<HTMLInputElement>('input[name="mode"]'
 }
 
 function currentMode(): "top1" | "multi" {
-  return (document.querySelector<HTMLInputElement>('input[name="mode"]:checked')?.value as "top1" | "multi") ?? "top1";
+  return (document.querySelector<HTMLInputElement>('input[name="mode"]:checked')?.value as "top1" | "multi") ?? "multi";
 }
 
 $<HTMLFormElement>("query-form").addEventListener("submit", (e) => {
   e.preventDefault();
   void runQuery();
 });
+$("best-guess").addEventListener("click", () => void runQuery(true));
 
-async function runQuery(): Promise<void> {
+/** Asks the server for the query box's text; `bestGuess` selects the best clusters even when
+ * the query matches nothing in the scene (`always_select=true`). */
+async function runQuery(bestGuess = false): Promise<void> {
   if (!state.open) return;
+  $("no-match").hidden = true;
   const text = $<HTMLInputElement>("query").value.trim();
   if (!text) {
     state.query = null;
@@ -587,6 +591,7 @@ async function runQuery(): Promise<void> {
   const delta = Number($<HTMLInputElement>("delta").value);
   const params = new URLSearchParams({ q: text, mode, indices: "false" });
   if (mode === "multi") params.set("delta", String(delta));
+  if (bestGuess) params.set("always_select", "true");
   const started = performance.now();
   $("query-status").textContent = "…";
   try {
@@ -608,6 +613,14 @@ async function runQuery(): Promise<void> {
     let status = `${answer.count.toLocaleString()} of ${answer.gaussians.toLocaleString()} Gaussians · ${latencyMs.toFixed(0)} ms`;
     if (answer.encoder) status += ` · ${answer.encoder.name}`;
     $("query-status").textContent = status;
+    if (answer.match === false || bestGuess) {
+      // Nothing in the scene stands out for this text: say so instead of lighting noise.
+      const z = answer.match_score === null ? "" : `, ${answer.match_score.toFixed(2)}× the negatives' margin`;
+      const best = answer.best_score === null ? "" : `best cluster ${answer.best_score.toFixed(3)}${z}`;
+      $("no-match-why").textContent = bestGuess ? `${best}; showing the best guess` : `for "${text}" (${best})`;
+      $("best-guess").hidden = bestGuess;
+      $("no-match").hidden = answer.match !== false;
+    }
     if (answer.warning) say(answer.warning, "info");
     hud();
     restyle();

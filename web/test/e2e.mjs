@@ -218,6 +218,25 @@ await step("query", async () => {
   await setRange("dim", 0.25);
 });
 
+// ------------------------------------------------------------------ a query that names nothing
+await step("no-match", async () => {
+  await query("a purple elephant");
+  const shown = await page.$eval("#no-match", (e) => !e.hidden && e.textContent);
+  if (!shown || !/No match/.test(shown)) throw new Error(`"No match" is not shown: ${shown}`);
+  const lit = await page.evaluate(() => window.lightsplat.selectedClusters().length);
+  if (lit !== 0) throw new Error(`${lit} clusters lit for a query that matches nothing`);
+  await shot("no-match");
+  await page.$eval("#query-status", (e) => (e.textContent = ""));
+  await page.click("#best-guess");
+  await page.waitForFunction(() => /Gaussians/.test(document.querySelector("#query-status").textContent), {
+    timeout: 30000,
+  });
+  await page.evaluate(() => window.lightsplat.settle());
+  const guessed = await page.evaluate(() => window.lightsplat.selectedClusters().length);
+  if (guessed === 0) throw new Error("the best guess lights nothing");
+  ok("no-match", { text: shown.trim(), best_guess_clusters: guessed });
+});
+
 // ------------------------------------------------------------------ click → the cluster under the cursor
 await step("pick", async () => {
   await query(QUERY, "top1");

@@ -5,8 +5,10 @@
 //! `strict=true`) and how it is shown is the caller's.
 
 use super::error::QueryError;
-use super::matching::{match_test, MatchTest};
-use super::relevancy::{check_negative_phrases, relevancy_from_cosines, Negatives};
+use super::matching::{match_test, negatives_margin, MatchTest};
+use super::relevancy::{
+    check_negative_phrases, relevancy_from_cosines, Negatives, CANONICAL_NEGATIVES,
+};
 use super::score::{
     class_cosines, cluster_scores, encoder_warning, scene_encoder_warning, ScoreSummary,
 };
@@ -116,6 +118,9 @@ pub fn embed<E: TextEmbedder>(
     match asked {
         Asked::Embedding(e) => Ok((e.to_vec(), None)),
         Asked::Text(t) => {
+            if t.trim().is_empty() {
+                return Err(QueryError::EmptyText.into());
+            }
             let encoder = encoder.ok_or(AnswerError::NoEncoder)?;
             check_scene_space(scene, encoder)?;
             encoder.check_dim(dim).map_err(AnswerError::Encoder)?;
@@ -148,6 +153,27 @@ fn check_scene_space<E: TextEmbedder>(
     }
 }
 
+/// The scale of the "no match" test on `field` ([`negatives_margin`]): the canonical negatives'
+/// margins, encoded by `encoder`; `None` (not judged) without an encoder.
+fn match_scale<E: TextEmbedder>(
+    field: &Field,
+    encoder: Option<&E>,
+) -> Result<Option<f32>, AnswerError<E::Error>> {
+    let Some(encoder) = encoder else {
+        return Ok(None);
+    };
+    encoder.check_dim(field.dim).map_err(AnswerError::Encoder)?;
+    let phrases = CANONICAL_NEGATIVES.map(String::from);
+    let rows = encoder
+        .embed_batch(&phrases)
+        .map_err(AnswerError::Encoder)?;
+    let cosines = rows
+        .iter()
+        .map(|r| cluster_scores(field, r))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(negatives_margin(field, &cosines))
+}
+
 /// Answers a selection query on `field` (through `index` when the caller keeps one; the
 /// selection is the same). `scene` is the encoder the scene's features record. The cosine of
 /// the query against every cluster is computed once: the selection, its relevancy (with
@@ -172,7 +198,7 @@ pub fn answer<E: TextEmbedder>(
     };
     check_mode(question.mode)?;
     let cosines = cluster_scores(field, &query)?;
-    let verdict = match_test(field, &cosines);
+    let verdict = match_test(field, &cosines, match_scale(field, encoder)?);
     let selection = if verdict.is_some_and(|v| !v.matched) && !question.always_select {
         Selection::default()
     } else {
@@ -235,7 +261,7 @@ pub fn answer_segment<E: TextEmbedder>(
     let labels = if label_all {
         labels_from_cosines(field, &cosines)
     } else {
-        labels_of_matching(field, &cosines)
+        labels_of_matching(field, &cosines, match_scale(field, encoder)?)
     };
     let summary = used
         .as_ref()
@@ -280,7 +306,7 @@ pub fn answer_embedding<E: TextEmbedder>(
         .as_ref()
         .and_then(|_| ScoreSummary::of(field, &cosines));
     Ok(Answer {
-        match_test: match_test(field, &cosines),
+        match_test: match_test(field, &cosines, match_scale(field, encoder)?),
         ..finish(embedding, summary, scene, used)?
     })
 }
@@ -480,7 +506,10 @@ mod tests {
         };
         let hit = ask(Asked::Text("chair"), false);
         let verdict = hit.match_test.unwrap();
-        assert!(verdict.matched && verdict.z.unwrap() > 4.0, "{verdict:?}");
+        assert!(
+            verdict.matched && verdict.score.unwrap() > 3.0,
+            "{verdict:?}"
+        );
         assert_eq!(hit.value.clusters[0].id, 0);
         assert!(!hit.value.indices.is_empty());
 
@@ -519,6 +548,32 @@ mod tests {
         for (j, a) in judged.value.iter().zip(&all.value) {
             assert!(*j == NO_LABEL || j == a, "a kept label is the plain one");
         }
+    }
+
+    #[test]
+    fn an_empty_or_blank_text_is_refused_before_it_is_encoded() {
+        let encoder = fake(16);
+        let field = random_field(500, 20, 16, 3);
+        for text in ["", "  \t\n"] {
+            let question = Question {
+                asked: Asked::Text(text),
+                mode: SelectMode::Top1,
+                negatives: None,
+                always_select: false,
+            };
+            let err = answer(&field, None, None, &question, Some(&encoder)).unwrap_err();
+            assert!(
+                matches!(err, AnswerError::Query(QueryError::EmptyText)),
+                "{err}"
+            );
+            let classes = [Asked::Text("chair"), Asked::Text(text)];
+            let err = answer_segment(&field, None, &classes, Some(&encoder), false).unwrap_err();
+            assert!(
+                matches!(err, AnswerError::Query(QueryError::EmptyText)),
+                "{err}"
+            );
+        }
+        assert_eq!(encoder.calls.get(), 2, "only the two chairs were encoded");
     }
 
     #[test]

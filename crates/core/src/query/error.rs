@@ -16,6 +16,8 @@ pub enum QueryError {
         expected: usize,
         found: usize,
     },
+    #[error("the query text is empty (or only whitespace)")]
+    EmptyText,
     #[error("the field has no clusters (nothing was distilled)")]
     EmptyField,
     #[error("multi-mode delta must be a finite number ≥ 0, got {0}")]

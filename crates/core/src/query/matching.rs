@@ -1,93 +1,109 @@
 //! "No match": whether a query names anything in the scene at all. Every query has a best
 //! cluster, so ranking alone selects noise for "a purple elephant"; the test asks whether that
-//! cluster stands out from the scene's other clusters for this query.
+//! cluster stands out for this query more than it would for a phrase that names nothing.
 //!
-//! The statistic is the standard score of the best cluster's cosine among the cosines of every
-//! cluster that owns a Gaussian: z = (best − mean) / std. It is scale-free (a CLIP's text–image
-//! cosines sit in a narrow band whose position differs from one model to another, and the
-//! synthetic scenes' from CLIP's), and needs no negative phrases: LERF's relevancy against the
-//! canonical negatives was measured first and did not separate class queries from nonsense
-//! (docs/cli.md "No match").
+//! The statistic is a query's **margin** (its best cluster's cosine above the median cluster's,
+//! over the clusters that own a Gaussian) divided by the mean margin of LERF's canonical
+//! negatives ("object", "things", "stuff", "texture") in the same scene with the same encoder.
+//! The negatives calibrate it: how far a phrase that names no object stands out by chance
+//! depends on the encoder's cosine scale and on the scene, and both cancel in the ratio.
+//! Measured against the alternatives on the tuning seed and two small rooms (docs/cli.md "No
+//! match"): a standard score of the best cosine depends on the number of clusters (a room of
+//! 22 clusters cannot reach what one of 500 reaches by chance), and a raw margin in cosine
+//! units would carry the test encoder's scale to a real CLIP.
 
 use serde::Serialize;
 
 use crate::field::Field;
 
-/// A query matches when its best cluster's standard score ([`MatchTest::z`]) is at least this.
-/// Chosen on the tuning seed only (seed 100 of both synthetic presets, 40 views, the refined
-/// method's fields; the scene's own class names against 21 nonsense phrases) as the grid value
-/// (steps of 0.05) with the best balanced accuracy, ties to the lower value (fewer refused
-/// real queries); the held-out seeds' rates are in docs/cli.md "No match".
-pub const NO_MATCH_Z: f32 = 3.2;
+/// A query matches when its margin is at least this many times the canonical negatives' mean
+/// margin ([`MatchTest::score`]). Chosen on the tuning seed only (seed 100 of both synthetic
+/// presets at 40 views, fields of both methods; each scene's own class names against 21
+/// nonsense phrases) as the grid value (steps of 0.05) with the best balanced accuracy, ties
+/// to the lower (`scripts/bench/no-match.sh --tune`); the held-out rates are in docs/cli.md
+/// "No match".
+pub const NO_MATCH_RATIO: f32 = 1.85;
 
-/// Fewer clusters than this cannot be judged: with n clusters no cosine's standard score can
-/// exceed √(n − 1), so a small field would refuse every query. Such a field answers every query
-/// as matched, with `z` unset.
-pub const MIN_CLUSTERS_JUDGED: usize = 16;
+/// Fields with fewer clusters than this are not judged: a median of a handful of clusters says
+/// nothing about the scene. Such a field answers every query as matched, `score` unset.
+pub const MIN_CLUSTERS_JUDGED: usize = 8;
 
-/// The verdict on one query (or one class of a segmentation) for a field.
+/// The verdict on one query for a field.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct MatchTest {
-    /// `false` only when the field could be judged and the best cluster's z is below
-    /// [`NO_MATCH_Z`].
+    /// `false` only when the query could be judged and its margin ratio is below
+    /// [`NO_MATCH_RATIO`].
     #[serde(rename = "match")]
     pub matched: bool,
     /// The best cluster's cosine.
     pub best_score: f32,
-    /// The best cluster's standard score among the clusters that own a Gaussian; `None` when
-    /// there are fewer than [`MIN_CLUSTERS_JUDGED`] of them, or they all score the same.
-    pub z: Option<f32>,
+    /// The query's margin over the negatives' mean margin; `None` when it could not be judged
+    /// (no negatives' margins: an embedding asked without a text encoder; fewer than
+    /// [`MIN_CLUSTERS_JUDGED`] clusters; negatives that do not stand out at all).
+    pub score: Option<f32>,
 }
 
-/// Mean and standard deviation of the cosines of the clusters that own a Gaussian, and their
-/// best; `None` when no cluster owns one.
-fn owned_stats(field: &Field, cosines: &[f32]) -> Option<(usize, f64, f64, f32)> {
-    let mut n = 0usize;
-    let (mut sum, mut sum_sq) = (0f64, 0f64);
-    let mut best = f32::NEG_INFINITY;
-    for (c, &s) in cosines.iter().enumerate() {
-        if field.cluster_sizes.get(c).is_some_and(|&size| size > 0) {
-            n += 1;
-            sum += s as f64;
-            sum_sq += (s as f64) * (s as f64);
-            best = best.max(s);
-        }
-    }
-    if n == 0 {
+/// The median of the cosines of the clusters that own a Gaussian, their best and their number;
+/// `None` when none owns one.
+fn owned_median(field: &Field, cosines: &[f32]) -> Option<(f32, f32, usize)> {
+    let mut owned: Vec<f32> = cosines
+        .iter()
+        .enumerate()
+        .filter(|&(c, _)| field.cluster_sizes.get(c).is_some_and(|&n| n > 0))
+        .map(|(_, &s)| s)
+        .collect();
+    if owned.is_empty() {
         return None;
     }
-    let mean = sum / n as f64;
-    let var = (sum_sq / n as f64 - mean * mean).max(0.0);
-    Some((n, mean, var.sqrt(), best))
+    owned.sort_by(f32::total_cmp);
+    let n = owned.len();
+    let median = if n % 2 == 1 {
+        owned[n / 2]
+    } else {
+        0.5 * (owned[n / 2 - 1] + owned[n / 2])
+    };
+    Some((median, owned[n - 1], n))
 }
 
-/// A standard-score function for one query's cosines: `None` when the field cannot be judged
-/// (too few clusters, or a zero spread).
-fn z_of(field: &Field, cosines: &[f32]) -> Option<impl Fn(f32) -> f32> {
-    let (n, mean, std, _) = owned_stats(field, cosines)?;
-    (n >= MIN_CLUSTERS_JUDGED && std > 1e-12)
-        .then(move || move |s: f32| ((s as f64 - mean) / std) as f32)
+/// The scale the test divides by: the mean margin (best − median) of the negatives' cosine rows
+/// on `field`. `None` when the field is too small to judge or the margins are not positive.
+pub fn negatives_margin(field: &Field, negatives: &[Vec<f32>]) -> Option<f32> {
+    let mut sum = 0f32;
+    for row in negatives {
+        let (median, best, n) = owned_median(field, row)?;
+        if n < MIN_CLUSTERS_JUDGED {
+            return None;
+        }
+        sum += best - median;
+    }
+    let mean = sum / negatives.len().max(1) as f32;
+    (!negatives.is_empty() && mean > 1e-6 && mean.is_finite()).then_some(mean)
 }
 
-/// The verdict on a query from its cosine against every cluster; `None` when no cluster owns a
-/// Gaussian.
-pub fn match_test(field: &Field, cosines: &[f32]) -> Option<MatchTest> {
-    let (_, _, _, best) = owned_stats(field, cosines)?;
-    let z = z_of(field, cosines).map(|z| z(best));
+/// The verdict on a query from its cosine against every cluster and the negatives' margin
+/// ([`negatives_margin`]; `None`: not judged, matched); `None` when no cluster owns a Gaussian.
+pub fn match_test(field: &Field, cosines: &[f32], scale: Option<f32>) -> Option<MatchTest> {
+    let (median, best, n) = owned_median(field, cosines)?;
+    let score = scale
+        .filter(|_| n >= MIN_CLUSTERS_JUDGED)
+        .map(|s| (best - median) / s);
     Some(MatchTest {
-        matched: z.is_none_or(|z| z >= NO_MATCH_Z),
+        matched: score.is_none_or(|r| r >= NO_MATCH_RATIO),
         best_score: best,
-        z,
+        score,
     })
 }
 
-/// For a segmentation: whether each cluster's score for one class clears the test, i.e. the
-/// cluster stands out for that class as a matching query's best cluster does. Every cluster
-/// clears on a field too small to judge.
-pub(crate) fn clears(field: &Field, cosines: &[f32]) -> Vec<bool> {
-    match z_of(field, cosines) {
-        Some(z) => cosines.iter().map(|&s| z(s) >= NO_MATCH_Z).collect(),
-        None => vec![true; cosines.len()],
+/// For a segmentation: whether each cluster's cosine for one class clears the test, i.e. the
+/// cluster stands out above the median cluster for that class as a matching query's best
+/// cluster does. Every cluster clears when the field cannot be judged (`scale` `None`).
+pub(crate) fn clears(field: &Field, cosines: &[f32], scale: Option<f32>) -> Vec<bool> {
+    match (owned_median(field, cosines), scale) {
+        (Some((median, _, n)), Some(s)) if n >= MIN_CLUSTERS_JUDGED => cosines
+            .iter()
+            .map(|&c| (c - median) / s >= NO_MATCH_RATIO)
+            .collect(),
+        _ => vec![true; cosines.len()],
     }
 }
 
@@ -112,43 +128,68 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_best_cluster_that_stands_out_matches_and_one_among_equals_does_not() {
-        // 20 clusters scoring 0.1 ± 0.01 and one scoring 0.9: z ≈ 4.4.
-        let mut cos: Vec<f32> = (0..20).map(|i| 0.1 + 0.001 * (i % 3) as f32).collect();
-        let field = field_of(21, 0);
-        cos.push(0.9);
-        let t = match_test(&field, &cos).unwrap();
-        assert!(t.matched && t.z.unwrap() > 4.0, "{t:?}");
-        assert_eq!(t.best_score, 0.9);
-        // A spread with no outlier: uniform on [0, 1], the best at z ≈ 1.7.
-        let flat: Vec<f32> = (0..21).map(|i| i as f32 / 20.0).collect();
-        let t = match_test(&field, &flat).unwrap();
-        assert!(!t.matched && t.z.unwrap() < NO_MATCH_Z, "{t:?}");
+    /// `k` cosines around `base` (± 0.01), then `top` as the best.
+    fn row(k: usize, base: f32, top: f32) -> Vec<f32> {
+        let mut r: Vec<f32> = (0..k - 1).map(|i| base + 0.01 * (i % 3) as f32).collect();
+        r.push(top);
+        r
     }
 
     #[test]
-    fn a_small_or_flat_field_is_not_judged_and_matches() {
+    fn a_query_that_stands_out_more_than_the_negatives_matches() {
+        let field = field_of(30, 0);
+        // The negatives stand out by 0.05 above their median, the query by 0.3: ratio ≈ 6.
+        let negatives = vec![row(30, 0.2, 0.26), row(30, 0.1, 0.15)];
+        let scale = negatives_margin(&field, &negatives).unwrap();
+        assert!((scale - 0.05).abs() < 0.011, "{scale}");
+        let t = match_test(&field, &row(30, 0.2, 0.5), Some(scale)).unwrap();
+        assert!(t.matched && t.score.unwrap() > 5.0, "{t:?}");
+        assert_eq!(t.best_score, 0.5);
+        // As much as a negative: no match.
+        let t = match_test(&field, &row(30, 0.3, 0.36), Some(scale)).unwrap();
+        assert!(!t.matched && t.score.unwrap() < NO_MATCH_RATIO, "{t:?}");
+        // The verdict is the same at any cosine scale (another encoder's).
+        let scaled: Vec<Vec<f32>> = negatives
+            .iter()
+            .map(|r| r.iter().map(|v| v * 0.3).collect())
+            .collect();
+        let s3 = negatives_margin(&field, &scaled).unwrap();
+        let q: Vec<f32> = row(30, 0.2, 0.5).iter().map(|v| v * 0.3).collect();
+        let t3 = match_test(&field, &q, Some(s3)).unwrap();
+        let t1 = match_test(&field, &row(30, 0.2, 0.5), Some(scale)).unwrap();
+        assert!(
+            (t3.score.unwrap() - t1.score.unwrap()).abs() < 1e-3,
+            "{t3:?} {t1:?}"
+        );
+    }
+
+    #[test]
+    fn without_a_scale_or_with_few_clusters_nothing_is_judged() {
+        let field = field_of(30, 0);
+        let t = match_test(&field, &row(30, 0.2, 0.21), None).unwrap();
+        assert!(t.matched && t.score.is_none(), "{t:?}");
+        assert!(clears(&field, &row(30, 0.2, 0.21), None).iter().all(|&c| c));
         let small = field_of(MIN_CLUSTERS_JUDGED - 1, 0);
-        let cos: Vec<f32> = (0..MIN_CLUSTERS_JUDGED - 1).map(|i| i as f32).collect();
-        let t = match_test(&small, &cos).unwrap();
-        assert!(t.matched && t.z.is_none(), "{t:?}");
-        assert!(clears(&small, &cos).iter().all(|&c| c));
-        let big = field_of(30, 0);
-        let t = match_test(&big, &[0.3; 30]).unwrap();
-        assert!(t.matched && t.z.is_none(), "all equal: {t:?}");
+        let k = MIN_CLUSTERS_JUDGED - 1;
+        assert_eq!(negatives_margin(&small, &[row(k, 0.2, 0.3)]), None);
+        let t = match_test(&small, &row(k, 0.2, 0.21), Some(0.05)).unwrap();
+        assert!(t.matched && t.score.is_none(), "{t:?}");
+        // Negatives that do not stand out at all give no scale.
+        assert_eq!(negatives_margin(&field, &[vec![0.2; 30]]), None);
+        assert_eq!(negatives_margin(&field, &[]), None);
     }
 
     #[test]
     fn clusters_owning_no_gaussian_are_left_out() {
-        // 20 owned clusters at 0 and 1, one at 10; 10 empty ones at 10 would hide the outlier.
+        // 20 owned clusters at 0.1 and 0.11, one at 0.5; 10 empty ones at 0.5 would move the
+        // median up to the outlier.
         let field = field_of(21, 10);
-        let mut cos: Vec<f32> = (0..20).map(|i| (i % 2) as f32).collect();
-        cos.push(10.0);
-        cos.extend([10.0; 10]);
-        let t = match_test(&field, &cos).unwrap();
-        assert!(t.matched && t.z.unwrap() > 4.0, "{t:?}");
-        let cleared = clears(&field, &cos);
+        let mut cos: Vec<f32> = (0..20).map(|i| 0.1 + 0.01 * (i % 2) as f32).collect();
+        cos.push(0.5);
+        cos.extend([0.5; 10]);
+        let t = match_test(&field, &cos, Some(0.05)).unwrap();
+        assert!(t.matched && t.score.unwrap() > 7.0, "{t:?}");
+        let cleared = clears(&field, &cos, Some(0.05));
         assert!(cleared[20] && !cleared[0] && !cleared[1]);
     }
 }

@@ -17,7 +17,7 @@ pub use answer::{
     Question, TextEmbedder,
 };
 pub use error::QueryError;
-pub use matching::{match_test, MatchTest, MIN_CLUSTERS_JUDGED, NO_MATCH_Z};
+pub use matching::{match_test, negatives_margin, MatchTest, MIN_CLUSTERS_JUDGED, NO_MATCH_RATIO};
 pub use relevancy::{
     check_negative_phrases, negative_phrases, relevancy_scores, Negatives, CANONICAL_NEGATIVES,
     MAX_NEGATIVES, MAX_NEGATIVE_BYTES, RELEVANCY_TEMPERATURE,

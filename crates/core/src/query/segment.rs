@@ -40,8 +40,15 @@ pub(crate) fn labels_from_cosines(field: &Field, cosines: &[Vec<f32>]) -> Vec<i3
 /// [`labels_from_cosines`], keeping a cluster's class only where the cluster clears the "no
 /// match" test for it ([`clears`]): a room segmented into "chair, table" labels the chairs
 /// and tables, not the floor.
-pub(crate) fn labels_of_matching(field: &Field, cosines: &[Vec<f32>]) -> Vec<i32> {
-    let cleared: Vec<Vec<bool>> = cosines.iter().map(|row| clears(field, row)).collect();
+pub(crate) fn labels_of_matching(
+    field: &Field,
+    cosines: &[Vec<f32>],
+    scale: Option<f32>,
+) -> Vec<i32> {
+    let cleared: Vec<Vec<bool>> = cosines
+        .iter()
+        .map(|row| clears(field, row, scale))
+        .collect();
     let labels: Vec<i32> = cluster_labels(field, cosines)
         .into_iter()
         .enumerate()

@@ -249,7 +249,7 @@ pub(super) async fn run_select(
                 "warning": answer.warning,
                 "match": matched,
                 "best_score": answer.match_test.map(|m| m.best_score),
-                "match_z": answer.match_test.and_then(|m| m.z),
+                "match_score": answer.match_test.and_then(|m| m.score),
             }))
             .into_response(),
             SelectionFormat::Indices => {

@@ -168,7 +168,7 @@ impl From<lightsplat_core::query::QueryError> for ServiceError {
             Q::Dimension { .. } | Q::ClassDimension { .. } => {
                 ServiceError::DimensionMismatch(e.to_string())
             }
-            Q::BadEmbedding(_) | Q::BadDelta(_) | Q::BadNegative { .. } => {
+            Q::BadEmbedding(_) | Q::BadDelta(_) | Q::BadNegative { .. } | Q::EmptyText => {
                 ServiceError::InvalidInput(e.to_string())
             }
             Q::EmptyField => ServiceError::EmptyField(e.to_string()),

@@ -1,5 +1,7 @@
 //! Dilation of a selection: every Gaussian within a radius of a selected one, through a
-//! uniform grid of the selected Gaussians, bounded in work and cancelable.
+//! uniform grid of the selected Gaussians, bounded in work and cancelable; and erosion, its
+//! dual (the same dilation of the complement, complemented), so both share one grid, one
+//! distance test and one work bound.
 
 use crate::cancel::Cancel;
 
@@ -32,27 +34,67 @@ const MAX_CELLS_PER_AXIS: f64 = (1u32 << 20) as f64;
 /// Gaussians one checkpoint of the dilation covers.
 const DILATION_CHUNK: usize = 1 << 16;
 
+/// The distance tests one dilation of a scene of `n` Gaussians may make (and every dilation
+/// of one selection expression together: see [`DilationBudget`]).
+pub(super) fn dilation_budget(n: usize) -> u64 {
+    (n as u64)
+        .saturating_mul(DILATION_TESTS_PER_GAUSSIAN)
+        .max(DILATION_TESTS_FLOOR)
+}
+
+/// What is left of a work bound shared by several dilations and erosions (a selection
+/// expression's grows and shrinks): without it, an expression of many grows would cost many
+/// times the bound of one.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct DilationBudget {
+    pub(super) total: u64,
+    pub(super) left: u64,
+}
+
+impl DilationBudget {
+    pub(super) fn for_scene(n: usize) -> DilationBudget {
+        let total = dilation_budget(n);
+        DilationBudget { total, left: total }
+    }
+}
+
 /// Every Gaussian within `radius` of a selected one, through a uniform grid of the selected
 /// Gaussians; bounded in work ([`DILATION_TESTS_PER_GAUSSIAN`]).
+#[cfg(test)]
 pub(super) fn dilated(
     mask: &[bool],
     positions: &[[f32; 3]],
     radius: f32,
     cancel: &Cancel,
 ) -> Result<Vec<bool>, EditError> {
-    dilated_counting(mask, positions, radius, cancel).map(|(out, _)| out)
+    let mut budget = DilationBudget::for_scene(positions.len());
+    dilated_counting(mask, positions, radius, &mut budget, cancel).map(|(out, _)| out)
 }
 
-/// [`dilated`], with the distance tests it made.
-fn dilated_counting(
+/// The selected Gaussians with no unselected one within `radius` (an erosion): the
+/// complement of the complement's dilation, under the same work bound as a dilation.
+pub(super) fn eroded(
     mask: &[bool],
     positions: &[[f32; 3]],
     radius: f32,
+    budget: &mut DilationBudget,
+    cancel: &Cancel,
+) -> Result<Vec<bool>, EditError> {
+    let outside: Vec<bool> = mask.iter().map(|&m| !m).collect();
+    let (grown, _) = dilated_counting(&outside, positions, radius, budget, cancel)?;
+    Ok(grown.into_iter().map(|g| !g).collect())
+}
+
+/// [`dilated`] under `budget` (what is left is taken off it), with the distance tests it made.
+pub(super) fn dilated_counting(
+    mask: &[bool],
+    positions: &[[f32; 3]],
+    radius: f32,
+    shared: &mut DilationBudget,
     cancel: &Cancel,
 ) -> Result<(Vec<bool>, u64), EditError> {
     use rayon::prelude::*;
     use std::sync::atomic::{AtomicU64, Ordering};
-    let n = positions.len();
     let mut lo = [f32::INFINITY; 3];
     let mut hi = [f32::NEG_INFINITY; 3];
     for p in positions {
@@ -83,13 +125,17 @@ fn dilated_counting(
             }
         }
     }
-    let budget = (n as u64)
-        .saturating_mul(DILATION_TESTS_PER_GAUSSIAN)
-        .max(DILATION_TESTS_FLOOR);
+    let budget = shared.left;
+    let total = shared.total;
     let tests = AtomicU64::new(0);
     let over_budget = || {
+        let together = if budget < total {
+            " with the selection's other grows and shrinks"
+        } else {
+            ""
+        };
         EditError::BadSelection(format!(
-            "dilating by {radius} would take more than {budget} distance tests \
+            "dilating by {radius} would take more than {total} distance tests{together} \
              ({DILATION_TESTS_PER_GAUSSIAN} per Gaussian of the scene): the selected Gaussians \
              are packed far closer together than a grid cell of this scene (its extent / \
              2^20); use a radius of at least {:.3e}, or no dilation",
@@ -155,7 +201,9 @@ fn dilated_counting(
             Ok(out)
         })
         .collect::<Result<_, _>>()?;
-    Ok((chunks.concat(), tests.into_inner()))
+    let made = tests.into_inner();
+    shared.left = shared.left.saturating_sub(made);
+    Ok((chunks.concat(), made))
 }
 
 #[cfg(test)]
@@ -219,7 +267,9 @@ mod tests {
     fn a_tiny_dilation_radius_stays_cheap() {
         let positions = scattered(400_000, 3);
         let mask: Vec<bool> = (0..positions.len()).map(|i| i % 50 == 0).collect();
-        let (out, tests) = dilated_counting(&mask, &positions, 1e-30, &Cancel::never()).unwrap();
+        let mut budget = DilationBudget::for_scene(positions.len());
+        let (out, tests) =
+            dilated_counting(&mask, &positions, 1e-30, &mut budget, &Cancel::never()).unwrap();
         assert_eq!(out, mask, "nothing lies within 1e-30 of another point");
         // One grid cell for all would be 8 000 selected × 392 000 others = 3.1e9 tests.
         assert!(tests < 1000, "{tests} distance tests");

@@ -2,9 +2,9 @@
 //! of Gaussians, written as an INRIA PLY that keeps every property of the input, in its order,
 //! bit for bit for every Gaussian the edit does not touch.
 //!
-//! A selection is a cluster query (an embedding with a mode), cluster ids or explicit Gaussian
-//! indices, optionally dilated to every Gaussian within a radius of a selected one
-//! ([`Selector`]). The operations ([`Op`]) chain in order: `remove` and `extract` change which
+//! A selection is a cluster query (an embedding with a mode), cluster ids, explicit Gaussian
+//! indices or a box or sphere of space, combined by union, intersection and difference and
+//! grown or shrunk by a radius ([`SelectionExpr`], in [`selector`]). The operations ([`Op`]) chain in order: `remove` and `extract` change which
 //! Gaussians are written, the others change the selected ones. Geometry is edited in the PLY's
 //! own (pre-activation) terms: positions, log-scales, quaternions, opacity logits, SH
 //! coefficients. Rotations and scalings are about the selection's centroid (where earlier
@@ -16,18 +16,18 @@
 
 mod dilate;
 mod error;
+pub mod selector;
 mod sh_rotation;
 pub mod write;
 
 use serde::{Deserialize, Serialize};
 
-use crate::cancel::Cancel;
-use crate::field::{Field, NO_CLUSTER};
-use crate::query::{self, SelectMode};
-
-use dilate::dilated;
 pub use dilate::{check_dilation_radius, DILATION_TESTS_FLOOR, DILATION_TESTS_PER_GAUSSIAN};
 pub use error::EditError;
+pub use selector::{
+    evaluate, select, LeafMode, QueryLeaf, SelectionExpr, Selector, SelectorInputs, MAX_DEPTH,
+    MAX_NODES,
+};
 pub use write::{
     write_edited, write_labelled, write_segmentation_colours, write_splat, EditSummary,
     SPLAT_RECORD,
@@ -260,76 +260,6 @@ impl Op {
         }
         Ok(q.map(|v| v / n))
     }
-}
-
-/// What to select.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Selector {
-    /// The clusters a query embedding selects under `mode`.
-    Query {
-        embedding: Vec<f32>,
-        mode: SelectMode,
-    },
-    /// These clusters.
-    Clusters(Vec<u16>),
-    /// These Gaussians.
-    Indices(Vec<u32>),
-}
-
-/// One flag per Gaussian: the Gaussians `selector` names, then every Gaussian within `dilate`
-/// (world units) of a selected one, when given. `cancel` is checked between chunks of the
-/// dilation.
-pub fn select(
-    field: &Field,
-    selector: &Selector,
-    dilate: Option<(f32, &[[f32; 3]])>,
-    cancel: &Cancel,
-) -> Result<Vec<bool>, EditError> {
-    let n = field.n_gaussians();
-    let mut mask = vec![false; n];
-    match selector {
-        Selector::Query { embedding, mode } => {
-            for i in query::select(field, embedding, *mode)?.indices {
-                mask[i as usize] = true;
-            }
-        }
-        Selector::Clusters(ids) => {
-            if let Some(bad) = ids.iter().find(|&&c| c as usize >= field.n_clusters()) {
-                return Err(EditError::BadSelection(format!(
-                    "cluster {bad} does not exist (the field has {})",
-                    field.n_clusters()
-                )));
-            }
-            let mut wanted = vec![false; field.n_clusters()];
-            for &c in ids {
-                wanted[c as usize] = true;
-            }
-            for (m, &id) in mask.iter_mut().zip(&field.cluster_ids) {
-                *m = id != NO_CLUSTER && wanted[id as usize];
-            }
-        }
-        Selector::Indices(ids) => {
-            for &i in ids {
-                let slot = mask.get_mut(i as usize).ok_or_else(|| {
-                    EditError::BadSelection(format!(
-                        "Gaussian index {i} out of range (the scene has {n})"
-                    ))
-                })?;
-                *slot = true;
-            }
-        }
-    }
-    if let Some((radius, positions)) = dilate {
-        if positions.len() != n {
-            return Err(EditError::BadSelection(format!(
-                "{} positions for {n} Gaussians",
-                positions.len()
-            )));
-        }
-        check_dilation_radius(radius)?;
-        mask = dilated(&mask, positions, radius, cancel)?;
-    }
-    Ok(mask)
 }
 
 /// One operation with everything per-Gaussian application needs, precomputed.

@@ -849,6 +849,19 @@ components:
             remove:
               summary: Remove the cups with the Gaussians within 1 cm of them
               value: {selection: {text: cup, mode: multi, dilate: 0.01}, ops: [{op: remove}]}
+            combined:
+              summary: Recolour the chairs in a box, less the cushions, trimmed by 1 cm
+              value:
+                selection:
+                  shrink:
+                    radius: 0.01
+                    of:
+                      difference:
+                        - intersection:
+                            - {text: chair, mode: multi}
+                            - {box: {min: [-1, -1, 0], max: [1, 1, 2]}}
+                        - {text: cushion, mode: multi}
+                ops: [{op: recolor, color: "#ffd000"}]
             move:
               summary: Lift cluster 12 by 10 cm, turn it 90° about z and enlarge it 1.5x; keep the edit
               value:
@@ -986,33 +999,90 @@ components:
     EditSelection:
       type: object
       description: |
-        Exactly one of text, embedding, clusters, indices. mode and delta apply to text and
-        embedding (as select); dilate adds every Gaussian within that radius (world units)
-        of a selected one, for the Gaussians a cluster misses at an object's edge.
+        A selection expression: an object with exactly one of text, embedding, clusters,
+        indices, box, sphere (leaves) or union, intersection, difference, grow, shrink
+        (combinations of selections). mode and delta apply to text and embedding (as select;
+        a leaf without mode is top1); dilate on a leaf adds every Gaussian within that radius
+        (world units) of a selected one (the same as grow), for the Gaussians a cluster misses
+        at an object's edge. box: the Gaussians whose centre is in [min, max] (bounds
+        included); sphere: within radius of centre (center is read too). union: selected by
+        any; intersection: by all; difference [a, b]: by a and not b; grow: plus every
+        Gaussian within radius of a selected one; shrink: less every selected Gaussian with an
+        unselected one within radius. At most 16 levels and 64 nodes, and every grow, shrink
+        and dilate of one selection share one bound on their work (a 422 past it). A
+        malformed selection (two kinds in one object, an unknown or repeated key, past the
+        levels or nodes) is a 400; a meaningless number (a radius ≤ 0, min > max) a 422
+        invalid_edit.
+      additionalProperties: false
       properties:
         text: {type: string}
         embedding: {type: array, items: {type: number}}
         clusters: {type: array, items: {type: integer}}
         indices: {type: array, items: {type: integer}}
+        box: {$ref: "#/components/schemas/SelectionBox"}
+        sphere: {$ref: "#/components/schemas/SelectionSphere"}
         mode: {type: string, enum: [top1, multi]}
         delta: {type: number}
         dilate: {type: number, exclusiveMinimum: 0}
+        union: {type: array, minItems: 1, maxItems: 63, items: {$ref: "#/components/schemas/EditSelection"}}
+        intersection: {type: array, minItems: 1, maxItems: 63, items: {$ref: "#/components/schemas/EditSelection"}}
+        difference: {type: array, minItems: 2, maxItems: 2, items: {$ref: "#/components/schemas/EditSelection"}}
+        grow: {$ref: "#/components/schemas/SelectionRadius"}
+        shrink: {$ref: "#/components/schemas/SelectionRadius"}
+    SelectionBox:
+      type: object
+      required: [min, max]
+      additionalProperties: false
+      properties:
+        min: {type: array, items: {type: number}, minItems: 3, maxItems: 3}
+        max: {type: array, items: {type: number}, minItems: 3, maxItems: 3}
+    SelectionSphere:
+      type: object
+      required: [radius]
+      additionalProperties: false
+      description: The centre as centre (or center).
+      properties:
+        centre: {type: array, items: {type: number}, minItems: 3, maxItems: 3}
+        center: {type: array, items: {type: number}, minItems: 3, maxItems: 3}
+        radius: {type: number, exclusiveMinimum: 0}
+    SelectionRadius:
+      type: object
+      required: [radius, of]
+      additionalProperties: false
+      properties:
+        radius: {type: number, exclusiveMinimum: 0}
+        of: {$ref: "#/components/schemas/EditSelection"}
     StoredSelection:
       type: object
       description: |
-        What a kept edit selected, compactly: exactly one of text, embedding, clusters (sorted,
-        each once) or indices_count (an index selection keeps only how many distinct Gaussians
-        it named; the set itself is the edit's `selection.bitmask` file on disk), with mode and
-        delta for a query and dilate when it was grown.
+        What a kept edit selected: its selection expression (EditSelection) with each query
+        leaf's mode filled in (and delta for multi), cluster lists sorted and each once, and
+        every index list as indices_count, how many distinct Gaussians it named (the set the
+        edit selected is its `selection.bitmask` file on disk). A grow of a leaf is written as
+        the leaf's dilate, so a flat selection reads as it did before expressions.
       additionalProperties: false
       properties:
         text: {type: string}
         embedding: {type: array, items: {type: number}}
         clusters: {type: array, items: {type: integer}}
         indices_count: {type: integer, minimum: 0}
+        box: {$ref: "#/components/schemas/SelectionBox"}
+        sphere: {$ref: "#/components/schemas/SelectionSphere"}
         mode: {type: string, enum: [top1, multi]}
         delta: {type: number}
         dilate: {type: number}
+        union: {type: array, items: {$ref: "#/components/schemas/StoredSelection"}}
+        intersection: {type: array, items: {$ref: "#/components/schemas/StoredSelection"}}
+        difference: {type: array, minItems: 2, maxItems: 2, items: {$ref: "#/components/schemas/StoredSelection"}}
+        grow: {$ref: "#/components/schemas/StoredRadius"}
+        shrink: {$ref: "#/components/schemas/StoredRadius"}
+    StoredRadius:
+      type: object
+      required: [radius, of]
+      additionalProperties: false
+      properties:
+        radius: {type: number}
+        of: {$ref: "#/components/schemas/StoredSelection"}
     Op:
       type: object
       required: [op]

@@ -8,7 +8,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 
 use lightsplat_core::cancel::Cancel;
-use lightsplat_core::edit::{self, Op, Plan, Selector};
+use lightsplat_core::edit::{self, Op, Plan, QueryLeaf, SelectionExpr, SelectorInputs};
 use lightsplat_core::field::{Field, FieldMeta};
 use lightsplat_core::query::{self, labels_u16};
 use lightsplat_core::scene::ply::PlyStream;
@@ -82,22 +82,35 @@ impl PlyArgs {
 }
 
 /// What to select: a text or an embedding (through the field's clusters), cluster ids, or
-/// Gaussian indices; optionally dilated.
+/// Gaussian indices; optionally dilated, cut to a box or sphere, less other texts, shrunk; or
+/// any selection expression (--select).
 #[derive(Args, Clone, Debug)]
 pub struct SelectionArgs {
     /// Select by text (encoded with --encoder).
-    #[arg(long, conflicts_with_all = ["embedding", "clusters", "indices"])]
+    #[arg(long, conflicts_with_all = ["embedding", "clusters", "indices", "select"])]
     pub text: Option<String>,
     /// Select by an embedding: .npy (D,) / (1, D) or .json list.
-    #[arg(long, conflicts_with_all = ["clusters", "indices"])]
+    #[arg(long, conflicts_with_all = ["clusters", "indices", "select"])]
     pub embedding: Option<PathBuf>,
     /// Select these cluster ids (comma-separated).
-    #[arg(long, value_delimiter = ',', conflicts_with = "indices")]
+    #[arg(long, value_delimiter = ',', conflicts_with_all = ["indices", "select"])]
     pub clusters: Option<Vec<u16>>,
     /// Select the Gaussian indices in this file: whitespace-separated text (`lightsplat select
     /// --format indices`) or little-endian u32 (.u32).
-    #[arg(long, value_name = "FILE")]
+    #[arg(long, value_name = "FILE", conflicts_with = "select")]
     pub indices: Option<PathBuf>,
+    /// A selection expression in JSON (the HTTP edit body's `selection`), or @FILE holding
+    /// one: leaves {"text": T, "mode", "delta"}, {"embedding": [..]}, {"clusters": [..]},
+    /// {"indices": [..]}, {"box": {"min": [x,y,z], "max": [x,y,z]}}, {"sphere": {"centre":
+    /// [x,y,z], "radius": r}}, combined by {"union": [..]}, {"intersection": [..]},
+    /// {"difference": [a, b]}, {"grow": {"radius": r, "of": ..}}, {"shrink": {"radius": r,
+    /// "of": ..}}. A text leaf without a mode takes --mode/--delta.
+    #[arg(
+        long,
+        value_name = "JSON|@FILE",
+        conflicts_with_all = ["dilate", "within_box", "within_sphere", "minus_text", "shrink"]
+    )]
+    pub select: Option<String>,
     /// ONNX text tower for --text (and, on export, for the class names; default:
     /// LIGHTSPLAT_MODEL, an installed CLIP, or the bundled test encoder).
     #[arg(long, value_name = "FILE", alias = "model")]
@@ -107,9 +120,44 @@ pub struct SelectionArgs {
     /// Add every Gaussian within this distance (world units) of a selected one.
     #[arg(long, value_name = "RADIUS")]
     pub dilate: Option<f32>,
+    /// Keep only the selected Gaussians whose centre is in this box (bounds included), or
+    /// select the box alone.
+    #[arg(
+        long = "box",
+        value_name = "MINX,MINY,MINZ,MAXX,MAXY,MAXZ",
+        allow_hyphen_values = true
+    )]
+    pub within_box: Option<String>,
+    /// Keep only the selected Gaussians whose centre is within R of X,Y,Z, or select the
+    /// sphere alone.
+    #[arg(long = "sphere", value_name = "X,Y,Z,R", allow_hyphen_values = true)]
+    pub within_sphere: Option<String>,
+    /// Take away what this text selects (repeat for more; each with --mode/--delta), after
+    /// --dilate, --box and --sphere.
+    #[arg(long, value_name = "TEXT")]
+    pub minus_text: Vec<String>,
+    /// Last, drop every selected Gaussian with an unselected one within RADIUS (an erosion:
+    /// trims a selection's fringe).
+    #[arg(long, value_name = "RADIUS")]
+    pub shrink: Option<f32>,
     /// Refuse instead of warning when a text query's encoder is not the scene's.
     #[arg(long)]
     pub strict: bool,
+}
+
+/// `N` comma-separated numbers (whether they mean anything is the selection's check).
+fn numbers<const N: usize>(flag: &str, s: &str) -> Result<[f32; N]> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    if parts.len() != N {
+        bail!("{flag}: expected {N} comma-separated numbers, got {s:?}");
+    }
+    let mut out = [0.0; N];
+    for (o, p) in out.iter_mut().zip(parts) {
+        *o = p
+            .parse()
+            .with_context(|| format!("{flag}: {p:?} is not a number"))?;
+    }
+    Ok(out)
 }
 
 fn read_indices(path: &Path) -> Result<Vec<u32>> {
@@ -142,51 +190,136 @@ impl SelectionArgs {
             || self.embedding.is_some()
             || self.clusters.is_some()
             || self.indices.is_some()
+            || self.select.is_some()
+            || self.within_box.is_some()
+            || self.within_sphere.is_some()
     }
 
-    /// The selection as a flag per Gaussian.
+    /// The selection as one expression: `--select`'s, or the flags'
+    /// `((LEAF grown by --dilate) ∩ BOX ∩ SPHERE) − (MINUS-TEXT ∪ …)`, shrunk by --shrink.
+    fn expr(&self) -> Result<SelectionExpr> {
+        if let Some(s) = &self.select {
+            let json = match s.strip_prefix('@') {
+                Some(path) => std::fs::read_to_string(path)
+                    .with_context(|| format!("--select: reading {path}"))?,
+                None => s.clone(),
+            };
+            let expr: SelectionExpr =
+                serde_json::from_str(&json).map_err(|e| anyhow::anyhow!("--select: {e}"))?;
+            let expr = expr.with_default_mode(self.query.mode());
+            expr.check()?;
+            return Ok(expr);
+        }
+        let mode = Some(self.query.mode());
+        let leaf = match (&self.text, &self.embedding, &self.clusters, &self.indices) {
+            (Some(text), _, _, _) => Some(SelectionExpr::Query {
+                query: QueryLeaf::Text(text.clone()),
+                mode,
+            }),
+            (None, Some(path), _, _) => {
+                let (rows, k) = query::read_embeddings(path)?;
+                if k != 1 {
+                    bail!("{}: expected one embedding, found {k}", path.display());
+                }
+                Some(SelectionExpr::Query {
+                    query: QueryLeaf::Embedding(rows),
+                    mode,
+                })
+            }
+            (None, None, Some(ids), _) => Some(SelectionExpr::Clusters(ids.clone())),
+            (None, None, None, Some(path)) => Some(SelectionExpr::Indices(read_indices(path)?)),
+            _ => None,
+        };
+        let leaf = match (leaf, self.dilate) {
+            (Some(l), Some(radius)) => Some(SelectionExpr::Grow {
+                radius,
+                of: Box::new(l),
+            }),
+            (None, Some(_)) => bail!(
+                "--dilate grows a selection: give --text, --embedding, --clusters or --indices"
+            ),
+            (l, None) => l,
+        };
+        let mut all: Vec<SelectionExpr> = leaf.into_iter().collect();
+        if let Some(b) = &self.within_box {
+            let b = numbers::<6>("--box", b)?;
+            all.push(SelectionExpr::Box {
+                min: [b[0], b[1], b[2]],
+                max: [b[3], b[4], b[5]],
+            });
+        }
+        if let Some(s) = &self.within_sphere {
+            let s = numbers::<4>("--sphere", s)?;
+            all.push(SelectionExpr::Sphere {
+                centre: [s[0], s[1], s[2]],
+                radius: s[3],
+            });
+        }
+        let mut expr = match all.len() {
+            0 => bail!(
+                "give a selection: --text, --embedding, --clusters, --indices, --box, --sphere \
+                 or --select"
+            ),
+            1 => all.remove(0),
+            _ => SelectionExpr::Intersection(all),
+        };
+        if !self.minus_text.is_empty() {
+            let minus: Vec<SelectionExpr> = self
+                .minus_text
+                .iter()
+                .map(|t| SelectionExpr::Query {
+                    query: QueryLeaf::Text(t.clone()),
+                    mode,
+                })
+                .collect();
+            let minus = match <[SelectionExpr; 1]>::try_from(minus) {
+                Ok([one]) => one,
+                Err(many) => SelectionExpr::Union(many),
+            };
+            expr = SelectionExpr::Difference(Box::new(expr), Box::new(minus));
+        }
+        if let Some(radius) = self.shrink {
+            expr = SelectionExpr::Shrink {
+                radius,
+                of: Box::new(expr),
+            };
+        }
+        // Meaningless numbers refused before the field and the scene are read.
+        expr.check()?;
+        Ok(expr)
+    }
+
+    /// The selection `expr` as a flag per Gaussian: every text leaf embedded through the one
+    /// text path ([`text_embedding`], which says each one's warning).
     fn mask(
         &self,
+        expr: &SelectionExpr,
         field: &Field,
         meta: &FieldMeta,
         positions: Option<&[[f32; 3]]>,
         quiet: bool,
     ) -> Result<Vec<bool>> {
-        let selector = match (&self.text, &self.embedding, &self.clusters, &self.indices) {
-            (Some(text), _, _, _) => {
-                let embedding = text_embedding(
+        let embeddings = expr
+            .query_leaves()
+            .into_iter()
+            .map(|leaf| match leaf {
+                QueryLeaf::Text(text) => text_embedding(
                     field,
                     meta.feature_encoder.as_ref(),
                     text,
                     self.encoder.as_deref(),
                     self.strict,
                     quiet,
-                )?;
-                Selector::Query {
-                    embedding,
-                    mode: self.query.mode(),
-                }
-            }
-            (None, Some(path), _, _) => {
-                let (rows, k) = query::read_embeddings(path)?;
-                if k != 1 {
-                    bail!("{}: expected one embedding, found {k}", path.display());
-                }
-                Selector::Query {
-                    embedding: rows,
-                    mode: self.query.mode(),
-                }
-            }
-            (None, None, Some(ids), _) => Selector::Clusters(ids.clone()),
-            (None, None, None, Some(path)) => Selector::Indices(read_indices(path)?),
-            _ => bail!("give a selection: --text, --embedding, --clusters or --indices"),
+                ),
+                QueryLeaf::Embedding(e) => Ok(e.clone()),
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let inputs = SelectorInputs {
+            embeddings: &embeddings,
+            positions,
+            default_mode: self.query.mode(),
         };
-        let dilate = match (self.dilate, positions) {
-            (Some(r), Some(p)) => Some((r, p)),
-            (Some(_), None) => bail!("--dilate needs the scene's positions"),
-            (None, _) => None,
-        };
-        Ok(edit::select(field, &selector, dilate, &Cancel::never())?)
+        Ok(edit::evaluate(field, expr, &inputs, &Cancel::never())?)
     }
 }
 
@@ -224,19 +357,20 @@ pub fn edit_scene(a: EditArgs, quiet: bool) -> Result<()> {
         .iter()
         .map(|s| s.parse::<Op>())
         .collect::<Result<_, _>>()?;
+    let expr = a.selection.expr()?;
     let (field, meta) = Field::load(&a.field)?;
     let ply = a.scene.ply()?;
     let stream = PlyStream::open(&ply)?;
     meta.check_scene(&ply, stream.count())?;
-    // Positions only where needed (a centroid, a dilation); the PLY is streamed when written.
-    let positions = if Plan::needs_positions(&ops) || a.selection.dilate.is_some() {
+    // Positions only where needed (a centroid, a box, a grow); the PLY is streamed when written.
+    let positions = if Plan::needs_positions(&ops) || expr.needs_positions() {
         Some(stream.positions(&Cancel::never())?)
     } else {
         None
     };
     let mask = a
         .selection
-        .mask(&field, &meta, positions.as_deref(), quiet)?;
+        .mask(&expr, &field, &meta, positions.as_deref(), quiet)?;
     let selected = mask.iter().filter(|&&m| m).count();
     let plan = Plan::new(&mask, &ops, positions.as_deref())?;
     drop(positions);
@@ -337,17 +471,21 @@ pub fn export(a: ExportArgs, quiet: bool) -> Result<()> {
         }
         ExportKind::Selection => {
             if !a.selection.given() {
-                bail!("--as selection needs a selection: --text, --embedding, --clusters or --indices");
+                bail!(
+                    "--as selection needs a selection: --text, --embedding, --clusters, \
+                     --indices, --box, --sphere or --select"
+                );
             }
+            let expr = a.selection.expr()?;
             let stream = PlyStream::open(&ply)?;
             meta.check_scene(&ply, stream.count())?;
-            let positions = match a.selection.dilate {
-                Some(_) => Some(stream.positions(&Cancel::never())?),
-                None => None,
+            let positions = match expr.needs_positions() {
+                true => Some(stream.positions(&Cancel::never())?),
+                false => None,
             };
             let mask = a
                 .selection
-                .mask(&field, &meta, positions.as_deref(), quiet)?;
+                .mask(&expr, &field, &meta, positions.as_deref(), quiet)?;
             let plan = Plan::new(&mask, &[Op::Extract {}], None)?;
             let summary = edit::write_edited(&ply, &plan, &a.out, &Cancel::never())?;
             kept = Some(plan.keep);

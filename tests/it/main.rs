@@ -25,6 +25,7 @@ mod pipeline;
 mod preprocess;
 mod raster;
 mod scene_tiny;
+mod selection_arith;
 mod server;
 mod slow_loads;
 mod synth;

@@ -1,9 +1,9 @@
 //! The kept edits of the ready scenes (`scenes/<id>/edits/<eid>/`: `edit.json`, `scene.ply`,
-//! `field/`, and for an index selection `selection.bitmask`), as records in memory and fields
+//! `field/`, and for a selection that names indices `selection.bitmask`), as records in memory and fields
 //! loaded on use. A leaf: it knows the files and the records, not the service.
 //!
-//! Bounded: a record holds its selection compactly ([`StoredSelection`]: an index selection
-//! keeps only its count, its set goes to `selection.bitmask`, one bit per Gaussian), and an
+//! Bounded: a record holds its selection compactly ([`StoredSelection`]: an index list keeps
+//! only its count, the selected set goes to `selection.bitmask`, one bit per Gaussian), and an
 //! edit's field is loaded on first use and may be dropped again under the resident budget.
 
 use std::collections::{BTreeMap, HashMap};
@@ -13,53 +13,63 @@ use std::sync::Arc;
 use parking_lot::{Mutex, RwLock};
 use serde::{Deserialize, Deserializer, Serialize};
 
-use lightsplat_core::edit::Op;
+use lightsplat_core::edit::{Op, SelectionExpr};
 use lightsplat_core::field::Field;
 
 use crate::resident::Resident;
 use crate::store::Store;
 
-/// What a kept edit selected, as its record keeps it: exactly one of `text`, `embedding`,
-/// `clusters` (sorted, each once) or `indices_count`, with `mode`/`delta` for a query and
-/// `dilate` when it was grown.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct StoredSelection {
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub text: Option<String>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub embedding: Option<Vec<f32>>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub clusters: Option<Vec<u16>>,
-    /// An index selection: how many distinct Gaussians it named (the set itself is the edit's
-    /// `selection.bitmask`, bit i%8 of byte i/8, as `select?format=bitmask` answers).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub indices_count: Option<usize>,
-    /// `top1` or `multi` (a text or embedding selection).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub mode: Option<String>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub delta: Option<f32>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub dilate: Option<f32>,
-}
+/// What a kept edit selected, as its record keeps it: the selection expression in its JSON
+/// form (a flat selection as it always was: exactly one of `text`, `embedding`, `clusters`,
+/// `indices_count`, with `mode`/`delta` for a query and `dilate` when it was grown), clusters
+/// sorted and each once, and every index list as `indices_count`, the distinct Gaussians it
+/// named (the set the edit selected is its `selection.bitmask`, bit i%8 of byte i/8, as
+/// `select?format=bitmask` answers).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(transparent)]
+pub struct StoredSelection(pub serde_json::Value);
 
 impl StoredSelection {
-    /// A record written before selections were stored compactly kept the request's
-    /// selection as given (`{"indices": [...]}` among them): read it into the compact form.
-    fn from_json(v: serde_json::Value) -> Result<StoredSelection, String> {
-        let mut v = v;
-        let indices = v.as_object_mut().and_then(|o| o.remove("indices"));
-        let mut s: StoredSelection = serde_json::from_value(v).map_err(|e| e.to_string())?;
-        if let Some(list) = indices {
-            let list: Vec<u32> = serde_json::from_value(list).map_err(|e| e.to_string())?;
-            let mut list = list;
-            list.sort_unstable();
-            list.dedup();
-            s.indices_count = Some(list.len());
-        }
-        Ok(s)
+    pub fn of(expr: &SelectionExpr) -> StoredSelection {
+        StoredSelection(expr.to_json(true))
     }
+
+    /// A record written before selections were stored compactly kept the request's
+    /// selection as given (`{"indices": [...]}` among them): read every index list into its
+    /// count.
+    fn from_json(v: serde_json::Value) -> Result<StoredSelection, String> {
+        if !v.is_object() {
+            return Err(format!("a selection is an object, got {v}"));
+        }
+        Ok(StoredSelection(compact_indices(v)?))
+    }
+}
+
+fn compact_indices(v: serde_json::Value) -> Result<serde_json::Value, String> {
+    use serde_json::Value;
+    Ok(match v {
+        Value::Object(o) => {
+            let mut out = serde_json::Map::new();
+            for (k, v) in o {
+                if k == "indices" {
+                    let mut list: Vec<u32> =
+                        serde_json::from_value(v).map_err(|e| e.to_string())?;
+                    list.sort_unstable();
+                    list.dedup();
+                    out.insert("indices_count".into(), list.len().into());
+                } else {
+                    out.insert(k, compact_indices(v)?);
+                }
+            }
+            Value::Object(out)
+        }
+        Value::Array(a) if a.iter().any(Value::is_object) => Value::Array(
+            a.into_iter()
+                .map(compact_indices)
+                .collect::<Result<_, _>>()?,
+        ),
+        v => v,
+    })
 }
 
 fn stored_selection<'de, D: Deserializer<'de>>(d: D) -> Result<StoredSelection, D::Error> {
@@ -228,11 +238,10 @@ mod tests {
 
     #[test]
     fn a_record_keeps_an_index_selection_as_its_count_and_reads_the_old_form() {
-        let stored = StoredSelection {
-            indices_count: Some(3),
-            dilate: Some(0.5),
-            ..Default::default()
-        };
+        let expr: SelectionExpr =
+            serde_json::from_value(serde_json::json!({"indices": [5, 1, 5, 5, 2], "dilate": 0.5}))
+                .unwrap();
+        let stored = StoredSelection::of(&expr);
         assert_eq!(
             serde_json::to_value(&stored).unwrap(),
             serde_json::json!({"indices_count": 3, "dilate": 0.5})
@@ -245,13 +254,34 @@ mod tests {
         });
         let r: EditRecord = serde_json::from_value(old).unwrap();
         assert_eq!(r.selection, stored);
+        // A record of the compact flat form, as written before expressions: read as it is.
+        let flat = serde_json::json!({"text": "cup", "mode": "multi", "delta": 0.1});
         let text: EditRecord = serde_json::from_value(serde_json::json!({
             "id": "e", "scene": "s", "created": 1, "ops": [{"op": "remove"}],
-            "selection": {"text": "cup", "mode": "multi", "delta": 0.1},
+            "selection": flat.clone(),
             "selected": 3, "gaussians": 10, "edited": 0, "bytes": 100
         }))
         .unwrap();
-        assert_eq!(text.selection.text.as_deref(), Some("cup"));
-        assert_eq!(text.selection.mode.as_deref(), Some("multi"));
+        assert_eq!(text.selection.0, flat);
+        // An expression keeps its shape, its index lists as counts, at any depth.
+        let expr: SelectionExpr = serde_json::from_value(serde_json::json!({"difference": [
+            {"union": [{"text": "sofa", "mode": "top1"}, {"indices": [1, 2, 2]}]},
+            {"shrink": {"radius": 0.1, "of": {"box": {"min": [0, 0, 0], "max": [1, 1, 1]}}}}
+        ]}))
+        .unwrap();
+        let stored = serde_json::to_value(StoredSelection::of(&expr)).unwrap();
+        assert_eq!(
+            stored["difference"][0]["union"][1],
+            serde_json::json!({"indices_count": 2})
+        );
+        assert_eq!(stored["difference"][1]["shrink"]["radius"], 0.1f32 as f64);
+        let back: StoredSelection = serde_json::from_value::<EditRecord>(serde_json::json!({
+            "id": "e", "scene": "s", "created": 1, "ops": [{"op": "remove"}],
+            "selection": stored.clone(),
+            "selected": 3, "gaussians": 10, "edited": 0, "bytes": 100
+        }))
+        .unwrap()
+        .selection;
+        assert_eq!(back.0, stored);
     }
 }

@@ -10,71 +10,39 @@ use axum::Json;
 use serde::Deserialize;
 use serde_json::json;
 
-use lightsplat_core::edit::Op;
+use lightsplat_core::edit::{Op, QueryLeaf, SelectionExpr};
 
 use crate::error::ApiError;
+use crate::service::TextOptions;
 use crate::service::{EditSelection, SelectionInput};
-use crate::service::{QueryInput, TextOptions};
 
 use super::common::*;
-use super::select::{mode_of, no_query_string, text_input, ModeName};
+use super::select::{mode_of, no_query_string, text_input};
 
-/// A selection in a JSON body: exactly one of `text`, `embedding`, `clusters`, `indices`;
-/// `mode`/`delta` for a text or an embedding; `dilate` grows any of them by a radius.
+/// A selection in a JSON body: a selection expression in core's JSON form
+/// ([`SelectionExpr`]), the flat selection of before included: exactly one of `text`,
+/// `embedding`, `clusters`, `indices`, `box`, `sphere`, `union`, `intersection`,
+/// `difference`, `grow`, `shrink`; `mode`/`delta` for a text or an embedding; `dilate` grows
+/// a leaf. Its structure and bounds are refused while parsing (400), its numbers by
+/// [`SelectionBody::resolve`] (422 invalid_edit, as a bad dilation always was).
 #[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-pub(super) struct SelectionBody {
-    pub(super) text: Option<String>,
-    pub(super) embedding: Option<Vec<f32>>,
-    pub(super) clusters: Option<Vec<u16>>,
-    pub(super) indices: Option<Vec<u32>>,
-    pub(super) mode: Option<ModeName>,
-    pub(super) delta: Option<f32>,
-    pub(super) dilate: Option<f32>,
-}
+#[serde(transparent)]
+pub(super) struct SelectionBody(pub(super) SelectionExpr);
 
 impl SelectionBody {
     pub(super) fn resolve(self) -> Result<EditSelection, ApiError> {
-        let given = [
-            self.text.is_some(),
-            self.embedding.is_some(),
-            self.clusters.is_some(),
-            self.indices.is_some(),
-        ];
-        if given.iter().filter(|&&g| g).count() != 1 {
-            return Err(ApiError::BadRequest(
-                "the selection needs exactly one of text, embedding, clusters or indices".into(),
-            ));
-        }
-        let query = |input| -> Result<SelectionInput, ApiError> {
-            Ok(SelectionInput::Query {
-                input,
-                mode: mode_of(self.mode, self.delta)?,
-            })
-        };
-        let what = if let Some(t) = self.text {
-            query(text_input(t)?)?
-        } else if let Some(e) = self.embedding {
-            query(QueryInput::Embedding(e))?
-        } else {
-            if self.mode.is_some() || self.delta.is_some() {
-                return Err(ApiError::BadRequest(
-                    "mode and delta apply to a text or embedding selection".into(),
-                ));
+        // A leaf without a mode takes the select routes' default, filled in now so the kept
+        // edit's record names the mode it used.
+        let expr = self.0.with_default_mode(mode_of(None, None)?);
+        for leaf in expr.query_leaves() {
+            if let QueryLeaf::Text(t) = leaf {
+                text_input(t.clone())?; // empty or too long: 400, as on the select routes
             }
-            match (self.clusters, self.indices) {
-                (Some(c), _) => SelectionInput::Clusters(c),
-                (_, Some(i)) => SelectionInput::Indices(i),
-                _ => return Err(ApiError::Internal("selection kind".into())),
-            }
-        };
-        if let Some(r) = self.dilate {
-            // Refused as the core refuses it (422 invalid_edit), whichever route it came by.
-            lightsplat_core::edit::check_dilation_radius(r).map_err(ApiError::from)?;
         }
+        expr.check().map_err(ApiError::from)?;
         Ok(EditSelection {
-            what,
-            dilate: self.dilate,
+            what: SelectionInput::Expr(expr),
+            dilate: None,
         })
     }
 }

@@ -8,6 +8,9 @@ use axum::extract::{Path, RawQuery, State};
 use axum::response::Response;
 use serde::Deserialize;
 
+use lightsplat_core::edit::selector::FlatSelection;
+use lightsplat_core::edit::LeafMode;
+
 use crate::error::ApiError;
 use crate::service::{ExportKind, ExportRequest};
 use crate::service::{QueryInput, TextOptions};
@@ -80,15 +83,20 @@ pub(super) async fn export_get(
     // Built as the POST body's selection is, not through JSON: a NaN in the query string
     // stays a NaN (and is refused) instead of becoming null (and the default).
     let selection = if q.q.is_some() || clusters.is_some() || q.dilate.is_some() {
-        Some(SelectionBody {
+        let flat = FlatSelection {
             text: q.q,
-            embedding: None,
             clusters,
-            indices: None,
-            mode: q.mode,
+            mode: q.mode.map(|m| match m {
+                ModeName::Top1 => LeafMode::Top1,
+                ModeName::Multi => LeafMode::Multi,
+            }),
             delta: q.delta,
             dilate: q.dilate,
-        })
+            ..Default::default()
+        };
+        Some(SelectionBody(
+            flat.into_expr().map_err(ApiError::BadRequest)?,
+        ))
     } else {
         if q.mode.is_some() || q.delta.is_some() {
             return Err(ApiError::BadRequest(
@@ -142,8 +150,8 @@ pub(super) async fn run_export(
         (Some(v), ExportKind::Selection) => Some(v.resolve()?),
         (None, ExportKind::Selection) => {
             return Err(ApiError::BadRequest(
-                "as=selection needs a selection ({\"text\": ...}, {\"clusters\": [...]} or \
-                 {\"indices\": [...]})"
+                "as=selection needs a selection ({\"text\": ...}, {\"clusters\": [...]}, \
+                 {\"indices\": [...]} or an expression such as {\"union\": [...]})"
                     .into(),
             ))
         }

@@ -14,7 +14,9 @@ use std::sync::Arc;
 use serde::Deserialize;
 
 use lightsplat_core::cancel::Cancel;
-use lightsplat_core::edit::{self, EditSummary, Op, Plan, Selector};
+use lightsplat_core::edit::{
+    self, EditSummary, Op, Plan, QueryLeaf, SelectionExpr, SelectorInputs,
+};
 use lightsplat_core::query::{self, labels_u16, SelectMode};
 use lightsplat_core::scene::ply::PlyStream;
 
@@ -34,6 +36,9 @@ pub enum SelectionInput {
     },
     Clusters(Vec<u16>),
     Indices(Vec<u32>),
+    /// A selection expression (union, intersection, difference, boxes, spheres, grow, shrink
+    /// of selectors), its query leaves' modes filled in.
+    Expr(SelectionExpr),
 }
 
 /// A selection with its dilation radius.
@@ -44,40 +49,58 @@ pub struct EditSelection {
 }
 
 impl EditSelection {
-    /// The compact form a kept edit's record holds.
-    fn stored(&self) -> StoredSelection {
-        let mut s = StoredSelection {
-            dilate: self.dilate,
-            ..Default::default()
+    /// The selection as one expression (a dilation is a grow of it).
+    pub fn expr(&self) -> SelectionExpr {
+        let leaf = match &self.what {
+            SelectionInput::Query { input, mode } => SelectionExpr::Query {
+                query: match input {
+                    QueryInput::Text(t) => QueryLeaf::Text(t.clone()),
+                    QueryInput::Embedding(e) => QueryLeaf::Embedding(e.clone()),
+                },
+                mode: Some(*mode),
+            },
+            SelectionInput::Clusters(c) => SelectionExpr::Clusters(c.clone()),
+            SelectionInput::Indices(i) => SelectionExpr::Indices(i.clone()),
+            SelectionInput::Expr(e) => e.clone(),
         };
-        match &self.what {
-            SelectionInput::Query { input, mode } => {
-                match input {
-                    QueryInput::Text(t) => s.text = Some(t.clone()),
-                    QueryInput::Embedding(e) => s.embedding = Some(e.clone()),
-                }
-                match mode {
-                    SelectMode::Top1 => s.mode = Some("top1".into()),
-                    SelectMode::Multi { delta } => {
-                        s.mode = Some("multi".into());
-                        s.delta = Some(*delta);
-                    }
-                }
-            }
-            SelectionInput::Clusters(c) => {
-                let mut c = c.clone();
-                c.sort_unstable();
-                c.dedup();
-                s.clusters = Some(c);
-            }
-            SelectionInput::Indices(i) => {
-                let mut i = i.clone();
-                i.sort_unstable();
-                i.dedup();
-                s.indices_count = Some(i.len());
-            }
+        match self.dilate {
+            Some(radius) => SelectionExpr::Grow {
+                radius,
+                of: Box::new(leaf),
+            },
+            None => leaf,
         }
-        s
+    }
+}
+
+/// A kept edit's record of `expr`: the expression, cluster lists sorted and each once, index
+/// lists as their count (the set goes to `selection.bitmask`).
+fn stored(expr: &SelectionExpr) -> StoredSelection {
+    StoredSelection::of(&sorted_clusters(expr.clone()))
+}
+
+fn sorted_clusters(e: SelectionExpr) -> SelectionExpr {
+    let all = |v: Vec<SelectionExpr>| v.into_iter().map(sorted_clusters).collect();
+    match e {
+        SelectionExpr::Clusters(mut c) => {
+            c.sort_unstable();
+            c.dedup();
+            SelectionExpr::Clusters(c)
+        }
+        SelectionExpr::Union(v) => SelectionExpr::Union(all(v)),
+        SelectionExpr::Intersection(v) => SelectionExpr::Intersection(all(v)),
+        SelectionExpr::Difference(a, b) => {
+            SelectionExpr::Difference(Box::new(sorted_clusters(*a)), Box::new(sorted_clusters(*b)))
+        }
+        SelectionExpr::Grow { radius, of } => SelectionExpr::Grow {
+            radius,
+            of: Box::new(sorted_clusters(*of)),
+        },
+        SelectionExpr::Shrink { radius, of } => SelectionExpr::Shrink {
+            radius,
+            of: Box::new(sorted_clusters(*of)),
+        },
+        e => e,
     }
 }
 
@@ -85,9 +108,12 @@ impl EditSelection {
 pub struct EditOutcome {
     pub summary: EditSummary,
     pub plan: Plan,
-    /// A text selection's warning (see [`lightsplat_core::query::encoder_warning`]).
+    /// A text selection's warning (see [`lightsplat_core::query::encoder_warning`]); the
+    /// distinct warnings of an expression's texts, joined by "; ".
     pub warning: Option<String>,
     pub selected: usize,
+    /// Per Gaussian: selected.
+    pub mask: Vec<bool>,
 }
 
 /// What to export.
@@ -132,30 +158,37 @@ impl Service {
         needs_positions: bool,
         cancel: &Cancel,
     ) -> Result<Masked, ServiceError> {
-        let positions = if needs_positions || selection.dilate.is_some() {
+        let expr = selection.expr();
+        let positions = if needs_positions || expr.needs_positions() {
             Some(ply.positions(cancel).map_err(edit::EditError::from)?)
         } else {
             None
         };
-        let (selector, warning) = match &selection.what {
-            SelectionInput::Query { input, mode } => {
-                let (embedding, warning) = self.checked_embedding(resident, input, text)?;
-                (
-                    Selector::Query {
-                        embedding,
-                        mode: *mode,
-                    },
-                    warning,
-                )
+        // Every query leaf through the one text path, each with its warning (or its refusal
+        // under `strict`).
+        let mut embeddings = Vec::new();
+        let mut warnings: Vec<String> = Vec::new();
+        for leaf in expr.query_leaves() {
+            cancel.check().map_err(edit::EditError::from)?;
+            let input = match leaf {
+                QueryLeaf::Text(t) => QueryInput::Text(t.clone()),
+                QueryLeaf::Embedding(e) => QueryInput::Embedding(e.clone()),
+            };
+            let (embedding, warning) = self.checked_embedding(resident, &input, text)?;
+            embeddings.push(embedding);
+            if let Some(w) = warning.filter(|w| !warnings.contains(w)) {
+                warnings.push(w);
             }
-            SelectionInput::Clusters(c) => (Selector::Clusters(c.clone()), None),
-            SelectionInput::Indices(i) => (Selector::Indices(i.clone()), None),
+        }
+        let warning = (!warnings.is_empty()).then(|| warnings.join("; "));
+        let inputs = SelectorInputs {
+            embeddings: &embeddings,
+            positions: positions.as_deref(),
+            // The HTTP routes fill each leaf's mode when they read the request; this is the
+            // same default for a selection built in code.
+            default_mode: SelectMode::Top1,
         };
-        let dilate = match (selection.dilate, positions.as_deref()) {
-            (Some(r), Some(p)) => Some((r, p)),
-            _ => None,
-        };
-        let mask = edit::select(&resident.field, &selector, dilate, cancel)?;
+        let mask = edit::evaluate(&resident.field, &expr, &inputs, cancel)?;
         Ok(Masked {
             mask,
             positions,
@@ -241,6 +274,7 @@ impl Service {
             plan,
             warning,
             selected,
+            mask,
         })
     }
 
@@ -302,6 +336,7 @@ impl Service {
                 plan,
                 warning,
                 selected,
+                mask,
             } = self.edit_to_file(id, &resident, selection, ops, text, &ply, cancel)?;
             cancel.check().map_err(edit::EditError::from)?;
             let field = resident.field.subset(&plan.keep);
@@ -312,12 +347,17 @@ impl Service {
             field
                 .save(&tmp.join("field"), &meta)
                 .map_err(|e| internal("saving the edit's field", &e))?;
-            if let SelectionInput::Indices(list) = &selection.what {
+            // Indices are kept as a count in the record; the Gaussians the selection picked
+            // are kept here, so the edit can be told again.
+            let expr = selection.expr();
+            if expr.has_indices() {
                 let bits = query::Selection {
                     clusters: Vec::new(),
-                    indices: list.clone(),
+                    indices: (0..mask.len() as u32)
+                        .filter(|&i| mask[i as usize])
+                        .collect(),
                 }
-                .bitmask(resident.field.n_gaussians());
+                .bitmask(mask.len());
                 lightsplat_core::fs::write_atomic(&tmp.join(SELECTION_BITMASK), &bits)
                     .map_err(|e| internal("writing the selection", &e))?;
             }
@@ -326,7 +366,7 @@ impl Service {
                 scene: id.to_string(),
                 created: store::now(),
                 ops: ops.to_vec(),
-                selection: selection.stored(),
+                selection: stored(&expr),
                 selected,
                 gaussians: summary.written,
                 edited: summary.edited,
@@ -434,7 +474,8 @@ impl Service {
             ExportKind::Selection => {
                 let selection = selection.as_ref().ok_or_else(|| {
                     ServiceError::InvalidInput(
-                        "as=selection needs a selection (text, embedding, clusters or indices)"
+                        "as=selection needs a selection (text, embedding, clusters, indices, box, \
+                         sphere or a combination)"
                             .into(),
                     )
                 })?;

@@ -359,6 +359,20 @@ impl<'de> Visitor<'de> for Radius<'_> {
     }
 }
 
+/// An f32 as JSON in its own shortest form (0.01, not the f64 0.009999999776482582), as a
+/// field of type f32 serializes.
+fn num(v: f32) -> Value {
+    v.to_string()
+        .parse::<f64>()
+        .ok()
+        .and_then(serde_json::Number::from_f64)
+        .map_or(Value::Null, Value::Number)
+}
+
+fn nums(v: &[f32]) -> Value {
+    Value::Array(v.iter().map(|&x| num(x)).collect())
+}
+
 fn mode_json(out: &mut Map<String, Value>, mode: &Option<SelectMode>) {
     match mode {
         None => {}
@@ -367,7 +381,7 @@ fn mode_json(out: &mut Map<String, Value>, mode: &Option<SelectMode>) {
         }
         Some(SelectMode::Multi { delta }) => {
             out.insert("mode".into(), json!("multi"));
-            out.insert("delta".into(), json!(delta));
+            out.insert("delta".into(), num(*delta));
         }
     }
 }
@@ -383,7 +397,7 @@ impl SelectionExpr {
             SelectionExpr::Query { query, mode } => {
                 match query {
                     QueryLeaf::Text(t) => out.insert("text".into(), json!(t)),
-                    QueryLeaf::Embedding(e) => out.insert("embedding".into(), json!(e)),
+                    QueryLeaf::Embedding(e) => out.insert("embedding".into(), nums(e)),
                 };
                 mode_json(&mut out, mode);
             }
@@ -400,10 +414,13 @@ impl SelectionExpr {
                 out.insert("indices".into(), json!(i));
             }
             SelectionExpr::Box { min, max } => {
-                out.insert("box".into(), json!({"min": min, "max": max}));
+                out.insert("box".into(), json!({"min": nums(min), "max": nums(max)}));
             }
             SelectionExpr::Sphere { centre, radius } => {
-                out.insert("sphere".into(), json!({"centre": centre, "radius": radius}));
+                out.insert(
+                    "sphere".into(),
+                    json!({"centre": nums(centre), "radius": num(*radius)}),
+                );
             }
             SelectionExpr::Union(v) | SelectionExpr::Intersection(v) => {
                 let name = match self {
@@ -424,7 +441,7 @@ impl SelectionExpr {
             SelectionExpr::Grow { radius, of } if of.is_leaf() => {
                 let mut leaf = of.to_json(compact);
                 if let Some(o) = leaf.as_object_mut() {
-                    o.insert("dilate".into(), json!(radius));
+                    o.insert("dilate".into(), num(*radius));
                 }
                 return leaf;
             }
@@ -435,7 +452,7 @@ impl SelectionExpr {
                 };
                 out.insert(
                     name.into(),
-                    json!({"radius": radius, "of": of.to_json(compact)}),
+                    json!({"radius": num(*radius), "of": of.to_json(compact)}),
                 );
             }
         }

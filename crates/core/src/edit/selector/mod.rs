@@ -168,6 +168,32 @@ impl SelectionExpr {
         out
     }
 
+    /// The expression with every query leaf that names no mode given `mode` (a caller whose
+    /// default is fixed when the request is read, so its record names the mode used).
+    pub fn with_default_mode(mut self, mode: SelectMode) -> SelectionExpr {
+        self.fill_mode(mode);
+        self
+    }
+
+    fn fill_mode(&mut self, default: SelectMode) {
+        match self {
+            SelectionExpr::Query { mode, .. } => {
+                mode.get_or_insert(default);
+            }
+            SelectionExpr::Union(v) | SelectionExpr::Intersection(v) => {
+                v.iter_mut().for_each(|e| e.fill_mode(default))
+            }
+            SelectionExpr::Difference(a, b) => {
+                a.fill_mode(default);
+                b.fill_mode(default);
+            }
+            SelectionExpr::Grow { of, .. } | SelectionExpr::Shrink { of, .. } => {
+                of.fill_mode(default)
+            }
+            _ => {}
+        }
+    }
+
     /// Whether evaluating needs the Gaussians' positions (a box, a sphere, a grow, a shrink).
     pub fn needs_positions(&self) -> bool {
         let mut needs = false;

@@ -339,10 +339,7 @@ fn indices_mask(mask: &mut [bool], ids: &[u32]) -> Result<(), EditError> {
     Ok(())
 }
 
-fn checked_positions<'a>(
-    positions: Option<&'a [[f32; 3]]>,
-    n: usize,
-) -> Result<&'a [[f32; 3]], EditError> {
+fn checked_positions(positions: Option<&[[f32; 3]]>, n: usize) -> Result<&[[f32; 3]], EditError> {
     let positions = positions.ok_or_else(|| {
         bad("a box, sphere, grow, shrink or dilate needs the scene's positions".into())
     })?;

@@ -274,7 +274,7 @@ mod tests {
             stored["difference"][0]["union"][1],
             serde_json::json!({"indices_count": 2})
         );
-        assert_eq!(stored["difference"][1]["shrink"]["radius"], 0.1f32 as f64);
+        assert_eq!(stored["difference"][1]["shrink"]["radius"], 0.1);
         let back: StoredSelection = serde_json::from_value::<EditRecord>(serde_json::json!({
             "id": "e", "scene": "s", "created": 1, "ops": [{"op": "remove"}],
             "selection": stored.clone(),

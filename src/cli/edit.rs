@@ -15,7 +15,7 @@ use lightsplat_core::scene::ply::PlyStream;
 use lightsplat_core::scene::SceneInputs;
 use lightsplat_core::stats::peak_rss_text;
 
-use super::{segment_text, text_embedding, QueryArgs};
+use super::{segment_text, text_embedding, NoMatch, QueryArgs};
 
 /// Where the scene's PLY is: a folder, LangSplat's two, or the file. The scene arguments of
 /// [`super::SceneArgs`], spelled the same, less the cameras and features an edit does not read.
@@ -143,6 +143,11 @@ pub struct SelectionArgs {
     /// Refuse instead of warning when a text query's encoder is not the scene's.
     #[arg(long)]
     pub strict: bool,
+    /// Select a text's best clusters even when it matches nothing in the scene. By default
+    /// such a text selects nothing (it adds nothing to a union, takes nothing from a
+    /// difference), and a selection left empty by it exits with status 3.
+    #[arg(long)]
+    pub always_select: bool,
 }
 
 /// `N` comma-separated numbers (whether they mean anything is the selection's check).
@@ -206,11 +211,11 @@ impl SelectionArgs {
             };
             let expr: SelectionExpr =
                 serde_json::from_str(&json).map_err(|e| anyhow::anyhow!("--select: {e}"))?;
-            let expr = expr.with_default_mode(self.query.mode());
+            let expr = expr.with_default_mode(self.query.edit_mode());
             expr.check()?;
             return Ok(expr);
         }
-        let mode = Some(self.query.mode());
+        let mode = Some(self.query.edit_mode());
         let leaf = match (&self.text, &self.embedding, &self.clusters, &self.indices) {
             (Some(text), _, _, _) => Some(SelectionExpr::Query {
                 query: QueryLeaf::Text(text.clone()),
@@ -299,27 +304,51 @@ impl SelectionArgs {
         positions: Option<&[[f32; 3]]>,
         quiet: bool,
     ) -> Result<Vec<bool>> {
-        let embeddings = expr
-            .query_leaves()
-            .into_iter()
-            .map(|leaf| match leaf {
-                QueryLeaf::Text(text) => text_embedding(
-                    field,
-                    meta.feature_encoder.as_ref(),
-                    text,
-                    self.encoder.as_deref(),
-                    self.strict,
-                    quiet,
-                ),
-                QueryLeaf::Embedding(e) => Ok(e.clone()),
-            })
-            .collect::<Result<Vec<_>>>()?;
+        // Each text leaf's embedding, and whether it names anything in the scene.
+        let mut embeddings = Vec::new();
+        let mut matched = Vec::new();
+        let mut unmatched: Option<NoMatch> = None;
+        for leaf in expr.query_leaves() {
+            match leaf {
+                QueryLeaf::Text(text) => {
+                    let (embedding, verdict) = text_embedding(
+                        field,
+                        meta.feature_encoder.as_ref(),
+                        text,
+                        self.encoder.as_deref(),
+                        self.strict,
+                        quiet,
+                    )?;
+                    let refusal = NoMatch::of(verdict.as_ref(), &format!("{text:?}"))
+                        .filter(|_| !self.always_select);
+                    matched.push(refusal.is_none());
+                    if let Some(r) = refusal {
+                        if !quiet {
+                            eprintln!("{r}: it selects nothing here");
+                        }
+                        unmatched.get_or_insert(r);
+                    } else {
+                        embeddings.push(embedding);
+                    }
+                }
+                QueryLeaf::Embedding(e) => {
+                    matched.push(true);
+                    embeddings.push(e.clone());
+                }
+            }
+        }
+        let expr = expr.without_unmatched(&matched);
         let inputs = SelectorInputs {
             embeddings: &embeddings,
             positions,
-            default_mode: self.query.mode(),
+            default_mode: self.query.edit_mode(),
         };
-        Ok(edit::evaluate(field, expr, &inputs, &Cancel::never())?)
+        let mask = edit::evaluate(field, &expr, &inputs, &Cancel::never())?;
+        match unmatched {
+            // Nothing left to edit because a text named nothing: say that, not "empty".
+            Some(r) if !mask.contains(&true) => Err(r.into()),
+            _ => Ok(mask),
+        }
     }
 }
 

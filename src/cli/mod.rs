@@ -287,11 +287,11 @@ pub fn text_embedding(
     model: Option<&Path>,
     strict: bool,
     quiet: bool,
-) -> Result<Vec<f32>> {
+) -> Result<(Vec<f32>, Option<MatchTest>)> {
     let encoder = open_encoder(model)?;
     let answer = core_query::answer_embedding(field, scene, Asked::Text(text), Some(&encoder))?;
     report(&answer, strict, quiet)?;
-    Ok(answer.value)
+    Ok((answer.value, answer.match_test))
 }
 
 fn load_query(path: &Path) -> Result<Vec<f32>> {
@@ -312,8 +312,10 @@ pub enum ModeArg {
 #[derive(Args, Clone, Debug)]
 pub struct QueryArgs {
     /// Selection rule: the best cluster (top1) or every cluster within --delta of it (multi).
-    #[arg(long, value_enum, default_value = "top1")]
-    pub mode: ModeArg,
+    /// Default: top1 for select and render (the OpenGaussian protocol), multi for edit and
+    /// export (an edit wants every instance and part of the object).
+    #[arg(long, value_enum)]
+    pub mode: Option<ModeArg>,
     /// δ of the multi mode: how far below the best cluster's score another cluster may score
     /// and still be selected.
     #[arg(long, default_value_t = DEFAULT_MULTI_DELTA)]
@@ -321,8 +323,18 @@ pub struct QueryArgs {
 }
 
 impl QueryArgs {
+    /// The rule asked for, top1 by default (select, render, eval).
     pub fn mode(&self) -> SelectMode {
-        match self.mode {
+        self.mode_or(ModeArg::Top1)
+    }
+
+    /// The rule asked for, multi by default (edit, export).
+    pub fn edit_mode(&self) -> SelectMode {
+        self.mode_or(ModeArg::Multi)
+    }
+
+    fn mode_or(&self, default: ModeArg) -> SelectMode {
+        match self.mode.unwrap_or(default) {
             ModeArg::Top1 => SelectMode::Top1,
             ModeArg::Multi => SelectMode::Multi { delta: self.delta },
         }

@@ -194,6 +194,47 @@ impl SelectionExpr {
         }
     }
 
+    /// The expression with the query leaves whose `matched` is false (in
+    /// [`SelectionExpr::query_leaves`]' order) replaced by a leaf that selects nothing: a query
+    /// that names nothing in the scene (the query core's "no match") adds nothing to a union
+    /// and takes nothing from a difference, where its best clusters would be noise.
+    pub fn without_unmatched(&self, matched: &[bool]) -> SelectionExpr {
+        let mut next = 0;
+        self.replace_unmatched(matched, &mut next)
+    }
+
+    fn replace_unmatched(&self, matched: &[bool], next: &mut usize) -> SelectionExpr {
+        let mut go = |e: &SelectionExpr| e.replace_unmatched(matched, next);
+        match self {
+            SelectionExpr::Query { .. } => {
+                let keep = matched.get(*next).copied().unwrap_or(true);
+                *next += 1;
+                if keep {
+                    self.clone()
+                } else {
+                    SelectionExpr::Indices(Vec::new())
+                }
+            }
+            SelectionExpr::Union(v) => SelectionExpr::Union(v.iter().map(&mut go).collect()),
+            SelectionExpr::Intersection(v) => {
+                SelectionExpr::Intersection(v.iter().map(&mut go).collect())
+            }
+            SelectionExpr::Difference(a, b) => {
+                let a = go(a);
+                SelectionExpr::Difference(Box::new(a), Box::new(go(b)))
+            }
+            SelectionExpr::Grow { radius, of } => SelectionExpr::Grow {
+                radius: *radius,
+                of: Box::new(go(of)),
+            },
+            SelectionExpr::Shrink { radius, of } => SelectionExpr::Shrink {
+                radius: *radius,
+                of: Box::new(go(of)),
+            },
+            other => other.clone(),
+        }
+    }
+
     /// Whether evaluating needs the Gaussians' positions (a box, a sphere, a grow, a shrink).
     pub fn needs_positions(&self) -> bool {
         let mut needs = false;

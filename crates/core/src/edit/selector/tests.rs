@@ -489,3 +489,37 @@ fn the_grows_and_shrinks_of_one_expression_share_one_work_bound() {
     let err = evaluate(&field, &shrink_then_grow, &inputs, &Cancel::never()).unwrap_err();
     assert!(err.to_string().contains("distance tests"), "{err}");
 }
+
+#[test]
+fn a_query_leaf_that_matched_nothing_selects_nothing() {
+    let (field, pos) = scene(800, 10, 3);
+    let e = parse(json!({"difference": [
+        {"union": [{"text": "chair", "mode": "top1"}, {"clusters": [4]}]},
+        {"text": "a purple elephant", "mode": "top1"}
+    ]}))
+    .unwrap();
+    // Both queries land on cluster 0: plain, the difference takes the chair away again.
+    let q: Vec<Vec<f32>> = vec![field.cluster_feature(0).to_vec(); 2];
+    let run = |e: &SelectionExpr, emb: &[Vec<f32>]| {
+        let inputs = SelectorInputs {
+            embeddings: emb,
+            positions: Some(&pos),
+            default_mode: SelectMode::Top1,
+        };
+        evaluate(&field, e, &inputs, &Cancel::never()).unwrap()
+    };
+    let plain = run(&e, &q);
+    // The subtracted query matched nothing: it takes nothing away.
+    let kept = e.without_unmatched(&[true, false]);
+    assert_eq!(kept.query_leaves().len(), 1);
+    let got = run(&kept, &q[..1]);
+    let clusters = |ids: &[u16]| leaf_mask(&field, &Selector::Clusters(ids.to_vec())).unwrap();
+    let (chair, four) = (clusters(&[0]), clusters(&[4]));
+    let want: Vec<bool> = (0..pos.len()).map(|i| chair[i] || four[i]).collect();
+    assert_eq!(got, want);
+    assert_eq!(plain, four, "plain, the chair is added and taken away");
+    assert!(count(&got) > count(&plain));
+    // The added one matched nothing: the union is cluster 4 alone.
+    let got = run(&e.without_unmatched(&[false, false]), &[]);
+    assert_eq!(got, four);
+}

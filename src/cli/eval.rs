@@ -70,7 +70,7 @@ pub struct AblateArgs {
 
     /// Which variants: table4 (the full method and the paper's three ablations, on top of
     /// --method), refinements (paper, refined, and refined without each refinement) or
-    /// methods (paper and refined).
+    /// methods (paper, refined, and refined-coverage: refined before whole-object completion).
     #[arg(long, value_enum, default_value_t = AblationSet::Table4)]
     pub set: AblationSet,
     /// δ of the multi-mode evaluation (top1 is always evaluated too).
@@ -102,7 +102,7 @@ pub enum AblationSet {
     Table4,
     /// paper, refined, and refined without each refinement (docs/refined-method.md).
     Refinements,
-    /// paper and refined only.
+    /// paper, refined, and refined-coverage (`--with coverage --without whole`).
     Methods,
 }
 
@@ -132,16 +132,25 @@ fn print_eval(out: &mut dyn std::io::Write, name: &str, r: &EvalReport) -> Resul
     let opt = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
     writeln!(
         out,
-        "{name:<14} mIoU2D {:>5.1}  mAcc@.25 {:>5.1}  ({} pairs)  mIoU3D {:>5}  semseg mIoU {:>5} mAcc {:>5}  select median {:.3} ms p99 {:.3} ms",
+        "{name:<14} mIoU2D {:>5.1}  mAcc@.25 {:>5.1}  ({} pairs)  mIoU3D {:>5}  recall3D {:>5}  precision3D {:>5}  semseg mIoU {:>5} mAcc {:>5}  select median {:.3} ms p99 {:.3} ms",
         r.selection_2d.miou,
         r.selection_2d.macc_25,
         r.selection_2d.pairs,
         opt(r.miou_3d),
+        opt(r.recall_3d),
+        opt(r.precision_3d),
         opt(r.semseg.as_ref().map(|s| s.miou)),
         opt(r.semseg.as_ref().map(|s| s.macc)),
         r.select_median_ms,
         r.select_p99_ms
     )?;
+    if let Some(c) = &r.coverage {
+        writeln!(
+            out,
+            "coverage: {:.1} % of the objects' Gaussians in a cluster, {:.1} % of each object in its main cluster (mean), {:.1} % of the floaters in a cluster",
+            c.objects, c.whole, c.floaters
+        )?;
+    }
     Ok(())
 }
 
@@ -182,18 +191,20 @@ pub fn run(a: EvalArgs, quiet: bool) -> Result<()> {
     if !quiet {
         writeln!(
             out,
-            "{:<16} {:>7} {:>9} {:>7} {:>7}",
-            "query", "IoU2D", "selected", "IoU3D", "clusters"
+            "{:<16} {:>7} {:>9} {:>7} {:>7} {:>7} {:>7}",
+            "query", "IoU2D", "selected", "IoU3D", "recall", "precis", "clusters"
         )?;
         for q in &report.queries {
             let f = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
             writeln!(
                 out,
-                "{:<16} {:>7} {:>9} {:>7} {:>7}",
+                "{:<16} {:>7} {:>9} {:>7} {:>7} {:>7} {:>7}",
                 q.text,
                 f(q.iou_2d),
                 q.selected,
                 f(q.iou_3d),
+                f(q.recall_3d),
+                f(q.precision_3d),
                 q.clusters
             )?;
         }
@@ -247,6 +258,15 @@ pub fn ablate(a: AblateArgs, quiet: bool) -> Result<()> {
                     },
                 ),
             ];
+            if a.set == AblationSet::Methods {
+                // The refined method before whole-object completion (docs/whole-objects.md).
+                let refine = Refinements::resolve(Method::Refined, Some("coverage"), Some("whole"))
+                    .map_err(anyhow::Error::msg)?;
+                v.push((
+                    "refined-coverage".to_string(),
+                    DistillParams { refine, ..base },
+                ));
+            }
             // Each refinement of `refined` switched off, each one it leaves out switched on.
             let ablated: &[&str] = match a.set {
                 AblationSet::Refinements => &Refinements::NAMES,
@@ -311,10 +331,12 @@ pub fn ablate(a: AblateArgs, quiet: bool) -> Result<()> {
     let mut out = table_out(a.json);
     writeln!(
         out,
-        "{:<13} {:>8} {:>6} {:>9} | {:>6} {:>6} {:>6} | {:>6} {:>6} {:>6} | {:>6} {:>6}",
+        "{:<16} {:>8} {:>6} {:>6} {:>6} {:>9} | {:>6} {:>6} {:>6} | {:>6} {:>6} {:>6} {:>6} {:>6} | {:>6} {:>6}",
         "variant",
         "clusters",
         "cover%",
+        "whole",
+        "float",
         "distill s",
         "top1",
         "mAcc",
@@ -322,6 +344,8 @@ pub fn ablate(a: AblateArgs, quiet: bool) -> Result<()> {
         "multi",
         "mAcc",
         "3D",
+        "recall",
+        "precis",
         "semseg",
         "semAcc"
     )?;
@@ -329,11 +353,13 @@ pub fn ablate(a: AblateArgs, quiet: bool) -> Result<()> {
         let f = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
         writeln!(
             out,
-            "{:<13} {:>8} {:>6.1} {:>9.2} | {:>6.1} {:>6.1} {:>6} | {:>6.1} {:>6.1} {:>6} | {:>6} {:>6}",
+            "{:<16} {:>8} {:>6.1} {:>6} {:>6} {:>9.2} | {:>6.1} {:>6.1} {:>6} | {:>6.1} {:>6.1} {:>6} {:>6} {:>6} | {:>6} {:>6}",
             name,
             report.counts.clusters,
             100.0 * report.counts.gaussians_assigned as f64
                 / report.counts.gaussians.max(1) as f64,
+            f(m.coverage.map(|c| c.whole)),
+            f(m.coverage.map(|c| c.floaters)),
             report.timings.total,
             t.selection_2d.miou,
             t.selection_2d.macc_25,
@@ -341,13 +367,15 @@ pub fn ablate(a: AblateArgs, quiet: bool) -> Result<()> {
             m.selection_2d.miou,
             m.selection_2d.macc_25,
             f(m.miou_3d),
+            f(m.recall_3d),
+            f(m.precision_3d),
             f(t.semseg.as_ref().map(|s| s.miou)),
             f(t.semseg.as_ref().map(|s| s.macc)),
         )?;
     }
     writeln!(
         out,
-        "(2D: LERF-OVS protocol, mIoU and mAcc@0.25 over (frame, query) pairs at the held-out views; 3D: mean IoU over Gaussians; multi δ = {}{})",
+        "(2D: LERF-OVS protocol, mIoU and mAcc@0.25 over (frame, query) pairs at the held-out views; 3D: mean IoU over Gaussians, recall and precision over the queries' objects' Gaussians; whole: mean share of an object in its main cluster; float: share of the floaters in a cluster; multi δ = {}{})",
         a.delta,
         negatives
             .as_ref()

@@ -99,6 +99,12 @@ pub struct Refinements {
     /// radius scaled by the Gaussian's size); a Gaussian with no assigned neighbour stays
     /// unassigned.
     pub coverage: bool,
+    /// Whole objects (docs/whole-objects.md): each cluster's seeds outside its spatial extent
+    /// are unassigned, then labels spread over the 3D neighbour graph until nothing changes,
+    /// by opacity- and distance-weighted votes with a confidence, inside each cluster's
+    /// extent. After `coverage` when both are on.
+    #[serde(default)]
+    pub whole: bool,
 }
 
 impl Refinements {
@@ -109,13 +115,21 @@ impl Refinements {
         covis: false,
         merge: true,
         features: true,
-        coverage: true,
+        coverage: false,
+        whole: true,
     };
     /// The names `with` and `without` take, in order.
-    pub const NAMES: [&'static str; 5] = ["composite", "covis", "merge", "features", "coverage"];
+    pub const NAMES: [&'static str; 6] = [
+        "composite",
+        "covis",
+        "merge",
+        "features",
+        "coverage",
+        "whole",
+    ];
 
     pub fn any(&self) -> bool {
-        self.composite || self.covis || self.merge || self.features || self.coverage
+        self.composite || self.covis || self.merge || self.features || self.coverage || self.whole
     }
 
     /// The method these switches amount to: `paper` when none is on.
@@ -135,6 +149,7 @@ impl Refinements {
             "merge" => &mut self.merge,
             "features" => &mut self.features,
             "coverage" => &mut self.coverage,
+            "whole" => &mut self.whole,
             _ => return None,
         })
     }

@@ -61,6 +61,103 @@ fn binary_iou(a: &[bool], b: &[bool]) -> Result<f64, MetricError> {
     Ok(inter as f64 / union as f64)
 }
 
+/// Recall and precision of a selected set of Gaussians against the GT set, in [0, 1]: the
+/// share of the object's Gaussians selected, and the share of the selection that is the object.
+/// An empty GT gives recall 1 (nothing to find); an empty selection gives precision 1 when
+/// the GT is empty too and 0 otherwise (nothing of the object was found).
+pub fn recall_precision(selected: &[bool], gt: &[bool]) -> Result<(f64, f64), MetricError> {
+    if selected.len() != gt.len() {
+        return Err(MetricError::LengthMismatch {
+            pred: selected.len(),
+            gt: gt.len(),
+        });
+    }
+    let (mut inter, mut sel, mut truth) = (0usize, 0usize, 0usize);
+    for (&p, &g) in selected.iter().zip(gt) {
+        inter += (p & g) as usize;
+        sel += p as usize;
+        truth += g as usize;
+    }
+    let recall = if truth == 0 {
+        1.0
+    } else {
+        inter as f64 / truth as f64
+    };
+    let precision = match (sel, truth) {
+        (0, 0) => 1.0,
+        (0, _) => 0.0,
+        _ => inter as f64 / sel as f64,
+    };
+    Ok((recall, precision))
+}
+
+/// How much of each ground-truth object the field's clusters hold (×100).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Coverage {
+    /// Share of all object Gaussians (GT object ≥ 0) that are in some cluster.
+    pub objects: f64,
+    /// Mean over objects of the share of the object's Gaussians in the one cluster that holds
+    /// most of them: 100 when every object is one cluster, whatever else that cluster holds.
+    pub whole: f64,
+    /// Share of the floaters (GT object −1) that are in some cluster (lower is better).
+    pub floaters: f64,
+}
+
+/// [`Coverage`] of the cluster id per Gaussian `ids` (`no_cluster` for none) against the GT
+/// object per Gaussian (−1 for a floater).
+pub fn coverage(ids: &[u16], no_cluster: u16, gt: &[i32]) -> Result<Coverage, MetricError> {
+    if ids.len() != gt.len() {
+        return Err(MetricError::LengthMismatch {
+            pred: ids.len(),
+            gt: gt.len(),
+        });
+    }
+    let (mut obj, mut obj_in, mut fl, mut fl_in) = (0usize, 0usize, 0usize, 0usize);
+    // (object, cluster) -> count, over the assigned object Gaussians.
+    let mut pairs: std::collections::HashMap<(i32, u16), usize> = Default::default();
+    let mut sizes: std::collections::HashMap<i32, usize> = Default::default();
+    for (&c, &o) in ids.iter().zip(gt) {
+        let assigned = c != no_cluster;
+        if o < 0 {
+            fl += 1;
+            fl_in += assigned as usize;
+            continue;
+        }
+        obj += 1;
+        *sizes.entry(o).or_default() += 1;
+        if assigned {
+            obj_in += 1;
+            *pairs.entry((o, c)).or_default() += 1;
+        }
+    }
+    let mut best: std::collections::HashMap<i32, usize> = Default::default();
+    for (&(o, _), &n) in &pairs {
+        let b = best.entry(o).or_default();
+        *b = (*b).max(n);
+    }
+    let pct = |a: usize, b: usize| {
+        if b == 0 {
+            0.0
+        } else {
+            100.0 * a as f64 / b as f64
+        }
+    };
+    let whole = if sizes.is_empty() {
+        0.0
+    } else {
+        sizes
+            .iter()
+            .map(|(o, &n)| pct(best.get(o).copied().unwrap_or(0), n))
+            .sum::<f64>()
+            / sizes.len() as f64
+    };
+    Ok(Coverage {
+        objects: pct(obj_in, obj),
+        whole,
+        floaters: pct(fl_in, fl),
+    })
+}
+
 /// Rendered alpha to a binary mask: `alpha > threshold` (the LERF-OVS protocol uses 0.7).
 /// NaN alpha compares false, so it never counts as selected.
 pub fn binarize(alpha: &[f32], threshold: f32) -> Vec<bool> {
@@ -214,6 +311,34 @@ pub use lightsplat_core::stats::{median, percentile};
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn recall_and_precision_count_the_selection_against_the_object() {
+        let gt = [true, true, true, true, false, false];
+        let sel = [true, true, false, false, true, false];
+        let (r, p) = recall_precision(&sel, &gt).unwrap();
+        assert_eq!((r, p), (0.5, 2.0 / 3.0));
+        assert_eq!(recall_precision(&[false; 6], &gt).unwrap(), (0.0, 0.0));
+        assert_eq!(
+            recall_precision(&[false; 2], &[false; 2]).unwrap(),
+            (1.0, 1.0)
+        );
+        assert!(recall_precision(&[true], &gt).is_err());
+    }
+
+    #[test]
+    fn coverage_counts_assigned_objects_whole_objects_and_floaters() {
+        const NO: u16 = u16::MAX;
+        // Object 0: four Gaussians, three in cluster 5, one in 6. Object 1: two, one
+        // unassigned. Two floaters, one assigned.
+        let gt = [0, 0, 0, 0, 1, 1, -1, -1];
+        let ids = [5, 5, 5, 6, 7, NO, NO, 7];
+        let c = coverage(&ids, NO, &gt).unwrap();
+        assert!((c.objects - 500.0 / 6.0).abs() < 1e-9, "{c:?}");
+        assert!((c.whole - (75.0 + 50.0) / 2.0).abs() < 1e-9, "{c:?}");
+        assert_eq!(c.floaters, 50.0);
+        assert!(coverage(&ids[..3], NO, &gt).is_err());
+    }
 
     fn names(n: &[&str]) -> Vec<String> {
         n.iter().map(|s| s.to_string()).collect()

@@ -14,7 +14,7 @@ use lightsplat_core::field::Field;
 use lightsplat_core::query::{self, SelectMode};
 use lightsplat_core::render::{Backend, CpuBackend};
 use lightsplat_core::scene::{cameras, Camera, Gaussians, SceneSource};
-use metrics::{SelectionSummary, SemsegSummary};
+use metrics::{Coverage, SelectionSummary, SemsegSummary};
 
 /// The LERF-OVS binarisation threshold (OpenGaussian's evaluation).
 pub const ALPHA_THRESHOLD: f32 = 0.7;
@@ -136,6 +136,13 @@ pub struct QueryResult {
     pub iou_2d: Option<f64>,
     /// IoU over Gaussians with the query's GT objects (×100), if per-Gaussian GT exists.
     pub iou_3d: Option<f64>,
+    /// Share of the GT objects' Gaussians selected (×100), if per-Gaussian GT exists.
+    #[serde(default)]
+    pub recall_3d: Option<f64>,
+    /// Share of the selected Gaussians that are the GT objects' (×100; 0 when nothing is
+    /// selected), if per-Gaussian GT exists.
+    #[serde(default)]
+    pub precision_3d: Option<f64>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -149,6 +156,11 @@ pub struct EvalReport {
     pub selection_2d: SelectionSummary,
     /// Mean 3D IoU over queries (×100), when per-Gaussian GT exists.
     pub miou_3d: Option<f64>,
+    /// Means over queries of [`QueryResult::recall_3d`] and [`QueryResult::precision_3d`].
+    pub recall_3d: Option<f64>,
+    pub precision_3d: Option<f64>,
+    /// How much of the GT objects the field's clusters hold, when per-Gaussian GT exists.
+    pub coverage: Option<Coverage>,
     pub queries: Vec<QueryResult>,
     pub semseg: Option<SemsegSummary>,
     pub select_median_ms: f64,
@@ -316,13 +328,14 @@ pub fn evaluate_with_progress(
     // 3D IoU over Gaussians.
     let mut results = Vec::new();
     let mut ious_3d = Vec::new();
+    let (mut recalls, mut precisions) = (Vec::new(), Vec::new());
     for (((q, sel), subset), ious) in queries
         .iter()
         .zip(&selections)
         .zip(&subsets)
         .zip(&per_query_ious)
     {
-        let iou_3d = match &truth {
+        let (iou_3d, recall_3d, precision_3d) = match &truth {
             Some(t) if !q.gt_objects.is_empty() => {
                 let gt: Vec<bool> = t
                     .gaussian_object
@@ -330,10 +343,13 @@ pub fn evaluate_with_progress(
                     .map(|&o| o >= 0 && q.gt_objects.contains(&(o as u32)))
                     .collect();
                 let v = 100.0 * metrics::iou_3d(subset, &gt)?;
+                let (r, p) = metrics::recall_precision(subset, &gt)?;
                 ious_3d.push(v);
-                Some(v)
+                recalls.push(100.0 * r);
+                precisions.push(100.0 * p);
+                (Some(v), Some(100.0 * r), Some(100.0 * p))
             }
-            _ => None,
+            _ => (None, None, None),
         };
         results.push(QueryResult {
             text: q.text.clone(),
@@ -342,9 +358,20 @@ pub fn evaluate_with_progress(
             iou_2d: (!ious.is_empty())
                 .then(|| 100.0 * ious.iter().sum::<f64>() / ious.len() as f64),
             iou_3d,
+            recall_3d,
+            precision_3d,
         });
     }
-    let miou_3d = (!ious_3d.is_empty()).then(|| ious_3d.iter().sum::<f64>() / ious_3d.len() as f64);
+    let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+    let miou_3d = mean(&ious_3d);
+    let coverage = match &truth {
+        Some(t) => Some(metrics::coverage(
+            &field.cluster_ids,
+            lightsplat_core::field::NO_CLUSTER,
+            &t.gaussian_object,
+        )?),
+        None => None,
+    };
 
     // Semantic segmentation: one query per class, named as the class.
     let semseg = match &truth {
@@ -397,6 +424,9 @@ pub fn evaluate_with_progress(
         negatives: negatives.map(|n| n.names.clone()).unwrap_or_default(),
         selection_2d,
         miou_3d,
+        recall_3d: mean(&recalls),
+        precision_3d: mean(&precisions),
+        coverage,
         queries: results,
         semseg,
         select_median_ms: metrics::median(&times).unwrap_or(0.0),

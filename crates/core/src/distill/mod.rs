@@ -10,6 +10,7 @@ mod graph;
 pub mod inject;
 mod progress;
 pub mod refine;
+pub mod whole;
 
 use std::time::Instant;
 
@@ -251,6 +252,11 @@ pub fn distill(
     if refine.coverage {
         let fill = refine::fill_from_neighbours(gaussians, &mut cluster_ids);
         counts.gaussians_filled = Some(fill.filled);
+    }
+    if refine.whole {
+        let done = whole::complete_objects(gaussians, &mut cluster_ids, clustering.n_clusters);
+        tracing::debug!(?done, "whole-object completion");
+        *counts.gaussians_filled.get_or_insert(0) += done.filled;
     }
     let mut cluster_sizes = vec![0u32; clustering.n_clusters];
     for &id in &cluster_ids {

@@ -273,23 +273,21 @@ pub struct Fill {
     pub rounds: usize,
 }
 
-/// Gives each unassigned Gaussian (`ids[i] == NO_CLUSTER`) the cluster most of its assigned
-/// neighbours have, when at least [`MIN_VOTES`] of them agree on it. A neighbour is one of the
-/// [`NEIGHBOURS`] nearest centres within [`NEIGHBOUR_RADIUS`] × the smaller of the two
-/// Gaussians' largest scales. Rounds are synchronous (each reads the previous round's ids), so
-/// the result does not depend on thread scheduling. Ties go to the lower cluster id.
-pub fn fill_from_neighbours(gaussians: &Gaussians, ids: &mut [u16]) -> Fill {
-    let n = gaussians.len().min(ids.len());
-    let unassigned: Vec<u32> = (0..n as u32)
-        .filter(|&i| ids[i as usize] == NO_CLUSTER)
-        .collect();
-    if unassigned.is_empty() || unassigned.len() == n {
-        return Fill::default();
-    }
-    let size = |i: usize| {
-        let s = gaussians.scales[i];
-        s[0].max(s[1]).max(s[2])
-    };
+/// Each Gaussian's largest scale axis: what its reach to a neighbour is measured in.
+pub(crate) fn largest_scale(gaussians: &Gaussians, i: usize) -> f32 {
+    let s = gaussians.scales[i];
+    s[0].max(s[1]).max(s[2])
+}
+
+/// The neighbours of each Gaussian of `of` among the first `n` Gaussians, with their squared
+/// distances: up to [`NEIGHBOURS`] nearest centres within [`NEIGHBOUR_RADIUS`] × the smaller
+/// of the two Gaussians' largest scales, nearest first. A Gaussian with a non-finite centre or
+/// scale has none and is no one's.
+pub(crate) fn neighbours_within_reach(
+    gaussians: &Gaussians,
+    n: usize,
+    of: &[u32],
+) -> Vec<Vec<(u32, f32)>> {
     let finite: Vec<[f32; 3]> = gaussians.positions[..n]
         .iter()
         .map(|p| {
@@ -302,12 +300,11 @@ pub fn fill_from_neighbours(gaussians: &Gaussians, ids: &mut [u16]) -> Fill {
         .collect();
     // The tree indexes by u32, which the distillation's Gaussian count already is.
     let Ok(tree) = ImmutableKdTree::<f32, 3>::new_from_slice(&finite) else {
-        return Fill::default();
+        return vec![Vec::new(); of.len()];
     };
     let k = NonZero::new(NEIGHBOURS + 1).unwrap_or(NonZero::<usize>::MIN);
-    // Neighbour lists of the unassigned, found once.
-    let neighbours: Vec<Vec<u32>> = unassigned
-        .par_iter()
+    let size = |i: usize| largest_scale(gaussians, i);
+    of.par_iter()
         .map(|&i| {
             let i = i as usize;
             let r = NEIGHBOUR_RADIUS * size(i);
@@ -322,10 +319,30 @@ pub fn fill_from_neighbours(gaussians: &Gaussians, ids: &mut [u16]) -> Fill {
                 .filter_map(|nb| {
                     let j = nb.item as usize;
                     let reach = NEIGHBOUR_RADIUS * size(i).min(size(j));
-                    (j != i && nb.distance <= reach * reach).then_some(j as u32)
+                    (j != i && nb.distance <= reach * reach).then_some((j as u32, nb.distance))
                 })
                 .collect()
         })
+        .collect()
+}
+
+/// Gives each unassigned Gaussian (`ids[i] == NO_CLUSTER`) the cluster most of its assigned
+/// neighbours have, when at least [`MIN_VOTES`] of them agree on it. A neighbour is one of the
+/// [`NEIGHBOURS`] nearest centres within [`NEIGHBOUR_RADIUS`] × the smaller of the two
+/// Gaussians' largest scales. Rounds are synchronous (each reads the previous round's ids), so
+/// the result does not depend on thread scheduling. Ties go to the lower cluster id.
+pub fn fill_from_neighbours(gaussians: &Gaussians, ids: &mut [u16]) -> Fill {
+    let n = gaussians.len().min(ids.len());
+    let unassigned: Vec<u32> = (0..n as u32)
+        .filter(|&i| ids[i as usize] == NO_CLUSTER)
+        .collect();
+    if unassigned.is_empty() || unassigned.len() == n {
+        return Fill::default();
+    }
+    // Neighbour lists of the unassigned, found once.
+    let neighbours: Vec<Vec<u32>> = neighbours_within_reach(gaussians, n, &unassigned)
+        .into_iter()
+        .map(|nbs| nbs.into_iter().map(|(j, _)| j).collect())
         .collect();
     let mut fill = Fill::default();
     for round in 0..ROUNDS {

@@ -177,9 +177,9 @@ paths:
         - {name: feat, in: query, schema: {type: number}, description: τ_feat override.}
         - {name: level, in: query, schema: {type: integer, minimum: 0, maximum: 3}, description: LangSplat mask level (default 3).}
         - {name: thresholds, in: query, schema: {type: string, enum: [preset, auto]}, description: "preset (default): the preset's contrib and noise as they are; auto: both derived from the scene's density by a probe of three views (see docs/thresholds.md). auto with contrib or noise is a 400."}
-        - {name: method, in: query, schema: {type: string, enum: [paper, refined]}, description: "paper (default): LightSplat as published; refined: with the refinements past it (composite, merge, features, coverage; covis by with=covis; see docs/refined-method.md)."}
-        - {name: with, in: query, schema: {type: string}, description: "Comma-separated refinements to switch on beyond method=refined's (covis). An unknown name, or with under method=paper, is a 400."}
-        - {name: without, in: query, schema: {type: string}, description: "Comma-separated refinements to switch off under method=refined (composite, covis, merge, features, coverage). An unknown name, or without under method=paper, is a 400."}
+        - {name: method, in: query, schema: {type: string, enum: [paper, refined]}, description: "paper (default): LightSplat as published; refined: with the refinements past it (composite, merge, features, whole; covis and coverage by with=; see docs/refined-method.md and docs/whole-objects.md)."}
+        - {name: with, in: query, schema: {type: string}, description: "Comma-separated refinements to switch on beyond method=refined's (covis, coverage). An unknown name, or with under method=paper, is a 400."}
+        - {name: without, in: query, schema: {type: string}, description: "Comma-separated refinements to switch off under method=refined (composite, covis, merge, features, coverage, whole). An unknown name, or without under method=paper, is a 400."}
       requestBody:
         required: true
         content:

@@ -312,15 +312,17 @@ pub struct DistillOverrides {
     #[serde(default)]
     pub thresholds: Thresholds,
     /// paper: LightSplat as published; refined: with the refinements past it (composite,
-    /// merge, features, coverage; covis by `--with`; docs/refined-method.md).
+    /// merge, features, whole; covis and coverage by `--with`; docs/refined-method.md,
+    /// docs/whole-objects.md).
     #[cfg_attr(feature = "clap", arg(long, value_enum, default_value_t = Method::Paper))]
     #[serde(default)]
     pub method: Method,
-    /// Refinements to switch on beyond method=refined's, comma-separated (e.g. covis).
+    /// Refinements to switch on beyond method=refined's, comma-separated (e.g. covis or
+    /// coverage).
     #[cfg_attr(feature = "clap", arg(long, value_name = "LIST"))]
     #[serde(default)]
     pub with: Option<String>,
-    /// Refinements to switch off under method=refined, comma-separated (e.g. coverage,merge).
+    /// Refinements to switch off under method=refined, comma-separated (e.g. whole,merge).
     #[cfg_attr(feature = "clap", arg(long, value_name = "LIST"))]
     #[serde(default)]
     pub without: Option<String>,

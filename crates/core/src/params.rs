@@ -99,6 +99,12 @@ pub struct Refinements {
     /// radius scaled by the Gaussian's size); a Gaussian with no assigned neighbour stays
     /// unassigned.
     pub coverage: bool,
+    /// Whole objects (docs/whole-objects.md): each cluster's seeds outside its spatial extent
+    /// are unassigned, then labels spread over the 3D neighbour graph until nothing changes,
+    /// by opacity- and distance-weighted votes with a confidence, inside each cluster's
+    /// extent. After `coverage` when both are on.
+    #[serde(default)]
+    pub whole: bool,
 }
 
 impl Refinements {
@@ -109,13 +115,21 @@ impl Refinements {
         covis: false,
         merge: true,
         features: true,
-        coverage: true,
+        coverage: false,
+        whole: true,
     };
     /// The names `with` and `without` take, in order.
-    pub const NAMES: [&'static str; 5] = ["composite", "covis", "merge", "features", "coverage"];
+    pub const NAMES: [&'static str; 6] = [
+        "composite",
+        "covis",
+        "merge",
+        "features",
+        "coverage",
+        "whole",
+    ];
 
     pub fn any(&self) -> bool {
-        self.composite || self.covis || self.merge || self.features || self.coverage
+        self.composite || self.covis || self.merge || self.features || self.coverage || self.whole
     }
 
     /// The method these switches amount to: `paper` when none is on.
@@ -135,6 +149,7 @@ impl Refinements {
             "merge" => &mut self.merge,
             "features" => &mut self.features,
             "coverage" => &mut self.coverage,
+            "whole" => &mut self.whole,
             _ => return None,
         })
     }
@@ -297,15 +312,17 @@ pub struct DistillOverrides {
     #[serde(default)]
     pub thresholds: Thresholds,
     /// paper: LightSplat as published; refined: with the refinements past it (composite,
-    /// merge, features, coverage; covis by `--with`; docs/refined-method.md).
+    /// merge, features, whole; covis and coverage by `--with`; docs/refined-method.md,
+    /// docs/whole-objects.md).
     #[cfg_attr(feature = "clap", arg(long, value_enum, default_value_t = Method::Paper))]
     #[serde(default)]
     pub method: Method,
-    /// Refinements to switch on beyond method=refined's, comma-separated (e.g. covis).
+    /// Refinements to switch on beyond method=refined's, comma-separated (e.g. covis or
+    /// coverage).
     #[cfg_attr(feature = "clap", arg(long, value_name = "LIST"))]
     #[serde(default)]
     pub with: Option<String>,
-    /// Refinements to switch off under method=refined, comma-separated (e.g. coverage,merge).
+    /// Refinements to switch off under method=refined, comma-separated (e.g. whole,merge).
     #[cfg_attr(feature = "clap", arg(long, value_name = "LIST"))]
     #[serde(default)]
     pub without: Option<String>,

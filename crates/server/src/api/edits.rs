@@ -61,6 +61,7 @@ pub(super) struct EditBody {
     pub(super) store: Option<bool>,
     pub(super) model: Option<String>,
     pub(super) strict: Option<bool>,
+    pub(super) always_select: Option<bool>,
 }
 
 pub(super) fn edit_json(
@@ -99,7 +100,7 @@ pub(super) async fn create_edit(
     let text = TextOptions {
         model: b.model,
         strict: b.strict.unwrap_or(false),
-        always_select: false,
+        always_select: b.always_select.unwrap_or(false),
     };
     let target = Target {
         id: id.clone(),

@@ -30,6 +30,7 @@ pub(super) struct ExportBody {
     pub(super) selection: Option<SelectionBody>,
     pub(super) model: Option<String>,
     pub(super) strict: Option<bool>,
+    pub(super) always_select: Option<bool>,
 }
 
 /// `GET .../export?as=...`: the same export with its parameters in the query string; lists
@@ -47,6 +48,7 @@ pub(super) struct ExportQuery {
     pub(super) dilate: Option<f32>,
     pub(super) model: Option<String>,
     pub(super) strict: Option<bool>,
+    pub(super) always_select: Option<bool>,
 }
 
 pub(super) fn comma_list(s: &str) -> Vec<String> {
@@ -112,6 +114,7 @@ pub(super) async fn export_get(
         selection,
         model: q.model,
         strict: q.strict,
+        always_select: q.always_select,
     };
     run_export(st, t, body).await
 }
@@ -174,7 +177,7 @@ pub(super) async fn run_export(
         text: TextOptions {
             model: b.model,
             strict: b.strict.unwrap_or(false),
-            always_select: false,
+            always_select: b.always_select.unwrap_or(false),
         },
     };
     // The scene (or edit) must be there before a place is spent on it.

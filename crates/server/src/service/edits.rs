@@ -168,18 +168,39 @@ impl Service {
         // under `strict`).
         let mut embeddings = Vec::new();
         let mut warnings: Vec<String> = Vec::new();
+        // A query that names nothing in the scene selects nothing (unless always_select).
+        let mut matched = Vec::new();
+        let mut unmatched: Vec<String> = Vec::new();
         for leaf in expr.query_leaves() {
             cancel.check().map_err(edit::EditError::from)?;
             let input = match leaf {
                 QueryLeaf::Text(t) => QueryInput::Text(t.clone()),
                 QueryLeaf::Embedding(e) => QueryInput::Embedding(e.clone()),
             };
-            let (embedding, warning) = self.checked_embedding(resident, &input, text)?;
-            embeddings.push(embedding);
+            let (embedding, warning, names_something) =
+                self.checked_embedding(resident, &input, text)?;
+            let keep = names_something || text.always_select;
+            matched.push(keep);
+            if keep {
+                embeddings.push(embedding);
+            } else {
+                unmatched.push(match leaf {
+                    QueryLeaf::Text(t) => format!("{t:?}"),
+                    QueryLeaf::Embedding(_) => "an embedding".into(),
+                });
+            }
             if let Some(w) = warning.filter(|w| !warnings.contains(w)) {
                 warnings.push(w);
             }
         }
+        if !unmatched.is_empty() {
+            warnings.push(format!(
+                "no match: {} names nothing in this scene and selects nothing \
+                 (always_select=true takes its best clusters)",
+                unmatched.join(", ")
+            ));
+        }
+        let expr = expr.without_unmatched(&matched);
         let warning = (!warnings.is_empty()).then(|| warnings.join("; "));
         let inputs = SelectorInputs {
             embeddings: &embeddings,
@@ -189,6 +210,13 @@ impl Service {
             default_mode: SelectMode::Top1,
         };
         let mask = edit::evaluate(&resident.field, &expr, &inputs, cancel)?;
+        if !unmatched.is_empty() && !mask.contains(&true) {
+            return Err(ServiceError::InvalidEdit(format!(
+                "no match: {} names nothing in this scene, so the selection is empty and \
+                 nothing was edited (always_select=true edits its best clusters)",
+                unmatched.join(", ")
+            )));
+        }
         Ok(Masked {
             mask,
             positions,

@@ -108,13 +108,14 @@ impl Service {
     }
 
     /// The query embedding for `resident` with the warning a text's answer carries (or under
-    /// `strict` its refusal): for an edit, which selects when it is applied.
+    /// `strict` its refusal) and whether it names anything in the scene: for an edit, which
+    /// selects when it is applied.
     pub(crate) fn checked_embedding(
         &self,
         resident: &Resident,
         input: &QueryInput,
         text: &TextOptions,
-    ) -> Result<(Vec<f32>, Option<String>), ServiceError> {
+    ) -> Result<(Vec<f32>, Option<String>, bool), ServiceError> {
         let asked = input.asked();
         let encoder = self.encoder_if(matches!(asked, query::Asked::Text(_)), resident, text)?;
         let answer = query::answer_embedding(
@@ -123,7 +124,12 @@ impl Service {
             asked,
             encoder,
         )?;
-        Ok((answer.value, Self::refuse_if_strict(answer.warning, text)?))
+        let matched = answer.match_test.is_none_or(|m| m.matched);
+        Ok((
+            answer.value,
+            Self::refuse_if_strict(answer.warning, text)?,
+            matched,
+        ))
     }
 
     /// The pipeline's answer on `resident` as the service gives it: its warning, or under

@@ -458,6 +458,7 @@ paths:
         - {name: dilate, in: query, schema: {type: number}, description: "as=selection: add every Gaussian within this radius of a selected one."}
         - {$ref: "#/components/parameters/Model"}
         - {$ref: "#/components/parameters/Strict"}
+        - {$ref: "#/components/parameters/AlwaysSelect"}
       responses:
         "200": {$ref: "#/components/responses/Ply"}
         "400": {$ref: "#/components/responses/Error"}
@@ -691,6 +692,7 @@ paths:
         - {name: dilate, in: query, schema: {type: number}}
         - {$ref: "#/components/parameters/Model"}
         - {$ref: "#/components/parameters/Strict"}
+        - {$ref: "#/components/parameters/AlwaysSelect"}
       responses:
         "200": {$ref: "#/components/responses/Ply"}
         "400": {$ref: "#/components/responses/Error"}
@@ -851,6 +853,7 @@ components:
               store: {type: boolean, default: false, description: "Keep the result as an edit of the scene instead of answering the PLY."}
               model: {type: string, description: The text encoder by name (a text selection).}
               strict: {type: boolean, description: "Refuse (422 encoder_mismatch) instead of warning."}
+              always_select: {type: boolean, default: false, description: "A text leaf that names nothing in the scene (no match) selects its best clusters instead of nothing."}
           examples:
             recolor:
               summary: Paint every cup yellow, answer the PLY
@@ -903,6 +906,7 @@ components:
               selection: {$ref: "#/components/schemas/EditSelection"}
               model: {type: string}
               strict: {type: boolean}
+              always_select: {type: boolean, default: false, description: "A text leaf that names nothing in the scene (no match) selects its best clusters instead of nothing."}
           examples:
             labels:
               summary: Every Gaussian with its cluster and class (cluster_id, label)

@@ -75,12 +75,19 @@ fn an_upload_of_photos_is_preprocessed_then_distilled() {
         ready["preprocess"]["execution_provider"], "CPUExecutionProvider",
         "{ready}"
     );
-    // A text query answers on it.
-    let r = c
-        .get(s.url(&format!("/scenes/{id}/select?q=sofa")))
-        .send()
-        .unwrap();
-    assert_eq!(r.status().as_u16(), 200, "{:?}", r.text());
+    // Its features are the bundled test image tower's, which the test text encoder does not
+    // speak: a text query is refused, saying how to get the real CLIP.
+    let (status, code, message) = error_code(
+        c.get(s.url(&format!("/scenes/{id}/select?q=sofa")))
+            .send()
+            .unwrap(),
+    );
+    assert_eq!(
+        (status, code.as_str()),
+        (422, "encoder_mismatch"),
+        "{message}"
+    );
+    assert!(message.contains("fetch-clip.sh"), "{message}");
     s.stop();
 }
 

@@ -236,7 +236,13 @@ fn text_answers_carry_their_encoder_and_warnings_and_uploads_take_forms() {
     )
     .unwrap();
     let c = client();
-    let s = Server::start(&tmp.path().join("data"), &["--backend", "cpu"], &[]);
+    // The foreign scene records no encoder: the test encoder answers it only when allowed
+    // (the refusal: `the_test_encoder_refuses_a_scene_that_does_not_record_it`).
+    let s = Server::start(
+        &tmp.path().join("data"),
+        &["--backend", "cpu", "--allow-test-encoder"],
+        &[],
+    );
     // A form upload, as curl -F scene=@foreign.tgz sends it.
     let form = reqwest::blocking::multipart::Form::new().part(
         "scene",
@@ -258,8 +264,9 @@ fn text_answers_carry_their_encoder_and_warnings_and_uploads_take_forms() {
         );
         return;
     }
+    // Asked for its best clusters although nothing matches: the warning says why it is noise.
     let r = c
-        .get(s.url(&format!("/scenes/{id}/select?q=chair")))
+        .get(s.url(&format!("/scenes/{id}/select?q=chair&always_select=true")))
         .send()
         .unwrap();
     assert_eq!(r.status().as_u16(), 200);
@@ -277,9 +284,11 @@ fn text_answers_carry_their_encoder_and_warnings_and_uploads_take_forms() {
     assert_eq!(header.as_deref(), Some(warning.as_str()));
     assert_eq!(v["encoder"]["name"], "test-encoder");
     let (status, code, _) = error_code(
-        c.get(s.url(&format!("/scenes/{id}/select?q=chair&strict=true")))
-            .send()
-            .unwrap(),
+        c.get(s.url(&format!(
+            "/scenes/{id}/select?q=chair&strict=true&always_select=true"
+        )))
+        .send()
+        .unwrap(),
     );
     assert_eq!((status, code.as_str()), (422, "encoder_mismatch"));
     let (status, code, _) = error_code(
@@ -346,6 +355,125 @@ fn text_answers_carry_their_encoder_and_warnings_and_uploads_take_forms() {
     assert!(r.headers().get("x-lightsplat-warning").is_none());
     let v: Value = r.json().unwrap();
     assert!(v["warning"].is_null(), "{v}");
+    s.stop();
+}
+
+/// The bundled test encoder refuses a scene whose features do not record it (422, saying how
+/// to get the real CLIP) and an embedding query is still answered; on a scene in its own
+/// space, a query that names nothing answers an empty selection with `match: false` (every
+/// format says so in `X-LightSplat-Match`) unless `always_select`, and a segmentation leaves
+/// the clusters no class matches unlabelled unless `label_all`.
+#[test]
+fn the_test_encoder_refuses_a_scene_that_does_not_record_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let foreign = tmp.path().join("foreign");
+    let spec = ToySpec {
+        gaussians_per_object: 300,
+        views: 6,
+        width: 64,
+        height: 48,
+        dim: 512,
+        ..ToySpec::default()
+    };
+    write_toy_scene(&foreign, &spec).unwrap();
+    let c = client();
+    let s = Server::start(&tmp.path().join("data"), &["--backend", "cpu"], &[]);
+    let id = accepted_id(upload(&c, &s, tar_gz(&foreign), "?noise=20"));
+    wait_status(&c, &s, &id, "ready");
+    let ready: Value = c.get(s.url("/readyz")).send().unwrap().json().unwrap();
+    if ready["text_encoder"]["available"] != true {
+        lightsplat_testkit::skip_or_fail::<()>(
+            "REQUIRE_ORT",
+            "the test encoder's refusal",
+            format_args!("the server has no text encoder: {ready}"),
+        );
+        return;
+    }
+    let (status, code, message) = error_code(
+        c.get(s.url(&format!("/scenes/{id}/select?q=chair")))
+            .send()
+            .unwrap(),
+    );
+    assert_eq!(
+        (status, code.as_str()),
+        (422, "encoder_mismatch"),
+        "{message}"
+    );
+    assert!(message.contains("fetch-clip.sh"), "{message}");
+    let r = c
+        .post(s.url(&format!("/scenes/{id}/select")))
+        .json(&json!({"embedding": vec![0.01f32; 512]}))
+        .send()
+        .unwrap();
+    assert_eq!(
+        r.status().as_u16(),
+        200,
+        "an embedding is the caller's own numbers"
+    );
+
+    let room = tmp.path().join("room");
+    let o = Command::new(env!("CARGO_BIN_EXE_lightsplat"))
+        .args(["-q", "synth"])
+        .arg(&room)
+        .args(["--seed", "1", "--no-images"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let id = accepted_id(upload(&c, &s, tar_gz(&room), "?noise=50"));
+    wait_status(&c, &s, &id, "ready");
+    let select = |query: &str| {
+        let r = c
+            .get(s.url(&format!("/scenes/{id}/select?{query}")))
+            .send()
+            .unwrap();
+        assert_eq!(r.status().as_u16(), 200);
+        let matched = r.headers()["x-lightsplat-match"]
+            .to_str()
+            .unwrap()
+            .to_string();
+        let v: Value = r.json().unwrap();
+        assert_eq!(v["match"].to_string(), matched, "{v}");
+        v
+    };
+    let v = select("q=a%20purple%20elephant&mode=multi");
+    assert_eq!(
+        (v["match"].clone(), v["count"].clone()),
+        (json!(false), json!(0)),
+        "{v}"
+    );
+    assert!(v["match_score"].as_f64().unwrap() < 1.85, "{v}");
+    let v = select("q=a%20purple%20elephant&mode=multi&always_select=true");
+    assert!(
+        v["match"] == false && v["count"].as_u64().unwrap() > 0,
+        "{v}"
+    );
+    let v = select("q=sofa&mode=multi");
+    assert!(
+        v["match"] == true && v["count"].as_u64().unwrap() > 0,
+        "{v}"
+    );
+    let r = c
+        .get(s.url(&format!(
+            "/scenes/{id}/select?q=a%20purple%20elephant&format=bitmask"
+        )))
+        .send()
+        .unwrap();
+    assert_eq!(r.headers()["x-lightsplat-match"], "false");
+    assert!(r.bytes().unwrap().iter().all(|&b| b == 0));
+    let unlabeled = |label_all: bool| {
+        let v: Value = c
+            .post(s.url(&format!("/scenes/{id}/segment")))
+            .json(&json!({"classes": ["sofa", "table"], "label_all": label_all}))
+            .send()
+            .unwrap()
+            .json()
+            .unwrap();
+        v["unlabeled"].as_u64().unwrap()
+    };
+    assert!(
+        unlabeled(false) > unlabeled(true),
+        "the room is not all sofa and table"
+    );
     s.stop();
 }
 

@@ -122,8 +122,9 @@ pub fn embed<E: TextEmbedder>(
                 return Err(QueryError::EmptyText.into());
             }
             let encoder = encoder.ok_or(AnswerError::NoEncoder)?;
-            check_scene_space(scene, encoder)?;
+            // A wrong dimension is the more basic fault: named first.
             encoder.check_dim(dim).map_err(AnswerError::Encoder)?;
+            check_scene_space(scene, encoder)?;
             let embedding = encoder.embed(t).map_err(AnswerError::Encoder)?;
             Ok((embedding, Some(encoder.feature_encoder())))
         }
@@ -214,9 +215,9 @@ pub fn answer<E: TextEmbedder>(
         .as_ref()
         .and_then(|_| ScoreSummary::of(field, &cosines));
     let mut answer = finish(selection, summary, scene, used)?;
-    if verdict.is_some_and(|v| !v.matched) {
-        // Matching nothing is said by the verdict; an "implausible score" warning would
-        // blame the encoder for it.
+    if verdict.is_some_and(|v| !v.matched) && !question.always_select {
+        // The empty answer says "no match"; an "implausible score" warning would blame the
+        // encoder for it. (Asked for its best clusters anyway, the user hears both.)
         answer.warning = answer
             .encoder
             .as_ref()

@@ -285,6 +285,10 @@ pub(super) async fn run_select(
             answer.encoder.as_ref(),
             answer.warning.as_deref(),
         );
+        set_headers(
+            &mut response,
+            &[("x-lightsplat-match", matched.to_string())],
+        );
         Ok(response)
     };
     // A PNG renders the whole scene (and an overlay reads its colours): whole-scene work.

@@ -155,15 +155,17 @@ fn check_scene_space<E: TextEmbedder>(
 }
 
 /// The scale of the "no match" test on `field` ([`negatives_margin`]): the canonical negatives'
-/// margins, encoded by `encoder`; `None` (not judged) without an encoder.
+/// margins, encoded by `encoder`; `None` (not judged) without an encoder of the field's
+/// dimension.
 fn match_scale<E: TextEmbedder>(
     field: &Field,
     encoder: Option<&E>,
 ) -> Result<Option<f32>, AnswerError<E::Error>> {
-    let Some(encoder) = encoder else {
+    // An encoder of another dimension cannot say anything of this field's clusters (an
+    // embedding query beside it is not refused for that): not judged.
+    let Some(encoder) = encoder.filter(|e| e.check_dim(field.dim).is_ok()) else {
         return Ok(None);
     };
-    encoder.check_dim(field.dim).map_err(AnswerError::Encoder)?;
     let phrases = CANONICAL_NEGATIVES.map(String::from);
     let rows = encoder
         .embed_batch(&phrases)

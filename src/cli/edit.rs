@@ -466,8 +466,11 @@ pub fn export(a: ExportArgs, quiet: bool) -> Result<()> {
     let started = Instant::now();
     let (field, meta) = Field::load(&a.field)?;
     let ply = a.scene.ply()?;
+    // The labels, and what each is called (the class names, or the embeddings' rows).
+    let mut class_names: Vec<String> = Vec::new();
     let labels: Option<Vec<u16>> = match (&a.classes, &a.class_embeddings) {
         (Some(names), _) => {
+            class_names = names.iter().map(|n| n.trim().to_string()).collect();
             let labels = segment_text(
                 &field,
                 meta.feature_encoder.as_ref(),
@@ -480,6 +483,7 @@ pub fn export(a: ExportArgs, quiet: bool) -> Result<()> {
         }
         (None, Some(p)) => {
             let (rows, k) = query::read_embeddings(p)?;
+            class_names = (0..k).map(|i| format!("embedding {i}")).collect();
             Some(labels_u16(&query::segment(&field, &rows, k)?))
         }
         (None, None) => None,
@@ -491,7 +495,14 @@ pub fn export(a: ExportArgs, quiet: bool) -> Result<()> {
             let n = field.n_gaussians();
             meta.check_scene(&ply, n)?;
             let labels = labels.unwrap_or_else(|| vec![u16::MAX; n]);
-            edit::write_labelled(&ply, &field.cluster_ids, &labels, &a.out, &Cancel::never())?
+            edit::write_labelled(
+                &ply,
+                &field.cluster_ids,
+                &labels,
+                &class_names,
+                &a.out,
+                &Cancel::never(),
+            )?
         }
         ExportKind::Colors => {
             meta.check_scene(&ply, field.n_gaussians())?;
@@ -526,7 +537,10 @@ pub fn export(a: ExportArgs, quiet: bool) -> Result<()> {
         Some(keep) => field.subset(keep),
         None => field,
     };
-    let out_meta = meta.for_edited_ply(&a.out, out_field.n_gaussians())?;
+    let mut out_meta = meta.for_edited_ply(&a.out, out_field.n_gaussians())?;
+    if a.kind == ExportKind::Labels && !class_names.is_empty() {
+        out_meta.label_classes = Some(class_names);
+    }
     out_field.save(&field_out, &out_meta)?;
     if !quiet {
         eprintln!(

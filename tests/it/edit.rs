@@ -301,7 +301,15 @@ fn edited_and_labelled_plys_read_back() {
         .collect();
     let labels: Vec<u16> = (0..200).map(|i| (i % 2) as u16).collect();
     let labelled = dir.path().join("labelled.ply");
-    edit::write_labelled(&ply, &ids, &labels, &labelled, &NEVER).unwrap();
+    let classes = vec!["chair".to_string(), "table\nlamp".to_string()];
+    edit::write_labelled(&ply, &ids, &labels, &classes, &labelled, &NEVER).unwrap();
+    let head = std::fs::read(&labelled).unwrap();
+    let head = String::from_utf8_lossy(&head[..head.len().min(2048)]);
+    assert!(
+        head.contains("\ncomment lightsplat label 0 chair\n")
+            && head.contains("\ncomment lightsplat label 1 table lamp\n"),
+        "each label named on one header line: {head}"
+    );
     let colours = dir.path().join("colours.ply");
     edit::write_segmentation_colours(&ply, &ids, &colours, &NEVER).unwrap();
     for p in [&labelled, &colours] {

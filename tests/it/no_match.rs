@@ -243,4 +243,33 @@ fn segmenting_into_two_classes_labels_those_objects_and_not_the_room() {
     for (j, a) in judged.iter().zip(&all) {
         assert!(*j == u16::MAX || j == a);
     }
+
+    // The labelled PLY names its labels, in its header and in its field's meta.json.
+    let out = dir.path().join("labelled.ply");
+    let o = lightsplat(&[
+        "-q",
+        "export",
+        field.to_str().unwrap(),
+        scene.to_str().unwrap(),
+        "--as",
+        "labels",
+        "--classes",
+        &list,
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let bytes = std::fs::read(&out).unwrap();
+    let head = String::from_utf8_lossy(&bytes[..4096.min(bytes.len())]).to_string();
+    for (k, name) in names.iter().enumerate() {
+        assert!(
+            head.contains(&format!("\ncomment lightsplat label {k} {name}\n")),
+            "{head}"
+        );
+    }
+    let meta: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(dir.path().join("labelled.field/meta.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(meta["label_classes"], serde_json::json!(names), "{meta}");
 }

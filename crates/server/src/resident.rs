@@ -216,6 +216,7 @@ mod tests {
                 calibration: None,
                 warnings: Vec::new(),
             },
+            label_classes: None,
         };
         let field = Field {
             cluster_ids: vec![0, 0, 1],

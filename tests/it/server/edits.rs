@@ -348,6 +348,10 @@ fn exports_of_a_scene_and_a_kept_edit_by_post_and_get() {
         head.contains("property ushort cluster_id") && head.contains("property ushort label"),
         "{head}"
     );
+    assert!(
+        head.contains("\ncomment lightsplat label 0 embedding 0\n"),
+        "the label is named in the header: {head}"
+    );
     assert_eq!(ply_vertex_count(&labels), n);
     let colours = export(&format!("{location}/export"), json!({"as": "colors"}));
     assert_eq!(ply_vertex_count(&colours), n);

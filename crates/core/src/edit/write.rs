@@ -141,11 +141,13 @@ pub fn write_edited(
 }
 
 /// Writes `input` with two vertex properties appended: `cluster_id` (ushort, 65535 = none) and
-/// `label` (ushort: the class index, 65535 = none).
+/// `label` (ushort: the class index, 65535 = none). `classes` names the labels: the header
+/// says `comment lightsplat label K NAME` for each, so label K reads back as a word.
 pub fn write_labelled(
     input: &Path,
     cluster_ids: &[u16],
     labels: &[u16],
+    classes: &[String],
     out: &Path,
     cancel: &Cancel,
 ) -> Result<EditSummary, EditError> {
@@ -159,8 +161,9 @@ pub fn write_labelled(
             input.display()
         )));
     }
+    let header = ply.header_with(n, &[("ushort", "cluster_id"), ("ushort", "label")]);
     let mut w = Out::create(out)?;
-    w.write(&ply.header_with(n, &[("ushort", "cluster_id"), ("ushort", "label")]))?;
+    w.write(&with_label_comments(&header, classes))?;
     ply.for_each(cancel, |r| {
         let (i, raw) = match r {
             Record::Prefix(pre) => return w.write(pre),
@@ -179,6 +182,32 @@ pub fn write_labelled(
         edited: 0,
         bytes,
     })
+}
+
+/// `header` with one `comment lightsplat label K NAME` line per class after its `format` line
+/// (a name's line breaks and other control characters become spaces: a header line cannot
+/// hold them).
+fn with_label_comments(header: &[u8], classes: &[String]) -> Vec<u8> {
+    if classes.is_empty() {
+        return header.to_vec();
+    }
+    let text = String::from_utf8_lossy(header);
+    let mut out = String::with_capacity(text.len() + 32 * classes.len());
+    let mut done = false;
+    for line in text.split_inclusive('\n') {
+        out.push_str(line);
+        if !done && line.starts_with("format ") {
+            for (k, name) in classes.iter().enumerate() {
+                let clean: String = name
+                    .chars()
+                    .map(|c| if c.is_control() { ' ' } else { c })
+                    .collect();
+                out.push_str(&format!("comment lightsplat label {k} {}\n", clean.trim()));
+            }
+            done = true;
+        }
+    }
+    out.into_bytes()
 }
 
 /// A distinct, bright colour for group `k` (golden-angle hues).

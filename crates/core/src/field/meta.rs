@@ -120,6 +120,10 @@ pub struct FieldMeta {
     pub feature_encoder: Option<FeatureEncoder>,
     pub inputs: Vec<InputFile>,
     pub distill: DistillReport,
+    /// The class names of a labelled export's `label` property (index = label), when it was
+    /// written with classes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label_classes: Option<Vec<String>>,
 }
 
 impl FieldMeta {
@@ -158,6 +162,7 @@ impl FieldMeta {
                 .map(|(path, bytes)| InputFile { path, bytes })
                 .collect(),
             distill: report,
+            label_classes: None,
         })
     }
 
@@ -174,6 +179,8 @@ impl FieldMeta {
         meta.scene.ply_bytes = std::fs::metadata(ply).map_err(io_err(ply))?.len();
         meta.scene.ply_xxh3 = file_xxh3(ply).map_err(io_err(ply))?;
         meta.scene.gaussians = n_gaussians;
+        // Its labels are the export's to name, if it is one.
+        meta.label_classes = None;
         Ok(meta)
     }
 

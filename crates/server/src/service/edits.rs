@@ -491,7 +491,23 @@ impl Service {
                 let labels = labels
                     .map(|a| labels_u16(&a.value))
                     .unwrap_or_else(|| vec![query::NO_LABEL_U16; n]);
-                edit::write_labelled(&ply_path, &resident.field.cluster_ids, &labels, out, cancel)?
+                // Each label's name in the header: the class text, or which embedding.
+                let names: Vec<String> = classes
+                    .iter()
+                    .enumerate()
+                    .map(|(k, c)| match c {
+                        QueryInput::Text(t) => t.trim().to_string(),
+                        QueryInput::Embedding(_) => format!("embedding {k}"),
+                    })
+                    .collect();
+                edit::write_labelled(
+                    &ply_path,
+                    &resident.field.cluster_ids,
+                    &labels,
+                    &names,
+                    out,
+                    cancel,
+                )?
             }
             ExportKind::Colors => {
                 let groups = labels

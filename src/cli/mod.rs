@@ -222,6 +222,19 @@ impl QuerySource {
         report(&answer, self.strict, quiet)?;
         Ok(answer)
     }
+
+    /// The command's ending once its answer is written: [`NoMatch`] (exit 3) when the query
+    /// matched nothing and `--always-select` was not given.
+    pub fn refuse_unmatched<T>(&self, answer: &Answer<T>) -> Result<()> {
+        let what = match &self.text {
+            Some(t) => format!("{t:?}"),
+            None => "the embedding".to_string(),
+        };
+        match NoMatch::of(answer.match_test.as_ref(), &what) {
+            Some(refusal) if !self.always_select => Err(refusal.into()),
+            _ => Ok(()),
+        }
+    }
 }
 
 /// Says on stderr which encoder made a text query, and warns (or with `strict`, fails) when

@@ -11,8 +11,8 @@ use lightsplat_core::render::{Backend, CpuBackend};
 use lightsplat_core::scene::{cameras, Camera, SceneSource};
 
 use super::{
-    emit, emit_bytes, open_encoder, segment_classes, NegativesArgs, NoMatch, QueryArgs,
-    QuerySource, SceneArgs,
+    emit, emit_bytes, open_encoder, segment_classes, NegativesArgs, QueryArgs, QuerySource,
+    SceneArgs,
 };
 
 /// What `select` writes: the HTTP API's selection formats less the two that need the scene
@@ -100,14 +100,7 @@ pub fn select(a: SelectArgs, quiet: bool) -> Result<()> {
             emit_bytes(&bytes)?
         }
     }
-    let what = match &a.source.text {
-        Some(t) => format!("{t:?}"),
-        None => "the embedding".to_string(),
-    };
-    match NoMatch::of(answer.match_test.as_ref(), &what) {
-        Some(refusal) if !a.source.always_select => Err(refusal.into()),
-        _ => Ok(()),
-    }
+    a.source.refuse_unmatched(&answer)
 }
 
 #[derive(Args)]
@@ -311,8 +304,8 @@ pub fn render(a: RenderArgs, quiet: bool) -> Result<()> {
         &a.negatives,
         quiet,
     )?;
-    let selection = answer.value;
-    let alpha = query::render_selection(&CpuBackend, &gaussians, &camera, &selection)?;
+    let selection = &answer.value;
+    let alpha = query::render_selection(&CpuBackend, &gaussians, &camera, selection)?;
     if a.overlay {
         let coloured = source.load_gaussians(true)?;
         let rgb = CpuBackend.rgb(&coloured, &camera, [0.0; 3])?;
@@ -346,14 +339,7 @@ pub fn render(a: RenderArgs, quiet: bool) -> Result<()> {
             a.out.display()
         );
     }
-    let what = match &a.text {
-        Some(t) => format!("{t:?}"),
-        None => "the embedding".to_string(),
-    };
-    match NoMatch::of(answer.match_test.as_ref(), &what) {
-        Some(refusal) if !a.always_select => Err(refusal.into()),
-        _ => Ok(()),
-    }
+    query_source.refuse_unmatched(&answer)
 }
 
 #[derive(Args)]
